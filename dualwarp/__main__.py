@@ -1,0 +1,5 @@
+import sys
+
+from dualwarp.cli import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""dualwarp.bench"""

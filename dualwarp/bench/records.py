@@ -1,0 +1,69 @@
+"""Benchmark records: one JSON object a line in ``benchmarks/results.jsonl``.
+
+Every benchmark script calls :func:`append_record` for each figure it prints. Fields:
+``name``, ``value``, ``unit``, ``device`` (the card, or ``"cpu"``), ``command`` (the command
+line that produced it), ``commit`` (``git rev-parse HEAD``, with ``-dirty`` when the tree has
+changes), ``date`` (UTC, ISO 8601), plus any ``extra`` fields (world counts, sizes).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_RESULTS = REPO_ROOT / "benchmarks" / "results.jsonl"
+
+
+def current_commit() -> str:
+    """The checked-out commit, ``-dirty`` when tracked files changed, ``"unknown"`` outside git."""
+    try:
+        sha = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=REPO_ROOT, capture_output=True, text=True, check=True,
+        ).stdout.strip()
+        return sha + ("-dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return os.environ.get("DUALWARP_COMMIT", "unknown")
+
+
+def command_line() -> str:
+    """The command that started this process, as a user would type it."""
+    return " ".join(shlex.quote(a) for a in [Path(sys.executable).name, *sys.argv])
+
+
+def append_record(
+    name: str,
+    value: float,
+    unit: str,
+    device: str,
+    *,
+    command: str | None = None,
+    extra: dict | None = None,
+    path: str | os.PathLike | None = None,
+) -> dict:
+    """Append one record to ``path`` (default ``benchmarks/results.jsonl``) and return it."""
+    record = {
+        "name": name,
+        "value": float(value),
+        "unit": unit,
+        "device": device,
+        "command": command or command_line(),
+        "commit": current_commit(),
+        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+    }
+    if extra:
+        record.update(extra)
+    target = Path(path or os.environ.get("DUALWARP_RESULTS", DEFAULT_RESULTS))
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with open(target, "a", encoding="utf-8") as f:
+        f.write(json.dumps(record) + "\n")
+    return record

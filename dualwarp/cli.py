@@ -1,0 +1,46 @@
+"""The ``dualwarp`` command line.
+
+Each subcommand lives with the package it drives; its module exposes ``register(subparsers)``,
+which adds an ``argparse`` sub-parser whose ``func`` default runs the command. Modules are
+imported only when their command runs, so ``dualwarp --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# command name -> (module that registers it, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "quickstart": ("dualwarp.quickstart", "build the default scenes and run one parallel trial batch"),
+    "scenes": ("dualwarp.scenes.cli", "build, list, import and show object assets"),
+    "trials": ("dualwarp.sim.cli", "run a batch of dual-gripper trials"),
+    "bench": ("dualwarp.bench.cli", "run a benchmark and append to benchmarks/results.jsonl"),
+}
+
+
+def build_parser(argv: list[str]) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="dualwarp", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    wanted = argv[0] if argv and argv[0] in COMMANDS else None
+    for name, (module, help_text) in COMMANDS.items():
+        if name == wanted:
+            importlib.import_module(module).register(sub)
+        else:
+            sub.add_parser(name, help=help_text, add_help=False)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv)
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 0
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

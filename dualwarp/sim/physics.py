@@ -1,0 +1,89 @@
+"""Physics settings shared by every simulation in dualwarp, and the one stepping loop.
+
+The trial engine, the asset settle checks and the benchmarks all step through
+:class:`Stepper`, so they all run the same solver with the same contact settings.
+
+Solver choice: :class:`newton.solvers.SolverMuJoCo` (mujoco_warp) with Newton's own collision
+pipeline (``use_mujoco_contacts=False``). Newton contacts are required for body variants
+(different objects in different worlds of one model), and MuJoCo's soft-contact solver gives
+stable resting contact and friction-driven grasps, which XPBD handles less reliably.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import newton
+import warp as wp
+
+
+@dataclass
+class PhysicsConfig:
+    """Solver and contact settings."""
+
+    dt: float = 0.002
+    """Simulation step [s]."""
+    solver: str = "mujoco"
+    """``"mujoco"`` (SolverMuJoCo with Newton contacts) or ``"xpbd"``."""
+    iterations: int = 20
+    """MuJoCo solver iterations per step."""
+    ls_iterations: int = 10
+    """MuJoCo line-search iterations per step."""
+    rigid_contact_max: int | None = None
+    """Contact buffer size for the whole model; ``None`` lets Newton estimate it."""
+
+
+def make_solver(model: newton.Model, config: PhysicsConfig) -> newton.solvers.SolverBase:
+    """Create the solver named by ``config.solver`` for ``model``."""
+    if config.solver == "mujoco":
+        return newton.solvers.SolverMuJoCo(
+            model,
+            use_mujoco_contacts=False,
+            iterations=config.iterations,
+            ls_iterations=config.ls_iterations,
+        )
+    if config.solver == "xpbd":
+        return newton.solvers.SolverXPBD(model)
+    raise ValueError(f"PhysicsConfig.solver must be 'mujoco' or 'xpbd', got {config.solver!r}")
+
+
+class Stepper:
+    """Owns the solver, two states, the control and the contacts of one model.
+
+    ``step(n)`` advances every world by ``n`` steps of ``config.dt`` with no host
+    synchronisation and no allocation, so a loop of steps can be captured in a CUDA graph.
+    ``state`` is always the current state.
+    """
+
+    def __init__(self, model: newton.Model, config: PhysicsConfig | None = None):
+        self.model = model
+        self.config = config or PhysicsConfig()
+        self.solver = make_solver(model, self.config)
+        kwargs = {}
+        if self.config.rigid_contact_max is not None:
+            kwargs["rigid_contact_max"] = self.config.rigid_contact_max
+        self.collision = newton.CollisionPipeline(model, **kwargs)
+        self.contacts = self.collision.contacts()
+        self.state = model.state()
+        self._next = model.state()
+        self.control = model.control()
+        newton.eval_fk(model, model.joint_q, model.joint_qd, self.state)
+
+    def step(self, count: int = 1) -> None:
+        """Advance all worlds by ``count`` steps (an even count keeps buffer identity for graphs)."""
+        dt = self.config.dt
+        for _ in range(count):
+            self.state.clear_forces()
+            self.collision.collide(self.state, self.contacts)
+            self.solver.step(self.state, self._next, self.control, self.contacts, dt)
+            self.state, self._next = self._next, self.state
+
+    def notify_model_changed(self, flags: int) -> None:
+        """Forward ``Model`` change flags (e.g. from ``select_body_variants``) to the solver."""
+        self.solver.notify_model_changed(flags)
+
+
+def device_name(device: wp.context.Device | str | None = None) -> str:
+    """The card's name for benchmark records (e.g. ``"NVIDIA H100 80GB HBM3"``), or ``"cpu"``."""
+    device = wp.get_device(device)
+    return "cpu" if device.is_cpu else device.name
