@@ -1,0 +1,461 @@
+"""The parallel trial engine: many dual-gripper trials on many objects in one Newton model.
+
+A :class:`TrialEngine` owns one batched model of ``W`` worlds, each holding one object (a body
+with one shape variant per catalog asset, so different worlds hold different objects) and two
+flying grippers, over a shared ground plane. With the collaboration check on (the default),
+each trial takes three worlds: the pair, gripper 1 alone and gripper 2 alone, all with the same
+object state and actions, so ``W = 3 * trial_count``.
+
+Use::
+
+    engine = TrialEngine(asset_paths, task="pushing", trial_count=B, device="cuda:0")
+    pose0 = engine.reset(object_index)            # objects settle; poses [B, 7] (x, y, z, qx, qy, qz, qw)
+    outcome = engine.run(TrialActions(task_param, p1, R1, p2, R2))
+
+All inputs and outputs are torch tensors on the engine's device (shared with Warp, zero-copy).
+The model is built once; ``reset`` and ``run`` reuse it for every round of trials.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import newton
+import numpy as np
+import torch
+import warp as wp
+
+from dualwarp.sim import kernels as K
+from dualwarp.sim.gripper import GripperSpec, add_gripper
+from dualwarp.sim.physics import PhysicsConfig, Stepper
+from dualwarp.sim.success import (
+    measure_motion_kernel,
+    task_success_kernel,
+    thresholds_from_config,
+)
+from dualwarp.sim.tasks import TaskConfig, default_task_config
+
+PARK_POSITIONS = ((-1.5, 0.0, 3.0), (1.5, 0.0, 3.0))
+"""Where an idle gripper waits [m]: far above its world's object."""
+
+DROP_HEIGHT = 0.005
+"""Height [m] above the ground from which each object settles at ``reset``."""
+
+
+@dataclass
+class TrialActions:
+    """One batch of dual-gripper actions in the world frame (torch tensors on one device).
+
+    Attributes:
+        task_param: task parameter l, shape [B, 3] (unit vector), or [B, 1] / [B] for rotating
+            (signed angle [rad], > 0 anticlockwise about world z).
+        p1, p2: contact points [m], shape [B, 3].
+        R1, R2: gripper rotations, shape [B, 3, 3]; column 0 approach, column 1 finger axis.
+    """
+
+    task_param: torch.Tensor
+    p1: torch.Tensor
+    R1: torch.Tensor
+    p2: torch.Tensor
+    R2: torch.Tensor
+
+
+@dataclass
+class TrialOutcome:
+    """Per-trial results, torch tensors of leading size B on the engine's device.
+
+    Attributes:
+        success: the pair accomplished the task, bool [B].
+        solo1, solo2: gripper 1 (2) alone accomplished it, bool [B] (False when solo replay is off).
+        positive: valid, pair succeeded and neither solo did, bool [B].
+        valid: no invalid reason in any of the trial's worlds, bool [B].
+        invalid_reason: OR of the ``INVALID_*`` bit flags over the trial's worlds, int32 [B].
+        displacement: object displacement in the pair world [m], [B, 3].
+        yaw: object rotation about world z [rad], [B]. tilt: up-axis tilt [rad], [B].
+        tilt_direction: horizontal unit vector of the tilt, [B, 3].
+        grasp_closed, grasp_lifted: each gripper held something after closing / after lifting
+            (picking-up; all True otherwise), bool [B, 2].
+        initial_pose, final_pose: object poses (x, y, z, qx, qy, qz, qw) [B, 7].
+        solo_displacement: object displacement in the solo worlds [m], [2, B, 3].
+    """
+
+    success: torch.Tensor
+    solo1: torch.Tensor
+    solo2: torch.Tensor
+    positive: torch.Tensor
+    valid: torch.Tensor
+    invalid_reason: torch.Tensor
+    displacement: torch.Tensor
+    yaw: torch.Tensor
+    tilt: torch.Tensor
+    tilt_direction: torch.Tensor
+    grasp_closed: torch.Tensor
+    grasp_lifted: torch.Tensor
+    initial_pose: torch.Tensor
+    final_pose: torch.Tensor
+    solo_displacement: torch.Tensor
+
+    def to(self, device) -> TrialOutcome:
+        return TrialOutcome(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})
+
+
+def load_variant(path: str | Path) -> newton.ModelBuilder:
+    """A one-body builder of the USD asset at ``path`` (Newton's USD import)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"asset {path}: no such file (expected a .usda written by dualwarp scenes)")
+    builder = newton.ModelBuilder()
+    builder.add_usd(str(path))
+    if builder.body_count != 1:
+        raise ValueError(f"asset {path}: expected exactly one rigid body, found {builder.body_count}")
+    return builder
+
+
+class TrialEngine:
+    """Runs batches of dual-gripper trials of one task in parallel worlds.
+
+    Args:
+        assets: paths of the USD assets the batch may hold (``object_index`` indexes this list),
+            or prebuilt one-body ``newton.ModelBuilder`` variants.
+        task: ``"pushing"``, ``"rotating"``, ``"toppling"`` or ``"picking-up"``.
+        trial_count: trials per batch B.
+        device: Warp/torch device (``"cpu"``, ``"cuda:0"``).
+        config: the task protocol (default :func:`default_task_config`).
+        physics: solver settings. gripper: gripper dimensions and gains.
+        solo: replay each gripper alone in extra worlds (the collaboration check).
+        use_graph: capture each phase's step loop as a CUDA graph (CUDA only; default on CUDA).
+    """
+
+    def __init__(
+        self,
+        assets: Sequence[str | Path | newton.ModelBuilder],
+        *,
+        task: str,
+        trial_count: int,
+        device: str | None = None,
+        config: TaskConfig | None = None,
+        physics: PhysicsConfig | None = None,
+        gripper: GripperSpec | None = None,
+        solo: bool = True,
+        use_graph: bool | None = None,
+    ):
+        if trial_count < 1:
+            raise ValueError(f"trial_count must be >= 1, got {trial_count}")
+        if not assets:
+            raise ValueError("TrialEngine needs at least one asset")
+        self.device = wp.get_device(device)
+        self.torch_device = wp.device_to_torch(self.device)
+        self.config = config or default_task_config(task)
+        if self.config.task != task:
+            raise ValueError(f"config is for task {self.config.task!r}, engine task is {task!r}")
+        self.task = task
+        self.physics = physics or PhysicsConfig()
+        self.gripper = gripper or GripperSpec()
+        self.trial_count = trial_count
+        self.solo = solo
+        self.world_count = trial_count * (3 if solo else 1)
+        self.asset_count = len(assets)
+        self.use_graph = self.device.is_cuda if use_graph is None else (use_graph and self.device.is_cuda)
+        self._graphs: dict[str, wp.Graph] = {}
+
+        with wp.ScopedDevice(self.device):
+            self.model = self._build_model(assets)
+            self.stepper = Stepper(self.model, self.physics)
+            self._allocate()
+
+    # -- construction -------------------------------------------------------------------------
+
+    def _build_model(self, assets) -> newton.Model:
+        variants = [a if isinstance(a, newton.ModelBuilder) else load_variant(a) for a in assets]
+        env = newton.ModelBuilder()
+        newton.solvers.SolverMuJoCo.register_custom_attributes(env)
+        obj = env.add_body(xform=wp.transform((0.0, 0.0, 0.0), wp.quat_identity()), label="object")
+        env.add_body_variants(obj, variants)
+        self._grippers = (
+            add_gripper(env, self.gripper, label="gripper1"),
+            add_gripper(env, self.gripper, label="gripper2"),
+        )
+        scene = newton.ModelBuilder()
+        newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
+        scene.replicate(env, self.world_count)
+        scene.add_ground_plane()
+        model = scene.finalize(device=self.device)
+
+        W = self.world_count
+        if model.body_count % W or model.joint_coord_count % W or model.joint_dof_count % W:
+            raise RuntimeError("worlds of the trial model are not uniform; cannot compute strides")
+        q_start = model.joint_q_start.numpy()
+        g1, g2 = self._grippers
+        layout = K.WorldLayout()
+        layout.body_stride = model.body_count // W
+        layout.coord_stride = model.joint_coord_count // W
+        layout.dof_stride = model.joint_dof_count // W
+        layout.object_body = obj
+        layout.object_coord = int(q_start[0])
+        layout.palm_body_1 = g1.palm
+        layout.palm_body_2 = g2.palm
+        layout.drive_coord_1 = int(q_start[g1.joints[0]])
+        layout.drive_coord_2 = int(q_start[g2.joints[0]])
+        layout.finger_coord_1 = int(q_start[g1.joints[1]])
+        layout.finger_coord_2 = int(q_start[g2.joints[1]])
+        layout.tcp_offset = self.gripper.tcp_offset
+        layout.finger_open = self.gripper.finger_travel
+        # Closing drives past zero so that the fingers squeeze with their force limit.
+        layout.finger_closed = -0.5 * self.gripper.finger_travel
+        if layout.finger_coord_1 != layout.drive_coord_1 + 6 or layout.finger_coord_2 != layout.drive_coord_2 + 6:
+            raise RuntimeError("unexpected joint coordinate layout of the gripper")
+        self.layout = layout
+        return model
+
+    def _allocate(self) -> None:
+        W, B = self.world_count, self.trial_count
+        self._object_body_ids = wp.array(
+            np.arange(W, dtype=np.int32) * self.layout.body_stride + self.layout.object_body, dtype=wp.int32
+        )
+        self._variant = wp.zeros(W, dtype=wp.int32)
+        self._yaw = wp.zeros(W, dtype=float)
+        self._park = wp.array([wp.vec3(*p) for p in PARK_POSITIONS], dtype=wp.vec3)
+        self._invalid = wp.zeros(W, dtype=wp.int32)
+        self._pose0 = wp.zeros(W, dtype=wp.transform)
+        self._pose1 = wp.zeros(W, dtype=wp.transform)
+        self._speed = wp.zeros(W, dtype=wp.vec2)
+        self._point = wp.zeros((B, 2), dtype=wp.vec3)
+        self._rotation = wp.zeros((B, 2), dtype=wp.mat33)
+        self._task_param = wp.zeros(W, dtype=wp.vec3)
+        self._active = wp.zeros((W, 2), dtype=wp.int32)
+        self._contact = wp.zeros((W, 2), dtype=wp.vec3)
+        self._approach = wp.zeros((W, 2), dtype=wp.vec3)
+        self._angles = wp.zeros((W, 2), dtype=wp.vec3)
+        self._held_closed = wp.ones((W, 2), dtype=wp.int32)
+        self._held_lifted = wp.ones((W, 2), dtype=wp.int32)
+        self._step = wp.zeros(1, dtype=wp.int32)
+        self._displacement = wp.zeros(W, dtype=wp.vec3)
+        self._yaw_out = wp.zeros(W, dtype=float)
+        self._tilt = wp.zeros(W, dtype=float)
+        self._tilt_dir = wp.zeros(W, dtype=wp.vec3)
+        self._success = wp.zeros(W, dtype=wp.int32)
+        self._safe_joint_q = wp.zeros_like(self.model.joint_q)
+        self._safe_body_q = wp.zeros_like(self.stepper.state.body_q)
+        self._thresholds = thresholds_from_config(self.config)
+        self._phases = self._phase_plan()
+
+    def _phase_plan(self) -> list[tuple[str, int, int, float]]:
+        """(name, kind, steps, finger target) of each phase after spawning."""
+        steps = self.config.phase_steps(self.physics.dt)
+        L = self.layout
+        if self.config.picking:
+            return [
+                ("approach", K.PHASE_APPROACH, steps["approach"], L.finger_open),
+                ("close", K.PHASE_CLOSE, steps["close"], L.finger_closed),
+                ("lift", K.PHASE_LIFT, steps["lift"], L.finger_closed),
+                ("hold", K.PHASE_HOLD, steps["hold"], L.finger_closed),
+            ]
+        return [
+            ("approach", K.PHASE_APPROACH, steps["approach"], L.finger_closed),
+            ("hold", K.PHASE_HOLD, steps["hold"], L.finger_closed),
+        ]
+
+    @property
+    def steps_per_trial(self) -> int:
+        """Simulation steps of one ``reset`` + ``run`` round."""
+        return self.config.total_steps(self.physics.dt)
+
+    # -- stepping -----------------------------------------------------------------------------
+
+    def _step_once(self, kind: int, steps: int, finger: float, hold_offset: float) -> None:
+        cfg = self.config
+        depth = cfg.grasp_depth if cfg.picking else cfg.push_depth
+        if kind != K.PHASE_SETTLE:
+            wp.launch(
+                K.write_targets_kernel,
+                dim=(self.world_count, 2),
+                inputs=[self.layout, kind, self._step, steps, hold_offset, cfg.spawn_distance, depth,
+                        cfg.lift_distance, finger, self._active, self._contact, self._approach, self._angles],
+                outputs=[self.stepper.control.joint_target_q],
+            )
+        self.stepper.step(1)
+        st = self.stepper.state
+        wp.launch(
+            K.guard_worlds_kernel,
+            dim=self.world_count,
+            inputs=[self.layout, self._safe_joint_q, self._safe_body_q],
+            outputs=[st.joint_q, st.joint_qd, st.body_q, st.body_qd, self._invalid],
+        )
+        wp.launch(K.increment_kernel, dim=1, inputs=[self._step])
+
+    def _run_phase(self, name: str, kind: int, steps: int, finger: float, hold_offset: float = 0.0) -> None:
+        """Advance all worlds through one phase of ``steps`` steps (even), as one graph on CUDA."""
+        self._step.zero_()
+        if not self.use_graph:
+            for _ in range(steps):
+                self._step_once(kind, steps, finger, hold_offset)
+            return
+        graph = self._graphs.get(name)
+        if graph is None:
+            with wp.ScopedCapture(device=self.device) as capture:
+                for _ in range(steps):
+                    self._step_once(kind, steps, finger, hold_offset)
+            graph = self._graphs[name] = capture.graph
+            # Capture recorded the launches without running them; start the phase over.
+            self._step.zero_()
+        wp.capture_launch(graph)
+
+    def _snapshot_safe_state(self) -> None:
+        st = self.stepper.state
+        wp.copy(self._safe_joint_q, st.joint_q)
+        wp.copy(self._safe_body_q, st.body_q)
+
+    # -- public API ---------------------------------------------------------------------------
+
+    def reset(self, object_index: torch.Tensor, *, yaw: torch.Tensor | None = None) -> torch.Tensor:
+        """Place object ``object_index[i]`` in trial i's worlds and let it settle.
+
+        Args:
+            object_index: asset index per trial, int, shape [B].
+            yaw: initial rotation of each object about world z [rad], shape [B] (default 0).
+
+        Returns:
+            The settled object poses of the trials (x, y, z, qx, qy, qz, qw) [m], shape [B, 7].
+        """
+        B = self.trial_count
+        object_index = torch.as_tensor(object_index, device=self.torch_device)
+        if object_index.shape != (B,):
+            raise ValueError(f"object_index must have shape ({B},), got {tuple(object_index.shape)}")
+        if object_index.numel() and (int(object_index.min()) < 0 or int(object_index.max()) >= self.asset_count):
+            raise ValueError(f"object_index values must lie in [0, {self.asset_count}), got "
+                             f"[{int(object_index.min())}, {int(object_index.max())}]")
+        reps = self.world_count // B
+        with wp.ScopedDevice(self.device):
+            wp.to_torch(self._variant).copy_(object_index.to(torch.int32).repeat(reps))
+            yaw_t = torch.zeros(B, device=self.torch_device) if yaw is None else torch.as_tensor(
+                yaw, dtype=torch.float32, device=self.torch_device)
+            wp.to_torch(self._yaw).copy_(yaw_t.reshape(B).repeat(reps))
+            flags = self.model.select_body_variants(self._variant, bodies=self._object_body_ids)
+            self.stepper.notify_model_changed(flags)
+
+            st = self.stepper.state
+            self._invalid.zero_()
+            self._held_closed.fill_(1)
+            self._held_lifted.fill_(1)
+            wp.launch(K.set_object_start_kernel, dim=self.world_count,
+                      inputs=[self.layout, self._yaw, DROP_HEIGHT, self._park, 0.0],
+                      outputs=[st.joint_q, st.joint_qd, self.stepper.control.joint_target_q])
+            newton.eval_fk(self.model, st.joint_q, st.joint_qd, st)
+            self._snapshot_safe_state()
+            self._run_phase("settle", K.PHASE_SETTLE, self.config.object_settle_steps, 0.0)
+            if self.solo:
+                wp.launch(K.copy_object_state_kernel, dim=self.world_count,
+                          inputs=[self.layout, B], outputs=[st.joint_q, st.joint_qd])
+                newton.eval_fk(self.model, st.joint_q, st.joint_qd, st)
+            wp.launch(K.gather_object_kernel, dim=self.world_count,
+                      inputs=[self.layout, st.body_q, st.body_qd], outputs=[self._pose0, self._speed])
+            wp.launch(K.check_settled_kernel, dim=self.world_count,
+                      inputs=[self._speed, self.config.settled_speed], outputs=[self._invalid])
+        return wp.to_torch(self._pose0)[:B].clone()
+
+    def run(self, actions: TrialActions) -> TrialOutcome:
+        """Execute one batch of actions on the objects placed by the last :meth:`reset`."""
+        B = self.trial_count
+        dev = self.torch_device
+        p = torch.stack([_as(actions.p1, (B, 3), "p1", dev), _as(actions.p2, (B, 3), "p2", dev)], dim=1)
+        R = torch.stack([_as(actions.R1, (B, 3, 3), "R1", dev), _as(actions.R2, (B, 3, 3), "R2", dev)], dim=1)
+        param = torch.as_tensor(actions.task_param, dtype=torch.float32, device=dev)
+        if self.task == "rotating":
+            param = param.reshape(B, -1)[:, :1]
+            param = torch.cat([param, torch.zeros(B, 2, device=dev)], dim=1)
+        param = _as(param, (B, 3), "task_param", dev)
+        reps = self.world_count // B
+        cfg = self.config
+        L = self.layout
+        with wp.ScopedDevice(self.device):
+            wp.to_torch(self._point).copy_(p)
+            wp.to_torch(self._rotation).copy_(R)
+            wp.to_torch(self._task_param).copy_(param.repeat(reps, 1))
+            wp.launch(K.plan_grippers_kernel, dim=(self.world_count, 2),
+                      inputs=[L, B, int(self.solo), self._point, self._rotation, cfg.spawn_distance, self._park],
+                      outputs=[self._active, self._contact, self._approach, self._angles])
+            st = self.stepper.state
+            spawn_fingers = L.finger_open if cfg.picking else 0.0
+            wp.launch(K.place_grippers_kernel, dim=(self.world_count, 2),
+                      inputs=[L, cfg.spawn_distance, spawn_fingers, self._contact, self._approach, self._angles],
+                      outputs=[st.joint_q, st.joint_qd, self.stepper.control.joint_target_q])
+            newton.eval_fk(self.model, st.joint_q, st.joint_qd, st)
+            self._snapshot_safe_state()
+            self._check_spawn_contacts()
+
+            for name, kind, steps, finger in self._phases:
+                hold = cfg.grasp_depth - cfg.lift_distance if cfg.picking else cfg.push_depth
+                self._run_phase(name, kind, steps, finger, hold)
+                if name == "close":
+                    wp.launch(K.finger_gap_kernel, dim=(self.world_count, 2),
+                              inputs=[L, st.joint_q, self._active, cfg.grasp_min_gap], outputs=[self._held_closed])
+                st = self.stepper.state
+            if cfg.picking:
+                wp.launch(K.finger_gap_kernel, dim=(self.world_count, 2),
+                          inputs=[L, st.joint_q, self._active, cfg.grasp_min_gap], outputs=[self._held_lifted])
+            wp.launch(K.gather_object_kernel, dim=self.world_count,
+                      inputs=[L, st.body_q, st.body_qd], outputs=[self._pose1, self._speed])
+            wp.launch(K.check_workspace_kernel, dim=self.world_count,
+                      inputs=[self._pose0, self._pose1, cfg.workspace_radius], outputs=[self._invalid])
+            wp.launch(measure_motion_kernel, dim=self.world_count, inputs=[self._pose0, self._pose1],
+                      outputs=[self._displacement, self._yaw_out, self._tilt, self._tilt_dir])
+            wp.launch(task_success_kernel, dim=self.world_count,
+                      inputs=[self._thresholds, self._task_param, self._displacement, self._yaw_out, self._tilt,
+                              self._tilt_dir], outputs=[self._success])
+        return self._outcome()
+
+    def _check_spawn_contacts(self) -> None:
+        stp = self.stepper
+        stp.collision.collide(stp.state, stp.contacts)
+        c = stp.contacts
+        wp.launch(
+            K.spawn_contact_kernel,
+            dim=c.rigid_contact_max,
+            inputs=[c.rigid_contact_count, c.rigid_contact_shape0, c.rigid_contact_shape1, c.rigid_contact_point0,
+                    c.rigid_contact_point1, c.rigid_contact_normal, c.rigid_contact_margin0, c.rigid_contact_margin1,
+                    self.model.shape_body, stp.state.body_q, self.layout.body_stride,
+                    self.config.spawn_contact_tolerance],
+            outputs=[self._invalid],
+        )
+
+    def _outcome(self) -> TrialOutcome:
+        B = self.trial_count
+        reps = self.world_count // B
+        success = wp.to_torch(self._success).view(reps, B).bool()
+        invalid = wp.to_torch(self._invalid).view(reps, B)
+        reason = invalid[0].clone()
+        for r in range(1, reps):
+            reason |= invalid[r]
+        valid = reason == 0
+        solo1 = success[1] if self.solo else torch.zeros_like(success[0])
+        solo2 = success[2] if self.solo else torch.zeros_like(success[0])
+        positive = valid & success[0] & ~solo1 & ~solo2
+        disp = wp.to_torch(self._displacement).view(reps, B, 3)
+        return TrialOutcome(
+            success=success[0].clone(),
+            solo1=solo1.clone(),
+            solo2=solo2.clone(),
+            positive=positive,
+            valid=valid,
+            invalid_reason=reason,
+            displacement=disp[0].clone(),
+            yaw=wp.to_torch(self._yaw_out)[:B].clone(),
+            tilt=wp.to_torch(self._tilt)[:B].clone(),
+            tilt_direction=wp.to_torch(self._tilt_dir)[:B].clone(),
+            grasp_closed=wp.to_torch(self._held_closed)[:B].bool().clone(),
+            grasp_lifted=wp.to_torch(self._held_lifted)[:B].bool().clone(),
+            initial_pose=wp.to_torch(self._pose0)[:B].clone(),
+            final_pose=wp.to_torch(self._pose1)[:B].clone(),
+            solo_displacement=disp[1:].clone() if self.solo else torch.zeros(2, B, 3, device=self.torch_device),
+        )
+
+
+def _as(x, shape, name, device) -> torch.Tensor:
+    t = torch.as_tensor(x, dtype=torch.float32, device=device)
+    if tuple(t.shape) != tuple(shape):
+        raise ValueError(f"{name} must have shape {tuple(shape)}, got {tuple(t.shape)}")
+    if not torch.isfinite(t).all():
+        raise ValueError(f"{name} holds non-finite values")
+    return t.contiguous()
