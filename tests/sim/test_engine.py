@@ -1,0 +1,85 @@
+"""The trial engine on a box: validity flags, NaN isolation, reproducibility, API errors."""
+
+import pytest
+import torch
+import warp as wp
+
+from dualwarp.sim import kernels as K
+from dualwarp.sim.engine import TrialActions
+
+from .conftest import frame
+
+PUSH_X = frame((1.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+
+
+def push_actions(p1, p2, R=PUSH_X):
+    B = len(p1)
+    return TrialActions(
+        task_param=torch.tensor([[1.0, 0.0, 0.0]] * B),
+        p1=torch.tensor(p1), R1=R.expand(B, 3, 3), p2=torch.tensor(p2), R2=R.expand(B, 3, 3),
+    )
+
+
+# Trial 0: both grippers on the box's back face at its left and right fifths, halfway up.
+# Trial 1: gripper 1 at the far face, so that its spawn pose (0.35 m back) lies inside the box.
+GOOD = ([-0.2, 0.24, 0.15], [-0.2, -0.24, 0.15])
+INSIDE = ([0.19, 0.0, 0.15], [-0.2, 0.0, 0.15])
+
+
+def run_batch(engine, actions):
+    engine.reset(torch.zeros(2, dtype=torch.int64))
+    return engine.run(actions)
+
+
+def test_pair_push_moves_box_and_spawn_inside_is_invalid(box_engine):
+    out = run_batch(box_engine, push_actions([GOOD[0], INSIDE[0]], [GOOD[1], INSIDE[1]]))
+    assert out.valid.tolist() == [True, False]
+    assert int(out.invalid_reason[1]) & K.INVALID_SPAWN_CONTACT
+    assert out.success[0]
+    assert float(out.displacement[0, 0]) > 0.05
+    assert abs(float(out.displacement[0, 1])) < 0.01
+
+
+def test_same_batch_same_outcome(box_engine):
+    actions = push_actions([GOOD[0], [-0.2, 0.3, 0.1]], [GOOD[1], [-0.2, 0.1, 0.3]])
+    a = run_batch(box_engine, actions)
+    b = run_batch(box_engine, actions)
+    for name in ("success", "solo1", "solo2", "valid", "invalid_reason", "final_pose", "displacement"):
+        assert torch.equal(getattr(a, name), getattr(b, name)), name
+
+
+def test_nan_world_is_invalid_and_others_exact(box_engine, monkeypatch):
+    actions = push_actions([GOOD[0], [-0.2, 0.3, 0.1]], [GOOD[1], [-0.2, 0.1, 0.3]])
+    clean = run_batch(box_engine, actions)
+
+    original = box_engine._run_phase
+
+    def poisoned(name, *args, **kwargs):
+        if name == "hold":  # blow up trial 0's pair world just before the hold phase
+            qd = box_engine.stepper.state.joint_qd
+            dof = wp.to_torch(qd)
+            dof[0:6] = float("nan")
+        return original(name, *args, **kwargs)
+
+    monkeypatch.setattr(box_engine, "_run_phase", poisoned)
+    dirty = run_batch(box_engine, actions)
+    assert not dirty.valid[0]
+    assert int(dirty.invalid_reason[0]) & K.INVALID_NON_FINITE
+    assert torch.isfinite(dirty.final_pose).all()
+    for name in ("success", "solo1", "solo2", "valid", "invalid_reason", "final_pose", "displacement"):
+        assert torch.equal(getattr(dirty, name)[1], getattr(clean, name)[1]), name
+
+
+def test_bad_inputs_are_rejected(box_engine):
+    with pytest.raises(ValueError, match="object_index values"):
+        box_engine.reset(torch.tensor([0, 3]))
+    with pytest.raises(ValueError, match="object_index must have shape"):
+        box_engine.reset(torch.tensor([0]))
+    box_engine.reset(torch.zeros(2, dtype=torch.int64))
+    bad = push_actions([GOOD[0], GOOD[0]], [GOOD[1], GOOD[1]])
+    bad.p1 = torch.tensor([[float("nan"), 0.0, 0.0], GOOD[0]])
+    with pytest.raises(ValueError, match="p1 holds non-finite"):
+        box_engine.run(bad)
+    bad.p1 = torch.zeros(3, 3)
+    with pytest.raises(ValueError, match=r"p1 must have shape \(2, 3\)"):
+        box_engine.run(bad)
