@@ -26,7 +26,8 @@ Each shard stores its scans once per scene and the trials that reference them:
     ``R1_world``, ``R2_world`` [T, 6] (6D: approach, finger columns), ``p1_index``, ``p2_index``
     [T] int64 (contact point rows in the scene's ``points``), ``success``, ``solo1``, ``solo2``,
     ``positive``, ``valid`` [T] bool, ``invalid_reason`` [T] int32 (the engine's bit flags),
-    ``displacement`` [T, 3] [m], ``yaw`` [T] [rad], ``tilt`` [T] [rad], ``final_pose`` [T, 7].
+    ``displacement`` [T, 3] [m], ``yaw`` [T] [rad], ``tilt`` [T] [rad], ``tilt_direction`` [T, 3]
+    (horizontal unit vector, world frame), ``final_pose`` [T, 7].
 
 Crash safety: a shard is written under a temporary name, flushed, fsynced and renamed only when
 complete; the manifest is rewritten atomically after each rename. A process killed at any
@@ -125,6 +126,7 @@ TRIAL_FIELDS: dict[str, FieldSpec] = {
     "displacement": FieldSpec(np.float32, (3,)),
     "yaw": FieldSpec(np.float32),
     "tilt": FieldSpec(np.float32),
+    "tilt_direction": FieldSpec(np.float32, (3,)),
     "final_pose": FieldSpec(np.float32, (7,)),
 }
 

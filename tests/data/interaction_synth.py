@@ -71,6 +71,12 @@ class SyntheticSource:
             task = torch.stack([torch.cos(ang), torch.sin(ang), torch.zeros(T)], dim=-1)
         else:
             task = (torch.rand(T, 1, generator=g) - 0.5) * 2 * math.radians(50)
+        if D == 3:  # the world task is the camera-base one turned by the camera-base yaw
+            cy, sy = torch.cos(scenes["cambase_yaw"][scene]), torch.sin(scenes["cambase_yaw"][scene])
+            task_world = torch.stack([cy * task[:, 0] - sy * task[:, 1], sy * task[:, 0] + cy * task[:, 1],
+                                      task[:, 2]], dim=-1)
+        else:
+            task_world = task
         u = torch.rand(T, generator=g)
         valid = u >= self.invalid_rate
         positive = valid & (u < self.invalid_rate + self.positive_rate)
@@ -83,13 +89,13 @@ class SyntheticSource:
         p1 = pts[scene, p1i]
         p2 = pts[scene, p2i]
         # A 20 cm push along the task direction for positives, random otherwise; yaw/tilt small.
-        disp = torch.where(positive[:, None], 0.2 * task if D == 3 else torch.zeros(T, 3),
+        disp = torch.where(positive[:, None], 0.2 * task_world if D == 3 else torch.zeros(T, 3),
                            0.02 * torch.randn(T, 3, generator=g))
         trials = {
             "scene": scene,
             "trial_id": torch.zeros(T, dtype=torch.int64),
             "task": task.float(),
-            "task_world": task.float(),
+            "task_world": task_world.float(),
             "p1": p1, "R1": random_6d(T, g), "p2": p2, "R2": random_6d(T, g),
             "p1_world": p1 + 1.0, "R1_world": random_6d(T, g),
             "p2_world": p2 + 1.0, "R2_world": random_6d(T, g),
@@ -99,6 +105,8 @@ class SyntheticSource:
             "displacement": disp.float(),
             "yaw": torch.where(positive, task[:, 0] if D == 1 else torch.zeros(T), torch.zeros(T)).float(),
             "tilt": torch.zeros(T),
+            "tilt_direction": torch.cat([task_world[:, :2], torch.zeros(T, 1)], -1) if D == 3
+            else torch.zeros(T, 3),
             "final_pose": torch.cat([torch.rand(T, 3, generator=g), quat[scene]], dim=-1),
         }
         return ShardData(scenes=scenes, trials=trials, assets=[ASSETS[i][0] for i in pick],

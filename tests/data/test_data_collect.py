@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 import torch
-from interaction_synth import SyntheticSource
 
 from dualwarp.data.collect import collect, round_seed
 from dualwarp.data.store import DatasetError, InteractionStore
+from tests.data.interaction_synth import SyntheticSource
 
 HERE = Path(__file__).resolve().parent
 
@@ -91,10 +91,9 @@ def test_sigkill_mid_shard_then_resume(tmp_path):
     out = tmp_path / "killed"
     positives = 60  # ~5 rounds of 256 trials at 5 %
     cmd = [sys.executable, str(HERE / "interaction_synth.py"), str(out), str(positives)]
-    env = dict(os.environ, PYTHONPATH=str(HERE) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     kills = 0
     for min_round in (0, 2):
-        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         try:
             tmp_name = f".shard-{min_round:06d}.h5.tmp"
             _wait_for(lambda n=tmp_name: (out / n).exists(), 120, proc)
@@ -109,7 +108,7 @@ def test_sigkill_mid_shard_then_resume(tmp_path):
         store = InteractionStore(out, verify="checksum")
         store.verify()
         assert store.next_round == min_round
-    proc = subprocess.run(cmd, env=env, capture_output=True, timeout=300)
+    proc = subprocess.run(cmd, capture_output=True, timeout=300)
     assert proc.returncode == 0, proc.stderr.decode()
     assert kills == 2
     store = InteractionStore(out, verify="checksum")

@@ -7,7 +7,6 @@ import shutil
 
 import pytest
 import torch
-from interaction_synth import SyntheticSource
 
 from dualwarp.data.store import (
     MANIFEST_NAME,
@@ -16,6 +15,7 @@ from dualwarp.data.store import (
     category_stats,
     shard_name,
 )
+from tests.data.interaction_synth import SyntheticSource
 
 
 def _write(root, rounds=(0, 1), source=None, task="pushing"):

@@ -1,0 +1,380 @@
+"""A torch Dataset over an interaction directory, and the sampler that balances it as DualAfford does.
+
+Items (the batch contract the trainers consume; camera-base frame throughout):
+
+=============== ========= ===============================================================
+key             shape     meaning
+=============== ========= ===============================================================
+``pcs``         [N, 3]    scan points [m], centred on the cloud
+``normals``     [N, 3]    outward unit normals
+``task``        [D]       task parameter (D = 3, or 1 for rotating [rad])
+``p1``, ``p2``  [3]       contact points [m]
+``R1``, ``R2``  [6]       gripper orientations, 6D (approach, finger columns)
+``success``     []        float 1.0 for a positive (pair succeeded, neither gripper alone did)
+``p1_index``    []        int64 row of ``p1`` in ``pcs`` (``p2_index`` likewise)
+``scene``       []        int64 global scene index (one scan of one object pose)
+``kind``        []        int64: 0 positive, 1 task-perturbed positive, 2 failure, 3 invalid
+``trial``       []        int64 global trial row the item comes from
+=============== ========= ===============================================================
+
+The negative mix follows the released DualAfford code (``data.py``, ``load_data``; run with
+``succ_proportion=0.4``, ``fail_proportion=0.8``): for every ``n`` positives of a category it
+takes ``0.4 n`` *task-perturbed positives* (a positive's action with a task it did not
+accomplish, labelled 0), ``0.4 n`` real failures (valid trials that were not positive) and
+``0.2 n`` invalid trials (a spawn in contact and the like, labelled 0), so positives and
+negatives are balanced 1 : 1 per category. It also optionally adds every item again with the two
+grippers exchanged (``--exchange_ctpts``).
+
+Differences from the released code, on purpose:
+
+- The released collection labels each trial with the motion it achieved (hindsight), so its
+  perturbed task only needs to be far from the original. dualwarp's trials carry the task they
+  were run with, so a perturbed task must fail for the *recorded motion*: it is drawn from the
+  collection's task distribution and kept only when the task's success check on that motion
+  fails (direction outside the tolerance, or a rotation of the wrong sign or size), and it is
+  also at least the tolerance away from the original task.
+- The released code draws perturbed pushing/toppling directions from the first quadrant only
+  (``random.random()`` components); here they cover the whole circle.
+- Where a category lacks enough invalid trials (or failures), the shortfall is filled from the
+  other negative kinds so the 1 : 1 balance holds (the released code leaves it short); pass
+  ``fill_shortfall=False`` to keep the released behaviour.
+- Invalid trials keep their own (sampled) task; the released code borrowed the task of the
+  nearest positive because its invalid trials had none.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Iterator
+
+import torch
+from torch.utils.data import Dataset, Sampler
+
+from dualwarp.data.store import InteractionStore, task_dim
+from dualwarp.sim.tasks import TaskConfig, default_task_config
+
+KIND_POSITIVE = 0
+KIND_PERTURBED = 1
+KIND_FAILURE = 2
+KIND_INVALID = 3
+KIND_NAMES = ("positive", "perturbed", "failure", "invalid")
+
+
+def _yaw_rotate(v: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    """Rotate vectors ``v`` [..., 3] about z by ``yaw`` [...] [rad]."""
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    x, y = v[..., 0], v[..., 1]
+    return torch.stack([c * x - s * y, s * x + c * y, v[..., 2]], dim=-1)
+
+
+def _angle(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Angle between vectors [..., 3] [rad]; pi where either is (near) zero, as the success check does."""
+    na, nb = a.norm(dim=-1), b.norm(dim=-1)
+    cos = (a * b).sum(-1) / (na * nb).clamp_min(1e-12)
+    ang = torch.acos(cos.clamp(-1.0, 1.0))
+    return torch.where((na < 1e-9) | (nb < 1e-9), torch.full_like(ang, math.pi), ang)
+
+
+def default_task_candidates(task: str, n: int, generator: torch.Generator) -> torch.Tensor:
+    """Draw ``n`` task parameters from the collection's distribution, shape [n, D] (CPU).
+
+    Uses :func:`dualwarp.data.sampling.sample_task_params` (the random sampler of the
+    collection), so perturbed tasks never fall outside what the networks see as real tasks.
+    """
+    from dualwarp.data.sampling import sample_task_params
+
+    return sample_task_params(task, n, generator=generator, device="cpu").reshape(n, -1).float()
+
+
+def perturbed_tasks(
+    task: str,
+    original: torch.Tensor,
+    motion: torch.Tensor,
+    *,
+    config: TaskConfig,
+    generator: torch.Generator,
+    candidates: Callable[[str, int, torch.Generator], torch.Tensor] = default_task_candidates,
+    draws: int = 32,
+    max_rounds: int = 64,
+) -> torch.Tensor:
+    """Tasks that the recorded motions did *not* accomplish, one per row (camera-base frame).
+
+    Args:
+        task: the task name.
+        original: the tasks the trials were run with, shape [P, D].
+        motion: what happened, in the same frame as ``original``: pushing and picking-up the
+            displacement [m] [P, 3]; toppling the tilt direction [P, 3]; rotating the yaw [rad] [P, 1].
+        config: task thresholds (``direction_tolerance``, ``rotation_tolerance``).
+        generator: torch generator (CPU).
+        candidates: ``(task, n, generator) -> [n, D]`` draws from the task distribution.
+        draws: candidates tried per row and round.
+        max_rounds: rounds before giving up on rows with no acceptable candidate.
+
+    Returns:
+        Perturbed tasks, shape [P, D].
+
+    Raises:
+        RuntimeError: some row found no acceptable candidate (the task distribution is too
+            narrow for the tolerance).
+    """
+    P, D = original.shape
+    out = original.clone()
+    todo = torch.arange(P)
+    for _ in range(max_rounds):
+        if todo.numel() == 0:
+            return out
+        n = todo.numel()
+        cand = candidates(task, n * draws, generator).reshape(n, draws, D)
+        orig = original[todo][:, None, :]
+        mot = motion[todo][:, None, :]
+        if task == "rotating":
+            theta, yaw = cand[..., 0], mot[..., 0]
+            tol = config.rotation_tolerance
+            fails = (yaw * theta <= 0.0) | ((yaw - theta).abs() >= tol)
+            ok = fails & ((theta - orig[..., 0]).abs() >= tol)
+        else:
+            tol = config.direction_tolerance
+            if task in ("pushing", "toppling"):
+                flat = torch.tensor([1.0, 1.0, 0.0])
+                c, m, o = cand * flat, mot * flat, orig * flat
+            else:
+                c, m, o = cand, mot, orig
+            ok = (_angle(c, m) >= tol) & (_angle(c, o) >= tol)
+        has = ok.any(dim=1)
+        first = ok.float().argmax(dim=1)
+        rows = todo[has]
+        out[rows] = cand[has, first[has]]
+        todo = todo[~has]
+    if todo.numel():
+        raise RuntimeError(
+            f"{task}: no perturbed task outside the success tolerance for {todo.numel()} positives "
+            f"after {max_rounds * draws} draws each"
+        )
+    return out
+
+
+class InteractionDataset(Dataset):
+    """Items of an interaction directory in the batch contract (see the module docstring).
+
+    Index space: ``[0, T)`` the stored trials; ``[T, T + P)`` one task-perturbed copy of each of
+    the P positives (label 0); with ``exchange_grippers`` the same again with grippers 1 and 2
+    swapped. :class:`BalancedSampler` picks the paper's mix from it; plain iteration yields all.
+
+    Args:
+        root: dataset directory (see :mod:`dualwarp.data.store`).
+        task: when given, the dataset's task must equal it.
+        exchange_grippers: add each item with the grippers swapped (the outcome is symmetric).
+        in_memory: read every scan into memory at construction (else one chunk per item).
+        perturb_seed: seed of the perturbed tasks (fixed per dataset, so items are reproducible).
+        config: thresholds for the perturbation (default: the task's default config).
+        candidates: task distribution for the perturbation (default: the collection sampler's).
+        verify: shard verification level, as for :class:`InteractionStore`.
+    """
+
+    def __init__(
+        self,
+        root: str | os.PathLike,
+        *,
+        task: str | None = None,
+        exchange_grippers: bool = False,
+        in_memory: bool = False,
+        perturb_seed: int = 0,
+        config: TaskConfig | None = None,
+        candidates: Callable[[str, int, torch.Generator], torch.Tensor] | None = None,
+        verify: str = "size",
+    ):
+        self.store = InteractionStore(root, task=task, verify=verify)
+        self.task = self.store.task
+        self.task_dim = task_dim(self.task)
+        self.config = config or default_task_config(self.task)
+        if self.config.task != self.task:
+            raise ValueError(f"config is for {self.config.task!r}, dataset task is {self.task!r}")
+        data = self.store.read_all(scenes=in_memory)
+        self.trials = data.trials
+        """All stored trials, global ``scene`` index, tensors [T, ...]."""
+        self.scene_assets = data.assets
+        self.scene_categories = data.categories
+        self._scans = (data.scenes["points"], data.scenes["normals"]) if in_memory else None
+        names = sorted(set(data.categories))
+        self.categories: list[str] = names
+        """Category names; ``trial_category`` indexes this list."""
+        lookup = {c: i for i, c in enumerate(names)}
+        scene_cat = torch.tensor([lookup[c] for c in data.categories], dtype=torch.int64)
+        T = self.trials["scene"].shape[0]
+        self.trial_category = scene_cat[self.trials["scene"]] if T else torch.zeros(0, dtype=torch.int64)
+        positive, valid = self.trials["positive"], self.trials["valid"]
+        kind = torch.full((T,), KIND_FAILURE, dtype=torch.int64)
+        kind[positive] = KIND_POSITIVE
+        kind[~valid] = KIND_INVALID
+        self.positive_rows = torch.nonzero(positive, as_tuple=False).flatten()
+        """Trial rows of the positives, [P]; perturbed item ``T + j`` copies row ``positive_rows[j]``."""
+        P = self.positive_rows.numel()
+        self.perturbed_task = self._perturb(data.scenes["cambase_yaw"], perturb_seed, candidates) if P else (
+            torch.zeros(0, self.task_dim))
+        """Task of each perturbed copy, [P, D]."""
+        base_kind = torch.cat([kind, torch.full((P,), KIND_PERTURBED, dtype=torch.int64)])
+        base_row = torch.cat([torch.arange(T), self.positive_rows])
+        self.exchange_grippers = exchange_grippers
+        reps = 2 if exchange_grippers else 1
+        self.trial_count = T
+        """Stored trials T."""
+        self.base_count = T + P
+        self.item_kind = base_kind.repeat(reps)
+        """Kind of every item (``KIND_*``), [len(self)]."""
+        self.item_row = base_row.repeat(reps)
+        """Trial row of every item, [len(self)]."""
+        self.item_category = (
+            self.trial_category[base_row].repeat(reps) if T else torch.zeros(0, dtype=torch.int64)
+        )
+        """Category index of every item, [len(self)]."""
+
+    def _perturb(self, cambase_yaw: torch.Tensor, seed: int, candidates) -> torch.Tensor:
+        rows = self.positive_rows
+        trials = self.trials
+        yaw = cambase_yaw[trials["scene"][rows]]
+        if self.task == "rotating":
+            motion = trials["yaw"][rows][:, None]
+        else:
+            key = "tilt_direction" if self.task == "toppling" else "displacement"
+            world = trials[key][rows]
+            motion = _yaw_rotate(world, -yaw)  # world -> camera-base (a rotation about z by -yaw)
+        g = torch.Generator().manual_seed(int(seed))
+        return perturbed_tasks(
+            self.task, trials["task"][rows], motion, config=self.config, generator=g,
+            candidates=candidates or default_task_candidates,
+        )
+
+    def __len__(self) -> int:
+        return int(self.item_kind.numel())
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        index = int(index)
+        if not 0 <= index < len(self):
+            raise IndexError(f"item {index} out of range [0, {len(self)})")
+        swap = index >= self.base_count
+        base = index - self.base_count if swap else index
+        row = int(self.item_row[index])
+        kind = int(self.item_kind[index])
+        t = self.trials
+        scene = int(t["scene"][row])
+        if self._scans is not None:
+            pcs, normals = self._scans[0][scene], self._scans[1][scene]
+        else:
+            pcs, normals = self.store.read_scan(scene)
+        task = self.perturbed_task[base - self.trial_count] if kind == KIND_PERTURBED else t["task"][row]
+        a, b = ("2", "1") if swap else ("1", "2")
+        return {
+            "pcs": pcs,
+            "normals": normals,
+            "task": task.clone(),
+            "p1": t["p" + a][row].clone(),
+            "R1": t["R" + a][row].clone(),
+            "p2": t["p" + b][row].clone(),
+            "R2": t["R" + b][row].clone(),
+            "p1_index": t[f"p{a}_index"][row].clone(),
+            "p2_index": t[f"p{b}_index"][row].clone(),
+            "success": torch.tensor(1.0 if kind == KIND_POSITIVE else 0.0),
+            "scene": torch.tensor(scene, dtype=torch.int64),
+            "kind": torch.tensor(kind, dtype=torch.int64),
+            "trial": torch.tensor(row, dtype=torch.int64),
+        }
+
+    def kind_counts(self) -> dict[str, int]:
+        """Items of each kind in the full index space."""
+        counts = torch.bincount(self.item_kind, minlength=4).tolist()
+        return dict(zip(KIND_NAMES, counts))
+
+
+class BalancedSampler(Sampler[int]):
+    """Draws the released DualAfford mix from an :class:`InteractionDataset`, per category.
+
+    Each epoch takes every positive item (or ``max_positives`` of them at random), and per
+    category with ``n`` positives: ``succ_proportion * n`` task-perturbed positives,
+    ``(fail_proportion - succ_proportion) * n`` real failures and ``(1 - fail_proportion) * n``
+    invalid trials, drawn without replacement and fresh each epoch; the whole list is shuffled.
+
+    Args:
+        dataset: the dataset.
+        succ_proportion: perturbed positives per positive (released code: 0.4).
+        fail_proportion: all non-invalid negatives per positive (released code: 0.8).
+        max_positives: cap on positives per epoch (the released ``buffer_max_num``), or None.
+        fill_shortfall: fill a kind that runs short from the others of the same category.
+        seed: base seed; epoch ``e`` uses ``seed + e`` (see :meth:`set_epoch`).
+    """
+
+    def __init__(
+        self,
+        dataset: InteractionDataset,
+        *,
+        succ_proportion: float = 0.4,
+        fail_proportion: float = 0.8,
+        max_positives: int | None = None,
+        fill_shortfall: bool = True,
+        seed: int = 0,
+    ):
+        if not 0.0 <= succ_proportion <= fail_proportion <= 1.0:
+            raise ValueError(
+                f"need 0 <= succ_proportion <= fail_proportion <= 1, got {succ_proportion}, {fail_proportion}"
+            )
+        self.dataset = dataset
+        self.shares = {
+            KIND_PERTURBED: succ_proportion,
+            KIND_FAILURE: fail_proportion - succ_proportion,
+            KIND_INVALID: 1.0 - fail_proportion,
+        }
+        self.max_positives = max_positives
+        self.fill_shortfall = fill_shortfall
+        self.seed = seed
+        self.epoch = 0
+        kinds, cats = dataset.item_kind, dataset.item_category
+        self._pools = {
+            (c, k): torch.nonzero((cats == c) & (kinds == k), as_tuple=False).flatten()
+            for c in range(len(dataset.categories)) for k in range(4)
+        }
+        self._length = len(self._draw(torch.Generator().manual_seed(0)))
+
+    def set_epoch(self, epoch: int) -> None:
+        """Make the next iteration draw epoch ``epoch``'s mix."""
+        self.epoch = int(epoch)
+
+    def _positive_quota(self) -> list[int]:
+        """Positives per category per epoch: all, or ``max_positives`` split in proportion."""
+        counts = [self._pools[(c, KIND_POSITIVE)].numel() for c in range(len(self.dataset.categories))]
+        total = sum(counts)
+        if self.max_positives is None or total <= self.max_positives:
+            return counts
+        exact = [n * self.max_positives / total for n in counts]
+        quota = [math.floor(x) for x in exact]
+        by_remainder = sorted(range(len(counts)), key=lambda c: quota[c] - exact[c])
+        for c in by_remainder[: self.max_positives - sum(quota)]:
+            quota[c] += 1
+        return quota
+
+    def _draw(self, g: torch.Generator) -> torch.Tensor:
+        chosen = []
+        for c, n_pos in enumerate(self._positive_quota()):
+            if n_pos == 0:
+                continue
+            pos = self._pools[(c, KIND_POSITIVE)]
+            chosen.append(pos[torch.randperm(pos.numel(), generator=g)[:n_pos]])
+            want = {k: int(round(share * n_pos)) for k, share in self.shares.items()}
+            pools = {k: self._pools[(c, k)][torch.randperm(self._pools[(c, k)].numel(), generator=g)]
+                     for k in self.shares}
+            take = {k: min(want[k], pools[k].numel()) for k in self.shares}
+            if self.fill_shortfall:
+                short = sum(want.values()) - sum(take.values())
+                for k in (KIND_FAILURE, KIND_PERTURBED, KIND_INVALID):
+                    extra = min(short, pools[k].numel() - take[k])
+                    take[k] += extra
+                    short -= extra
+            chosen.extend(pools[k][: take[k]] for k in self.shares)
+        out = torch.cat(chosen) if chosen else torch.zeros(0, dtype=torch.int64)
+        return out[torch.randperm(out.numel(), generator=g)]
+
+    def __iter__(self) -> Iterator[int]:
+        g = torch.Generator().manual_seed(self.seed + self.epoch)
+        return iter(self._draw(g).tolist())
+
+    def __len__(self) -> int:
+        return self._length

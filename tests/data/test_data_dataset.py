@@ -1,0 +1,180 @@
+"""InteractionDataset items (batch contract) and the BalancedSampler's released-code mix."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from torch.utils.data import DataLoader
+
+from dualwarp.data.collect import collect
+from dualwarp.data.dataset import (
+    KIND_FAILURE,
+    KIND_INVALID,
+    KIND_PERTURBED,
+    KIND_POSITIVE,
+    BalancedSampler,
+    InteractionDataset,
+    perturbed_tasks,
+)
+from dualwarp.sim.tasks import default_task_config
+from tests.data.interaction_synth import SyntheticSource
+
+
+def uniform_candidates(task, n, g):
+    if task == "rotating":
+        return (torch.rand(n, 1, generator=g) * 2 - 1) * math.radians(60)
+    ang = torch.rand(n, generator=g) * 2 * math.pi
+    return torch.stack([torch.cos(ang), torch.sin(ang), torch.zeros(n)], dim=-1)
+
+
+@pytest.fixture(scope="module")
+def pushing_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("push")
+    source = SyntheticSource(pairs=64, positive_rate=0.25, invalid_rate=0.1, trials_per_scene=2)
+    collect(source, root, positives=60, seed=1, progress=False)
+    return root
+
+
+def test_items_follow_the_batch_contract(pushing_dir):
+    ds = InteractionDataset(pushing_dir, task="pushing", candidates=uniform_candidates)
+    mem = InteractionDataset(pushing_dir, in_memory=True, candidates=uniform_candidates)
+    N = ds.store.points
+    assert len(ds) == ds.trial_count + 60
+    for i in [0, 1, ds.trial_count - 1, ds.trial_count, len(ds) - 1]:
+        item = ds[i]
+        shapes = {k: tuple(v.shape) for k, v in item.items()}
+        assert shapes == {
+            "pcs": (N, 3), "normals": (N, 3), "task": (3,), "p1": (3,), "R1": (6,), "p2": (3,), "R2": (6,),
+            "p1_index": (), "p2_index": (), "success": (), "scene": (), "kind": (), "trial": (),
+        }
+        assert item["success"].dtype == torch.float32 and item["p1_index"].dtype == torch.int64
+        assert torch.equal(item["pcs"][item["p1_index"]], item["p1"])
+        assert torch.equal(item["pcs"][item["p2_index"]], item["p2"])
+        other = mem[i]
+        assert all(torch.equal(item[k], other[k]) for k in item)
+    kinds = ds.item_kind
+    assert int((kinds == KIND_POSITIVE).sum()) == 60 == int((kinds == KIND_PERTURBED).sum())
+    labels = torch.stack([ds[i]["success"] for i in range(len(ds))])
+    assert torch.equal(labels, (kinds == KIND_POSITIVE).float())
+    batch = next(iter(DataLoader(ds, batch_size=8, shuffle=True)))
+    assert batch["pcs"].shape == (8, N, 3) and batch["success"].shape == (8,)
+
+
+def test_perturbed_tasks_fail_the_recorded_motion(pushing_dir):
+    ds = InteractionDataset(pushing_dir, candidates=uniform_candidates, perturb_seed=3)
+    tol = default_task_config("pushing").direction_tolerance
+    cambase_yaw = ds.store.read_all(scenes=False).scenes["cambase_yaw"]
+    for j, row in enumerate(ds.positive_rows.tolist()):
+        item = ds[ds.trial_count + j]
+        assert item["kind"] == KIND_PERTURBED and item["success"] == 0.0 and int(item["trial"]) == row
+        original = ds.trials["task"][row]
+        # The synthetic positives moved along their task (displacement 0.2 l in the world);
+        # the camera-base yaw rotates both alike, so compare in the world.
+        yaw = float(cambase_yaw[int(item["scene"])])
+        c, s = math.cos(yaw), math.sin(yaw)
+        t = item["task"]
+        t_world = torch.tensor([c * t[0] - s * t[1], s * t[0] + c * t[1], 0.0])
+        disp = ds.trials["displacement"][row]
+        cos_m = float(t_world @ disp / disp.norm())
+        cos_o = float(t @ original)
+        assert math.acos(max(-1, min(1, cos_m))) >= tol - 1e-5
+        assert math.acos(max(-1, min(1, cos_o))) >= tol - 1e-5
+        assert abs(float(t.norm()) - 1) < 1e-5 and abs(float(t[2])) < 1e-6
+    again = InteractionDataset(pushing_dir, candidates=uniform_candidates, perturb_seed=3)
+    assert torch.equal(again.perturbed_task, ds.perturbed_task)
+
+
+def test_perturbed_rotation_fails():
+    cfg = default_task_config("rotating")
+    yaw = torch.tensor([[0.3], [-0.5], [0.6]])
+    original = torch.tensor([[0.35], [-0.4], [0.7]])
+    out = perturbed_tasks("rotating", original, yaw, config=cfg, generator=torch.Generator().manual_seed(0),
+                          candidates=uniform_candidates)
+    theta = out[:, 0]
+    accomplished = (yaw[:, 0] * theta > 0) & ((yaw[:, 0] - theta).abs() < cfg.rotation_tolerance)
+    assert not accomplished.any()
+    assert ((theta - original[:, 0]).abs() >= cfg.rotation_tolerance).all()
+    with pytest.raises(RuntimeError, match="no perturbed task"):
+        perturbed_tasks("rotating", original, yaw, config=cfg, generator=torch.Generator().manual_seed(0),
+                        candidates=lambda task, n, g: torch.full((n, 1), 0.3), max_rounds=2)
+
+
+def test_exchange_grippers(pushing_dir):
+    ds = InteractionDataset(pushing_dir, exchange_grippers=True, candidates=uniform_candidates)
+    assert len(ds) == 2 * ds.base_count
+    for i in (0, ds.trial_count + 1):
+        a, b = ds[i], ds[i + ds.base_count]
+        assert torch.equal(a["p1"], b["p2"]) and torch.equal(a["R2"], b["R1"])
+        assert torch.equal(a["p1_index"], b["p2_index"])
+        assert torch.equal(a["task"], b["task"]) and a["success"] == b["success"]
+
+
+def _mix(ds, indices):
+    kinds = ds.item_kind[torch.tensor(indices)]
+    cats = ds.item_category[torch.tensor(indices)]
+    return {(c, k): int(((cats == c) & (kinds == k)).sum())
+            for c in range(len(ds.categories)) for k in range(4)}
+
+
+def test_balanced_sampler_released_mix(pushing_dir):
+    ds = InteractionDataset(pushing_dir, candidates=uniform_candidates)
+    sampler = BalancedSampler(ds, seed=0)
+    first = list(sampler)
+    assert len(first) == len(sampler) == len(set(first))
+    mix = _mix(ds, first)
+    total_pos = total_neg = 0
+    for c in range(len(ds.categories)):
+        n = mix[(c, KIND_POSITIVE)]
+        assert n == int(((ds.item_category == c) & (ds.item_kind == KIND_POSITIVE)).sum())
+        avail = {k: int(((ds.item_category == c) & (ds.item_kind == k)).sum()) for k in range(4)}
+        want = {KIND_PERTURBED: round(0.4 * n), KIND_FAILURE: round(0.4 * n), KIND_INVALID: round(0.2 * n)}
+        if avail[KIND_INVALID] >= want[KIND_INVALID]:
+            assert mix[(c, KIND_PERTURBED)] == want[KIND_PERTURBED]
+            assert mix[(c, KIND_FAILURE)] == want[KIND_FAILURE]
+            assert mix[(c, KIND_INVALID)] == want[KIND_INVALID]
+        else:  # too few invalid trials: all of them, and the rest from failures
+            assert mix[(c, KIND_INVALID)] == avail[KIND_INVALID]
+            assert mix[(c, KIND_FAILURE)] == want[KIND_FAILURE] + want[KIND_INVALID] - avail[KIND_INVALID]
+        total_pos += n
+        total_neg += sum(mix[(c, k)] for k in (KIND_PERTURBED, KIND_FAILURE, KIND_INVALID))
+    assert abs(total_neg - total_pos) <= len(ds.categories)
+    labels = torch.stack([ds[i]["success"] for i in first])
+    assert abs(float(labels.mean()) - 0.5) < 0.05
+    sampler.set_epoch(1)
+    second = list(sampler)
+    assert len(second) == len(first) and second != first
+    assert _mix(ds, second) == mix  # fresh negatives, same composition
+
+
+def test_balanced_sampler_shortfall_and_cap(pushing_dir):
+    ds = InteractionDataset(pushing_dir, candidates=uniform_candidates)
+    # Make invalid trials scarce: the released behaviour leaves the shortfall, ours fills it.
+    strict = BalancedSampler(ds, succ_proportion=0.1, fail_proportion=0.2, fill_shortfall=False)
+    filled = BalancedSampler(ds, succ_proportion=0.1, fail_proportion=0.2)
+    n_pos = int((ds.item_kind == KIND_POSITIVE).sum())
+    n_inv = int((ds.item_kind == KIND_INVALID).sum())
+    assert n_inv < 0.8 * n_pos
+    strict_mix, filled_mix = _mix(ds, list(strict)), _mix(ds, list(filled))
+    for c in range(len(ds.categories)):
+        inv = int(((ds.item_category == c) & (ds.item_kind == KIND_INVALID)).sum())
+        assert strict_mix[(c, KIND_INVALID)] == inv
+    neg = sum(v for (c, k), v in filled_mix.items() if k != KIND_POSITIVE)
+    assert abs(neg - n_pos) <= len(ds.categories)
+    assert len(strict) < len(filled)
+    capped = BalancedSampler(ds, max_positives=20)
+    idx = list(capped)
+    assert int((ds.item_kind[torch.tensor(idx)] == KIND_POSITIVE).sum()) == 20 and len(idx) == len(capped)
+    with pytest.raises(ValueError, match="succ_proportion"):
+        BalancedSampler(ds, succ_proportion=0.9, fail_proportion=0.5)
+
+
+def test_rotating_dataset(tmp_path):
+    collect(SyntheticSource(task="rotating", pairs=32, positive_rate=0.3), tmp_path, positives=10, seed=2,
+            progress=False)
+    ds = InteractionDataset(tmp_path, task="rotating", candidates=uniform_candidates)
+    item = ds[ds.trial_count]
+    assert item["task"].shape == (1,) and item["kind"] == KIND_PERTURBED
+    with pytest.raises(Exception, match="dataset task is 'rotating', expected 'pushing'"):
+        InteractionDataset(tmp_path, task="pushing")
