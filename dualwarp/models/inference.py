@@ -1,0 +1,343 @@
+"""Proposing dual-gripper actions from scans: A1 -> P1 -> C1 -> A2 -> P2 -> C2.
+
+The paper's (and released code's) sampling, batched over scans on the device:
+
+1. A1 scores every point; ``first_points`` contact points p1 are drawn uniformly from the top
+   ``affordance_top_fraction`` of the points.
+2. P1 proposes ``first_proposals`` orientations R1 at each; C1 rates them, and ``first_actions``
+   actions u1 = (p1, R1) are drawn from the top ``critic_top_fraction`` of the ratings.
+3. For each u1, A2 scores every point as the second contact point; ``second_points`` points p2
+   are drawn from its top ``affordance_top_fraction``.
+4. P2 proposes ``second_proposals`` orientations R2 at each; C2 rates every (u1, u2) pair and the
+   result is drawn from the top ``critic_top_fraction`` of all pairs of the scan.
+
+With the released defaults (10 points, 100 proposals, 10 first actions, top 10 % / 1 %) a scan
+gives 1,000 first-gripper and 10,000 pair candidates. Everything is in the frame of the clouds
+given (the camera-base frame the networks were trained in: z up, x the camera's horizontal
+forward axis, centred); :func:`prepare_scans` brings raw scans there.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dualwarp.models.checkpoint import CheckpointError, load_checkpoint, stage_checkpoint_path
+from dualwarp.models.networks import NetworkConfig, PerceptionNetworks
+from dualwarp.models.pointnet2 import gather_points
+from dualwarp.models.rotation import rotation_from_6d
+from dualwarp.sensing import pointops
+
+SCAN_SUFFIXES = (".npy", ".ply")
+
+
+@dataclass
+class ProposalConfig:
+    """Sampling sizes of :func:`propose` (defaults: the released evaluation script's)."""
+
+    first_points: int = 10
+    """Contact points p1 drawn from A1's top points."""
+    first_proposals: int = 100
+    """P1 orientations proposed at each p1."""
+    first_actions: int = 10
+    """First-gripper actions u1 kept (drawn from C1's top ratings)."""
+    second_points: int = 10
+    """Contact points p2 drawn from A2's top points, per u1."""
+    second_proposals: int = 100
+    """P2 orientations proposed at each p2."""
+    affordance_top_fraction: float = 0.1
+    """Fraction of the points, ranked by an affordance network, that contact points are drawn from."""
+    critic_top_fraction: float = 0.01
+    """Fraction of the candidates, ranked by a critic, that actions are drawn from (at least one)."""
+    scans_per_chunk: int = 16
+    """Scans processed together (bounds memory: A2 scores first_actions x N points a scan)."""
+
+    def __post_init__(self):
+        for name in ("first_points", "first_proposals", "first_actions", "second_points", "second_proposals",
+                     "scans_per_chunk"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"ProposalConfig.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("affordance_top_fraction", "critic_top_fraction"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ValueError(f"ProposalConfig.{name} must be in (0, 1], got {getattr(self, name)}")
+
+
+@dataclass
+class Proposals:
+    """One proposed action pair a scan; all in the frame of the input clouds."""
+
+    p1: torch.Tensor
+    """First contact points [m], shape [S, 3]."""
+    rot1: torch.Tensor
+    """First orientations (6D: approach, finger), shape [S, 6]."""
+    p2: torch.Tensor
+    """Second contact points [m], shape [S, 3]."""
+    rot2: torch.Tensor
+    """Second orientations (6D), shape [S, 6]."""
+    p1_index: torch.Tensor
+    """Index of p1 in its cloud, int64, shape [S]."""
+    p2_index: torch.Tensor
+    """Index of p2 in its cloud, int64, shape [S]."""
+    score: torch.Tensor
+    """C2's success probability of the pair, shape [S]."""
+    first_score: torch.Tensor
+    """C1's rating of u1, shape [S]."""
+
+    @property
+    def R1(self) -> torch.Tensor:
+        """First rotation matrices (columns approach, finger, approach x finger), shape [S, 3, 3]."""
+        return rotation_from_6d(self.rot1)
+
+    @property
+    def R2(self) -> torch.Tensor:
+        """Second rotation matrices, shape [S, 3, 3]."""
+        return rotation_from_6d(self.rot2)
+
+
+def _draw_from_top(scores: torch.Tensor, fraction: float, count: int, generator) -> torch.Tensor:
+    """Indices along the last axis drawn uniformly (with replacement) from the top ``fraction``."""
+    k = max(1, min(scores.shape[-1], int(scores.shape[-1] * fraction)))
+    top = scores.topk(k, dim=-1).indices
+    pick = torch.randint(0, k, (*scores.shape[:-1], count), device=scores.device, generator=generator)
+    return torch.gather(top, -1, pick)
+
+
+@torch.no_grad()
+def propose(
+    networks: PerceptionNetworks,
+    pcs: torch.Tensor,
+    task: torch.Tensor,
+    *,
+    config: ProposalConfig | None = None,
+    generator: torch.Generator | None = None,
+) -> Proposals:
+    """Propose one collaborative action pair for each scan.
+
+    Args:
+        networks: the six trained networks (their device is used; set to eval mode here).
+        pcs: clouds [m], camera-base frame, centred, shape [S, N, 3] (N >= the backbone's npoints[0]).
+        task: task parameter, shape [S, T] or [T] (the same for every scan).
+        config: sampling sizes.
+        generator: torch generator on the networks' device (None: the global RNG).
+
+    Returns:
+        :class:`Proposals` with one pair a scan.
+    """
+    cfg = config or ProposalConfig()
+    networks.eval()
+    device = next(networks.parameters()).device
+    t_dim = networks.config.task_dim
+    if not isinstance(pcs, torch.Tensor) or pcs.dim() != 3 or pcs.shape[-1] != 3 or pcs.shape[0] < 1:
+        raise ValueError(f"propose: pcs must have shape [S, N, 3], got {list(getattr(pcs, 'shape', []))}")
+    pcs = pcs.to(device, torch.float32).contiguous()
+    task = torch.as_tensor(task, dtype=torch.float32, device=device)
+    if task.dim() == 1:
+        task = task.expand(pcs.shape[0], -1)
+    if tuple(task.shape) != (pcs.shape[0], t_dim):
+        raise ValueError(f"propose: task must have shape [{t_dim}] or [S={pcs.shape[0]}, {t_dim}] for "
+                         f"{networks.config.task!r}, got {list(task.shape)}")
+    step = cfg.scans_per_chunk
+    chunks = [
+        _propose_chunk(networks, pcs[i:i + step], task[i:i + step], cfg, generator)
+        for i in range(0, pcs.shape[0], step)
+    ]
+    return Proposals(*(torch.cat([getattr(c, f) for c in chunks]) for f in Proposals.__dataclass_fields__))
+
+
+def _propose_chunk(n: PerceptionNetworks, pcs, task, cfg: ProposalConfig, gen) -> Proposals:
+    s = pcs.shape[0]
+    ar = torch.arange(s, device=pcs.device)
+    # 1. A1 -> first contact points [S, K1]
+    idx1 = _draw_from_top(n.a1.score_all(pcs, task), cfg.affordance_top_fraction, cfg.first_points, gen)
+    p1 = gather_points(pcs, idx1)  # [S, K1, 3]
+    # 2. P1 proposals [S, K1, R, 6], rated by C1 [S, K1, R]
+    r1 = n.p1.sample(gather_points(n.p1.features(pcs), idx1), task[:, None], p1, cfg.first_proposals,
+                     generator=gen)
+    f_c1 = gather_points(n.c1.features(pcs), idx1)
+    c1 = torch.sigmoid(n.c1.head(f_c1[:, :, None], task[:, None, None], p1[:, :, None], r1)).flatten(1)
+    sel1 = _draw_from_top(c1, cfg.critic_top_fraction, cfg.first_actions, gen)  # [S, A] into K1*R
+    k1 = sel1 // cfg.first_proposals
+    u1_idx = torch.gather(idx1, 1, k1)  # [S, A]
+    u1_p = gather_points(pcs, u1_idx)  # [S, A, 3]
+    u1_r = gather_points(r1.flatten(1, 2), sel1)  # [S, A, 6]
+    u1_score = torch.gather(c1, 1, sel1)  # [S, A]
+    # 3. A2 given each u1 -> second points [S, A, K2]
+    a2 = n.a2.score_all(pcs, task, u1_p, u1_r)  # [S, A, N]
+    idx2 = _draw_from_top(a2, cfg.affordance_top_fraction, cfg.second_points, gen)
+    a, k2 = idx2.shape[1:]
+    p2 = gather_points(pcs, idx2)  # [S, A, K2, 3]
+    # 4. P2 proposals [S, A, K2, R, 6], rated by C2
+    f_p2 = gather_points(n.p2.features(pcs), idx2)
+    r2 = n.p2.sample(f_p2, task[:, None, None], p2, cfg.second_proposals, u1_p[:, :, None], u1_r[:, :, None],
+                     generator=gen)
+    f_c2 = gather_points(n.c2.features(pcs), idx2)[..., None, :]
+    c2 = torch.sigmoid(n.c2.head(f_c2, task[:, None, None, None], p2[..., None, :], r2,
+                                 u1_p[:, :, None, None], u1_r[:, :, None, None])).flatten(1)  # [S, A*K2*R]
+    best = _draw_from_top(c2, cfg.critic_top_fraction, 1, gen)[:, 0]  # [S]
+    r = cfg.second_proposals
+    ai, ki = best // (k2 * r), (best // r) % k2
+    return Proposals(
+        p1=u1_p[ar, ai], rot1=u1_r[ar, ai], p2=p2[ar, ai, ki], rot2=r2.flatten(1, 3)[ar, best],
+        p1_index=u1_idx[ar, ai], p2_index=idx2[ar, ai, ki], score=c2[ar, best], first_score=u1_score[ar, ai],
+    )
+
+
+# --------------------------------------------------------------------------------------- loading
+def load_perception(run_dir: str | os.PathLike, *, device: str | torch.device = "cpu",
+                    backend: str | None = None, require_done: bool = True) -> PerceptionNetworks:
+    """The six networks of a training run (``run_dir/<stage>/last.pt`` of every stage).
+
+    Args:
+        run_dir: the run directory written by :func:`dualwarp.models.training.train_perception`.
+        device: torch device to load onto.
+        backend: override the backbones' index-op backend (``"warp"`` or ``"torch"``).
+        require_done: refuse stages that have not finished.
+
+    Raises:
+        CheckpointError: a stage's checkpoint is missing, unreadable, unfinished or inconsistent.
+    """
+    from dualwarp.models.training import STAGES, load_stage_networks
+
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise CheckpointError(f"{run_dir}: not a directory; --checkpoint takes a training run directory "
+                              f"holding {', '.join(s + '/last.pt' for s in STAGES)}")
+    missing = [str(p) for p in (stage_checkpoint_path(run_dir, s) for s in STAGES) if not p.is_file()]
+    if missing:
+        raise CheckpointError(f"{run_dir}: missing stage checkpoints {missing}; train every stage first")
+    first = load_checkpoint(stage_checkpoint_path(run_dir, STAGES[0]), stage=STAGES[0])
+    nets = PerceptionNetworks(NetworkConfig.from_dict(first["network_config"]))
+    for stage in STAGES:
+        load_stage_networks(run_dir, stage, nets, require_done=require_done)
+    if backend is not None:
+        nets.set_backend(backend)
+    return nets.to(device).eval()
+
+
+class ScanError(ValueError):
+    """A scan file cannot be read as a point cloud of the expected shape."""
+
+
+def load_scan(path: str | os.PathLike) -> np.ndarray:
+    """Read a point-cloud file.
+
+    Args:
+        path: ``.npy`` holding [N, 3] or [S, N, 3] numbers, or ``.ply`` (read with trimesh: a
+            point cloud's or a mesh's vertices).
+
+    Returns:
+        Points, float32, shape [S, N, 3] (S = 1 for a single cloud).
+
+    Raises:
+        ScanError: unknown suffix, unreadable file, wrong shape, too few or non-finite points.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in SCAN_SUFFIXES:
+        raise ScanError(f"{path}: unsupported scan format {suffix!r}; expected one of {SCAN_SUFFIXES}")
+    if not path.is_file():
+        raise ScanError(f"{path}: scan file not found")
+    try:
+        if suffix == ".npy":
+            pts = np.load(path, allow_pickle=False)
+        else:
+            import trimesh
+
+            geom = trimesh.load(path, process=False)
+            if isinstance(geom, trimesh.Scene):
+                geom = trimesh.util.concatenate(list(geom.geometry.values())) if geom.geometry else None
+            if geom is None or not hasattr(geom, "vertices"):
+                raise ScanError(f"{path}: the PLY file holds no vertices")
+            pts = np.asarray(geom.vertices)
+    except ScanError:
+        raise
+    except Exception as e:  # numpy/trimesh raise many types for bad files
+        raise ScanError(f"{path}: cannot read the scan: {type(e).__name__}: {e}") from e
+    if not np.issubdtype(pts.dtype, np.number):
+        raise ScanError(f"{path}: expected numbers, got dtype {pts.dtype}")
+    if pts.ndim == 2:
+        pts = pts[None]
+    if pts.ndim != 3 or pts.shape[-1] != 3:
+        raise ScanError(
+            f"{path}: expected a point cloud of shape [N, 3] or [S, N, 3], got {list(pts.shape)}"
+        )
+    if pts.shape[0] < 1 or pts.shape[1] < 3:
+        raise ScanError(f"{path}: expected at least 3 points a cloud, got shape {list(pts.shape)}")
+    if not np.isfinite(pts).all():
+        raise ScanError(f"{path}: the scan holds non-finite coordinates")
+    return pts.astype(np.float32)
+
+
+def yaw_rotation(yaw: torch.Tensor) -> torch.Tensor:
+    """Rotations about z by ``yaw`` [rad], shape [S] -> [S, 3, 3]."""
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    z, o = torch.zeros_like(yaw), torch.ones_like(yaw)
+    rows = [torch.stack([c, -s, z], -1), torch.stack([s, c, z], -1), torch.stack([z, z, o], -1)]
+    return torch.stack(rows, -2)
+
+
+@dataclass
+class PreparedScans:
+    """Scans brought into the networks' frame by :func:`prepare_scans`."""
+
+    pcs: torch.Tensor
+    """Resampled clouds, camera-base frame, centred [m], shape [S, num_points, 3]."""
+    centre: torch.Tensor
+    """Cloud centres in the camera-base frame [m] (subtracted), shape [S, 3]."""
+    to_input: torch.Tensor
+    """Rotation from the camera-base frame back to the input frame, shape [S, 3, 3]."""
+    source_index: torch.Tensor
+    """Index of each resampled point in the input cloud, int64, shape [S, num_points]."""
+
+    def points_to_input(self, p: torch.Tensor) -> torch.Tensor:
+        """Points [S, 3] of the prepared frame back to the input frame."""
+        return ((p + self.centre)[:, None, :] @ self.to_input.transpose(1, 2))[:, 0]
+
+    def rotations_to_input(self, rot: torch.Tensor) -> torch.Tensor:
+        """Rotation matrices [S, 3, 3] of the prepared frame back to the input frame."""
+        return self.to_input @ rot
+
+
+def prepare_scans(points: torch.Tensor, *, num_points: int = 8192,
+                  camera_yaw: torch.Tensor | float | None = None, backend: str = "warp") -> PreparedScans:
+    """Bring scans into the networks' input frame and size.
+
+    Args:
+        points: scans [m], shape [S, N, 3] (world frame with ``camera_yaw``, else already camera-base).
+        num_points: points a cloud after farthest-point sampling (fewer points are repeated).
+        camera_yaw: yaw of the camera's horizontal forward axis about world z [rad], scalar or [S];
+            None when the points are already in the camera-base orientation.
+        backend: FPS backend (``"warp"`` or ``"torch"``).
+
+    Returns:
+        :class:`PreparedScans`.
+    """
+    if points.dim() != 3 or points.shape[-1] != 3:
+        raise ValueError(f"prepare_scans: points must have shape [S, N, 3], got {list(points.shape)}")
+    s = points.shape[0]
+    yaw = torch.zeros(s, device=points.device) if camera_yaw is None else \
+        torch.as_tensor(camera_yaw, dtype=torch.float32, device=points.device).expand(s)
+    to_input = yaw_rotation(yaw)  # camera-base -> input (world)
+    local = points.float() @ to_input  # row vectors: p_cb = R^T p
+    idx = pointops.farthest_point_sample(local.contiguous(), int(num_points), backend=backend)
+    pcs = gather_points(local, idx)
+    centre = pcs.mean(dim=1)
+    return PreparedScans(pcs - centre[:, None], centre, to_input, idx)
+
+
+def task_to_camera_base(task: torch.Tensor, task_name: str, camera_yaw: float | None) -> torch.Tensor:
+    """Task parameter from the input frame to camera-base: vectors rotate by -yaw, angles stay."""
+    if camera_yaw is None or task_name == "rotating":
+        return task
+    rot = yaw_rotation(torch.tensor([float(camera_yaw)]))[0].to(task)
+    return task @ rot  # row vector: l_cb = R^T l
+
+
+__all__ = [
+    "PreparedScans", "ProposalConfig", "Proposals", "SCAN_SUFFIXES", "ScanError", "load_perception",
+    "load_scan", "prepare_scans", "propose", "task_to_camera_base", "yaw_rotation",
+]

@@ -1,0 +1,144 @@
+"""Losses of the six networks and the critic-made targets of the affordance and first-critic losses.
+
+* C2: binary cross-entropy against the interaction outcome.
+* P1, P2: cVAE loss on positive interactions only: geodesic distance between the decoded and the
+  true orientation (x 5.0) plus the KL divergence of the latent to N(0, I) (x 0.02).
+* A2: L1 to the mean C2 probability over ``n`` P2 proposals at (p1, R1, p2).
+* C1: L1 to the mean C2 probability over A2's top second points x P2 proposals there.
+* A1: L1 to the mean C1 probability over ``n`` P1 proposals at p1.
+
+Every target is computed without gradients from networks trained earlier (the teachers).
+Masked means divide by ``max(count, 1)``, so a batch without positives gives a zero proposal
+loss instead of a host synchronisation or a NaN.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from dualwarp.models.networks import Affordance, Critic, Proposal
+from dualwarp.models.rotation import geodesic_distance_6d
+
+
+def _masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    if mask is None:
+        return x.mean()
+    m = mask.to(x.dtype)
+    return (x * m).sum() / m.sum().clamp_min(1.0)
+
+
+def critic_bce_loss(logits: torch.Tensor, success: torch.Tensor) -> torch.Tensor:
+    """BCE of success logits [B] against outcomes [B] in {0, 1}; returns a scalar."""
+    return F.binary_cross_entropy_with_logits(logits, success.to(logits.dtype))
+
+
+def kl_divergence(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+    """KL(N(mu, exp(logvar)) || N(0, I)) summed over the latent: [..., z] -> [...]."""
+    return 0.5 * (mu * mu + logvar.exp() - 1.0 - logvar).sum(-1)
+
+
+def proposal_loss(
+    pred6: torch.Tensor,
+    true6: torch.Tensor,
+    mu: torch.Tensor,
+    logvar: torch.Tensor,
+    *,
+    mask: torch.Tensor | None = None,
+    geodesic_weight: float = 5.0,
+    kl_weight: float = 0.02,
+) -> dict[str, torch.Tensor]:
+    """cVAE loss of a proposal network.
+
+    Args:
+        pred6: decoded orientations (raw 6D), shape [B, 6].
+        true6: interaction orientations (6D), shape [B, 6].
+        mu: latent means, shape [B, z].
+        logvar: latent log-variances, shape [B, z].
+        mask: which rows count (the positives), bool or {0, 1}, shape [B]; None counts all.
+        geodesic_weight: weight of the geodesic term.
+        kl_weight: weight of the KL term.
+
+    Returns:
+        ``{"total", "geodesic" [rad], "kl"}`` scalars (means over the counted rows).
+    """
+    geo = _masked_mean(geodesic_distance_6d(pred6, true6), mask)
+    kl = _masked_mean(kl_divergence(mu, logvar), mask)
+    return {"total": geodesic_weight * geo + kl_weight * kl, "geodesic": geo, "kl": kl}
+
+
+def l1_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Mean absolute error of scores [B] against targets [B]; returns a scalar."""
+    return (pred - target).abs().mean()
+
+
+@torch.no_grad()
+def a2_targets(p2: Proposal, c2: Critic, pcs, task, p2_index, p2_pos, p1_pos, rot1, *, proposals: int,
+               feats_p2: torch.Tensor | None = None, feats_c2: torch.Tensor | None = None,
+               generator: torch.Generator | None = None) -> torch.Tensor:
+    """A2's target: mean C2 probability over ``proposals`` P2 orientations at the second point.
+
+    Args:
+        p2, c2: trained M2 proposal and critic (eval mode).
+        pcs: clouds [m], shape [B, N, 3]; task [B, T]; p2_index [B]; p2_pos, p1_pos [B, 3] [m]; rot1 [B, 6].
+        proposals: P2 samples per row.
+        feats_p2, feats_c2: the two backbones' features of ``pcs`` if already computed, [B, N, F].
+
+    Returns:
+        Targets in [0, 1], shape [B].
+    """
+    fp = p2.gather(p2.features(pcs) if feats_p2 is None else feats_p2, p2_index)
+    fc = c2.gather(c2.features(pcs) if feats_c2 is None else feats_c2, p2_index)
+    rot2 = p2.sample(fp, task, p2_pos, proposals, p1_pos, rot1, generator=generator)  # [B, n, 6]
+    u = lambda x: x[:, None]  # noqa: E731
+    prob = torch.sigmoid(c2.head(u(fc), u(task), u(p2_pos), rot2, u(p1_pos), u(rot1)))  # [B, n]
+    return prob.mean(-1)
+
+
+@torch.no_grad()
+def c1_targets(a2: Affordance, p2: Proposal, c2: Critic, pcs, task, p1_pos, rot1, *, top_points: int,
+               proposals: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """C1's target: mean C2 probability over A2's ``top_points`` best second points x ``proposals`` P2
+    orientations at each, given u1 = (p1, R1).
+
+    Args:
+        a2, p2, c2: trained M2 networks (eval mode).
+        pcs: clouds [m], shape [B, N, 3]; task [B, T]; p1_pos [B, 3] [m]; rot1 [B, 6].
+        top_points: second points kept from A2's ranking.
+        proposals: P2 samples per second point.
+
+    Returns:
+        Targets in [0, 1], shape [B].
+    """
+    scores = a2.score_all(pcs, task, p1_pos, rot1)  # [B, N]
+    k = min(int(top_points), pcs.shape[1])
+    idx = scores.topk(k, dim=1).indices  # [B, k]
+    pos = p2.gather(pcs, idx)  # [B, k, 3]
+    fp = p2.gather(p2.features(pcs), idx)
+    fc = c2.gather(c2.features(pcs), idx)
+    u = lambda x: x[:, None]  # noqa: E731
+    rot2 = p2.sample(fp, u(task), pos, proposals, u(p1_pos), u(rot1), generator=generator)  # [B, k, n, 6]
+    uu = lambda x: x[:, :, None]  # noqa: E731
+    prob = torch.sigmoid(
+        c2.head(uu(fc), task[:, None, None], uu(pos), rot2, p1_pos[:, None, None], rot1[:, None, None])
+    )  # [B, k, n]
+    return prob.flatten(1).mean(-1)
+
+
+@torch.no_grad()
+def a1_targets(p1: Proposal, c1: Critic, pcs, task, p1_index, p1_pos, *, proposals: int,
+               generator: torch.Generator | None = None) -> torch.Tensor:
+    """A1's target: mean C1 probability over ``proposals`` P1 orientations at p1.
+
+    Args:
+        p1, c1: trained M1 proposal and critic (eval mode).
+        pcs: clouds [m], shape [B, N, 3]; task [B, T]; p1_index [B]; p1_pos [B, 3] [m].
+
+    Returns:
+        Targets in [0, 1], shape [B].
+    """
+    fp = p1.gather(p1.features(pcs), p1_index)
+    fc = c1.gather(c1.features(pcs), p1_index)
+    rot1 = p1.sample(fp, task, p1_pos, proposals, generator=generator)  # [B, n, 6]
+    u = lambda x: x[:, None]  # noqa: E731
+    return torch.sigmoid(c1.head(u(fc), u(task), u(p1_pos), rot1)).mean(-1)

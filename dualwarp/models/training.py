@@ -1,0 +1,666 @@
+"""Training the perception module in the paper's order: (C2, P2) -> A2 -> (C1, P1) -> A1.
+
+Stages and what each trains from what:
+
+========== =============== ======================================================= ==============
+stage      trains          loss                                                    teachers
+========== =============== ======================================================= ==============
+``c2p2``   C2, P2          BCE on outcomes; cVAE (geodesic x5 + KL x0.02) on       --
+                           positives
+``a2``     A2              L1 to mean C2 over P2 proposals at (u1, p2)             P2, C2
+``c1p1``   C1, P1          L1 to mean C2 over A2-top points x P2 proposals; cVAE   A2, P2, C2
+``a1``     A1              L1 to mean C1 over P1 proposals at p1                   P1, C1
+========== =============== ======================================================= ==============
+
+Collaborative adaptation (executing proposals in simulation, then fine-tuning) needs the trial
+engine and is not part of this module.
+
+**Batch contract.** Training takes any ``torch.utils.data.Dataset`` whose items are dicts of
+tensors (default collation stacks them into a batch):
+
+* ``"pcs"`` [N, 3] float32: the object's points, camera-base frame (z up, x the camera's
+  horizontal forward axis), centred, metres; every item of a dataset has the same N;
+* ``"task"`` [T]: the task parameter (T = 3 for a unit vector, 1 for rotating's angle [rad]);
+* ``"p1"``, ``"p2"`` [3]: contact points [m], same frame; ``"R1"``, ``"R2"`` [6]: 6D orientations;
+* ``"success"`` []: 1.0 when the pair succeeded and neither gripper alone did, else 0.0;
+* ``"p1_index"``, ``"p2_index"`` [] int64: index of each contact point in ``pcs``. The networks
+  take the backbone feature at ``pcs[p_index]`` and encode the coordinates ``p`` given (the
+  released code instead writes the contact points into slots 0 and 1 of the cloud; any index
+  convention works, as long as the index names the contact point).
+
+**Runs and checkpoints.** A run directory holds ``<stage>/last.pt`` (see
+:mod:`dualwarp.models.checkpoint`), ``<stage>/log.jsonl`` (one JSON object a logged step) and,
+when tensorboard is installed, ``<stage>/tb``. A stage resumes from its checkpoint (same batch
+order, RNG and optimizer state); a finished stage is skipped; later stages load their teachers
+from earlier stages' checkpoints, which must be finished.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import json
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch.utils.data import DataLoader, Dataset, Sampler
+
+from dualwarp.models.checkpoint import (
+    CheckpointError,
+    load_checkpoint,
+    save_checkpoint,
+    stage_checkpoint_path,
+)
+from dualwarp.models.losses import a1_targets, a2_targets, c1_targets, critic_bce_loss, l1_loss, proposal_loss
+from dualwarp.models.networks import NetworkConfig, PerceptionNetworks
+
+STAGES = ("c2p2", "a2", "c1p1", "a1")
+STAGE_NETWORKS = {"c2p2": ("c2", "p2"), "a2": ("a2",), "c1p1": ("c1", "p1"), "a1": ("a1",)}
+STAGE_TEACHERS = {"c2p2": (), "a2": ("c2p2",), "c1p1": ("c2p2", "a2"), "a1": ("c1p1",)}
+BATCH_KEYS = ("pcs", "task", "p1", "p2", "R1", "R2", "success", "p1_index", "p2_index")
+
+
+# --------------------------------------------------------------------------------------- configs
+@dataclass
+class StageConfig:
+    """Optimisation, logging and checkpoint settings common to every stage."""
+
+    epochs: int = 10
+    """Passes over the training set."""
+    max_steps: int | None = None
+    """Stop after this many optimizer steps in all (None: ``epochs`` full passes)."""
+    batch_size: int = 32
+    """Interactions a step (the paper: 32)."""
+    lr: float = 1e-3
+    """Adam learning rate (the paper: 1e-3)."""
+    weight_decay: float = 1e-5
+    """Adam weight decay."""
+    lr_decay_every: int | None = None
+    """Multiply the learning rate by ``lr_decay_by`` every this many steps (None: constant)."""
+    lr_decay_by: float = 0.9
+    """Step decay factor."""
+    seed: int = 0
+    """Seeds the batch order (per epoch) and the torch RNG (proposal noise, initial weights)."""
+    num_workers: int = 0
+    """DataLoader worker processes."""
+    log_every: int = 20
+    """Log mean training losses every this many steps (the only host syncs of the loop)."""
+    val_every: int | None = None
+    """Validate every this many steps (None: at the end of every epoch and of the stage)."""
+    val_batches: int = 16
+    """Validation batches a validation (at most)."""
+    checkpoint_every: int = 500
+    """Write the checkpoint every this many steps (and at every epoch end and the stage end)."""
+    tensorboard: bool = True
+    """Also log to tensorboard when it is installed."""
+
+    def __post_init__(self):
+        for name in ("epochs", "batch_size", "log_every", "val_batches", "checkpoint_every"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{type(self).__name__}.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("max_steps", "val_every", "lr_decay_every"):
+            v = getattr(self, name)
+            if v is not None and int(v) < 1:
+                raise ValueError(f"{type(self).__name__}.{name} must be >= 1 or None, got {v}")
+        if not self.lr > 0:
+            raise ValueError(f"{type(self).__name__}.lr must be positive, got {self.lr}")
+
+
+# Fields a resumed stage may change (the rest must equal the checkpoint's).
+RESUMABLE_FIELDS = ("epochs", "max_steps", "log_every", "val_every", "val_batches", "checkpoint_every",
+                    "num_workers", "tensorboard")
+
+
+@dataclass
+class M2CriticProposalConfig(StageConfig):
+    """Stage ``c2p2``: C2 (BCE) and P2 (cVAE on positives)."""
+
+    geodesic_weight: float = 5.0
+    """Weight of P2's geodesic loss."""
+    kl_weight: float = 0.02
+    """Weight of P2's KL loss."""
+
+
+@dataclass
+class M2AffordanceConfig(StageConfig):
+    """Stage ``a2``: A2 against C2's mean rating of P2 proposals."""
+
+    proposals: int = 100
+    """P2 proposals rated per interaction (the released code: 100)."""
+
+
+@dataclass
+class M1CriticProposalConfig(StageConfig):
+    """Stage ``c1p1``: C1 against M2's best responses, P1 (cVAE on positives)."""
+
+    top_points: int = 10
+    """A2's top-scored second points used per interaction (the released code: 10)."""
+    proposals: int = 100
+    """P2 proposals a second point (the released code: 100)."""
+    geodesic_weight: float = 5.0
+    """Weight of P1's geodesic loss."""
+    kl_weight: float = 0.02
+    """Weight of P1's KL loss."""
+
+
+@dataclass
+class M1AffordanceConfig(StageConfig):
+    """Stage ``a1``: A1 against C1's mean rating of P1 proposals."""
+
+    proposals: int = 100
+    """P1 proposals rated per interaction."""
+
+
+STAGE_CONFIGS: dict[str, type[StageConfig]] = {
+    "c2p2": M2CriticProposalConfig, "a2": M2AffordanceConfig, "c1p1": M1CriticProposalConfig,
+    "a1": M1AffordanceConfig,
+}
+
+
+def default_stage_config(stage: str, **overrides) -> StageConfig:
+    """The default config of ``stage`` with ``overrides`` applied."""
+    _check_stage(stage)
+    return STAGE_CONFIGS[stage](**overrides)
+
+
+def _check_stage(stage: str) -> None:
+    if stage not in STAGES:
+        raise ValueError(f"unknown stage {stage!r}; expected one of {STAGES}")
+
+
+# --------------------------------------------------------------------------------------- batches
+def check_batch(batch: dict, task_dim: int) -> int:
+    """Check a collated batch against the contract; returns B. Raises ValueError naming the key."""
+    if not isinstance(batch, dict):
+        raise ValueError(f"a training batch must be a dict of tensors, got {type(batch).__name__}")
+    missing = [k for k in BATCH_KEYS if k not in batch]
+    if missing:
+        raise ValueError(f"training batch lacks keys {missing}; the contract needs {list(BATCH_KEYS)}")
+    pcs = batch["pcs"]
+    if not isinstance(pcs, torch.Tensor) or pcs.dim() != 3 or pcs.shape[-1] != 3:
+        raise ValueError(f"batch['pcs'] must be a tensor of shape [B, N, 3], got {_shape(pcs)}")
+    b, n = pcs.shape[:2]
+    expect = {"task": (b, task_dim), "p1": (b, 3), "p2": (b, 3), "R1": (b, 6), "R2": (b, 6), "success": (b,),
+              "p1_index": (b,), "p2_index": (b,)}
+    for k, shape in expect.items():
+        v = batch[k]
+        if not isinstance(v, torch.Tensor) or tuple(v.shape) != shape:
+            raise ValueError(f"batch[{k!r}] must have shape {list(shape)}, got {_shape(v)}"
+                             + (" (task parameter length differs from the network config's task?)"
+                                if k == "task" else ""))
+    for k in ("p1_index", "p2_index"):
+        if batch[k].dtype != torch.int64:
+            raise ValueError(
+                f"batch[{k!r}] must be int64 indices into pcs' N={n} points, got {batch[k].dtype}"
+            )
+    return b
+
+
+def _shape(v) -> str:
+    return str(list(v.shape)) if isinstance(v, torch.Tensor) else type(v).__name__
+
+
+def _to_device(batch: dict, device: torch.device) -> dict:
+    out = {}
+    for k, v in batch.items():
+        if isinstance(v, torch.Tensor):
+            v = v.to(device, non_blocking=True)
+            out[k] = v.float() if v.is_floating_point() and v.dtype != torch.float32 else v
+        else:
+            out[k] = v
+    return out
+
+
+class EpochBatchSampler(Sampler):
+    """Shuffled, full batches of one epoch from a seeded permutation, starting at batch ``start``.
+
+    The permutation depends only on (seed, epoch), so a resumed run sees the same batches.
+    """
+
+    def __init__(self, size: int, batch_size: int, *, seed: int, epoch: int, start: int = 0):
+        self.size, self.batch_size, self.seed, self.epoch, self.start = size, batch_size, seed, epoch, start
+
+    def __len__(self) -> int:
+        return max(self.size // self.batch_size - self.start, 0)
+
+    def __iter__(self):
+        g = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
+        perm = torch.randperm(self.size, generator=g)
+        for i in range(self.start, self.size // self.batch_size):
+            yield perm[i * self.batch_size:(i + 1) * self.batch_size].tolist()
+
+
+# --------------------------------------------------------------------------------------- stages
+class StageLogic:
+    """The losses of one stage over a batch; ``networks`` holds all six (teachers included)."""
+
+    def __init__(self, stage: str, networks: PerceptionNetworks, config: StageConfig):
+        _check_stage(stage)
+        self.stage, self.nets, self.config = stage, networks, config
+
+    @property
+    def trainable(self) -> list[torch.nn.Module]:
+        """The networks this stage optimises."""
+        return [self.nets.network(n) for n in STAGE_NETWORKS[self.stage]]
+
+    def parameters(self):
+        """Parameters of the trainable networks."""
+        for net in self.trainable:
+            yield from net.parameters()
+
+    def set_mode(self, train: bool) -> None:
+        """Trainable networks to train/eval mode, teachers always eval (frozen BN statistics)."""
+        self.nets.eval()
+        self.nets.requires_grad_(False)
+        for net in self.trainable:
+            net.train(train)
+            net.requires_grad_(True)
+
+    def losses(self, b: dict) -> dict[str, torch.Tensor]:
+        """Loss terms of the batch; ``"total"`` is what the optimizer minimises."""
+        n, c = self.nets, self.config
+        pcs, task, pos = b["pcs"], b["task"], b["success"] > 0.5
+        if self.stage == "c2p2":
+            logits = n.c2(pcs, task, b["p2_index"], b["p2"], b["R2"], b["p1"], b["R1"])
+            bce = critic_bce_loss(logits, b["success"])
+            pred, mu, logvar = n.p2(pcs, task, b["p2_index"], b["p2"], b["R2"], b["p1"], b["R1"])
+            p = proposal_loss(pred, b["R2"], mu, logvar, mask=pos, geodesic_weight=c.geodesic_weight,
+                              kl_weight=c.kl_weight)
+            acc = ((logits.detach() > 0) == pos).float().mean()
+            return {"total": bce + p["total"], "c2_bce": bce, "c2_accuracy": acc, "p2_total": p["total"],
+                    "p2_geodesic": p["geodesic"], "p2_kl": p["kl"]}
+        if self.stage == "a2":
+            target = a2_targets(n.p2, n.c2, pcs, task, b["p2_index"], b["p2"], b["p1"], b["R1"],
+                                proposals=c.proposals)
+            pred = n.a2(pcs, task, b["p2_index"], b["p2"], b["p1"], b["R1"])
+            loss = l1_loss(pred, target)
+            return {"total": loss, "a2_l1": loss, "a2_target_mean": target.mean()}
+        if self.stage == "c1p1":
+            target = c1_targets(n.a2, n.p2, n.c2, pcs, task, b["p1"], b["R1"], top_points=c.top_points,
+                                proposals=c.proposals)
+            score = torch.sigmoid(n.c1(pcs, task, b["p1_index"], b["p1"], b["R1"]))
+            l1 = l1_loss(score, target)
+            pred, mu, logvar = n.p1(pcs, task, b["p1_index"], b["p1"], b["R1"])
+            p = proposal_loss(pred, b["R1"], mu, logvar, mask=pos, geodesic_weight=c.geodesic_weight,
+                              kl_weight=c.kl_weight)
+            return {"total": l1 + p["total"], "c1_l1": l1, "c1_target_mean": target.mean(),
+                    "p1_total": p["total"], "p1_geodesic": p["geodesic"], "p1_kl": p["kl"]}
+        target = a1_targets(n.p1, n.c1, pcs, task, b["p1_index"], b["p1"], proposals=c.proposals)
+        pred = n.a1(pcs, task, b["p1_index"], b["p1"])
+        loss = l1_loss(pred, target)
+        return {"total": loss, "a1_l1": loss, "a1_target_mean": target.mean()}
+
+
+def make_optimizer(logic: StageLogic) -> tuple[torch.optim.Optimizer, torch.optim.lr_scheduler.StepLR | None]:
+    """Adam over the stage's trainable networks, plus the optional step decay."""
+    c = logic.config
+    opt = torch.optim.Adam(list(logic.parameters()), lr=c.lr, weight_decay=c.weight_decay)
+    sched = (torch.optim.lr_scheduler.StepLR(opt, step_size=c.lr_decay_every, gamma=c.lr_decay_by)
+             if c.lr_decay_every else None)
+    return opt, sched
+
+
+def train_step(logic: StageLogic, opt: torch.optim.Optimizer, sched, batch: dict) -> dict[str, torch.Tensor]:
+    """One optimizer step on a device batch; returns the detached loss terms (no host sync)."""
+    losses = logic.losses(batch)
+    opt.zero_grad(set_to_none=True)
+    losses["total"].backward()
+    opt.step()
+    if sched is not None:
+        sched.step()
+    return {k: v.detach() for k, v in losses.items()}
+
+
+@torch.no_grad()
+def evaluate(logic: StageLogic, dataset: Dataset, *, device: torch.device, max_batches: int,
+             batch_size: int, num_workers: int = 0) -> dict[str, float]:
+    """Mean loss terms of the stage over the first ``max_batches`` batches of ``dataset`` (eval mode)."""
+    logic.set_mode(False)
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=num_workers)
+    sums: dict[str, torch.Tensor] = {}
+    count = 0
+    for i, batch in enumerate(loader):
+        if i >= max_batches:
+            break
+        batch = _to_device(batch, device)
+        b = check_batch(batch, logic.nets.config.task_dim)
+        for k, v in logic.losses(batch).items():
+            sums[k] = sums.get(k, 0.0) + v.detach() * b
+        count += b
+    logic.set_mode(True)
+    if count == 0:
+        return {}
+    return {k: float(v) / count for k, v in sums.items()}
+
+
+# --------------------------------------------------------------------------------------- logging
+class RunLog:
+    """Scalars of one stage to ``log.jsonl`` and, when installed and wanted, tensorboard."""
+
+    def __init__(self, directory: Path, *, tensorboard: bool, fresh: bool = False):
+        directory.mkdir(parents=True, exist_ok=True)
+        self.path = directory / "log.jsonl"
+        if fresh:
+            self.path.write_text("", encoding="utf-8")
+        self.writer = None
+        if tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError:  # tensorboard is optional; log.jsonl always exists
+                SummaryWriter = None
+            if SummaryWriter is not None:
+                self.writer = SummaryWriter(str(directory / "tb"))
+
+    def scalars(self, split: str, step: int, values: dict[str, float]) -> None:
+        """Log ``values`` of ``split`` ("train" or "val") at ``step``."""
+        now = _dt.datetime.now(_dt.timezone.utc).isoformat()
+        rec = {"split": split, "step": int(step), "time": now, **values}
+        with open(self.path, "a", encoding="utf-8") as f:
+            f.write(json.dumps(rec) + "\n")
+        if self.writer is not None:
+            for k, v in values.items():
+                self.writer.add_scalar(f"{split}/{k}", v, step)
+            self.writer.flush()
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+def read_log(run_dir: str | os.PathLike, stage: str) -> list[dict]:
+    """The records of a stage's ``log.jsonl`` (empty when none)."""
+    path = Path(run_dir) / stage / "log.jsonl"
+    if not path.is_file():
+        return []
+    with open(path, encoding="utf-8") as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+# --------------------------------------------------------------------------------------- runner
+@dataclass
+class StageResult:
+    """What :func:`train_stage` returns."""
+
+    stage: str
+    """Stage name."""
+    step: int
+    """Optimizer steps done in all."""
+    done: bool
+    """Whether the stage finished."""
+    checkpoint: Path
+    """The stage's checkpoint file."""
+    train: dict
+    """Mean training loss terms of the last logged window."""
+    val: dict
+    """Last validation figures (empty without a validation set)."""
+
+
+def _rng_state(device: torch.device) -> dict:
+    state = {"cpu": torch.random.get_rng_state()}
+    if device.type == "cuda":
+        state["cuda"] = torch.cuda.get_rng_state(device)
+    return state
+
+
+def _set_rng_state(state: dict, device: torch.device) -> None:
+    torch.random.set_rng_state(state["cpu"].cpu())
+    if device.type == "cuda" and "cuda" in state:
+        torch.cuda.set_rng_state(state["cuda"].cpu(), device)
+
+
+def _config_to_dict(config: StageConfig) -> dict:
+    return dataclasses.asdict(config)
+
+
+def _run_network_config(run_dir: Path, stage: str, given: NetworkConfig | None) -> NetworkConfig:
+    """The run's network config: the first stage's checkpoint's, else ``given`` (or the default)."""
+    first = stage_checkpoint_path(run_dir, STAGES[0])
+    if first.is_file():
+        saved = NetworkConfig.from_dict(load_checkpoint(first, stage=STAGES[0])["network_config"])
+        if given is not None and given.to_dict() != saved.to_dict():
+            raise ValueError(f"{first}: the run's network config differs from the one given: "
+                             f"{saved.to_dict()} vs {given.to_dict()}")
+        return saved
+    if stage != STAGES[0]:
+        raise CheckpointError(f"{first}: stage {stage!r} needs the finished {STAGES[0]!r} stage of this run")
+    return given if given is not None else NetworkConfig()
+
+
+def load_stage_networks(run_dir: str | os.PathLike, stage: str, networks: PerceptionNetworks, *,
+                        require_done: bool = True) -> dict:
+    """Load the networks a stage trained from its checkpoint into ``networks``; returns the checkpoint."""
+    path = stage_checkpoint_path(run_dir, stage)
+    ckpt = load_checkpoint(path, stage=stage)
+    if require_done and not ckpt.get("done", False):
+        raise CheckpointError(
+            f"{path}: stage {stage!r} has not finished (step {ckpt['step']}); train it first"
+        )
+    if ckpt["network_config"] != networks.config.to_dict():
+        raise CheckpointError(f"{path}: network config {ckpt['network_config']} differs from the run's "
+                              f"{networks.config.to_dict()}")
+    for name in STAGE_NETWORKS[stage]:
+        if name not in ckpt["networks"]:
+            raise CheckpointError(f"{path}: checkpoint lacks network {name!r}")
+        try:
+            networks.network(name).load_state_dict(ckpt["networks"][name])
+        except RuntimeError as e:
+            raise CheckpointError(f"{path}: weights of {name!r} do not fit the network: {e}") from e
+    return ckpt
+
+
+def train_stage(
+    stage: str,
+    run_dir: str | os.PathLike,
+    train_dataset: Dataset,
+    *,
+    val_dataset: Dataset | None = None,
+    config: StageConfig | None = None,
+    network_config: NetworkConfig | None = None,
+    device: str | torch.device | None = None,
+    resume: bool = True,
+    progress: bool = True,
+) -> StageResult:
+    """Train one stage, resuming from its checkpoint.
+
+    Args:
+        stage: one of ``STAGES``; earlier stages of the run must be finished.
+        run_dir: the run directory (checkpoints and logs).
+        train_dataset: items following the batch contract (module docstring).
+        val_dataset: held-out items (e.g. other shapes) for validation; None skips validation.
+        config: the stage's config (default: ``default_stage_config(stage)``). On resume, fields
+            other than ``RESUMABLE_FIELDS`` must equal the checkpoint's.
+        network_config: network sizes (first stage; later stages read it from the run).
+        device: torch device (default: CUDA when available).
+        resume: continue from the stage's checkpoint if there is one (False starts over).
+        progress: show a tqdm bar.
+
+    Returns:
+        A :class:`StageResult`.
+    """
+    from tqdm.auto import tqdm
+
+    _check_stage(stage)
+    run_dir = Path(run_dir)
+    device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    ckpt_path = stage_checkpoint_path(run_dir, stage)
+    ckpt = load_checkpoint(ckpt_path, stage=stage) if (resume and ckpt_path.is_file()) else None
+    if ckpt is not None:
+        net_cfg = NetworkConfig.from_dict(ckpt["network_config"])
+        if network_config is not None and network_config.to_dict() != ckpt["network_config"]:
+            raise ValueError(
+                f"{ckpt_path}: network config differs from the checkpoint's {ckpt['network_config']}"
+            )
+    elif stage == STAGES[0]:
+        net_cfg = network_config if network_config is not None else NetworkConfig()
+    else:
+        net_cfg = _run_network_config(run_dir, stage, network_config)
+
+    cfg_cls = STAGE_CONFIGS[stage]
+    if config is not None and not isinstance(config, cfg_cls):
+        raise TypeError(f"stage {stage!r} takes a {cfg_cls.__name__}, got {type(config).__name__}")
+    if ckpt is not None:
+        saved = cfg_cls(**ckpt["config"])
+        if config is not None:
+            diff = {k: (getattr(saved, k), getattr(config, k)) for k in _config_to_dict(saved)
+                    if k not in RESUMABLE_FIELDS and getattr(saved, k) != getattr(config, k)}
+            if diff:
+                raise ValueError(f"{ckpt_path}: cannot resume with changed settings {diff} (saved, given); "
+                                 f"pass resume=False to start the stage over")
+            cfg = dataclasses.replace(saved, **{k: getattr(config, k) for k in RESUMABLE_FIELDS})
+        else:
+            cfg = saved
+    else:
+        cfg = config or cfg_cls()
+
+    torch.manual_seed(cfg.seed)
+    nets = PerceptionNetworks(net_cfg)
+    for teacher in STAGE_TEACHERS[stage]:
+        load_stage_networks(run_dir, teacher, nets)
+    logic = StageLogic(stage, nets, cfg)
+    opt, sched = make_optimizer(logic)
+
+    size = len(train_dataset)
+    spe = size // cfg.batch_size
+    if spe == 0:
+        raise ValueError(f"training set of {size} items is smaller than one batch ({cfg.batch_size})")
+    step = 0
+    val: dict = {}
+    if ckpt is not None:
+        if ckpt.get("dataset_size") != size or ckpt.get("steps_per_epoch") != spe:
+            raise ValueError(f"{ckpt_path}: checkpoint was trained on {ckpt.get('dataset_size')} items, "
+                             f"this training set has {size}; pass resume=False to start over")
+        for name in STAGE_NETWORKS[stage]:
+            nets.network(name).load_state_dict(ckpt["networks"][name])
+        opt.load_state_dict(ckpt["optimizer"])
+        if sched is not None and ckpt.get("scheduler") is not None:
+            sched.load_state_dict(ckpt["scheduler"])
+        step, val = int(ckpt["step"]), dict(ckpt.get("val") or {})
+        _set_rng_state(ckpt["rng"], device)
+    nets.to(device)
+    total = cfg.epochs * spe if cfg.max_steps is None else min(cfg.max_steps, cfg.epochs * spe)
+
+    def save(done: bool) -> None:
+        save_checkpoint(ckpt_path, {
+            "stage": stage, "config": _config_to_dict(cfg), "network_config": net_cfg.to_dict(),
+            "networks": {n: nets.network(n).state_dict() for n in STAGE_NETWORKS[stage]},
+            "optimizer": opt.state_dict(), "scheduler": sched.state_dict() if sched is not None else None,
+            "step": step, "steps_per_epoch": spe, "dataset_size": size, "done": done, "val": val,
+            "rng": _rng_state(device), "saved_at": _dt.datetime.now(_dt.timezone.utc).isoformat(),
+        })
+
+    if ckpt is not None and ckpt.get("done") and step >= total:
+        return StageResult(stage, step, True, ckpt_path, {}, val)
+
+    log = RunLog(ckpt_path.parent, tensorboard=cfg.tensorboard, fresh=ckpt is None)
+    if val_dataset is None:
+        warnings.warn(f"stage {stage!r}: no validation set given; training without validation", stacklevel=2)
+
+    validated_at = -1
+
+    def validate() -> dict:
+        nonlocal validated_at
+        validated_at = step
+        if val_dataset is None:
+            return {}
+        v = evaluate(logic, val_dataset, device=device, max_batches=cfg.val_batches,
+                     batch_size=cfg.batch_size, num_workers=cfg.num_workers)
+        log.scalars("val", step, v)
+        return v
+
+    logic.set_mode(True)
+    sums: dict[str, torch.Tensor] = {}
+    window = 0
+    last_train: dict = {}
+    checked = False
+    bar = tqdm(total=total, initial=step, desc=f"train {stage}", disable=not progress, dynamic_ncols=True)
+    try:
+        while step < total:
+            epoch, start = divmod(step, spe)
+            sampler = EpochBatchSampler(size, cfg.batch_size, seed=cfg.seed, epoch=epoch, start=start)
+            loader = DataLoader(train_dataset, batch_sampler=sampler, num_workers=cfg.num_workers,
+                                pin_memory=device.type == "cuda")
+            for batch in loader:
+                batch = _to_device(batch, device)
+                if not checked:
+                    check_batch(batch, net_cfg.task_dim)
+                    checked = True
+                for k, v in train_step(logic, opt, sched, batch).items():
+                    sums[k] = sums[k] + v if k in sums else v
+                window += 1
+                step += 1
+                bar.update(1)
+                if step % cfg.log_every == 0 or step == total:
+                    last_train = {k: float(v) / window for k, v in sums.items()}
+                    last_train["lr"] = opt.param_groups[0]["lr"]
+                    log.scalars("train", step, last_train)
+                    shown = {k: f"{v:.4g}" for k, v in last_train.items() if k != "lr"}
+                    bar.set_postfix(shown, refresh=False)
+                    sums, window = {}, 0
+                epoch_end = step % spe == 0
+                if (cfg.val_every and step % cfg.val_every == 0) or (cfg.val_every is None and epoch_end):
+                    val = validate()
+                if step % cfg.checkpoint_every == 0 or epoch_end:
+                    save(done=False)
+                if step >= total:
+                    break
+        if validated_at != step:
+            val = validate()
+        save(done=True)
+    finally:
+        bar.close()
+        log.close()
+    if progress and val:
+        tqdm.write(f"{stage}: validation " + ", ".join(f"{k}={v:.4g}" for k, v in val.items()))
+    return StageResult(stage, step, True, ckpt_path, last_train, val)
+
+
+def train_perception(
+    run_dir: str | os.PathLike,
+    train_dataset: Dataset,
+    *,
+    val_dataset: Dataset | None = None,
+    network_config: NetworkConfig | None = None,
+    configs: dict[str, StageConfig] | None = None,
+    stages: tuple[str, ...] = STAGES,
+    device: str | torch.device | None = None,
+    resume: bool = True,
+    progress: bool = True,
+) -> dict[str, StageResult]:
+    """Train the stages in the paper's order (C2, P2 -> A2 -> C1, P1 -> A1); see :func:`train_stage`.
+
+    Args:
+        configs: per-stage configs by stage name (missing stages use their defaults).
+        stages: the stages to run, a contiguous part of ``STAGES`` in order.
+    """
+    configs = dict(configs or {})
+    unknown = set(configs) - set(STAGES)
+    if unknown:
+        raise ValueError(f"configs for unknown stages {sorted(unknown)}; expected names from {STAGES}")
+    order = [s for s in STAGES if s in stages]
+    if list(stages) != order:
+        raise ValueError(f"stages must follow the training order {STAGES}, got {stages}")
+    results = {}
+    for s in order:
+        results[s] = train_stage(s, run_dir, train_dataset, val_dataset=val_dataset, config=configs.get(s),
+                                 network_config=network_config if s == STAGES[0] else None, device=device,
+                                 resume=resume, progress=progress)
+    return results
+
+
+def estimate_total_steps(dataset_size: int, config: StageConfig) -> int:
+    """Optimizer steps a stage will run on ``dataset_size`` items."""
+    spe = dataset_size // config.batch_size
+    total = config.epochs * spe
+    return total if config.max_steps is None else min(total, config.max_steps)
+
+
+__all__ = [
+    "BATCH_KEYS", "RESUMABLE_FIELDS", "STAGES", "STAGE_CONFIGS", "STAGE_NETWORKS", "STAGE_TEACHERS",
+    "EpochBatchSampler", "M1AffordanceConfig", "M1CriticProposalConfig", "M2AffordanceConfig",
+    "M2CriticProposalConfig", "RunLog", "StageConfig", "StageLogic", "StageResult", "check_batch",
+    "default_stage_config", "estimate_total_steps", "evaluate", "load_stage_networks", "make_optimizer",
+    "read_log", "train_perception", "train_stage", "train_step",
+]
