@@ -29,10 +29,11 @@ Differences from the released code, on purpose:
 
 - The released collection labels each trial with the motion it achieved (hindsight), so its
   perturbed task only needs to be far from the original. dualwarp's trials carry the task they
-  were run with, so a perturbed task must fail for the *recorded motion*: it is drawn from the
-  collection's task distribution and kept only when the task's success check on that motion
-  fails (direction outside the tolerance, or a rotation of the wrong sign or size), and it is
-  also at least the tolerance away from the original task.
+  were run with, so a perturbed task must fail for the *recorded motion*: it is drawn with the
+  released rule (:func:`dualwarp.data.sampling.perturb_task`) and kept only when it is at least
+  the success tolerance away from both the original task and the recorded motion (direction
+  outside ``direction_tolerance``; rotation of the wrong sign or off by ``rotation_tolerance``),
+  so the task's success check on that motion fails.
 - The released code draws perturbed pushing/toppling directions from the first quadrant only
   (``random.random()`` components); here they cover the whole circle.
 - Where a category lacks enough invalid trials (or failures), the shortfall is filled from the
@@ -76,15 +77,13 @@ def _angle(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.where((na < 1e-9) | (nb < 1e-9), torch.full_like(ang, math.pi), ang)
 
 
-def default_task_candidates(task: str, n: int, generator: torch.Generator) -> torch.Tensor:
-    """Draw ``n`` task parameters from the collection's distribution, shape [n, D] (CPU).
+def default_task_candidates(task: str, original: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    """Candidate perturbed tasks, one per row of ``original`` [n, D] (CPU): the collection
+    sampler's :func:`dualwarp.data.sampling.perturb_task` (the released code's rule: at least
+    30 deg away for pushing/toppling, 20 deg for rotating, 45 deg for picking-up)."""
+    from dualwarp.data.sampling import perturb_task
 
-    Uses :func:`dualwarp.data.sampling.sample_task_params` (the random sampler of the
-    collection), so perturbed tasks never fall outside what the networks see as real tasks.
-    """
-    from dualwarp.data.sampling import sample_task_params
-
-    return sample_task_params(task, n, generator=generator, device="cpu").reshape(n, -1).float()
+    return perturb_task(task, original, generator=generator)
 
 
 def perturbed_tasks(
@@ -94,7 +93,7 @@ def perturbed_tasks(
     *,
     config: TaskConfig,
     generator: torch.Generator,
-    candidates: Callable[[str, int, torch.Generator], torch.Tensor] = default_task_candidates,
+    candidates: Callable[[str, torch.Tensor, torch.Generator], torch.Tensor] = default_task_candidates,
     draws: int = 32,
     max_rounds: int = 64,
 ) -> torch.Tensor:
@@ -107,7 +106,7 @@ def perturbed_tasks(
             displacement [m] [P, 3]; toppling the tilt direction [P, 3]; rotating the yaw [rad] [P, 1].
         config: task thresholds (``direction_tolerance``, ``rotation_tolerance``).
         generator: torch generator (CPU).
-        candidates: ``(task, n, generator) -> [n, D]`` draws from the task distribution.
+        candidates: ``(task, original [n, D], generator) -> [n, D]``: one candidate per row.
         draws: candidates tried per row and round.
         max_rounds: rounds before giving up on rows with no acceptable candidate.
 
@@ -125,8 +124,9 @@ def perturbed_tasks(
         if todo.numel() == 0:
             return out
         n = todo.numel()
-        cand = candidates(task, n * draws, generator).reshape(n, draws, D)
         orig = original[todo][:, None, :]
+        repeated = orig.expand(n, draws, D).reshape(n * draws, D)
+        cand = candidates(task, repeated, generator).reshape(n, draws, D)
         mot = motion[todo][:, None, :]
         if task == "rotating":
             theta, yaw = cand[..., 0], mot[..., 0]
@@ -168,7 +168,7 @@ class InteractionDataset(Dataset):
         in_memory: read every scan into memory at construction (else one chunk per item).
         perturb_seed: seed of the perturbed tasks (fixed per dataset, so items are reproducible).
         config: thresholds for the perturbation (default: the task's default config).
-        candidates: task distribution for the perturbation (default: the collection sampler's).
+        candidates: candidate perturbed tasks (default :func:`default_task_candidates`).
         verify: shard verification level, as for :class:`InteractionStore`.
     """
 
@@ -181,7 +181,7 @@ class InteractionDataset(Dataset):
         in_memory: bool = False,
         perturb_seed: int = 0,
         config: TaskConfig | None = None,
-        candidates: Callable[[str, int, torch.Generator], torch.Tensor] | None = None,
+        candidates: Callable[[str, torch.Tensor, torch.Generator], torch.Tensor] | None = None,
         verify: str = "size",
     ):
         self.store = InteractionStore(root, task=task, verify=verify)

@@ -22,7 +22,8 @@ from dualwarp.sim.tasks import default_task_config
 from tests.data.interaction_synth import SyntheticSource
 
 
-def uniform_candidates(task, n, g):
+def uniform_candidates(task, original, g):
+    n = original.shape[0]
     if task == "rotating":
         return (torch.rand(n, 1, generator=g) * 2 - 1) * math.radians(60)
     ang = torch.rand(n, generator=g) * 2 * math.pi
@@ -62,8 +63,9 @@ def test_items_follow_the_batch_contract(pushing_dir):
     assert batch["pcs"].shape == (8, N, 3) and batch["success"].shape == (8,)
 
 
-def test_perturbed_tasks_fail_the_recorded_motion(pushing_dir):
-    ds = InteractionDataset(pushing_dir, candidates=uniform_candidates, perturb_seed=3)
+@pytest.mark.parametrize("candidates", [None, uniform_candidates], ids=["released-rule", "uniform"])
+def test_perturbed_tasks_fail_the_recorded_motion(pushing_dir, candidates):
+    ds = InteractionDataset(pushing_dir, candidates=candidates, perturb_seed=3)
     tol = default_task_config("pushing").direction_tolerance
     cambase_yaw = ds.store.read_all(scenes=False).scenes["cambase_yaw"]
     for j, row in enumerate(ds.positive_rows.tolist()):
@@ -82,7 +84,7 @@ def test_perturbed_tasks_fail_the_recorded_motion(pushing_dir):
         assert math.acos(max(-1, min(1, cos_m))) >= tol - 1e-5
         assert math.acos(max(-1, min(1, cos_o))) >= tol - 1e-5
         assert abs(float(t.norm()) - 1) < 1e-5 and abs(float(t[2])) < 1e-6
-    again = InteractionDataset(pushing_dir, candidates=uniform_candidates, perturb_seed=3)
+    again = InteractionDataset(pushing_dir, candidates=candidates, perturb_seed=3)
     assert torch.equal(again.perturbed_task, ds.perturbed_task)
 
 
@@ -96,9 +98,14 @@ def test_perturbed_rotation_fails():
     accomplished = (yaw[:, 0] * theta > 0) & ((yaw[:, 0] - theta).abs() < cfg.rotation_tolerance)
     assert not accomplished.any()
     assert ((theta - original[:, 0]).abs() >= cfg.rotation_tolerance).all()
+    g = torch.Generator().manual_seed(1)
+    released = perturbed_tasks("rotating", original, yaw, config=cfg, generator=g)
+    theta = released[:, 0]
+    assert not ((yaw[:, 0] * theta > 0) & ((yaw[:, 0] - theta).abs() < cfg.rotation_tolerance)).any()
+    assert (theta.abs() <= math.radians(50) + 1e-6).all()
     with pytest.raises(RuntimeError, match="no perturbed task"):
         perturbed_tasks("rotating", original, yaw, config=cfg, generator=torch.Generator().manual_seed(0),
-                        candidates=lambda task, n, g: torch.full((n, 1), 0.3), max_rounds=2)
+                        candidates=lambda task, o, g: torch.full_like(o, 0.3), max_rounds=2)
 
 
 def test_exchange_grippers(pushing_dir):
