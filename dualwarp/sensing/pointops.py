@@ -1,0 +1,582 @@
+"""Point-cloud operators of PointNet++ as Warp kernels, with a pure-torch reference of each.
+
+The Warp ops take and return torch tensors without copies (:func:`warp.from_torch`), run on the
+tensors' device and, on CUDA, on torch's current stream. Each has a ``backend="warp"|"torch"``
+switch; the ``*_reference`` functions are the torch versions, used by the tests and as the
+baseline of the speed comparison.
+
+Operators (semantics of the PointNet++ CUDA ops, ``pointnet2_ops``):
+
+* :func:`farthest_point_sample` -- iterative farthest-point sampling, first pick index 0.
+* :func:`ball_query` -- the first ``nsample`` points (in index order) strictly within ``radius``
+  of each query point, padded with the first one found (0 when none is found).
+* :func:`three_nn` -- the three nearest known points of each unknown point, with Euclidean
+  distances (``pointnet2_ops`` returns ``sqrt`` of its squared distances too).
+
+Autograd-friendly helpers that consume those indices are plain torch indexing:
+:func:`index_points` (channel-last), :func:`gather_operation`, :func:`group_points`,
+:func:`three_interpolate` (channel-first features ``[B, C, N]`` as in ``pointnet2_ops``) and
+:func:`three_interpolation_weights`.
+
+Farthest-point sampling on the GPU: one thread block per cloud, every step a block-wide argmax
+(``wp.tile`` + ``wp.tile_argmax``). A plain per-step sweep over all points reads every point at
+every step (1,024 clouds x 30,000 points x 8,192 steps is about 4 TB of memory traffic, over a
+second on an H100), so the points are first sorted along a Morton curve and cut into buckets of
+``bucket_size`` consecutive points with a bounding box and the largest current distance of the
+bucket. A new sample can only lower the distances in buckets whose box lies closer to it than
+the bucket's largest distance; all others are skipped exactly (no approximation), so after the
+first few steps each step touches a handful of buckets. Each thread owns the buckets
+``lane, lane + block_dim, ...``; neighbouring buckets therefore belong to different threads,
+which spreads the work of the buckets near the new sample over the block.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import warp as wp
+
+from dualwarp.sensing._interop import check_tensor, launch_scope, vec3_array
+
+__all__ = [
+    "ball_query",
+    "ball_query_reference",
+    "farthest_point_sample",
+    "farthest_point_sample_reference",
+    "gather_operation",
+    "group_points",
+    "index_points",
+    "three_interpolate",
+    "three_interpolation_weights",
+    "three_nn",
+    "three_nn_reference",
+]
+
+_BACKENDS = ("warp", "torch")
+
+
+def _check_backend(backend: str) -> None:
+    if backend not in _BACKENDS:
+        raise ValueError(f"backend must be 'warp' or 'torch', got {backend!r}")
+
+
+def _check_xyz(name: str, xyz: torch.Tensor) -> None:
+    check_tensor(name, xyz, ndim=3, last=3, dtypes=(torch.float32,))
+
+
+# ----------------------------------------------------------------------------------------------
+# farthest-point sampling
+# ----------------------------------------------------------------------------------------------
+
+
+@wp.kernel
+def _fps_bucket_kernel(
+    xyz: wp.array2d(dtype=wp.vec3),
+    box_lo: wp.array2d(dtype=wp.vec3),
+    box_hi: wp.array2d(dtype=wp.vec3),
+    dist: wp.array2d(dtype=float),
+    bucket_max: wp.array2d(dtype=float),
+    bucket_arg: wp.array2d(dtype=int),
+    start: wp.array(dtype=int),
+    bucket_size: int,
+    npoint: int,
+    out: wp.array2d(dtype=int),
+):
+    # one block per cloud; `xyz` is Morton-sorted and padded to buckets (padding has dist -1)
+    cloud, lane = wp.tid()
+    bucket_count = bucket_max.shape[1]
+    stride = wp.block_dim()
+    cur = start[cloud]
+    if lane == 0:
+        out[cloud, 0] = cur
+    for step in range(1, npoint):
+        q = xyz[cloud, cur]
+        best = wp.float32(-2.0)
+        best_index = wp.int32(-1)
+        k = lane
+        while k < bucket_count:
+            m = bucket_max[cloud, k]
+            gap = wp.max(wp.max(box_lo[cloud, k] - q, q - box_hi[cloud, k]), wp.vec3(0.0))
+            if wp.dot(gap, gap) < m:
+                # some distance in this bucket may drop: update it and its maximum
+                m = wp.float32(-1.0)
+                arg = wp.int32(-1)
+                first = k * bucket_size
+                for i in range(first, first + bucket_size):
+                    di = dist[cloud, i]
+                    if di > 0.0:
+                        dv = xyz[cloud, i] - q
+                        d = wp.dot(dv, dv)
+                        if d < di:
+                            di = d
+                            dist[cloud, i] = d
+                    if di > m:
+                        m = di
+                        arg = i
+                bucket_max[cloud, k] = m
+                bucket_arg[cloud, k] = arg
+            if m > best:
+                best = m
+                best_index = bucket_arg[cloud, k]
+            k += stride
+        winner = wp.tile_argmax(wp.tile(best))[0]
+        chosen = wp.tile_extract(wp.tile(best_index), winner)
+        if chosen >= 0:
+            cur = chosen
+        if lane == 0:
+            out[cloud, step] = cur
+
+
+def _spread_bits(x: torch.Tensor) -> torch.Tensor:
+    """Spread the low 10 bits of ``x`` so that two zero bits follow each (Morton interleave)."""
+    x = (x | (x << 16)) & 0x030000FF
+    x = (x | (x << 8)) & 0x0300F00F
+    x = (x | (x << 4)) & 0x030C30C3
+    return (x | (x << 2)) & 0x09249249
+
+
+def _valid_mask(xyz: torch.Tensor, counts: torch.Tensor | None) -> torch.Tensor | None:
+    if counts is None:
+        return None
+    B, N, _ = xyz.shape
+    check_tensor("counts", counts, ndim=1, dtypes=(torch.int32, torch.int64))
+    if counts.shape[0] != B:
+        raise ValueError(f"counts must have shape [{B}] (one per cloud of xyz), got {tuple(counts.shape)}")
+    if counts.device != xyz.device:
+        raise ValueError(f"counts is on {counts.device} but xyz is on {xyz.device}")
+    if bool(((counts < 0) | (counts > N)).any()):
+        raise ValueError(f"counts must lie in [0, {N}] (the number of points of xyz), got {counts.tolist()}")
+    return torch.arange(N, device=xyz.device)[None, :] < counts[:, None].long()
+
+
+def farthest_point_sample(
+    xyz: torch.Tensor,
+    npoint: int,
+    *,
+    counts: torch.Tensor | None = None,
+    backend: str = "warp",
+    bucket_size: int = 32,
+    block_dim: int = 128,
+) -> torch.Tensor:
+    """Farthest-point sampling of each cloud, starting from point 0 (the PointNet++ convention).
+
+    Args:
+        xyz: Points [m], shape [B, N, 3], float32.
+        npoint: Number of samples per cloud (may exceed the valid count: then, once every valid
+            point is taken, already-taken points repeat).
+        counts: Valid prefix length of each cloud, shape [B] (int32 or int64), each in [0, N];
+            points at or after it are ignored. ``None``: all N points are valid. A cloud with no
+            valid point gets index 0 throughout.
+        backend: ``"warp"`` (bucketed block-per-cloud kernel) or ``"torch"`` (the reference).
+        bucket_size: Points per spatial bucket of the Warp kernel (a tuning knob, not semantics).
+        block_dim: Threads per cloud on CUDA (on CPU, Warp runs one thread per block).
+
+    Returns:
+        Indices into ``xyz``, shape [B, npoint], int64. Ties between equally far points may be
+        broken differently from the reference.
+    """
+    _check_backend(backend)
+    _check_xyz("xyz", xyz)
+    if int(npoint) < 1:
+        raise ValueError(f"npoint must be >= 1, got {npoint}")
+    if backend == "torch":
+        return farthest_point_sample_reference(xyz, npoint, counts=counts)
+    if bucket_size < 1 or block_dim < 1:
+        raise ValueError(f"bucket_size and block_dim must be >= 1, got {bucket_size}, {block_dim}")
+    B, N, _ = xyz.shape
+    device = xyz.device
+    valid = _valid_mask(xyz, counts)
+    if B == 0:
+        return torch.zeros(0, npoint, dtype=torch.int64, device=device)
+    if N == 0:
+        raise ValueError("xyz has no points (shape [B, 0, 3])")
+    xyz = xyz.detach()
+
+    # Morton codes over each cloud's box of valid points; invalid points sort last
+    inf = torch.tensor(float("inf"), device=device)
+    if valid is None:
+        lo, hi = xyz.amin(dim=1), xyz.amax(dim=1)
+    else:
+        lo = torch.where(valid[..., None], xyz, inf).amin(dim=1)
+        hi = torch.where(valid[..., None], xyz, -inf).amax(dim=1)
+        empty = ~valid.any(dim=1, keepdim=True)
+        lo = torch.where(empty, torch.zeros_like(lo), lo)
+        hi = torch.where(empty, torch.zeros_like(hi), hi)
+    scale = 1023.0 / (hi - lo).amax(dim=1, keepdim=True).clamp_min(1e-12)
+    cell = ((xyz - lo[:, None]) * scale[:, None]).clamp(0, 1023).to(torch.int64)
+    code = (_spread_bits(cell[..., 0]) << 2) | (_spread_bits(cell[..., 1]) << 1) | _spread_bits(cell[..., 2])
+    if valid is not None:
+        code = torch.where(valid, code, torch.full_like(code, 1 << 31))
+    _, perm = torch.sort(code, dim=1, stable=True)
+
+    bucket_count = (N + bucket_size - 1) // bucket_size
+    padded = bucket_count * bucket_size
+    sorted_xyz = xyz.new_zeros(B, padded, 3)
+    sorted_xyz[:, :N] = torch.gather(xyz, 1, perm[..., None].expand(-1, -1, 3))
+    sorted_valid = torch.zeros(B, padded, dtype=torch.bool, device=device)
+    sorted_valid[:, :N] = True if valid is None else torch.gather(valid, 1, perm)
+
+    boxed = sorted_xyz.view(B, bucket_count, bucket_size, 3)
+    vmask = sorted_valid.view(B, bucket_count, bucket_size, 1)
+    box_lo = torch.where(vmask, boxed, inf).amin(dim=2).contiguous()
+    box_hi = torch.where(vmask, boxed, -inf).amax(dim=2).contiguous()
+    dist = torch.where(sorted_valid, inf, -1.0).contiguous()
+    bucket_max = torch.where(vmask[..., 0].any(dim=2), inf, -1.0).contiguous()
+    bucket_arg = torch.zeros(B, bucket_count, dtype=torch.int32, device=device)
+    start = (perm == 0).to(torch.int32).argmax(dim=1).to(torch.int32)
+    out = torch.empty(B, int(npoint), dtype=torch.int32, device=device)
+
+    with launch_scope(device) as wdev:
+        wp.launch_tiled(
+            _fps_bucket_kernel,
+            dim=[B],
+            inputs=[
+                vec3_array(sorted_xyz),
+                vec3_array(box_lo),
+                vec3_array(box_hi),
+                wp.from_torch(dist),
+                wp.from_torch(bucket_max),
+                wp.from_torch(bucket_arg),
+                wp.from_torch(start),
+                int(bucket_size),
+                int(npoint),
+                wp.from_torch(out),
+            ],
+            block_dim=int(block_dim),
+            device=wdev,
+        )
+    return torch.gather(perm, 1, out.long())
+
+
+def farthest_point_sample_reference(
+    xyz: torch.Tensor, npoint: int, *, counts: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Torch reference of :func:`farthest_point_sample` (same arguments and result).
+
+    Ties go to the lowest index (``torch.argmax``).
+    """
+    _check_xyz("xyz", xyz)
+    if int(npoint) < 1:
+        raise ValueError(f"npoint must be >= 1, got {npoint}")
+    B, N, _ = xyz.shape
+    valid = _valid_mask(xyz, counts)
+    xyz = xyz.detach()
+    dist = torch.full((B, N), float("inf"), device=xyz.device)
+    if valid is not None:
+        dist = torch.where(valid, dist, torch.full_like(dist, -1.0))
+    idx = torch.zeros(B, int(npoint), dtype=torch.int64, device=xyz.device)
+    cur = torch.zeros(B, dtype=torch.int64, device=xyz.device)
+    rows = torch.arange(B, device=xyz.device)
+    has_valid = None if valid is None else valid.any(dim=1)
+    for i in range(int(npoint)):
+        idx[:, i] = cur
+        q = xyz[rows, cur]
+        d = ((xyz - q[:, None, :]) ** 2).sum(dim=-1)
+        dist = torch.where(dist > 0, torch.minimum(dist, d), dist)
+        nxt = dist.argmax(dim=1)
+        cur = nxt if has_valid is None else torch.where(has_valid, nxt, cur)
+    return idx
+
+
+# ----------------------------------------------------------------------------------------------
+# ball query
+# ----------------------------------------------------------------------------------------------
+
+
+@wp.kernel
+def _ball_query_kernel(
+    xyz: wp.array2d(dtype=wp.vec3),
+    new_xyz: wp.array2d(dtype=wp.vec3),
+    radius2: float,
+    nsample: int,
+    out: wp.array3d(dtype=wp.int64),
+):
+    b, s = wp.tid()
+    q = new_xyz[b, s]
+    count = wp.int32(0)
+    first = wp.int64(0)
+    n = xyz.shape[1]
+    j = wp.int32(0)
+    while j < n and count < nsample:
+        dv = xyz[b, j] - q
+        if wp.dot(dv, dv) < radius2:
+            if count == 0:
+                first = wp.int64(j)
+            out[b, s, count] = wp.int64(j)
+            count += 1
+        j += 1
+    for k in range(count, nsample):
+        out[b, s, k] = first
+
+
+def _check_ball_args(radius: float, nsample: int, xyz: torch.Tensor, new_xyz: torch.Tensor) -> None:
+    _check_xyz("xyz", xyz)
+    _check_xyz("new_xyz", new_xyz)
+    if xyz.shape[0] != new_xyz.shape[0]:
+        raise ValueError(
+            f"xyz and new_xyz must have the same batch size, got {xyz.shape[0]} and {new_xyz.shape[0]}"
+        )
+    if xyz.device != new_xyz.device:
+        raise ValueError(f"xyz is on {xyz.device} but new_xyz is on {new_xyz.device}")
+    if not float(radius) > 0.0:
+        raise ValueError(f"radius must be > 0 [m], got {radius}")
+    if int(nsample) < 1:
+        raise ValueError(f"nsample must be >= 1, got {nsample}")
+
+
+def ball_query(
+    radius: float, nsample: int, xyz: torch.Tensor, new_xyz: torch.Tensor, *, backend: str = "warp"
+) -> torch.Tensor:
+    """Neighbours of each query point within a ball (PointNet++ ``ball_query``).
+
+    Args:
+        radius: Ball radius [m]; a point belongs when its distance is strictly below it.
+        nsample: Neighbours per query.
+        xyz: Points [m], shape [B, N, 3], float32.
+        new_xyz: Query centres [m], shape [B, S, 3], float32.
+        backend: ``"warp"`` or ``"torch"``.
+
+    Returns:
+        Indices into ``xyz``, shape [B, S, nsample], int64: the first ``nsample`` points in index
+        order inside the ball, the remaining slots filled with the first one found (0 if none).
+    """
+    _check_backend(backend)
+    _check_ball_args(radius, nsample, xyz, new_xyz)
+    if backend == "torch":
+        return ball_query_reference(radius, nsample, xyz, new_xyz)
+    B, S = new_xyz.shape[:2]
+    out = torch.zeros(B, S, int(nsample), dtype=torch.int64, device=xyz.device)
+    if B == 0 or S == 0 or xyz.shape[1] == 0:
+        return out
+    with launch_scope(xyz.device) as wdev:
+        wp.launch(
+            _ball_query_kernel,
+            dim=(B, S),
+            inputs=[
+                vec3_array(xyz.detach().contiguous()),
+                vec3_array(new_xyz.detach().contiguous()),
+                float(radius) ** 2,
+                int(nsample),
+                wp.from_torch(out),
+            ],
+            device=wdev,
+        )
+    return out
+
+
+def ball_query_reference(
+    radius: float, nsample: int, xyz: torch.Tensor, new_xyz: torch.Tensor
+) -> torch.Tensor:
+    """Torch reference of :func:`ball_query` (same arguments and result)."""
+    _check_ball_args(radius, nsample, xyz, new_xyz)
+    B, N, _ = xyz.shape
+    S = new_xyz.shape[1]
+    if N == 0:
+        return torch.zeros(B, S, int(nsample), dtype=torch.int64, device=xyz.device)
+    d2 = _squared_distances(new_xyz.detach(), xyz.detach())  # [B, S, N]
+    order = torch.arange(N, device=xyz.device).expand(B, S, N)
+    key = torch.where(d2 < float(radius) ** 2, order, torch.full_like(order, N))
+    k = min(int(nsample), N)
+    found = torch.topk(key, k, dim=-1, largest=False, sorted=True).values
+    if k < nsample:
+        found = torch.cat([found, found.new_full((B, S, int(nsample) - k), N)], dim=-1)
+    first = found[..., :1]
+    first = torch.where(first == N, torch.zeros_like(first), first)
+    return torch.where(found == N, first.expand_as(found), found)
+
+
+def _squared_distances(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Exact pairwise squared distances [B, n, m] (no matmul expansion, which loses precision)."""
+    return torch.cdist(a, b, compute_mode="donot_use_mm_for_euclid_dist") ** 2
+
+
+# ----------------------------------------------------------------------------------------------
+# three nearest neighbours and interpolation
+# ----------------------------------------------------------------------------------------------
+
+
+@wp.kernel
+def _three_nn_kernel(
+    unknown: wp.array2d(dtype=wp.vec3),
+    known: wp.array2d(dtype=wp.vec3),
+    dist: wp.array3d(dtype=float),
+    idx: wp.array3d(dtype=wp.int64),
+):
+    b, i = wp.tid()
+    p = unknown[b, i]
+    d1 = wp.float32(1.0e38)
+    d2 = wp.float32(1.0e38)
+    d3 = wp.float32(1.0e38)
+    i1 = wp.int32(0)
+    i2 = wp.int32(0)
+    i3 = wp.int32(0)
+    for j in range(known.shape[1]):
+        dv = known[b, j] - p
+        d = wp.dot(dv, dv)
+        if d < d1:
+            d3 = d2
+            i3 = i2
+            d2 = d1
+            i2 = i1
+            d1 = d
+            i1 = j
+        elif d < d2:
+            d3 = d2
+            i3 = i2
+            d2 = d
+            i2 = j
+        elif d < d3:
+            d3 = d
+            i3 = j
+    dist[b, i, 0] = wp.sqrt(d1)
+    dist[b, i, 1] = wp.sqrt(d2)
+    dist[b, i, 2] = wp.sqrt(d3)
+    idx[b, i, 0] = wp.int64(i1)
+    idx[b, i, 1] = wp.int64(i2)
+    idx[b, i, 2] = wp.int64(i3)
+
+
+def _check_three_nn(unknown: torch.Tensor, known: torch.Tensor) -> None:
+    _check_xyz("unknown", unknown)
+    _check_xyz("known", known)
+    if unknown.shape[0] != known.shape[0]:
+        raise ValueError(
+            f"unknown and known must have the same batch size, got {unknown.shape[0]} and {known.shape[0]}"
+        )
+    if known.shape[1] < 3:
+        raise ValueError(f"known needs at least 3 points per cloud, got shape {tuple(known.shape)}")
+    if unknown.device != known.device:
+        raise ValueError(f"unknown is on {unknown.device} but known is on {known.device}")
+
+
+def three_nn(
+    unknown: torch.Tensor, known: torch.Tensor, *, backend: str = "warp"
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The three nearest known points of each unknown point.
+
+    Args:
+        unknown: Points to interpolate at [m], shape [B, n, 3], float32.
+        known: Points carrying features [m], shape [B, m, 3], float32, m >= 3.
+        backend: ``"warp"`` or ``"torch"``.
+
+    Returns:
+        ``(dist, idx)``: Euclidean distances [m], shape [B, n, 3], ascending, and indices into
+        ``known``, shape [B, n, 3], int64.
+    """
+    _check_backend(backend)
+    _check_three_nn(unknown, known)
+    if backend == "torch":
+        return three_nn_reference(unknown, known)
+    B, n = unknown.shape[:2]
+    dist = torch.empty(B, n, 3, dtype=torch.float32, device=unknown.device)
+    idx = torch.empty(B, n, 3, dtype=torch.int64, device=unknown.device)
+    if B == 0 or n == 0:
+        return dist, idx
+    with launch_scope(unknown.device) as wdev:
+        wp.launch(
+            _three_nn_kernel,
+            dim=(B, n),
+            inputs=[
+                vec3_array(unknown.detach().contiguous()),
+                vec3_array(known.detach().contiguous()),
+                wp.from_torch(dist),
+                wp.from_torch(idx),
+            ],
+            device=wdev,
+        )
+    return dist, idx
+
+
+def three_nn_reference(unknown: torch.Tensor, known: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Torch reference of :func:`three_nn` (same arguments and result)."""
+    _check_three_nn(unknown, known)
+    d2 = _squared_distances(unknown.detach(), known.detach())
+    values, idx = torch.topk(d2, 3, dim=-1, largest=False, sorted=True)
+    return values.sqrt(), idx
+
+
+def three_interpolation_weights(dist: torch.Tensor) -> torch.Tensor:
+    """Inverse-distance weights ``1 / (d + 1e-8)``, normalised to sum 1 over the last axis.
+
+    Args:
+        dist: Distances [m] from :func:`three_nn`, shape [B, n, 3].
+
+    Returns:
+        Weights, shape [B, n, 3].
+    """
+    recip = 1.0 / (dist + 1e-8)
+    return recip / recip.sum(dim=-1, keepdim=True)
+
+
+def three_interpolate(features: torch.Tensor, idx: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """Weighted sum of three known features at each unknown point (differentiable in ``features``).
+
+    Args:
+        features: Known features, shape [B, C, m].
+        idx: Indices into the known points, shape [B, n, 3], int64.
+        weight: Weights, shape [B, n, 3] (e.g. :func:`three_interpolation_weights`).
+
+    Returns:
+        Interpolated features, shape [B, C, n].
+    """
+    check_tensor("features", features, ndim=3)
+    check_tensor("idx", idx, ndim=3, last=3, dtypes=(torch.int64,))
+    check_tensor("weight", weight, ndim=3, last=3)
+    B, C, _ = features.shape
+    n = idx.shape[1]
+    picked = torch.gather(features, 2, idx.reshape(B, 1, n * 3).expand(B, C, n * 3)).view(B, C, n, 3)
+    return (picked * weight[:, None]).sum(dim=-1)
+
+
+def index_points(points: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """Channel-last gather: ``out[b, i...] = points[b, idx[b, i...]]`` (differentiable in ``points``).
+
+    Args:
+        points: Values, shape [B, N, *F] (e.g. xyz [B, N, 3]).
+        idx: Indices, shape [B, *I], int64.
+
+    Returns:
+        Gathered values, shape [B, *I, *F].
+    """
+    check_tensor("idx", idx, dtypes=(torch.int64,))
+    if idx.shape[0] != points.shape[0]:
+        raise ValueError(f"idx batch {idx.shape[0]} does not match points batch {points.shape[0]}")
+    B, N = points.shape[:2]
+    feat = points.shape[2:]
+    width = math.prod(feat)
+    flat = idx.reshape(B, -1, 1).expand(-1, -1, width)
+    return torch.gather(points.reshape(B, N, width), 1, flat).reshape(*idx.shape, *feat)
+
+
+def gather_operation(features: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """Channel-first gather (PointNet++ ``gather_operation``), differentiable in ``features``.
+
+    Args:
+        features: Shape [B, C, N].
+        idx: Shape [B, S], int64.
+
+    Returns:
+        Shape [B, C, S].
+    """
+    check_tensor("features", features, ndim=3)
+    check_tensor("idx", idx, ndim=2, dtypes=(torch.int64,))
+    B, C, _ = features.shape
+    return torch.gather(features, 2, idx[:, None, :].expand(B, C, idx.shape[1]))
+
+
+def group_points(features: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """Channel-first grouping (PointNet++ ``grouping_operation``), differentiable in ``features``.
+
+    Args:
+        features: Shape [B, C, N].
+        idx: Shape [B, S, K], int64 (e.g. from :func:`ball_query`).
+
+    Returns:
+        Shape [B, C, S, K].
+    """
+    check_tensor("features", features, ndim=3)
+    check_tensor("idx", idx, ndim=3, dtypes=(torch.int64,))
+    B, C, _ = features.shape
+    S, K = idx.shape[1:]
+    return torch.gather(features, 2, idx.reshape(B, 1, S * K).expand(B, C, S * K)).view(B, C, S, K)
