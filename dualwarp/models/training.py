@@ -215,22 +215,47 @@ def _to_device(batch: dict, device: torch.device) -> dict:
 
 
 class EpochBatchSampler(Sampler):
-    """Shuffled, full batches of one epoch from a seeded permutation, starting at batch ``start``.
+    """Full batches of one epoch's item order, starting at batch ``start``.
 
-    The permutation depends only on (seed, epoch), so a resumed run sees the same batches.
+    The order is a permutation seeded by (seed, epoch), or, with ``base``, the items of a sampler
+    such as :class:`dualwarp.data.dataset.BalancedSampler` (``base.set_epoch(epoch)`` is called
+    first when it exists, so the order depends only on the epoch). Either way a resumed run sees
+    the same batches.
+
+    Args:
+        size: items an epoch (``len(dataset)``, or ``len(base)``).
+        batch_size: items a batch (a short last batch is dropped).
+        seed: permutation seed (unused with ``base``).
+        epoch: the epoch.
+        start: first batch to yield.
+        base: a sampler of dataset indices, or None.
     """
 
-    def __init__(self, size: int, batch_size: int, *, seed: int, epoch: int, start: int = 0):
+    def __init__(self, size: int, batch_size: int, *, seed: int, epoch: int, start: int = 0,
+                 base: Sampler | None = None):
         self.size, self.batch_size, self.seed, self.epoch, self.start = size, batch_size, seed, epoch, start
+        self.base = base
 
     def __len__(self) -> int:
         return max(self.size // self.batch_size - self.start, 0)
 
+    def order(self) -> torch.Tensor:
+        """The epoch's item order, int64 [size]."""
+        if self.base is None:
+            g = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
+            return torch.randperm(self.size, generator=g)
+        if hasattr(self.base, "set_epoch"):
+            self.base.set_epoch(self.epoch)
+        order = torch.as_tensor(list(self.base), dtype=torch.int64)
+        if order.numel() != self.size:
+            raise ValueError(f"sampler gave {order.numel()} items in epoch {self.epoch}, expected "
+                             f"{self.size} (training needs a sampler of constant length)")
+        return order
+
     def __iter__(self):
-        g = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
-        perm = torch.randperm(self.size, generator=g)
+        order = self.order()
         for i in range(self.start, self.size // self.batch_size):
-            yield perm[i * self.batch_size:(i + 1) * self.batch_size].tolist()
+            yield order[i * self.batch_size:(i + 1) * self.batch_size].tolist()
 
 
 # --------------------------------------------------------------------------------------- stages
@@ -316,10 +341,17 @@ def train_step(logic: StageLogic, opt: torch.optim.Optimizer, sched, batch: dict
 
 @torch.no_grad()
 def evaluate(logic: StageLogic, dataset: Dataset, *, device: torch.device, max_batches: int,
-             batch_size: int, num_workers: int = 0) -> dict[str, float]:
-    """Mean loss terms of the stage over the first ``max_batches`` batches of ``dataset`` (eval mode)."""
+             batch_size: int, num_workers: int = 0, sampler: Sampler | None = None,
+             seed: int = 0) -> dict[str, float]:
+    """Mean loss terms of the stage over ``max_batches`` batches of ``dataset`` (eval mode).
+
+    The batches are the first of a fixed order (a permutation seeded by ``seed``, or ``sampler``'s
+    epoch-0 order), so every validation of a run sees the same items.
+    """
     logic.set_mode(False)
-    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=num_workers)
+    size = len(sampler) if sampler is not None else len(dataset)
+    order = EpochBatchSampler(size, 1, seed=seed, epoch=0, base=sampler).order()[: max_batches * batch_size]
+    loader = DataLoader(dataset, batch_size=batch_size, sampler=order.tolist(), num_workers=num_workers)
     sums: dict[str, torch.Tensor] = {}
     count = 0
     for i, batch in enumerate(loader):
@@ -462,6 +494,8 @@ def train_stage(
     device: str | torch.device | None = None,
     resume: bool = True,
     progress: bool = True,
+    sampler: Sampler | None = None,
+    val_sampler: Sampler | None = None,
 ) -> StageResult:
     """Train one stage, resuming from its checkpoint.
 
@@ -476,6 +510,9 @@ def train_stage(
         device: torch device (default: CUDA when available).
         resume: continue from the stage's checkpoint if there is one (False starts over).
         progress: show a tqdm bar.
+        sampler: optional sampler of training indices with a constant length (e.g.
+            :class:`dualwarp.data.dataset.BalancedSampler`); default: every item, shuffled per epoch.
+        val_sampler: optional sampler of validation indices (its epoch-0 order is used).
 
     Returns:
         A :class:`StageResult`.
@@ -522,7 +559,7 @@ def train_stage(
     logic = StageLogic(stage, nets, cfg)
     opt, sched = make_optimizer(logic)
 
-    size = len(train_dataset)
+    size = len(sampler) if sampler is not None else len(train_dataset)
     spe = size // cfg.batch_size
     if spe == 0:
         raise ValueError(f"training set of {size} items is smaller than one batch ({cfg.batch_size})")
@@ -530,8 +567,8 @@ def train_stage(
     val: dict = {}
     if ckpt is not None:
         if ckpt.get("dataset_size") != size or ckpt.get("steps_per_epoch") != spe:
-            raise ValueError(f"{ckpt_path}: checkpoint was trained on {ckpt.get('dataset_size')} items, "
-                             f"this training set has {size}; pass resume=False to start over")
+            raise ValueError(f"{ckpt_path}: checkpoint was trained on {ckpt.get('dataset_size')} items an "
+                             f"epoch, this training set gives {size}; pass resume=False to start over")
         for name in STAGE_NETWORKS[stage]:
             nets.network(name).load_state_dict(ckpt["networks"][name])
         opt.load_state_dict(ckpt["optimizer"])
@@ -566,7 +603,8 @@ def train_stage(
         if val_dataset is None:
             return {}
         v = evaluate(logic, val_dataset, device=device, max_batches=cfg.val_batches,
-                     batch_size=cfg.batch_size, num_workers=cfg.num_workers)
+                     batch_size=cfg.batch_size, num_workers=cfg.num_workers, sampler=val_sampler,
+                     seed=cfg.seed)
         log.scalars("val", step, v)
         return v
 
@@ -579,8 +617,9 @@ def train_stage(
     try:
         while step < total:
             epoch, start = divmod(step, spe)
-            sampler = EpochBatchSampler(size, cfg.batch_size, seed=cfg.seed, epoch=epoch, start=start)
-            loader = DataLoader(train_dataset, batch_sampler=sampler, num_workers=cfg.num_workers,
+            batches = EpochBatchSampler(size, cfg.batch_size, seed=cfg.seed, epoch=epoch, start=start,
+                                        base=sampler)
+            loader = DataLoader(train_dataset, batch_sampler=batches, num_workers=cfg.num_workers,
                                 pin_memory=device.type == "cuda")
             for batch in loader:
                 batch = _to_device(batch, device)
@@ -628,6 +667,8 @@ def train_perception(
     device: str | torch.device | None = None,
     resume: bool = True,
     progress: bool = True,
+    sampler: Sampler | None = None,
+    val_sampler: Sampler | None = None,
 ) -> dict[str, StageResult]:
     """Train the stages in the paper's order (C2, P2 -> A2 -> C1, P1 -> A1); see :func:`train_stage`.
 
@@ -646,7 +687,7 @@ def train_perception(
     for s in order:
         results[s] = train_stage(s, run_dir, train_dataset, val_dataset=val_dataset, config=configs.get(s),
                                  network_config=network_config if s == STAGES[0] else None, device=device,
-                                 resume=resume, progress=progress)
+                                 resume=resume, progress=progress, sampler=sampler, val_sampler=val_sampler)
     return results
 
 

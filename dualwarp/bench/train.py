@@ -1,0 +1,173 @@
+"""Perception benchmark: training throughput (Warp ops vs torch reference), proposal latency, memory.
+
+Run ``python -m dualwarp.bench.train [--device cuda]``. Figures (each printed and appended to
+``benchmarks/results.jsonl`` through :func:`dualwarp.bench.records.append_record`):
+
+* ``train_samples_per_s_warp`` / ``train_samples_per_s_torch``: interactions a second through a
+  training step of the first stage (C2 + P2: two PointNet++ backbones forward and backward),
+  with the Warp point ops and with their pure-torch references, same weights, same run.
+* ``warp_ops_speedup_vs_torch``: the ratio of the two.
+* ``proposal_latency_ms``: one scan through A1 -> P1 -> C1 -> A2 -> P2 -> C2 with the paper's
+  sampling (10 x 100 first-gripper and 10 x 10 x 100 pair candidates), Warp ops.
+* ``inference_gpu_mb`` (CUDA only): ``torch.cuda.max_memory_allocated`` over that proposal,
+  the six networks' weights included.
+* ``train_all_networks_100k_minutes``: time to train all six networks (the four stages) on
+  100,000 interactions, from each stage's measured step time x its steps (``--epochs`` passes
+  over the interactions at the batch size); the record says so in ``derived``.
+
+Batches are synthetic (random boxes, :mod:`dualwarp.models.synthetic`) and stay on the device,
+so the figures exclude data loading. Defaults: 8,192 points and batch 32 on CUDA (the paper's
+sizes); on CPU a smoke-sized 1,024 points and batch 4.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import torch
+from torch.utils.data import default_collate
+
+from dualwarp.bench.records import append_record
+from dualwarp.models.inference import ProposalConfig, propose
+from dualwarp.models.networks import NetworkConfig, PerceptionNetworks
+from dualwarp.models.pointnet2 import PointNet2Config
+from dualwarp.models.synthetic import SyntheticPairDataset
+from dualwarp.models.training import STAGES, StageLogic, default_stage_config, make_optimizer, train_step
+
+NAME = "train"
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _batch(batch_size: int, points: int, device: torch.device, seed: int) -> dict:
+    data = SyntheticPairDataset(batch_size, num_clouds=batch_size, num_points=points, seed=seed)
+    return {k: v.to(device) for k, v in default_collate([data[i] for i in range(batch_size)]).items()}
+
+
+def time_stage(nets: PerceptionNetworks, stage: str, batch: dict, *, backend: str, steps: int, warmup: int,
+               device: torch.device) -> float:
+    """Seconds a training step of ``stage`` with the given point-op backend (mean over ``steps``)."""
+    nets.set_backend(backend)
+    logic = StageLogic(stage, nets, default_stage_config(stage, batch_size=batch["pcs"].shape[0]))
+    logic.set_mode(True)
+    opt, sched = make_optimizer(logic)
+    for _ in range(warmup):
+        train_step(logic, opt, sched, batch)
+    _sync(device)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        train_step(logic, opt, sched, batch)
+    _sync(device)
+    return (time.perf_counter() - t0) / steps
+
+
+def time_proposal(nets: PerceptionNetworks, pcs: torch.Tensor, task: torch.Tensor, *, reps: int, warmup: int,
+                  device: torch.device) -> float:
+    """Seconds one :func:`propose` call over ``pcs`` [S, N, 3] takes (mean over ``reps``)."""
+    gen = torch.Generator(device=device).manual_seed(0)
+    cfg = ProposalConfig(scans_per_chunk=max(1, pcs.shape[0]))
+    for _ in range(warmup):
+        propose(nets, pcs, task, config=cfg, generator=gen)
+    _sync(device)
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        propose(nets, pcs, task, config=cfg, generator=gen)
+    _sync(device)
+    return (time.perf_counter() - t0) / reps
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m dualwarp.bench.train",
+                                     description=__doc__.splitlines()[0])
+    parser.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
+    parser.add_argument("--points", type=int, default=None, help="points a cloud (default 8192 / CPU 1024)")
+    parser.add_argument("--batch", type=int, default=None, help="batch size (default 32 CUDA, 4 CPU)")
+    parser.add_argument("--steps", type=int, default=None, help="timed steps a measurement (default 20 / 3)")
+    parser.add_argument("--warmup", type=int, default=3, help="untimed steps first (kernel compiles, caches)")
+    parser.add_argument("--scans", type=int, default=None, help="scans of the batched latency (16 / 2)")
+    parser.add_argument("--interactions", type=int, default=100_000, help="dataset size of the extrapolation")
+    parser.add_argument("--epochs", type=int, default=1, help="passes over the interactions a stage")
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+    parser.add_argument("--no-record", action="store_true", help="print only; do not append records")
+    args = parser.parse_args(argv)
+
+    from dualwarp.sim.physics import device_name
+
+    device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    if device.type == "cuda" and device.index is None:
+        device = torch.device("cuda", torch.cuda.current_device())
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    gpu = device.type == "cuda"
+    points = args.points or (8192 if gpu else 1024)
+    batch_size = args.batch or (32 if gpu else 4)
+    steps = args.steps or (20 if gpu else 3)
+    scans = args.scans or (16 if gpu else 2)
+    card = device_name("cpu" if not gpu else f"cuda:{device.index}")
+    sizes = {"points": points, "batch_size": batch_size, "timed_steps": steps, "warmup_steps": args.warmup}
+
+    def record(name: str, value: float, unit: str, **extra) -> None:
+        print(f"{name}: {value:.4g} {unit}")
+        if not args.no_record:
+            append_record(name, value, unit, card, extra={**sizes, **extra})
+
+    torch.manual_seed(0)
+    nets = PerceptionNetworks(NetworkConfig(task="pushing", backbone=PointNet2Config(backend="warp")))
+    nets = nets.to(device).eval()
+    print(f"device {card}; {points} points, batch {batch_size}")
+
+    # --- inference first, so the memory peak is not the training's
+    batch = _batch(max(batch_size, scans), points, device, seed=1)
+    task = batch["task"][0]
+    one = batch["pcs"][:1]
+    if gpu:
+        torch.cuda.empty_cache()
+        torch.cuda.reset_peak_memory_stats(device)
+    latency = time_proposal(nets, one, task, reps=max(steps // 2, 2), warmup=args.warmup, device=device)
+    if gpu:
+        peak_mb = torch.cuda.max_memory_allocated(device) / 2**20
+        record("inference_gpu_mb", peak_mb, "MB", scans=1,
+               note="torch.cuda.max_memory_allocated over single-scan proposals, weights included")
+    many = time_proposal(nets, batch["pcs"][:scans], task, reps=max(steps // 4, 1), warmup=1, device=device)
+    record("proposal_latency_ms", latency * 1e3, "ms", scans=1, batched_scans=scans,
+           batched_ms_per_scan=many * 1e3 / scans,
+           sampling="10 p1 x 100 R1 -> 10 u1 x 10 p2 x 100 R2, top 10% points / 1% critic")
+    del one
+    if gpu:
+        torch.cuda.empty_cache()
+
+    # --- training throughput, Warp ops vs torch reference, same weights, same batch
+    batch = {k: v[:batch_size] for k, v in batch.items()}
+    per_backend = {}
+    for backend in ("warp", "torch"):
+        per_backend[backend] = time_stage(nets, "c2p2", batch, backend=backend, steps=steps,
+                                          warmup=args.warmup, device=device)
+        record(f"train_samples_per_s_{backend}", batch_size / per_backend[backend], "samples/s",
+               stage="c2p2", backend=backend)
+    record("warp_ops_speedup_vs_torch", per_backend["torch"] / per_backend["warp"], "x", stage="c2p2",
+           note="ratio of c2p2 training steps/s, Warp point ops over the torch references")
+
+    # --- all stages (Warp ops): extrapolate to the dataset size
+    steps_per_epoch = math.ceil(args.interactions / batch_size)
+    stage_s = {"c2p2": per_backend["warp"]}
+    for stage in STAGES[1:]:
+        stage_s[stage] = time_stage(nets, stage, batch, backend="warp", steps=steps, warmup=args.warmup,
+                                    device=device)
+    for stage, sec in stage_s.items():
+        print(f"  stage {stage}: {sec * 1e3:.1f} ms/step, {batch_size / sec:.1f} samples/s")
+    minutes = sum(stage_s.values()) * steps_per_epoch * args.epochs / 60.0
+    record("train_all_networks_100k_minutes", minutes, "min", interactions=args.interactions,
+           epochs=args.epochs, stage_ms_per_step={k: v * 1e3 for k, v in stage_s.items()},
+           derived=(f"extrapolated: sum over stages {list(STAGES)} of measured s/step (Warp ops, "
+                    f"synthetic on-device batches) x ceil({args.interactions}/{batch_size}) steps x "
+                    f"{args.epochs} epoch(s)"))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
