@@ -1,0 +1,152 @@
+"""The random interaction sampler: contact pairs, orientations, task parameters, seeding."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from dualwarp.data.sampling import (
+    TASKS,
+    OrientationConfig,
+    TaskConfig,
+    perturb_task,
+    sample_contact_pairs,
+    sample_interactions,
+    sample_orientations,
+    sample_task,
+)
+
+
+def _gen(seed):
+    return torch.Generator().manual_seed(seed)
+
+
+def _unit_normals(n, seed=0):
+    v = torch.randn(n, 3, generator=_gen(seed))
+    v[:4] = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    return v / v.norm(dim=-1, keepdim=True)
+
+
+def test_orientations_lie_in_the_hemisphere_and_are_rotations():
+    n = _unit_normals(20000)
+    R = sample_orientations(n, generator=_gen(1))
+    assert R.shape == (20000, 3, 3)
+    assert torch.allclose(R.transpose(1, 2) @ R, torch.eye(3).expand(20000, 3, 3), atol=1e-5)
+    assert torch.allclose(torch.linalg.det(R), torch.ones(20000), atol=1e-5)
+    approach, finger = R[:, :, 0], R[:, :, 1]
+    assert torch.allclose(R[:, :, 2], torch.cross(approach, finger, dim=-1), atol=1e-6)
+    cos_dev = -(approach * n).sum(-1)
+    assert (cos_dev > 0).all()  # into the surface, above the tangent plane
+    deviation = torch.rad2deg(torch.acos(cos_dev.clamp(max=1.0)))
+    # |N(0, 25 deg)|: mean 25 sqrt(2/pi) = 19.9 deg, median 25 * 0.674 = 16.9 deg
+    assert abs(float(deviation.mean()) - 19.95) < 0.6
+    assert abs(float(deviation.median()) - 16.86) < 0.6
+    # the tilt and the finger axis have no preferred direction about their axes
+    tilt = approach + n * cos_dev[:, None]
+    assert float(tilt.sum(0).norm() / tilt.norm(dim=-1).sum()) < 0.03
+    assert float(finger.mean(0).norm()) < 0.03
+
+
+def test_truncated_deviation_stays_below_the_bound():
+    n = _unit_normals(5000, seed=2)
+    cfg = OrientationConfig(deviation_std=math.radians(60.0), max_deviation=math.radians(30.0))
+    R = sample_orientations(n, config=cfg, generator=_gen(3))
+    cos_dev = -(R[:, :, 0] * n).sum(-1)
+    assert (cos_dev >= math.cos(math.radians(30.0)) - 1e-5).all()
+    with pytest.raises(ValueError, match="max_deviation"):
+        OrientationConfig(max_deviation=2.0)
+
+
+def test_contact_pairs_are_distinct_visible_points():
+    B, P = 500, 50
+    valid = torch.rand(B, P, generator=_gen(4)) < 0.3
+    valid[0] = False
+    valid[1] = False
+    valid[1, 7] = True  # a single point: no pair
+    valid[2] = False
+    valid[2, [3, 9]] = True
+    i1, i2, ok = sample_contact_pairs(valid, generator=_gen(5))
+    enough = valid.sum(1) >= 2
+    assert torch.equal(ok, enough)
+    rows = torch.arange(B)
+    assert valid[rows[ok], i1[ok]].all() and valid[rows[ok], i2[ok]].all()
+    assert (i1[ok] != i2[ok]).all()
+    assert {int(i1[2]), int(i2[2])} == {3, 9}
+    assert i1[0] == 0 and i2[1] == 0
+    # uniform over the valid points: every point of a full cloud gets picked
+    full = torch.ones(4000, 5, dtype=torch.bool)
+    a, b, _ = sample_contact_pairs(full, generator=_gen(6))
+    assert torch.bincount(a, minlength=5).min() > 650 and torch.bincount(b, minlength=5).min() > 650
+
+
+def test_min_distance_between_contacts():
+    pts = torch.rand(300, 40, 3, generator=_gen(7))
+    valid = torch.ones(300, 40, dtype=torch.bool)
+    i1, i2, ok = sample_contact_pairs(valid, points=pts, min_distance=0.6, generator=_gen(8))
+    rows = torch.arange(300)
+    d = (pts[rows, i1] - pts[rows, i2]).norm(dim=-1)
+    assert ok.float().mean() > 0.9 and (d[ok] >= 0.6).all()
+    with pytest.raises(ValueError, match="min_distance needs points"):
+        sample_contact_pairs(valid, min_distance=0.1)
+
+
+def test_task_parameters():
+    g = _gen(9)
+    for task in ("pushing", "toppling"):
+        l = sample_task(task, 4000, generator=g)
+        assert l.shape == (4000, 3)
+        assert torch.allclose(l.norm(dim=-1), torch.ones(4000), atol=1e-6) and (l[:, 2] == 0).all()
+        assert float(l.mean(0).norm()) < 0.05
+    rot = sample_task("rotating", 4000, generator=g)
+    assert rot.shape == (4000, 1)
+    mag = rot.abs()
+    assert (mag >= math.radians(10) - 1e-6).all() and (mag <= math.radians(50) + 1e-6).all()
+    assert 0.45 < float((rot > 0).float().mean()) < 0.55
+    up = sample_task("picking-up", 4000, generator=g)
+    assert torch.allclose(up.norm(dim=-1), torch.ones(4000), atol=1e-6)
+    assert (up[:, 2] >= math.cos(math.radians(30)) - 1e-6).all()
+    with pytest.raises(ValueError, match="task must be one of"):
+        sample_task("pulling", 3)
+
+
+def test_perturbed_tasks_keep_away_from_the_original():
+    g = _gen(10)
+    for task in TASKS:
+        l = sample_task(task, 3000, generator=g)
+        neg = perturb_task(task, l, generator=g)
+        assert neg.shape == l.shape
+        gap = TaskConfig().perturb_angle[task]
+        if task == "rotating":
+            assert ((neg - l).abs() >= gap - 1e-5).all() and (neg.abs() <= math.radians(50) + 1e-6).all()
+        else:
+            cos = (neg * l).sum(-1) / neg.norm(dim=-1)
+            assert (cos <= math.cos(gap) + 1e-5).all()
+            assert torch.allclose(neg.norm(dim=-1), torch.ones(3000), atol=1e-5)
+            if task != "picking-up":
+                assert (neg[:, 2] == 0).all()
+    with pytest.raises(ValueError, match=r"shape \[B, 1\]"):
+        perturb_task("rotating", torch.zeros(4, 3))
+
+
+def test_interactions_from_a_cloud_and_seeding():
+    B, P = 64, 200
+    g = _gen(11)
+    pts = torch.rand(B, P, 3, generator=g)
+    normals = torch.nn.functional.normalize(torch.randn(B, P, 3, generator=g), dim=-1)
+    valid = torch.rand(B, P, generator=g) < 0.5
+    a = sample_interactions(pts, normals, "pushing", valid=valid, generator=_gen(12))
+    b = sample_interactions(pts, normals, "pushing", valid=valid, generator=_gen(12))
+    c = sample_interactions(pts, normals, "pushing", valid=valid, generator=_gen(13))
+    for name in ("p1", "R1", "p2", "R2", "task", "index1", "index2"):
+        assert torch.equal(getattr(a, name), getattr(b, name))
+    assert not torch.equal(a.R1, c.R1) and not torch.equal(a.index1, c.index1)
+    rows = torch.arange(B)
+    assert a.valid.all() and (a.index1 != a.index2).all()
+    assert valid[rows, a.index1].all() and valid[rows, a.index2].all()
+    assert torch.equal(a.p1, pts[rows, a.index1]) and torch.equal(a.p2, pts[rows, a.index2])
+    assert ((a.R1[:, :, 0] * normals[rows, a.index1]).sum(-1) < 0).all()
+    assert ((a.R2[:, :, 0] * normals[rows, a.index2]).sum(-1) < 0).all()
+    assert a.task.shape == (B, 3)
+    assert sample_interactions(pts, normals, "rotating", generator=_gen(1)).task.shape == (B, 1)
