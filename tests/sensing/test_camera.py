@@ -35,7 +35,8 @@ def test_sampled_cameras_follow_the_released_placement():
     R = cams.rotation
     assert _is_rotation(R)
     assert torch.allclose(R[:, :, 0], -offset / cfg.distance, atol=1e-5)  # forward looks at the target
-    assert (R[:, 2, 2] > 0).all() and torch.allclose(R[:, 2, 1], torch.zeros(2000), atol=1e-6)  # left horizontal
+    assert (R[:, 2, 2] > 0).all()
+    assert torch.allclose(R[:, 2, 1], torch.zeros(2000), atol=1e-6)  # left axis horizontal
 
 
 def test_sampling_is_seeded():

@@ -125,7 +125,8 @@ def test_three_nn_and_interpolation_match_reference():
     assert torch.allclose(w.sum(-1), torch.ones(2, 300))
     feats = torch.randn(2, 5, 40, requires_grad=True)
     out = po.three_interpolate(feats, idx, w)
-    manual = (feats.transpose(1, 2)[torch.arange(2)[:, None, None], idx] * w[..., None]).sum(2).transpose(1, 2)
+    picked = feats.transpose(1, 2)[torch.arange(2)[:, None, None], idx]  # [B, n, 3, C]
+    manual = (picked * w[..., None]).sum(2).transpose(1, 2)
     assert torch.allclose(out, manual, atol=1e-6)
     out.sum().backward()
     assert torch.allclose(feats.grad.sum(), torch.tensor(2.0 * 300 * 5), atol=1e-3)

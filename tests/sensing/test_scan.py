@@ -124,10 +124,8 @@ def test_worlds_pick_their_own_mesh_and_empty_views_are_empty(scanner):
 
 def test_sample_cloud_is_a_farthest_sample_of_the_visible_points_in_the_base_frame(scanner):
     pose = torch.tensor([[0.0, 0.0, 0.0, *_quat_z(0.2)]]).repeat(2, 1)
-    cams = cameras_from_angles(
-        torch.tensor([0.8 * math.pi, 1.3 * math.pi]), math.radians(50.0), target=torch.tensor([0.0, 0.0, 0.15]),
-        config=CFG,
-    )
+    azimuth = torch.tensor([0.8 * math.pi, 1.3 * math.pi])
+    cams = cameras_from_angles(azimuth, math.radians(50.0), target=torch.tensor([0.0, 0.0, 0.15]), config=CFG)
     scan = scanner.scan(torch.tensor([0, 0]), pose, cams)
     pixel, counts = compact_visible(scan)
     assert torch.equal(counts, scan.counts)
