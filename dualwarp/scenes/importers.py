@@ -1,0 +1,458 @@
+"""Import a user's mesh or a PartNet-Mobility style folder as a dualwarp asset.
+
+``import_asset(PATH)`` (``dualwarp scenes import PATH``) accepts
+
+* a mesh file trimesh reads (``.obj``, ``.stl``, ``.ply``, ``.glb``/``.gltf``, ``.off``), or
+* a folder with ``mobility.urdf`` and the meshes it names (PartNet-Mobility layout), whose
+  joints are all treated as fixed at their zero position: each link's pose is the composition
+  of the joint origins from the root link, and its collision (else visual) geometry is placed
+  there (mesh files with ``scale``, or ``box``/``cylinder``/``sphere`` primitives).
+
+The geometry is checked (an empty, unreadable, degenerate or non-watertight mesh raises
+:class:`MeshImportError` naming the file), turned z-up (``up="y"`` rotates a y-up mesh; glTF is
+y-up by default), scaled so that its largest extent is ``size`` [m], split into connected
+components, each convex component kept as one hull and each non-convex one decomposed with
+CoACD, re-centred to the object-frame convention (origin at the bottom-face centre of the
+bounding box), and written in the same USD form as the procedural assets, with a catalog entry.
+The catalog is rewritten atomically, and only after the asset file is written: a failed import
+leaves the catalog and the asset folder as they were.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from .catalog import PAPER_TASK_SPLITS, SHAPE_SPLITS, AssetEntry, Catalog, asset_path, default_catalog_path
+from .categories import CATEGORIES, MAX_PARTS, MATERIALS
+from .geometry import Part, bounds, hull, rot_x, rot_y, rot_z
+from .usd import build_stage, write_stage
+
+MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
+"""Mesh file types accepted."""
+RENDER_MAX_FACES = 4000
+"""Render meshes with more triangles are simplified (vertex clustering) to at most this many."""
+IMPORT_GENERATOR = "import-1"
+"""Stored as ``customData['generator_version']`` of imported assets."""
+
+
+class MeshImportError(ValueError):
+    """A mesh or folder that cannot become an asset; the message names the file and the problem."""
+
+
+# ---------------------------------------------------------------------------------------------
+# reading and checking meshes
+
+
+def load_mesh_file(path: str | os.PathLike, *, repair: bool = False) -> trimesh.Trimesh:
+    """Read one mesh file and check it.
+
+    Args:
+        path: the file.
+        repair: accept a mesh that is not watertight (it will be closed by CoACD's manifold
+            pre-processing).
+
+    Returns:
+        The mesh (vertices merged, degenerate faces dropped, outward winding).
+
+    Raises:
+        MeshImportError: naming the file if it is missing, unreadable, empty, degenerate (no
+            area, or a closed surface with no volume) or, unless ``repair``, not watertight.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise MeshImportError(f"{path}: no such mesh file")
+    try:
+        mesh = trimesh.load(str(path), force="mesh")
+    except Exception as exc:  # trimesh raises many types for bad files
+        raise MeshImportError(f"{path}: cannot read mesh ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(mesh, trimesh.Trimesh):
+        raise MeshImportError(f"{path}: cannot read mesh (trimesh returned {type(mesh).__name__})")
+    if len(mesh.faces) == 0 or len(mesh.vertices) == 0:
+        raise MeshImportError(f"{path}: mesh is empty (no triangles)")
+    if not np.all(np.isfinite(mesh.vertices)):
+        raise MeshImportError(f"{path}: mesh has non-finite vertex coordinates")
+    mesh = trimesh.Trimesh(mesh.vertices, mesh.faces, process=True)
+    keep = mesh.nondegenerate_faces()
+    if not keep.any():
+        raise MeshImportError(f"{path}: mesh is degenerate (all {len(mesh.faces)} triangles have zero area)")
+    mesh.update_faces(keep)
+    mesh.remove_unreferenced_vertices()
+    if not mesh.is_watertight:
+        if not repair:
+            edges = trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)
+            raise MeshImportError(
+                f"{path}: mesh is not watertight ({len(edges)} open edges); close it first, or import with "
+                "--repair to rebuild it as a closed surface"
+            )
+        return mesh
+    if mesh.volume < 0:
+        mesh.invert()
+    scale = float(mesh.extents.max())
+    if not abs(mesh.volume) > 1e-9 * scale**3:
+        raise MeshImportError(f"{path}: mesh is degenerate (a closed surface with no volume)")
+    return mesh
+
+
+def _origin(elem) -> np.ndarray:
+    """4x4 transform of a URDF ``<origin xyz rpy>`` (fixed-axis roll, pitch, yaw)."""
+    out = np.eye(4)
+    if elem is None:
+        return out
+    xyz = np.array([float(v) for v in (elem.get("xyz") or "0 0 0").split()])
+    r, p, y = (float(v) for v in (elem.get("rpy") or "0 0 0").split())
+    out[:3, :3] = rot_z(y) @ rot_y(p) @ rot_x(r)
+    out[:3, 3] = xyz
+    return out
+
+
+def _geometry_mesh(geom, base: Path, urdf: Path, *, repair: bool) -> trimesh.Trimesh:
+    child = next(iter(geom), None)
+    if child is None:
+        raise MeshImportError(f"{urdf}: a <geometry> element is empty")
+    if child.tag == "mesh":
+        name = child.get("filename", "")
+        name = re.sub(r"^package://[^/]*/", "", name)
+        mesh = load_mesh_file(base / name, repair=repair)
+        scale = child.get("scale")
+        if scale:
+            mesh.apply_scale(np.array([float(v) for v in scale.split()]))
+        return mesh
+    if child.tag == "box":
+        return trimesh.creation.box(extents=[float(v) for v in child.get("size", "").split()])
+    if child.tag == "cylinder":
+        return trimesh.creation.cylinder(
+            radius=float(child.get("radius")), height=float(child.get("length")), sections=32
+        )
+    if child.tag == "sphere":
+        return trimesh.creation.icosphere(subdivisions=2, radius=float(child.get("radius")))
+    raise MeshImportError(f"{urdf}: unsupported geometry <{child.tag}>")
+
+
+def load_partnet_folder(folder: str | os.PathLike, *, repair: bool = False) -> list[trimesh.Trimesh]:
+    """The meshes of a PartNet-Mobility style folder, each placed with all joints fixed at zero.
+
+    Returns:
+        One mesh per geometry element, in the URDF's frame [URDF units].
+
+    Raises:
+        MeshImportError: naming ``mobility.urdf`` or the mesh file at fault.
+    """
+    folder = Path(folder)
+    urdf = folder / "mobility.urdf"
+    if not urdf.is_file():
+        raise MeshImportError(f"{folder}: not a PartNet-Mobility folder (no mobility.urdf)")
+    try:
+        robot = ET.parse(urdf).getroot()
+    except ET.ParseError as exc:
+        raise MeshImportError(f"{urdf}: cannot parse URDF ({exc})") from exc
+    links = {link.get("name"): link for link in robot.findall("link")}
+    if not links:
+        raise MeshImportError(f"{urdf}: has no <link>")
+    parent_of: dict[str, tuple[str, np.ndarray]] = {}
+    for joint in robot.findall("joint"):
+        parent, child = joint.find("parent"), joint.find("child")
+        if parent is None or child is None:
+            raise MeshImportError(f"{urdf}: joint {joint.get('name')!r} lacks <parent> or <child>")
+        parent_of[child.get("link")] = (parent.get("link"), _origin(joint.find("origin")))
+    poses: dict[str, np.ndarray] = {}
+
+    def pose(name: str, depth: int = 0) -> np.ndarray:
+        if name in poses:
+            return poses[name]
+        if depth > len(links):
+            raise MeshImportError(f"{urdf}: joints form a cycle through link {name!r}")
+        if name not in parent_of:
+            poses[name] = np.eye(4)
+        else:
+            parent, origin = parent_of[name]
+            poses[name] = pose(parent, depth + 1) @ origin
+        return poses[name]
+
+    tag = "collision" if any(link.find("collision") is not None for link in links.values()) else "visual"
+    meshes, seen = [], set()
+    for name, link in links.items():
+        for elem in link.findall(tag):
+            geom = elem.find("geometry")
+            if geom is None:
+                continue
+            transform = pose(name) @ _origin(elem.find("origin"))
+            key = (ET.tostring(geom), transform.round(9).tobytes())
+            if key in seen:
+                continue
+            seen.add(key)
+            mesh = _geometry_mesh(geom, urdf.parent, urdf, repair=repair)
+            mesh.apply_transform(transform)
+            meshes.append(mesh)
+    if not meshes:
+        raise MeshImportError(f"{urdf}: no <{tag}> geometry in any link")
+    return meshes
+
+
+# ---------------------------------------------------------------------------------------------
+# convex decomposition and render mesh
+
+
+def _merge_to(parts: list[Part], limit: int) -> list[Part]:
+    """Merge hulls (nearest centroids first) until at most ``limit`` remain (convex over-approximation)."""
+    parts = list(parts)
+    while len(parts) > limit:
+        cents = np.stack([p.vertices.mean(axis=0) for p in parts])
+        dist = np.linalg.norm(cents[:, None] - cents[None], axis=-1)
+        dist[np.diag_indices(len(parts))] = np.inf
+        i, j = np.unravel_index(np.argmin(dist), dist.shape)
+        merged = hull(np.concatenate([parts[i].vertices, parts[j].vertices]))
+        parts = [p for k, p in enumerate(parts) if k not in (i, j)] + [merged]
+    return parts
+
+
+def _coacd(mesh: trimesh.Trimesh, *, max_parts: int, threshold: float, repair: bool) -> list[Part]:
+    import coacd
+
+    coacd.set_log_level("error")
+    result = coacd.run_coacd(
+        coacd.Mesh(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int32)),
+        threshold=threshold,
+        max_convex_hull=max_parts,
+        preprocess_mode="on" if repair else "off",
+        max_ch_vertex=64,
+        seed=0,
+    )
+    parts = []
+    for vertices, _faces in result:
+        try:
+            parts.append(hull(np.asarray(vertices)))
+        except ValueError:
+            continue  # a flat sliver
+    return parts
+
+
+def decompose(
+    meshes: list[trimesh.Trimesh],
+    *,
+    max_parts: int = MAX_PARTS,
+    threshold: float = 0.05,
+    repair: bool = False,
+) -> list[Part]:
+    """Convex parts covering ``meshes``: convex components as one hull each, the others via CoACD.
+
+    Args:
+        meshes: watertight meshes (or any, with ``repair``).
+        max_parts: most parts in the result (extra hulls are merged).
+        threshold: CoACD concavity threshold (smaller: more, tighter parts).
+        repair: run CoACD's manifold pre-processing on the whole (open) geometry.
+    """
+    if repair:
+        parts = _coacd(
+            trimesh.util.concatenate(meshes), max_parts=max_parts, threshold=threshold, repair=True
+        )
+    else:
+        parts = []
+        components = [c for m in meshes for c in m.split(only_watertight=False)]
+        budget = max(1, max_parts // max(1, len(components)))
+        for comp in components:
+            if comp.volume < 0:
+                comp.invert()
+            if comp.volume >= 0.99 * comp.convex_hull.volume:
+                parts.append(hull(comp.vertices))
+            else:
+                parts += _coacd(comp, max_parts=budget, threshold=threshold, repair=False)
+    if not parts:
+        raise MeshImportError("convex decomposition produced no parts")
+    return _merge_to(parts, max_parts)
+
+
+def simplify(mesh: trimesh.Trimesh, max_faces: int = RENDER_MAX_FACES) -> trimesh.Trimesh:
+    """``mesh`` with at most ``max_faces`` triangles, by vertex clustering on a shrinking grid."""
+    if len(mesh.faces) <= max_faces:
+        return mesh
+    lo = mesh.vertices.min(axis=0)
+    size = float(mesh.extents.max())
+    for cells in (256, 180, 128, 90, 64, 45, 32, 24, 16, 12, 8, 6, 4):
+        keys = np.floor((mesh.vertices - lo) / (size / cells)).astype(np.int64)
+        _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+        inverse = inverse.reshape(-1)
+        verts = np.zeros((len(counts), 3))
+        np.add.at(verts, inverse, mesh.vertices)
+        verts /= counts[:, None]
+        faces = inverse[mesh.faces]
+        ok = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+        faces = faces[ok]
+        _, first = np.unique(np.sort(faces, axis=1), axis=0, return_index=True)
+        faces = faces[np.sort(first)]
+        if len(faces) <= max_faces:
+            out = trimesh.Trimesh(verts, faces, process=False)
+            out.remove_unreferenced_vertices()
+            return out
+    return mesh.convex_hull
+
+
+# ---------------------------------------------------------------------------------------------
+# the import
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^a-z0-9_]+", "_", text.strip().lower().replace(" ", "_")).strip("_")
+
+
+@dataclass(frozen=True)
+class ImportResult:
+    """What an import wrote."""
+
+    entry: AssetEntry
+    """The new catalog entry."""
+    catalog: Path
+    """The catalog file rewritten."""
+    part_count: int
+    """Convex collision parts."""
+
+
+def import_asset(
+    source: str | os.PathLike,
+    *,
+    catalog: str | os.PathLike | None = None,
+    category: str | None = None,
+    name: str | None = None,
+    size: float | None = None,
+    split: str = "train",
+    mass: float | None = None,
+    mu: float | None = None,
+    up: str | None = None,
+    repair: bool = False,
+    max_parts: int = MAX_PARTS,
+    threshold: float = 0.05,
+) -> ImportResult:
+    """Import a mesh file or a PartNet-Mobility style folder into a catalog.
+
+    Args:
+        source: mesh file or folder with ``mobility.urdf``.
+        catalog: catalog file to add to (default: :func:`default_catalog_path`); created with the
+            paper's task splits if it does not exist.
+        category: category slug or title (one of the 15, or a new slug); default ``"imported"``.
+        name: asset name (default: from the file or folder name); must be new in the catalog.
+        size: target largest extent [m]; default: keep the file's units as metres, which must
+            then give a largest extent in [0.02, 2] m.
+        split: shape split, ``"train"`` or ``"test"``.
+        mass: mass [kg]; default: the geometric mean of the category's mass range, else 1 kg.
+        mu: friction coefficient; default: the category's first material, else 0.5.
+        up: the file's up axis, ``"z"`` or ``"y"``; default ``"y"`` for glTF, else ``"z"``.
+        repair: accept non-watertight meshes (closed by CoACD pre-processing).
+        max_parts: most convex parts.
+        threshold: CoACD concavity threshold.
+
+    Returns:
+        The new entry, the catalog path and the part count.
+
+    Raises:
+        MeshImportError: naming the file for bad geometry; ValueError for bad arguments or a
+        name already in the catalog. Nothing is written in either case.
+    """
+    source = Path(source)
+    cat_path = Path(catalog).expanduser().resolve() if catalog is not None else default_catalog_path()
+    cat = Catalog.load(cat_path) if cat_path.is_file() else Catalog(cat_path, PAPER_TASK_SPLITS, [])
+    slug = _slug(category) if category else "imported"
+    if not slug:
+        raise ValueError(f"category {category!r} has no usable characters")
+    name = _slug(name) if name else _slug(source.stem if source.is_file() else source.name)
+    if not name:
+        raise ValueError(f"cannot derive an asset name from {source}; pass --name")
+    if any(e.name == name for e in cat.entries):
+        raise ValueError(f"{cat_path}: an asset named {name!r} already exists; pass another --name")
+    out_path = asset_path(cat.root, slug, name)
+    if out_path.exists():
+        raise ValueError(
+            f"{out_path}: file exists but is not in the catalog; remove it or pass another --name"
+        )
+    if split not in SHAPE_SPLITS:
+        raise ValueError(f"split must be one of {SHAPE_SPLITS}, got {split!r}")
+    if size is not None and not size > 0.0:
+        raise ValueError(f"size must be > 0 m, got {size}")
+    if mass is not None and not mass > 0.0:
+        raise ValueError(f"mass must be > 0 kg, got {mass}")
+    if mu is not None and not 0.0 < mu <= 2.0:
+        raise ValueError(f"mu must be in (0, 2], got {mu}")
+    known = CATEGORIES.get(slug)
+    if mass is None:
+        mass = float(np.sqrt(known.mass_range[0] * known.mass_range[1])) if known else 1.0
+    material = MATERIALS[known.materials[0]] if known else None
+    if mu is None:
+        mu = material.mu if material else 0.5
+
+    if source.is_dir():
+        meshes = load_partnet_folder(source, repair=repair)
+        default_up = "z"
+    elif source.suffix.lower() in MESH_SUFFIXES:
+        meshes = [load_mesh_file(source, repair=repair)]
+        default_up = "y" if source.suffix.lower() in (".glb", ".gltf") else "z"
+    elif not source.exists():
+        raise MeshImportError(f"{source}: no such file or folder")
+    else:
+        raise MeshImportError(
+            f"{source}: unsupported file type {source.suffix!r}; expected one of {MESH_SUFFIXES}"
+        )
+    up = up or default_up
+    if up not in ("z", "y"):
+        raise ValueError(f"up must be 'z' or 'y', got {up!r}")
+    transform = np.eye(4)
+    if up == "y":
+        transform[:3, :3] = rot_x(np.pi / 2.0)
+    whole = trimesh.util.concatenate(meshes)
+    whole.apply_transform(transform)
+    extent = float(whole.extents.max())
+    if not extent > 0.0:
+        raise MeshImportError(f"{source}: geometry has zero size")
+    scale = 1.0 if size is None else size / extent
+    if size is None and not 0.02 <= extent <= 2.0:
+        raise ValueError(
+            f"{source}: largest extent {extent:.4g} (as metres) is outside [0.02, 2] m; pass --size"
+        )
+    for m in meshes:
+        m.apply_transform(transform)
+        m.apply_scale(scale)
+    whole.apply_scale(scale)
+
+    parts = decompose(meshes, max_parts=max_parts, threshold=threshold, repair=repair)
+    lo, hi = bounds(parts)
+    offset = -np.array([(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, lo[2]])
+    parts = [p.moved(offset).rounded() for p in parts]
+    render = simplify(whole)
+    render.apply_translation(offset)
+    extents = np.round(hi - lo, 6)
+    info = {
+        "name": name,
+        "category": slug,
+        "source": "import",
+        "source_file": source.name,
+        "mass": float(mass),
+        "extents": [float(v) for v in extents],
+        "generator_version": IMPORT_GENERATOR,
+        "material": material.name if material else "default",
+        "mu": float(mu),
+        "part_count": len(parts),
+        "scale": float(scale),
+        "up_axis": up,
+    }
+    stage = build_stage(
+        parts,
+        render=render,
+        mass=float(mass),
+        mu=float(mu),
+        material_name=info["material"],
+        color=material.color if material else (0.7, 0.7, 0.7),
+        info=info,
+    )
+    entry = AssetEntry(name, slug, out_path.resolve(), split, "import", extents, float(mass), float(mu), None)
+    new_catalog = cat.with_entry(entry)
+    write_stage(stage, out_path)
+    try:
+        new_catalog.save()
+    except BaseException:
+        out_path.unlink(missing_ok=True)
+        raise
+    return ImportResult(entry, cat_path, len(parts))

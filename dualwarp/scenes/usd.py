@@ -1,0 +1,394 @@
+"""Object assets as physics USD: writing, loading into Newton, and reading back.
+
+One instance is one ``.usda`` file (metersPerUnit 1, kilogramsPerUnit 1, upAxis Z) whose default
+prim ``/Object`` carries ``UsdPhysics.RigidBodyAPI`` and ``MassAPI`` (mass, centre of mass,
+principal inertia and axes computed from the parts) and the asset information in its
+``customData``. Below it:
+
+* ``/Object/PhysicsMaterial``: a ``UsdShade.Material`` with ``UsdPhysics.MaterialAPI``
+  (static = dynamic friction, restitution), bound (purpose ``physics``) to every part;
+* ``/Object/collision/part_NN``: the convex parts, purpose ``guide`` (not drawn, so Newton adds
+  no visual copies): ``Cube`` (scaled), ``Cylinder`` and ``Capsule`` along their local z, or a
+  ``Mesh`` with ``MeshCollisionAPI`` approximation ``convexHull``, each with ``CollisionAPI``;
+* ``/Object/render``: one ``Mesh`` with no collision API, the render mesh.
+
+Files are written atomically and deterministically (the same object gives the same bytes).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import trimesh
+
+from .geometry import Part, mass_properties, part_mesh, quat_wxyz, rotation_from_quat_wxyz
+
+ROOT = "/Object"
+"""Path of the default prim (the rigid body)."""
+FORMAT_VERSION = 1
+"""Version of this file layout, stored in ``customData['format_version']``."""
+
+
+def _pxr():
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
+
+    return Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
+
+
+def write_atomic(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a temporary file in the same folder, fsync, then ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _principal(inertia: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Principal moments [kg m^2] (3,) and the rotation (3, 3, columns = axes) of an inertia tensor."""
+    inertia = np.asarray(inertia, dtype=np.float64)
+    off = inertia - np.diag(np.diag(inertia))
+    if np.abs(off).max() <= 1e-9 * max(np.trace(inertia), 1e-30):
+        return np.diag(inertia).copy(), np.eye(3)
+    moments, axes = np.linalg.eigh(inertia)
+    # a deterministic sign per axis: the largest component positive; then a right-handed frame
+    idx = np.argmax(np.abs(axes), axis=0)
+    axes = axes * np.sign(axes[idx, np.arange(3)])
+    if np.linalg.det(axes) < 0:
+        axes[:, 2] *= -1.0
+    return moments, axes
+
+
+def _round(x, decimals: int = 6) -> np.ndarray:
+    out = np.round(np.asarray(x, dtype=np.float64), decimals)
+    out[out == 0.0] = 0.0
+    return out
+
+
+def _author_mesh(stage, path: str, mesh: trimesh.Trimesh):
+    Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt = _pxr()
+    prim = UsdGeom.Mesh.Define(stage, path)
+    pts = _round(mesh.vertices).astype(np.float32)
+    prim.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts))
+    faces = np.asarray(mesh.faces, dtype=np.int32)
+    prim.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, dtype=np.int32)))
+    prim.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.reshape(-1)))
+    prim.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    prim.CreateExtentAttr(Vt.Vec3fArray.FromNumpy(np.stack([pts.min(axis=0), pts.max(axis=0)])))
+    return prim
+
+
+def _set_pose(xformable, position: np.ndarray, rotation: np.ndarray, scale: np.ndarray | None = None) -> None:
+    Gf = _pxr()[0]
+    p = _round(position)
+    xformable.AddTranslateOp().Set(Gf.Vec3d(*[float(v) for v in p]))
+    q = _round(quat_wxyz(rotation), 9)
+    xformable.AddOrientOp(precision=_pxr()[3].XformOp.PrecisionDouble).Set(
+        Gf.Quatd(float(q[0]), Gf.Vec3d(float(q[1]), float(q[2]), float(q[3])))
+    )
+    if scale is not None:
+        s = _round(scale)
+        xformable.AddScaleOp(precision=_pxr()[3].XformOp.PrecisionDouble).Set(
+            Gf.Vec3d(*[float(v) for v in s])
+        )
+
+
+def build_stage(
+    parts: list[Part],
+    *,
+    render: trimesh.Trimesh,
+    mass: float,
+    mu: float,
+    restitution: float = 0.0,
+    material_name: str = "material",
+    color: tuple[float, float, float] = (0.7, 0.7, 0.7),
+    info: dict[str, Any] | None = None,
+):
+    """An in-memory stage of one object (see the module docstring for the layout).
+
+    Args:
+        parts: convex collision parts in the object frame [m].
+        render: render mesh in the object frame [m].
+        mass: mass [kg] (> 0).
+        mu: friction coefficient (static = dynamic).
+        restitution: restitution coefficient.
+        material_name: stored as the material's ``customData['name']``.
+        color: render colour, linear RGB in [0, 1].
+        info: extra ``customData`` entries (str, int, float, or sequences of floats).
+
+    Returns:
+        A ``pxr.Usd.Stage``.
+    """
+    Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt = _pxr()
+    if not parts:
+        raise ValueError("build_stage: an object needs at least one collision part")
+    if not mass > 0.0:
+        raise ValueError(f"build_stage: mass must be > 0 kg, got {mass}")
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    UsdPhysics.SetStageKilogramsPerUnit(stage, 1.0)
+    root = UsdGeom.Xform.Define(stage, ROOT)
+    stage.SetDefaultPrim(root.GetPrim())
+    UsdPhysics.RigidBodyAPI.Apply(root.GetPrim())
+    mass_api = UsdPhysics.MassAPI.Apply(root.GetPrim())
+    com, inertia, _ = mass_properties(parts, mass)
+    moments, axes = _principal(inertia)
+    q = _round(quat_wxyz(axes), 9)
+    mass_api.CreateMassAttr(float(round(mass, 6)))
+    mass_api.CreateCenterOfMassAttr(Gf.Vec3f(*[float(v) for v in _round(com)]))
+    mass_api.CreateDiagonalInertiaAttr(Gf.Vec3f(*[float(v) for v in _round(moments, 9)]))
+    mass_api.CreatePrincipalAxesAttr(Gf.Quatf(float(q[0]), Gf.Vec3f(float(q[1]), float(q[2]), float(q[3]))))
+
+    mat = UsdShade.Material.Define(stage, f"{ROOT}/PhysicsMaterial")
+    mat_api = UsdPhysics.MaterialAPI.Apply(mat.GetPrim())
+    mat_api.CreateStaticFrictionAttr(float(mu))
+    mat_api.CreateDynamicFrictionAttr(float(mu))
+    mat_api.CreateRestitutionAttr(float(restitution))
+    mat.GetPrim().SetCustomDataByKey("name", material_name)
+
+    collision = UsdGeom.Scope.Define(stage, f"{ROOT}/collision")
+    collision.CreatePurposeAttr(UsdGeom.Tokens.guide)
+    for i, part in enumerate(parts):
+        path = f"{ROOT}/collision/part_{i:02d}"
+        if part.kind == "box":
+            geom = UsdGeom.Cube.Define(stage, path)
+            geom.CreateSizeAttr(2.0)
+            geom.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(-1.0), Gf.Vec3f(1.0)]))
+            _set_pose(geom, part.position, part.rotation, part.size)
+        elif part.kind in ("cylinder", "capsule"):
+            cls = UsdGeom.Cylinder if part.kind == "cylinder" else UsdGeom.Capsule
+            geom = cls.Define(stage, path)
+            radius, half = (float(v) for v in part.size)
+            geom.CreateAxisAttr(UsdGeom.Tokens.z)
+            geom.CreateRadiusAttr(radius)
+            geom.CreateHeightAttr(float(round(2.0 * half, 6)))
+            cap = radius if part.kind == "capsule" else 0.0
+            geom.CreateExtentAttr(
+                Vt.Vec3fArray([Gf.Vec3f(-radius, -radius, -half - cap), Gf.Vec3f(radius, radius, half + cap)])
+            )
+            _set_pose(geom, part.position, part.rotation)
+        elif part.kind == "hull":
+            geom = _author_mesh(stage, path, trimesh.convex.convex_hull(part.vertices))
+            UsdPhysics.MeshCollisionAPI.Apply(geom.GetPrim()).CreateApproximationAttr(
+                UsdPhysics.Tokens.convexHull
+            )
+        else:
+            raise ValueError(f"build_stage: unknown part kind {part.kind!r}")
+        geom.CreatePurposeAttr(UsdGeom.Tokens.guide)
+        UsdPhysics.CollisionAPI.Apply(geom.GetPrim())
+        UsdShade.MaterialBindingAPI.Apply(geom.GetPrim()).Bind(
+            mat, UsdShade.Tokens.weakerThanDescendants, "physics"
+        )
+
+    render_prim = _author_mesh(stage, f"{ROOT}/render", render)
+    render_prim.CreateDisplayColorAttr(Vt.Vec3fArray([Gf.Vec3f(*[float(c) for c in color])]))
+
+    data = {"format_version": FORMAT_VERSION}
+    data.update(info or {})
+    for key in sorted(data):
+        value = data[key]
+        if isinstance(value, (list, tuple, np.ndarray)):
+            value = Vt.DoubleArray([float(v) for v in value])
+        elif isinstance(value, (np.floating, float)):
+            value = float(value)
+        elif isinstance(value, (np.integer, int)) and not isinstance(value, bool):
+            value = int(value)
+        root.GetPrim().SetCustomDataByKey(key, value)
+    return stage
+
+
+def write_stage(stage, path: str | os.PathLike) -> Path:
+    """Export ``stage``'s root layer as usda text to ``path``, atomically. Returns the path."""
+    text = stage.GetRootLayer().ExportToString()
+    path = Path(path)
+    write_atomic(path, text.encode("utf-8"))
+    return path
+
+
+def write_object(spec, path: str | os.PathLike, *, source: str = "procedural") -> Path:
+    """Write a generated :class:`~dualwarp.scenes.categories.ObjectSpec` as ``.usda`` (atomically).
+
+    Returns:
+        The written path.
+    """
+    from .categories import GENERATOR_VERSION
+    from .geometry import render_mesh
+
+    parts = list(spec.parts)
+    info = {
+        "name": spec.name,
+        "category": spec.category,
+        "seed": spec.seed,
+        "source": source,
+        "mass": float(spec.mass),
+        "extents": [float(v) for v in _round(spec.extents)],
+        "generator_version": GENERATOR_VERSION,
+        "material": spec.material.name,
+        "mu": float(spec.material.mu),
+        "part_count": len(parts),
+        "style": spec.style,
+    }
+    stage = build_stage(
+        parts,
+        render=render_mesh(parts),
+        mass=spec.mass,
+        mu=spec.material.mu,
+        restitution=spec.material.restitution,
+        material_name=spec.material.name,
+        color=spec.material.color,
+        info=info,
+    )
+    return write_stage(stage, path)
+
+
+# ---------------------------------------------------------------------------------------------
+# reading
+
+
+def _open(path: str | os.PathLike):
+    Usd = _pxr()[2]
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such asset file")
+    stage = Usd.Stage.Open(str(path))
+    if stage is None:
+        raise ValueError(f"{path}: not a readable USD file")
+    root = stage.GetDefaultPrim()
+    if not root or not root.IsValid():
+        raise ValueError(f"{path}: has no default prim (expected {ROOT})")
+    return stage, root
+
+
+def _to_object(xform_cache, prim, root) -> np.ndarray:
+    """4x4 transform (column-vector convention) from ``prim``'s local frame to ``root``'s frame."""
+    m, _ = xform_cache.ComputeRelativeTransform(prim, root)
+    return np.array(m, dtype=np.float64).T  # USD matrices are row-vector convention
+
+
+def read_parts(path: str | os.PathLike) -> list[Part]:
+    """The convex collision parts of an asset as :class:`Part` in the object frame [m]."""
+    Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt = _pxr()
+    stage, root = _open(path)
+    cache = UsdGeom.XformCache()
+    parts = []
+    for prim in Usd.PrimRange(root):
+        if not prim.HasAPI(UsdPhysics.CollisionAPI):
+            continue
+        m = _to_object(cache, prim, root)
+        lin, pos = m[:3, :3], m[:3, 3]
+        if prim.IsA(UsdGeom.Mesh):
+            pts = np.asarray(UsdGeom.Mesh(prim).GetPointsAttr().Get(), dtype=np.float64)
+            parts.append(Part("hull", np.zeros(3), np.eye(3), np.zeros(0), pts @ lin.T + pos))
+            continue
+        scale = np.linalg.norm(lin, axis=0)
+        rot = lin / scale
+        if prim.IsA(UsdGeom.Cube):
+            size = UsdGeom.Cube(prim).GetSizeAttr().Get()
+            parts.append(Part("box", pos, rot, scale * size / 2.0))
+        elif prim.IsA(UsdGeom.Cylinder) or prim.IsA(UsdGeom.Capsule):
+            geom = UsdGeom.Cylinder(prim) if prim.IsA(UsdGeom.Cylinder) else UsdGeom.Capsule(prim)
+            axis = {"X": 0, "Y": 1, "Z": 2}[geom.GetAxisAttr().Get()]
+            # re-express along local z: permute the axes so that the shape's axis is the third column
+            perm = [(axis + 1) % 3, (axis + 2) % 3, axis]
+            rot = rot[:, perm]
+            radius = float(geom.GetRadiusAttr().Get()) * float(scale[perm[0]])
+            half = float(geom.GetHeightAttr().Get()) / 2.0 * float(scale[axis])
+            kind = "cylinder" if prim.IsA(UsdGeom.Cylinder) else "capsule"
+            parts.append(Part(kind, pos, rot, np.array([radius, half])))
+        else:
+            raise ValueError(
+                f"{path}: collision prim {prim.GetPath()} has unsupported type {prim.GetTypeName()}"
+            )
+    if not parts:
+        raise ValueError(f"{path}: has no collision parts under {root.GetPath()}")
+    return parts
+
+
+def read_collision_parts(path: str | os.PathLike, *, sections: int = 48) -> list[trimesh.Trimesh]:
+    """The convex collision parts of an asset as meshes in the object frame [m].
+
+    Cylinders and capsules get ``sections`` sides, whose vertices lie on the true surface.
+    """
+    return [part_mesh(p, sections=sections) for p in read_parts(path)]
+
+
+def read_render_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
+    """The asset's render mesh (the first ``Mesh`` without ``CollisionAPI``) in the object frame [m]."""
+    Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt = _pxr()
+    stage, root = _open(path)
+    cache = UsdGeom.XformCache()
+    for prim in Usd.PrimRange(root):
+        if not prim.IsA(UsdGeom.Mesh) or prim.HasAPI(UsdPhysics.CollisionAPI):
+            continue
+        mesh = UsdGeom.Mesh(prim)
+        pts = np.asarray(mesh.GetPointsAttr().Get(), dtype=np.float64)
+        counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(), dtype=np.int64)
+        idx = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), dtype=np.int64)
+        if len(counts) == 0 or not np.all(counts == 3):
+            raise ValueError(f"{path}: render mesh {prim.GetPath()} must be triangles")
+        m = _to_object(cache, prim, root)
+        return trimesh.Trimesh(pts @ m[:3, :3].T + m[:3, 3], idx.reshape(-1, 3), process=False)
+    raise ValueError(f"{path}: has no render mesh (a Mesh without CollisionAPI) under {root.GetPath()}")
+
+
+def _plain(value):
+    if hasattr(value, "__len__") and not isinstance(value, str):
+        return [_plain(v) for v in value]
+    if isinstance(value, float):
+        return float(value)
+    return value
+
+
+def read_asset_info(path: str | os.PathLike) -> dict[str, Any]:
+    """The root prim's authored ``customData`` as plain Python values (lists for arrays)."""
+    Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt = _pxr()
+    stage, root = _open(path)
+    # the authored customData only (the composed one also holds schema documentation)
+    authored = root.GetPrimStack()[0].customData
+    info = {key: _plain(value) for key, value in authored.items()}
+    if "extents" in info:
+        info["extents"] = [float(v) for v in info["extents"]]
+    return info
+
+
+def load_object_builder(path: str | os.PathLike, **add_usd_kwargs):
+    """A ``newton.ModelBuilder`` holding exactly one body: the asset, loaded with ``add_usd``.
+
+    Args:
+        path: the asset's ``.usda``.
+        **add_usd_kwargs: keyword arguments forwarded to ``ModelBuilder.add_usd``.
+
+    Raises:
+        ValueError: naming the file if it does not yield exactly one body.
+    """
+    import newton
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such asset file")
+    builder = newton.ModelBuilder()
+    builder.add_usd(str(path), **add_usd_kwargs)
+    if builder.body_count != 1:
+        raise ValueError(
+            f"{path}: expected exactly one rigid body, Newton's USD import found {builder.body_count}"
+        )
+    return builder
+
+
+def principal_to_tensor(moments, quat_wxyz_) -> np.ndarray:
+    """Inertia tensor (3, 3) from principal moments (3,) and principal axes quaternion (w, x, y, z)."""
+    rot = rotation_from_quat_wxyz(quat_wxyz_)
+    return rot @ np.diag(moments) @ rot.T
