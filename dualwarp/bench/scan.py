@@ -1,0 +1,204 @@
+"""Benchmark: partial-scan throughput and farthest-point sampling of many large clouds.
+
+Figures (each printed and appended to ``benchmarks/results.jsonl``):
+
+- ``scan_world_pixels_per_s``: rays cast per second by :meth:`Scanner.scan` (worlds x pixels
+  per second), W worlds of mixed meshes (box, cylinder, sphere, capsule) at random yaw, one
+  paper camera each;
+- ``scan_sample_cloud_ms``: :func:`sample_cloud` on that scan (compaction + FPS to ``npoint``);
+- ``fps_8192_of_30000_x1024_ms``: :func:`farthest_point_sample` of ``--fps-clouds`` clouds of
+  ``--fps-points`` points to ``--fps-npoint`` (defaults 1,024 x 30,000 -> 8,192 on CUDA; fewer
+  clouds on CPU: the sizes go in the record), Morton sort included. Clouds: surface samples of
+  the same meshes at random rotation, scale and offset (``--cloud surface``), or uniform in a
+  cube (``--cloud cube``);
+- ``fps_torch_reference_ms`` (with ``--reference``): the torch reference on the same clouds.
+
+Times are medians over ``--repeat`` runs after a warm-up run (kernel compilation excluded).
+
+Run on the GPU: ``python -m dualwarp.bench.scan --device cuda:0``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import time
+
+import numpy as np
+import torch
+import trimesh
+import warp as wp
+
+from dualwarp.bench.records import append_record
+from dualwarp.sensing._interop import ensure_warp
+from dualwarp.sensing.camera import CameraConfig, sample_cameras
+from dualwarp.sensing.pointops import farthest_point_sample, farthest_point_sample_reference
+from dualwarp.sensing.scan import Scanner, sample_cloud
+from dualwarp.sim.physics import device_name
+
+
+def bench_meshes() -> list[trimesh.Trimesh]:
+    """Four objects of about the paper's size, in the object frame (bottom centre at the origin)."""
+    meshes = [
+        trimesh.creation.box(extents=(0.8, 1.0, 0.7)),
+        trimesh.creation.cylinder(radius=0.45, height=0.8, sections=64),
+        trimesh.creation.icosphere(subdivisions=4, radius=0.5),
+        trimesh.creation.capsule(height=0.6, radius=0.3, count=(32, 32)),
+    ]
+    for m in meshes:
+        m.apply_translation((0.0, 0.0, -m.bounds[0, 2]))
+    return meshes
+
+
+def _timed(fn, device: torch.device, repeat: int) -> list[float]:
+    fn()  # warm-up: compiles kernels
+    times = []
+    for _ in range(repeat):
+        _sync(device)
+        t0 = time.perf_counter()
+        fn()
+        _sync(device)
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _random_yaw_quat(count: int, gen: torch.Generator) -> torch.Tensor:
+    yaw = torch.rand(count, generator=gen) * 2.0 * math.pi
+    q = torch.zeros(count, 4)
+    q[:, 2] = torch.sin(yaw / 2)
+    q[:, 3] = torch.cos(yaw / 2)
+    return q
+
+
+def _random_rotations(count: int, gen: torch.Generator) -> torch.Tensor:
+    q = torch.randn(count, 4, generator=gen)
+    q = q / q.norm(dim=-1, keepdim=True)
+    w, x, y, z = q.unbind(-1)
+    return torch.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+        ],
+        dim=-1,
+    ).view(count, 3, 3)
+
+
+def make_clouds(kind: str, clouds: int, points: int, seed: int, device: torch.device) -> torch.Tensor:
+    """Benchmark clouds [clouds, points, 3] [m] on ``device``."""
+    gen = torch.Generator().manual_seed(seed)
+    if kind == "cube":
+        return torch.rand(clouds, points, 3, generator=gen).to(device)
+    meshes = bench_meshes()
+    rng = np.random.default_rng(seed)
+    samples = []
+    for m in meshes:
+        pts, _ = trimesh.sample.sample_surface(m, points, seed=int(rng.integers(1 << 31)))
+        samples.append(torch.as_tensor(pts, dtype=torch.float32))
+    base = torch.stack(samples)  # [M, points, 3]
+    which = torch.randint(0, len(meshes), (clouds,), generator=gen)
+    rot = _random_rotations(clouds, gen)
+    scale = 0.5 + torch.rand(clouds, 1, 1, generator=gen)
+    shift = torch.randn(clouds, 1, 3, generator=gen)
+    return (torch.bmm(base[which], rot.transpose(1, 2)) * scale + shift).to(device)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m dualwarp.bench.scan", description=__doc__.splitlines()[0]
+    )
+    parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda, cuda:0 ...")
+    parser.add_argument("--worlds", type=int, default=None, help="scanned worlds (default 1024 CUDA, 4 CPU)")
+    parser.add_argument("--width", type=int, default=448, help="image width [pixels]")
+    parser.add_argument("--height", type=int, default=448, help="image height [pixels]")
+    parser.add_argument("--npoint", type=int, default=None, help="sample_cloud points (8192 CUDA, 2048 CPU)")
+    parser.add_argument("--fps-clouds", type=int, default=None, help="FPS clouds (default 1024 CUDA, 4 CPU)")
+    parser.add_argument("--fps-points", type=int, default=30000, help="points per FPS cloud")
+    parser.add_argument("--fps-npoint", type=int, default=8192, help="FPS samples per cloud")
+    parser.add_argument("--cloud", choices=("surface", "cube"), default="surface", help="FPS cloud shape")
+    parser.add_argument("--bucket-size", type=int, default=32, help="FPS kernel bucket size")
+    parser.add_argument("--block-dim", type=int, default=128, help="FPS threads per cloud (CUDA)")
+    parser.add_argument("--repeat", type=int, default=3, help="timed runs per figure (median reported)")
+    parser.add_argument("--reference", action="store_true", help="also time the torch FPS reference")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-record", action="store_true", help="print only, do not append records")
+    args = parser.parse_args(argv)
+
+    ensure_warp()
+    device = torch.device(args.device)
+    if device.type == "cuda" and device.index is None:
+        device = torch.device("cuda", torch.cuda.current_device())
+    cuda = device.type == "cuda"
+    card = device_name(wp.device_from_torch(device))
+    worlds = args.worlds or (1024 if cuda else 4)
+    npoint = args.npoint or (8192 if cuda else 2048)
+    fps_clouds = args.fps_clouds or (1024 if cuda else 4)
+
+    def record(name, value, unit, extra):
+        print(f"{name}: {value:.4g} {unit}  ({', '.join(f'{k}={v}' for k, v in extra.items())})")
+        if not args.no_record:
+            append_record(name, value, unit, card, extra=extra)
+
+    # --- scans
+    gen = torch.Generator().manual_seed(args.seed)
+    meshes = bench_meshes()
+    scanner = Scanner(meshes, device=device)
+    heights = torch.tensor([float(m.bounds[1, 2]) for m in meshes])
+    index = torch.randint(0, len(meshes), (worlds,), generator=gen)
+    pose = torch.zeros(worlds, 7)
+    pose[:, 3:] = _random_yaw_quat(worlds, gen)
+    target = torch.zeros(worlds, 3)
+    target[:, 2] = heights[index] / 2
+    config = CameraConfig(width=args.width, height=args.height)
+    cams = sample_cameras(worlds, target=target.to(device), config=config, generator=torch.Generator(
+        device=device).manual_seed(args.seed), device=device)
+    index, pose = index.to(device=device, dtype=torch.int32), pose.to(device)
+    scan_holder = {}
+
+    def do_scan():
+        scan_holder["scan"] = scanner.scan(index, pose, cams)
+
+    times = _timed(do_scan, device, args.repeat)
+    scan = scan_holder["scan"]
+    pixels = worlds * config.width * config.height
+    visible = float(scan.counts.float().mean())
+    common = {"worlds": worlds, "width": config.width, "height": config.height}
+    record("scan_world_pixels_per_s", pixels / statistics.median(times), "world-pixels/s",
+           {**common, "mean_visible_points": round(visible, 1)})
+    times = _timed(lambda: sample_cloud(scan, npoint, bucket_size=args.bucket_size), device, args.repeat)
+    record("scan_sample_cloud_ms", 1e3 * statistics.median(times), "ms",
+           {**common, "npoint": npoint, "mean_visible_points": round(visible, 1)})
+
+    # --- farthest-point sampling of large clouds
+    xyz = make_clouds(args.cloud, fps_clouds, args.fps_points, args.seed, device)
+    fps_extra = {
+        "clouds": fps_clouds,
+        "points": args.fps_points,
+        "npoint": args.fps_npoint,
+        "cloud": args.cloud,
+        "bucket_size": args.bucket_size,
+        "block_dim": args.block_dim,
+    }
+    times = _timed(
+        lambda: farthest_point_sample(
+            xyz, args.fps_npoint, bucket_size=args.bucket_size, block_dim=args.block_dim
+        ),
+        device,
+        args.repeat,
+    )
+    record("fps_8192_of_30000_x1024_ms", 1e3 * statistics.median(times), "ms", fps_extra)
+    if args.reference:
+        times = _timed(lambda: farthest_point_sample_reference(xyz, args.fps_npoint), device, 1)
+        record("fps_torch_reference_ms", 1e3 * statistics.median(times), "ms",
+               {k: v for k, v in fps_extra.items() if k not in ("bucket_size", "block_dim")})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
