@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass
-from typing import Protocol
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -60,6 +62,10 @@ class CollectSummary:
     """Trials in the dataset now."""
     seconds: float
     """Wall time of this call [s]."""
+    write_seconds: float
+    """Part of ``seconds`` spent writing shards (HDF5, fsync, checksum, manifest) [s]."""
+    complete: bool
+    """The dataset holds the requested positives (False: stopped by ``max_seconds``)."""
 
 
 def select_round_trials(
@@ -98,6 +104,7 @@ def collect(
     seed: int = 0,
     keep_negatives: float = 1.0,
     max_rounds: int | None = None,
+    max_seconds: float | None = None,
     progress: bool = True,
 ) -> CollectSummary:
     """Run rounds of ``source`` until ``out`` holds exactly ``positives`` positive trials.
@@ -111,6 +118,9 @@ def collect(
         keep_negatives: probability of storing each non-positive trial (all are counted in the
             manifest's statistics).
         max_rounds: stop with an error after this many rounds of this call without reaching the count.
+        max_seconds: stop (without error; ``complete`` is False) after the first round that ends
+            later than this many seconds after the start (at least one round runs); a later call
+            resumes.
         progress: show a tqdm bar (positives so far, trials/s).
 
     Returns:
@@ -128,6 +138,7 @@ def collect(
     config.update(seed=int(seed), keep_negatives=float(keep_negatives))
     start = time.perf_counter()
     rounds = trials_run = 0
+    write_seconds = 0.0
     with InteractionStore.open_for_writing(out, task=source.task, config=config) as store:
         have = store.positive_count
         if have > positives:
@@ -156,17 +167,217 @@ def collect(
                 scene = data.trials["scene"][:accounted]
                 cats = [data.categories[i] for i in scene.tolist()]
                 stats = category_stats(cats, {k: v[:accounted] for k, v in data.trials.items()})
+                t_write = time.perf_counter()
                 store.write_shard(kept, round_index=r, stats=stats)
+                write_seconds += time.perf_counter() - t_write
                 rounds += 1
                 trials_run += accounted
                 elapsed = max(time.perf_counter() - start, 1e-9)
                 bar.update(kept.positive_count)
                 bar.set_postfix(trials=trials_run, trials_per_s=f"{trials_run / elapsed:.1f}", round=r,
                                 refresh=False)
+                if max_seconds is not None and elapsed > max_seconds:
+                    break
         finally:
             bar.close()
         return CollectSummary(
             rounds=rounds, trials_run=trials_run, positives=store.positive_count,
             trials_stored=store.trial_count, seconds=time.perf_counter() - start,
+            write_seconds=write_seconds, complete=store.positive_count == positives,
         )
 
+
+
+# --------------------------------------------------------------------------- the real source
+def _quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Rotate vectors ``v`` [B, 3] by unit quaternions ``q`` [B, 4] (x, y, z, w)."""
+    xyz, w = q[:, :3], q[:, 3:]
+    t = 2.0 * torch.linalg.cross(xyz, v, dim=-1)
+    return v + w * t + torch.linalg.cross(xyz, t, dim=-1)
+
+
+def _to_6d(R: torch.Tensor) -> torch.Tensor:
+    """First two columns (approach, finger) of rotations [B, 3, 3], concatenated: [B, 6]."""
+    return torch.cat([R[:, :, 0], R[:, :, 1]], dim=-1)
+
+
+@dataclass
+class EngineSourceConfig:
+    """Settings of :class:`EngineRoundSource` (everything that decides which trials are run)."""
+
+    pairs_per_round: int = 1024
+    """Trials per round B (the engine simulates 3 B worlds: the pair and the two solo replays)."""
+    points: int = 8192
+    """Points per scan after farthest-point sampling N."""
+    split: str = "train"
+    """Catalog split the objects come from."""
+    image_size: int = 448
+    """Camera image width = height [pixels] (the released code: 448)."""
+    min_pair_distance: float = 0.0
+    """Smallest distance between the two contact points [m] (the released code: distinct points)."""
+    object_yaw_range: float = 0.0
+    """Objects start with a yaw uniform in [-range, range] [rad] (the released code: 0, canonical
+    pose, the camera in the front half)."""
+    task_overrides: dict = field(default_factory=dict)
+    """Fields of :class:`dualwarp.sim.tasks.TaskConfig` to override (e.g. ``steady_tilt``)."""
+
+
+class EngineRoundSource:
+    """Random dual-gripper trials on catalog objects, run by :class:`dualwarp.sim.engine.TrialEngine`.
+
+    One round: draw B objects from the catalog's split, settle them (``engine.reset``), place a
+    random camera per world (the paper's), ray-cast the partial scan and farthest-point sample
+    N points (camera-base frame), draw a random interaction (two distinct visible contact points,
+    orientations in the hemisphere above the tangent planes, a task parameter), run it with the
+    two solo replays (``engine.run``) and return scans, actions (camera-base and world frame)
+    and outcomes as one :class:`ShardData`. A trial whose scan shows fewer than two points is
+    dropped (it is no interaction).
+
+    Args:
+        task: task name.
+        config: the source settings.
+        catalog: a :class:`dualwarp.scenes.catalog.Catalog` (default ``Catalog.load()``).
+        device: torch/Warp device (default: CUDA when available).
+        physics: engine solver settings (default :class:`dualwarp.sim.physics.PhysicsConfig`).
+        timing: record per-stage wall times in :attr:`timings` (synchronises the device after
+            each stage; for benchmarks).
+    """
+
+    def __init__(
+        self,
+        task: str,
+        *,
+        config: EngineSourceConfig | None = None,
+        catalog: Any = None,
+        device: str | None = None,
+        physics: Any = None,
+        timing: bool = False,
+    ):
+        from dualwarp.scenes.usd import read_render_mesh
+        from dualwarp.sensing.camera import CameraConfig
+        from dualwarp.sensing.scan import Scanner
+        from dualwarp.sim.engine import TrialEngine
+        from dualwarp.sim.physics import PhysicsConfig
+        from dualwarp.sim.tasks import default_task_config
+
+        self.task = task
+        self.cfg = config or EngineSourceConfig()
+        if self.cfg.pairs_per_round < 1 or self.cfg.points < 2:
+            raise ValueError(f"need pairs_per_round >= 1 and points >= 2, got {self.cfg}")
+        if device is None:
+            device = "cuda" if torch.cuda.is_available() else "cpu"
+        if catalog is None:
+            from dualwarp.scenes.catalog import Catalog
+
+            catalog = Catalog.load()
+        self.entries: Sequence = list(catalog.assets(task, self.cfg.split))
+        if not self.entries:
+            raise ValueError(f"catalog has no {self.cfg.split!r} assets for task {task!r}")
+        self.task_config = default_task_config(task, **self.cfg.task_overrides)
+        self.physics = physics or PhysicsConfig()
+        self.camera = CameraConfig(width=self.cfg.image_size, height=self.cfg.image_size)
+        self.engine = TrialEngine(
+            [e.path for e in self.entries], task=task, trial_count=self.cfg.pairs_per_round, device=device,
+            config=self.task_config, physics=self.physics,
+        )
+        self.device = torch.device(self.engine.torch_device)
+        self.scanner = Scanner([read_render_mesh(e.path) for e in self.entries], device=self.device)
+        self._height = torch.tensor([float(e.extents[2]) for e in self.entries], device=self.device)
+        self.timing = timing
+        self.timings: dict[str, float] = defaultdict(float)
+        """Accumulated wall time per stage [s] (with ``timing``)."""
+
+    def config(self) -> dict:
+        """The settings stored in the manifest (and compared on resume)."""
+        return {
+            "source": "engine",
+            **asdict(self.cfg),
+            "assets": [e.name for e in self.entries],
+            "task_config": asdict(self.task_config),
+            "physics": asdict(self.physics),
+            "camera": asdict(self.camera),
+        }
+
+    def _lap(self, name: str, since: float) -> float:
+        if not self.timing:
+            return since
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        now = time.perf_counter()
+        self.timings[name] += now - since
+        return now
+
+    def run_round(self, round_index: int, seed: int) -> ShardData:
+        """Run one round of B random trials (deterministic in ``seed`` up to the physics' own)."""
+        from dualwarp.data.sampling import sample_interactions
+        from dualwarp.sensing.camera import sample_cameras
+        from dualwarp.sensing.scan import sample_cloud
+        from dualwarp.sim.engine import TrialActions
+
+        B, dev = self.cfg.pairs_per_round, self.device
+        g = torch.Generator(device=dev).manual_seed(int(seed))
+        t = time.perf_counter()
+        obj = torch.randint(len(self.entries), (B,), generator=g, device=dev)
+        yaw = (torch.rand(B, generator=g, device=dev) * 2.0 - 1.0) * self.cfg.object_yaw_range
+        pose = self.engine.reset(obj, yaw=yaw)
+        t = self._lap("settle", t)
+        # The camera looks at the middle of the object's bounding box (its origin is the bottom centre).
+        up = torch.zeros(B, 3, device=dev)
+        up[:, 2] = 0.5 * self._height[obj]
+        cams = sample_cameras(B, target=pose[:, :3] + _quat_rotate(pose[:, 3:], up), config=self.camera,
+                              generator=g, device=dev)
+        scan = self.scanner.scan(obj, pose, cams)
+        t = self._lap("scan", t)
+        cloud = sample_cloud(scan, self.cfg.points)
+        t = self._lap("fps", t)
+        seen = (cloud.counts >= 2)[:, None].expand(B, self.cfg.points)
+        inter = sample_interactions(cloud.points, cloud.normals, self.task, valid=seen,
+                                    min_distance=self.cfg.min_pair_distance, generator=g)
+        base = cloud.base_rotation  # camera-base axes as world columns [B, 3, 3]
+        rows = torch.arange(B, device=dev)
+        p1w, p2w = cloud.points_world[rows, inter.index1], cloud.points_world[rows, inter.index2]
+        R1w, R2w = base @ inter.R1, base @ inter.R2
+        task_world = inter.task if self.task == "rotating" else (base @ inter.task[:, :, None])[:, :, 0]
+        usable = inter.valid
+        eye = torch.eye(3, device=dev).expand(B, 3, 3)
+        R1w = torch.where(usable[:, None, None], R1w, eye)
+        R2w = torch.where(usable[:, None, None], R2w, eye)
+        t = self._lap("sample", t)
+        out = self.engine.run(TrialActions(task_param=task_world, p1=p1w, R1=R1w, p2=p2w, R2=R2w))
+        t = self._lap("trial", t)
+        cambase_yaw = torch.atan2(base[:, 1, 0], base[:, 0, 0])
+        scenes = {
+            "points": cloud.points,
+            "normals": cloud.normals,
+            "camera": torch.stack([cams.azimuth, cams.elevation, cams.distance], dim=-1),
+            "cambase_yaw": cambase_yaw,
+            "cambase_origin": cloud.center,
+            "object_pose": pose,
+        }
+        trials = {
+            "scene": rows,
+            "trial_id": torch.zeros(B, dtype=torch.int64, device=dev),
+            "task": inter.task,
+            "task_world": task_world,
+            "p1": inter.p1, "R1": _to_6d(inter.R1), "p2": inter.p2, "R2": _to_6d(inter.R2),
+            "p1_world": p1w, "R1_world": _to_6d(R1w), "p2_world": p2w, "R2_world": _to_6d(R2w),
+            "p1_index": inter.index1, "p2_index": inter.index2,
+            "success": out.success, "solo1": out.solo1, "solo2": out.solo2, "positive": out.positive,
+            "valid": out.valid, "invalid_reason": out.invalid_reason.to(torch.int32),
+            "displacement": out.displacement, "yaw": out.yaw, "tilt": out.tilt,
+            "tilt_direction": out.tilt_direction, "final_pose": out.final_pose,
+        }
+        scenes = {k: v.detach().to("cpu", torch.float32) for k, v in scenes.items()}
+        trials = {k: v.detach().cpu() for k, v in trials.items()}
+        names = obj.cpu().tolist()
+        data = ShardData(
+            scenes=scenes,
+            trials=trials,
+            assets=[self.entries[i].name for i in names],
+            categories=[self.entries[i].category for i in names],
+        )
+        usable = usable.cpu()
+        if not bool(usable.all()):
+            data = data.select_trials(usable)
+        self._lap("gather", t)
+        return data

@@ -61,6 +61,14 @@ def test_interrupted_equals_uninterrupted(tmp_path):
     assert round_seed(11, 0) != round_seed(11, 1) != round_seed(12, 1)
 
 
+def test_max_seconds_stops_after_one_round_and_resumes(tmp_path):
+    source = SyntheticSource(pairs=16, positive_rate=0.25)
+    s = collect(source, tmp_path, positives=20, seed=4, max_seconds=0.0, progress=False)
+    assert s.rounds == 1 and not s.complete and s.positives == InteractionStore(tmp_path).positive_count
+    s = collect(source, tmp_path, positives=20, seed=4, progress=False)
+    assert s.complete and s.positives == 20
+
+
 def test_keep_negatives_thins_only_negatives(tmp_path):
     source = SyntheticSource(pairs=64, positive_rate=0.2)
     collect(source, tmp_path, positives=30, seed=5, keep_negatives=0.25, progress=False)

@@ -1,0 +1,153 @@
+"""Collection throughput: collaboration-checked positives per minute, per task.
+
+``python -m dualwarp.bench.collect --task pushing [--device cuda] [--positives 10000]``
+
+Builds the engine and scanner on the catalog's train split, runs one warm-up round (kernel
+compilation and CUDA graph capture, not counted), then collects ``--positives`` positives into a
+fresh dataset directory with :func:`dualwarp.data.collect.collect` (every cost counted: settle,
+scan, FPS, sampling, the trial with its two solo replays, and writing the shards) and prints
+positives per minute, trials per second and the time per stage. ``--max-seconds`` stops early
+and reports the rate reached. Appends ``<task>_positives_per_min`` (``push``, ``rotate``,
+``topple``, ``pickup``) and ``collect_<task>_trials_per_s`` to the benchmark records.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import tempfile
+import time
+
+from dualwarp.bench.records import append_record
+from dualwarp.data.store import TASKS
+
+SHORT = {"pushing": "push", "rotating": "rotate", "toppling": "topple", "picking-up": "pickup"}
+
+
+def bench_task(task: str, args: argparse.Namespace) -> dict:
+    """Run the benchmark for one task and return its figures."""
+    import torch
+
+    from dualwarp.data.collect import EngineRoundSource, EngineSourceConfig, collect
+    from dualwarp.sim.physics import device_name
+
+    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    cpu = device.startswith("cpu")
+    config = EngineSourceConfig(
+        pairs_per_round=args.pairs_per_round or (16 if cpu else 1024),
+        points=args.points or (1024 if cpu else 8192),
+        image_size=args.image_size,
+    )
+    positives = args.positives or (5 if cpu else 10_000)
+    t0 = time.perf_counter()
+    source = EngineRoundSource(task, config=config, device=device, timing=True)
+    build = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    source.run_round(0, seed=12345)  # warm-up: compiles kernels, captures graphs
+    warmup = time.perf_counter() - t0
+    source.timings.clear()
+    out = (
+        os.path.join(args.out, SHORT[task])
+        if args.out
+        else tempfile.mkdtemp(prefix=f"dualwarp-bench-{SHORT[task]}-")
+    )
+    try:
+        s = collect(
+            source,
+            out,
+            positives=positives,
+            seed=args.seed,
+            keep_negatives=args.keep_negatives,
+            max_seconds=args.max_seconds,
+            progress=not args.no_progress,
+        )
+    finally:
+        if args.out is None:
+            shutil.rmtree(out, ignore_errors=True)
+    per_min = s.positives / (s.seconds / 60.0)
+    trials_per_s = s.trials_run / s.seconds
+    card = device_name(source.engine.device)
+    stages = dict(source.timings)
+    stages["write"] = s.write_seconds
+    stages["other"] = max(s.seconds - sum(stages.values()), 0.0)
+    figures = {
+        "task": task,
+        "device": card,
+        "pairs_per_round": config.pairs_per_round,
+        "points": config.points,
+        "image_size": config.image_size,
+        "keep_negatives": args.keep_negatives,
+        "positives": s.positives,
+        "requested": positives,
+        "complete": s.complete,
+        "rounds": s.rounds,
+        "trials": s.trials_run,
+        "seconds": s.seconds,
+        "positives_per_min": per_min,
+        "trials_per_s": trials_per_s,
+        "positive_rate": s.positives / max(s.trials_run, 1),
+        "build_s": build,
+        "warmup_s": warmup,
+        "stage_s": stages,
+    }
+    print(
+        f"{task} on {card}: {s.positives} positives ({'complete' if s.complete else 'stopped early'}) "
+        f"from {s.trials_run} trials in {s.seconds:.1f} s ({s.rounds} rounds of {config.pairs_per_round})"
+    )
+    print(
+        f"  {per_min:.1f} positives/min, {trials_per_s:.1f} trials/s, positive rate "
+        f"{100 * figures['positive_rate']:.2f} %; build {build:.1f} s, warm-up {warmup:.1f} s"
+    )
+    scans = s.trials_run
+    print("  per stage: " + ", ".join(f"{k} {v:.2f} s" for k, v in stages.items()))
+    if stages.get("scan", 0) > 0 and stages.get("fps", 0) > 0:
+        print(
+            f"  scan {scans / stages['scan']:.0f} scans/s ({config.image_size}x{config.image_size}), "
+            f"FPS {scans / stages['fps']:.0f} clouds/s (to {config.points} points)"
+        )
+    extra = {k: v for k, v in figures.items() if k not in ("device", "stage_s")}
+    extra["stage_s"] = {k: round(v, 3) for k, v in stages.items()}
+    append_record(f"{SHORT[task]}_positives_per_min", per_min, "positives/min", card, extra=extra)
+    append_record(f"collect_{SHORT[task]}_trials_per_s", trials_per_s, "trials/s", card, extra=extra)
+    return figures
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m dualwarp.bench.collect", description=__doc__.splitlines()[0]
+    )
+    parser.add_argument("--task", default="pushing", choices=[*TASKS, "all"], help="task, or all four")
+    parser.add_argument("--device", help="torch/Warp device (default: CUDA when available)")
+    parser.add_argument(
+        "--positives", type=int, help="positives to collect (default 10000 on CUDA, 5 on CPU)"
+    )
+    parser.add_argument(
+        "--pairs-per-round", type=int, help="trials per round (default 1024 on CUDA, 16 on CPU)"
+    )
+    parser.add_argument("--points", type=int, help="points per scan (default 8192 on CUDA, 1024 on CPU)")
+    parser.add_argument("--image-size", type=int, default=448, help="camera resolution [pixels]")
+    parser.add_argument(
+        "--keep-negatives",
+        type=float,
+        default=0.05,
+        help="fraction of negatives stored (default 0.05, to bound the disk use)",
+    )
+    parser.add_argument(
+        "--max-seconds",
+        type=float,
+        default=480.0,
+        help="stop after the round that passes this time and report the rate reached",
+    )
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", help="keep the datasets under OUT/<task> (default: temporary, removed)")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    for task in TASKS if args.task == "all" else [args.task]:
+        bench_task(task, args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

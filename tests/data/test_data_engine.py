@@ -1,0 +1,117 @@
+"""End to end on the real engine and scanner (CPU, tiny): one collection round, then the dataset."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pytest
+import torch
+
+from dualwarp.data.collect import EngineRoundSource, EngineSourceConfig, collect
+from dualwarp.data.dataset import InteractionDataset
+from dualwarp.data.store import InteractionStore
+
+
+@dataclass
+class _Entry:
+    name: str
+    category: str
+    path: str
+    split: str
+    extents: tuple
+    mass: float
+
+
+class _TinyCatalog:
+    """Two procedural boxes, written as USD assets (the catalog's ``assets(task, split)`` interface)."""
+
+    def __init__(self, root):
+        from dualwarp.scenes.categories import generate_object
+        from dualwarp.scenes.usd import write_object
+
+        self.entries = []
+        for seed in (0, 1):
+            spec = generate_object("box", seed)
+            path = write_object(spec, root / f"{spec.name}.usda")
+            self.entries.append(_Entry(spec.name, "Box", str(path), "train", tuple(spec.extents), spec.mass))
+
+    def assets(self, task, split):
+        return [e for e in self.entries if e.split == split]
+
+
+def _rotate_z(v: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    c, s = torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]
+    return torch.stack(
+        [c[:, 0] * v[:, 0] - s[:, 0] * v[:, 1], s[:, 0] * v[:, 0] + c[:, 0] * v[:, 1], v[:, 2]], -1
+    )
+
+
+@pytest.fixture(scope="module")
+def collected(tmp_path_factory):
+    root = tmp_path_factory.mktemp("engine")
+    catalog = _TinyCatalog(root / "assets")
+    config = EngineSourceConfig(pairs_per_round=4, points=128, image_size=64)
+    source = EngineRoundSource("pushing", config=config, catalog=catalog, device="cpu")
+    summary = collect(source, root / "data", positives=1000, seed=0, max_seconds=1e-3, progress=False)
+    return root / "data", summary, catalog
+
+
+def test_one_round_is_a_consistent_shard(collected):
+    out, summary, catalog = collected
+    assert summary.rounds == 1 and not summary.complete
+    store = InteractionStore(out, task="pushing", verify="checksum")
+    store.verify()
+    data = store.read_all()
+    tr, sc = data.trials, data.scenes
+    T = data.trial_count
+    assert T == 4 and data.scene_count == 4  # one scan per trial (every camera sees its object)
+    assert set(data.assets) <= {e.name for e in catalog.entries} and set(data.categories) == {"Box"}
+    # Contact points are cloud points, in both frames.
+    rows = torch.arange(T)
+    pts = sc["points"][tr["scene"]]
+    assert torch.equal(pts[rows, tr["p1_index"]], tr["p1"]) and torch.equal(
+        pts[rows, tr["p2_index"]], tr["p2"]
+    )
+    assert (tr["p1_index"] != tr["p2_index"]).all()
+    yaw, origin = sc["cambase_yaw"][tr["scene"]], sc["cambase_origin"][tr["scene"]]
+    for k in ("p1", "p2"):
+        torch.testing.assert_close(_rotate_z(tr[k], yaw) + origin, tr[k + "_world"], atol=1e-5, rtol=0)
+    for k in ("R1", "R2"):
+        for half in (slice(0, 3), slice(3, 6)):
+            torch.testing.assert_close(
+                _rotate_z(tr[k][:, half], yaw), tr[k + "_world"][:, half], atol=1e-5, rtol=0
+            )
+        a, f = tr[k][:, :3], tr[k][:, 3:]
+        torch.testing.assert_close(a.norm(dim=-1), torch.ones(T))
+        torch.testing.assert_close((a * f).sum(-1), torch.zeros(T), atol=1e-5, rtol=0)
+    torch.testing.assert_close(_rotate_z(tr["task"], yaw), tr["task_world"], atol=1e-5, rtol=0)
+    # The approach points into the surface at each contact point (hemisphere above the tangent plane).
+    nrm = sc["normals"][tr["scene"]]
+    assert ((tr["R1"][:, :3] * nrm[rows, tr["p1_index"]]).sum(-1) < 0).all()
+    # Every scan point lies on the object: in the world, above the ground, inside its resting box.
+    world = _rotate_z(pts.reshape(-1, 3), yaw.repeat_interleave(128)) + origin.repeat_interleave(128, 0)
+    assert float(world[:, 2].min()) > -2e-3
+    pose = sc["object_pose"][tr["scene"]].repeat_interleave(128, 0)
+    q, w = -pose[:, 3:6], pose[:, 6:7]  # inverse rotation
+    v = world - pose[:, :3]
+    t = 2.0 * torch.linalg.cross(q, v, dim=-1)
+    local = v + w * t + torch.linalg.cross(q, t, dim=-1)
+    extents = {e.name: torch.tensor(e.extents, dtype=torch.float32) for e in catalog.entries}
+    ext = torch.stack([extents[data.assets[i]] for i in tr["scene"].tolist()]).repeat_interleave(128, 0)
+    lo = torch.cat([-ext[:, :2] / 2, torch.zeros(len(ext), 1)], dim=1) - 2e-3
+    hi = torch.cat([ext[:, :2] / 2, ext[:, 2:]], dim=1) + 2e-3
+    assert ((local >= lo) & (local <= hi)).all()
+    # Outcomes are consistent.
+    pos = tr["positive"]
+    assert torch.equal(pos, tr["valid"] & tr["success"] & ~tr["solo1"] & ~tr["solo2"])
+    assert torch.equal(tr["valid"], tr["invalid_reason"] == 0)
+    stats = store.stats()
+    assert stats["Box"]["trials"] == 4 and stats["Box"]["positive"] == int(pos.sum())
+
+
+def test_dataset_over_engine_data(collected):
+    out, _, _ = collected
+    ds = InteractionDataset(out, task="pushing")
+    item = ds[0]
+    assert item["pcs"].shape == (128, 3) and item["task"].shape == (3,)
+    assert torch.equal(item["pcs"][item["p1_index"]], item["p1"])
