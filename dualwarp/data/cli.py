@@ -47,7 +47,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         metavar="P",
         help="store each non-positive trial with probability P (all are counted; default 1)",
     )
-    p.add_argument("--max-rounds", type=int, help="give up after this many rounds")
+    p.add_argument("--max-rounds", type=int, help="stop after this many rounds (exit status 1 if short)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
@@ -94,4 +94,8 @@ def run(args: argparse.Namespace) -> int:
         )
     )
     print(rates_table(InteractionStore(args.out)))
+    if not summary.complete:
+        print(f"stopped by --max-rounds with {summary.positives} of {args.positives} positives; "
+              "run the same command again to continue")
+        return 1
     return 0

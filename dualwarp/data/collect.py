@@ -65,7 +65,7 @@ class CollectSummary:
     write_seconds: float
     """Part of ``seconds`` spent writing shards (HDF5, fsync, checksum, manifest) [s]."""
     complete: bool
-    """The dataset holds the requested positives (False: stopped by ``max_seconds``)."""
+    """The dataset holds the requested positives (False: stopped by ``max_rounds`` / ``max_seconds``)."""
 
 
 def select_round_trials(
@@ -117,10 +117,10 @@ def collect(
         seed: collection seed; round ``r`` runs with ``round_seed(seed, r)``.
         keep_negatives: probability of storing each non-positive trial (all are counted in the
             manifest's statistics).
-        max_rounds: stop with an error after this many rounds of this call without reaching the count.
-        max_seconds: stop (without error; ``complete`` is False) after the first round that ends
-            later than this many seconds after the start (at least one round runs); a later call
-            resumes.
+        max_rounds: stop after this many rounds of this call (``complete`` is then False unless
+            the count was reached); a later call resumes.
+        max_seconds: stop after the first round that ends later than this many seconds after the
+            start (at least one round runs); a later call resumes.
         progress: show a tqdm bar (positives so far, trials/s).
 
     Returns:
@@ -128,7 +128,6 @@ def collect(
 
     Raises:
         DatasetError: ``out`` holds something else, or already more than ``positives`` positives.
-        RuntimeError: ``max_rounds`` rounds ran without reaching ``positives``.
     """
     if not isinstance(positives, int) or positives <= 0:
         raise ValueError(f"positives must be a positive int, got {positives!r}")
@@ -150,11 +149,7 @@ def collect(
         try:
             while store.positive_count < positives:
                 if max_rounds is not None and rounds >= max_rounds:
-                    raise RuntimeError(
-                        f"{store.root}: {rounds} rounds gave {store.positive_count} of {positives} "
-                        "positives; "
-                        "raise max_rounds or check the success rate"
-                    )
+                    break
                 r = store.next_round
                 rs = round_seed(seed, r)
                 data = source.run_round(r, rs)

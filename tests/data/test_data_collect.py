@@ -52,8 +52,8 @@ def test_seed_change_is_a_config_mismatch(tmp_path):
 def test_interrupted_equals_uninterrupted(tmp_path):
     source = SyntheticSource(pairs=24, positive_rate=0.25)
     collect(source, tmp_path / "a", positives=30, seed=11, progress=False)
-    with pytest.raises(RuntimeError, match="rounds gave"):
-        collect(source, tmp_path / "b", positives=30, seed=11, max_rounds=2, progress=False)
+    partial = collect(source, tmp_path / "b", positives=30, seed=11, max_rounds=2, progress=False)
+    assert partial.rounds == 2 and not partial.complete and partial.positives < 30
     collect(source, tmp_path / "b", positives=30, seed=11, progress=False)
     a, b = InteractionStore(tmp_path / "a"), InteractionStore(tmp_path / "b")
     assert _trial_keys(a) == _trial_keys(b)
