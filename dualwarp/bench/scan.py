@@ -123,6 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fps-npoint", type=int, default=8192, help="FPS samples per cloud")
     parser.add_argument("--cloud", choices=("surface", "cube"), default="surface", help="FPS cloud shape")
     parser.add_argument("--bucket-size", type=int, default=32, help="FPS kernel bucket size")
+    parser.add_argument("--group-size", type=int, default=8, help="FPS kernel buckets per group")
     parser.add_argument("--block-dim", type=int, default=128, help="FPS threads per cloud (CUDA)")
     parser.add_argument("--repeat", type=int, default=3, help="timed runs per figure (median reported)")
     parser.add_argument("--reference", action="store_true", help="also time the torch FPS reference")
@@ -183,11 +184,16 @@ def main(argv: list[str] | None = None) -> int:
         "npoint": args.fps_npoint,
         "cloud": args.cloud,
         "bucket_size": args.bucket_size,
+        "group_size": args.group_size,
         "block_dim": args.block_dim,
     }
     times = _timed(
         lambda: farthest_point_sample(
-            xyz, args.fps_npoint, bucket_size=args.bucket_size, block_dim=args.block_dim
+            xyz,
+            args.fps_npoint,
+            bucket_size=args.bucket_size,
+            group_size=args.group_size,
+            block_dim=args.block_dim,
         ),
         device,
         args.repeat,
@@ -196,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.reference:
         times = _timed(lambda: farthest_point_sample_reference(xyz, args.fps_npoint), device, 1)
         record("fps_torch_reference_ms", 1e3 * statistics.median(times), "ms",
-               {k: v for k, v in fps_extra.items() if k not in ("bucket_size", "block_dim")})
+               {k: v for k, v in fps_extra.items() if k not in ("bucket_size", "group_size", "block_dim")})
     return 0
 
 

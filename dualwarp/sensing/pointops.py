@@ -22,12 +22,13 @@ Farthest-point sampling on the GPU: one thread block per cloud, every step a blo
 (``wp.tile`` + ``wp.tile_argmax``). A plain per-step sweep over all points reads every point at
 every step (1,024 clouds x 30,000 points x 8,192 steps is about 4 TB of memory traffic, over a
 second on an H100), so the points are first sorted along a Morton curve and cut into buckets of
-``bucket_size`` consecutive points with a bounding box and the largest current distance of the
-bucket. A new sample can only lower the distances in buckets whose box lies closer to it than
-the bucket's largest distance; all others are skipped exactly (no approximation), so after the
-first few steps each step touches a handful of buckets. Each thread owns the buckets
-``lane, lane + block_dim, ...``; neighbouring buckets therefore belong to different threads,
-which spreads the work of the buckets near the new sample over the block.
+``bucket_size`` consecutive points, ``group_size`` consecutive buckets forming a group; each
+bucket and group keeps its bounding box and the largest current distance inside it. A new
+sample can only lower distances inside a box that lies closer to it than that largest distance;
+all other boxes are skipped exactly (no approximation), so after the first few steps a step
+reads one box per group (about one per thread for 30,000 points) and updates a handful of
+buckets. Each thread owns the groups ``lane, lane + block_dim, ...``: groups near the new sample
+are consecutive, so their updates spread over different threads.
 """
 
 from __future__ import annotations
@@ -70,22 +71,36 @@ def _check_xyz(name: str, xyz: torch.Tensor) -> None:
 # ----------------------------------------------------------------------------------------------
 
 
+@wp.func
+def _box_gap2(lo: wp.vec3, hi: wp.vec3, q: wp.vec3):
+    # squared distance from q to the box [lo, hi] (inf for an empty box, lo = +inf)
+    gap = wp.max(wp.max(lo - q, q - hi), wp.vec3(0.0))
+    return wp.dot(gap, gap)
+
+
 @wp.kernel
 def _fps_bucket_kernel(
     xyz: wp.array2d(dtype=wp.vec3),
-    box_lo: wp.array2d(dtype=wp.vec3),
-    box_hi: wp.array2d(dtype=wp.vec3),
+    bucket_lo: wp.array2d(dtype=wp.vec3),
+    bucket_hi: wp.array2d(dtype=wp.vec3),
+    group_lo: wp.array2d(dtype=wp.vec3),
+    group_hi: wp.array2d(dtype=wp.vec3),
     dist: wp.array2d(dtype=float),
     bucket_max: wp.array2d(dtype=float),
     bucket_arg: wp.array2d(dtype=int),
+    group_max: wp.array2d(dtype=float),
+    group_arg: wp.array2d(dtype=int),
     start: wp.array(dtype=int),
     bucket_size: int,
+    group_size: int,
     npoint: int,
     out: wp.array2d(dtype=int),
 ):
-    # one block per cloud; `xyz` is Morton-sorted and padded to buckets (padding has dist -1)
+    # One block per cloud. `xyz` is Morton-sorted and padded (padding has dist -1, empty boxes).
+    # Groups of `group_size` buckets of `bucket_size` points; a box that lies farther from the new
+    # sample than the largest current distance inside it cannot change: it is skipped.
     cloud, lane = wp.tid()
-    bucket_count = bucket_max.shape[1]
+    group_count = group_max.shape[1]
     stride = wp.block_dim()
     cur = start[cloud]
     if lane == 0:
@@ -94,32 +109,41 @@ def _fps_bucket_kernel(
         q = xyz[cloud, cur]
         best = wp.float32(-2.0)
         best_index = wp.int32(-1)
-        k = lane
-        while k < bucket_count:
-            m = bucket_max[cloud, k]
-            gap = wp.max(wp.max(box_lo[cloud, k] - q, q - box_hi[cloud, k]), wp.vec3(0.0))
-            if wp.dot(gap, gap) < m:
-                # some distance in this bucket may drop: update it and its maximum
-                m = wp.float32(-1.0)
-                arg = wp.int32(-1)
-                first = k * bucket_size
-                for i in range(first, first + bucket_size):
-                    di = dist[cloud, i]
-                    if di > 0.0:
-                        dv = xyz[cloud, i] - q
-                        d = wp.dot(dv, dv)
-                        if d < di:
-                            di = d
-                            dist[cloud, i] = d
-                    if di > m:
-                        m = di
-                        arg = i
-                bucket_max[cloud, k] = m
-                bucket_arg[cloud, k] = arg
-            if m > best:
-                best = m
-                best_index = bucket_arg[cloud, k]
-            k += stride
+        g = lane
+        while g < group_count:
+            gm = group_max[cloud, g]
+            if _box_gap2(group_lo[cloud, g], group_hi[cloud, g], q) < gm:
+                gm = wp.float32(-1.0)
+                garg = wp.int32(-1)
+                k0 = g * group_size
+                for k in range(k0, k0 + group_size):
+                    m = bucket_max[cloud, k]
+                    if _box_gap2(bucket_lo[cloud, k], bucket_hi[cloud, k], q) < m:
+                        m = wp.float32(-1.0)
+                        arg = wp.int32(-1)
+                        i0 = k * bucket_size
+                        for i in range(i0, i0 + bucket_size):
+                            di = dist[cloud, i]
+                            if di > 0.0:
+                                dv = xyz[cloud, i] - q
+                                d = wp.dot(dv, dv)
+                                if d < di:
+                                    di = d
+                                    dist[cloud, i] = d
+                            if di > m:
+                                m = di
+                                arg = i
+                        bucket_max[cloud, k] = m
+                        bucket_arg[cloud, k] = arg
+                    if m > gm:
+                        gm = m
+                        garg = bucket_arg[cloud, k]
+                group_max[cloud, g] = gm
+                group_arg[cloud, g] = garg
+            if gm > best:
+                best = gm
+                best_index = group_arg[cloud, g]
+            g += stride
         winner = wp.tile_argmax(wp.tile(best))[0]
         chosen = wp.tile_extract(wp.tile(best_index), winner)
         if chosen >= 0:
@@ -157,6 +181,7 @@ def farthest_point_sample(
     counts: torch.Tensor | None = None,
     backend: str = "warp",
     bucket_size: int = 32,
+    group_size: int = 8,
     block_dim: int = 128,
 ) -> torch.Tensor:
     """Farthest-point sampling of each cloud, starting from point 0 (the PointNet++ convention).
@@ -170,6 +195,7 @@ def farthest_point_sample(
             valid point gets index 0 throughout.
         backend: ``"warp"`` (bucketed block-per-cloud kernel) or ``"torch"`` (the reference).
         bucket_size: Points per spatial bucket of the Warp kernel (a tuning knob, not semantics).
+        group_size: Buckets per group, the upper level of the Warp kernel's boxes (tuning knob).
         block_dim: Threads per cloud on CUDA (on CPU, Warp runs one thread per block).
 
     Returns:
@@ -182,8 +208,10 @@ def farthest_point_sample(
         raise ValueError(f"npoint must be >= 1, got {npoint}")
     if backend == "torch":
         return farthest_point_sample_reference(xyz, npoint, counts=counts)
-    if bucket_size < 1 or block_dim < 1:
-        raise ValueError(f"bucket_size and block_dim must be >= 1, got {bucket_size}, {block_dim}")
+    if min(bucket_size, group_size, block_dim) < 1:
+        raise ValueError(
+            f"bucket_size, group_size, block_dim must be >= 1, got {bucket_size}, {group_size}, {block_dim}"
+        )
     B, N, _ = xyz.shape
     device = xyz.device
     valid = _valid_mask(xyz, counts)
@@ -210,20 +238,27 @@ def farthest_point_sample(
         code = torch.where(valid, code, torch.full_like(code, 1 << 31))
     _, perm = torch.sort(code, dim=1, stable=True)
 
-    bucket_count = (N + bucket_size - 1) // bucket_size
-    padded = bucket_count * bucket_size
+    S, G = int(bucket_size), int(group_size)
+    group_count = (N + S * G - 1) // (S * G)
+    bucket_count = group_count * G
+    padded = bucket_count * S
     sorted_xyz = xyz.new_zeros(B, padded, 3)
     sorted_xyz[:, :N] = torch.gather(xyz, 1, perm[..., None].expand(-1, -1, 3))
     sorted_valid = torch.zeros(B, padded, dtype=torch.bool, device=device)
     sorted_valid[:, :N] = True if valid is None else torch.gather(valid, 1, perm)
 
-    boxed = sorted_xyz.view(B, bucket_count, bucket_size, 3)
-    vmask = sorted_valid.view(B, bucket_count, bucket_size, 1)
-    box_lo = torch.where(vmask, boxed, inf).amin(dim=2).contiguous()
-    box_hi = torch.where(vmask, boxed, -inf).amax(dim=2).contiguous()
+    masked_lo = torch.where(sorted_valid[..., None], sorted_xyz, inf)
+    masked_hi = torch.where(sorted_valid[..., None], sorted_xyz, -inf)
+    bucket_lo = masked_lo.view(B, bucket_count, S, 3).amin(dim=2).contiguous()
+    bucket_hi = masked_hi.view(B, bucket_count, S, 3).amax(dim=2).contiguous()
+    group_lo = bucket_lo.view(B, group_count, G, 3).amin(dim=2).contiguous()
+    group_hi = bucket_hi.view(B, group_count, G, 3).amax(dim=2).contiguous()
     dist = torch.where(sorted_valid, inf, -1.0).contiguous()
-    bucket_max = torch.where(vmask[..., 0].any(dim=2), inf, -1.0).contiguous()
+    bucket_filled = sorted_valid.view(B, bucket_count, S).any(dim=2)
+    bucket_max = torch.where(bucket_filled, inf, -1.0).contiguous()
+    group_max = torch.where(bucket_filled.view(B, group_count, G).any(dim=2), inf, -1.0).contiguous()
     bucket_arg = torch.zeros(B, bucket_count, dtype=torch.int32, device=device)
+    group_arg = torch.zeros(B, group_count, dtype=torch.int32, device=device)
     start = (perm == 0).to(torch.int32).argmax(dim=1).to(torch.int32)
     out = torch.empty(B, int(npoint), dtype=torch.int32, device=device)
 
@@ -233,13 +268,18 @@ def farthest_point_sample(
             dim=[B],
             inputs=[
                 vec3_array(sorted_xyz),
-                vec3_array(box_lo),
-                vec3_array(box_hi),
+                vec3_array(bucket_lo),
+                vec3_array(bucket_hi),
+                vec3_array(group_lo),
+                vec3_array(group_hi),
                 wp.from_torch(dist),
                 wp.from_torch(bucket_max),
                 wp.from_torch(bucket_arg),
+                wp.from_torch(group_max),
+                wp.from_torch(group_arg),
                 wp.from_torch(start),
-                int(bucket_size),
+                S,
+                G,
                 int(npoint),
                 wp.from_torch(out),
             ],

@@ -198,6 +198,8 @@ class Scanner:
         if len(meshes) == 0:
             raise ValueError("Scanner needs at least one mesh")
         self.device = torch.device(device)
+        if self.device.type == "cuda" and self.device.index is None:
+            self.device = torch.device("cuda", torch.cuda.current_device())
         self._wp_device = wp.device_from_torch(self.device)
         self._meshes = []
         for i, mesh in enumerate(meshes):

@@ -87,7 +87,7 @@ def test_fps_with_cooperative_cpu_blocks():
     try:
         xyz = _rand(2, 700, 3, seed=2)
         counts = torch.tensor([700, 333])
-        idx = po.farthest_point_sample(xyz, 200, counts=counts, block_dim=8, bucket_size=8)
+        idx = po.farthest_point_sample(xyz, 200, counts=counts, block_dim=8, bucket_size=8, group_size=2)
     finally:
         wp.config.enable_cpu_blocks = old
     assert _farthest_gaps(xyz, idx, counts).abs().max() < 1e-6
