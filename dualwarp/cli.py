@@ -16,12 +16,14 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "quickstart": ("dualwarp.quickstart", "build the default scenes and run one parallel trial batch"),
     "scenes": ("dualwarp.scenes.cli", "build, list, import and show object assets"),
     "trials": ("dualwarp.sim.cli", "run a batch of dual-gripper trials"),
+    "collect": ("dualwarp.data.cli", "collect interaction data into an HDF5 dataset (resumable)"),
+    "propose": ("dualwarp.models.cli", "propose dual-gripper actions for a point-cloud scan"),
     "bench": ("dualwarp.bench.cli", "run a benchmark and append to benchmarks/results.jsonl"),
 }
 
 
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="dualwarp", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="dualwarp", description="dualwarp: dual-gripper affordance at GPU scale")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     wanted = argv[0] if argv and argv[0] in COMMANDS else None
     for name, (module, help_text) in COMMANDS.items():

@@ -332,7 +332,7 @@ def guard_worlds_kernel(
     """Freeze any world whose state went non-finite at its last safe state and flag it invalid,
     so that one exploding world cannot feed NaN into the shared collision pipeline."""
     w = wp.tid()
-    bad = int(0)
+    bad = 0
     for i in range(layout.coord_stride):
         if not wp.isfinite(joint_q[w * layout.coord_stride + i]):
             bad = 1
