@@ -38,7 +38,15 @@ from dualwarp.sensing._interop import check_tensor, ensure_warp, launch_scope, v
 from dualwarp.sensing.camera import Cameras
 from dualwarp.sensing.pointops import farthest_point_sample, index_points
 
-__all__ = ["Cloud", "Scan", "Scanner", "compact_visible", "sample_cloud"]
+__all__ = [
+    "DEFAULT_NPOINT_CPU",
+    "DEFAULT_NPOINT_CUDA",
+    "Cloud",
+    "Scan",
+    "Scanner",
+    "compact_visible",
+    "sample_cloud",
+]
 
 
 @wp.kernel
@@ -339,9 +347,15 @@ def compact_visible(scan: Scan, *, capacity: int | None = None) -> tuple[torch.T
     return pixel, scan.counts.clamp(max=capacity)
 
 
+DEFAULT_NPOINT_CUDA = 8192
+"""Points per cloud on CUDA devices (the paper's training clouds)."""
+DEFAULT_NPOINT_CPU = 2048
+"""Points per cloud on the CPU device (tests, small runs)."""
+
+
 def sample_cloud(
     scan: Scan,
-    npoint: int,
+    npoint: int | None = None,
     *,
     capacity: int | None = None,
     backend: str = "warp",
@@ -351,7 +365,8 @@ def sample_cloud(
 
     Args:
         scan: A :class:`Scan`.
-        npoint: Points per cloud (8,192 for training on the GPU; smaller on CPU).
+        npoint: Points per cloud; default :data:`DEFAULT_NPOINT_CUDA` (8,192) on CUDA,
+            :data:`DEFAULT_NPOINT_CPU` (2,048) on the CPU.
         capacity: See :func:`compact_visible`.
         backend: FPS backend, ``"warp"`` or ``"torch"``.
         bucket_size: FPS tuning knob (see :func:`~dualwarp.sensing.pointops.farthest_point_sample`).
@@ -359,6 +374,8 @@ def sample_cloud(
     Returns:
         :class:`Cloud`. Sampling starts at the first visible pixel in raster order.
     """
+    if npoint is None:
+        npoint = DEFAULT_NPOINT_CUDA if scan.points.device.type == "cuda" else DEFAULT_NPOINT_CPU
     pixel, counts = compact_visible(scan, capacity=capacity)
     compact_points = index_points(scan.points, pixel)
     idx = farthest_point_sample(
