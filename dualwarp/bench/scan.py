@@ -127,6 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--block-dim", type=int, default=128, help="FPS threads per cloud (CUDA)")
     parser.add_argument("--repeat", type=int, default=3, help="timed runs per figure (median reported)")
     parser.add_argument("--reference", action="store_true", help="also time the torch FPS reference")
+    parser.add_argument("--only", choices=("all", "scan", "fps"), default="all", help="which figures to run")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-record", action="store_true", help="print only, do not append records")
     args = parser.parse_args(argv)
@@ -146,7 +147,15 @@ def main(argv: list[str] | None = None) -> int:
         if not args.no_record:
             append_record(name, value, unit, card, extra=extra)
 
-    # --- scans
+    if args.only in ("all", "scan"):
+        bench_scan(args, device, worlds, npoint, record)
+    if args.only in ("all", "fps"):
+        bench_fps(args, device, fps_clouds, record)
+    return 0
+
+
+def bench_scan(args, device: torch.device, worlds: int, npoint: int, record) -> None:
+    """Scan throughput and sample_cloud time."""
     gen = torch.Generator().manual_seed(args.seed)
     meshes = bench_meshes()
     scanner = Scanner(meshes, device=device)
@@ -176,7 +185,10 @@ def main(argv: list[str] | None = None) -> int:
     record("scan_sample_cloud_ms", 1e3 * statistics.median(times), "ms",
            {**common, "npoint": npoint, "mean_visible_points": round(visible, 1)})
 
-    # --- farthest-point sampling of large clouds
+
+
+def bench_fps(args, device: torch.device, fps_clouds: int, record) -> None:
+    """Farthest-point sampling of many large clouds (and optionally the torch reference)."""
     xyz = make_clouds(args.cloud, fps_clouds, args.fps_points, args.seed, device)
     fps_extra = {
         "clouds": fps_clouds,
@@ -203,7 +215,6 @@ def main(argv: list[str] | None = None) -> int:
         times = _timed(lambda: farthest_point_sample_reference(xyz, args.fps_npoint), device, 1)
         record("fps_torch_reference_ms", 1e3 * statistics.median(times), "ms",
                {k: v for k, v in fps_extra.items() if k not in ("bucket_size", "group_size", "block_dim")})
-    return 0
 
 
 if __name__ == "__main__":
