@@ -332,7 +332,7 @@ def guard_worlds_kernel(
     """Freeze any world whose state went non-finite at its last safe state and flag it invalid,
     so that one exploding world cannot feed NaN into the shared collision pipeline."""
     w = wp.tid()
-    bad = 0
+    bad = int(0)
     for i in range(layout.coord_stride):
         if not wp.isfinite(joint_q[w * layout.coord_stride + i]):
             bad = 1
@@ -372,9 +372,7 @@ def gather_object_kernel(
 
 
 @wp.kernel
-def check_settled_kernel(
-    speed: wp.array[wp.vec2], max_speed: float, invalid: wp.array[wp.int32]
-):
+def check_settled_kernel(speed: wp.array[wp.vec2], max_speed: float, invalid: wp.array[wp.int32]):
     w = wp.tid()
     s = speed[w]
     if s[0] > max_speed or s[1] > 10.0 * max_speed:
