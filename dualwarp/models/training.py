@@ -348,21 +348,25 @@ def evaluate(logic: StageLogic, dataset: Dataset, *, device: torch.device, max_b
     The batches are the first of a fixed order (a permutation seeded by ``seed``, or ``sampler``'s
     epoch-0 order), so every validation of a run sees the same items.
     """
-    logic.set_mode(False)
     size = len(sampler) if sampler is not None else len(dataset)
     order = EpochBatchSampler(size, 1, seed=seed, epoch=0, base=sampler).order()[: max_batches * batch_size]
-    loader = DataLoader(dataset, batch_size=batch_size, sampler=order.tolist(), num_workers=num_workers)
+    loader = DataLoader(dataset, batch_size=batch_size, sampler=order.tolist(), num_workers=num_workers,
+                        generator=torch.Generator().manual_seed(seed))
     sums: dict[str, torch.Tensor] = {}
     count = 0
-    for i, batch in enumerate(loader):
-        if i >= max_batches:
-            break
-        batch = _to_device(batch, device)
-        b = check_batch(batch, logic.nets.config.task_dim)
-        for k, v in logic.losses(batch).items():
-            sums[k] = sums.get(k, 0.0) + v.detach() * b
-        count += b
-    logic.set_mode(True)
+    # validation draws its own noise (fixed seed) and leaves the training RNG untouched
+    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+        torch.manual_seed(seed)
+        logic.set_mode(False)
+        try:
+            for batch in loader:
+                batch = _to_device(batch, device)
+                b = check_batch(batch, logic.nets.config.task_dim)
+                for k, v in logic.losses(batch).items():
+                    sums[k] = sums.get(k, 0.0) + v.detach() * b
+                count += b
+        finally:
+            logic.set_mode(True)
     if count == 0:
         return {}
     return {k: float(v) / count for k, v in sums.items()}
@@ -620,7 +624,8 @@ def train_stage(
             batches = EpochBatchSampler(size, cfg.batch_size, seed=cfg.seed, epoch=epoch, start=start,
                                         base=sampler)
             loader = DataLoader(train_dataset, batch_sampler=batches, num_workers=cfg.num_workers,
-                                pin_memory=device.type == "cuda")
+                                pin_memory=device.type == "cuda",
+                                generator=torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch))
             for batch in loader:
                 batch = _to_device(batch, device)
                 if not checked:

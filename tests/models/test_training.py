@@ -1,0 +1,193 @@
+import dataclasses
+import os
+import shutil
+
+import pytest
+import torch
+
+from dualwarp.models.checkpoint import (
+    FORMAT,
+    FORMAT_VERSION,
+    CheckpointError,
+    load_checkpoint,
+    save_checkpoint,
+    stage_checkpoint_path,
+)
+from dualwarp.models.inference import load_perception
+from dualwarp.models.synthetic import SyntheticPairDataset
+from dualwarp.models.training import (
+    STAGE_NETWORKS,
+    STAGES,
+    EpochBatchSampler,
+    M2CriticProposalConfig,
+    check_batch,
+    read_log,
+    train_stage,
+)
+
+from .conftest import POINTS, small_network_config
+
+# the main loss term of each network, by stage
+TERMS = {
+    "c2p2": ("c2_bce", "p2_geodesic"), "a2": ("a2_l1",), "c1p1": ("c1_l1", "p1_geodesic"), "a1": ("a1_l1",),
+}
+no_val_warning = pytest.mark.filterwarnings("ignore:stage .* no validation set")
+
+
+def _train_log(run_dir, stage):
+    return [r for r in read_log(run_dir, stage) if r["split"] == "train"]
+
+
+@pytest.mark.parametrize("stage", STAGES)
+def test_every_stage_loss_falls(trained_run, stage):
+    log = _train_log(trained_run.run_dir, stage)
+    assert len(log) >= 8
+    # mean of the first two logged windows (8 steps each) against the last two
+    first = {k: (log[0][k] + log[1][k]) / 2 for k in ("total", *TERMS[stage])}
+    last = {k: (log[-1][k] + log[-2][k]) / 2 for k in ("total", *TERMS[stage])}
+    for term in ("total", *TERMS[stage]):
+        assert last[term] < 0.9 * first[term], (term, first[term], last[term])
+    val = [r for r in read_log(trained_run.run_dir, stage) if r["split"] == "val"]
+    assert val and val[-1]["step"] == trained_run.results[stage].step, "validation was logged at the end"
+    if stage == "c2p2":  # the only stage whose held-out targets are ground truth rather than teachers'
+        assert val[-1]["total"] < val[0]["total"]
+
+
+def test_c2_reaches_accuracy_on_held_out_clouds(trained_run):
+    val = trained_run.results["c2p2"].val
+    assert val["c2_accuracy"] >= 0.72, val  # chance is 0.5 (balanced synthetic outcomes)
+    first_val = [r for r in read_log(trained_run.run_dir, "c2p2") if r["split"] == "val"][0]
+    assert val["c2_accuracy"] > first_val["c2_accuracy"]
+
+
+def test_checkpoints_carry_config_and_round_trip(trained_run, tmp_path):
+    nets = load_perception(trained_run.run_dir)
+    assert nets.config.to_dict() == trained_run.network_config.to_dict()
+    for stage in STAGES:
+        ckpt = load_checkpoint(stage_checkpoint_path(trained_run.run_dir, stage), stage=stage)
+        assert ckpt["format"] == FORMAT and ckpt["format_version"] == FORMAT_VERSION
+        assert ckpt["done"] and ckpt["step"] == trained_run.results[stage].step
+        assert ckpt["network_config"] == trained_run.network_config.to_dict()
+        assert ckpt["config"]["lr"] == 3e-3
+        for name in STAGE_NETWORKS[stage]:
+            loaded = nets.network(name).state_dict()
+            for k, v in ckpt["networks"][name].items():
+                assert torch.equal(loaded[k], v), (stage, name, k)
+    # a payload survives save -> load unchanged, and no temporary file is left behind
+    path = tmp_path / "x" / "last.pt"
+    payload = {"stage": "a1", "config": {"lr": 0.1}, "network_config": {}, "networks": {"w": torch.arange(3)},
+               "step": 7}
+    save_checkpoint(path, payload)
+    back = load_checkpoint(path)
+    assert back["step"] == 7 and torch.equal(back["networks"]["w"], torch.arange(3))
+    assert os.listdir(path.parent) == ["last.pt"]
+
+
+def test_finished_stage_is_skipped(trained_run):
+    path = stage_checkpoint_path(trained_run.run_dir, "a1")
+    before = path.stat().st_mtime_ns
+    again = train_stage("a1", trained_run.run_dir, trained_run.train, val_dataset=trained_run.val,
+                        device="cpu", progress=False)
+    assert again.done and again.step == trained_run.results["a1"].step
+    assert path.stat().st_mtime_ns == before
+
+
+def _tiny(seed=1):
+    return SyntheticPairDataset(64, num_clouds=4, num_points=POINTS, seed=seed)
+
+
+@no_val_warning
+def test_resume_continues_exactly(tmp_path):
+    data = _tiny()
+    cfg = M2CriticProposalConfig(epochs=2, batch_size=8, log_every=2, checkpoint_every=3, tensorboard=False)
+    nc = small_network_config()
+    straight = train_stage("c2p2", tmp_path / "a", data, config=dataclasses.replace(cfg, max_steps=11),
+                           network_config=nc, device="cpu", progress=False)
+    part = train_stage("c2p2", tmp_path / "b", data, config=dataclasses.replace(cfg, max_steps=5),
+                       network_config=nc, device="cpu", progress=False)
+    assert part.step == 5
+    resumed = train_stage("c2p2", tmp_path / "b", data, config=dataclasses.replace(cfg, max_steps=11),
+                          device="cpu", progress=False)
+    assert straight.step == resumed.step == 11  # crosses the epoch boundary at step 8
+    a = load_checkpoint(straight.checkpoint)["networks"]
+    b = load_checkpoint(resumed.checkpoint)["networks"]
+    for name in ("c2", "p2"):
+        for k in a[name]:
+            assert torch.equal(a[name][k], b[name][k]), (name, k)
+    # changed training settings cannot silently resume
+    with pytest.raises(ValueError, match="cannot resume with changed settings"):
+        train_stage("c2p2", tmp_path / "b", data, config=dataclasses.replace(cfg, lr=0.5, max_steps=12),
+                    device="cpu", progress=False)
+    with pytest.raises(ValueError, match="items an epoch"):
+        train_stage("c2p2", tmp_path / "b", SyntheticPairDataset(80, num_clouds=4, num_points=POINTS),
+                    config=dataclasses.replace(cfg, max_steps=12), device="cpu", progress=False)
+
+
+def test_corrupt_truncated_foreign_checkpoints_error(trained_run, tmp_path):
+    src = stage_checkpoint_path(trained_run.run_dir, "c2p2")
+    run = tmp_path / "run"
+    shutil.copytree(trained_run.run_dir, run)
+    path = stage_checkpoint_path(run, "c2p2")
+    data = src.read_bytes()
+    path.write_bytes(data[: len(data) // 2])  # truncated
+    with pytest.raises(CheckpointError, match=str(path)):
+        load_checkpoint(path)
+    with pytest.raises(CheckpointError, match="c2p2"):
+        load_perception(run)
+    with pytest.raises(CheckpointError, match=str(path)):
+        train_stage("c2p2", run, trained_run.train, device="cpu", progress=False)
+    path.write_bytes(b"\x00garbage" * 100)  # corrupt
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        load_checkpoint(path)
+    torch.save({"state_dict": {"w": torch.zeros(2)}}, path)  # foreign torch file
+    with pytest.raises(CheckpointError, match="not a dualwarp perception checkpoint"):
+        load_checkpoint(path)
+    good = load_checkpoint(src)
+    torch.save({**good, "format_version": FORMAT_VERSION + 1}, path)  # newer format
+    with pytest.raises(CheckpointError, match="format version"):
+        load_checkpoint(path)
+    with pytest.raises(CheckpointError, match="expected 'a2'"):
+        load_checkpoint(src, stage="a2")
+    with pytest.raises(CheckpointError, match="not found"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+@no_val_warning
+def test_later_stage_needs_finished_teachers(tmp_path):
+    with pytest.raises(CheckpointError, match="c2p2"):
+        train_stage("a2", tmp_path, _tiny(), device="cpu", progress=False)
+    cfg = M2CriticProposalConfig(epochs=1, batch_size=8, max_steps=2, tensorboard=False)
+    train_stage("c2p2", tmp_path, _tiny(), config=cfg, network_config=small_network_config(), device="cpu",
+                progress=False)
+    ckpt = load_checkpoint(stage_checkpoint_path(tmp_path, "c2p2"))
+    save_checkpoint(stage_checkpoint_path(tmp_path, "c2p2"), {**ckpt, "done": False})
+    with pytest.raises(CheckpointError, match="has not finished"):
+        train_stage("a2", tmp_path, _tiny(), device="cpu", progress=False)
+
+
+@no_val_warning
+def test_batch_contract_errors():
+    data = _tiny()
+    batch = torch.utils.data.default_collate([data[i] for i in range(4)])
+    assert check_batch(batch, 3) == 4
+    with pytest.raises(ValueError, match="lacks keys"):
+        check_batch({k: v for k, v in batch.items() if k != "R2"}, 3)
+    with pytest.raises(ValueError, match=r"batch\['task'\] must have shape \[4, 1\]"):
+        check_batch(batch, 1)
+    with pytest.raises(ValueError, match=r"batch\['pcs'\]"):
+        check_batch({**batch, "pcs": batch["pcs"][..., :2]}, 3)
+    with pytest.raises(ValueError, match="int64"):
+        check_batch({**batch, "p1_index": batch["p1_index"].int()}, 3)
+    with pytest.raises(ValueError, match="smaller than one batch"):
+        train_stage("c2p2", "unused", SyntheticPairDataset(4, num_points=POINTS),
+                    config=M2CriticProposalConfig(batch_size=8), device="cpu", progress=False)
+
+
+def test_epoch_batches_follow_a_base_sampler():
+    base = [5, 3, 1, 0, 2, 4, 6, 7]
+    batches = list(EpochBatchSampler(8, 3, seed=0, epoch=0, start=1, base=base))
+    assert batches == [[0, 2, 4]]
+    a = list(EpochBatchSampler(10, 2, seed=1, epoch=3))
+    assert a == list(EpochBatchSampler(10, 2, seed=1, epoch=3)) and a != list(EpochBatchSampler(10, 2, seed=1,
+                                                                                                 epoch=4))
+    assert list(EpochBatchSampler(10, 2, seed=1, epoch=3, start=2)) == a[2:]
