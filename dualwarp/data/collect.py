@@ -12,6 +12,7 @@ same seed, so no trial is stored twice and none is lost.
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections import defaultdict
@@ -214,7 +215,9 @@ class EngineSourceConfig:
     """Objects start with a yaw uniform in [-range, range] [rad] (the released code: 0, canonical
     pose, the camera in the front half)."""
     task_overrides: dict = field(default_factory=dict)
-    """Fields of :class:`dualwarp.sim.tasks.TaskConfig` to override (e.g. ``steady_tilt``)."""
+    """Fields of :class:`dualwarp.sim.tasks.TaskConfig` to override. Picking-up collects with
+    ``steady_tilt`` = 3 deg (the released code's collection threshold; 10 deg is for evaluation)
+    unless overridden here."""
 
 
 class EngineRoundSource:
@@ -268,7 +271,9 @@ class EngineRoundSource:
         self.entries: Sequence = list(catalog.assets(task, self.cfg.split))
         if not self.entries:
             raise ValueError(f"catalog has no {self.cfg.split!r} assets for task {task!r}")
-        self.task_config = default_task_config(task, **self.cfg.task_overrides)
+        overrides = {"steady_tilt": math.radians(3.0)} if task == "picking-up" else {}
+        overrides.update(self.cfg.task_overrides)
+        self.task_config = default_task_config(task, **overrides)
         self.physics = physics or PhysicsConfig()
         self.camera = CameraConfig(width=self.cfg.image_size, height=self.cfg.image_size)
         self.engine = TrialEngine(
