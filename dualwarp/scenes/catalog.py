@@ -75,7 +75,7 @@ def default_catalog_path() -> Path:
 
 
 def shape_split(seed: int) -> str:
-    """The shape split of procedural instance ``seed``: every fourth instance (3, 7, 11, ...) is a test shape."""
+    """The shape split of procedural instance ``seed``: instances 3, 7, 11, ... are test shapes."""
     return "test" if seed % 4 == 3 else "train"
 
 
@@ -204,7 +204,8 @@ class Catalog:
             missing = [str(e.path) for e in entries if not e.path.is_file()]
             if missing:
                 raise FileNotFoundError(
-                    f"{path}: {len(missing)} asset file(s) missing, e.g. {missing[0]} (run `dualwarp scenes build`)"
+                    f"{path}: {len(missing)} asset file(s) missing, e.g. {missing[0]} "
+                    "(run `dualwarp scenes build`)"
                 )
         return cls(path, tasks, entries)
 

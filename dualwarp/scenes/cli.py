@@ -149,7 +149,8 @@ def _import(args) -> int:
     e = result.entry
     print(
         f"imported {e.name} ({e.category}, {result.part_count} convex parts, extents "
-        f"{' x '.join(f'{v:.3f}' for v in e.extents)} m, {e.mass:.3g} kg) -> {e.path}; catalog {result.catalog}"
+        f"{' x '.join(f'{v:.3f}' for v in e.extents)} m, {e.mass:.3g} kg) -> {e.path}; "
+        f"catalog {result.catalog}"
     )
     return 0
 

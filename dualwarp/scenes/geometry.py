@@ -54,7 +54,7 @@ class Part:
     """Hull vertices [m], shape [N, 3] (``hull`` only)."""
 
     def moved(self, offset: np.ndarray, rotation: np.ndarray | None = None) -> Part:
-        """This part rotated by ``rotation`` (3x3, about the object origin), then shifted by ``offset`` [m]."""
+        """This part rotated by ``rotation`` (3x3, about the origin), then shifted by ``offset`` [m]."""
         rot = np.eye(3) if rotation is None else np.asarray(rotation, dtype=np.float64)
         offset = np.asarray(offset, dtype=np.float64)
         if self.kind == "hull":
@@ -257,7 +257,7 @@ def frustum_wall(
     *,
     theta0: float = 0.0,
 ) -> list[Part]:
-    """A straight (conical or cylindrical) wall of revolution: outer radius r_bottom at z0 to r_top at z1 [m]."""
+    """A straight wall of revolution: outer radius r_bottom at z0 to r_top at z1 [m]."""
     return profile_wall([[r_bottom, z0], [r_top, z1]], thickness, segments, theta0=theta0)
 
 
@@ -290,7 +290,7 @@ def rect_walls(
 
 
 def arc_points(center, u, v, radius: float, angle0: float, angle1: float, count: int) -> np.ndarray:
-    """``count`` points [m] (shape [count, 3]) on the arc center + r(cos a u + sin a v), a in [angle0, angle1]."""
+    """``count`` points [m] (shape [count, 3]) on center + r (cos a u + sin a v), a in [angle0, angle1]."""
     ang = np.linspace(angle0, angle1, count)
     c = np.asarray(center, dtype=np.float64)
     return c + radius * (np.outer(np.cos(ang), u) + np.outer(np.sin(ang), v))
@@ -390,7 +390,7 @@ def _local_inertia(part: Part) -> tuple[float, np.ndarray]:
 
 
 def part_mass_properties(part: Part) -> tuple[float, np.ndarray, np.ndarray]:
-    """Volume [m^3], centroid [m] (3,) and unit-density inertia about the centroid [m^5] (3, 3), object axes."""
+    """Volume [m^3], centroid [m] (3,), unit-density inertia about the centroid [m^5] (3, 3), object axes."""
     if part.kind == "hull":
         mesh = trimesh.convex.convex_hull(part.vertices)
         return float(mesh.volume), np.asarray(mesh.center_mass), np.asarray(mesh.moment_inertia)

@@ -30,7 +30,7 @@ import numpy as np
 import trimesh
 
 from .catalog import PAPER_TASK_SPLITS, SHAPE_SPLITS, AssetEntry, Catalog, asset_path, default_catalog_path
-from .categories import CATEGORIES, MAX_PARTS, MATERIALS
+from .categories import CATEGORIES, MATERIALS, MAX_PARTS
 from .geometry import Part, bounds, hull, rot_x, rot_y, rot_z
 from .usd import build_stage, write_stage
 
@@ -55,8 +55,8 @@ def load_mesh_file(path: str | os.PathLike, *, repair: bool = False) -> trimesh.
 
     Args:
         path: the file.
-        repair: accept a mesh that is not watertight (it will be closed by CoACD's manifold
-            pre-processing).
+        repair: accept a mesh that is not watertight: simple holes are filled here; a mesh still
+            open is returned as is, for CoACD's manifold pre-processing in :func:`decompose`.
 
     Returns:
         The mesh (vertices merged, degenerate faces dropped, outward winding).
@@ -84,12 +84,19 @@ def load_mesh_file(path: str | os.PathLike, *, repair: bool = False) -> trimesh.
         raise MeshImportError(f"{path}: mesh is degenerate (all {len(mesh.faces)} triangles have zero area)")
     mesh.update_faces(keep)
     mesh.remove_unreferenced_vertices()
+    centred = mesh.vertices - mesh.vertices.mean(axis=0)
+    spread = np.linalg.svd(centred, compute_uv=False)
+    if not spread[-1] > 1e-6 * spread[0]:
+        raise MeshImportError(f"{path}: mesh is degenerate (all vertices lie in one plane or line)")
+    if not mesh.is_watertight and repair:
+        trimesh.repair.fill_holes(mesh)  # closes simple holes; the rest is left to CoACD
+        trimesh.repair.fix_normals(mesh)
     if not mesh.is_watertight:
         if not repair:
-            edges = trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)
+            _, counts = np.unique(mesh.edges_sorted, axis=0, return_counts=True)
             raise MeshImportError(
-                f"{path}: mesh is not watertight ({len(edges)} open edges); close it first, or import with "
-                "--repair to rebuild it as a closed surface"
+                f"{path}: mesh is not watertight ({int((counts != 2).sum())} edges not shared by exactly two "
+                "triangles); close it first, or import with --repair to rebuild it as a closed surface"
             )
         return mesh
     if mesh.volume < 0:
@@ -234,35 +241,33 @@ def _coacd(mesh: trimesh.Trimesh, *, max_parts: int, threshold: float, repair: b
 
 
 def decompose(
-    meshes: list[trimesh.Trimesh],
-    *,
-    max_parts: int = MAX_PARTS,
-    threshold: float = 0.05,
-    repair: bool = False,
+    meshes: list[trimesh.Trimesh], *, max_parts: int = MAX_PARTS, threshold: float = 0.05
 ) -> list[Part]:
     """Convex parts covering ``meshes``: convex components as one hull each, the others via CoACD.
 
+    Watertight meshes are split into connected components; a convex component becomes one hull,
+    a non-convex one is decomposed by CoACD. A mesh that is not watertight (accepted with
+    ``repair``) goes to CoACD whole, with its manifold pre-processing (slow: up to minutes).
+
     Args:
-        meshes: watertight meshes (or any, with ``repair``).
-        max_parts: most parts in the result (extra hulls are merged).
+        meshes: the meshes, in the object's frame [m].
+        max_parts: most parts in the result (extra hulls are merged, nearest first).
         threshold: CoACD concavity threshold (smaller: more, tighter parts).
-        repair: run CoACD's manifold pre-processing on the whole (open) geometry.
     """
-    if repair:
-        parts = _coacd(
-            trimesh.util.concatenate(meshes), max_parts=max_parts, threshold=threshold, repair=True
-        )
-    else:
-        parts = []
-        components = [c for m in meshes for c in m.split(only_watertight=False)]
-        budget = max(1, max_parts // max(1, len(components)))
-        for comp in components:
-            if comp.volume < 0:
-                comp.invert()
-            if comp.volume >= 0.99 * comp.convex_hull.volume:
-                parts.append(hull(comp.vertices))
-            else:
-                parts += _coacd(comp, max_parts=budget, threshold=threshold, repair=False)
+    closed = [m for m in meshes if m.is_watertight]
+    components = [c for m in closed for c in m.split(only_watertight=False)]
+    budget = max(1, max_parts // max(1, len(components) + len(meshes) - len(closed)))
+    parts = []
+    for comp in components:
+        if comp.volume < 0:
+            comp.invert()
+        if comp.volume >= 0.99 * comp.convex_hull.volume:
+            parts.append(hull(comp.vertices))
+        else:
+            parts += _coacd(comp, max_parts=budget, threshold=threshold, repair=False)
+    for mesh in meshes:
+        if not mesh.is_watertight:
+            parts += _coacd(mesh, max_parts=budget, threshold=threshold, repair=True)
     if not parts:
         raise MeshImportError("convex decomposition produced no parts")
     return _merge_to(parts, max_parts)
@@ -342,7 +347,8 @@ def import_asset(
         mass: mass [kg]; default: the geometric mean of the category's mass range, else 1 kg.
         mu: friction coefficient; default: the category's first material, else 0.5.
         up: the file's up axis, ``"z"`` or ``"y"``; default ``"y"`` for glTF, else ``"z"``.
-        repair: accept non-watertight meshes (closed by CoACD pre-processing).
+        repair: accept non-watertight meshes: simple holes are filled; what stays open is closed
+            by CoACD's manifold pre-processing (slow).
         max_parts: most convex parts.
         threshold: CoACD concavity threshold.
 
@@ -417,7 +423,7 @@ def import_asset(
         m.apply_scale(scale)
     whole.apply_scale(scale)
 
-    parts = decompose(meshes, max_parts=max_parts, threshold=threshold, repair=repair)
+    parts = decompose(meshes, max_parts=max_parts, threshold=threshold)
     lo, hi = bounds(parts)
     offset = -np.array([(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, lo[2]])
     parts = [p.moved(offset).rounded() for p in parts]

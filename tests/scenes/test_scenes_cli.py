@@ -1,0 +1,83 @@
+"""``dualwarp scenes ...`` through the package's command line."""
+
+from __future__ import annotations
+
+import trimesh
+
+from dualwarp.cli import main
+from dualwarp.scenes.catalog import Catalog
+from dualwarp.scenes.categories import CATEGORIES
+
+from .helpers import ell_prism
+
+
+def test_list_prints_the_categories_splits_and_counts(capsys):
+    assert main(["scenes", "list"]) == 0
+    out = capsys.readouterr().out
+    lines = {line.split("  ")[0].strip(): line for line in out.splitlines()}
+    for cat in CATEGORIES.values():
+        assert cat.title in lines, cat.title
+    assert lines["Kitchen Pot"].split()[2:6] == ["test", "test", "test", "test"]
+    assert lines["Eyeglasses"].split()[1:5] == ["-", "-", "-", "train"]
+    assert lines["Box"].split()[1:8] == ["train", "train", "train", "test", "12", "9", "3"]
+
+
+def test_build_import_and_show(tmp_path, capsys):
+    catalog = tmp_path / "catalog.json"
+    assert main(["scenes", "build", "--catalog", str(catalog), "--count", "4", "--category", "Laptop"]) == 0
+    assert [e.name for e in Catalog.load(catalog).entries] == [f"laptop_{i:03d}" for i in range(4)]
+
+    src = tmp_path / "ell.stl"
+    ell_prism().export(src)
+    args = [
+        "scenes",
+        "import",
+        str(src),
+        "--catalog",
+        str(catalog),
+        "--size",
+        "0.4",
+        "--name",
+        "L",
+        "--mass",
+        "1.5",
+    ]
+    assert main(args) == 0
+    assert "imported l" in capsys.readouterr().out
+    assert main(args) == 2  # the name is taken now
+    assert "already exists" in capsys.readouterr().err
+    bad = tmp_path / "open.obj"
+    mesh = trimesh.creation.box(extents=[0.2, 0.2, 0.2])
+    mesh.update_faces(mesh.face_normals[:, 2] < 0.5)
+    mesh.export(bad)
+    assert main(["scenes", "import", str(bad), "--catalog", str(catalog)]) == 2
+    assert "open.obj" in capsys.readouterr().err
+    assert len(Catalog.load(catalog).entries) == 5
+
+    rrd = tmp_path / "laptop.rrd"
+    assert main(["scenes", "show", "laptop_001", "--catalog", str(catalog), "--out", str(rrd)]) == 0
+    import rerun as rr
+
+    summary = rr.chunk.RrdReader(str(rrd)).store().summary()
+    assert "/laptop_001/render" in summary and "/laptop_001/collision/part_00" in summary
+    assert "Mesh3D:vertex_positions" in summary
+    png = tmp_path / "l.png"
+    assert main(["scenes", "show", "l", "--png", "--catalog", str(catalog), "--out", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["scenes", "show", "nope", "--catalog", str(catalog)]) == 2
+
+
+def test_gallery_renders_one_instance_per_category(tmp_path):
+    out = tmp_path / "gallery.png"
+    assert main(["scenes", "gallery", "--out", str(out), "--seed", "1"]) == 0
+    from matplotlib.image import imread
+
+    img = imread(out)
+    assert img.shape[0] > 500 and img.shape[1] > 1000
+    # every tile has drawn pixels (the background is white)
+    rows, cols = 3, 5
+    h, w = img.shape[0] // rows, img.shape[1] // cols
+    for r in range(rows):
+        for c in range(cols):
+            tile = img[r * h + h // 8 : (r + 1) * h, c * w : (c + 1) * w, :3]
+            assert (tile.min(axis=-1) < 0.8).mean() > 0.01, (r, c)
