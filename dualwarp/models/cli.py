@@ -65,6 +65,9 @@ def parse_task(text: str, task_dim: int, task_name: str) -> list[float]:
 def run(args: argparse.Namespace) -> int:
     """Run ``dualwarp propose``; prints the result as JSON. Returns the exit code."""
     import torch
+    import warp as wp
+
+    wp.config.log_level = wp.LOG_WARNING  # stdout carries the JSON result: no Warp banner on it
 
     from dualwarp.models.checkpoint import CheckpointError
     from dualwarp.models.inference import (

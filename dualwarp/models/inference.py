@@ -259,12 +259,12 @@ def load_scan(path: str | os.PathLike) -> np.ndarray:
         raise ScanError(f"{path}: cannot read the scan: {type(e).__name__}: {e}") from e
     if not np.issubdtype(pts.dtype, np.number):
         raise ScanError(f"{path}: expected numbers, got dtype {pts.dtype}")
-    if pts.ndim == 2:
-        pts = pts[None]
-    if pts.ndim != 3 or pts.shape[-1] != 3:
+    if pts.ndim not in (2, 3) or pts.shape[-1] != 3:
         raise ScanError(
             f"{path}: expected a point cloud of shape [N, 3] or [S, N, 3], got {list(pts.shape)}"
         )
+    if pts.ndim == 2:
+        pts = pts[None]
     if pts.shape[0] < 1 or pts.shape[1] < 3:
         raise ScanError(f"{path}: expected at least 3 points a cloud, got shape {list(pts.shape)}")
     if not np.isfinite(pts).all():

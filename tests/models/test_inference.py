@@ -1,0 +1,168 @@
+import json
+import math
+import re
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from dualwarp.models.checkpoint import CheckpointError
+from dualwarp.models.cli import main as cli_main
+from dualwarp.models.cli import parse_task
+from dualwarp.models.inference import (
+    ProposalConfig,
+    ScanError,
+    load_perception,
+    load_scan,
+    prepare_scans,
+    propose,
+    yaw_rotation,
+)
+from dualwarp.models.rotation import random_rotations, rotation_to_6d
+from dualwarp.models.synthetic import SyntheticPairDataset, success_rule
+
+from .conftest import POINTS
+
+
+@pytest.fixture(scope="module")
+def nets(trained_run):
+    return load_perception(trained_run.run_dir)
+
+
+def _clouds(count=16, seed=7):
+    return SyntheticPairDataset(4, num_clouds=count, num_points=POINTS, seed=seed).clouds
+
+
+def test_proposals_shapes_indices_and_scores(nets):
+    pcs = _clouds(5)
+    out = propose(nets, pcs, torch.tensor([0.0, 1.0, 0.0]), generator=torch.Generator().manual_seed(0),
+                  config=ProposalConfig(first_proposals=20, second_proposals=20, scans_per_chunk=2))
+    for name in ("p1", "p2"):
+        assert getattr(out, name).shape == (5, 3)
+    assert out.rot1.shape == out.rot2.shape == (5, 6)
+    assert out.R1.shape == (5, 3, 3)
+    ar = torch.arange(5)
+    assert torch.equal(out.p1, pcs[ar, out.p1_index]) and torch.equal(out.p2, pcs[ar, out.p2_index])
+    for score in (out.score, out.first_score):
+        assert ((score >= 0) & (score <= 1)).all()
+    eye = torch.eye(3).expand(5, 3, 3)
+    assert torch.allclose(out.R2.transpose(1, 2) @ out.R2, eye, atol=1e-5)
+    # same generator seed -> same proposals
+    again = propose(nets, pcs, torch.tensor([0.0, 1.0, 0.0]), generator=torch.Generator().manual_seed(0),
+                    config=ProposalConfig(first_proposals=20, second_proposals=20, scans_per_chunk=2))
+    assert torch.equal(again.p1_index, out.p1_index) and torch.equal(again.rot2, out.rot2)
+
+
+def test_proposals_follow_the_learnt_rule(nets):
+    """The trained pipeline picks pairs that satisfy the synthetic success rule far above chance."""
+    pcs = _clouds(16).repeat(3, 1, 1)
+    out = propose(nets, pcs, torch.tensor([1.0, 0.0, 0.0]), generator=torch.Generator().manual_seed(1))
+    hit = success_rule(out.p1, out.p2, out.R1[:, :, 0], out.R2[:, :, 0]).float().mean()
+    g = torch.Generator().manual_seed(2)
+    i1, i2 = torch.randint(0, POINTS, (2, 48), generator=g)
+    ar = torch.arange(48)
+    r1, r2 = random_rotations(48, generator=g), random_rotations(48, generator=g)
+    chance = success_rule(pcs[ar, i1], pcs[ar, i2], r1[:, :, 0], r2[:, :, 0]).float().mean()
+    assert hit >= 0.6 and hit > chance + 0.3, (float(hit), float(chance))
+
+
+def test_propose_input_errors(nets):
+    with pytest.raises(ValueError, match=r"task must have shape \[3\]"):
+        propose(nets, _clouds(2), torch.zeros(1))
+    with pytest.raises(ValueError, match=r"pcs must have shape \[S, N, 3\]"):
+        propose(nets, torch.zeros(POINTS, 3), torch.zeros(3))
+    with pytest.raises(ValueError, match="first_points"):
+        ProposalConfig(first_points=0)
+
+
+def test_load_scan_formats_and_errors(tmp_path):
+    pts = np.random.default_rng(0).normal(size=(50, 3)).astype(np.float64)
+    np.save(tmp_path / "one.npy", pts)
+    assert load_scan(tmp_path / "one.npy").shape == (1, 50, 3)
+    np.save(tmp_path / "many.npy", np.stack([pts, pts]))
+    many = load_scan(tmp_path / "many.npy")
+    assert many.shape == (2, 50, 3) and many.dtype == np.float32
+    trimesh.PointCloud(pts).export(tmp_path / "cloud.ply")
+    assert np.allclose(load_scan(tmp_path / "cloud.ply")[0], pts, atol=1e-5)
+    trimesh.creation.box().export(tmp_path / "mesh.ply")
+    assert load_scan(tmp_path / "mesh.ply").shape == (1, 8, 3)
+    bad = {"wide.npy": np.zeros((50, 4)), "flat.npy": np.zeros(50), "deep.npy": np.zeros((1, 2, 3, 3))}
+    for name, arr in bad.items():
+        np.save(tmp_path / name, arr)
+        expected = f"{name}: expected a point cloud of shape [N, 3] or [S, N, 3], got {list(arr.shape)}"
+        with pytest.raises(ScanError, match=re.escape(expected)):
+            load_scan(tmp_path / name)
+    nan = pts.copy()
+    nan[3, 1] = np.nan
+    np.save(tmp_path / "nan.npy", nan)
+    with pytest.raises(ScanError, match="non-finite"):
+        load_scan(tmp_path / "nan.npy")
+    (tmp_path / "scan.txt").write_text("1 2 3\n")
+    with pytest.raises(ScanError, match="unsupported scan format"):
+        load_scan(tmp_path / "scan.txt")
+    (tmp_path / "broken.npy").write_bytes(b"not numpy")
+    with pytest.raises(ScanError, match="broken.npy: cannot read"):
+        load_scan(tmp_path / "broken.npy")
+    with pytest.raises(ScanError, match="not found"):
+        load_scan(tmp_path / "absent.ply")
+
+
+def test_prepare_scans_frames_round_trip():
+    g = torch.Generator().manual_seed(0)
+    world = torch.rand(2, 300, 3, generator=g) + torch.tensor([2.0, -1.0, 0.0])
+    yaw = torch.tensor([0.3, -2.0])
+    prep = prepare_scans(world, num_points=100, camera_yaw=yaw)
+    assert prep.pcs.shape == (2, 100, 3)
+    assert torch.allclose(prep.pcs.mean(1), torch.zeros(2, 3), atol=1e-5)
+    back = torch.stack([prep.points_to_input(prep.pcs[:, i]) for i in (0, 57)], 1)
+    src = torch.gather(world, 1, prep.source_index[:, [0, 57], None].expand(-1, -1, 3))
+    assert torch.allclose(back, src, atol=1e-5)
+    # camera-base x is the camera's forward axis: world direction (cos yaw, sin yaw, 0) maps to +x
+    fwd = torch.stack([yaw.cos(), yaw.sin(), torch.zeros(2)], -1)
+    assert torch.allclose((fwd[:, None] @ prep.to_input)[:, 0], torch.tensor([[1.0, 0, 0]] * 2), atol=1e-6)
+    assert torch.allclose(prep.rotations_to_input(torch.eye(3).expand(2, 3, 3)), yaw_rotation(yaw))
+    # fewer points than asked: points repeat, nothing breaks
+    assert prepare_scans(world[:, :20], num_points=64).pcs.shape == (2, 64, 3)
+
+
+def test_cli_propose_end_to_end(trained_run, tmp_path, capsys):
+    scan = (SyntheticPairDataset(2, num_clouds=1, num_points=200, seed=9).clouds[0]
+            + torch.tensor([0.5, 0.2, 0.3])).numpy()
+    np.save(tmp_path / "scan.npy", scan)
+    out_file = tmp_path / "out" / "pair.json"
+    args = ["propose", "--checkpoint", str(trained_run.run_dir), "--scan", str(tmp_path / "scan.npy"),
+            "--task", "0,2,0", "--points", str(POINTS), "--device", "cpu", "--first-proposals", "16",
+            "--second-proposals", "16", "--camera-yaw", str(math.pi / 4), "--out", str(out_file)]
+    assert cli_main(args) == 0
+    printed = json.loads(capsys.readouterr().out)
+    saved = json.loads(out_file.read_text())
+    assert printed == saved and saved["task"] == [0.0, 1.0, 0.0] and saved["task_name"] == "pushing"
+    (pair,) = saved["proposals"]
+    for i in ("1", "2"):
+        p, R = np.array(pair["p" + i]), np.array(pair["R" + i])
+        assert np.allclose(p, scan[pair[f"p{i}_index"]], atol=1e-5)  # a point of the input scan, input frame
+        assert np.allclose(R.T @ R, np.eye(3), atol=1e-5) and abs(np.linalg.det(R) - 1) < 1e-5
+    assert 0.0 <= pair["score"] <= 1.0
+
+
+def test_cli_propose_errors(trained_run, tmp_path, capsys):
+    np.save(tmp_path / "bad.npy", np.zeros((10, 2)))
+    np.save(tmp_path / "ok.npy", np.random.default_rng(0).normal(size=(100, 3)))
+    base = ["propose", "--checkpoint", str(trained_run.run_dir), "--device", "cpu", "--points", str(POINTS)]
+    assert cli_main([*base, "--scan", str(tmp_path / "bad.npy"), "--task", "1,0,0"]) == 2
+    err = capsys.readouterr().err
+    assert "bad.npy" in err and "[N, 3] or [S, N, 3]" in err and "[10, 2]" in err
+    assert cli_main([*base, "--scan", str(tmp_path / "ok.npy"), "--task", "0.5"]) == 2
+    assert "takes a 3-vector" in capsys.readouterr().err
+    assert cli_main(["propose", "--checkpoint", str(tmp_path / "nowhere"), "--scan", str(tmp_path / "ok.npy"),
+                     "--task", "1,0,0"]) == 2
+    assert "nowhere" in capsys.readouterr().err
+    with pytest.raises(CheckpointError, match="missing stage checkpoints"):
+        load_perception(tmp_path)
+    assert parse_task("0.25", 1, "rotating") == [0.25]
+    with pytest.raises(ValueError, match="non-zero"):
+        parse_task("0,0,0", 3, "pushing")
+    # a 6D input of the wrong size in a rotation helper is rejected, not reshaped
+    with pytest.raises(ValueError):
+        rotation_to_6d(torch.zeros(3, 2))

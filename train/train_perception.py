@@ -1,0 +1,151 @@
+"""Train DualAfford's perception module for one task: M2 (C2, P2 -> A2), then M1 (C1, P1 -> A1).
+
+Examples::
+
+    # an interaction directory written by dualwarp.data (held-out shapes for validation)
+    python train/train_perception.py --data data/push_train --val-data data/push_val --out runs/push
+
+    # a CPU smoke run on the synthetic rule (small backbone, a few steps a stage)
+    python train/train_perception.py --synthetic --small --max-steps 20 --device cpu --out runs/demo
+
+Every stage resumes from ``<out>/<stage>/last.pt`` (run the same command again after an
+interruption); finished stages are skipped. Losses go to ``<out>/<stage>/log.jsonl`` and, when
+tensorboard is installed, ``tensorboard --logdir <out>``. ``dualwarp propose --checkpoint <out>``
+uses the result.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import inspect
+import sys
+import textwrap
+from dataclasses import dataclass, fields
+
+from dualwarp.models.networks import TASKS, NetworkConfig
+from dualwarp.models.pointnet2 import PointNet2Config
+from dualwarp.models.training import STAGE_CONFIGS, STAGES, default_stage_config, train_perception
+
+
+@dataclass
+class Args:
+    out: str = ""
+    """Run directory (checkpoints and logs); required."""
+    data: str = ""
+    """Training interaction directory (dualwarp.data); or use --synthetic."""
+    val_data: str = ""
+    """Validation interaction directory (held-out shapes); empty skips validation."""
+    synthetic: bool = False
+    """Train on the synthetic rule of dualwarp.models.synthetic instead of --data."""
+    task: str = "pushing"
+    """Task of a --synthetic run (a real dataset names its own)."""
+    stages: str = ",".join(STAGES)
+    """Comma-separated stages to run, in training order."""
+    epochs: int = 0
+    """Passes over the training set a stage (0: the stage default)."""
+    max_steps: int = 0
+    """Cap on optimizer steps a stage (0: none)."""
+    batch_size: int = 32
+    """Interactions a step."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    seed: int = 0
+    """Seed of batch order, weights and proposal noise."""
+    device: str = ""
+    """Torch device (empty: cuda if available)."""
+    backend: str = "warp"
+    """Point-op backend of the backbones: warp or torch."""
+    small: bool = False
+    """Use the narrow test backbone (for CPU smoke runs on small clouds)."""
+    balanced: bool = False
+    """Draw each epoch with dualwarp.data's BalancedSampler (the released positive/negative mix)."""
+    exchange_grippers: bool = False
+    """Also train on every interaction with the two grippers swapped."""
+    in_memory: bool = False
+    """Read every scan into memory first."""
+    num_workers: int = 0
+    """DataLoader worker processes."""
+    no_resume: bool = False
+    """Start every stage over instead of resuming its checkpoint."""
+    no_progress: bool = False
+    """Hide the progress bars."""
+
+
+def _attribute_docs(cls) -> dict[str, str]:
+    """The docstring under each attribute of a dataclass (used as the --help text)."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body
+    docs = {}
+    for node, nxt in zip(body, body[1:]):
+        documented = isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
+        if isinstance(node, ast.AnnAssign) and documented:
+            docs[node.target.id] = str(nxt.value.value)
+    return docs
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    docs = _attribute_docs(Args)
+    for f in fields(Args):
+        flag = "--" + f.name.replace("_", "-")
+        if f.type in ("bool", bool):
+            parser.add_argument(flag, action="store_true", help=docs.get(f.name))
+        else:
+            kind = {"int": int, "float": float}.get(str(f.type), str)
+            parser.add_argument(flag, type=kind, default=f.default, help=docs.get(f.name))
+    args = Args(**vars(parser.parse_args(argv)))
+    if not args.out:
+        parser.error("--out is required")
+    if bool(args.data) == args.synthetic:
+        parser.error("give either --data DIR or --synthetic")
+    if args.task not in TASKS:
+        parser.error(f"--task must be one of {TASKS}")
+    return args
+
+
+def build_datasets(args: Args):
+    """(train dataset, val dataset or None, train sampler or None, val sampler or None, task name)."""
+    if args.synthetic:
+        from dualwarp.models.synthetic import SyntheticPairDataset
+
+        points = 256 if args.small else 8192
+        train = SyntheticPairDataset(2048, num_clouds=64, num_points=points, task=args.task, seed=args.seed)
+        val = SyntheticPairDataset(256, num_clouds=16, num_points=points, task=args.task, seed=args.seed + 1)
+        return train, val, None, None, args.task
+    from dualwarp.data.dataset import BalancedSampler, InteractionDataset
+
+    train = InteractionDataset(args.data, exchange_grippers=args.exchange_grippers, in_memory=args.in_memory)
+    val = (InteractionDataset(args.val_data, task=train.task, in_memory=args.in_memory)
+           if args.val_data else None)
+    sampler = BalancedSampler(train, seed=args.seed) if args.balanced else None
+    val_sampler = BalancedSampler(val, seed=args.seed) if (args.balanced and val is not None) else None
+    return train, val, sampler, val_sampler, train.task
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    train, val, sampler, val_sampler, task = build_datasets(args)
+    backbone = PointNet2Config.small if args.small else PointNet2Config
+    network_config = NetworkConfig(task=task, backbone=backbone(backend=args.backend))
+    stages = tuple(s for s in args.stages.split(",") if s)
+    overrides = {"batch_size": args.batch_size, "lr": args.lr, "seed": args.seed,
+                 "num_workers": args.num_workers}
+    if args.epochs:
+        overrides["epochs"] = args.epochs
+    if args.max_steps:
+        overrides["max_steps"] = args.max_steps
+    configs = {s: default_stage_config(s, **overrides) for s in stages if s in STAGE_CONFIGS}
+    results = train_perception(
+        args.out, train, val_dataset=val, network_config=network_config, configs=configs, stages=stages,
+        device=args.device or None, resume=not args.no_resume, progress=not args.no_progress, sampler=sampler,
+        val_sampler=val_sampler,
+    )
+    for stage, r in results.items():
+        shown = ", ".join(f"{k}={v:.4g}" for k, v in r.val.items()) or "no validation"
+        print(f"{stage}: {r.step} steps, {r.checkpoint}; {shown}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
