@@ -66,6 +66,15 @@ def register(subparsers) -> None:
     p.add_argument("--out", type=Path, default=None, help="output file (default: NAME.rrd or NAME.png)")
     p.add_argument("--png", action="store_true", help="write a PNG instead of a rerun recording")
 
+    p = add(
+        "check",
+        "drop every asset onto the ground in the trial solver and report any that do not rest",
+        _check,
+    )
+    p.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0 (default: Warp's default)")
+    p.add_argument("--seconds", type=float, default=2.0, help="simulated time [s] (default 2)")
+    p.add_argument("--drop", type=float, default=0.03, help="drop height [m] (default 0.03)")
+
     p = add("gallery", "render one instance per category into a PNG", _gallery)
     p.add_argument(
         "--out", type=Path, default=Path("docs/gallery.png"), help="output PNG (default docs/gallery.png)"
@@ -217,6 +226,32 @@ def _show(args) -> int:
         out = write_rrd(entry.path, args.out or Path(f"{entry.name}.rrd"), name=entry.name)
     print(f"wrote {out}")
     return 0
+
+
+def _check(args) -> int:
+    import numpy as np
+
+    from .catalog import Catalog
+    from .settle import settle_assets
+
+    entries = Catalog.load(args.catalog).entries
+    start = time.perf_counter()
+    report = settle_assets(
+        [e.path for e in entries],
+        names=[e.name for e in entries],
+        drop=args.drop,
+        seconds=args.seconds,
+        device=args.device,
+    )
+    failures = report.failures()
+    print(
+        f"{len(entries)} assets, {args.seconds:g} s simulated in {time.perf_counter() - start:.1f} s: "
+        f"max |v| {report.speed.max():.4f} m/s, max |w| {report.spin.max():.4f} rad/s, deepest point "
+        f"{report.lowest.min() * 1e3:.2f} mm, max tilt {np.degrees(report.tilt.max()):.2f} deg"
+    )
+    for line in failures:
+        print("  NOT AT REST:", line)
+    return 1 if failures else 0
 
 
 def gallery_entries(catalog, seed: int = 0) -> list:

@@ -1,0 +1,129 @@
+"""Drop assets onto the ground in the trial engine's solver and report how they come to rest.
+
+All assets share one Newton model: one world per asset, one object body whose shapes are a body
+variant per asset (``ModelBuilder.add_body_variants`` / ``Model.select_body_variants``), above a
+shared ground plane, stepped by :class:`dualwarp.sim.physics.Stepper` (SolverMuJoCo with Newton
+contacts). This is the asset check of ``tests/scenes`` and of ``dualwarp scenes check``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class SettleReport:
+    """Final state of every dropped asset (one row per asset, in the order given)."""
+
+    names: list[str]
+    """Asset names."""
+    position: np.ndarray
+    """Object-frame origin in the world [m], shape [N, 3]."""
+    speed: np.ndarray
+    """Linear speed of the body [m/s], shape [N]."""
+    spin: np.ndarray
+    """Angular speed [rad/s], shape [N]."""
+    lowest: np.ndarray
+    """Lowest collision-part vertex height [m] (negative: penetration), shape [N]."""
+    tilt: np.ndarray
+    """Angle between the object's z axis and world z [rad], shape [N]."""
+    finite: np.ndarray
+    """Whether position and velocity are finite, shape [N]."""
+
+    def failures(
+        self,
+        *,
+        max_speed: float = 0.01,
+        max_spin: float = 0.05,
+        max_penetration: float = 0.005,
+        max_tilt: float = np.radians(3.0),
+    ) -> list[str]:
+        """One line per asset that moves, spins, penetrates, hovers, tips over or went non-finite."""
+        lines = []
+        for i, name in enumerate(self.names):
+            bad = (
+                not self.finite[i]
+                or self.speed[i] >= max_speed
+                or self.spin[i] >= max_spin
+                or abs(self.lowest[i]) >= max_penetration
+                or self.tilt[i] >= max_tilt
+            )
+            if bad:
+                lines.append(
+                    f"{name}: |v| {self.speed[i]:.4f} m/s, |w| {self.spin[i]:.4f} rad/s, lowest point "
+                    f"{self.lowest[i] * 1e3:.2f} mm, tilt {np.degrees(self.tilt[i]):.2f} deg"
+                    + ("" if self.finite[i] else ", NOT FINITE")
+                )
+        return lines
+
+
+def _rotate(quat_xyzw: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """Rotate ``vectors`` (shape [N, 3]) by unit quaternions (x, y, z, w) (shape [N, 4])."""
+    q, w = quat_xyzw[:, :3], quat_xyzw[:, 3:4]
+    t = 2.0 * np.cross(q, vectors)
+    return vectors + w * t + np.cross(q, t)
+
+
+def settle_assets(
+    paths: Sequence[str | os.PathLike],
+    *,
+    names: Sequence[str] | None = None,
+    drop: float = 0.03,
+    seconds: float = 2.0,
+    device: str | None = None,
+    config=None,
+) -> SettleReport:
+    """Drop every asset from ``drop`` [m] and simulate ``seconds`` [s]; report the final state.
+
+    Args:
+        paths: asset files (each becomes one world).
+        names: labels for the report (default: file stems).
+        drop: initial height of the object-frame origin above the ground [m].
+        seconds: simulated time [s].
+        device: Warp device (default: Warp's default device).
+        config: :class:`dualwarp.sim.physics.PhysicsConfig` (default: the trial engine's).
+    """
+    import newton
+    import warp as wp
+
+    from ..sim.physics import PhysicsConfig, Stepper
+    from .usd import load_object_builder, read_collision_parts
+
+    if not paths:
+        raise ValueError("settle_assets: no assets given")
+    names = list(names) if names is not None else [os.path.splitext(os.path.basename(p))[0] for p in paths]
+    config = config or PhysicsConfig()
+    env = newton.ModelBuilder()
+    body = env.add_body(xform=wp.transform((0.0, 0.0, drop), wp.quat_identity()), label="object")
+    env.add_body_variants(body, [load_object_builder(p) for p in paths], labels=names)
+    scene = newton.ModelBuilder()
+    scene.replicate(env, len(paths))
+    scene.add_ground_plane()
+    model = scene.finalize(device=device)
+    stepper = Stepper(model, config)  # the solver must exist before worlds select different variants
+    flags = model.select_body_variants(wp.array(np.arange(len(paths)), dtype=wp.int32, device=model.device))
+    stepper.notify_model_changed(flags)
+    stepper.step(int(round(seconds / config.dt)))
+    body_q = stepper.state.body_q.numpy().astype(np.float64)
+    body_qd = stepper.state.body_qd.numpy().astype(np.float64)
+
+    verts = [np.concatenate([m.vertices for m in read_collision_parts(p)]) for p in paths]
+    world = np.repeat(np.arange(len(paths)), [len(v) for v in verts])
+    quat = body_q[:, 3:7] / np.linalg.norm(body_q[:, 3:7], axis=1, keepdims=True)
+    heights = _rotate(quat[world], np.concatenate(verts))[:, 2] + body_q[world, 2]
+    lowest = np.full(len(paths), np.inf)
+    np.minimum.at(lowest, world, heights)
+    z_axis = _rotate(quat, np.tile([0.0, 0.0, 1.0], (len(paths), 1)))
+    return SettleReport(
+        names=names,
+        position=body_q[:, :3],
+        speed=np.linalg.norm(body_qd[:, :3], axis=1),
+        spin=np.linalg.norm(body_qd[:, 3:], axis=1),
+        lowest=lowest,
+        tilt=np.arccos(np.clip(z_axis[:, 2], -1.0, 1.0)),
+        finite=np.isfinite(body_q).all(axis=1) & np.isfinite(body_qd).all(axis=1),
+    )
