@@ -79,6 +79,7 @@ class TrialOutcome:
             (picking-up; all True otherwise), bool [B, 2].
         initial_pose, final_pose: object poses (x, y, z, qx, qy, qz, qw) [B, 7].
         solo_displacement: object displacement in the solo worlds [m], [2, B, 3].
+        solo_yaw, solo_tilt: object yaw and tilt in the solo worlds [rad], [2, B].
     """
 
     success: torch.Tensor
@@ -96,6 +97,8 @@ class TrialOutcome:
     initial_pose: torch.Tensor
     final_pose: torch.Tensor
     solo_displacement: torch.Tensor
+    solo_yaw: torch.Tensor
+    solo_tilt: torch.Tensor
 
     def to(self, device) -> TrialOutcome:
         return TrialOutcome(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})
@@ -204,7 +207,10 @@ class TrialEngine:
         layout.finger_open = self.gripper.finger_travel
         # Closing drives past zero so that the fingers squeeze with their force limit.
         layout.finger_closed = -0.5 * self.gripper.finger_travel
-        if layout.finger_coord_1 != layout.drive_coord_1 + 6 or layout.finger_coord_2 != layout.drive_coord_2 + 6:
+        if (
+            layout.finger_coord_1 != layout.drive_coord_1 + 6
+            or layout.finger_coord_2 != layout.drive_coord_2 + 6
+        ):
             raise RuntimeError("unexpected joint coordinate layout of the gripper")
         self.layout = layout
         return model
@@ -271,8 +277,21 @@ class TrialEngine:
             wp.launch(
                 K.write_targets_kernel,
                 dim=(self.world_count, 2),
-                inputs=[self.layout, kind, self._step, steps, hold_offset, cfg.spawn_distance, depth,
-                        cfg.lift_distance, finger, self._active, self._contact, self._approach, self._angles],
+                inputs=[
+                    self.layout,
+                    kind,
+                    self._step,
+                    steps,
+                    hold_offset,
+                    cfg.spawn_distance,
+                    depth,
+                    cfg.lift_distance,
+                    finger,
+                    self._active,
+                    self._contact,
+                    self._approach,
+                    self._angles,
+                ],
                 outputs=[self.stepper.control.joint_target_q],
             )
         self.stepper.step(1)
@@ -323,14 +342,21 @@ class TrialEngine:
         object_index = torch.as_tensor(object_index, device=self.torch_device)
         if object_index.shape != (B,):
             raise ValueError(f"object_index must have shape ({B},), got {tuple(object_index.shape)}")
-        if object_index.numel() and (int(object_index.min()) < 0 or int(object_index.max()) >= self.asset_count):
-            raise ValueError(f"object_index values must lie in [0, {self.asset_count}), got "
-                             f"[{int(object_index.min())}, {int(object_index.max())}]")
+        if object_index.numel() and (
+            int(object_index.min()) < 0 or int(object_index.max()) >= self.asset_count
+        ):
+            raise ValueError(
+                f"object_index values must lie in [0, {self.asset_count}), got "
+                f"[{int(object_index.min())}, {int(object_index.max())}]"
+            )
         reps = self.world_count // B
         with wp.ScopedDevice(self.device):
             wp.to_torch(self._variant).copy_(object_index.to(torch.int32).repeat(reps))
-            yaw_t = torch.zeros(B, device=self.torch_device) if yaw is None else torch.as_tensor(
-                yaw, dtype=torch.float32, device=self.torch_device)
+            yaw_t = (
+                torch.zeros(B, device=self.torch_device)
+                if yaw is None
+                else torch.as_tensor(yaw, dtype=torch.float32, device=self.torch_device)
+            )
             wp.to_torch(self._yaw).copy_(yaw_t.reshape(B).repeat(reps))
             flags = self.model.select_body_variants(self._variant, bodies=self._object_body_ids)
             self.stepper.notify_model_changed(flags)
@@ -339,20 +365,35 @@ class TrialEngine:
             self._invalid.zero_()
             self._held_closed.fill_(1)
             self._held_lifted.fill_(1)
-            wp.launch(K.set_object_start_kernel, dim=self.world_count,
-                      inputs=[self.layout, self._yaw, DROP_HEIGHT, self._park, 0.0],
-                      outputs=[st.joint_q, st.joint_qd, self.stepper.control.joint_target_q])
+            wp.launch(
+                K.set_object_start_kernel,
+                dim=self.world_count,
+                inputs=[self.layout, self._yaw, DROP_HEIGHT, self._park, 0.0],
+                outputs=[st.joint_q, st.joint_qd, self.stepper.control.joint_target_q],
+            )
             newton.eval_fk(self.model, st.joint_q, st.joint_qd, st)
             self._snapshot_safe_state()
             self._run_phase("settle", K.PHASE_SETTLE, self.config.object_settle_steps, 0.0)
             if self.solo:
-                wp.launch(K.copy_object_state_kernel, dim=self.world_count,
-                          inputs=[self.layout, B], outputs=[st.joint_q, st.joint_qd])
+                wp.launch(
+                    K.copy_object_state_kernel,
+                    dim=self.world_count,
+                    inputs=[self.layout, B],
+                    outputs=[st.joint_q, st.joint_qd],
+                )
                 newton.eval_fk(self.model, st.joint_q, st.joint_qd, st)
-            wp.launch(K.gather_object_kernel, dim=self.world_count,
-                      inputs=[self.layout, st.body_q, st.body_qd], outputs=[self._pose0, self._speed])
-            wp.launch(K.check_settled_kernel, dim=self.world_count,
-                      inputs=[self._speed, self.config.settled_speed], outputs=[self._invalid])
+            wp.launch(
+                K.gather_object_kernel,
+                dim=self.world_count,
+                inputs=[self.layout, st.body_q, st.body_qd],
+                outputs=[self._pose0, self._speed],
+            )
+            wp.launch(
+                K.check_settled_kernel,
+                dim=self.world_count,
+                inputs=[self._speed, self.config.settled_speed],
+                outputs=[self._invalid],
+            )
         return wp.to_torch(self._pose0)[:B].clone()
 
     def run(self, actions: TrialActions) -> TrialOutcome:
@@ -373,14 +414,20 @@ class TrialEngine:
             wp.to_torch(self._point).copy_(p)
             wp.to_torch(self._rotation).copy_(R)
             wp.to_torch(self._task_param).copy_(param.repeat(reps, 1))
-            wp.launch(K.plan_grippers_kernel, dim=(self.world_count, 2),
-                      inputs=[L, B, int(self.solo), self._point, self._rotation, cfg.spawn_distance, self._park],
-                      outputs=[self._active, self._contact, self._approach, self._angles])
+            wp.launch(
+                K.plan_grippers_kernel,
+                dim=(self.world_count, 2),
+                inputs=[L, B, int(self.solo), self._point, self._rotation, cfg.spawn_distance, self._park],
+                outputs=[self._active, self._contact, self._approach, self._angles],
+            )
             st = self.stepper.state
             spawn_fingers = L.finger_open if cfg.picking else 0.0
-            wp.launch(K.place_grippers_kernel, dim=(self.world_count, 2),
-                      inputs=[L, cfg.spawn_distance, spawn_fingers, self._contact, self._approach, self._angles],
-                      outputs=[st.joint_q, st.joint_qd, self.stepper.control.joint_target_q])
+            wp.launch(
+                K.place_grippers_kernel,
+                dim=(self.world_count, 2),
+                inputs=[L, cfg.spawn_distance, spawn_fingers, self._contact, self._approach, self._angles],
+                outputs=[st.joint_q, st.joint_qd, self.stepper.control.joint_target_q],
+            )
             newton.eval_fk(self.model, st.joint_q, st.joint_qd, st)
             self._snapshot_safe_state()
             self._check_spawn_contacts()
@@ -389,21 +436,51 @@ class TrialEngine:
                 hold = cfg.grasp_depth - cfg.lift_distance if cfg.picking else cfg.push_depth
                 self._run_phase(name, kind, steps, finger, hold)
                 if name == "close":
-                    wp.launch(K.finger_gap_kernel, dim=(self.world_count, 2),
-                              inputs=[L, st.joint_q, self._active, cfg.grasp_min_gap], outputs=[self._held_closed])
+                    wp.launch(
+                        K.finger_gap_kernel,
+                        dim=(self.world_count, 2),
+                        inputs=[L, st.joint_q, self._active, cfg.grasp_min_gap],
+                        outputs=[self._held_closed],
+                    )
                 st = self.stepper.state
             if cfg.picking:
-                wp.launch(K.finger_gap_kernel, dim=(self.world_count, 2),
-                          inputs=[L, st.joint_q, self._active, cfg.grasp_min_gap], outputs=[self._held_lifted])
-            wp.launch(K.gather_object_kernel, dim=self.world_count,
-                      inputs=[L, st.body_q, st.body_qd], outputs=[self._pose1, self._speed])
-            wp.launch(K.check_workspace_kernel, dim=self.world_count,
-                      inputs=[self._pose0, self._pose1, cfg.workspace_radius], outputs=[self._invalid])
-            wp.launch(measure_motion_kernel, dim=self.world_count, inputs=[self._pose0, self._pose1],
-                      outputs=[self._displacement, self._yaw_out, self._tilt, self._tilt_dir])
-            wp.launch(task_success_kernel, dim=self.world_count,
-                      inputs=[self._thresholds, self._task_param, self._displacement, self._yaw_out, self._tilt,
-                              self._tilt_dir], outputs=[self._success])
+                wp.launch(
+                    K.finger_gap_kernel,
+                    dim=(self.world_count, 2),
+                    inputs=[L, st.joint_q, self._active, cfg.grasp_min_gap],
+                    outputs=[self._held_lifted],
+                )
+            wp.launch(
+                K.gather_object_kernel,
+                dim=self.world_count,
+                inputs=[L, st.body_q, st.body_qd],
+                outputs=[self._pose1, self._speed],
+            )
+            wp.launch(
+                K.check_workspace_kernel,
+                dim=self.world_count,
+                inputs=[self._pose0, self._pose1, cfg.workspace_radius],
+                outputs=[self._invalid],
+            )
+            wp.launch(
+                measure_motion_kernel,
+                dim=self.world_count,
+                inputs=[self._pose0, self._pose1],
+                outputs=[self._displacement, self._yaw_out, self._tilt, self._tilt_dir],
+            )
+            wp.launch(
+                task_success_kernel,
+                dim=self.world_count,
+                inputs=[
+                    self._thresholds,
+                    self._task_param,
+                    self._displacement,
+                    self._yaw_out,
+                    self._tilt,
+                    self._tilt_dir,
+                ],
+                outputs=[self._success],
+            )
         return self._outcome()
 
     def _check_spawn_contacts(self) -> None:
@@ -413,10 +490,20 @@ class TrialEngine:
         wp.launch(
             K.spawn_contact_kernel,
             dim=c.rigid_contact_max,
-            inputs=[c.rigid_contact_count, c.rigid_contact_shape0, c.rigid_contact_shape1, c.rigid_contact_point0,
-                    c.rigid_contact_point1, c.rigid_contact_normal, c.rigid_contact_margin0, c.rigid_contact_margin1,
-                    self.model.shape_body, stp.state.body_q, self.layout.body_stride,
-                    self.config.spawn_contact_tolerance],
+            inputs=[
+                c.rigid_contact_count,
+                c.rigid_contact_shape0,
+                c.rigid_contact_shape1,
+                c.rigid_contact_point0,
+                c.rigid_contact_point1,
+                c.rigid_contact_normal,
+                c.rigid_contact_margin0,
+                c.rigid_contact_margin1,
+                self.model.shape_body,
+                stp.state.body_q,
+                self.layout.body_stride,
+                self.config.spawn_contact_tolerance,
+            ],
             outputs=[self._invalid],
         )
 
@@ -433,6 +520,9 @@ class TrialEngine:
         solo2 = success[2] if self.solo else torch.zeros_like(success[0])
         positive = valid & success[0] & ~solo1 & ~solo2
         disp = wp.to_torch(self._displacement).view(reps, B, 3)
+        yaw = wp.to_torch(self._yaw_out).view(reps, B)
+        tilt = wp.to_torch(self._tilt).view(reps, B)
+        dev = self.torch_device
         return TrialOutcome(
             success=success[0].clone(),
             solo1=solo1.clone(),
@@ -441,14 +531,16 @@ class TrialEngine:
             valid=valid,
             invalid_reason=reason,
             displacement=disp[0].clone(),
-            yaw=wp.to_torch(self._yaw_out)[:B].clone(),
-            tilt=wp.to_torch(self._tilt)[:B].clone(),
+            yaw=yaw[0].clone(),
+            tilt=tilt[0].clone(),
             tilt_direction=wp.to_torch(self._tilt_dir)[:B].clone(),
             grasp_closed=wp.to_torch(self._held_closed)[:B].bool().clone(),
             grasp_lifted=wp.to_torch(self._held_lifted)[:B].bool().clone(),
             initial_pose=wp.to_torch(self._pose0)[:B].clone(),
             final_pose=wp.to_torch(self._pose1)[:B].clone(),
-            solo_displacement=disp[1:].clone() if self.solo else torch.zeros(2, B, 3, device=self.torch_device),
+            solo_displacement=disp[1:].clone() if self.solo else torch.zeros(2, B, 3, device=dev),
+            solo_yaw=yaw[1:].clone() if self.solo else torch.zeros(2, B, device=dev),
+            solo_tilt=tilt[1:].clone() if self.solo else torch.zeros(2, B, device=dev),
         )
 
 

@@ -42,10 +42,16 @@ class GripperSpec:
     finger_mass: float = 0.015
     finger_travel: float = 0.04
     """Travel of each finger [m]: maximum opening 0.08 m."""
-    finger_force: float = 70.0
-    """Finger drive effort limit [N] (Franka Hand continuous force)."""
+    finger_force: float = 20.0
+    """Finger drive effort limit [N] (the Franka Hand holds 70 N continuously; 20 N lifts a 1.5 kg
+    object between four fingers at friction 0.5, and keeps contact penetration small)."""
     finger_ke: float = 2000.0
-    finger_kd: float = 40.0
+    """Finger drive stiffness [N/m]."""
+    finger_kd: float = 100.0
+    """Finger drive damping [N s/m]: closing speed saturates near finger_force / finger_kd = 0.2 m/s
+    (the Franka Hand closes at 0.1 m/s), slow enough that a finger never tunnels through a thin wall."""
+    armature_finger: float = 0.5
+    """Finger drive armature [kg]: the effective mass that gives finger contacts their stiffness."""
     linear_ke: float = 4000.0
     """Palm position drive stiffness [N/m]."""
     linear_kd: float = 120.0
@@ -97,10 +103,20 @@ def add_gripper(builder: newton.ModelBuilder, spec: GripperSpec, *, label: str) 
             label=f"{label}/palm_box",
         )
     ]
-    lin = dict(target_ke=spec.linear_ke, target_kd=spec.linear_kd, effort_limit=spec.linear_force,
-               armature=spec.armature_linear, actuator_mode=newton.JointTargetMode.POSITION)
-    ang = dict(target_ke=spec.angular_ke, target_kd=spec.angular_kd, effort_limit=spec.angular_torque,
-               armature=spec.armature_angular, actuator_mode=newton.JointTargetMode.POSITION)
+    lin = dict(
+        target_ke=spec.linear_ke,
+        target_kd=spec.linear_kd,
+        effort_limit=spec.linear_force,
+        armature=spec.armature_linear,
+        actuator_mode=newton.JointTargetMode.POSITION,
+    )
+    ang = dict(
+        target_ke=spec.angular_ke,
+        target_kd=spec.angular_kd,
+        effort_limit=spec.angular_torque,
+        armature=spec.armature_angular,
+        actuator_mode=newton.JointTargetMode.POSITION,
+    )
     dof = newton.ModelBuilder.JointDofConfig
     d6 = builder.add_joint_d6(
         -1,
@@ -117,8 +133,9 @@ def add_gripper(builder: newton.ModelBuilder, spec: GripperSpec, *, label: str) 
         shapes.append(
             builder.add_shape_box(
                 finger,
-                xform=wp.transform((0.5 * spec.finger_length, side * 0.5 * spec.finger_width, 0.0),
-                                   wp.quat_identity()),
+                xform=wp.transform(
+                    (0.5 * spec.finger_length, side * 0.5 * spec.finger_width, 0.0), wp.quat_identity()
+                ),
                 hx=0.5 * spec.finger_length,
                 hy=0.5 * spec.finger_width,
                 hz=0.5 * spec.finger_thickness,
@@ -136,6 +153,7 @@ def add_gripper(builder: newton.ModelBuilder, spec: GripperSpec, *, label: str) 
             target_ke=spec.finger_ke,
             target_kd=spec.finger_kd,
             effort_limit=spec.finger_force,
+            armature=spec.armature_finger,
             actuator_mode=newton.JointTargetMode.POSITION,
             label=f"{label}/{name}_joint",
         )
@@ -144,4 +162,6 @@ def add_gripper(builder: newton.ModelBuilder, spec: GripperSpec, *, label: str) 
     # The two fingers of one hand touch when closed on nothing; that contact is not physics we want.
     builder.add_shape_collision_filter_pair(shapes[1], shapes[2])
     builder.add_articulation([d6, *finger_joints], label=label)
-    return GripperHandles(palm=palm, fingers=(fingers[0], fingers[1]), joints=(d6, *finger_joints), shapes=shapes)
+    return GripperHandles(
+        palm=palm, fingers=(fingers[0], fingers[1]), joints=(d6, *finger_joints), shapes=shapes
+    )

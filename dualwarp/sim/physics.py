@@ -31,6 +31,20 @@ class PhysicsConfig:
     """MuJoCo line-search iterations per step."""
     rigid_contact_max: int | None = None
     """Contact buffer size for the whole model; ``None`` lets Newton estimate it."""
+    contact_timeconst: float = 0.004
+    """Contact time constant [s] given to every shape (MuJoCo ``solref``, here 2 dt, MuJoCo's
+    stiffest stable setting). MuJoCo's contact stiffness is per unit effective mass, so the default
+    0.02 s lets a light finger squeeze centimetres into a wall; 0.004 s keeps a 20 N grasp on a
+    0.5 kg finger drive under a millimetre."""
+    contact_dampratio: float = 1.0
+    """Contact damping ratio (MuJoCo ``solref``'s second value)."""
+
+    def contact_ke_kd(self) -> tuple[float, float]:
+        """Newton's shape ``ke`` [1/s^2] and ``kd`` [1/s] that SolverMuJoCo maps to this ``solref``."""
+        d_width, d_r = 0.95, 0.95  # MuJoCo's default solimp impedance, as Newton's conversion assumes
+        kd = 2.0 / (d_width * self.contact_timeconst)
+        ke = d_r / (d_width**2 * self.contact_timeconst**2 * self.contact_dampratio**2)
+        return ke, kd
 
 
 def make_solver(model: newton.Model, config: PhysicsConfig) -> newton.solvers.SolverBase:
@@ -58,6 +72,9 @@ class Stepper:
     def __init__(self, model: newton.Model, config: PhysicsConfig | None = None):
         self.model = model
         self.config = config or PhysicsConfig()
+        ke, kd = self.config.contact_ke_kd()
+        model.shape_material_ke.fill_(ke)
+        model.shape_material_kd.fill_(kd)
         self.solver = make_solver(model, self.config)
         kwargs = {}
         if self.config.rigid_contact_max is not None:

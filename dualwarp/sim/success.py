@@ -171,10 +171,25 @@ def check_success(cfg: TaskConfig, task_param, pose0, pose1, *, device=None) -> 
         "tilt_direction": wp.empty(n, dtype=wp.vec3, device=device),
         "success": wp.empty(n, dtype=wp.int32, device=device),
     }
-    wp.launch(measure_motion_kernel, dim=n, inputs=[pose0, pose1],
-              outputs=[out["displacement"], out["yaw"], out["tilt"], out["tilt_direction"]], device=device)
-    wp.launch(task_success_kernel, dim=n,
-              inputs=[thresholds_from_config(cfg), task_param, out["displacement"], out["yaw"], out["tilt"],
-                      out["tilt_direction"]],
-              outputs=[out["success"]], device=device)
+    wp.launch(
+        measure_motion_kernel,
+        dim=n,
+        inputs=[pose0, pose1],
+        outputs=[out["displacement"], out["yaw"], out["tilt"], out["tilt_direction"]],
+        device=device,
+    )
+    wp.launch(
+        task_success_kernel,
+        dim=n,
+        inputs=[
+            thresholds_from_config(cfg),
+            task_param,
+            out["displacement"],
+            out["yaw"],
+            out["tilt"],
+            out["tilt_direction"],
+        ],
+        outputs=[out["success"]],
+        device=device,
+    )
     return out

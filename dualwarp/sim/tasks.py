@@ -34,7 +34,7 @@ class TaskConfig:
     spawn_distance: float = 0.35
     """TCP spawn distance back from the contact point along the approach axis [m]
     (the released code spawns the hand 0.45 m back; the Franka TCP is 0.1034 m ahead of it)."""
-    push_depth: float = 0.12
+    push_depth: float = 0.15
     """How far past the contact point the TCP is driven [m] (pushing, rotating, toppling)."""
     grasp_depth: float = 0.03
     """How far past the contact point the TCP goes before closing [m] (picking-up)."""
@@ -50,8 +50,9 @@ class TaskConfig:
     """A spawn pose closer than this [m] to the object, the ground or the other gripper is invalid."""
     workspace_radius: float = 3.0
     """An object farther than this [m] from its start, or below z = -0.2 m, left the workspace."""
-    grasp_min_gap: float = 0.01
-    """A grasp holds when the fingers stay more than this apart [m] after closing."""
+    grasp_min_gap: float = 0.004
+    """A grasp holds when the fingers stay more than this apart [m] after closing (the released code
+    used 0.01 m; dualwarp's walls and rims are 6-10 mm thick, so 4 mm tells a wall from nothing)."""
     # Success thresholds (paper, Sec. 4.1 and released code).
     min_distance: float = 0.05
     """Pushing / picking-up: the object moves (rises) more than this [m]."""
@@ -61,10 +62,12 @@ class TaskConfig:
     """Rotating: yaw beyond this, with the sign of l; toppling: tilt beyond this."""
     rotation_tolerance: float = math.radians(30.0)
     """Rotating: achieved yaw within this of the requested angle."""
-    max_yaw: float = math.radians(15.0)
-    """Pushing / toppling: the object must not turn more than this about world z."""
+    max_yaw: float = math.radians(5.0)
+    """Pushing / toppling: the object must not turn more than this about world z (a single push at
+    one end of a bench translates it by the threshold while turning it about 9 degrees)."""
     max_tilt: float = math.radians(10.0)
-    """Pushing / rotating: the object must not tilt more than this (toppled)."""
+    """Pushing / rotating: the object must not tilt more than this (toppled); rotating defaults to
+    20 deg, since a fulcrum pressed on one end of a bench rocks it by about 12 deg while it turns."""
     steady_tilt: float = math.radians(10.0)
     """Picking-up: the lifted object stays within this tilt (released code: 3 deg for collection,
     10 deg for evaluation; use ``replace(cfg, steady_tilt=math.radians(3))`` when collecting)."""
@@ -106,4 +109,7 @@ def default_task_config(task: str, **overrides) -> TaskConfig:
     cfg = TaskConfig(task=task)
     if task == "picking-up":
         cfg = replace(cfg, spawn_distance=0.30, direction_tolerance=math.radians(45.0))
+    elif task == "rotating":
+        # Turning about a fulcrum needs a longer push than translating (30 deg at 0.3 m is 0.16 m).
+        cfg = replace(cfg, push_depth=0.25, max_tilt=math.radians(20.0))
     return replace(cfg, **overrides) if overrides else cfg

@@ -4,12 +4,20 @@ import torch
 import warp as wp
 
 
-def box_variant(hx: float, hy: float, hz: float, *, density: float = 50.0, mu: float = 0.5) -> newton.ModelBuilder:
+def box_variant(
+    hx: float, hy: float, hz: float, *, density: float = 50.0, mu: float = 0.5
+) -> newton.ModelBuilder:
     """A one-body builder of a box standing on z = 0 (object-frame convention), half extents [m]."""
     b = newton.ModelBuilder()
     body = b.add_body(label="box")
-    b.add_shape_box(body, xform=wp.transform((0.0, 0.0, hz), wp.quat_identity()), hx=hx, hy=hy, hz=hz,
-                    cfg=newton.ModelBuilder.ShapeConfig(density=density, mu=mu))
+    b.add_shape_box(
+        body,
+        xform=wp.transform((0.0, 0.0, hz), wp.quat_identity()),
+        hx=hx,
+        hy=hy,
+        hz=hz,
+        cfg=newton.ModelBuilder.ShapeConfig(density=density, mu=mu),
+    )
     return b
 
 

@@ -16,7 +16,10 @@ def push_actions(p1, p2, R=PUSH_X):
     B = len(p1)
     return TrialActions(
         task_param=torch.tensor([[1.0, 0.0, 0.0]] * B),
-        p1=torch.tensor(p1), R1=R.expand(B, 3, 3), p2=torch.tensor(p2), R2=R.expand(B, 3, 3),
+        p1=torch.tensor(p1),
+        R1=R.expand(B, 3, 3),
+        p2=torch.tensor(p2),
+        R2=R.expand(B, 3, 3),
     )
 
 

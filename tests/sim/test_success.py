@@ -56,7 +56,7 @@ def test_rotating_sign_and_tolerance():
 
 
 def test_rotating_rejects_toppled():
-    out = run("rotating", (30 * DEG, 0.0, 0.0), [pose(rotvec=(12 * DEG, 0.0, 30 * DEG))])
+    out = run("rotating", (30 * DEG, 0.0, 0.0), [pose(rotvec=(25 * DEG, 0.0, 30 * DEG))])
     assert out["success"][0] == 0
 
 
