@@ -23,7 +23,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="dualwarp", description="dualwarp: dual-gripper affordance at GPU scale")
+    parser = argparse.ArgumentParser(
+        prog="dualwarp", description="dualwarp: dual-gripper affordance at GPU scale"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     wanted = argv[0] if argv and argv[0] in COMMANDS else None
     for name, (module, help_text) in COMMANDS.items():

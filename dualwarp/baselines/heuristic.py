@@ -80,7 +80,8 @@ def heuristic_pushing(
         return torch.stack([x, y, p_obj[:, 2]], dim=1) + pose[:, :3]
 
     approach = torch.nn.functional.normalize(
-        torch.stack([direction[:, 0], direction[:, 1], torch.zeros_like(lx)], dim=1), dim=1)
+        torch.stack([direction[:, 0], direction[:, 1], torch.zeros_like(lx)], dim=1), dim=1
+    )
     across_world = torch.stack([-approach[:, 1], approach[:, 0], torch.zeros_like(lx)], dim=1)
     up = torch.zeros_like(approach)
     up[:, 2] = 1.0

@@ -108,10 +108,19 @@ def bench_one(assets, extents, trial_count: int, device: str, rounds: int, seed:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--device", default=None, help="warp device (default: cuda:0 if present, else cpu)")
-    parser.add_argument("--trials", type=int, nargs="+", default=None,
-                        help="trial counts B (default: 1024 4096 8192 on CUDA, 4 on CPU)")
-    parser.add_argument("--rounds", type=int, default=None, help="timed rounds per count (default 3 CUDA, 1 CPU)")
-    parser.add_argument("--assets", type=int, default=16, help="how many training assets the batch draws from")
+    parser.add_argument(
+        "--trials",
+        type=int,
+        nargs="+",
+        default=None,
+        help="trial counts B (default: 1024 4096 8192 on CUDA, 4 on CPU)",
+    )
+    parser.add_argument(
+        "--rounds", type=int, default=None, help="timed rounds per count (default 3 CUDA, 1 CPU)"
+    )
+    parser.add_argument(
+        "--assets", type=int, default=16, help="how many training assets the batch draws from"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-record", action="store_true", help="print only; do not append to results.jsonl")
     args = parser.parse_args(argv)
@@ -130,22 +139,41 @@ def main(argv=None) -> int:
 
     card = device_name(device)
     print(f"device {card}; {len(assets)} assets; rounds {rounds}")
-    print(f"{'trials':>7} {'worlds':>7} {'trials/s':>10} {'pipeline ws/s':>14} {'bare ws/s':>12} {'ratio':>6} "
-          f"{'valid':>6} {'pos':>6} {'warm-up s':>9}")
+    print(
+        f"{'trials':>7} {'worlds':>7} {'trials/s':>10} {'pipeline ws/s':>14} {'bare ws/s':>12} {'ratio':>6} "
+        f"{'valid':>6} {'pos':>6} {'warm-up s':>9}"
+    )
     results = []
     for count in trial_counts:
         r = bench_one(assets, extents, count, str(device), rounds, args.seed)
         results.append(r)
-        print(f"{r['trials']:>7} {r['worlds']:>7} {r['trials_per_s']:>10.1f} {r['pipeline_world_steps_per_s']:>14.3e} "
-              f"{r['bare_world_steps_per_s']:>12.3e} {r['ratio']:>6.3f} {r['valid_fraction']:>6.3f} "
-              f"{r['positive_fraction']:>6.3f} {r['warmup_s']:>9.1f}", flush=True)
+        print(
+            f"{r['trials']:>7} {r['worlds']:>7} {r['trials_per_s']:>10.1f} "
+            f"{r['pipeline_world_steps_per_s']:>14.3e} "
+            f"{r['bare_world_steps_per_s']:>12.3e} {r['ratio']:>6.3f} {r['valid_fraction']:>6.3f} "
+            f"{r['positive_fraction']:>6.3f} {r['warmup_s']:>9.1f}",
+            flush=True,
+        )
         if not args.no_record:
-            extra = {"trials": r["trials"], "worlds": r["worlds"], "steps_per_trial": r["steps_per_trial"],
-                     "rounds": rounds, "assets": len(assets)}
+            extra = {
+                "trials": r["trials"],
+                "worlds": r["worlds"],
+                "steps_per_trial": r["steps_per_trial"],
+                "rounds": rounds,
+                "assets": len(assets),
+            }
             append_record("push_trials_per_s", r["trials_per_s"], "trials/s", card, extra=extra)
-            append_record("push_ratio_to_bare", r["ratio"], "ratio", card,
-                          extra={**extra, "pipeline_world_steps_per_s": r["pipeline_world_steps_per_s"],
-                                 "bare_world_steps_per_s": r["bare_world_steps_per_s"]})
+            append_record(
+                "push_ratio_to_bare",
+                r["ratio"],
+                "ratio",
+                card,
+                extra={
+                    **extra,
+                    "pipeline_world_steps_per_s": r["pipeline_world_steps_per_s"],
+                    "bare_world_steps_per_s": r["bare_world_steps_per_s"],
+                },
+            )
     return 0
 
 
