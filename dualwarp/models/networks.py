@@ -101,6 +101,12 @@ class NetworkConfig:
         """Inverse of :meth:`to_dict`."""
         return cls(**d)
 
+    def architecture(self) -> dict:
+        """:meth:`to_dict` without the index-op backend (which does not change the weights)."""
+        d = self.to_dict()
+        d["backbone"] = {k: v for k, v in d["backbone"].items() if k != "backend"}
+        return d
+
 
 class SplitLinear(nn.Module):
     """A linear layer over concatenated inputs, applied piecewise so the pieces may broadcast.

@@ -451,15 +451,23 @@ def _config_to_dict(config: StageConfig) -> dict:
     return dataclasses.asdict(config)
 
 
+def _same_network(path: Path, saved: dict, given: NetworkConfig | None) -> NetworkConfig:
+    """``given`` if it has the architecture of the ``saved`` config dict (backends may differ), else
+    the saved config when none is given; raises ValueError naming ``path`` on a mismatch."""
+    saved_cfg = NetworkConfig.from_dict(saved)
+    if given is None:
+        return saved_cfg
+    if given.architecture() != saved_cfg.architecture():
+        raise ValueError(f"{path}: the run's network config differs from the one given: "
+                         f"{saved_cfg.architecture()} vs {given.architecture()}")
+    return given
+
+
 def _run_network_config(run_dir: Path, stage: str, given: NetworkConfig | None) -> NetworkConfig:
     """The run's network config: the first stage's checkpoint's, else ``given`` (or the default)."""
     first = stage_checkpoint_path(run_dir, STAGES[0])
     if first.is_file():
-        saved = NetworkConfig.from_dict(load_checkpoint(first, stage=STAGES[0])["network_config"])
-        if given is not None and given.to_dict() != saved.to_dict():
-            raise ValueError(f"{first}: the run's network config differs from the one given: "
-                             f"{saved.to_dict()} vs {given.to_dict()}")
-        return saved
+        return _same_network(first, load_checkpoint(first, stage=STAGES[0])["network_config"], given)
     if stage != STAGES[0]:
         raise CheckpointError(f"{first}: stage {stage!r} needs the finished {STAGES[0]!r} stage of this run")
     return given if given is not None else NetworkConfig()
@@ -474,7 +482,7 @@ def load_stage_networks(run_dir: str | os.PathLike, stage: str, networks: Percep
         raise CheckpointError(
             f"{path}: stage {stage!r} has not finished (step {ckpt['step']}); train it first"
         )
-    if ckpt["network_config"] != networks.config.to_dict():
+    if NetworkConfig.from_dict(ckpt["network_config"]).architecture() != networks.config.architecture():
         raise CheckpointError(f"{path}: network config {ckpt['network_config']} differs from the run's "
                               f"{networks.config.to_dict()}")
     for name in STAGE_NETWORKS[stage]:
@@ -510,7 +518,8 @@ def train_stage(
         val_dataset: held-out items (e.g. other shapes) for validation; None skips validation.
         config: the stage's config (default: ``default_stage_config(stage)``). On resume, fields
             other than ``RESUMABLE_FIELDS`` must equal the checkpoint's.
-        network_config: network sizes (first stage; later stages read it from the run).
+        network_config: network sizes; later stages and resumed ones check it against the run's
+            (None: the run's). Only its point-op backend may differ from the run's.
         device: torch device (default: CUDA when available).
         resume: continue from the stage's checkpoint if there is one (False starts over).
         progress: show a tqdm bar.
@@ -529,11 +538,7 @@ def train_stage(
     ckpt_path = stage_checkpoint_path(run_dir, stage)
     ckpt = load_checkpoint(ckpt_path, stage=stage) if (resume and ckpt_path.is_file()) else None
     if ckpt is not None:
-        net_cfg = NetworkConfig.from_dict(ckpt["network_config"])
-        if network_config is not None and network_config.to_dict() != ckpt["network_config"]:
-            raise ValueError(
-                f"{ckpt_path}: network config differs from the checkpoint's {ckpt['network_config']}"
-            )
+        net_cfg = _same_network(ckpt_path, ckpt["network_config"], network_config)
     elif stage == STAGES[0]:
         net_cfg = network_config if network_config is not None else NetworkConfig()
     else:
@@ -560,6 +565,7 @@ def train_stage(
     nets = PerceptionNetworks(net_cfg)
     for teacher in STAGE_TEACHERS[stage]:
         load_stage_networks(run_dir, teacher, nets)
+    nets.to(device)  # before the optimizer exists, so its (loaded) state lands on the device too
     logic = StageLogic(stage, nets, cfg)
     opt, sched = make_optimizer(logic)
 
@@ -580,7 +586,6 @@ def train_stage(
             sched.load_state_dict(ckpt["scheduler"])
         step, val = int(ckpt["step"]), dict(ckpt.get("val") or {})
         _set_rng_state(ckpt["rng"], device)
-    nets.to(device)
     total = cfg.epochs * spe if cfg.max_steps is None else min(cfg.max_steps, cfg.epochs * spe)
 
     def save(done: bool) -> None:
@@ -691,7 +696,7 @@ def train_perception(
     results = {}
     for s in order:
         results[s] = train_stage(s, run_dir, train_dataset, val_dataset=val_dataset, config=configs.get(s),
-                                 network_config=network_config if s == STAGES[0] else None, device=device,
+                                 network_config=network_config, device=device,
                                  resume=resume, progress=progress, sampler=sampler, val_sampler=val_sampler)
     return results
 

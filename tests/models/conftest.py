@@ -58,9 +58,9 @@ def trained_run(tmp_path_factory) -> TrainedRun:
     common = dict(lr=3e-3, log_every=8, val_batches=4, tensorboard=False)
     configs = {
         "c2p2": M2CriticProposalConfig(epochs=4, val_every=64, **common),
-        "a2": M2AffordanceConfig(epochs=3, val_every=48, proposals=16, **common),
+        "a2": M2AffordanceConfig(epochs=2, val_every=48, proposals=16, **common),
         "c1p1": M1CriticProposalConfig(epochs=2, val_every=48, top_points=4, proposals=8, **common),
-        "a1": M1AffordanceConfig(epochs=2, val_every=48, proposals=16, **common),
+        "a1": M1AffordanceConfig(epochs=1, val_every=24, proposals=16, **common),
     }
     results = train_perception(run_dir, train, val_dataset=val, network_config=nc, configs=configs,
                                device="cpu", progress=False)

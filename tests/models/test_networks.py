@@ -100,3 +100,12 @@ def test_condition_errors(nets, batch):
         nets.c1(b["pcs"], b["task"], b["p1_index"], b["p1"], b["R1"], b["p1"], b["R1"])
     with pytest.raises(ValueError, match="task must have shape"):
         nets.a1.score_all(b["pcs"], torch.zeros(6, 1))
+
+
+def test_rotating_task_takes_an_angle():
+    data = SyntheticPairDataset(4, num_clouds=2, num_points=POINTS, task="rotating", seed=3)
+    b = default_collate([data[i] for i in range(4)])
+    assert b["task"].shape == (4, 1) and (b["task"].abs() <= torch.pi / 2).all()
+    n = PerceptionNetworks(small_network_config(task="rotating")).eval()
+    assert n.c2(b["pcs"], b["task"], b["p2_index"], b["p2"], b["R2"], b["p1"], b["R1"]).shape == (4,)
+    assert n.a1.score_all(b["pcs"], b["task"]).shape == (4, POINTS)

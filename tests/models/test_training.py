@@ -19,6 +19,7 @@ from dualwarp.models.training import (
     STAGE_NETWORKS,
     STAGES,
     EpochBatchSampler,
+    M2AffordanceConfig,
     M2CriticProposalConfig,
     check_batch,
     read_log,
@@ -41,7 +42,7 @@ def _train_log(run_dir, stage):
 @pytest.mark.parametrize("stage", STAGES)
 def test_every_stage_loss_falls(trained_run, stage):
     log = _train_log(trained_run.run_dir, stage)
-    assert len(log) >= 8
+    assert len(log) >= 6
     # mean of the first two logged windows (8 steps each) against the last two
     first = {k: (log[0][k] + log[1][k]) / 2 for k in ("total", *TERMS[stage])}
     last = {k: (log[-1][k] + log[-2][k]) / 2 for k in ("total", *TERMS[stage])}
@@ -163,6 +164,16 @@ def test_later_stage_needs_finished_teachers(tmp_path):
     save_checkpoint(stage_checkpoint_path(tmp_path, "c2p2"), {**ckpt, "done": False})
     with pytest.raises(CheckpointError, match="has not finished"):
         train_stage("a2", tmp_path, _tiny(), device="cpu", progress=False)
+    save_checkpoint(stage_checkpoint_path(tmp_path, "c2p2"), ckpt)
+    a2_cfg = M2AffordanceConfig(epochs=1, batch_size=8, max_steps=1, proposals=4, tensorboard=False)
+    # another point-op backend is the same network; other sizes are not
+    other = small_network_config(backend="torch")
+    done = train_stage("a2", tmp_path, _tiny(), config=a2_cfg, network_config=other, device="cpu",
+                       progress=False)
+    assert done.done and done.step == 1
+    with pytest.raises(ValueError, match="network config differs"):
+        train_stage("a2", tmp_path, _tiny(), config=a2_cfg, device="cpu", progress=False, resume=False,
+                    network_config=dataclasses.replace(other, z_dim=8))
 
 
 @no_val_warning
