@@ -105,12 +105,7 @@ def settle_assets(
     scene.add_ground_plane()
     model = scene.finalize(device=device)
     stepper = Stepper(model, config)  # the solver must exist before worlds select different variants
-    flags = model.select_body_variants(wp.array(np.arange(len(paths)), dtype=wp.int32, device=model.device))
-    # selecting copies each variant's own contact stiffness into its rows: re-apply the engine's
-    ke, kd = config.contact_ke_kd()
-    model.shape_material_ke.fill_(ke)
-    model.shape_material_kd.fill_(kd)
-    stepper.notify_model_changed(flags | int(newton.ModelFlags.SHAPE_PROPERTIES))
+    stepper.select_variants(wp.array(np.arange(len(paths)), dtype=wp.int32, device=model.device))
     stepper.step(int(round(seconds / config.dt)))
     body_q = stepper.state.body_q.numpy().astype(np.float64)
     body_qd = stepper.state.body_qd.numpy().astype(np.float64)

@@ -358,8 +358,7 @@ class TrialEngine:
                 else torch.as_tensor(yaw, dtype=torch.float32, device=self.torch_device)
             )
             wp.to_torch(self._yaw).copy_(yaw_t.reshape(B).repeat(reps))
-            flags = self.model.select_body_variants(self._variant, bodies=self._object_body_ids)
-            self.stepper.notify_model_changed(flags)
+            self.stepper.select_variants(self._variant, bodies=self._object_body_ids)
 
             st = self.stepper.state
             self._invalid.zero_()

@@ -50,15 +50,31 @@ class PhysicsConfig:
 def make_solver(model: newton.Model, config: PhysicsConfig) -> newton.solvers.SolverBase:
     """Create the solver named by ``config.solver`` for ``model``."""
     if config.solver == "mujoco":
-        return newton.solvers.SolverMuJoCo(
+        solver = newton.solvers.SolverMuJoCo(
             model,
             use_mujoco_contacts=False,
             iterations=config.iterations,
             ls_iterations=config.ls_iterations,
         )
+        _quiet_line_search(solver)
+        return solver
     if config.solver == "xpbd":
         return newton.solvers.SolverXPBD(model)
     raise ValueError(f"PhysicsConfig.solver must be 'mujoco' or 'xpbd', got {config.solver!r}")
+
+
+def _quiet_line_search(solver) -> None:
+    """Stop mujoco_warp printing when the line search hits ``ls_iterations``.
+
+    The cap is a deliberate speed setting: hitting it on some steps of light objects (scissors,
+    pliers) is expected, and the per-step print floods the output of every batch.
+    """
+    opt = getattr(getattr(solver, "mjw_model", None), "opt", None)
+    if opt is None or not hasattr(opt, "warn_overflow"):
+        return
+    import mujoco_warp
+
+    opt.warn_overflow = int(opt.warn_overflow) & ~int(mujoco_warp.OverflowType.LS_ITERATIONS)
 
 
 class Stepper:
@@ -72,9 +88,7 @@ class Stepper:
     def __init__(self, model: newton.Model, config: PhysicsConfig | None = None):
         self.model = model
         self.config = config or PhysicsConfig()
-        ke, kd = self.config.contact_ke_kd()
-        model.shape_material_ke.fill_(ke)
-        model.shape_material_kd.fill_(kd)
+        self._apply_contact_stiffness()
         self.solver = make_solver(model, self.config)
         kwargs = {}
         if self.config.rigid_contact_max is not None:
@@ -95,9 +109,20 @@ class Stepper:
             self.solver.step(self.state, self._next, self.control, self.contacts, dt)
             self.state, self._next = self._next, self.state
 
-    def notify_model_changed(self, flags: int) -> None:
-        """Forward ``Model`` change flags (e.g. from ``select_body_variants``) to the solver."""
-        self.solver.notify_model_changed(flags)
+    def _apply_contact_stiffness(self) -> None:
+        ke, kd = self.config.contact_ke_kd()
+        self.model.shape_material_ke.fill_(ke)
+        self.model.shape_material_kd.fill_(kd)
+
+    def select_variants(self, variants: wp.array, *, bodies: wp.array | None = None) -> None:
+        """Select body variants (``Model.select_body_variants``) and tell the solver.
+
+        A selection copies each variant's own contact stiffness into its shape rows, so the
+        config's stiffness is applied again before the solver is notified. No host sync.
+        """
+        flags = self.model.select_body_variants(variants, bodies=bodies)
+        self._apply_contact_stiffness()
+        self.solver.notify_model_changed(flags | int(newton.ModelFlags.SHAPE_PROPERTIES))
 
 
 def device_name(device: wp.context.Device | str | None = None) -> str:

@@ -1,0 +1,30 @@
+"""``dualwarp bench NAME [ARGS...]``: run ``python -m dualwarp.bench.NAME`` with its arguments."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+
+BENCHMARKS = {
+    "trials": "complete dual-gripper trials per second and the ratio to bare stepping",
+    "scan": "ray-cast scan throughput and farthest-point sampling",
+    "collect": "collaboration-checked positives per minute",
+    "train": "perception training samples/s (Warp ops vs torch), proposal latency, memory",
+}
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        "bench",
+        help="run a benchmark",
+        description=__doc__,
+        epilog="benchmarks: " + "; ".join(f"{k}: {v}" for k, v in BENCHMARKS.items()),
+    )
+    parser.add_argument("name", choices=sorted(BENCHMARKS))
+    parser.add_argument("args", nargs=argparse.REMAINDER, help="arguments of the benchmark (see its --help)")
+    parser.set_defaults(func=main)
+    return parser
+
+
+def main(args: argparse.Namespace) -> int:
+    return int(importlib.import_module(f"dualwarp.bench.{args.name}").main(args.args) or 0)
