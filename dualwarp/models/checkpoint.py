@@ -18,11 +18,12 @@ from __future__ import annotations
 
 import os
 import pickle
-import tempfile
 import zipfile
 from pathlib import Path
 
 import torch
+
+from dualwarp.io import atomic_file
 
 FORMAT = "dualwarp.perception.stage"
 FORMAT_VERSION = 1
@@ -41,21 +42,9 @@ def stage_checkpoint_path(run_dir: str | os.PathLike, stage: str) -> Path:
 def save_checkpoint(path: str | os.PathLike, payload: dict) -> Path:
     """Write ``payload`` (with ``format`` and ``format_version`` added) to ``path`` atomically."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     data = {"format": FORMAT, "format_version": FORMAT_VERSION, **payload}
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(data, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_file(path, "wb") as f:
+        torch.save(data, f)
     try:
         dir_fd = os.open(path.parent, os.O_RDONLY)
         try:

@@ -19,7 +19,8 @@ import argparse
 import json
 import os
 import sys
-import tempfile
+
+from dualwarp.io import write_atomic
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -125,24 +126,8 @@ def run(args: argparse.Namespace) -> int:
     text = json.dumps(result, indent=2)
     print(text)
     if args.out:
-        _write_atomic(args.out, text + "\n")
+        write_atomic(args.out, text + "\n")
     return 0
-
-
-def _write_atomic(path: str, text: str) -> None:
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".propose.", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def main(argv: list[str] | None = None) -> int:

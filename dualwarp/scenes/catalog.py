@@ -26,8 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
+from dualwarp.io import write_atomic
+
 from .categories import CATEGORIES, GENERATOR_VERSION, category_slug, generate_object
-from .usd import write_atomic, write_object
+from .usd import write_object
 
 TASKS = ("pushing", "rotating", "toppling", "picking-up")
 """Task names."""

@@ -18,12 +18,13 @@ Files are written atomically and deterministically (the same object gives the sa
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import trimesh
+
+from dualwarp.io import write_atomic
 
 from .geometry import Part, mass_properties, part_mesh, quat_wxyz, rotation_from_quat_wxyz
 
@@ -37,23 +38,6 @@ def _pxr():
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
 
     return Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
-
-
-def write_atomic(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder, fsync, then ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _principal(inertia: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
