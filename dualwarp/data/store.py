@@ -52,6 +52,8 @@ import h5py
 import numpy as np
 import torch
 
+from dualwarp.io import write_atomic
+
 FORMAT = "dualwarp-interactions"
 """Value of the ``format`` key of the manifest and of each shard's attributes."""
 VERSION = 1
@@ -64,8 +66,14 @@ TASKS = ("pushing", "rotating", "toppling", "picking-up")
 
 _SHARD_RE = re.compile(r"^shard-(\d{6,})\.h5$")
 _SHARD_TMP_RE = re.compile(r"^\.shard-(\d{6,})\.h5\.tmp$")
-_MANIFEST_TMP = "." + MANIFEST_NAME + ".tmp"
-_OWN_NAMES = (MANIFEST_NAME, LOCK_NAME, _MANIFEST_TMP)
+# dualwarp.io.write_atomic's temporary names for the manifest: ".manifest.json.<random>.tmp".
+_MANIFEST_TMP_RE = re.compile(r"^\." + re.escape(MANIFEST_NAME) + r"\..+\.tmp$")
+_OWN_NAMES = (MANIFEST_NAME, LOCK_NAME)
+
+
+def _is_leftover(name: str) -> bool:
+    """A temporary file of a killed writer (a shard or the manifest being written)."""
+    return bool(_SHARD_TMP_RE.match(name) or _MANIFEST_TMP_RE.match(name))
 
 
 class DatasetError(ValueError):
@@ -327,18 +335,6 @@ def _fsync_path(path: Path) -> None:
         os.close(fd)
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` to ``path`` atomically: temp file in the same directory, fsync, ``os.replace``."""
-    path = Path(path)
-    tmp = path.with_name("." + path.name + ".tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_path(path.parent)
-
-
 def _normalise_config(config: dict) -> dict:
     """JSON round trip, so configs compare equal to what the manifest holds."""
     try:
@@ -412,8 +408,7 @@ class InteractionStore:
             manifest_path = root / MANIFEST_NAME
             if not manifest_path.exists():
                 others = sorted(
-                    p.name for p in root.iterdir()
-                    if p.name != LOCK_NAME and not _SHARD_TMP_RE.match(p.name) and p.name != _MANIFEST_TMP
+                    p.name for p in root.iterdir() if p.name != LOCK_NAME and not _is_leftover(p.name)
                 )
                 if others:
                     raise DatasetError(
@@ -424,7 +419,7 @@ class InteractionStore:
                     {"format": FORMAT, "version": VERSION, "task": task, "config": config, "shards": []}
                 )
             for p in root.iterdir():
-                if _SHARD_TMP_RE.match(p.name) or p.name == _MANIFEST_TMP:
+                if _is_leftover(p.name):
                     p.unlink()
             self._load(task=task, verify=verify, writing=True)
             if self.config != config:
@@ -484,7 +479,7 @@ class InteractionStore:
         """Complete shard files not (yet) listed in the manifest."""
         for p in sorted(self.root.iterdir()):
             name = p.name
-            if name in listed or name in _OWN_NAMES or _SHARD_TMP_RE.match(name):
+            if name in listed or name in _OWN_NAMES or _is_leftover(name):
                 continue
             if _SHARD_RE.match(name) and p.is_file():
                 self.orphans.append(name)
@@ -677,7 +672,7 @@ class InteractionStore:
         }
 
     def _write_manifest_dict(self, manifest: dict) -> None:
-        atomic_write_text(self.root / MANIFEST_NAME, json.dumps(manifest, indent=1) + "\n")
+        write_atomic(self.root / MANIFEST_NAME, json.dumps(manifest, indent=1) + "\n")
 
     def _append(self, info: ShardInfo) -> None:
         self.shards.append(info)

@@ -182,6 +182,7 @@ def test_crash_leftovers(tmp_path):
         store.write_shard(source.run_round(1, seed=5), round_index=1)
     (tmp_path / MANIFEST_NAME).write_text(before)  # the manifest update "never happened"
     (tmp_path / ".shard-000002.h5.tmp").write_bytes(b"half a shard")
+    (tmp_path / ".manifest.json.k2j4x9.tmp").write_text('{"half": ')
     with pytest.warns(UserWarning, match=r"shard-000001\.h5.*not in manifest\.json"):
         reader = InteractionStore(tmp_path)
     assert len(reader.shards) == 1
@@ -189,4 +190,5 @@ def test_crash_leftovers(tmp_path):
         assert [s.round for s in store.shards] == [0, 1]
         assert store.next_round == 2
     assert not (tmp_path / ".shard-000002.h5.tmp").exists()
+    assert not (tmp_path / ".manifest.json.k2j4x9.tmp").exists()
     InteractionStore(tmp_path, verify="checksum").verify()
