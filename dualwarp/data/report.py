@@ -29,7 +29,7 @@ def rates_table(store: InteractionStore) -> str:
     """Markdown table of valid / pair-success / solo / positive rates per category and in total.
 
     Rates are over valid trials except ``valid`` itself (over all trials); the positive column
-    also gives its 95 % Wilson interval.
+    also gives its 95 % Wilson interval. A last line counts the invalid trials by reason.
     """
     stats = store.stats()
     total = {
@@ -54,6 +54,19 @@ def rates_table(store: InteractionStore) -> str:
             f"| {name} | {n} | {pct(v, n)} | {pct(c['success'], v)} | {pct(c['solo1'], v)} | "
             f"{pct(c['solo2'], v)} | {pct(c['positive'], v)} ({100 * lo:.2f}–{100 * hi:.2f}) |"
         )
+    bits: dict[str, int] = {}
+    for c in stats.values():
+        for bit, n in c.get("invalid_bits", {}).items():
+            bits[bit] = bits.get(bit, 0) + n
+    if bits:
+        from dualwarp.sim.kernels import INVALID_REASONS
+
+        n = max(total["trials"], 1)
+        reasons = ", ".join(
+            f"{INVALID_REASONS.get(int(bit), 'bit ' + bit)} {k} ({100.0 * k / n:.1f} %)"
+            for bit, k in sorted(bits.items(), key=lambda kv: int(kv[0]))
+        )
+        lines += ["", f"invalid trials by reason (of all trials; a trial can have several): {reasons}"]
     return "\n".join(lines)
 
 

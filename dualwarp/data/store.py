@@ -145,7 +145,9 @@ _TORCH_DTYPES = {
     np.bool_: torch.bool,
 }
 STAT_KEYS = ("trials", "valid", "success", "positive", "solo1", "solo2")
-"""Per-category counters kept in the manifest for every trial run (stored or not)."""
+"""Per-category counters kept in the manifest for every trial run (stored or not): all trials,
+valid ones, and among the valid ones the pair successes, positives and solo successes. The
+manifest also keeps ``invalid_bits``: ``{bit: trials with that invalid_reason bit set}``."""
 
 
 def _resolve_shape(spec: FieldSpec, points: int, dim: int) -> tuple[int, ...]:
@@ -250,36 +252,58 @@ class ShardData:
                     raise DatasetError(f"{where}: trials/{key} out of range [0, {points})")
 
 
-def category_stats(categories: Sequence[str], trials: dict[str, torch.Tensor]) -> dict[str, dict[str, int]]:
-    """Per-category counts of ``STAT_KEYS`` over the trials of one round.
+def category_stats(categories: Sequence[str], trials: dict[str, torch.Tensor]) -> dict[str, dict]:
+    """Per-category counters (``STAT_KEYS`` and ``invalid_bits``) over the trials of one round.
 
     Args:
         categories: category of each trial, length T.
-        trials: needs ``valid``, ``success``, ``positive``, ``solo1``, ``solo2`` bool [T].
+        trials: needs ``valid``, ``success``, ``positive``, ``solo1``, ``solo2`` bool [T] and
+            ``invalid_reason`` int32 [T].
 
     Returns:
-        ``{category: {"trials": n, "valid": n, "success": n, "positive": n, "solo1": n, "solo2": n}}``.
+        ``{category: {"trials": n, "valid": n, "success": n, "positive": n, "solo1": n, "solo2": n,
+        "invalid_bits": {"1": n, ...}}}``; ``success``, ``positive`` and the solos count valid
+        trials only; ``invalid_bits`` lists only the bits that occur.
     """
     names = sorted(set(categories))
     lookup = {c: i for i, c in enumerate(names)}
     cat = torch.tensor([lookup[c] for c in categories], dtype=torch.int64)
-    out: dict[str, dict[str, int]] = {c: {} for c in names}
+    valid = trials["valid"]
+    reason = trials["invalid_reason"].to(torch.int64)
+    out: dict[str, dict] = {c: {} for c in names}
+
+    def count(weights: torch.Tensor | None) -> list[int]:
+        if not len(cat):
+            return [0] * len(names)
+        w = None if weights is None else weights.to(torch.float64)
+        return [int(round(n)) for n in torch.bincount(cat, weights=w, minlength=len(names)).tolist()]
+
     for key in STAT_KEYS:
-        weights = None if key == "trials" else trials[key].to(torch.float64)
-        counts = torch.bincount(cat, weights=weights, minlength=len(names)) if len(cat) else torch.zeros(0)
-        for c, n in zip(names, counts.tolist()):
-            out[c][key] = int(round(n))
+        weights = None if key == "trials" else valid if key == "valid" else trials[key] & valid
+        for c, n in zip(names, count(weights)):
+            out[c][key] = n
+    for c in names:
+        out[c]["invalid_bits"] = {}
+    for bit in range(31):
+        hits = (reason >> bit) & 1
+        if not bool(hits.any()):
+            continue
+        for c, n in zip(names, count(hits)):
+            if n:
+                out[c]["invalid_bits"][str(1 << bit)] = n
     return out
 
 
-def merge_stats(parts: Iterable[dict[str, dict[str, int]]]) -> dict[str, dict[str, int]]:
-    """Sum per-category counters from several shards."""
-    total: dict[str, dict[str, int]] = {}
+def merge_stats(parts: Iterable[dict[str, dict]]) -> dict[str, dict]:
+    """Sum per-category counters (``STAT_KEYS`` and ``invalid_bits``) from several shards."""
+    total: dict[str, dict] = {}
     for part in parts:
         for cat, counts in part.items():
-            slot = total.setdefault(cat, dict.fromkeys(STAT_KEYS, 0))
+            slot = total.setdefault(cat, {**dict.fromkeys(STAT_KEYS, 0), "invalid_bits": {}})
             for key in STAT_KEYS:
                 slot[key] += int(counts.get(key, 0))
+            for bit, n in counts.get("invalid_bits", {}).items():
+                slot["invalid_bits"][bit] = slot["invalid_bits"].get(bit, 0) + int(n)
     return dict(sorted(total.items()))
 
 

@@ -22,11 +22,12 @@ def test_rates_table_counts_every_run_trial(tmp_path, capsys):
     total = sum(c["trials"] for c in stats.values())
     valid = sum(c["valid"] for c in stats.values())
     assert total > store.trial_count  # thinned negatives still count
-    last = table.splitlines()[-1]
+    last = [line for line in table.splitlines() if line.startswith("| **all**")][0]
     assert last.startswith(f"| **all** | {total} | {100 * valid / total:.2f} |")
     assert f"{100 * 30 / valid:.2f}" in last
     for cat in stats:
         assert f"| {cat} | {stats[cat]['trials']} |" in table
+    assert "invalid trials by reason (of all trials; a trial can have several): spawn_contact" in table
     assert main([str(tmp_path)]) == 0
     assert "positive % (95 % CI)" in capsys.readouterr().out
 

@@ -13,6 +13,7 @@ from dualwarp.data.store import (
     DatasetError,
     InteractionStore,
     category_stats,
+    merge_stats,
     shard_name,
 )
 from tests.data.interaction_synth import SyntheticSource
@@ -192,3 +193,21 @@ def test_crash_leftovers(tmp_path):
     assert not (tmp_path / ".shard-000002.h5.tmp").exists()
     assert not (tmp_path / ".manifest.json.k2j4x9.tmp").exists()
     InteractionStore(tmp_path, verify="checksum").verify()
+
+
+def test_category_stats_counts_outcomes_of_valid_trials_only():
+    t = {
+        "valid": torch.tensor([True, True, False, False, True]),
+        "success": torch.tensor([True, False, True, True, True]),
+        "positive": torch.tensor([True, False, False, False, False]),
+        "solo1": torch.tensor([False, False, True, False, True]),
+        "solo2": torch.tensor([False, False, False, True, False]),
+        "invalid_reason": torch.tensor([0, 0, 1, 9, 0], dtype=torch.int32),
+    }
+    stats = category_stats(["box", "box", "box", "bench", "bench"], t)
+    assert stats["box"] == {"trials": 3, "valid": 2, "success": 1, "positive": 1, "solo1": 0, "solo2": 0,
+                            "invalid_bits": {"1": 1}}
+    assert stats["bench"] == {"trials": 2, "valid": 1, "success": 1, "positive": 0, "solo1": 1, "solo2": 0,
+                              "invalid_bits": {"1": 1, "8": 1}}
+    merged = merge_stats([stats, stats])
+    assert merged["bench"]["invalid_bits"] == {"1": 2, "8": 2} and merged["box"]["trials"] == 6
