@@ -18,6 +18,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "trials": ("dualwarp.sim.cli", "run a batch of dual-gripper trials"),
     "collect": ("dualwarp.data.cli", "collect interaction data into an HDF5 dataset (resumable)"),
     "propose": ("dualwarp.models.cli", "propose dual-gripper actions for a point-cloud scan"),
+    "evaluate": ("dualwarp.evaluation.cli", "sample-success-rate of methods on seeded configurations"),
+    "pipeline": ("dualwarp.pipeline", "scenes -> data -> training -> adaptation -> evaluation, resumable"),
+    "viz": ("dualwarp.viz.cli", "write rerun recordings of rollouts, scans and affordance heatmaps"),
     "bench": ("dualwarp.bench.cli", "run a benchmark and append to benchmarks/results.jsonl"),
 }
 
