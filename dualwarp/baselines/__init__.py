@@ -1,1 +1,2 @@
-"""Baseline action proposers: Random, Heuristic (the paper's rules), M-Where2Act."""
+"""Baseline action proposers: Random (:mod:`.random`), Heuristic (:mod:`.heuristic`, the paper's
+rules), M-Where2Act (:mod:`.where2act`); their shared input and output types in :mod:`.common`."""

@@ -1,0 +1,321 @@
+"""M-Where2Act: Where2Act's critic, proposal and affordance lifted to the gripper pair jointly.
+
+One network scores and proposes the whole pair u = (p1, R1, p2, R2) without DualAfford's
+decomposition into a first and a conditioned second gripper:
+
+* critic C(f(p1), f(p2), l, p1, p2, R1, R2) -> success logit (BCE on interaction outcomes);
+* proposal, a cVAE over both orientations (R1, R2) given (f(p1), f(p2), l, p1, p2) (geodesic x5 +
+  KL x0.02 on positives, as the paper's proposal networks);
+* affordance A(f(p1), f(p2), l, p1, p2) -> score, L1 to the critic's mean rating of proposals.
+
+Its proposal step must score all n x n point pairs of a scan (quadratic in the points, where
+DualAfford's is linear): :func:`propose_where2act` evaluates the affordance head over the pair grid.
+It reuses dualwarp's PointNet++ backbone, encoders and :class:`~dualwarp.models.networks.SplitLinear`;
+one backbone serves the three heads (the paper does not give M-Where2Act's backbone split).
+"""
+
+from __future__ import annotations
+
+import copy
+import datetime as _dt
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from dualwarp.models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from dualwarp.models.losses import critic_bce_loss, l1_loss, proposal_loss
+from dualwarp.models.networks import NetworkConfig, SplitLinear
+from dualwarp.models.pointnet2 import PointNet2SSG, gather_points
+from dualwarp.models.rotation import normalize_6d
+
+STAGE = "m-where2act"
+"""Checkpoint stage name of the baseline."""
+
+__all__ = ["STAGE", "MWhere2Act", "Where2ActProposalConfig", "Where2ActTrainConfig", "load_where2act",
+           "propose_where2act", "train_where2act"]
+
+
+class MWhere2Act(nn.Module):
+    """The pair critic, pair proposal (cVAE) and pair affordance over one PointNet++ backbone.
+
+    Args:
+        config: sizes (backbone, encoders, hidden width, latent), as for DualAfford's networks.
+    """
+
+    def __init__(self, config: NetworkConfig | None = None):
+        super().__init__()
+        c = self.config = config or NetworkConfig()
+        self.backbone = PointNet2SSG(copy.deepcopy(c.backbone))
+        F_ = c.backbone.feat_dim
+        self.task_enc = nn.Linear(c.task_dim, c.task_feat_dim)
+        self.point_enc = nn.Linear(3, c.point_feat_dim)
+        self.rot_enc = nn.Linear(6, c.rot_feat_dim)
+        base = [F_, F_, c.task_feat_dim, c.point_feat_dim, c.point_feat_dim]
+        self.critic1 = SplitLinear([*base, c.rot_feat_dim, c.rot_feat_dim], c.hidden_dim)
+        self.critic2 = nn.Linear(c.hidden_dim, 1)
+        self.aff1 = SplitLinear(base, c.hidden_dim)
+        self.aff2 = nn.Linear(c.hidden_dim, 1)
+        self.enc1 = SplitLinear([*base, c.rot_feat_dim, c.rot_feat_dim], c.hidden_dim)
+        self.enc2 = nn.Linear(c.hidden_dim, c.z_dim)
+        self.enc_mu = nn.Linear(c.z_dim, c.z_dim)
+        self.enc_logvar = nn.Linear(c.z_dim, c.z_dim)
+        self.dec1 = SplitLinear([*base, c.z_dim], c.hidden_dim)
+        self.dec2 = nn.Linear(c.hidden_dim, 12)
+
+    def features(self, pcs: torch.Tensor) -> torch.Tensor:
+        """Per-point features: pcs [B, N, 3] [m] -> [B, N, feat_dim]."""
+        return self.backbone(pcs)
+
+    def _base(self, f1, f2, task, p1, p2) -> list[torch.Tensor]:
+        return [f1, f2, self.task_enc(task), self.point_enc(p1), self.point_enc(p2)]
+
+    def critic(self, f1, f2, task, p1, p2, r1, r2) -> torch.Tensor:
+        """Success logits [...] of pairs; inputs broadcast ([..., F], [..., T], [..., 3], [..., 6])."""
+        pieces = [*self._base(f1, f2, task, p1, p2), self.rot_enc(r1), self.rot_enc(r2)]
+        h = F.leaky_relu(self.critic1(pieces))
+        return self.critic2(h)[..., 0]
+
+    def affordance(self, f1, f2, task, p1, p2) -> torch.Tensor:
+        """Actionability scores in (0, 1) [...] of contact-point pairs."""
+        return torch.sigmoid(self.aff2(F.leaky_relu(self.aff1(self._base(f1, f2, task, p1, p2)))))[..., 0]
+
+    def encode(self, f1, f2, task, p1, p2, r1, r2) -> tuple[torch.Tensor, torch.Tensor]:
+        """cVAE latent mean and log-variance [..., z_dim] of the orientation pair."""
+        h = F.leaky_relu(self.enc1([*self._base(f1, f2, task, p1, p2), self.rot_enc(r1), self.rot_enc(r2)]))
+        h = F.leaky_relu(self.enc2(h))
+        return self.enc_mu(h), self.enc_logvar(h).clamp(-20.0, 20.0)
+
+    def decode(self, f1, f2, task, p1, p2, z) -> torch.Tensor:
+        """Raw orientation pair [..., 12] (6D of R1, then of R2) from inputs and latent z."""
+        return self.dec2(F.leaky_relu(self.dec1([*self._base(f1, f2, task, p1, p2), z])))
+
+    def sample(self, f1, f2, task, p1, p2, count: int, *, generator=None) -> torch.Tensor:
+        """``count`` proposed orientation pairs per input: [..., count, 12] (two valid 6D halves)."""
+        if count < 1:
+            raise ValueError(f"MWhere2Act.sample: count must be >= 1, got {count}")
+        pieces = [f1, f2, task, p1, p2]
+        lead = torch.broadcast_shapes(*(x.shape[:-1] for x in pieces))
+        z = torch.randn(*lead, count, self.config.z_dim, device=f1.device, dtype=f1.dtype,
+                        generator=generator)
+        raw = self.decode(*(x.unsqueeze(-2) for x in pieces), z)
+        return torch.cat([normalize_6d(raw[..., :6]), normalize_6d(raw[..., 6:])], dim=-1)
+
+    def losses(self, b: dict, *, proposals: int = 16, geodesic_weight: float = 5.0, kl_weight: float = 0.02,
+               affordance: bool = True) -> dict[str, torch.Tensor]:
+        """Loss terms of a batch in the training batch contract (see :mod:`dualwarp.models.training`)."""
+        feats = self.features(b["pcs"])
+        f1 = gather_points(feats, b["p1_index"][:, None])[:, 0]
+        f2 = gather_points(feats, b["p2_index"][:, None])[:, 0]
+        task, p1, p2, r1, r2 = b["task"], b["p1"], b["p2"], b["R1"], b["R2"]
+        pos = b["success"] > 0.5
+        logits = self.critic(f1, f2, task, p1, p2, r1, r2)
+        bce = critic_bce_loss(logits, b["success"])
+        mu, logvar = self.encode(f1, f2, task, p1, p2, r1, r2)
+        z = mu + torch.exp(0.5 * logvar) * torch.randn_like(mu)
+        raw = self.decode(f1, f2, task, p1, p2, z)
+        pa = proposal_loss(raw[:, :6], r1, mu, logvar, mask=pos, geodesic_weight=geodesic_weight,
+                           kl_weight=kl_weight)
+        pb = proposal_loss(raw[:, 6:], r2, mu, logvar, mask=pos, geodesic_weight=geodesic_weight,
+                           kl_weight=0.0)
+        out = {"critic_bce": bce, "proposal": pa["total"] + pb["total"]}
+        total = bce + out["proposal"]
+        if affordance:
+            with torch.no_grad():
+                rots = self.sample(f1.detach(), f2.detach(), task, p1, p2, proposals)
+                target = torch.sigmoid(self.critic(f1.detach()[:, None], f2.detach()[:, None], task[:, None],
+                                                   p1[:, None], p2[:, None], rots[..., :6], rots[..., 6:]))
+                target = target.mean(dim=1)
+            aff = l1_loss(self.affordance(f1, f2, task, p1, p2), target)
+            out["affordance_l1"] = aff
+            total = total + aff
+        out["total"] = total
+        return out
+
+
+@dataclass
+class Where2ActTrainConfig:
+    """Training of :class:`MWhere2Act` (critic and proposal first, then the affordance)."""
+
+    steps: int = 2000
+    """Optimizer steps of the critic + proposal phase."""
+    affordance_steps: int = 1000
+    """Further steps training everything plus the affordance against the critic."""
+    batch_size: int = 32
+    """Items a batch (the paper's 32)."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    proposals: int = 16
+    """Proposals the affordance target averages the critic over."""
+    seed: int = 0
+    """Seed of the batch order and initialisation."""
+
+
+def train_where2act(
+    dataset: torch.utils.data.Dataset,
+    out: str | os.PathLike,
+    *,
+    config: Where2ActTrainConfig | None = None,
+    network_config: NetworkConfig | None = None,
+    device: str | torch.device = "cpu",
+    sampler: torch.utils.data.Sampler | None = None,
+) -> Path:
+    """Train M-Where2Act on an interaction dataset and write its checkpoint atomically.
+
+    Args:
+        dataset: items in the training batch contract (e.g.
+            :class:`dualwarp.data.dataset.InteractionDataset`).
+        out: checkpoint file to write (``save_checkpoint`` format, stage :data:`STAGE`); an existing
+            finished checkpoint is kept and returned.
+        config: training settings.
+        network_config: sizes (default :class:`NetworkConfig` of the dataset's task).
+        device: torch device.
+        sampler: optional index sampler (e.g. :class:`dualwarp.data.dataset.BalancedSampler`).
+
+    Returns:
+        The checkpoint path.
+    """
+    out = Path(out)
+    cfg = config or Where2ActTrainConfig()
+    if out.is_file():
+        ckpt = load_checkpoint(out, stage=STAGE)
+        if ckpt.get("done"):
+            return out
+    torch.manual_seed(cfg.seed)
+    device = torch.device(device)
+    nc = network_config or NetworkConfig(task=getattr(dataset, "task", "pushing"))
+    model = MWhere2Act(nc).to(device).train()
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    g = torch.Generator().manual_seed(cfg.seed)
+    loader = torch.utils.data.DataLoader(
+        dataset, batch_size=cfg.batch_size, drop_last=len(dataset) >= cfg.batch_size,
+        sampler=sampler, shuffle=sampler is None, generator=g if sampler is None else None)
+    step, total = 0, cfg.steps + cfg.affordance_steps
+    last: dict[str, float] = {}
+    while step < total:
+        for batch in loader:
+            batch = {k: v.to(device) for k, v in batch.items()}
+            losses = model.losses(batch, proposals=cfg.proposals, affordance=step >= cfg.steps)
+            opt.zero_grad(set_to_none=True)
+            losses["total"].backward()
+            opt.step()
+            step += 1
+            if step >= total:
+                last = {k: float(v.detach()) for k, v in losses.items()}
+                break
+    save_checkpoint(out, {
+        "stage": STAGE, "config": asdict(cfg), "network_config": nc.to_dict(),
+        "networks": {STAGE: model.state_dict()}, "step": step, "done": True, "last_losses": last,
+        "saved_at": _dt.datetime.now(_dt.timezone.utc).isoformat(),
+    })
+    return out
+
+
+def load_where2act(path: str | os.PathLike, *, device: str | torch.device = "cpu") -> MWhere2Act:
+    """The trained baseline from its checkpoint (raises :class:`CheckpointError` if unusable)."""
+    ckpt = load_checkpoint(path, stage=STAGE)
+    if not ckpt.get("done"):
+        raise CheckpointError(f"{path}: M-Where2Act training has not finished")
+    model = MWhere2Act(NetworkConfig.from_dict(ckpt["network_config"]))
+    try:
+        model.load_state_dict(ckpt["networks"][STAGE])
+    except (RuntimeError, KeyError) as e:
+        raise CheckpointError(f"{path}: weights do not fit MWhere2Act: {e}") from e
+    return model.to(device).eval()
+
+
+@dataclass
+class Where2ActProposalConfig:
+    """Sampling sizes of :func:`propose_where2act`."""
+
+    candidates: int = 128
+    """Points n a scan considered for contacts; the affordance scores all n x n pairs."""
+    pairs: int = 10
+    """Contact pairs drawn from the affordance's top pairs."""
+    proposals: int = 100
+    """Orientation pairs proposed at each contact pair."""
+    affordance_top_fraction: float = 0.01
+    """Fraction of the n x n pairs, ranked by the affordance, the contact pairs are drawn from."""
+    critic_top_fraction: float = 0.01
+    """Fraction of the pairs x proposals, ranked by the critic, the action is drawn from."""
+
+    def __post_init__(self):
+        for name in ("candidates", "pairs", "proposals"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"Where2ActProposalConfig.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("affordance_top_fraction", "critic_top_fraction"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ValueError(f"Where2ActProposalConfig.{name} must be in (0, 1], "
+                                 f"got {getattr(self, name)}")
+
+
+def _draw_top(scores: torch.Tensor, fraction: float, count: int, generator) -> torch.Tensor:
+    k = max(1, min(scores.shape[-1], int(scores.shape[-1] * fraction)))
+    top = scores.topk(k, dim=-1).indices
+    pick = torch.randint(0, k, (*scores.shape[:-1], count), device=scores.device, generator=generator)
+    return torch.gather(top, -1, pick)
+
+
+@torch.no_grad()
+def propose_where2act(
+    model: MWhere2Act,
+    pcs: torch.Tensor,
+    task: torch.Tensor,
+    *,
+    valid: torch.Tensor | None = None,
+    config: Where2ActProposalConfig | None = None,
+    generator: torch.Generator | None = None,
+) -> dict[str, torch.Tensor]:
+    """One proposed pair a scan: affordance over all n x n candidate pairs, then proposals and critic.
+
+    Args:
+        model: the trained baseline (its device is used).
+        pcs: clouds, camera-base frame, centred [m], shape [S, N, 3].
+        task: task parameters, camera-base frame, shape [S, T].
+        valid: usable points [S, N] bool (default all); candidates are drawn among them.
+        config: sampling sizes.
+        generator: torch generator on the model's device.
+
+    Returns:
+        ``{"p1_index", "p2_index"}`` int64 [S], ``{"rot1", "rot2"}`` 6D [S, 6], ``"score"`` [S]
+        (the critic's probability of the chosen pair).
+    """
+    cfg = config or Where2ActProposalConfig()
+    model.eval()
+    dev = next(model.parameters()).device
+    pcs = pcs.to(dev, torch.float32).contiguous()
+    S, N, _ = pcs.shape
+    task = task.to(dev, torch.float32)
+    if tuple(task.shape) != (S, model.config.task_dim):
+        raise ValueError(f"propose_where2act: task must have shape [{S}, {model.config.task_dim}], "
+                         f"got {tuple(task.shape)}")
+    valid = torch.ones(S, N, dtype=torch.bool, device=dev) if valid is None else valid.to(dev)
+    n = min(cfg.candidates, N)
+    keys = torch.rand(S, N, device=dev, generator=generator)
+    keys = torch.where(valid, keys, torch.full_like(keys, -1.0))
+    cand = keys.topk(n, dim=1).indices  # [S, n] random valid points
+    feats = gather_points(model.features(pcs), cand)  # [S, n, F]
+    pts = gather_points(pcs, cand)  # [S, n, 3]
+    f1, f2 = feats[:, :, None], feats[:, None, :]
+    p1, p2 = pts[:, :, None], pts[:, None, :]
+    aff = model.affordance(f1, f2, task[:, None, None], p1, p2)  # [S, n, n]: all pairs
+    eye = torch.eye(n, dtype=torch.bool, device=dev)
+    aff = torch.where(eye, torch.full_like(aff, -1.0), aff).flatten(1)
+    pair = _draw_top(aff, cfg.affordance_top_fraction, cfg.pairs, generator)  # [S, K] into n*n
+    i1, i2 = pair // n, pair % n
+    g1, g2 = gather_points(feats, i1), gather_points(feats, i2)  # [S, K, F]
+    q1, q2 = gather_points(pts, i1), gather_points(pts, i2)
+    rots = model.sample(g1, g2, task[:, None], q1, q2, cfg.proposals, generator=generator)  # [S, K, R, 12]
+    score = torch.sigmoid(model.critic(g1[:, :, None], g2[:, :, None], task[:, None, None], q1[:, :, None],
+                                       q2[:, :, None], rots[..., :6], rots[..., 6:])).flatten(1)
+    best = _draw_top(score, cfg.critic_top_fraction, 1, generator)[:, 0]  # [S]
+    rows = torch.arange(S, device=dev)
+    k = best // cfg.proposals
+    rot = rots.flatten(1, 2)[rows, best]
+    return {
+        "p1_index": torch.gather(cand, 1, i1)[rows, k], "p2_index": torch.gather(cand, 1, i2)[rows, k],
+        "rot1": rot[:, :6], "rot2": rot[:, 6:], "score": score[rows, best],
+    }

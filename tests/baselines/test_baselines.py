@@ -1,0 +1,186 @@
+"""Baselines: the heuristic rules on a box, valid actions from every proposer (CPU, tiny)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from dualwarp.baselines.common import Observation, snap_to_scan
+from dualwarp.baselines.heuristic import heuristic_actions
+from dualwarp.baselines.random import random_actions
+from dualwarp.baselines.where2act import (
+    MWhere2Act,
+    Where2ActProposalConfig,
+    Where2ActTrainConfig,
+    load_where2act,
+    propose_where2act,
+    train_where2act,
+)
+from dualwarp.models.networks import NetworkConfig
+from dualwarp.models.pointnet2 import PointNet2Config
+from dualwarp.models.rotation import rotation_from_6d
+from dualwarp.models.synthetic import SyntheticPairDataset, box_surface_points
+
+torch.set_num_threads(1)
+
+
+def _pose(x, y, yaw):
+    """Upright pose at (x, y, 0) with heading yaw: [1, 7]."""
+    return torch.tensor([[x, y, 0.0, 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)]])
+
+
+def _to_obj(p, pose, yaw):
+    """World points [B, 3] into the object frame of an upright pose."""
+    d = p - pose[:, :3]
+    c, s = math.cos(yaw), math.sin(yaw)
+    return torch.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], 1)
+
+
+def _orthonormal(R):
+    eye = torch.eye(3).expand_as(R)
+    torch.testing.assert_close(R.transpose(-1, -2) @ R, eye, atol=1e-5, rtol=0)
+    assert torch.allclose(torch.linalg.det(R), torch.ones(R.shape[0]), atol=1e-5)
+
+
+EXT = torch.tensor([[0.4, 0.6, 0.3]])  # box 0.4 (x) x 0.6 (y) x 0.3 (z) m
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.7])
+def test_heuristic_pushing_and_toppling_on_a_box(yaw):
+    pose = _pose(1.0, -2.0, yaw)
+    c, s = math.cos(yaw), math.sin(yaw)
+    l_world = torch.tensor([[c, s, 0.0]])  # push along the object's +x
+    for task, height in (("pushing", 0.15), ("toppling", 0.06)):
+        p1, R1, p2, R2 = heuristic_actions(task, pose, EXT, l_world)
+        q1, q2 = _to_obj(p1, pose, yaw), _to_obj(p2, pose, yaw)
+        # On the -x face (facing against l), at height, at the left/right fifths of the 0.6 m width.
+        for q in (q1, q2):
+            assert q[0, 0] == pytest.approx(-0.2, abs=1e-5) and q[0, 2] == pytest.approx(height, abs=1e-5)
+        assert sorted([float(q1[0, 1]), float(q2[0, 1])]) == pytest.approx([-0.18, 0.18], abs=1e-5)
+        for R in (R1, R2):
+            _orthonormal(R)
+            torch.testing.assert_close(R[:, :, 0], l_world, atol=1e-5, rtol=0)  # both along l
+
+
+@pytest.mark.parametrize("theta", [math.radians(15.0), math.radians(-45.0)])
+def test_heuristic_rotating_on_a_box(theta):
+    yaw = 0.3
+    pose = _pose(0.0, 0.0, yaw)
+    p1, R1, p2, R2 = heuristic_actions("rotating", pose, EXT, torch.tensor([[theta]]))
+    f, q = _to_obj(p1, pose, yaw)[0], _to_obj(p2, pose, yaw)[0]
+    # Fulcrum on the top face within the side tenth on the side of the rotation, pointing down.
+    assert f[2] == pytest.approx(0.3, abs=1e-5) and math.copysign(1, f[1]) == math.copysign(1, theta)
+    assert abs(float(f[1])) >= 0.3 * 0.8 - 1e-5
+    assert R1[0, 2, 0] == pytest.approx(-1.0, abs=1e-5)
+    # The push: halfway up on the front face, horizontal, turning the object the way of theta.
+    assert q[2] == pytest.approx(0.15, abs=1e-5) and q[0] == pytest.approx(-0.2, abs=1e-5)
+    assert R2[0, 2, 0] == pytest.approx(0.0, abs=1e-6)
+    a_obj = _to_obj(R2[:, :, 0] + pose[:, :3], pose, yaw)[0]
+    torque_z = (q[0] - f[0]) * a_obj[1] - (q[1] - f[1]) * a_obj[0]  # about the fulcrum: the turn's sign
+    assert math.copysign(1, float(torque_z)) == math.copysign(1, theta)
+    _orthonormal(R1)
+    _orthonormal(R2)
+    # Larger |theta|: the push moves closer to the fulcrum.
+    _, _, p_small, _ = heuristic_actions("rotating", pose, EXT, torch.tensor([[math.copysign(0.2, theta)]]))
+    _, _, p_large, _ = heuristic_actions("rotating", pose, EXT, torch.tensor([[math.copysign(0.8, theta)]]))
+    assert (p_large - p1).norm() < (p_small - p1).norm()
+
+
+def test_heuristic_picking_up_on_a_box():
+    pose = _pose(0.5, 0.5, 0.0)
+    p1, R1, p2, R2 = heuristic_actions("picking-up", pose, EXT, torch.tensor([[0.0, 0.0, 1.0]]))
+    q1, q2 = _to_obj(p1, pose, 0.0)[0], _to_obj(p2, pose, 0.0)[0]
+    # The left and right top edges, approaching down, fingers across the edge.
+    assert q1.tolist() == pytest.approx([0.0, 0.3, 0.3], abs=1e-5)
+    assert q2.tolist() == pytest.approx([0.0, -0.3, 0.3], abs=1e-5)
+    for R in (R1, R2):
+        _orthonormal(R)
+        assert R[0, :, 0].tolist() == pytest.approx([0, 0, -1], abs=1e-5)
+        assert abs(float(R[0, 1, 1])) == pytest.approx(1.0, abs=1e-5)
+
+
+def test_heuristic_rejects_bad_input():
+    with pytest.raises(ValueError, match="task must be one of"):
+        heuristic_actions("lifting", _pose(0, 0, 0), EXT, torch.zeros(1, 3))
+    with pytest.raises(ValueError, match="pose must be"):
+        heuristic_actions("pushing", torch.zeros(1, 6), EXT, torch.zeros(1, 3))
+
+
+def _observation(task="pushing", B=3, N=96):
+    g = torch.Generator().manual_seed(0)
+    pts = box_surface_points(B, N, generator=g)
+    normals = torch.nn.functional.normalize(pts, dim=-1)
+    yaw = torch.tensor([0.0, 1.0, -2.0])[:B]
+    c, s = yaw.cos(), yaw.sin()
+    z, o = torch.zeros_like(yaw), torch.ones_like(yaw)
+    rows = [torch.stack([c, -s, z], -1), torch.stack([s, c, z], -1), torch.stack([z, z, o], -1)]
+    base = torch.stack(rows, -2)
+    centre = torch.randn(B, 3, generator=g)
+    world = pts @ base.transpose(1, 2) + centre[:, None]
+    tdim = 1 if task == "rotating" else 3
+    return Observation(task=task, points=pts, normals=normals, points_world=world, base_rotation=base,
+                       task_param=torch.ones(B, tdim), task_world=torch.ones(B, tdim),
+                       pose=torch.zeros(B, 7), extents=torch.ones(B, 3),
+                       valid=torch.ones(B, N, dtype=torch.bool),
+                       centre=centre)
+
+
+def test_random_actions_are_on_the_scan_and_orthonormal():
+    obs = _observation()
+    a = random_actions(obs, generator=torch.Generator().manual_seed(1))
+    rows = torch.arange(obs.count)
+    torch.testing.assert_close(a.p1, obs.points_world[rows, a.index1], atol=1e-5, rtol=0)
+    torch.testing.assert_close(a.p2, obs.points_world[rows, a.index2], atol=1e-5, rtol=0)
+    assert (a.index1 != a.index2).all()
+    _orthonormal(a.R1)
+    _orthonormal(a.R2)
+    # The approach points into the surface (against the outward normal), in the world frame.
+    n_world = (obs.base_rotation @ obs.normals[rows, a.index1][..., None])[..., 0]
+    assert ((a.R1[:, :, 0] * n_world).sum(-1) < 0).all()
+
+
+def test_snap_to_scan_finds_the_nearest_visible_point():
+    obs = _observation()
+    valid = obs.valid.clone()
+    valid[:, 0] = False
+    q = obs.points_world[:, 0] + 1e-4
+    snapped, idx = snap_to_scan(obs.points_world, valid, q)
+    assert (idx != 0).all()
+    rows = torch.arange(obs.count)
+    torch.testing.assert_close(snapped, obs.points_world[rows, idx])
+    d = (obs.points_world - q[:, None]).norm(dim=-1).masked_fill(~valid, float("inf")).min(1).values
+    torch.testing.assert_close((snapped - q).norm(dim=-1), d)
+
+
+def _small_config():
+    backbone = PointNet2Config.small(npoints=(32, 16, 8, 4))
+    return NetworkConfig(task="pushing", backbone=backbone, hidden_dim=32)
+
+
+def test_where2act_trains_checkpoints_and_proposes_valid_pairs(tmp_path):
+    torch.manual_seed(0)
+    data = SyntheticPairDataset(128, num_clouds=4, num_points=64, seed=3)
+    cfg = Where2ActTrainConfig(steps=6, affordance_steps=3, batch_size=16, proposals=4)
+    path = train_where2act(data, tmp_path / "w2a.pt", config=cfg, network_config=_small_config())
+    model = load_where2act(path)
+    assert isinstance(model, MWhere2Act)
+    mtime = path.stat().st_mtime_ns
+    assert train_where2act(data, path, config=cfg, network_config=_small_config()) == path
+    assert path.stat().st_mtime_ns == mtime  # finished: kept, not retrained
+    pcs = torch.stack([data[i]["pcs"] for i in range(3)])
+    valid = torch.ones(3, 64, dtype=torch.bool)
+    valid[:, :32] = False
+    out = propose_where2act(model, pcs, torch.ones(3, 3) / math.sqrt(3), valid=valid,
+                            config=Where2ActProposalConfig(candidates=16, pairs=3, proposals=5),
+                            generator=torch.Generator().manual_seed(0))
+    assert (out["p1_index"] >= 32).all() and (out["p2_index"] >= 32).all()
+    assert (out["p1_index"] != out["p2_index"]).all()
+    for k in ("rot1", "rot2"):
+        _orthonormal(rotation_from_6d(out[k]))
+    assert ((out["score"] >= 0) & (out["score"] <= 1)).all()
+    # Losses are finite and the affordance term appears when asked for.
+    batch = torch.utils.data.default_collate([data[i] for i in range(8)])
+    losses = model.losses(batch, proposals=3)
+    assert torch.isfinite(losses["total"]) and "affordance_l1" in losses
