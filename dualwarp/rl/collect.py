@@ -1,0 +1,389 @@
+"""RL-augmented collection: a round source whose orientations come from a PPO policy.
+
+:class:`RLRoundSource` wraps a :class:`dualwarp.data.collect.EngineRoundSource` (same engine,
+scanner, catalog, cameras and collaboration check) and plugs into :func:`dualwarp.data.collect.collect`
+unchanged, so RL data has the dataset format, resumption and exact positive counts of random data.
+Per round: objects settle and are scanned, the prior's top points give the two contact points,
+the policy gives the two orientations, and the engine runs the pair with both solo replays.
+
+:func:`prepare_sampler` trains (or loads) the prior and the policy and keeps them, with rsl-rl's
+logs and checkpoints, in an RL directory beside the dataset (``<out>.rl`` by default: the dataset
+directory itself may only hold the store's files)::
+
+    <out>.rl/prior.pt        single-gripper prior (or absent with --prior geometric)
+    <out>.rl/policy.pt       the PPO policy used for collection
+    <out>.rl/ppo/            rsl-rl's TensorBoard logs and model_<it>.pt checkpoints
+    <out>.rl/sampler.json    what was trained, how long it took
+
+Command line: ``python -m dualwarp.rl.collect --task picking-up --positives N --out DIR``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+
+from dualwarp.data.store import ShardData
+from dualwarp.io import write_atomic
+from dualwarp.rl.env import DualGripperEnv
+from dualwarp.rl.policy import load_policy, policy_actions, ppo_config, save_policy, train_policy
+from dualwarp.rl.prior import (
+    GeometricPrior,
+    PriorTrainConfig,
+    SingleGripperPrior,
+    load_prior,
+    run_single_gripper_trials,
+    save_prior,
+    train_prior,
+)
+
+__all__ = [
+    "RLRoundSource",
+    "RLSamplerConfig",
+    "add_rl_arguments",
+    "main",
+    "prepare_sampler",
+    "rl_source_from_args",
+]
+
+
+@dataclass
+class RLSamplerConfig:
+    """Settings of the RL sampler (stored in the dataset manifest through :meth:`RLRoundSource.config`)."""
+
+    prior: str = "learned"
+    """Contact-point prior: ``"learned"`` (single-gripper Where2Act-style, picking-up only) or
+    ``"geometric"`` (point height)."""
+    top_fraction: float = 0.1
+    """Share of the scan's points (best prior scores) the contact points are drawn from."""
+    min_distance: float = 0.25
+    """Smallest distance between the two contact points [m] (relaxed to the farthest candidate on
+    objects smaller than that)."""
+    prior_rounds: int = 8
+    """Rounds of single-gripper trials the learned prior is trained on (B trials each)."""
+    prior_critic_epochs: int = 20
+    """Critic epochs of the learned prior."""
+    prior_affordance_epochs: int = 20
+    """Affordance epochs of the learned prior."""
+    ppo_iterations: int = 200
+    """PPO iterations (one batch of B trials each) when no policy is found."""
+    stochastic: bool = True
+    """Collect with actions sampled from the policy's Gaussian (False: its mean)."""
+    seed: int = 0
+    """Seed of the prior's trials and of PPO's episodes."""
+
+    def __post_init__(self):
+        if self.prior not in ("learned", "geometric"):
+            raise ValueError(f"RLSamplerConfig.prior must be 'learned' or 'geometric', got {self.prior!r}")
+        if not 0.0 < self.top_fraction <= 1.0:
+            raise ValueError(f"RLSamplerConfig.top_fraction must lie in (0, 1], got {self.top_fraction}")
+        if self.min_distance < 0.0 or self.prior_rounds < 1 or self.ppo_iterations < 1:
+            raise ValueError(
+                f"RLSamplerConfig: need min_distance >= 0, prior_rounds >= 1, ppo_iterations >= 1: {self}"
+            )
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _to_6d(R: torch.Tensor) -> torch.Tensor:
+    return torch.cat([R[:, :, 0], R[:, :, 1]], dim=-1)
+
+
+class RLRoundSource:
+    """Rounds of policy-chosen trials for :func:`dualwarp.data.collect.collect`.
+
+    Args:
+        base: the random source whose engine, scanner and catalog are used.
+        prior: contact-point prior (``scores(points, normals)``).
+        runner: rsl-rl runner holding the policy.
+        config: sampler settings.
+        policy_id: identifies the policy in the manifest (e.g. the checkpoint's SHA-256).
+    """
+
+    def __init__(self, base, prior, runner, *, config: RLSamplerConfig | None = None, policy_id: str = ""):
+        self.base = base
+        self.task = base.task
+        self.cfg = config or RLSamplerConfig()
+        self.prior = prior
+        self.runner = runner
+        self.policy_id = policy_id
+        self.env = (
+            runner.env
+            if isinstance(getattr(runner, "env", None), DualGripperEnv)
+            else DualGripperEnv(
+                base,
+                prior,
+                top_fraction=self.cfg.top_fraction,
+                min_distance=self.cfg.min_distance,
+                seed=self.cfg.seed,
+            )
+        )
+
+    def config(self) -> dict:
+        """The base source's settings plus the sampler's (compared on resume)."""
+        return {
+            **self.base.config(),
+            "source": "rl",
+            "rl": {**asdict(self.cfg), "prior_kind": self.prior.describe(), "policy": self.policy_id},
+        }
+
+    def run_round(self, round_index: int, seed: int) -> ShardData:
+        """One round of B policy-chosen trials with the collaboration check (deterministic in ``seed``
+        up to the physics and, with ``stochastic``, the policy's sampling on the device)."""
+        B, dev = self.base.cfg.pairs_per_round, self.base.device
+        g = torch.Generator(device=dev).manual_seed(int(seed))
+        e = self.env.new_episodes(g)
+        obs = self.env.get_observations()
+        if self.cfg.stochastic:
+            torch.manual_seed(int(seed) & 0xFFFFFFFF)
+        actions = policy_actions(self.runner, obs, stochastic=self.cfg.stochastic).to(dev)
+        last = self.env.execute(actions)
+        out = last["outcome"]
+        ob = e["observation"]
+        cloud, cams = ob.cloud, ob.cameras
+        base = cloud.base_rotation
+        rows = torch.arange(B, device=dev)
+        R1w, R2w = last["R1"], last["R2"]
+        R1c, R2c = base.transpose(1, 2) @ R1w, base.transpose(1, 2) @ R2w
+        scenes = {
+            "points": cloud.points,
+            "normals": cloud.normals,
+            "camera": torch.stack([cams.azimuth, cams.elevation, cams.distance], dim=-1),
+            "cambase_yaw": torch.atan2(base[:, 1, 0], base[:, 0, 0]),
+            "cambase_origin": cloud.center,
+            "object_pose": ob.pose,
+        }
+        trials = {
+            "scene": rows,
+            "trial_id": torch.zeros(B, dtype=torch.int64, device=dev),
+            "task": e["task"],
+            "task_world": e["task_world"],
+            "p1": cloud.points[rows, e["index1"]],
+            "R1": _to_6d(R1c),
+            "p2": cloud.points[rows, e["index2"]],
+            "R2": _to_6d(R2c),
+            "p1_world": e["p1"],
+            "R1_world": _to_6d(R1w),
+            "p2_world": e["p2"],
+            "R2_world": _to_6d(R2w),
+            "p1_index": e["index1"],
+            "p2_index": e["index2"],
+            "success": out.success,
+            "solo1": out.solo1,
+            "solo2": out.solo2,
+            "positive": out.positive,
+            "valid": out.valid,
+            "invalid_reason": out.invalid_reason.to(torch.int32),
+            "displacement": out.displacement,
+            "yaw": out.yaw,
+            "tilt": out.tilt,
+            "tilt_direction": out.tilt_direction,
+            "final_pose": out.final_pose,
+        }
+        scenes = {k: v.detach().to("cpu", torch.float32) for k, v in scenes.items()}
+        trials = {k: v.detach().cpu() for k, v in trials.items()}
+        names = ob.object_index.cpu().tolist()
+        data = ShardData(
+            scenes=scenes,
+            trials=trials,
+            assets=[self.base.entries[i].name for i in names],
+            categories=[self.base.entries[i].category for i in names],
+        )
+        usable = last["usable"].cpu()
+        return data if bool(usable.all()) else data.select_trials(usable)
+
+
+def default_rl_dir(out: str | Path) -> Path:
+    """Where the sampler of dataset ``out`` lives: ``<out>.rl`` beside it."""
+    out = Path(out)
+    return out.parent / (out.name + ".rl")
+
+
+def prepare_sampler(
+    base, rl_dir: str | Path, *, config: RLSamplerConfig | None = None, log=print
+) -> RLRoundSource:
+    """Load the prior and policy from ``rl_dir``, training and saving whichever is missing.
+
+    Args:
+        base: a :class:`dualwarp.data.collect.EngineRoundSource`.
+        rl_dir: the sampler's directory (created).
+        config: sampler settings.
+        log: where progress lines go.
+
+    Returns:
+        The :class:`RLRoundSource`; ``sampler.json`` in ``rl_dir`` records the training times [s].
+    """
+    cfg = config or RLSamplerConfig()
+    rl_dir = Path(rl_dir)
+    rl_dir.mkdir(parents=True, exist_ok=True)
+    times: dict = {}
+    t = time.perf_counter()
+    prior_path = rl_dir / "prior.pt"
+    if cfg.prior == "geometric":
+        prior = GeometricPrior()
+    elif prior_path.exists():
+        prior = load_prior(prior_path, device=base.device)
+        log(f"prior: loaded {prior_path}")
+    else:
+        if base.task != "picking-up":
+            raise ValueError(
+                f"the learned prior is a grasp primitive for picking-up; use --prior geometric "
+                f"for task {base.task!r}"
+            )
+        data = run_single_gripper_trials(base, rounds=cfg.prior_rounds, seed=cfg.seed)
+        prior = SingleGripperPrior().to(base.device)
+        stats = train_prior(
+            prior,
+            data,
+            config=PriorTrainConfig(
+                critic_epochs=cfg.prior_critic_epochs,
+                affordance_epochs=cfg.prior_affordance_epochs,
+                seed=cfg.seed,
+            ),
+        )
+        save_prior(prior_path, prior, info={"trials": data.count, **stats})
+        times["prior_seconds"] = time.perf_counter() - t
+        log(f"prior: trained on {data.count} single-gripper trials ({stats}) -> {prior_path}")
+    t = time.perf_counter()
+    env = DualGripperEnv(
+        base, prior, top_fraction=cfg.top_fraction, min_distance=cfg.min_distance, seed=cfg.seed
+    )
+    policy_path = rl_dir / "policy.pt"
+    if policy_path.exists():
+        runner = load_policy(policy_path, env)
+        log(f"policy: loaded {policy_path}")
+    else:
+        runner = train_policy(env, cfg.ppo_iterations, config=ppo_config(), log_dir=rl_dir / "ppo")
+        save_policy(policy_path, runner, info={"iterations": cfg.ppo_iterations})
+        times["ppo_seconds"] = time.perf_counter() - t
+        log(f"policy: {cfg.ppo_iterations} PPO iterations -> {policy_path}")
+    record = {"config": asdict(cfg), "task": base.task, **times}
+    old = rl_dir / "sampler.json"
+    if old.exists() and not times:
+        record = json.loads(old.read_text())
+    write_atomic(old, json.dumps(record, indent=2) + "\n")
+    return RLRoundSource(base, prior, runner, config=cfg, policy_id=_sha256(policy_path))
+
+
+# ----------------------------------------------------------------------------- command line
+def add_rl_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The RL sampler's options (for ``dualwarp collect --sampler rl`` and this module's command)."""
+    d = RLSamplerConfig()
+    g = p.add_argument_group("RL sampler")
+    g.add_argument("--rl-dir", metavar="DIR", help="prior, policy and rsl-rl logs (default <out>.rl)")
+    g.add_argument(
+        "--prior",
+        choices=("learned", "geometric"),
+        default=None,
+        help="contact-point prior (default learned for picking-up, geometric otherwise)",
+    )
+    g.add_argument(
+        "--top-fraction",
+        type=float,
+        default=None,
+        help="share of the best-scored points the contacts come from (default 0.1 for picking-up, "
+        "1.0 otherwise)",
+    )
+    g.add_argument(
+        "--min-pair-distance",
+        type=float,
+        default=d.min_distance,
+        metavar="M",
+        help=f"smallest contact-point distance [m] (default {d.min_distance})",
+    )
+    g.add_argument("--prior-rounds", type=int, default=d.prior_rounds, help="rounds of single-gripper trials")
+    g.add_argument("--ppo-iterations", type=int, default=d.ppo_iterations, help="PPO iterations if no policy")
+    g.add_argument("--deterministic", action="store_true", help="collect with the policy's mean action")
+    return p
+
+
+def rl_sampler_config(args: argparse.Namespace, task: str) -> RLSamplerConfig:
+    """The :class:`RLSamplerConfig` of parsed arguments (task-dependent defaults filled in)."""
+    picking = task == "picking-up"
+    return RLSamplerConfig(
+        prior=args.prior or ("learned" if picking else "geometric"),
+        top_fraction=args.top_fraction if args.top_fraction is not None else (0.1 if picking else 1.0),
+        min_distance=args.min_pair_distance,
+        prior_rounds=args.prior_rounds,
+        ppo_iterations=args.ppo_iterations,
+        stochastic=not args.deterministic,
+        seed=args.seed,
+    )
+
+
+def rl_source_from_args(base, args: argparse.Namespace) -> RLRoundSource:
+    """Wrap ``base`` (an EngineRoundSource built from ``args``) as the RL source of ``args``."""
+    rl_dir = Path(args.rl_dir) if getattr(args, "rl_dir", None) else default_rl_dir(args.out)
+    return prepare_sampler(
+        base, rl_dir, config=rl_sampler_config(args, base.task), log=lambda s: print(s, file=sys.stderr)
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m dualwarp.rl.collect``: ``dualwarp collect``'s options plus the RL sampler's."""
+    from dualwarp.data import cli as data_cli
+    from dualwarp.data.collect import EngineRoundSource, EngineSourceConfig, collect
+    from dualwarp.data.report import rates_table
+    from dualwarp.data.store import InteractionStore
+
+    root = argparse.ArgumentParser(prog="python -m dualwarp.rl.collect")
+    sub = root.add_subparsers(dest="command")
+    p = data_cli.register(sub)
+    add_rl_arguments(p)
+    args = root.parse_args(["collect", *(sys.argv[1:] if argv is None else argv)])
+    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    pairs, points = data_cli.DEFAULTS["cpu" if device.startswith("cpu") else "cuda"]
+    config = EngineSourceConfig(
+        pairs_per_round=args.pairs_per_round or pairs,
+        points=args.points or points,
+        split=args.split,
+        image_size=args.image_size,
+    )
+    base = EngineRoundSource(args.task, config=config, device=device)
+    source = rl_source_from_args(base, args)
+    summary = collect(
+        source,
+        args.out,
+        positives=args.positives,
+        seed=args.seed,
+        keep_negatives=args.keep_negatives,
+        max_rounds=args.max_rounds,
+        progress=not args.no_progress,
+    )
+    print(
+        json.dumps(
+            {
+                "out": str(args.out),
+                "positives": summary.positives,
+                "trials_stored": summary.trials_stored,
+                "rounds_this_run": summary.rounds,
+                "trials_this_run": summary.trials_run,
+                "seconds": round(summary.seconds, 2),
+            }
+        )
+    )
+    print(rates_table(InteractionStore(args.out)))
+    if not summary.complete:
+        print(
+            f"stopped by --max-rounds with {summary.positives} of {args.positives} positives; "
+            "run the same command again to continue"
+        )
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,281 @@
+"""An rsl-rl ``VecEnv`` over the trial engine: one-step episodes choosing two gripper orientations.
+
+State (13-d, world frame): object position [m] (3), object quaternion (x, y, z, w) (4), contact
+point p1 [m] (3), contact point p2 [m] (3); tasks other than picking-up append their task
+parameter (world frame), since their success depends on it. The contact points come from a prior
+(:mod:`dualwarp.rl.prior`) over the episode's partial scan. Action (12-d): the 6D orientations of
+gripper 1 and gripper 2 (approach, finger; world frame), mapped to rotations by Gram-Schmidt.
+Every step runs one batch of trials on the engine and ends every episode; the next observation is
+a fresh round of objects, scans and contact points.
+
+Reward (:func:`trial_reward`, the paper's pick-up reward, batched on the device): 1 for task
+success; else, when the lifted object stayed steady but rose only ``d`` < the success distance,
+``20 d``; else, when it rose enough but not steadily (rotated), 0.15; plus 0.5 when both grasps
+held after closing and 0.5 when both still held after lifting. Invalid trials earn 0. Tasks other
+than picking-up earn the success term only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+from dualwarp.models.rotation import rotation_from_6d
+
+__all__ = ["OBS_DIM", "ACTION_DIM", "DualGripperEnv", "RewardConfig", "trial_reward"]
+
+OBS_DIM = 13
+"""Observation width: object position (3), quaternion (4), p1 (3), p2 (3)."""
+ACTION_DIM = 12
+"""Action width: two 6D orientations."""
+
+
+@dataclass
+class RewardConfig:
+    """Terms of the RL reward (the paper's values)."""
+
+    success: float = 1.0
+    """Reward of a successful trial."""
+    partial_lift_scale: float = 20.0
+    """Reward per metre of a steady lift that stayed below the success distance [1/m]."""
+    rotated_lift: float = 0.15
+    """Reward of a lift beyond the success distance that was not steady."""
+    grasp_closed: float = 0.5
+    """Bonus when both grippers held the object after closing (picking-up)."""
+    grasp_lifted: float = 0.5
+    """Bonus when both grippers still held it after lifting (picking-up)."""
+
+
+def trial_reward(outcome, task_config, *, config: RewardConfig | None = None) -> torch.Tensor:
+    """The RL reward of a batch of trials, on the outcome's device.
+
+    Args:
+        outcome: a :class:`dualwarp.sim.engine.TrialOutcome` (leading size B).
+        task_config: the engine's :class:`dualwarp.sim.tasks.TaskConfig` (``min_distance`` [m],
+            ``steady_tilt`` [rad]).
+        config: reward terms.
+
+    Returns:
+        Rewards, float32 [B].
+    """
+    cfg = config or RewardConfig()
+    success = outcome.success.float()
+    if not task_config.picking:
+        return torch.where(outcome.valid, cfg.success * success, torch.zeros_like(success))
+    rise = outcome.displacement[:, 2]
+    steady = outcome.tilt <= task_config.steady_tilt
+    partial = steady & (rise > 0.0) & (rise < task_config.min_distance)
+    rotated = ~steady & (rise >= task_config.min_distance)
+    lift = torch.where(
+        outcome.success,
+        torch.full_like(rise, cfg.success),
+        torch.where(
+            partial,
+            cfg.partial_lift_scale * rise.clamp_min(0.0),
+            torch.where(rotated, torch.full_like(rise, cfg.rotated_lift), torch.zeros_like(rise)),
+        ),
+    )
+    grasp = (
+        cfg.grasp_closed * outcome.grasp_closed.all(dim=1).float()
+        + cfg.grasp_lifted * outcome.grasp_lifted.all(dim=1).float()
+    )
+    total = lift + grasp
+    return torch.where(outcome.valid, total, torch.zeros_like(total)).float()
+
+
+class DualGripperEnv(VecEnv):
+    """One-step episodes of dual-gripper trials (``num_envs`` = the source's trials per round).
+
+    Args:
+        source: a :class:`dualwarp.data.collect.EngineRoundSource` (engine, scanner, catalog).
+        prior: contact-point prior with ``scores(points, normals) -> [B, N]``
+            (:class:`~dualwarp.rl.prior.SingleGripperPrior` or :class:`~dualwarp.rl.prior.GeometricPrior`).
+        top_fraction: share of a scan's points the contact points are drawn from (best scores).
+        min_distance: smallest distance between the two contact points [m].
+        reward: reward terms.
+        seed: seed of the episode draws (episode round r uses ``seed + r``).
+        score_chunk: clouds scored by the prior at once (bounds its memory on large batches).
+    """
+
+    def __init__(
+        self,
+        source,
+        prior,
+        *,
+        top_fraction: float = 0.1,
+        min_distance: float = 0.25,
+        reward: RewardConfig | None = None,
+        seed: int = 0,
+        score_chunk: int = 256,
+    ):
+        self.source = source
+        self.prior = prior
+        self.top_fraction = float(top_fraction)
+        self.min_distance = float(min_distance)
+        self.reward_config = reward or RewardConfig()
+        self.seed = int(seed)
+        self.score_chunk = int(score_chunk)
+        self.num_envs = source.cfg.pairs_per_round
+        self.num_actions = ACTION_DIM
+        self.max_episode_length = 1
+        self.device = source.device
+        self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
+        self.cfg = {
+            "task": source.task,
+            "top_fraction": self.top_fraction,
+            "min_distance": self.min_distance,
+            "reward": asdict(self.reward_config),
+            "seed": self.seed,
+            "prior": prior.describe(),
+        }
+        self.rounds = 0
+        """Episode rounds drawn so far."""
+        self.last: dict | None = None
+        """The last step: ``actions``, ``R1``, ``R2``, ``outcome``, ``reward``, ``usable`` and the episode."""
+        self.new_episodes()
+
+    # -- episodes ------------------------------------------------------------------------------
+    def scores(self, points: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
+        """Prior scores of clouds [B, N, 3] in chunks of ``score_chunk``, shape [B, N]."""
+        return torch.cat(
+            [
+                self.prior.scores(p, n)
+                for p, n in zip(points.split(self.score_chunk), normals.split(self.score_chunk))
+            ]
+        )
+
+    def new_episodes(self, generator: torch.Generator | None = None) -> dict:
+        """Draw a round of objects, scans and contact points; returns (and keeps) the episode.
+
+        Args:
+            generator: torch generator on the device (default: seeded from ``seed`` and the round).
+
+        Returns:
+            ``episode`` dict: ``observation`` (:class:`dualwarp.rl.observe.Observation`),
+            ``index1``, ``index2`` [B], ``usable`` [B] bool, ``far`` [B] bool, ``p1``, ``p2`` (world) [B, 3].
+        """
+        from dualwarp.data.sampling import sample_task
+        from dualwarp.rl.observe import observe_round
+        from dualwarp.rl.prior import sample_prior_pairs
+
+        if generator is None:
+            generator = torch.Generator(device=self.device).manual_seed(self.seed + self.rounds)
+        obs = observe_round(self.source, generator)
+        cloud = obs.cloud
+        scores = self.scores(cloud.points, cloud.normals)
+        i1, i2, ok, far = sample_prior_pairs(
+            scores,
+            cloud.points,
+            obs.seen,
+            top_fraction=self.top_fraction,
+            min_distance=self.min_distance,
+            generator=generator,
+        )
+        rows = torch.arange(self.num_envs, device=self.device)
+        task = sample_task(self.source.task, self.num_envs, generator=generator, device=self.device)
+        base = cloud.base_rotation
+        task_world = task if self.source.task == "rotating" else (base @ task[:, :, None])[:, :, 0]
+        self.episode = {
+            "observation": obs,
+            "index1": i1,
+            "index2": i2,
+            "usable": ok,
+            "far": far,
+            "p1": cloud.points_world[rows, i1],
+            "p2": cloud.points_world[rows, i2],
+            "task": task,
+            "task_world": task_world,
+        }
+        self.rounds += 1
+        return self.episode
+
+    def set_contacts(
+        self, p1: torch.Tensor, p2: torch.Tensor, *, task_world: torch.Tensor | None = None
+    ) -> None:
+        """Replace the current episodes' contact points (world frame [m], [B, 3]) and optionally their
+        world-frame task parameters ([B, 3], rotating [B, 1]); for scripted tests and replays."""
+        B = self.num_envs
+        if not (isinstance(p1, torch.Tensor) and isinstance(p2, torch.Tensor)):
+            raise TypeError("p1 and p2 must be torch tensors")
+        if p1.shape != (B, 3) or p2.shape != (B, 3):
+            raise ValueError(f"p1 and p2 must have shape ({B}, 3), got {tuple(p1.shape)}, {tuple(p2.shape)}")
+        self.episode["p1"], self.episode["p2"] = p1.to(self.device).float(), p2.to(self.device).float()
+        self.episode["usable"] = torch.ones(B, dtype=torch.bool, device=self.device)
+        if task_world is not None:
+            want = tuple(self.episode["task_world"].shape)
+            if tuple(task_world.shape) != want:
+                raise ValueError(f"task_world must have shape {want}, got {tuple(task_world.shape)}")
+            self.episode["task_world"] = task_world.to(self.device).float()
+
+    # -- VecEnv --------------------------------------------------------------------------------
+    def get_observations(self) -> TensorDict:
+        """The state of the current episodes: ``{"policy": [B, 13]}`` (other tasks than picking-up
+        append their world-frame task parameter: [B, 16], rotating [B, 14])."""
+        e = self.episode
+        parts = [e["observation"].pose, e["p1"], e["p2"]]
+        if not self.source.task_config.picking:
+            parts.append(e["task_world"])
+        state = torch.cat(parts, dim=-1).float()
+        return TensorDict({"policy": state}, batch_size=[self.num_envs], device=self.device)
+
+    def execute(self, actions: torch.Tensor) -> dict:
+        """Run the current episodes' trials with orientations ``actions`` [B, 12] (no new episodes).
+
+        Returns:
+            The step record (also kept as :attr:`last`): ``actions``, ``R1``, ``R2`` (world
+            rotations [B, 3, 3]), ``outcome``, ``reward`` [B], ``usable`` [B] and ``episode``.
+        """
+        from dualwarp.sim.engine import TrialActions
+
+        B = self.num_envs
+        if actions.shape != (B, ACTION_DIM):
+            raise ValueError(f"actions must have shape ({B}, {ACTION_DIM}), got {tuple(actions.shape)}")
+        actions = actions.to(self.device).float()
+        e = self.episode
+        R1, R2 = rotation_from_6d(actions[:, :6]), rotation_from_6d(actions[:, 6:])
+        usable = e["usable"]
+        eye = torch.eye(3, device=self.device).expand(B, 3, 3)
+        R1 = torch.where(usable[:, None, None], R1, eye)
+        R2 = torch.where(usable[:, None, None], R2, eye)
+        outcome = self.source.engine.run(
+            TrialActions(task_param=e["task_world"], p1=e["p1"], R1=R1, p2=e["p2"], R2=R2)
+        )
+        reward = trial_reward(outcome, self.source.task_config, config=self.reward_config)
+        reward = torch.where(usable, reward, torch.zeros_like(reward))
+        self.last = {
+            "actions": actions,
+            "R1": R1,
+            "R2": R2,
+            "outcome": outcome,
+            "reward": reward,
+            "usable": usable,
+            "episode": e,
+        }
+        return self.last
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        """Run the trials with orientations ``actions`` [B, 12]; every episode ends.
+
+        Returns:
+            ``(next observations, rewards [B], dones [B] (all 1), extras)``; ``extras["log"]``
+            holds the batch means of the reward terms.
+        """
+        last = self.execute(actions)
+        outcome, reward = last["outcome"], last["reward"]
+        valid = (outcome.valid & last["usable"]).float()
+        extras = {
+            "log": {
+                "/trial/reward": reward.mean(),
+                "/trial/success": (outcome.success.float() * valid).mean(),
+                "/trial/positive": (outcome.positive.float() * valid).mean(),
+                "/trial/valid": valid.mean(),
+                "/trial/grasp_closed": outcome.grasp_closed.all(dim=1).float().mean(),
+                "/trial/grasp_lifted": outcome.grasp_lifted.all(dim=1).float().mean(),
+            }
+        }
+        self.new_episodes()
+        dones = torch.ones(self.num_envs, dtype=torch.long, device=self.device)
+        return self.get_observations(), reward, dones, extras

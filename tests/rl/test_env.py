@@ -1,0 +1,103 @@
+"""The RL env: reward terms, observation/action shapes, a scripted rim grasp, PPO and checkpoints."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import pytest
+import torch
+
+from dualwarp.models.rotation import rotation_to_6d
+from dualwarp.rl.env import ACTION_DIM, OBS_DIM, DualGripperEnv, RewardConfig, trial_reward
+from dualwarp.rl.policy import load_policy, policy_actions, save_policy, train_policy
+from dualwarp.rl.prior import GeometricPrior
+from dualwarp.sim.tasks import default_task_config
+
+DOWN = torch.tensor([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])  # approach -z, finger +x
+UP = torch.tensor([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])  # approach +z, finger +x
+
+
+def _outcome(rise, tilt, success, valid, closed, lifted):
+    B = len(rise)
+    disp = torch.zeros(B, 3)
+    disp[:, 2] = torch.tensor(rise)
+    return SimpleNamespace(
+        displacement=disp,
+        tilt=torch.tensor(tilt),
+        success=torch.tensor(success),
+        valid=torch.tensor(valid),
+        grasp_closed=torch.tensor(closed),
+        grasp_lifted=torch.tensor(lifted),
+    )
+
+
+def test_reward_terms():
+    cfg = default_task_config("picking-up", steady_tilt=math.radians(3.0))
+    out = _outcome(
+        rise=[0.10, 0.02, 0.10, 0.02, 0.10, -0.01],
+        tilt=[0.01, 0.01, 0.5, 0.5, 0.01, 0.0],
+        success=[True, False, False, False, True, False],
+        valid=[True, True, True, True, False, True],
+        closed=[[True, True], [True, True], [True, False], [False, False], [True, True], [True, True]],
+        lifted=[[True, True], [True, False], [False, False], [False, False], [True, True], [True, True]],
+    )
+    r = trial_reward(out, cfg)
+    expected = torch.tensor([1.0 + 1.0, 20 * 0.02 + 0.5, 0.15, 0.0, 0.0, 1.0])
+    torch.testing.assert_close(r, expected)
+    r2 = trial_reward(out, cfg, config=RewardConfig(grasp_closed=0.0, grasp_lifted=0.0))
+    torch.testing.assert_close(r2, torch.tensor([1.0, 0.4, 0.15, 0.0, 0.0, 0.0]))
+    # Other tasks earn the success term only.
+    push = trial_reward(out, default_task_config("pushing"))
+    torch.testing.assert_close(push, torch.tensor([1.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+
+
+@pytest.fixture(scope="module")
+def env(source):
+    return DualGripperEnv(source, GeometricPrior(), seed=3)
+
+
+def test_observations_and_scripted_rim_grasp(env, rims):
+    obs = env.get_observations()["policy"]
+    assert obs.shape == (2, OBS_DIM) and env.num_actions == ACTION_DIM
+    e = env.episode
+    torch.testing.assert_close(obs[:, :7], e["observation"].pose)
+    torch.testing.assert_close(obs[:, 7:10], e["p1"])
+    torch.testing.assert_close(obs[:, 10:13], e["p2"])
+    # The prior's contacts are scan points of the episode.
+    rows = torch.arange(2)
+    torch.testing.assert_close(e["p1"], e["observation"].cloud.points_world[rows, e["index1"]])
+    # Env 0: both rims gripped from above (a known good pick-up); env 1: the same points, approach
+    # pointing away from the bucket (nothing to close on).
+    p1, p2 = rims
+    env.set_contacts(torch.stack([p1, p1]), torch.stack([p2, p2]), task_world=torch.tensor([[0.0, 0, 1]] * 2))
+    down, up = rotation_to_6d(DOWN), rotation_to_6d(UP)
+    actions = torch.stack([torch.cat([down, down]), torch.cat([up, up])])
+    before = env.rounds
+    next_obs, reward, dones, extras = env.step(actions)
+    out = env.last["outcome"]
+    assert out.valid[0] and out.success[0] and out.grasp_closed[0].all() and out.grasp_lifted[0].all()
+    assert reward[0].item() == pytest.approx(2.0)  # success 1 + grasp held after closing 0.5 + after lifting 0.5
+    assert reward[1].item() == pytest.approx(0.0)
+    assert next_obs["policy"].shape == (2, OBS_DIM) and env.rounds == before + 1
+    assert dones.shape == (2,) and bool((dones == 1).all())
+    assert set(extras["log"]) >= {"/trial/reward", "/trial/success"}
+    with pytest.raises(ValueError, match="actions must have shape"):
+        env.step(torch.zeros(2, 6))
+
+
+def test_two_ppo_iterations_and_policy_round_trip(env, tmp_path):
+    runner = train_policy(env, 2, log_dir=tmp_path / "ppo")
+    assert runner.current_learning_iteration == 1
+    assert sorted(p.name for p in (tmp_path / "ppo").glob("model_*.pt")) == ["model_0.pt", "model_1.pt"]
+    path = save_policy(tmp_path / "policy.pt", runner)
+    loaded = load_policy(path, env)
+    obs = env.get_observations()
+    a, b = policy_actions(runner, obs), policy_actions(loaded, obs)
+    assert a.shape == (2, ACTION_DIM)
+    torch.testing.assert_close(a, b)
+    for k, v in runner.alg.actor.state_dict().items():
+        torch.testing.assert_close(v, loaded.alg.actor.state_dict()[k])
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="junk.pt"):
+        load_policy(tmp_path / "junk.pt", env)
