@@ -42,7 +42,9 @@ def rims(bucket):
     top = max(p.bounds[1, 2] for p in wall)
     mesh = read_render_mesh(bucket.path)
     z = top - 0.01
-    hits, _, _ = mesh.ray.intersects_location([[1.0, 0.0, z], [0.0, 0.0, z]], [[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    hits, _, _ = mesh.ray.intersects_location(
+        [[1.0, 0.0, z], [0.0, 0.0, z]], [[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]
+    )
     xs = sorted(h[0] for h in hits if h[0] > 0.0)
     rim = 0.5 * (xs[0] + xs[-1])
     return torch.tensor([rim, 0.0, top]), torch.tensor([-rim, 0.0, top])

@@ -77,7 +77,9 @@ def test_observations_and_scripted_rim_grasp(env, rims):
     next_obs, reward, dones, extras = env.step(actions)
     out = env.last["outcome"]
     assert out.valid[0] and out.success[0] and out.grasp_closed[0].all() and out.grasp_lifted[0].all()
-    assert reward[0].item() == pytest.approx(2.0)  # success 1 + grasp held after closing 0.5 + after lifting 0.5
+    assert reward[0].item() == pytest.approx(
+        2.0
+    )  # success 1 + grasp held after closing 0.5 + after lifting 0.5
     assert reward[1].item() == pytest.approx(0.0)
     assert next_obs["policy"].shape == (2, OBS_DIM) and env.rounds == before + 1
     assert dones.shape == (2,) and bool((dones == 1).all())
