@@ -1,0 +1,168 @@
+"""Action proposers behind one interface: ``method.propose(obs, *, generator) -> PairActions``.
+
+Each method gets the same :class:`~dualwarp.baselines.common.Observation` (scans in the camera-base
+frame, and the ground truth only the Heuristic reads) and returns world-frame actions.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Protocol
+
+import torch
+
+from dualwarp.baselines.common import Observation, PairActions, snap_to_scan
+from dualwarp.baselines.heuristic import heuristic_actions
+from dualwarp.baselines.random import random_actions
+
+__all__ = ["METHOD_NAMES", "DualAffordMethod", "HeuristicMethod", "Method", "RandomMethod", "Where2ActMethod",
+           "build_methods"]
+
+METHOD_NAMES = ("random", "heuristic", "m-where2act", "ours-no-ca", "ours")
+"""Method names :func:`build_methods` takes, in the paper's table order."""
+
+
+class Method(Protocol):
+    """An action proposer under evaluation."""
+
+    name: str
+    """Row name in the results table."""
+
+    def propose(self, obs: Observation, *, generator: torch.Generator) -> PairActions:
+        """One world-frame action pair for each state of ``obs``."""
+        ...
+
+
+def _rows(obs: Observation) -> torch.Tensor:
+    return torch.arange(obs.count, device=obs.points.device)
+
+
+@dataclass
+class RandomMethod:
+    """Random visible points, orientations above their tangent planes (:mod:`dualwarp.baselines.random`)."""
+
+    name: str = "Random"
+
+    def propose(self, obs: Observation, *, generator: torch.Generator) -> PairActions:
+        return random_actions(obs, generator=generator)
+
+
+@dataclass
+class HeuristicMethod:
+    """The paper's per-task rules from ground-truth pose and extents (:mod:`dualwarp.baselines.heuristic`).
+
+    With ``snap`` (default) each rule's point moves to the nearest visible scan point, so that the
+    gripper aims at the real surface where the object does not fill its bounding box.
+    """
+
+    name: str = "Heuristic"
+    snap: bool = True
+
+    def propose(self, obs: Observation, *, generator: torch.Generator) -> PairActions:
+        p1, R1, p2, R2 = heuristic_actions(obs.task, obs.pose, obs.extents, obs.task_world)
+        i1 = i2 = None
+        if self.snap:
+            p1, i1 = snap_to_scan(obs.points_world, obs.valid, p1)
+            p2, i2 = snap_to_scan(obs.points_world, obs.valid, p2)
+        return PairActions(p1, R1, p2, R2, i1, i2)
+
+
+class Where2ActMethod:
+    """M-Where2Act from its checkpoint (:mod:`dualwarp.baselines.where2act`).
+
+    Args:
+        checkpoint: the file written by :func:`~dualwarp.baselines.where2act.train_where2act`.
+        device: torch device of the network.
+        config: sampling sizes (:class:`~dualwarp.baselines.where2act.Where2ActProposalConfig`).
+        name: row name.
+    """
+
+    def __init__(self, checkpoint: str | os.PathLike, *, device: str | torch.device = "cpu", config=None,
+                 name: str = "M-Where2Act"):
+        from dualwarp.baselines.where2act import load_where2act
+
+        self.name = name
+        self.model = load_where2act(checkpoint, device=device)
+        self.config = config
+
+    def propose(self, obs: Observation, *, generator: torch.Generator) -> PairActions:
+        from dualwarp.baselines.where2act import propose_where2act
+        from dualwarp.models.rotation import rotation_from_6d
+
+        out = propose_where2act(self.model, obs.points, obs.task_param, valid=obs.valid, config=self.config,
+                                generator=generator)
+        rows = _rows(obs)
+        i1, i2 = out["p1_index"].to(obs.points.device), out["p2_index"].to(obs.points.device)
+        R1 = obs.base_rotation @ rotation_from_6d(out["rot1"].to(obs.points.device))
+        R2 = obs.base_rotation @ rotation_from_6d(out["rot2"].to(obs.points.device))
+        return PairActions(obs.points_world[rows, i1], R1, obs.points_world[rows, i2], R2, i1, i2)
+
+
+class DualAffordMethod:
+    """DualAfford's M1 + M2 (:func:`dualwarp.models.inference.propose`) from a training run directory.
+
+    Args:
+        run_dir: a run directory holding every stage's ``last.pt`` (training or adaptation output).
+        device: torch device of the networks.
+        config: :class:`~dualwarp.models.inference.ProposalConfig` (default: the released sizes).
+        name: row name ("Ours", "Ours w/o CA").
+    """
+
+    def __init__(self, run_dir: str | os.PathLike, *, device: str | torch.device = "cpu", config=None,
+                 name: str = "Ours"):
+        from dualwarp.models.inference import load_perception
+
+        self.name = name
+        self.networks = load_perception(run_dir, device=device)
+        self.config = config
+
+    def propose(self, obs: Observation, *, generator: torch.Generator) -> PairActions:
+        from dualwarp.models.inference import propose
+
+        out = propose(self.networks, obs.points, obs.task_param, config=self.config, generator=generator)
+        rows = _rows(obs)
+        dev = obs.points.device
+        i1, i2 = out.p1_index.to(dev), out.p2_index.to(dev)
+        R1 = obs.base_rotation @ out.R1.to(dev)
+        R2 = obs.base_rotation @ out.R2.to(dev)
+        return PairActions(obs.points_world[rows, i1], R1, obs.points_world[rows, i2], R2, i1, i2)
+
+
+def build_methods(
+    names: list[str],
+    *,
+    where2act: str | os.PathLike | None = None,
+    perception: str | os.PathLike | None = None,
+    adapted: str | os.PathLike | None = None,
+    device: str | torch.device = "cpu",
+    where2act_config=None,
+    proposal_config=None,
+) -> list[Method]:
+    """Methods by name: ``random``, ``heuristic``, ``m-where2act``, ``ours-no-ca``, ``ours``.
+
+    Raises:
+        ValueError: an unknown name, or a learnt method without its checkpoint / run directory.
+    """
+    out: list[Method] = []
+    for n in names:
+        if n == "random":
+            out.append(RandomMethod())
+        elif n == "heuristic":
+            out.append(HeuristicMethod())
+        elif n == "m-where2act":
+            if where2act is None:
+                raise ValueError("method 'm-where2act' needs its checkpoint (--where2act FILE)")
+            out.append(Where2ActMethod(where2act, device=device, config=where2act_config))
+        elif n == "ours-no-ca":
+            if perception is None:
+                raise ValueError("method 'ours-no-ca' needs the training run directory (--perception DIR)")
+            out.append(DualAffordMethod(perception, device=device, config=proposal_config,
+                                        name="Ours w/o CA"))
+        elif n == "ours":
+            if adapted is None:
+                raise ValueError("method 'ours' needs the adapted run directory (--adapted DIR)")
+            out.append(DualAffordMethod(adapted, device=device, config=proposal_config, name="Ours"))
+        else:
+            raise ValueError(f"unknown method {n!r}; expected one of {METHOD_NAMES}")
+    return out

@@ -1,0 +1,265 @@
+"""Sample-success-rate on seeded configurations, every method on the same ones.
+
+A *configuration* is (object, initial yaw, camera azimuth and elevation, task parameter), drawn on
+the CPU from ``(seed, split)`` so it does not depend on the device. For a batch of configurations
+the engine settles the objects, the scanner takes the partial scans, and every method proposes
+``trials`` action pairs per configuration (fresh proposal randomness per trial); each proposal is
+executed in its own world (the object settled again before each batch). The sample-success-rate
+is successes / executed proposals; a trial the engine marks invalid (a gripper spawned in contact)
+counts as a failure and is reported separately. The paper: 500 configurations x 3 trials a task.
+
+Evaluation uses the task's default (evaluation) thresholds, e.g. picking-up's 10 deg steady tilt.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from dualwarp.baselines.common import Observation, check_actions
+
+SPLITS = ("test_shapes", "test_categories")
+"""The paper's two evaluation splits: train-category test shapes, and unseen categories."""
+
+__all__ = ["SPLITS", "Configurations", "EvaluationConfig", "EvaluationResult", "evaluate",
+           "make_configurations"]
+
+
+@dataclass
+class EvaluationConfig:
+    """Sizes of an evaluation (defaults: the paper's protocol)."""
+
+    configurations: int = 500
+    """Seeded configurations per split."""
+    trials: int = 3
+    """Proposals executed per configuration and method."""
+    batch: int = 500
+    """Configurations simulated together (engine worlds: one per configuration)."""
+    points: int = 8192
+    """Points a scan after farthest-point sampling."""
+    image_size: int = 448
+    """Camera image width = height [pixels]."""
+    object_yaw_range: float = 0.0
+    """Objects start with a yaw uniform in [-range, range] [rad] (released protocol: 0)."""
+    seed: int = 0
+    """Seed of the configurations and of the methods' proposal randomness."""
+    splits: tuple[str, ...] = SPLITS
+    """Catalog splits to evaluate on."""
+    task_overrides: dict = field(default_factory=dict)
+    """Fields of :class:`dualwarp.sim.tasks.TaskConfig` to override."""
+
+    def __post_init__(self):
+        for name in ("configurations", "trials", "batch", "points", "image_size"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"EvaluationConfig.{name} must be >= 1, got {getattr(self, name)}")
+        self.splits = tuple(self.splits)
+
+
+@dataclass
+class Configurations:
+    """Seeded evaluation configurations of one split (CPU tensors, leading size C)."""
+
+    object_index: torch.Tensor
+    """Asset index into the split's entries, int64 [C]."""
+    yaw: torch.Tensor
+    """Initial object yaw [rad], [C]."""
+    azimuth: torch.Tensor
+    """Camera azimuth [rad] (world frame), [C]."""
+    elevation: torch.Tensor
+    """Camera elevation [rad], [C]."""
+    task_world: torch.Tensor
+    """Task parameter in the world frame, [C, 3] or [C, 1] (rotating)."""
+
+
+def _seed(*parts: int) -> int:
+    state = np.random.SeedSequence([int(p) & (2**63 - 1) for p in parts]).generate_state(2, dtype=np.uint32)
+    return int((int(state[0]) << 31) ^ int(state[1])) & (2**63 - 1)
+
+
+def make_configurations(task: str, asset_count: int, count: int, *, seed: int, split_index: int,
+                        camera: Any = None, yaw_range: float = 0.0) -> Configurations:
+    """Draw ``count`` configurations (deterministic in ``seed`` and ``split_index``, on the CPU)."""
+    from dualwarp.data.sampling import sample_task
+    from dualwarp.sensing.camera import CameraConfig
+
+    if asset_count < 1:
+        raise ValueError(f"make_configurations: the split has no assets for task {task!r}")
+    camera = camera or CameraConfig()
+    g = torch.Generator().manual_seed(_seed(seed, split_index, 0xC0F))
+    obj = torch.randint(asset_count, (count,), generator=g)
+    yaw = (torch.rand(count, generator=g) * 2.0 - 1.0) * yaw_range
+    u = torch.rand(2, count, generator=g)
+    a0, a1 = camera.azimuth_range
+    e0, e1 = camera.elevation_range
+    return Configurations(obj, yaw, a0 + (a1 - a0) * u[0], e0 + (e1 - e0) * u[1],
+                          sample_task(task, count, generator=g))
+
+
+@dataclass
+class EvaluationResult:
+    """Outcomes of every method on every split."""
+
+    task: str
+    config: dict
+    """The :class:`EvaluationConfig` as a dict."""
+    device: str
+    """Device name (``dualwarp.sim.physics.device_name``)."""
+    methods: list[str]
+    """Row names, in order."""
+    success: dict[str, dict[str, list[list[bool]]]]
+    """``success[method][split][configuration][trial]``."""
+    invalid: dict[str, dict[str, int]]
+    """Invalid trials (counted as failures) per method and split."""
+    latency_ms: dict[str, float]
+    """Mean proposal wall time per scan [ms] per method (over all batches)."""
+    seconds: float
+    """Wall time of the evaluation [s]."""
+    categories: dict[str, list[str]] = field(default_factory=dict)
+    """Category of each configuration's object per split."""
+
+    def rate(self, method: str, split: str) -> float:
+        """Sample-success-rate [%] of ``method`` on ``split``."""
+        s = np.asarray(self.success[method][split], dtype=bool)
+        return 100.0 * float(s.mean()) if s.size else float("nan")
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def _quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    xyz, w = q[:, :3], q[:, 3:]
+    t = 2.0 * torch.linalg.cross(xyz, v, dim=-1)
+    return v + w * t + torch.linalg.cross(xyz, t, dim=-1)
+
+
+def _sync(dev: torch.device) -> None:
+    if dev.type == "cuda":
+        torch.cuda.synchronize(dev)
+
+
+def evaluate(
+    task: str,
+    methods: list,
+    *,
+    catalog: Any = None,
+    config: EvaluationConfig | None = None,
+    device: str | None = None,
+    physics: Any = None,
+    progress: bool = True,
+) -> EvaluationResult:
+    """Sample-success-rate of ``methods`` on the seeded configurations of each split.
+
+    Args:
+        task: task name.
+        methods: objects with ``name`` and ``propose(obs, *, generator) -> PairActions``
+            (see :mod:`dualwarp.evaluation.methods`).
+        catalog: a :class:`dualwarp.scenes.catalog.Catalog` (default ``Catalog.load()``).
+        config: sizes and seed.
+        device: torch/Warp device (default: CUDA when available).
+        physics: engine solver settings (default :class:`dualwarp.sim.physics.PhysicsConfig`).
+        progress: show a tqdm bar over batches.
+
+    Returns:
+        An :class:`EvaluationResult`.
+    """
+    from tqdm import tqdm
+
+    from dualwarp.scenes.usd import read_render_mesh
+    from dualwarp.sensing.camera import CameraConfig, cameras_from_angles
+    from dualwarp.sensing.scan import Scanner, sample_cloud
+    from dualwarp.sim.engine import TrialActions, TrialEngine
+    from dualwarp.sim.physics import PhysicsConfig, device_name
+    from dualwarp.sim.tasks import default_task_config
+
+    cfg = config or EvaluationConfig()
+    if not methods:
+        raise ValueError("evaluate: no methods given")
+    names = [m.name for m in methods]
+    if len(set(names)) != len(names):
+        raise ValueError(f"evaluate: method names must be unique, got {names}")
+    if device is None:
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    if catalog is None:
+        from dualwarp.scenes.catalog import Catalog
+
+        catalog = Catalog.load()
+    physics = physics or PhysicsConfig()
+    camera = CameraConfig(width=cfg.image_size, height=cfg.image_size)
+    task_cfg = default_task_config(task, **cfg.task_overrides)
+    success = {n: {} for n in names}
+    invalid = {n: {} for n in names}
+    latency_sum = dict.fromkeys(names, 0.0)
+    latency_count = dict.fromkeys(names, 0)
+    categories: dict[str, list[str]] = {}
+    start = time.perf_counter()
+    dev_name = "cpu"
+    for si, split in enumerate(cfg.splits):
+        entries = list(catalog.assets(task, split))
+        if not entries:
+            raise ValueError(f"evaluate: the catalog has no {split!r} assets for task {task!r}")
+        confs = make_configurations(task, len(entries), cfg.configurations, seed=cfg.seed, split_index=si,
+                                    camera=camera, yaw_range=cfg.object_yaw_range)
+        categories[split] = [entries[i].category for i in confs.object_index.tolist()]
+        B = min(cfg.batch, cfg.configurations)
+        engine = TrialEngine([e.path for e in entries], task=task, trial_count=B, device=device,
+                             config=task_cfg, physics=physics, solo=False)
+        dev = torch.device(engine.torch_device)
+        dev_name = device_name(engine.device)
+        scanner = Scanner([read_render_mesh(e.path) for e in entries], device=dev)
+        heights = torch.tensor([float(e.extents[2]) for e in entries], device=dev)
+        extents_all = torch.tensor([list(map(float, e.extents)) for e in entries], device=dev)
+        outcomes = {n: torch.zeros(cfg.configurations, cfg.trials, dtype=torch.bool) for n in names}
+        bad = dict.fromkeys(names, 0)
+        chunks = range(0, cfg.configurations, B)
+        for c0 in tqdm(chunks, desc=f"evaluate {task} {split}", disable=not progress, dynamic_ncols=True):
+            take = min(B, cfg.configurations - c0)
+            sel = torch.arange(c0, c0 + B) % cfg.configurations if take < B else torch.arange(c0, c0 + B)
+            obj = confs.object_index[sel].to(dev)
+            yaw = confs.yaw[sel].to(dev)
+            pose = engine.reset(obj, yaw=yaw)
+            up = torch.zeros(B, 3, device=dev)
+            up[:, 2] = 0.5 * heights[obj]
+            target = pose[:, :3] + _quat_rotate(pose[:, 3:], up)
+            cams = cameras_from_angles(confs.azimuth[sel].to(dev), confs.elevation[sel].to(dev), count=B,
+                                       target=target, config=camera, device=dev)
+            cloud = sample_cloud(scanner.scan(obj, pose, cams), cfg.points)
+            task_world = confs.task_world[sel].to(dev)
+            base = cloud.base_rotation
+            task_cb = (task_world if task == "rotating"
+                       else (base.transpose(1, 2) @ task_world[..., None])[..., 0])
+            seen = (cloud.counts >= 2)[:, None].expand(B, cfg.points)
+            obs = Observation(task=task, points=cloud.points, normals=cloud.normals,
+                              points_world=cloud.points_world,
+                              base_rotation=base, task_param=task_cb, task_world=task_world, pose=pose,
+                              extents=extents_all[obj], valid=seen, centre=cloud.center)
+            fresh = True
+            for mi, method in enumerate(methods):
+                for t in range(cfg.trials):
+                    g = torch.Generator(device=dev).manual_seed(_seed(cfg.seed, si, c0, t, mi, 0xE7A1))
+                    _sync(dev)
+                    t0 = time.perf_counter()
+                    act = method.propose(obs, generator=g)
+                    _sync(dev)
+                    latency_sum[method.name] += time.perf_counter() - t0
+                    latency_count[method.name] += B
+                    check_actions(act, B, where=f"method {method.name!r}")
+                    if not fresh:
+                        engine.reset(obj, yaw=yaw)
+                    fresh = False
+                    out = engine.run(TrialActions(task_param=task_world, p1=act.p1, R1=act.R1, p2=act.p2,
+                                                  R2=act.R2))
+                    ok = (out.success & out.valid & (cloud.counts >= 2)).cpu()[:take]
+                    outcomes[method.name][c0:c0 + take, t] = ok
+                    bad[method.name] += int((~out.valid).cpu()[:take].sum())
+        for n in names:
+            success[n][split] = outcomes[n].tolist()
+            invalid[n][split] = bad[n]
+    latency = {n: 1000.0 * latency_sum[n] / max(latency_count[n], 1) for n in names}
+    return EvaluationResult(task=task, config=asdict(cfg), device=dev_name, methods=names, success=success,
+                            invalid=invalid, latency_ms=latency, seconds=time.perf_counter() - start,
+                            categories=categories)
+
