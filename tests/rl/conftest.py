@@ -31,7 +31,10 @@ def bucket():
 
 @pytest.fixture(scope="session")
 def source(bucket):
-    config = EngineSourceConfig(pairs_per_round=2, points=256, image_size=256)
+    # A quicker protocol than the default (shorter settling and holding, faster moves) keeps the tests
+    # short; the scripted rim grasp still lifts the bucket under it.
+    fast = {"object_settle_steps": 120, "hold_steps": 60, "approach_speed": 0.8}
+    config = EngineSourceConfig(pairs_per_round=2, points=256, image_size=256, task_overrides=fast)
     return EngineRoundSource("picking-up", config=config, catalog=OneAssetCatalog(bucket), device="cpu")
 
 
