@@ -129,6 +129,9 @@ class TrialEngine:
         physics: solver settings. gripper: gripper dimensions and gains.
         solo: replay each gripper alone in extra worlds (the collaboration check).
         use_graph: capture each phase's step loop as a CUDA graph (CUDA only; default on CUDA).
+        recorder: optional rollout recorder (:class:`dualwarp.viz.recorder.RolloutRecorder` or any
+            object with its ``attach``/``launch_step``/``launch_frame``/``end_round`` methods) that
+            copies the body poses of a few worlds into a device buffer every few steps of ``run``.
     """
 
     def __init__(
@@ -143,6 +146,7 @@ class TrialEngine:
         gripper: GripperSpec | None = None,
         solo: bool = True,
         use_graph: bool | None = None,
+        recorder=None,
     ):
         if trial_count < 1:
             raise ValueError(f"trial_count must be >= 1, got {trial_count}")
@@ -167,6 +171,8 @@ class TrialEngine:
             self.model = self._build_model(assets)
             self.stepper = Stepper(self.model, self.physics)
             self._allocate()
+        self.recorder = None
+        self.set_recorder(recorder)
 
     # -- construction -------------------------------------------------------------------------
 
@@ -263,6 +269,19 @@ class TrialEngine:
             ("hold", K.PHASE_HOLD, steps["hold"], L.finger_closed),
         ]
 
+    def set_recorder(self, recorder) -> None:
+        """Attach (or with None detach) a rollout recorder; captured step graphs are re-captured."""
+        if recorder is not None:
+            with wp.ScopedDevice(self.device):
+                recorder.attach(self)
+        self.recorder = recorder
+        self._graphs.clear()
+
+    @property
+    def run_phases(self) -> list[tuple[str, int]]:
+        """(name, steps) of each phase of :meth:`run`, in order."""
+        return [(name, steps) for name, _, steps, _ in self._phases]
+
     @property
     def steps_per_trial(self) -> int:
         """Simulation steps of one ``reset`` + ``run`` round."""
@@ -270,7 +289,7 @@ class TrialEngine:
 
     # -- stepping -----------------------------------------------------------------------------
 
-    def _step_once(self, kind: int, steps: int, finger: float, hold_offset: float) -> None:
+    def _step_once(self, kind: int, steps: int, finger: float, hold_offset: float, record: int = -1) -> None:
         cfg = self.config
         depth = cfg.grasp_depth if cfg.picking else cfg.push_depth
         if kind != K.PHASE_SETTLE:
@@ -302,20 +321,29 @@ class TrialEngine:
             inputs=[self.layout, self._safe_joint_q, self._safe_body_q],
             outputs=[st.joint_q, st.joint_qd, st.body_q, st.body_qd, self._invalid],
         )
+        if record >= 0:
+            self.recorder.launch_step(self, record)
         wp.launch(K.increment_kernel, dim=1, inputs=[self._step])
 
     def _run_phase(self, name: str, kind: int, steps: int, finger: float, hold_offset: float = 0.0) -> None:
-        """Advance all worlds through one phase of ``steps`` steps (even), as one graph on CUDA."""
+        """Advance all worlds through one phase of ``steps`` steps (even), as one graph on CUDA.
+
+        With a recorder attached, the phases of :meth:`run` also copy the recorded worlds' body
+        poses every ``stride`` steps (a kernel that reads the step counter on the device).
+        """
+        record = -1
+        if self.recorder is not None and kind != K.PHASE_SETTLE:
+            record = self.recorder.phase_frame_base(name)
         self._step.zero_()
         if not self.use_graph:
             for _ in range(steps):
-                self._step_once(kind, steps, finger, hold_offset)
+                self._step_once(kind, steps, finger, hold_offset, record)
             return
         graph = self._graphs.get(name)
         if graph is None:
             with wp.ScopedCapture(device=self.device) as capture:
                 for _ in range(steps):
-                    self._step_once(kind, steps, finger, hold_offset)
+                    self._step_once(kind, steps, finger, hold_offset, record)
             graph = self._graphs[name] = capture.graph
             # Capture recorded the launches without running them; start the phase over.
             self._step.zero_()
@@ -430,6 +458,8 @@ class TrialEngine:
             newton.eval_fk(self.model, st.joint_q, st.joint_qd, st)
             self._snapshot_safe_state()
             self._check_spawn_contacts()
+            if self.recorder is not None:
+                self.recorder.launch_frame(self, 0)
 
             for name, kind, steps, finger in self._phases:
                 hold = cfg.grasp_depth - cfg.lift_distance if cfg.picking else cfg.push_depth
@@ -480,7 +510,10 @@ class TrialEngine:
                 ],
                 outputs=[self._success],
             )
-        return self._outcome()
+            outcome = self._outcome()
+            if self.recorder is not None:
+                self.recorder.end_round(self, p, R, param, outcome)
+        return outcome
 
     def _check_spawn_contacts(self) -> None:
         stp = self.stepper

@@ -414,3 +414,36 @@ def check_workspace_kernel(
         return
     if wp.length(p1 - p0) > radius or p1[2] < -0.2:
         invalid[w] = invalid[w] | INVALID_LEFT_WORKSPACE
+
+
+# -- rollout recording (dualwarp.viz.RolloutRecorder) ------------------------------------------
+
+
+@wp.kernel
+def record_bodies_kernel(
+    counter: wp.array[wp.int32],
+    stride: int,
+    frame_base: int,
+    always: int,
+    worlds: wp.array[wp.int32],
+    body_stride: int,
+    body_q: wp.array[wp.transform],
+    frames: wp.array3d[wp.transform],
+):
+    """Copy the body poses of the recorded worlds into frame ``frame_base + (counter + 1) / stride - 1``.
+
+    Launched once per step after the step (before the counter advances), over (recorded worlds,
+    bodies per world); it writes only when ``counter + 1`` is a multiple of ``stride``, so a
+    captured graph records every ``stride`` steps without host logic. With ``always`` set it
+    writes frame ``frame_base`` regardless of the counter (spawn and final frames).
+    """
+    r, b = wp.tid()
+    frame = frame_base
+    if always == 0:
+        s = counter[0] + 1
+        if s % stride != 0:
+            return
+        frame = frame_base + s / stride - 1
+    if frame < 0 or frame >= frames.shape[0]:
+        return
+    frames[frame, r, b] = body_q[worlds[r] * body_stride + b]

@@ -1,0 +1,111 @@
+"""Where recordings go: an .rrd file (default, headless), a spawned viewer, a web viewer, a URL.
+
+rerun is an optional dependency: :func:`require_rerun` imports it or raises :class:`RerunMissing`
+with the install command, so the engine, collection and training never need it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+
+class RerunMissing(ImportError):
+    """rerun-sdk is not installed."""
+
+
+def require_rerun():
+    """The ``rerun`` module, or :class:`RerunMissing` with how to install it."""
+    try:
+        import rerun as rr
+    except ImportError as e:
+        raise RerunMissing(
+            "dualwarp.viz needs the rerun SDK (pip install 'rerun-sdk>=0.41'); the simulation, collection "
+            "and training run without it"
+        ) from e
+    return rr
+
+
+def add_output_arguments(parser: argparse.ArgumentParser, *, default_out: str) -> None:
+    """Add ``--out``, ``--spawn``, ``--serve-web`` and ``--connect URL`` to ``parser``."""
+    parser.add_argument("--out", default=default_out, help=f"write an .rrd file (default {default_out})")
+    parser.add_argument("--spawn", action="store_true", help="stream to a local viewer it starts instead")
+    parser.add_argument("--serve-web", action="store_true", help="serve a web viewer instead of a file")
+    parser.add_argument(
+        "--connect",
+        metavar="URL",
+        default=None,
+        help="stream to a running viewer (e.g. rerun+http://127.0.0.1:9876/proxy)",
+    )
+
+
+def open_recording(
+    app_id: str,
+    *,
+    out: str | os.PathLike | None = None,
+    spawn: bool = False,
+    serve_web: bool = False,
+    connect: str | None = None,
+):
+    """A new ``rr.RecordingStream`` sending to exactly one sink.
+
+    Args:
+        app_id: the rerun application id.
+        out: .rrd path (used when no other sink is chosen; parent folders are created).
+        spawn: start a local viewer and stream to it.
+        serve_web: serve a gRPC + web viewer from this process.
+        connect: URL of a running viewer's gRPC proxy.
+
+    Returns:
+        The recording stream; call :func:`close_recording` when done (flushes the file).
+
+    Raises:
+        RerunMissing: rerun is not installed. ValueError: more than one sink, or no .rrd path.
+    """
+    rr = require_rerun()
+    chosen = [
+        name for name, on in (("--spawn", spawn), ("--serve-web", serve_web), ("--connect", connect)) if on
+    ]
+    if len(chosen) > 1:
+        raise ValueError(f"choose one output, got {' and '.join(chosen)}")
+    rec = rr.RecordingStream(app_id)
+    if spawn:
+        rec.spawn()
+    elif serve_web:
+        uri = rec.serve_grpc()
+        rr.serve_web_viewer(connect_to=uri)
+    elif connect:
+        rec.connect_grpc(connect)
+    else:
+        if out is None:
+            raise ValueError("open_recording: give out=<file.rrd> or choose spawn/serve_web/connect")
+        path = Path(out)
+        if path.suffix != ".rrd":
+            raise ValueError(f"{path}: recordings are written as .rrd files")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        rec.save(str(path))
+    return rec
+
+
+def recording_from_args(app_id: str, args: argparse.Namespace):
+    """:func:`open_recording` from the options of :func:`add_output_arguments`."""
+    return open_recording(
+        app_id, out=args.out, spawn=args.spawn, serve_web=args.serve_web, connect=args.connect
+    )
+
+
+def close_recording(rec) -> None:
+    """Flush and disconnect ``rec`` (the .rrd file is complete afterwards)."""
+    rec.flush()
+    rec.disconnect()
+
+
+__all__ = [
+    "RerunMissing",
+    "add_output_arguments",
+    "close_recording",
+    "open_recording",
+    "recording_from_args",
+    "require_rerun",
+]

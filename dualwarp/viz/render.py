@@ -1,0 +1,212 @@
+"""Headless matplotlib renders of recorded rollouts and perception maps (PNG for the README).
+
+The pictures are drawn from the same data that is streamed to rerun (a
+:class:`~dualwarp.viz.recorder.RolloutRound` and :class:`~dualwarp.viz.perception.PerceptionMaps`),
+with the Agg backend, so they need no display and no viewer.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from dualwarp.sim.gripper import GripperSpec
+from dualwarp.viz.perception import PerceptionMaps, map_range, score_colors
+from dualwarp.viz.recorder import RolloutRound
+from dualwarp.viz.rollout import GRIPPER_COLORS, gripper_boxes, invalid_reason_text
+
+
+def _quat_matrix(q: np.ndarray) -> np.ndarray:
+    x, y, z, w = q / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _box_faces(centre: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """The 6 quads [6, 4, 3] of a box in its own frame."""
+    s = np.array(
+        [[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1], [-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1]],
+        dtype=np.float64,
+    )
+    v = centre + s * half
+    quads = [[0, 1, 2, 3], [4, 5, 6, 7], [0, 1, 5, 4], [2, 3, 7, 6], [1, 2, 6, 5], [0, 3, 7, 4]]
+    return v[np.array(quads)]
+
+
+def _save(fig, path: str | os.PathLike) -> Path:
+    from dualwarp.io import atomic_file
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_file(path, "wb") as f:
+        fig.savefig(f, format="png", dpi=110, bbox_inches="tight")
+    return path
+
+
+def render_rollout_png(
+    rnd: RolloutRound,
+    path: str | os.PathLike,
+    *,
+    meshes=None,
+    world: int = 0,
+    frames: int = 4,
+    gripper: GripperSpec | None = None,
+    max_faces: int = 3000,
+) -> Path:
+    """Draw ``frames`` evenly spaced frames of recorded world ``world`` into a PNG.
+
+    Args:
+        rnd: a recorded round. path: the PNG to write (atomically).
+        meshes: render mesh (``trimesh.Trimesh``) of each asset index, or None for no object mesh.
+        world: index into the round's recorded worlds. frames: panels (>= 1).
+        gripper: gripper dimensions. max_faces: object triangles drawn at most (every k-th face).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    rnd = rnd.to("cpu")
+    F = rnd.body_q.shape[0]
+    if not 0 <= world < rnd.body_q.shape[1]:
+        raise ValueError(f"render_rollout_png: world {world} not in [0, {rnd.body_q.shape[1]})")
+    if frames < 1:
+        raise ValueError(f"render_rollout_png: frames must be >= 1, got {frames}")
+    picks = np.unique(np.linspace(0, F - 1, frames).round().astype(int))
+    q = rnd.body_q[:, world].numpy().astype(np.float64)
+    boxes = gripper_boxes(gripper or GripperSpec())
+    active = rnd.active[world].numpy()
+    fig = plt.figure(figsize=(4.2 * len(picks), 4.6))
+    centre = rnd.initial_pose[world, :3].numpy()
+    seen = [q[picks, 0, :3]] + [q[picks, b, :3] for b in range(1, 7) if active[(b - 1) // 3]]
+    if meshes is not None:
+        seen.append(np.asarray(meshes[int(rnd.variant[world])].bounds) + centre)
+    seen = np.concatenate(seen)
+    mid = 0.5 * (seen.min(0) + seen.max(0))
+    half = 0.5 * (seen.max(0) - seen.min(0)) + 0.12
+    bounds = (np.maximum(mid - half, [-np.inf, -np.inf, 0.0]), mid + half)
+    for k, f in enumerate(picks):
+        ax = fig.add_subplot(1, len(picks), k + 1, projection="3d")
+        polys, colors = [], []
+        if meshes is not None:
+            m = meshes[int(rnd.variant[world])]
+            faces = np.asarray(m.faces)[:: max(1, len(m.faces) // max_faces)]
+            tri = np.asarray(m.vertices)[faces] @ _quat_matrix(q[f, 0, 3:]).T + q[f, 0, :3]
+            polys.append(tri)
+            colors += [(0.78, 0.78, 0.72, 0.9)] * len(tri)
+        for b in range(1, 7):
+            g = (b - 1) // 3
+            if not active[g]:
+                continue
+            c, h = boxes[(b - 1) % 3]
+            quads = _box_faces(c, h) @ _quat_matrix(q[f, b, 3:]).T + q[f, b, :3]
+            polys.append(quads)
+            colors += [tuple(np.asarray(GRIPPER_COLORS[g]) / 255.0) + (1.0,)] * len(quads)
+        coll = Poly3DCollection(
+            [poly for group in polys for poly in group],
+            facecolors=colors,
+            edgecolors=(0.2, 0.2, 0.2, 0.25),
+            linewidths=0.2,
+        )
+        ax.add_collection3d(coll)
+        pts = rnd.point[world].numpy()[active]
+        ax.scatter(*pts.T, color="k", s=12)
+        if rnd.task != "rotating":
+            d = rnd.task_param[world].numpy()
+            ax.quiver(*(centre + [0, 0, 0.02]), *(0.3 * d), color=(0.15, 0.75, 0.35), linewidth=2)
+        lo, hi = bounds
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_zlim(lo[2], hi[2])
+        ax.set_box_aspect(tuple(hi - lo))
+        ax.view_init(elev=25, azim=-60)
+        ax.set_title(f"t = {rnd.times[f]:.2f} s ({rnd.phases[f]})", fontsize=10)
+        ax.set_xlabel("x [m]", fontsize=8)
+        ax.set_ylabel("y [m]", fontsize=8)
+        ax.tick_params(labelsize=6)
+    o = rnd.outcome
+    fig.suptitle(
+        f"{rnd.task} rollout, trial {int(rnd.trials[world])} ({rnd.roles[world]} world): pair success "
+        f"{bool(o['success'][world])}, solo1 {bool(o['solo1'][world])}, solo2 {bool(o['solo2'][world])}, "
+        f"invalid: {invalid_reason_text(int(o['invalid_reason'][world]))}",
+        fontsize=11,
+    )
+    out = _save(fig, path)
+    plt.close(fig)
+    return out
+
+
+def render_heatmaps_png(
+    maps: PerceptionMaps, path: str | os.PathLike, *, title: str, point_size: float = 4.0
+) -> Path:
+    """Draw the A1, A2 | u1, C1 | R and C2 | R, u1 maps (and the proposal) side by side into a PNG.
+
+    Args:
+        maps: the maps of one cloud. path: the PNG (written atomically).
+        title: figure title (say whether the networks are trained).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib import cm, colors
+
+    pts = maps.points.numpy()
+    panels = [("a1", "A1 (first contact)"), ("a2", "A2 | u1"), ("c1", "C1 | R"), ("c2", "C2 | R, u1")]
+    n = len(panels) + (maps.proposal is not None)
+    fig = plt.figure(figsize=(3.6 * n, 4.0))
+    from dualwarp.models.rotation import rotation_from_6d
+
+    R1 = rotation_from_6d(maps.rot1[None])[0].numpy()
+    p1 = maps.p1.numpy()
+    lo, hi = pts.min(0), pts.max(0)
+    mid, half = 0.5 * (lo + hi), 0.5 * float((hi - lo).max()) + 0.05
+    for k, (name, label) in enumerate(panels):
+        ax = fig.add_subplot(1, n, k + 1, projection="3d")
+        s = getattr(maps, name).numpy()
+        lo, hi = map_range(s, relative=True)
+        ax.scatter(*pts.T, c=score_colors(s, vmin=lo, vmax=hi) / 255.0, s=point_size, depthshade=False)
+        if name != "a1":
+            ax.quiver(*(p1 - 0.1 * R1[:, 0]), *(0.1 * R1[:, 0]), color=(0.9, 0.3, 0.2), linewidth=2)
+        ax.set_title(f"{label}\nscores {s.min():.2f} .. {s.max():.2f}", fontsize=9)
+        _frame(ax, mid, half)
+    if maps.proposal is not None:
+        ax = fig.add_subplot(1, n, n, projection="3d")
+        ax.scatter(*pts.T, color=(0.7, 0.7, 0.7), s=point_size, depthshade=False)
+        for key, col in (("1", (0.9, 0.3, 0.2)), ("2", (0.25, 0.45, 0.9))):
+            p, R = maps.proposal["p" + key].numpy(), maps.proposal["R" + key].numpy()
+            ax.quiver(*(p - 0.1 * R[:, 0]), *(0.1 * R[:, 0]), color=col, linewidth=2)
+            ax.scatter(*p, color=col, s=30)
+        ax.set_title(f"P1/P2 proposal\nC2 score {maps.proposal['score']:.2f}", fontsize=9)
+        _frame(ax, mid, half)
+    fig.colorbar(
+        cm.ScalarMappable(norm=colors.Normalize(0, 1), cmap="viridis"),
+        ax=fig.axes,
+        shrink=0.6,
+        label="score (each map: min to max)",
+    )
+    task = ", ".join(f"{v:+.2f}" for v in maps.task.tolist())
+    fig.suptitle(f"{title} (task l = [{task}]; camera-base frame)", fontsize=11)
+    out = _save(fig, path)
+    plt.close(fig)
+    return out
+
+
+def _frame(ax, mid, half) -> None:
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(mid[2] - half, mid[2] + half)
+    ax.set_box_aspect((1, 1, 1))
+    ax.view_init(elev=20, azim=-150)
+    ax.tick_params(labelsize=6)
+
+
+__all__ = ["render_heatmaps_png", "render_rollout_png"]

@@ -1,0 +1,206 @@
+"""Rollout recording and perception views, checked by reading the .rrd files back."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from dualwarp.sim.engine import TrialActions, TrialEngine
+from dualwarp.viz.recorder import RolloutRecorder
+from tests.sim.conftest import box_variant, frame
+
+rr = pytest.importorskip("rerun")
+
+PUSH_X = frame((1.0, 0.0, 0.0), (0.0, 0.0, 1.0))[None]
+STRIDE = 50
+
+
+def read_rrd(path) -> dict[str, list]:
+    """Entity path -> record batches of its chunks (rerun 0.41's chunk reader)."""
+    out: dict[str, list] = {}
+    for chunk in rr.chunk.RrdReader(path).stream():
+        out.setdefault(chunk.entity_path, []).append(chunk.to_record_batch())
+    return out
+
+
+def column(batches, name) -> list:
+    values = []
+    for b in batches:
+        if name in b.schema.names:
+            values += b.column(name).to_pylist()
+    return values
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    """One pushing trial on a box with both solo replays recorded every STRIDE steps."""
+    rec = RolloutRecorder([0], stride=STRIDE, solo=True)
+    engine = TrialEngine(
+        [box_variant(0.2, 0.4, 0.2)], task="pushing", trial_count=1, device="cpu", recorder=rec
+    )
+    actions = TrialActions(
+        torch.tensor([[1.0, 0.0, 0.0]]),
+        torch.tensor([[-0.2, 0.24, 0.15]]),
+        PUSH_X,
+        torch.tensor([[-0.2, -0.24, 0.15]]),
+        PUSH_X,
+    )
+    engine.reset(torch.zeros(1, dtype=torch.int64))
+    out = engine.run(actions)
+    from dualwarp.viz.rollout import world_body_poses
+
+    final = world_body_poses(engine, rec.world_index).clone()
+    return engine, rec, actions, out, final
+
+
+def test_recorded_frames_match_simulation(recorded):
+    engine, rec, actions, out, final = recorded
+    rnd = rec.rounds[-1]
+    steps = [s for _, s in engine.run_phases]
+    expected = 1 + sum(s // STRIDE for s in steps) + (1 if steps[-1] % STRIDE else 0)
+    assert rec.frame_count == expected == rnd.body_q.shape[0] == len(rnd.times)
+    assert rnd.roles == ["pair", "solo1", "solo2"]
+    assert np.all(np.diff(rnd.times) > 0)
+    assert rnd.times[-1] == pytest.approx(sum(steps) * engine.physics.dt)
+    # Last frame = the engine's final state; frame 0's object = the settled start pose.
+    assert torch.equal(rnd.body_q[-1], final)
+    assert torch.allclose(rnd.body_q[0, :, 0], out.initial_pose.expand(3, 7))
+    assert torch.equal(rnd.body_q[-1, 0, 0], out.final_pose[0])
+    # The grippers move during the run, and the solo worlds' parked grippers are flagged.
+    assert float((rnd.body_q[-1, 0, 1, :3] - rnd.body_q[0, 0, 1, :3]).norm()) > 0.05
+    assert rnd.active.tolist() == [[True, True], [True, False], [False, True]]
+
+
+def test_recording_does_not_change_the_outcome(recorded):
+    engine, rec, actions, out, _ = recorded
+    engine.set_recorder(None)
+    try:
+        engine.reset(torch.zeros(1, dtype=torch.int64))
+        plain = engine.run(actions)
+    finally:
+        engine.set_recorder(rec)
+    for name in ("success", "solo1", "solo2", "valid", "final_pose", "displacement"):
+        assert torch.equal(getattr(plain, name), getattr(out, name)), name
+
+
+def test_rrd_holds_entities_frames_and_simulated_poses(recorded, tmp_path):
+    from dualwarp.viz.output import close_recording, open_recording
+    from dualwarp.viz.rollout import BODY_NAMES, log_rollout
+
+    engine, rec, actions, out, final = recorded
+    rnd = rec.rounds[-1]
+    box = trimesh.creation.box(
+        (0.4, 0.8, 0.4), transform=trimesh.transformations.translation_matrix((0, 0, 0.2))
+    )
+    path = tmp_path / "rollout.rrd"
+    stream = open_recording("test_rollout", out=path)
+    paths = log_rollout(stream, rnd, meshes=[box], gripper=engine.gripper)
+    close_recording(stream)
+    data = read_rrd(path)
+    assert paths == ["rollout/trial_0/pair", "rollout/trial_0/solo1", "rollout/trial_0/solo2"]
+    for sub in ("object/mesh", "contacts", "approach", "finger_axis", "task", "outcome", "gripper1/palm/box"):
+        assert f"/rollout/trial_0/pair/{sub}" in data, sub
+    assert "/rollout/trial_0/solo2/gripper1/palm" not in data  # parked gripper of the solo-2 world
+    text = "\n".join(column(data["/rollout/trial_0/pair/outcome"], "TextDocument:text")[0])
+    assert f"pair success: **{bool(out.success[0])}**" in text
+    assert "invalid reason: none" in text
+    for r, root in enumerate(paths):
+        for b, name in enumerate(BODY_NAMES):
+            batches = data.get(f"/{root}/{name}")
+            if batches is None:
+                continue
+            times = np.array([t.total_seconds() for t in column(batches, "sim_time")])
+            trans = np.array(column(batches, "Transform3D:translation")).reshape(len(times), 3)
+            quat = np.array(column(batches, "Transform3D:quaternion")).reshape(len(times), 4)
+            assert len(times) == rec.frame_count
+            order = np.argsort(times)
+            np.testing.assert_allclose(times[order], rnd.times, atol=1e-6)
+            logged = np.concatenate([trans[order], quat[order]], axis=1)
+            np.testing.assert_allclose(logged, rnd.body_q[:, r, b].double().numpy(), rtol=0, atol=1e-6)
+            np.testing.assert_allclose(logged[-1], final[r, b].double().numpy(), rtol=0, atol=1e-6)
+
+
+def test_recorder_rejects_bad_settings():
+    engine_stub = type("E", (), {"trial_count": 2, "solo": False})()
+    with pytest.raises(ValueError, match="stride"):
+        RolloutRecorder([0], stride=0)
+    with pytest.raises(ValueError, match="trial index 2"):
+        RolloutRecorder([2]).attach(engine_stub)
+    with pytest.raises(ValueError, match="solo=True"):
+        RolloutRecorder([0], solo=True).attach(engine_stub)
+
+
+def test_heatmap_colours_follow_scores(tmp_path):
+    from matplotlib import colormaps
+
+    from dualwarp.models.inference import ProposalConfig
+    from dualwarp.models.networks import PerceptionNetworks
+    from dualwarp.viz.output import close_recording, open_recording
+    from dualwarp.viz.perception import log_perception_snapshot
+    from tests.models.conftest import small_network_config
+
+    torch.manual_seed(0)
+    nets = PerceptionNetworks(small_network_config("pushing"))
+    pcs = torch.rand(64, 3) * 0.3 - 0.15
+    path = tmp_path / "heat.rrd"
+    stream = open_recording("test_heat", out=path)
+    cfg = ProposalConfig(
+        first_points=2, first_proposals=4, first_actions=2, second_points=2, second_proposals=4
+    )
+    maps = log_perception_snapshot(stream, nets, pcs, torch.tensor([1.0, 0.0, 0.0]), proposal_config=cfg)
+    close_recording(stream)
+    data = read_rrd(path)
+    for sub in (
+        "a1/cloud",
+        "a2/cloud",
+        "c1/cloud",
+        "c2/cloud",
+        "a2/u1/approach",
+        "proposal/u1/approach",
+        "proposal/u2/approach",
+        "proposal/u2/finger_axis",
+    ):
+        assert f"/perception/{sub}" in data, sub
+    lut = (colormaps["viridis"].resampled(256)(np.arange(256))[:, :3] * 255.0).round()
+    for view in ("a1", "a2", "c1", "c2"):
+        scores = getattr(maps, view).numpy().astype(np.float64)
+        assert scores.max() > scores.min()  # an untrained network still varies over the points
+        logged = np.array(column(data[f"/perception/{view}/cloud"], "Points3D:colors")[0], dtype=np.uint32)
+        rgb = np.stack([(logged >> 24) & 255, (logged >> 16) & 255, (logged >> 8) & 255], axis=1).astype(
+            float
+        )
+        stored = np.array(column(data[f"/perception/{view}/scores"], "score")[0], dtype=np.float64)
+        np.testing.assert_allclose(stored, scores, atol=1e-6)
+        # Invert the colormap: the LUT entry of each colour must rank the points as the scores do.
+        entry = np.argmin(((rgb[:, None, :] - lut[None]) ** 2).sum(-1), axis=1)
+        expected = np.clip(((scores - scores.min()) / (scores.max() - scores.min()) * 255).round(), 0, 255)
+        assert np.abs(entry - expected).max() <= 1
+        order = np.argsort(scores, kind="stable")
+        assert np.all(np.diff(entry[order]) >= 0)
+        assert entry[order[-1]] - entry[order[0]] >= 250
+
+
+def test_output_options_are_checked(tmp_path):
+    from dualwarp.viz.output import open_recording
+
+    with pytest.raises(ValueError, match="choose one output"):
+        open_recording("x", spawn=True, connect="rerun+http://127.0.0.1:1/proxy")
+    with pytest.raises(ValueError, match=r"\.rrd"):
+        open_recording("x", out=tmp_path / "a.txt")
+
+
+def test_missing_rerun_gives_a_clear_message_and_recording_needs_none():
+    code = (
+        "import sys; sys.modules['rerun'] = None\n"
+        "import dualwarp.viz.recorder, dualwarp.sim.engine, dualwarp.data.collect\n"
+        "from dualwarp.viz.output import RerunMissing, require_rerun\n"
+        "try:\n    require_rerun()\nexcept RerunMissing as e:\n    print('MSG', e)\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert "MSG" in res.stdout and "pip install" in res.stdout
