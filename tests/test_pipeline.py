@@ -1,0 +1,48 @@
+"""The smoke pipeline end to end at reduced sizes (CPU): every stage, the table, resume, records."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from dualwarp.pipeline import STAGE_ORDER, PipelineError, preset_config, run_pipeline, stage_done
+
+torch.set_num_threads(1)
+
+TINY = {"scenes.categories": ["box", "toaster"], "data.pairs_per_round": 4, "data.max_rounds": 2,
+        "evaluate.configurations": 2, "evaluate.batch": 2, "adapt.states_per_round": 2}
+
+
+def test_smoke_pipeline_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
+    records = tmp_path / "records.jsonl"
+    monkeypatch.setenv("DUALWARP_RESULTS", str(records))
+    run = tmp_path / "run"
+    times = run_pipeline("pushing", run, preset="smoke", overrides=TINY)
+    assert list(times) == list(STAGE_ORDER) and all(stage_done(run, s) for s in STAGE_ORDER)
+    md = (run / "evaluate" / "results.md").read_text()
+    for name in ("Random", "Heuristic", "M-Where2Act", "Ours w/o CA", "Ours"):
+        assert f"| {name} |" in md
+    for f in ("results.csv", "results.png", "results.json"):
+        assert (run / "evaluate" / f).is_file()
+    assert json.loads((run / "config.json").read_text())["preset"] == "smoke"
+    recs = [json.loads(x) for x in records.read_text().splitlines()]
+    names = [r["name"] for r in recs]
+    assert names.count("sample_success_rate") == 10 and "pipeline_push_smoke_minutes" in names
+    # Resume: every stage is skipped with its recorded time.
+    mtime = (run / "evaluate" / "results.md").stat().st_mtime_ns
+    again = run_pipeline("pushing", run, preset="smoke", overrides=TINY)
+    assert again == pytest.approx(times, rel=1e-6)
+    assert (run / "evaluate" / "results.md").stat().st_mtime_ns == mtime
+    # Another configuration in the same directory is refused.
+    with pytest.raises(PipelineError, match="another configuration"):
+        run_pipeline("pushing", run, preset="smoke", overrides={**TINY, "seed": 1})
+
+
+def test_preset_overrides_are_checked():
+    assert preset_config("toppling", "full", {"data.positives": 5})["data"]["positives"] == 5
+    with pytest.raises(ValueError, match="no section"):
+        preset_config("pushing", "smoke", {"nosuch.field": 1})
+    with pytest.raises(ValueError, match="unknown preset"):
+        preset_config("pushing", "huge")
