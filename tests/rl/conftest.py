@@ -33,7 +33,7 @@ def bucket():
 def source(bucket):
     # A quicker protocol than the default (shorter settling and holding, faster moves) keeps the tests
     # short; the scripted rim grasp still lifts the bucket under it.
-    fast = {"object_settle_steps": 120, "hold_steps": 60, "approach_speed": 0.8}
+    fast = {"object_settle_steps": 60, "hold_steps": 30, "approach_speed": 1.0}
     config = EngineSourceConfig(pairs_per_round=2, points=256, image_size=256, task_overrides=fast)
     return EngineRoundSource("picking-up", config=config, catalog=OneAssetCatalog(bucket), device="cpu")
 

@@ -8,7 +8,10 @@ from types import SimpleNamespace
 import pytest
 import torch
 
+from dualwarp.data.collect import collect
+from dualwarp.data.store import InteractionStore
 from dualwarp.models.rotation import rotation_to_6d
+from dualwarp.rl.collect import RLRoundSource, RLSamplerConfig
 from dualwarp.rl.env import ACTION_DIM, OBS_DIM, DualGripperEnv, RewardConfig, trial_reward
 from dualwarp.rl.policy import load_policy, policy_actions, save_policy, train_policy
 from dualwarp.rl.prior import GeometricPrior
@@ -103,3 +106,12 @@ def test_two_ppo_iterations_and_policy_round_trip(env, tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="junk.pt"):
         load_policy(tmp_path / "junk.pt", env)
+    # The policy collects one round into the ordinary dataset format, collaboration check included.
+    rl = RLRoundSource(
+        env.source, env.prior, loaded, config=RLSamplerConfig(prior="geometric"), policy_id="test"
+    )
+    summary = collect(rl, tmp_path / "data", positives=1000, max_rounds=1, progress=False)
+    assert summary.rounds == 1 and summary.trials_run == 2
+    store = InteractionStore(tmp_path / "data")
+    assert store.config["source"] == "rl" and store.config["rl"]["policy"] == "test"
+    assert store.trial_count == 2
