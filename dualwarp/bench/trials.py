@@ -8,9 +8,14 @@ assets. Figures:
 - ``push_trials_per_s``: complete collaboration-checked trials per second (solo replays included);
 - ``push_ratio_to_bare``: world-steps/s of the whole pipeline (every world counted) over
   world-steps/s of bare ``collide + solver.step`` on the same model in the same run (a captured
-  graph on CUDA, as the pipeline is).
+  graph on CUDA, as the pipeline is);
+- with ``--record-worlds N``: ``recording_overhead_fraction``, 1 - (trials/s while a
+  :class:`dualwarp.viz.recorder.RolloutRecorder` records the pair worlds of the first N trials
+  every ``--record-stride`` steps) / (trials/s without), rounds with and without alternating on
+  the same engine.
 
-Run: ``python -m dualwarp.bench.trials --device cuda:0 --trials 1024 4096 8192``.
+Run: ``python -m dualwarp.bench.trials --device cuda:0 --trials 1024 4096 8192``;
+``python -m dualwarp.bench.trials --device cuda:0 --trials 4096 --record-worlds 16`` for the overhead.
 """
 
 from __future__ import annotations
@@ -59,7 +64,8 @@ def random_directions(count: int, generator: torch.Generator, device) -> torch.T
     return torch.stack([torch.cos(angle), torch.sin(angle), torch.zeros_like(angle)], dim=1).to(device)
 
 
-def bench_one(assets, extents, trial_count: int, device: str, rounds: int, seed: int) -> dict:
+def bench_one(assets, extents, trial_count: int, device: str, rounds: int, seed: int, *,
+              record_worlds: int = 0, record_stride: int = 10) -> dict:
     t_build = time.perf_counter()
     engine = TrialEngine([a for a in assets], task="pushing", trial_count=trial_count, device=device)
     build_s = time.perf_counter() - t_build
@@ -84,6 +90,34 @@ def bench_one(assets, extents, trial_count: int, device: str, rounds: int, seed:
     outcomes = [one_round() for _ in range(rounds)]
     _sync(engine.device)
     elapsed = time.perf_counter() - t0
+    overhead = {}
+    if record_worlds > 0:
+        from dualwarp.viz.recorder import RolloutRecorder
+
+        recorder = RolloutRecorder(range(min(record_worlds, trial_count)), stride=record_stride)
+        engine.set_recorder(recorder)
+        one_round()  # captures the recording graphs
+        _sync(engine.device)
+        plain_s = recorded_s = 0.0
+        for _ in range(rounds):  # alternate, so that drifts in clock or load hit both alike
+            for rec in (None, recorder):
+                engine.set_recorder(rec)
+                t = time.perf_counter()
+                one_round()
+                _sync(engine.device)
+                if rec is None:
+                    plain_s += time.perf_counter() - t
+                else:
+                    recorded_s += time.perf_counter() - t
+        engine.set_recorder(None)
+        overhead = {
+            "recorded_worlds": len(recorder.world_index),
+            "record_stride": record_stride,
+            "record_frames": recorder.frame_count,
+            "plain_trials_per_s": trial_count * rounds / plain_s,
+            "recorded_trials_per_s": trial_count * rounds / recorded_s,
+            "overhead_fraction": 1.0 - plain_s / recorded_s,
+        }
     for out in outcomes:
         positives += int(out.positive.sum())
         valid += int(out.valid.sum())
@@ -102,6 +136,7 @@ def bench_one(assets, extents, trial_count: int, device: str, rounds: int, seed:
         "build_s": build_s,
         "warmup_s": warm_s,
         "steps_per_trial": engine.steps_per_trial,
+        "recording": overhead,
     }
 
 
@@ -122,6 +157,11 @@ def main(argv=None) -> int:
         "--assets", type=int, default=16, help="how many training assets the batch draws from"
     )
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--record-worlds", type=int, default=0,
+        help="also measure trials/s while recording the pair worlds of this many trials (e.g. 16)",
+    )
+    parser.add_argument("--record-stride", type=int, default=10, help="recording stride [steps]")
     parser.add_argument("--no-record", action="store_true", help="print only; do not append to results.jsonl")
     args = parser.parse_args(argv)
 
@@ -145,7 +185,8 @@ def main(argv=None) -> int:
     )
     results = []
     for count in trial_counts:
-        r = bench_one(assets, extents, count, str(device), rounds, args.seed)
+        r = bench_one(assets, extents, count, str(device), rounds, args.seed,
+                      record_worlds=args.record_worlds, record_stride=args.record_stride)
         results.append(r)
         print(
             f"{r['trials']:>7} {r['worlds']:>7} {r['trials_per_s']:>10.1f} "
@@ -154,6 +195,14 @@ def main(argv=None) -> int:
             f"{r['positive_fraction']:>6.3f} {r['warmup_s']:>9.1f}",
             flush=True,
         )
+        rec = r["recording"]
+        if rec:
+            print(
+                f"        recording {rec['recorded_worlds']} worlds every {rec['record_stride']} steps: "
+                f"{rec['plain_trials_per_s']:.1f} -> {rec['recorded_trials_per_s']:.1f} trials/s, "
+                f"overhead {100.0 * rec['overhead_fraction']:.2f} %",
+                flush=True,
+            )
         if not args.no_record:
             extra = {
                 "trials": r["trials"],
@@ -174,6 +223,14 @@ def main(argv=None) -> int:
                     "bare_world_steps_per_s": r["bare_world_steps_per_s"],
                 },
             )
+            if rec:
+                append_record(
+                    "recording_overhead_fraction",
+                    rec["overhead_fraction"],
+                    "fraction",
+                    card,
+                    extra={**extra, **{k: v for k, v in rec.items() if k != "overhead_fraction"}},
+                )
     return 0
 
 

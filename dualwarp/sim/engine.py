@@ -165,7 +165,7 @@ class TrialEngine:
         self.world_count = trial_count * (3 if solo else 1)
         self.asset_count = len(assets)
         self.use_graph = self.device.is_cuda if use_graph is None else (use_graph and self.device.is_cuda)
-        self._graphs: dict[str, wp.Graph] = {}
+        self._graphs: dict[tuple, wp.Graph] = {}
 
         with wp.ScopedDevice(self.device):
             self.model = self._build_model(assets)
@@ -270,12 +270,23 @@ class TrialEngine:
         ]
 
     def set_recorder(self, recorder) -> None:
-        """Attach (or with None detach) a rollout recorder; captured step graphs are re-captured."""
+        """Attach (or with None detach) a rollout recorder.
+
+        Step graphs are captured per recorder: those without one are kept (switching recording off
+        and on costs no re-capture), those of a previous recorder are dropped.
+        """
         if recorder is not None:
             with wp.ScopedDevice(self.device):
                 recorder.attach(self)
         self.recorder = recorder
-        self._graphs.clear()
+        key = self._recorder_key()
+        self._graphs = {k: g for k, g in self._graphs.items() if k[1] is None or k[1] == key}
+
+    def _recorder_key(self):
+        """Identity of the recorder's buffers (graphs captured with them are valid while it holds)."""
+        if self.recorder is None:
+            return None
+        return (id(self.recorder), getattr(self.recorder, "generation", 0))
 
     @property
     def run_phases(self) -> list[tuple[str, int]]:
@@ -339,12 +350,13 @@ class TrialEngine:
             for _ in range(steps):
                 self._step_once(kind, steps, finger, hold_offset, record)
             return
-        graph = self._graphs.get(name)
+        key = (name, None if record < 0 else self._recorder_key())
+        graph = self._graphs.get(key)
         if graph is None:
             with wp.ScopedCapture(device=self.device) as capture:
                 for _ in range(steps):
                     self._step_once(kind, steps, finger, hold_offset, record)
-            graph = self._graphs[name] = capture.graph
+            graph = self._graphs[key] = capture.graph
             # Capture recorded the launches without running them; start the phase over.
             self._step.zero_()
         wp.capture_launch(graph)

@@ -17,6 +17,7 @@ This module needs no rerun: recording works on machines without it.
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -112,12 +113,20 @@ class RolloutRecorder:
         self.solo = bool(solo)
         self.max_rounds = int(max_rounds)
         self.rounds: list[RolloutRound] = []
-        self._engine_id: int | None = None
+        self._engine_ref: weakref.ref | None = None
+        self.generation = 0
+        """Counts buffer allocations (the engine keys its captured graphs by it)."""
 
     # -- engine side ------------------------------------------------------------------------
 
     def attach(self, engine) -> None:
-        """Allocate the frame buffer for ``engine`` (called by ``TrialEngine.set_recorder``)."""
+        """Allocate the frame buffer for ``engine`` (called by ``TrialEngine.set_recorder``).
+
+        Re-attaching to the same engine keeps the buffer (graphs captured with it stay valid);
+        every new allocation bumps :attr:`generation`.
+        """
+        if self._engine_ref is not None and self._engine_ref() is engine:
+            return
         B = engine.trial_count
         if max(self.trials) >= B:
             raise ValueError(
@@ -159,7 +168,8 @@ class RolloutRecorder:
         self._frames = wp.zeros(
             (self.frame_count, len(self.world_index), self.bodies), dtype=wp.transform, device=engine.device
         )
-        self._engine_id = id(engine)
+        self._engine_ref = weakref.ref(engine)
+        self.generation += 1
 
     def phase_frame_base(self, name: str) -> int:
         """Frame index of the first strided frame of phase ``name`` of ``run``."""
