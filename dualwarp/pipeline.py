@@ -43,6 +43,7 @@ _SMOKE = {
         "image_size": 48,
         "positives": 1000,
         "max_rounds": 2,
+        "accept_incomplete": True,
         "task_overrides": {"object_settle_steps": 40, "hold_steps": 20, "approach_speed": 1.5},
     },
     "network": {"small": True, "npoints": [32, 16, 8, 4], "hidden_dim": 32},
@@ -107,6 +108,7 @@ _FULL = {
         "positives": 10000,
         "max_rounds": None,
         "max_seconds": 540,
+        "accept_incomplete": False,
         "task_overrides": {},
     },
     "network": {"small": False},
@@ -154,6 +156,10 @@ PRESETS = {"smoke": _SMOKE, "full": _FULL}
 
 class PipelineError(RuntimeError):
     """The run directory or the configuration does not allow the pipeline to go on."""
+
+
+class PipelineIncomplete(PipelineError):
+    """A stage stopped at its time budget before finishing; running the command again resumes it."""
 
 
 def preset_config(task: str, preset: str, overrides: dict | None = None) -> dict:
@@ -241,6 +247,11 @@ def _stage_data(run_dir: Path, cfg: dict) -> dict:
         max_seconds=d.get("max_seconds"),
         progress=True,
     )
+    if not summary.complete and not d.get("accept_incomplete", False):
+        raise PipelineIncomplete(
+            f"data: {summary.positives} of {d['positives']} positives after this call's "
+            f"{summary.rounds} rounds; run the same command again to continue collecting"
+        )
     return {"positives": summary.positives, "trials": summary.trials_stored, "complete": summary.complete}
 
 
@@ -504,6 +515,9 @@ def _run(args) -> int:
             overrides["device"] = args.device
         stages = STAGE_ORDER[: STAGE_ORDER.index(args.until) + 1] if args.until else None
         times = run_pipeline(args.task, args.run_dir, preset=args.preset, overrides=overrides, stages=stages)
+    except PipelineIncomplete as e:
+        print(f"dualwarp pipeline: {e}", file=sys.stderr)
+        return 3
     except (PipelineError, ValueError) as e:
         print(f"dualwarp pipeline: {e}", file=sys.stderr)
         return 2
@@ -513,6 +527,7 @@ def _run(args) -> int:
 
 __all__ = [
     "PRESETS",
+    "PipelineIncomplete",
     "STAGE_ORDER",
     "PipelineError",
     "preset_config",

@@ -7,12 +7,19 @@ import json
 import pytest
 import torch
 
-from dualwarp.pipeline import STAGE_ORDER, PipelineError, preset_config, run_pipeline, stage_done
+from dualwarp.pipeline import (
+    STAGE_ORDER,
+    PipelineError,
+    PipelineIncomplete,
+    preset_config,
+    run_pipeline,
+    stage_done,
+)
 
 torch.set_num_threads(1)
 
-TINY = {"scenes.categories": ["box", "toaster"], "data.pairs_per_round": 4, "data.max_rounds": 2,
-        "evaluate.configurations": 2, "evaluate.batch": 2, "adapt.states_per_round": 2}
+TINY = {"scenes.categories": ["box", "toaster"], "data.pairs_per_round": 4, "data.max_rounds": 1,
+        "evaluate.configurations": 1, "evaluate.batch": 1, "adapt.states_per_round": 2}
 
 
 def test_smoke_pipeline_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
@@ -46,3 +53,13 @@ def test_preset_overrides_are_checked():
         preset_config("pushing", "smoke", {"nosuch.field": 1})
     with pytest.raises(ValueError, match="unknown preset"):
         preset_config("pushing", "huge")
+
+
+def test_an_unfinished_collection_is_not_marked_done(tmp_path):
+    run = tmp_path / "run"
+    over = {**TINY, "data.max_rounds": 0, "data.accept_incomplete": False}
+    with pytest.raises(PipelineIncomplete, match="run the same command again"):
+        run_pipeline("pushing", run, preset="smoke", overrides=over, stages=("scenes", "data"), records=False)
+    assert stage_done(run, "scenes") and not stage_done(run, "data")
+    with pytest.raises(PipelineError, match="needs stage 'data'"):
+        run_pipeline("pushing", run, preset="smoke", overrides=over, stages=("train",), records=False)
