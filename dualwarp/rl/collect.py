@@ -32,6 +32,7 @@ import torch
 
 from dualwarp.data.store import ShardData
 from dualwarp.io import write_atomic
+from dualwarp.models.pointnet2 import PointNet2Config
 from dualwarp.rl.env import DualGripperEnv
 from dualwarp.rl.policy import load_policy, policy_actions, ppo_config, save_policy, train_policy
 from dualwarp.rl.prior import (
@@ -122,7 +123,7 @@ class RLRoundSource:
         self.policy_id = policy_id
         self.env = (
             runner.env
-            if isinstance(getattr(runner, "env", None), DualGripperEnv)
+            if isinstance(getattr(runner, "env", None), DualGripperEnv) and runner.env.source is base
             else DualGripperEnv(
                 base,
                 prior,
@@ -244,7 +245,10 @@ def prepare_sampler(
                 f"for task {base.task!r}"
             )
         data = run_single_gripper_trials(base, rounds=cfg.prior_rounds, seed=cfg.seed)
-        prior = SingleGripperPrior().to(base.device)
+        # The paper's backbone needs clouds of at least its first level's 1,024 centres; smaller
+        # clouds (CPU runs, tests) get the narrow backbone.
+        small = base.cfg.points < PointNet2Config().npoints[0]
+        prior = SingleGripperPrior(PointNet2Config.small() if small else None).to(base.device)
         stats = train_prior(
             prior,
             data,
