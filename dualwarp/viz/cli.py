@@ -41,6 +41,13 @@ def register(subparsers) -> argparse.ArgumentParser:
     r.add_argument("--points", type=int, default=2048, help="points a scan")
     r.add_argument("--image-size", type=int, default=224, help="camera image size [pixels]")
     r.add_argument("--split", default="train")
+    r.add_argument(
+        "--policy",
+        choices=("random", "heuristic"),
+        default="random",
+        help="random: a collection round (random cameras, scans and interactions); heuristic: the "
+        "pushing baseline from ground-truth pose and extents (pushing only; no scan)",
+    )
     r.add_argument("--save-scan", default=None, help="write trial 0's cloud (camera-base, .npy)")
     r.add_argument(
         "--png",
@@ -117,6 +124,50 @@ def pick_world(rnd) -> int:
     return 0
 
 
+def record_heuristic_round(
+    trials: int,
+    *,
+    record: int | None = None,
+    stride: int = 10,
+    solo: bool = False,
+    device: str | None = None,
+    seed: int = 0,
+    split: str = "train",
+):
+    """Run one batch of the heuristic pushing baseline (random objects and directions), recorded.
+
+    Returns:
+        (entries, engine, recorder): the catalog entries (asset index order), the engine, and the
+        :class:`RolloutRecorder` holding the round.
+    """
+    import math
+
+    import torch
+
+    from dualwarp.baselines.heuristic import heuristic_pushing
+    from dualwarp.scenes.catalog import Catalog
+    from dualwarp.sim.engine import TrialActions, TrialEngine
+    from dualwarp.viz.recorder import RolloutRecorder
+
+    entries = list(Catalog.load().assets("pushing", split))
+    if not entries:
+        raise ValueError(f"catalog has no {split!r} pushing assets: run `dualwarp scenes build` first")
+    rec = RolloutRecorder(range(min(trials, record or trials)), stride=stride, solo=solo)
+    engine = TrialEngine(
+        [e.path for e in entries], task="pushing", trial_count=trials, device=device, recorder=rec
+    )
+    dev = engine.torch_device
+    g = torch.Generator().manual_seed(int(seed))
+    index = torch.randint(0, len(entries), (trials,), generator=g)
+    angle = torch.rand(trials, generator=g) * 2.0 * math.pi
+    direction = torch.stack([torch.cos(angle), torch.sin(angle), torch.zeros_like(angle)], dim=1).to(dev)
+    extents = torch.tensor([list(e.extents) for e in entries], dtype=torch.float32, device=dev)
+    pose = engine.reset(index.to(dev))
+    p1, R1, p2, R2 = heuristic_pushing(pose, extents[index.to(dev)], direction)
+    engine.run(TrialActions(direction, p1, R1, p2, R2))
+    return entries, engine, rec
+
+
 def run_rollout(args: argparse.Namespace) -> int:
     """``dualwarp viz rollout``."""
     if args.trials < 1 or args.stride < 1 or (args.record is not None and args.record < 1):
@@ -131,33 +182,55 @@ def run_rollout(args: argparse.Namespace) -> int:
         return _fail(str(e))
     import numpy as np
 
-    from dualwarp.viz.rollout import log_rollout, meshes_for_engine, rollout_blueprint
+    from dualwarp.viz.rollout import invalid_reason_text, log_rollout, meshes_for_engine, rollout_blueprint
 
-    source, recorder, data = record_random_round(
-        args.task,
-        args.trials,
-        record=args.record,
-        stride=args.stride,
-        solo=args.solo,
-        device=args.device,
-        seed=args.seed,
-        points=args.points,
-        image_size=args.image_size,
-        split=args.split,
-    )
+    data = None
+    if args.policy == "heuristic":
+        if args.task != "pushing" or args.save_scan:
+            return _fail("--policy heuristic runs the pushing baseline only, and takes no scan (--save-scan)")
+        try:
+            entries, engine, recorder = record_heuristic_round(
+                args.trials,
+                record=args.record,
+                stride=args.stride,
+                solo=args.solo,
+                device=args.device,
+                seed=args.seed,
+                split=args.split,
+            )
+        except ValueError as e:
+            return _fail(str(e))
+    else:
+        source, recorder, data = record_random_round(
+            args.task,
+            args.trials,
+            record=args.record,
+            stride=args.stride,
+            solo=args.solo,
+            device=args.device,
+            seed=args.seed,
+            points=args.points,
+            image_size=args.image_size,
+            split=args.split,
+        )
+        entries, engine = source.entries, source.engine
     rnd = recorder.rounds[-1]
-    meshes = meshes_for_engine([e.path for e in source.entries])
-    paths = log_rollout(rec_stream, rnd, meshes=meshes, gripper=source.engine.gripper)
+    meshes = meshes_for_engine([e.path for e in entries])
+    paths = log_rollout(rec_stream, rnd, meshes=meshes, gripper=engine.gripper)
     rec_stream.send_blueprint(rollout_blueprint(paths))
     close_recording(rec_stream)
     print(
-        f"recorded {len(paths)} worlds x {recorder.frame_count} frames (stride {args.stride}) "
-        f"of {args.task}: "
-        f"success {rnd.outcome['success'].tolist()}, valid {rnd.outcome['valid'].tolist()}"
+        f"recorded {len(paths)} worlds x {recorder.frame_count} frames (stride {args.stride}) of {args.task}"
     )
+    for i in (i for i, role in enumerate(rnd.roles) if role == "pair"):
+        o = {k: v[i].item() for k, v in rnd.outcome.items() if v[i].dim() == 0}
+        print(
+            f"  trial {int(rnd.trials[i])}: success {bool(o['success'])}, solo1 {bool(o['solo1'])}, "
+            f"solo2 {bool(o['solo2'])}, invalid: {invalid_reason_text(int(o['invalid_reason']))}"
+        )
     if args.out and not (args.spawn or args.serve_web or args.connect):
         print(f"wrote {args.out}")
-    if args.save_scan:
+    if args.save_scan and data is not None:
         from dualwarp.io import atomic_file
 
         with atomic_file(args.save_scan, "wb") as f:
@@ -167,7 +240,7 @@ def run_rollout(args: argparse.Namespace) -> int:
         from dualwarp.viz.render import render_rollout_png
 
         world = pick_world(rnd)
-        out = render_rollout_png(rnd, args.png, meshes=meshes, gripper=source.engine.gripper, world=world)
+        out = render_rollout_png(rnd, args.png, meshes=meshes, gripper=engine.gripper, world=world)
         print(f"wrote {out} (trial {int(rnd.trials[world])})")
     return 0
 

@@ -101,7 +101,7 @@ def render_rollout_png(
             faces = np.asarray(m.faces)[:: max(1, len(m.faces) // max_faces)]
             tri = np.asarray(m.vertices)[faces] @ _quat_matrix(q[f, 0, 3:]).T + q[f, 0, :3]
             polys.append(tri)
-            colors += [(0.78, 0.78, 0.72, 0.9)] * len(tri)
+            colors += [(0.78, 0.78, 0.72, 0.45)] * len(tri)
         for b in range(1, 7):
             g = (b - 1) // 3
             if not active[g]:
@@ -176,7 +176,7 @@ def render_heatmaps_png(
         ax.scatter(*pts.T, c=score_colors(s, vmin=lo, vmax=hi) / 255.0, s=point_size, depthshade=False)
         if name != "a1":
             ax.quiver(*(p1 - 0.1 * R1[:, 0]), *(0.1 * R1[:, 0]), color=(0.9, 0.3, 0.2), linewidth=2)
-        ax.set_title(f"{label}\nscores {s.min():.2f} .. {s.max():.2f}", fontsize=9)
+        ax.set_title(f"{label}\nscores {s.min():.3f} .. {s.max():.3f}", fontsize=9)
         _frame(ax, mid, half)
     if maps.proposal is not None:
         ax = fig.add_subplot(1, n, n, projection="3d")

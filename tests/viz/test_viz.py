@@ -204,3 +204,23 @@ def test_missing_rerun_gives_a_clear_message_and_recording_needs_none():
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     assert "MSG" in res.stdout and "pip install" in res.stdout
+
+
+def test_cli_reports_bad_scan_clearly(tmp_path, capsys):
+    from dualwarp.viz.cli import main
+
+    missing = tmp_path / "none.npy"
+    code = main(
+        [
+            "affordance",
+            "--untrained",
+            "--scan",
+            str(missing),
+            "--task",
+            "1,0,0",
+            "--out",
+            str(tmp_path / "h.rrd"),
+        ]
+    )
+    assert code == 2
+    assert "scan file not found" in capsys.readouterr().err
