@@ -23,6 +23,7 @@ from rsl_rl.runners import OnPolicyRunner
 from dualwarp.io import atomic_file
 
 __all__ = [
+    "DOWNWARD_GRASPS",
     "POLICY_FORMAT",
     "load_policy",
     "make_runner",
@@ -34,6 +35,11 @@ __all__ = [
 
 POLICY_FORMAT = "dualwarp.rl.policy"
 
+DOWNWARD_GRASPS = (0.0, 0.0, -1.0, 1.0, 0.0, 0.0) * 2
+"""Default mean action of an untrained actor: both grippers approach straight down (-z) with the
+finger axis along +x, i.e. top-down grasps at the prior's (mostly top) points, the orientations the
+random sampler draws around the upward normals of rims and top edges."""
+
 
 def ppo_config(
     *,
@@ -44,6 +50,7 @@ def ppo_config(
     num_learning_epochs: int = 5,
     num_mini_batches: int = 4,
     save_interval: int = 50,
+    initial_action: tuple[float, ...] | None = None,
 ) -> dict:
     """The rsl-rl 5.x runner configuration (a fresh dict; the runner mutates what it gets).
 
@@ -55,8 +62,14 @@ def ppo_config(
         num_learning_epochs: PPO epochs per iteration.
         num_mini_batches: mini-batches per epoch (at most ``num_envs``).
         save_interval: iterations between rsl-rl's own checkpoints in the log directory.
+        initial_action: mean action [12] of the untrained actor (its output layer's bias; weights
+            scaled by 0.01 so that the state barely moves it at first); default
+            :data:`DOWNWARD_GRASPS`; an empty tuple keeps rsl-rl's own initialisation (mean about 0:
+            orientations spread over SO(3), mostly invalid spawns).
     """
+    initial = DOWNWARD_GRASPS if initial_action is None else tuple(initial_action)
     return {
+        "dualwarp": {"initial_action": [float(x) for x in initial] or None},
         "num_steps_per_env": 1,
         "save_interval": int(save_interval),
         "obs_groups": {"actor": ["policy"], "critic": ["policy"]},
@@ -103,12 +116,23 @@ def make_runner(
     ``num_mini_batches`` is capped at ``env.num_envs`` (one transition per env and iteration).
     """
     cfg = copy.deepcopy(config if config is not None else ppo_config())
+    ours = cfg.pop("dualwarp", None) or {}
     cfg["algorithm"]["num_mini_batches"] = max(
         1, min(int(cfg["algorithm"]["num_mini_batches"]), env.num_envs)
     )
     runner = OnPolicyRunner(
         env, cfg, log_dir=None if log_dir is None else str(log_dir), device=str(env.device)
     )
+    initial = ours.get("initial_action")
+    if initial is not None:
+        last = [m for m in runner.alg.actor.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
+        if last.out_features != len(initial):
+            raise ValueError(
+                f"initial_action has {len(initial)} entries; the actor outputs {last.out_features}"
+            )
+        with torch.no_grad():
+            last.weight.mul_(0.01)
+            last.bias.copy_(torch.tensor(initial, dtype=last.bias.dtype, device=last.bias.device))
     runner.dualwarp_config = copy.deepcopy(config if config is not None else ppo_config())
     runner.dualwarp_config["algorithm"]["num_mini_batches"] = cfg["algorithm"]["num_mini_batches"]
     return runner

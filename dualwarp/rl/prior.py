@@ -364,7 +364,7 @@ def train_prior(
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-            critic_loss = float(loss.detach())
+            critic_loss = loss.detach()
     opt = torch.optim.Adam(prior.affordance_backbone.parameters(), lr=cfg.lr)
     opt.add_param_group({"params": prior.affordance_head.parameters()})
     K, n = cfg.affordance_points, cfg.affordance_orientations
@@ -390,11 +390,11 @@ def train_prior(
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-            affordance_loss = float(loss.detach())
+            affordance_loss = loss.detach()
     prior.eval()
     return {
-        "critic_loss": critic_loss,
-        "affordance_loss": affordance_loss,
+        "critic_loss": float(critic_loss),
+        "affordance_loss": float(affordance_loss),
         "positive_rate": positives / data.count,
     }
 

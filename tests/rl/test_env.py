@@ -13,7 +13,14 @@ from dualwarp.data.store import InteractionStore
 from dualwarp.models.rotation import rotation_to_6d
 from dualwarp.rl.collect import RLRoundSource, RLSamplerConfig
 from dualwarp.rl.env import ACTION_DIM, OBS_DIM, DualGripperEnv, RewardConfig, trial_reward
-from dualwarp.rl.policy import load_policy, policy_actions, save_policy, train_policy
+from dualwarp.rl.policy import (
+    DOWNWARD_GRASPS,
+    load_policy,
+    make_runner,
+    policy_actions,
+    save_policy,
+    train_policy,
+)
 from dualwarp.rl.prior import GeometricPrior
 from dualwarp.sim.tasks import default_task_config
 
@@ -92,7 +99,11 @@ def test_observations_and_scripted_rim_grasp(env, rims):
 
 
 def test_two_ppo_iterations_and_policy_round_trip(env, tmp_path):
-    runner = train_policy(env, 2, log_dir=tmp_path / "ppo")
+    runner = make_runner(env, log_dir=tmp_path / "ppo")
+    # The untrained actor's mean action: both grippers grasping top-down.
+    start = policy_actions(runner, env.get_observations())
+    torch.testing.assert_close(start, torch.tensor([DOWNWARD_GRASPS] * 2), atol=0.05, rtol=0.0)
+    runner = train_policy(env, 2, runner=runner)
     assert runner.current_learning_iteration == 1
     assert sorted(p.name for p in (tmp_path / "ppo").glob("model_*.pt")) == ["model_0.pt", "model_1.pt"]
     path = save_policy(tmp_path / "policy.pt", runner)
