@@ -224,3 +224,26 @@ def test_cli_reports_bad_scan_clearly(tmp_path, capsys):
     )
     assert code == 2
     assert "scan file not found" in capsys.readouterr().err
+
+
+def test_periodic_snapshots_go_on_the_train_step_timeline(tmp_path):
+    from dualwarp.models.networks import PerceptionNetworks
+    from dualwarp.viz.output import close_recording, open_recording
+    from dualwarp.viz.perception import log_perception_snapshot
+    from tests.models.conftest import small_network_config
+
+    torch.manual_seed(1)
+    nets = PerceptionNetworks(small_network_config("rotating"))
+    pcs = torch.rand(64, 3) * 0.3 - 0.15
+    path = tmp_path / "train.rrd"
+    stream = open_recording("test_train", out=path)
+    for epoch in (0, 5):
+        log_perception_snapshot(
+            stream, nets, pcs, torch.tensor([0.5]), proposals=False, step=epoch, blueprint=epoch == 0
+        )
+    close_recording(stream)
+    data = read_rrd(path)
+    assert sorted(column(data["/perception/c2/cloud"], "train_step")) == [0, 5]
+    assert "/perception/proposal/cloud" not in data
+    with pytest.raises(ValueError, match="task must have 1 values"):
+        log_perception_snapshot(stream, nets, pcs, torch.tensor([1.0, 0.0, 0.0]), proposals=False)
