@@ -14,6 +14,11 @@ Use::
 
 All inputs and outputs are torch tensors on the engine's device (shared with Warp, zero-copy).
 The model is built once; ``reset`` and ``run`` reuse it for every round of trials.
+
+Recording: ``TrialEngine(..., recorder=RolloutRecorder([0, 1], stride=10))`` (or
+``engine.set_recorder(...)``, from :mod:`dualwarp.viz.recorder`) copies the body poses of a few
+worlds into a preallocated device buffer every ``stride`` steps of ``run``, from inside the
+(graph-captured) step loop; see :mod:`dualwarp.viz.rollout` for streaming them to rerun.
 """
 
 from __future__ import annotations
