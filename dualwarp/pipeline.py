@@ -44,6 +44,7 @@ _SMOKE = {
         "positives": 1000,
         "max_rounds": 2,
         "accept_incomplete": True,
+        "keep_negatives": 1.0,
         "task_overrides": {"object_settle_steps": 40, "hold_steps": 20, "approach_speed": 1.5},
     },
     "network": {"small": True, "npoints": [32, 16, 8, 4], "hidden_dim": 32},
@@ -109,6 +110,8 @@ _FULL = {
         "max_rounds": None,
         "max_seconds": 540,
         "accept_incomplete": False,
+        # ~1-5 % of random trials are positives: keep about 2 negatives a positive (RAM: scans are in memory)
+        "keep_negatives": 0.05,
         "task_overrides": {},
     },
     "network": {"small": False},
@@ -244,6 +247,7 @@ def _stage_data(run_dir: Path, cfg: dict) -> dict:
         positives=int(d["positives"]),
         seed=cfg["seed"],
         max_rounds=d.get("max_rounds"),
+        keep_negatives=float(d.get("keep_negatives", 1.0)),
         max_seconds=d.get("max_seconds"),
         progress=True,
     )
