@@ -96,3 +96,20 @@ def test_bad_method_names_are_refused():
         build_methods(["oracle"])
     with pytest.raises(ValueError, match="needs its checkpoint"):
         build_methods(["m-where2act"])
+
+
+def test_latency_sweep_times_both_learnt_methods():
+    from dualwarp.evaluation.latency import measure_latency
+    from dualwarp.models.inference import ProposalConfig
+    from dualwarp.models.networks import NetworkConfig
+    from dualwarp.models.pointnet2 import PointNet2Config
+
+    nc = NetworkConfig(backbone=PointNet2Config.small(npoints=(32, 16, 8, 4)), hidden_dim=16)
+    pc = ProposalConfig(first_points=2, first_proposals=2, first_actions=1, second_points=2,
+                        second_proposals=2)
+    rows = measure_latency([32, 64], scans=1, repeats=1, network_config=nc, proposal_config=pc,
+                           where2act_pairs_cap=32)
+    assert [(r["method"], r["points"]) for r in rows] == [("Ours", 32), ("M-Where2Act", 32), ("Ours", 64)]
+    assert all(r["latency_ms"] > 0 for r in rows)
+    with pytest.raises(ValueError, match="fewer than the backbone"):
+        measure_latency([16], network_config=nc)
