@@ -40,6 +40,15 @@ def _box_faces(centre: np.ndarray, half: np.ndarray) -> np.ndarray:
     return v[np.array(quads)]
 
 
+def _draw_box_outline(ax, bounds: np.ndarray, pose: np.ndarray) -> None:
+    """Dashed edges of the object-frame box ``bounds`` [2, 3] [m] placed at ``pose`` [7]."""
+    c, h = 0.5 * (bounds[0] + bounds[1]), 0.5 * (bounds[1] - bounds[0])
+    rot = _quat_matrix(pose[3:])
+    for quad in _box_faces(c, h):
+        loop = np.vstack([quad, quad[:1]]) @ rot.T + pose[:3]
+        ax.plot(*loop.T, color=(0.3, 0.3, 0.3), linestyle="--", linewidth=0.6)
+
+
 def _save(fig, path: str | os.PathLike) -> Path:
     from dualwarp.io import atomic_file
 
@@ -61,6 +70,9 @@ def render_rollout_png(
     max_faces: int = 3000,
 ) -> Path:
     """Draw ``frames`` evenly spaced frames of recorded world ``world`` into a PNG.
+
+    Later frames outline (dashed) the object's bounding box at its start pose, so that the motion
+    shows.
 
     Args:
         rnd: a recorded round. path: the PNG to write (atomically).
@@ -102,6 +114,8 @@ def render_rollout_png(
             tri = np.asarray(m.vertices)[faces] @ _quat_matrix(q[f, 0, 3:]).T + q[f, 0, :3]
             polys.append(tri)
             colors += [(0.78, 0.78, 0.72, 0.45)] * len(tri)
+            if f > 0:  # where the object started: its bounding box as a dashed outline
+                _draw_box_outline(ax, np.asarray(m.bounds), q[0, 0])
         for b in range(1, 7):
             g = (b - 1) // 3
             if not active[g]:

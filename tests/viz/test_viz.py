@@ -247,3 +247,18 @@ def test_periodic_snapshots_go_on_the_train_step_timeline(tmp_path):
     assert "/perception/proposal/cloud" not in data
     with pytest.raises(ValueError, match="task must have 1 values"):
         log_perception_snapshot(stream, nets, pcs, torch.tensor([1.0, 0.0, 0.0]), proposals=False)
+
+
+def test_png_render_of_a_recorded_rollout(recorded, tmp_path):
+    from dualwarp.viz.render import render_rollout_png
+
+    engine, rec, *_ = recorded
+    box = trimesh.creation.box(
+        (0.4, 0.8, 0.4), transform=trimesh.transformations.translation_matrix((0, 0, 0.2))
+    )
+    out = render_rollout_png(
+        rec.rounds[-1], tmp_path / "r.png", meshes=[box], frames=2, gripper=engine.gripper
+    )
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError, match="world 5"):
+        render_rollout_png(rec.rounds[-1], tmp_path / "bad.png", world=5)
