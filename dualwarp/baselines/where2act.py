@@ -241,9 +241,11 @@ class Where2ActProposalConfig:
     """Fraction of the n x n pairs, ranked by the affordance, the contact pairs are drawn from."""
     critic_top_fraction: float = 0.01
     """Fraction of the pairs x proposals, ranked by the critic, the action is drawn from."""
+    scans_per_chunk: int = 16
+    """Scans processed together (bounds memory: the pair grid is [chunk, n, n, hidden])."""
 
     def __post_init__(self):
-        for name in ("candidates", "pairs", "proposals"):
+        for name in ("candidates", "pairs", "proposals", "scans_per_chunk"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"Where2ActProposalConfig.{name} must be >= 1, got {getattr(self, name)}")
         for name in ("affordance_top_fraction", "critic_top_fraction"):
@@ -293,6 +295,15 @@ def propose_where2act(
         raise ValueError(f"propose_where2act: task must have shape [{S}, {model.config.task_dim}], "
                          f"got {tuple(task.shape)}")
     valid = torch.ones(S, N, dtype=torch.bool, device=dev) if valid is None else valid.to(dev)
+    step = cfg.scans_per_chunk
+    parts = [_propose_chunk(model, pcs[i:i + step], task[i:i + step], valid[i:i + step], cfg, generator)
+             for i in range(0, S, step)]
+    return {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
+
+
+def _propose_chunk(model: MWhere2Act, pcs, task, valid, cfg: Where2ActProposalConfig, generator) -> dict:
+    S, N, _ = pcs.shape
+    dev = pcs.device
     n = min(cfg.candidates, N)
     keys = torch.rand(S, N, device=dev, generator=generator)
     keys = torch.where(valid, keys, torch.full_like(keys, -1.0))

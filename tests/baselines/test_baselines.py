@@ -180,6 +180,9 @@ def test_where2act_trains_checkpoints_and_proposes_valid_pairs(tmp_path):
     for k in ("rot1", "rot2"):
         _orthonormal(rotation_from_6d(out[k]))
     assert ((out["score"] >= 0) & (out["score"] <= 1)).all()
+    small = Where2ActProposalConfig(candidates=16, pairs=3, proposals=5, scans_per_chunk=2)
+    chunked = propose_where2act(model, pcs, torch.ones(3, 3) / math.sqrt(3), valid=valid, config=small)
+    assert all(v.shape[0] == 3 for v in chunked.values()) and (chunked["p1_index"] >= 32).all()
     # Losses are finite and the affordance term appears when asked for.
     batch = torch.utils.data.default_collate([data[i] for i in range(8)])
     losses = model.losses(batch, proposals=3)
