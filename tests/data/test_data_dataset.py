@@ -61,6 +61,13 @@ def test_items_follow_the_batch_contract(pushing_dir):
     assert torch.equal(labels, (kinds == KIND_POSITIVE).float())
     batch = next(iter(DataLoader(ds, batch_size=8, shuffle=True)))
     assert batch["pcs"].shape == (8, N, 3) and batch["success"].shape == (8,)
+    ds[0]  # opens a shard handle in this process; the worker must not reuse it
+    all_points = ds.store.read_all().scenes["points"]
+    loader = DataLoader(ds, batch_size=16, sampler=BalancedSampler(ds), num_workers=1)
+    batches = list(loader)
+    assert sum(len(b["scene"]) for b in batches) == len(loader.sampler)
+    for batch in batches:
+        assert torch.equal(batch["pcs"], all_points[batch["scene"]])
 
 
 @pytest.mark.parametrize("candidates", [None, uniform_candidates], ids=["released-rule", "uniform"])
