@@ -87,6 +87,11 @@ def main(argv: list[str] | None = None) -> int:
         help="catalog splits to report (train, test_shapes, test_categories)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed")
+    p.add_argument(
+        "--skip-table",
+        action="store_true",
+        help="skip the random/RL rates (e.g. a later call that only resumes the collection)",
+    )
     args = p.parse_args(argv)
 
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
@@ -104,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     if "train" not in args.splits:
         raise SystemExit("--splits must include train (the policy trains there)")
     sources, warmups = {}, {}
-    for split in args.splits:
+    for split in ["train"] if args.skip_table else args.splits:
         t = time.perf_counter()
         sources[split] = EngineRoundSource(
             "picking-up", config=EngineSourceConfig(split=split, **base_cfg), device=device
@@ -115,7 +120,11 @@ def main(argv: list[str] | None = None) -> int:
         f"device {dev_name}; build + warm-up [s]: {json.dumps({k: round(v, 1) for k, v in warmups.items()})}"
     )
 
-    random_counts = {s: _rates(src, args.random_rounds, args.seed * 1000 + 1) for s, src in sources.items()}
+    random_counts = (
+        {}
+        if args.skip_table
+        else {s: _rates(src, args.random_rounds, args.seed * 1000 + 1) for s, src in sources.items()}
+    )
 
     rl_cfg = RLSamplerConfig(
         prior=args.prior,
@@ -137,10 +146,14 @@ def main(argv: list[str] | None = None) -> int:
             rl_sources[split] = RLRoundSource(
                 src, train_rl.prior, train_rl.runner, config=rl_cfg, policy_id=train_rl.policy_id
             )
-    rl_counts = {s: _rates(src, args.rl_rounds, args.seed * 1000 + 500) for s, src in rl_sources.items()}
+    rl_counts = (
+        {}
+        if args.skip_table
+        else {s: _rates(src, args.rl_rounds, args.seed * 1000 + 500) for s, src in rl_sources.items()}
+    )
 
     rows, ratios = [], []
-    for split in args.splits:
+    for split in random_counts:
         for cat in sorted(set(random_counts[split]) | set(rl_counts[split])):
             rn, rp = random_counts[split].get(cat, [0, 0])
             ln, lp = rl_counts[split].get(cat, [0, 0])
@@ -153,12 +166,13 @@ def main(argv: list[str] | None = None) -> int:
                 f"| {cat} | {split} | {rn} | {100 * r_rate:.3f} | {ln} | {100 * l_rate:.2f} | "
                 f"{'>= ' if bound else ''}{ratio:.1f} |"
             )
-    print(
-        "| category | split | random valid trials | random positive % | RL valid trials | RL positive % | "
-        "RL / random |"
-    )
-    print("| --- | --- | ---: | ---: | ---: | ---: | ---: |")
-    print("\n".join(rows))
+    if rows:
+        print(
+            "| category | split | random valid trials | random positive % | RL valid trials "
+            "| RL positive % | RL / random |"
+        )
+        print("| --- | --- | ---: | ---: | ---: | ---: | ---: |")
+        print("\n".join(rows))
     finite = [r for r in ratios if r == r]
     extra = {
         "pairs_per_round": base_cfg["pairs_per_round"],

@@ -274,10 +274,9 @@ def prepare_sampler(
         save_policy(policy_path, runner, info={"iterations": cfg.ppo_iterations})
         times["ppo_seconds"] = time.perf_counter() - t
         log(f"policy: {cfg.ppo_iterations} PPO iterations -> {policy_path}")
-    record = {"config": asdict(cfg), "task": base.task, **times}
     old = rl_dir / "sampler.json"
-    if old.exists() and not times:
-        record = json.loads(old.read_text())
+    previous = json.loads(old.read_text()) if old.exists() else {}
+    record = {**previous, "config": asdict(cfg), "task": base.task, **times}
     write_atomic(old, json.dumps(record, indent=2) + "\n")
     return RLRoundSource(base, prior, runner, config=cfg, policy_id=_sha256(policy_path))
 
@@ -285,6 +284,8 @@ def prepare_sampler(
 # ----------------------------------------------------------------------------- command line
 def add_rl_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The RL sampler's options (for ``dualwarp collect --sampler rl`` and this module's command)."""
+    if any(a.dest == "rl_dir" for a in p._actions):
+        return p  # already added (e.g. by ``dualwarp collect`` itself)
     d = RLSamplerConfig()
     g = p.add_argument_group("RL sampler")
     g.add_argument("--rl-dir", metavar="DIR", help="prior, policy and rsl-rl logs (default <out>.rl)")
