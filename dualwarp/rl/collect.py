@@ -67,13 +67,13 @@ class RLSamplerConfig:
     min_distance: float = 0.25
     """Smallest distance between the two contact points [m] (relaxed to the farthest candidate on
     objects smaller than that)."""
-    prior_rounds: int = 8
+    prior_rounds: int = 4
     """Rounds of single-gripper trials the learned prior is trained on (B trials each)."""
-    prior_critic_epochs: int = 20
+    prior_critic_epochs: int = 5
     """Critic epochs of the learned prior."""
-    prior_affordance_epochs: int = 20
+    prior_affordance_epochs: int = 5
     """Affordance epochs of the learned prior."""
-    ppo_iterations: int = 200
+    ppo_iterations: int = 100
     """PPO iterations (one batch of B trials each) when no policy is found."""
     stochastic: bool = True
     """Collect with actions sampled from the policy's Gaussian (False: its mean)."""
