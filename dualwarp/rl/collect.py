@@ -34,6 +34,7 @@ from dualwarp.data.store import ShardData
 from dualwarp.io import write_atomic
 from dualwarp.models.pointnet2 import PointNet2Config
 from dualwarp.rl.env import DualGripperEnv
+from dualwarp.rl.options import add_rl_arguments
 from dualwarp.rl.policy import load_policy, policy_actions, ppo_config, save_policy, train_policy
 from dualwarp.rl.prior import (
     GeometricPrior,
@@ -282,39 +283,6 @@ def prepare_sampler(
 
 
 # ----------------------------------------------------------------------------- command line
-def add_rl_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The RL sampler's options (for ``dualwarp collect --sampler rl`` and this module's command)."""
-    if any(a.dest == "rl_dir" for a in p._actions):
-        return p  # already added (e.g. by ``dualwarp collect`` itself)
-    d = RLSamplerConfig()
-    g = p.add_argument_group("RL sampler")
-    g.add_argument("--rl-dir", metavar="DIR", help="prior, policy and rsl-rl logs (default <out>.rl)")
-    g.add_argument(
-        "--prior",
-        choices=("learned", "geometric"),
-        default=None,
-        help="contact-point prior (default learned for picking-up, geometric otherwise)",
-    )
-    g.add_argument(
-        "--top-fraction",
-        type=float,
-        default=None,
-        help="share of the best-scored points the contacts come from (default 0.1 for picking-up, "
-        "1.0 otherwise)",
-    )
-    g.add_argument(
-        "--min-pair-distance",
-        type=float,
-        default=d.min_distance,
-        metavar="M",
-        help=f"smallest contact-point distance [m] (default {d.min_distance})",
-    )
-    g.add_argument("--prior-rounds", type=int, default=d.prior_rounds, help="rounds of single-gripper trials")
-    g.add_argument("--ppo-iterations", type=int, default=d.ppo_iterations, help="PPO iterations if no policy")
-    g.add_argument("--deterministic", action="store_true", help="collect with the policy's mean action")
-    return p
-
-
 def rl_sampler_config(args: argparse.Namespace, task: str) -> RLSamplerConfig:
     """The :class:`RLSamplerConfig` of parsed arguments (task-dependent defaults filled in)."""
     picking = task == "picking-up"

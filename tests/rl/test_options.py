@@ -1,0 +1,46 @@
+"""The RL sampler's command-line options: defaults agree with RLSamplerConfig, task-dependent choices."""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+
+import pytest
+
+from dualwarp.rl.collect import RLSamplerConfig, default_rl_dir, rl_sampler_config
+from dualwarp.rl.options import add_rl_arguments
+
+
+def _parser():
+    p = argparse.ArgumentParser()
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="runs/data")
+    add_rl_arguments(p)
+    add_rl_arguments(p)  # a second call adds nothing (no argparse conflict)
+    return p
+
+
+def test_defaults_match_the_sampler_config():
+    args = _parser().parse_args([])
+    assert rl_sampler_config(args, "picking-up") == RLSamplerConfig()
+    push = rl_sampler_config(args, "pushing")
+    assert push.prior == "geometric" and push.top_fraction == 1.0
+    args = _parser().parse_args(
+        ["--prior", "geometric", "--top-fraction", "0.2", "--deterministic", "--seed", "4"]
+    )
+    cfg = rl_sampler_config(args, "picking-up")
+    assert (cfg.prior, cfg.top_fraction, cfg.stochastic, cfg.seed) == ("geometric", 0.2, False, 4)
+    assert default_rl_dir("runs/data").as_posix() == "runs/data.rl"
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match="top_fraction"):
+        RLSamplerConfig(top_fraction=0.0)
+    with pytest.raises(ValueError, match="prior"):
+        RLSamplerConfig(prior="magic")
+
+
+def test_options_import_without_torch():
+    code = "import sys, dualwarp.rl.options; assert 'torch' not in sys.modules"
+    subprocess.run([sys.executable, "-c", code], check=True)
