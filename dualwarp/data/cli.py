@@ -49,6 +49,16 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     p.add_argument("--max-rounds", type=int, help="stop after this many rounds (exit status 1 if short)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--sampler",
+        choices=("random", "rl"),
+        default="random",
+        help="how actions are chosen: random (the paper's sampler) or rl (PPO orientations over a "
+        "single-gripper prior's contact points; trains or loads it under --rl-dir)",
+    )
+    from dualwarp.rl.options import add_rl_arguments
+
+    add_rl_arguments(p)
     p.set_defaults(func=run)
     return p
 
@@ -70,6 +80,10 @@ def run(args: argparse.Namespace) -> int:
         image_size=args.image_size,
     )
     source = EngineRoundSource(args.task, config=config, device=device)
+    if args.sampler == "rl":
+        from dualwarp.rl.collect import rl_source_from_args
+
+        source = rl_source_from_args(source, args)
     summary = collect(
         source,
         args.out,

@@ -306,56 +306,14 @@ def rl_source_from_args(base, args: argparse.Namespace) -> RLRoundSource:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m dualwarp.rl.collect``: ``dualwarp collect``'s options plus the RL sampler's."""
+    """``python -m dualwarp.rl.collect``: ``dualwarp collect --sampler rl`` with the same options."""
     from dualwarp.data import cli as data_cli
-    from dualwarp.data.collect import EngineRoundSource, EngineSourceConfig, collect
-    from dualwarp.data.report import rates_table
-    from dualwarp.data.store import InteractionStore
 
     root = argparse.ArgumentParser(prog="python -m dualwarp.rl.collect")
-    sub = root.add_subparsers(dest="command")
-    p = data_cli.register(sub)
-    add_rl_arguments(p)
+    data_cli.register(root.add_subparsers(dest="command"))
     args = root.parse_args(["collect", *(sys.argv[1:] if argv is None else argv)])
-    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
-    pairs, points = data_cli.DEFAULTS["cpu" if device.startswith("cpu") else "cuda"]
-    config = EngineSourceConfig(
-        pairs_per_round=args.pairs_per_round or pairs,
-        points=args.points or points,
-        split=args.split,
-        image_size=args.image_size,
-    )
-    base = EngineRoundSource(args.task, config=config, device=device)
-    source = rl_source_from_args(base, args)
-    summary = collect(
-        source,
-        args.out,
-        positives=args.positives,
-        seed=args.seed,
-        keep_negatives=args.keep_negatives,
-        max_rounds=args.max_rounds,
-        progress=not args.no_progress,
-    )
-    print(
-        json.dumps(
-            {
-                "out": str(args.out),
-                "positives": summary.positives,
-                "trials_stored": summary.trials_stored,
-                "rounds_this_run": summary.rounds,
-                "trials_this_run": summary.trials_run,
-                "seconds": round(summary.seconds, 2),
-            }
-        )
-    )
-    print(rates_table(InteractionStore(args.out)))
-    if not summary.complete:
-        print(
-            f"stopped by --max-rounds with {summary.positives} of {args.positives} positives; "
-            "run the same command again to continue"
-        )
-        return 1
-    return 0
+    args.sampler = "rl"
+    return data_cli.run(args)
 
 
 if __name__ == "__main__":

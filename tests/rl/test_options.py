@@ -44,3 +44,26 @@ def test_bad_settings_are_refused():
 def test_options_import_without_torch():
     code = "import sys, dualwarp.rl.options; assert 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_dualwarp_collect_takes_the_rl_sampler():
+    from dualwarp.cli import build_parser
+
+    argv = [
+        "collect",
+        "--task",
+        "picking-up",
+        "--positives",
+        "3",
+        "--out",
+        "d",
+        "--sampler",
+        "rl",
+        "--prior",
+        "geometric",
+    ]
+    args = build_parser(argv).parse_args(argv)
+    assert args.sampler == "rl"
+    assert rl_sampler_config(args, args.task).prior == "geometric"
+    argv = ["collect", "--task", "pushing", "--positives", "3", "--out", "d"]
+    assert build_parser(argv).parse_args(argv).sampler == "random"
