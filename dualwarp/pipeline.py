@@ -7,7 +7,8 @@ resume inside their stage). ``RUN_DIR/config.json`` holds the whole configuratio
 must use the same one.
 
 Stages: ``scenes`` (procedural USD assets and the catalog, ``RUN_DIR/scenes/catalog.json``),
-``data`` (random interactions, :func:`dualwarp.data.collect.collect`), ``train`` (the four
+``data`` (random interactions, :func:`dualwarp.data.collect.collect`; picking-up uses the
+RL-augmented sampler of :mod:`dualwarp.rl` unless ``data.rl`` is null), ``train`` (the four
 perception stages, :func:`dualwarp.models.training.train_perception`), ``where2act`` (the
 M-Where2Act baseline), ``adapt`` (collaborative adaptation, :func:`dualwarp.adaptation.adapt`)
 and ``evaluate`` (every method on the same seeded configurations; ``RUN_DIR/evaluate/results.md``).
@@ -45,6 +46,13 @@ _SMOKE = {
         "max_rounds": 2,
         "accept_incomplete": True,
         "keep_negatives": 1.0,
+        # picking-up only: RL-augmented sampling (dualwarp.rl), tiny for the smoke run
+        "rl": {
+            "prior_rounds": 1,
+            "prior_critic_epochs": 1,
+            "prior_affordance_epochs": 1,
+            "ppo_iterations": 1,
+        },
         "task_overrides": {"object_settle_steps": 40, "hold_steps": 20, "approach_speed": 1.5},
     },
     "network": {"small": True, "npoints": [32, 16, 8, 4], "hidden_dim": 32},
@@ -112,6 +120,8 @@ _FULL = {
         "accept_incomplete": False,
         # ~1-5 % of random trials are positives: keep about 2 negatives a positive (RAM: scans are in memory)
         "keep_negatives": 0.05,
+        # picking-up only: RL-augmented sampling with dualwarp.rl's GPU defaults
+        "rl": {},
         "task_overrides": {},
     },
     "network": {"small": False},
@@ -241,6 +251,16 @@ def _stage_data(run_dir: Path, cfg: dict) -> dict:
         task_overrides=dict(d.get("task_overrides", {})),
     )
     source = EngineRoundSource(cfg["task"], config=src_cfg, catalog=_catalog(run_dir), device=cfg["device"])
+    extra = {}
+    if cfg["task"] == "picking-up" and d.get("rl") is not None:
+        # The paper's RL-augmented sampling for picking-up (random pick-ups almost never succeed).
+        from dualwarp.rl.collect import RLSamplerConfig, prepare_sampler
+
+        t0 = time.perf_counter()
+        source = prepare_sampler(
+            source, run_dir / "data" / "interactions.rl", config=RLSamplerConfig(**d["rl"])
+        )
+        extra["rl_prepare_seconds"] = time.perf_counter() - t0
     summary = collect(
         source,
         run_dir / "data" / "interactions",
@@ -256,7 +276,12 @@ def _stage_data(run_dir: Path, cfg: dict) -> dict:
             f"data: {summary.positives} of {d['positives']} positives after this call's "
             f"{summary.rounds} rounds; run the same command again to continue collecting"
         )
-    return {"positives": summary.positives, "trials": summary.trials_stored, "complete": summary.complete}
+    return {
+        "positives": summary.positives,
+        "trials": summary.trials_stored,
+        "complete": summary.complete,
+        **extra,
+    }
 
 
 def _stage_train(run_dir: Path, cfg: dict) -> dict:
