@@ -85,6 +85,9 @@ class TrialOutcome:
         initial_pose, final_pose: object poses (x, y, z, qx, qy, qz, qw) [B, 7].
         solo_displacement: object displacement in the solo worlds [m], [2, B, 3].
         solo_yaw, solo_tilt: object yaw and tilt in the solo worlds [rad], [2, B].
+        solo_tilt_direction: horizontal tilt direction in the solo worlds, [2, B, 3] (with the
+            solo displacement, yaw and tilt, enough to re-judge a solo against another task
+            parameter, e.g. the motion the pair produced).
     """
 
     success: torch.Tensor
@@ -104,6 +107,7 @@ class TrialOutcome:
     solo_displacement: torch.Tensor
     solo_yaw: torch.Tensor
     solo_tilt: torch.Tensor
+    solo_tilt_direction: torch.Tensor
 
     def to(self, device) -> TrialOutcome:
         return TrialOutcome(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})
@@ -571,6 +575,7 @@ class TrialEngine:
         disp = wp.to_torch(self._displacement).view(reps, B, 3)
         yaw = wp.to_torch(self._yaw_out).view(reps, B)
         tilt = wp.to_torch(self._tilt).view(reps, B)
+        tilt_dir = wp.to_torch(self._tilt_dir).view(reps, B, 3)
         dev = self.torch_device
         return TrialOutcome(
             success=success[0].clone(),
@@ -582,7 +587,7 @@ class TrialEngine:
             displacement=disp[0].clone(),
             yaw=yaw[0].clone(),
             tilt=tilt[0].clone(),
-            tilt_direction=wp.to_torch(self._tilt_dir)[:B].clone(),
+            tilt_direction=tilt_dir[0].clone(),
             grasp_closed=wp.to_torch(self._held_closed)[:B].bool().clone(),
             grasp_lifted=wp.to_torch(self._held_lifted)[:B].bool().clone(),
             initial_pose=wp.to_torch(self._pose0)[:B].clone(),
@@ -590,6 +595,7 @@ class TrialEngine:
             solo_displacement=disp[1:].clone() if self.solo else torch.zeros(2, B, 3, device=dev),
             solo_yaw=yaw[1:].clone() if self.solo else torch.zeros(2, B, device=dev),
             solo_tilt=tilt[1:].clone() if self.solo else torch.zeros(2, B, device=dev),
+            solo_tilt_direction=tilt_dir[1:].clone() if self.solo else torch.zeros(2, B, 3, device=dev),
         )
 
 

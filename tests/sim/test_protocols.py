@@ -91,6 +91,9 @@ def test_toppling_a_display_pushed_high(catalog):
     assert out.valid.item() and out.success.item()
     assert out.tilt.item() > math.radians(10.0)
     assert out.tilt_direction[0, 0] > math.cos(math.radians(30.0))
+    # Each high push alone tips the display the same way; the solo motion is reported for re-judging.
+    assert (out.solo_tilt[:, 0] > math.radians(10.0)).all()
+    assert (out.solo_tilt_direction[:, 0, 0] > math.cos(math.radians(30.0))).all()
 
 
 def test_picking_up_a_bucket_by_its_rims(catalog):
