@@ -330,7 +330,7 @@ class EngineRoundSource:
         t = self._lap("scan", t)
         cloud = sample_cloud(scan, self.cfg.points)
         t = self._lap("fps", t)
-        seen = (cloud.counts >= 2)[:, None].expand(B, self.cfg.points)
+        seen = cloud.distinct()
         inter = sample_interactions(cloud.points, cloud.normals, self.task, valid=seen,
                                     min_distance=self.cfg.min_pair_distance, generator=g)
         base = cloud.base_rotation  # camera-base axes as world columns [B, 3, 3]

@@ -231,7 +231,7 @@ def evaluate(
             base = cloud.base_rotation
             task_cb = (task_world if task == "rotating"
                        else (base.transpose(1, 2) @ task_world[..., None])[..., 0])
-            seen = (cloud.counts >= 2)[:, None].expand(B, cfg.points)
+            seen = cloud.distinct()
             obs = Observation(task=task, points=cloud.points, normals=cloud.normals,
                               points_world=cloud.points_world,
                               base_rotation=base, task_param=task_cb, task_world=task_world, pose=pose,

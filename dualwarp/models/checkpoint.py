@@ -43,16 +43,8 @@ def save_checkpoint(path: str | os.PathLike, payload: dict) -> Path:
     """Write ``payload`` (with ``format`` and ``format_version`` added) to ``path`` atomically."""
     path = Path(path)
     data = {"format": FORMAT, "format_version": FORMAT_VERSION, **payload}
-    with atomic_file(path, "wb") as f:
+    with atomic_file(path, "wb") as f:  # fsyncs the file and its folder
         torch.save(data, f)
-    try:
-        dir_fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
-    except OSError:
-        pass  # directories cannot be fsynced on every platform
     return path
 
 

@@ -314,7 +314,8 @@ def prepare_scans(points: torch.Tensor, *, num_points: int = 8192,
         backend: FPS backend (``"warp"`` or ``"torch"``).
 
     Returns:
-        :class:`PreparedScans`.
+        :class:`PreparedScans`: clouds centred, as the training scans are, on the box centre of all
+        input points in camera-base axes.
     """
     if points.dim() != 3 or points.shape[-1] != 3:
         raise ValueError(f"prepare_scans: points must have shape [S, N, 3], got {list(points.shape)}")
@@ -325,7 +326,9 @@ def prepare_scans(points: torch.Tensor, *, num_points: int = 8192,
     local = points.float() @ to_input  # row vectors: p_cb = R^T p
     idx = pointops.farthest_point_sample(local.contiguous(), int(num_points), backend=backend)
     pcs = gather_points(local, idx)
-    centre = pcs.mean(dim=1)
+    # The training clouds' origin (dualwarp.sensing.scan): the box centre of all scan points in
+    # camera-base axes, not the mean of the sampled points.
+    centre = 0.5 * (local.amax(dim=1) + local.amin(dim=1))
     return PreparedScans(pcs - centre[:, None], centre, to_input, idx)
 
 

@@ -67,5 +67,5 @@ def observe_round(source, generator: torch.Generator) -> Observation:
     )
     scan = source.scanner.scan(obj, pose, cams)
     cloud = sample_cloud(scan, source.cfg.points)
-    seen = (cloud.counts >= 2)[:, None].expand(B, source.cfg.points)
+    seen = cloud.distinct()
     return Observation(object_index=obj, pose=pose, cameras=cams, cloud=cloud, seen=seen)

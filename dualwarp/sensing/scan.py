@@ -168,6 +168,16 @@ class Cloud:
     base_rotation: torch.Tensor
     """Camera-base axes as world columns, shape [W, 3, 3]."""
 
+    def distinct(self) -> torch.Tensor:
+        """Which sampled points are distinct visible points, bool [W, npoint].
+
+        Farthest-point sampling takes every visible pixel once before it repeats any, so the
+        first ``counts`` points are distinct; a world that saw fewer than two pixels has none.
+        """
+        npoint = self.points.shape[1]
+        index = torch.arange(npoint, device=self.points.device)[None, :]
+        return (index < self.counts[:, None]) & (self.counts >= 2)[:, None]
+
 
 def _mesh_arrays(mesh, index: int) -> tuple[np.ndarray, np.ndarray]:
     if hasattr(mesh, "vertices") and hasattr(mesh, "faces"):

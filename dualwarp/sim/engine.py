@@ -351,6 +351,8 @@ class TrialEngine:
         With a recorder attached, the phases of :meth:`run` also copy the recorded worlds' body
         poses every ``stride`` steps (a kernel that reads the step counter on the device).
         """
+        if steps % 2:
+            raise ValueError(f"phase {name!r} has {steps} steps; captured phases need an even count")
         record = -1
         if self.recorder is not None and kind != K.PHASE_SETTLE:
             record = self.recorder.phase_frame_base(name)
@@ -406,7 +408,9 @@ class TrialEngine:
                 if yaw is None
                 else torch.as_tensor(yaw, dtype=torch.float32, device=self.torch_device)
             )
-            wp.to_torch(self._yaw).copy_(yaw_t.reshape(B).repeat(reps))
+            if yaw_t.shape != (B,):
+                raise ValueError(f"yaw must have shape ({B},) [rad], got {tuple(yaw_t.shape)}")
+            wp.to_torch(self._yaw).copy_(yaw_t.repeat(reps))
             self.stepper.select_variants(self._variant, bodies=self._object_body_ids)
 
             st = self.stepper.state

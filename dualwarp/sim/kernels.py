@@ -172,9 +172,11 @@ def plan_grippers_kernel(
         contact[w, k] = point[i, k]
         angles[w, k] = euler_xyz_from_matrix(r)
     else:
-        contact[w, k] = park[k] + a * (spawn_distance + layout.tcp_offset)
+        # Parked with identity orientation: the palm sits exactly at park[k] while spawned and held.
+        idle = wp.vec3(1.0, 0.0, 0.0)
+        approach[w, k] = idle
+        contact[w, k] = park[k] + idle * (spawn_distance + layout.tcp_offset)
         angles[w, k] = wp.vec3(0.0, 0.0, 0.0)
-        approach[w, k] = wp.vec3(1.0, 0.0, 0.0)
 
 
 @wp.func

@@ -75,6 +75,11 @@ class TaskConfig:
     def __post_init__(self):
         if self.task not in TASKS:
             raise ValueError(f"unknown task {self.task!r}; expected one of {TASKS}")
+        # A captured phase must leave the double-buffered state where it found it (even steps).
+        for name in ("object_settle_steps", "hold_steps", "close_steps"):
+            value = getattr(self, name)
+            if value < 2 or value % 2:
+                raise ValueError(f"TaskConfig.{name} must be an even count >= 2, got {value}")
 
     @property
     def picking(self) -> bool:

@@ -114,7 +114,11 @@ def test_prepare_scans_frames_round_trip():
     yaw = torch.tensor([0.3, -2.0])
     prep = prepare_scans(world, num_points=100, camera_yaw=yaw)
     assert prep.pcs.shape == (2, 100, 3)
-    assert torch.allclose(prep.pcs.mean(1), torch.zeros(2, 3), atol=1e-5)
+    # origin at the box centre of all scan points in camera-base axes, as dualwarp.sensing.scan's clouds
+    local = torch.stack([world[i] @ yaw_rotation(yaw[i : i + 1])[0] for i in range(2)])
+    box_centre = 0.5 * (local.amax(1) + local.amin(1))
+    assert torch.allclose(prep.centre, box_centre, atol=1e-5)
+    assert not torch.allclose(prep.pcs.mean(1), torch.zeros(2, 3), atol=1e-3)
     back = torch.stack([prep.points_to_input(prep.pcs[:, i]) for i in (0, 57)], 1)
     src = torch.gather(world, 1, prep.source_index[:, [0, 57], None].expand(-1, -1, 3))
     assert torch.allclose(back, src, atol=1e-5)

@@ -121,6 +121,13 @@ def test_worlds_pick_their_own_mesh_and_empty_views_are_empty(scanner):
     assert int(cloud.counts[2]) == 0 and (cloud.points[2] == 0).all()
     assert (cloud.counts[:2] > 64).all()
     assert sample_cloud(scan).points.shape == (W, DEFAULT_NPOINT_CPU, 3)  # CPU default size
+    # More samples than visible pixels: only the first `counts` are distinct points; none if blind.
+    many = int(scan.counts[0]) + 50
+    big = sample_cloud(scan, many)
+    distinct = big.distinct()
+    assert distinct.shape == (W, many)
+    assert int(distinct[0].sum()) == int(scan.counts[0]) and not distinct[2].any()
+    assert len(set(big.pixel[0][distinct[0]].tolist())) == int(scan.counts[0])
 
 
 def test_sample_cloud_is_a_farthest_sample_of_the_visible_points_in_the_base_frame(scanner):

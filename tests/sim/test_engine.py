@@ -78,6 +78,8 @@ def test_bad_inputs_are_rejected(box_engine):
         box_engine.reset(torch.tensor([0, 3]))
     with pytest.raises(ValueError, match="object_index must have shape"):
         box_engine.reset(torch.tensor([0]))
+    with pytest.raises(ValueError, match=r"yaw must have shape \(2,\)"):
+        box_engine.reset(torch.zeros(2, dtype=torch.int64), yaw=torch.zeros(3))
     box_engine.reset(torch.zeros(2, dtype=torch.int64))
     bad = push_actions([GOOD[0], GOOD[0]], [GOOD[1], GOOD[1]])
     bad.p1 = torch.tensor([[float("nan"), 0.0, 0.0], GOOD[0]])

@@ -98,3 +98,5 @@ def test_unknown_task_rejected():
         default_task_config("juggling")
     with pytest.raises(TypeError):
         replace(default_task_config("pushing"), no_such_field=1)
+    with pytest.raises(ValueError, match="hold_steps must be an even count"):
+        default_task_config("pushing", hold_steps=25)
