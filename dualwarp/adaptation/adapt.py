@@ -40,6 +40,7 @@ from dualwarp.models.checkpoint import (
     save_checkpoint,
     stage_checkpoint_path,
 )
+from dualwarp.models.rotation import quat_rotate, rotation_to_6d
 
 STATE_NAME = "state.pt"
 ITEM_KEYS = ("pcs", "task", "p1", "p2", "R1", "R2", "success", "p1_index", "p2_index")
@@ -123,14 +124,6 @@ def adaptation_rounds_done(out_dir: str | os.PathLike) -> int:
     return int(load_checkpoint(path, stage="adaptation")["step"])
 
 
-def _to_6d(R: torch.Tensor) -> torch.Tensor:
-    return torch.cat([R[:, :, 0], R[:, :, 1]], dim=-1)
-
-
-def _quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    xyz, w = q[:, :3], q[:, 3:]
-    t = 2.0 * torch.linalg.cross(xyz, v, dim=-1)
-    return v + w * t + torch.linalg.cross(xyz, t, dim=-1)
 
 
 class _Buffer(torch.utils.data.Dataset):
@@ -243,7 +236,7 @@ def adapt(
         pose = engine.reset(obj)
         up = torch.zeros(B, 3, device=dev)
         up[:, 2] = 0.5 * heights[obj]
-        cams = sample_cameras(B, target=pose[:, :3] + _quat_rotate(pose[:, 3:], up), config=camera,
+        cams = sample_cameras(B, target=pose[:, :3] + quat_rotate(pose[:, 3:], up), config=camera,
                               generator=g, device=dev)
         cloud = sample_cloud(scanner.scan(obj, pose, cams), cfg.points)
         from dualwarp.data.sampling import sample_task
@@ -262,8 +255,8 @@ def adapt(
         seen = (cloud.counts >= 2).cpu()
         part = {
             "pcs": cloud.points, "task": task_cb, "p1": cloud.points[rows, i1], "p2": cloud.points[rows, i2],
-            "R1": _to_6d(R1), "R2": _to_6d(R2), "success": out.positive.float(), "p1_index": i1,
-            "p2_index": i2,
+            "R1": rotation_to_6d(R1), "R2": rotation_to_6d(R2), "success": out.positive.float(),
+            "p1_index": i1, "p2_index": i2,
         }
         part = {k: v.detach().cpu()[seen] for k, v in part.items()}
         buf = io.BytesIO()

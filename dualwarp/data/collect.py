@@ -25,6 +25,7 @@ import torch
 from tqdm import tqdm
 
 from dualwarp.data.store import ROUND_STRIDE, DatasetError, InteractionStore, ShardData, category_stats
+from dualwarp.models.rotation import quat_rotate, rotation_to_6d
 
 
 class RoundSource(Protocol):
@@ -185,16 +186,6 @@ def collect(
 
 
 # --------------------------------------------------------------------------- the real source
-def _quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """Rotate vectors ``v`` [B, 3] by unit quaternions ``q`` [B, 4] (x, y, z, w)."""
-    xyz, w = q[:, :3], q[:, 3:]
-    t = 2.0 * torch.linalg.cross(xyz, v, dim=-1)
-    return v + w * t + torch.linalg.cross(xyz, t, dim=-1)
-
-
-def _to_6d(R: torch.Tensor) -> torch.Tensor:
-    """First two columns (approach, finger) of rotations [B, 3, 3], concatenated: [B, 6]."""
-    return torch.cat([R[:, :, 0], R[:, :, 1]], dim=-1)
 
 
 @dataclass
@@ -324,7 +315,7 @@ class EngineRoundSource:
         # The camera looks at the middle of the object's bounding box (its origin is the bottom centre).
         up = torch.zeros(B, 3, device=dev)
         up[:, 2] = 0.5 * self._height[obj]
-        cams = sample_cameras(B, target=pose[:, :3] + _quat_rotate(pose[:, 3:], up), config=self.camera,
+        cams = sample_cameras(B, target=pose[:, :3] + quat_rotate(pose[:, 3:], up), config=self.camera,
                               generator=g, device=dev)
         scan = self.scanner.scan(obj, pose, cams)
         t = self._lap("scan", t)
@@ -359,8 +350,9 @@ class EngineRoundSource:
             "trial_id": torch.zeros(B, dtype=torch.int64, device=dev),
             "task": inter.task,
             "task_world": task_world,
-            "p1": inter.p1, "R1": _to_6d(inter.R1), "p2": inter.p2, "R2": _to_6d(inter.R2),
-            "p1_world": p1w, "R1_world": _to_6d(R1w), "p2_world": p2w, "R2_world": _to_6d(R2w),
+            "p1": inter.p1, "R1": rotation_to_6d(inter.R1), "p2": inter.p2, "R2": rotation_to_6d(inter.R2),
+            "p1_world": p1w, "R1_world": rotation_to_6d(R1w),
+            "p2_world": p2w, "R2_world": rotation_to_6d(R2w),
             "p1_index": inter.index1, "p2_index": inter.index2,
             "success": out.success, "solo1": out.solo1, "solo2": out.solo2, "positive": out.positive,
             "valid": out.valid, "invalid_reason": out.invalid_reason.to(torch.int32),

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from dualwarp.baselines.common import Observation, check_actions
+from dualwarp.models.rotation import quat_rotate
 
 SPLITS = ("test_shapes", "test_categories")
 """The paper's two evaluation splits: train-category test shapes, and unseen categories."""
@@ -130,11 +131,6 @@ class EvaluationResult:
         return asdict(self)
 
 
-def _quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    xyz, w = q[:, :3], q[:, 3:]
-    t = 2.0 * torch.linalg.cross(xyz, v, dim=-1)
-    return v + w * t + torch.linalg.cross(xyz, t, dim=-1)
-
 
 def _sync(dev: torch.device) -> None:
     if dev.type == "cuda":
@@ -223,7 +219,7 @@ def evaluate(
             pose = engine.reset(obj, yaw=yaw)
             up = torch.zeros(B, 3, device=dev)
             up[:, 2] = 0.5 * heights[obj]
-            target = pose[:, :3] + _quat_rotate(pose[:, 3:], up)
+            target = pose[:, :3] + quat_rotate(pose[:, 3:], up)
             cams = cameras_from_angles(confs.azimuth[sel].to(dev), confs.elevation[sel].to(dev), count=B,
                                        target=target, config=camera, device=dev)
             cloud = sample_cloud(scanner.scan(obj, pose, cams), cfg.points)

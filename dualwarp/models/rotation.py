@@ -108,3 +108,10 @@ def random_rotations(count: int, *, generator: torch.Generator | None = None, de
         ],
         dim=-2,
     )
+
+
+def quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Rotate vectors ``v`` [B, 3] by unit quaternions ``q`` [B, 4] in (x, y, z, w) order (Warp's)."""
+    xyz, w = q[:, :3], q[:, 3:]
+    t = 2.0 * torch.linalg.cross(xyz, v, dim=-1)
+    return v + w * t + torch.linalg.cross(xyz, t, dim=-1)

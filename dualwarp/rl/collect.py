@@ -33,6 +33,7 @@ import torch
 from dualwarp.data.store import ShardData
 from dualwarp.io import write_atomic
 from dualwarp.models.pointnet2 import PointNet2Config
+from dualwarp.models.rotation import rotation_to_6d
 from dualwarp.rl.env import DualGripperEnv
 from dualwarp.rl.options import add_rl_arguments
 from dualwarp.rl.policy import load_policy, policy_actions, ppo_config, save_policy, train_policy
@@ -99,9 +100,6 @@ def _sha256(path: Path) -> str:
             h.update(block)
     return h.hexdigest()
 
-
-def _to_6d(R: torch.Tensor) -> torch.Tensor:
-    return torch.cat([R[:, :, 0], R[:, :, 1]], dim=-1)
 
 
 class RLRoundSource:
@@ -174,13 +172,13 @@ class RLRoundSource:
             "task": e["task"],
             "task_world": e["task_world"],
             "p1": cloud.points[rows, e["index1"]],
-            "R1": _to_6d(R1c),
+            "R1": rotation_to_6d(R1c),
             "p2": cloud.points[rows, e["index2"]],
-            "R2": _to_6d(R2c),
+            "R2": rotation_to_6d(R2c),
             "p1_world": e["p1"],
-            "R1_world": _to_6d(R1w),
+            "R1_world": rotation_to_6d(R1w),
             "p2_world": e["p2"],
-            "R2_world": _to_6d(R2w),
+            "R2_world": rotation_to_6d(R2w),
             "p1_index": e["index1"],
             "p2_index": e["index2"],
             "success": out.success,

@@ -11,14 +11,10 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["Observation", "observe_round", "quat_rotate"]
+from dualwarp.models.rotation import quat_rotate
 
+__all__ = ["Observation", "observe_round"]
 
-def quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """Rotate vectors ``v`` [B, 3] by unit quaternions ``q`` [B, 4] (x, y, z, w)."""
-    xyz, w = q[:, :3], q[:, 3:]
-    t = 2.0 * torch.linalg.cross(xyz, v, dim=-1)
-    return v + w * t + torch.linalg.cross(xyz, t, dim=-1)
 
 
 @dataclass
