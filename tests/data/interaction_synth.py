@@ -8,6 +8,8 @@ test infrastructure only; real data comes from :class:`dualwarp.data.collect.Eng
 from __future__ import annotations
 
 import math
+import os
+import signal
 import sys
 import time
 
@@ -119,15 +121,20 @@ def main(argv: list[str]) -> int:
 
     from dualwarp.data.collect import collect
 
-    # Slow each dataset write down (10 ms) so the parent's SIGKILL reliably lands while a shard
-    # file is open: the window is ~0.3 s instead of ~0.03 s. The store code itself is unchanged.
+    # With DUALWARP_TEST_STOP_ROUND=r, the writer stops itself (SIGSTOP) right after writing the
+    # first dataset of round r's shard, so the parent's SIGKILL lands mid-shard deterministically,
+    # however loaded the machine is. The store code itself is unchanged.
     create = h5py.Group.create_dataset
+    stop_round = os.environ.get("DUALWARP_TEST_STOP_ROUND")
+    stop_name = None if stop_round is None else f".shard-{int(stop_round):06d}.h5.tmp"
 
-    def slow_create(self, *args, **kwargs):
-        time.sleep(0.01)
-        return create(self, *args, **kwargs)
+    def stopping_create(self, *args, **kwargs):
+        result = create(self, *args, **kwargs)
+        if stop_name is not None and os.path.basename(self.file.filename) == stop_name:
+            os.kill(os.getpid(), signal.SIGSTOP)
+        return result
 
-    h5py.Group.create_dataset = slow_create
+    h5py.Group.create_dataset = stopping_create
     out, positives = argv[0], int(argv[1])
     source = SyntheticSource(pairs=256, points=2048, trials_per_scene=1, positive_rate=0.05)
     collect(source, out, positives=positives, seed=7, progress=False)

@@ -82,6 +82,15 @@ def test_keep_negatives_thins_only_negatives(tmp_path):
     assert 0.1 * negatives_run < negatives_kept < 0.45 * negatives_run
 
 
+def _stopped(pid: int) -> bool:
+    """The process is stopped (SIGSTOP), per /proc/PID/stat."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] == "T"
+    except OSError:
+        return False
+
+
 def _wait_for(predicate, timeout: float, proc: subprocess.Popen) -> None:
     end = time.monotonic() + timeout
     while not predicate():
@@ -101,10 +110,11 @@ def test_sigkill_mid_shard_then_resume(tmp_path):
     cmd = [sys.executable, str(HERE / "interaction_synth.py"), str(out), str(positives)]
     kills = 0
     for min_round in (0, 2):
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        env = {**os.environ, "DUALWARP_TEST_STOP_ROUND": str(min_round)}
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
         try:
             tmp_name = f".shard-{min_round:06d}.h5.tmp"
-            _wait_for(lambda n=tmp_name: (out / n).exists(), 120, proc)
+            _wait_for(lambda n=tmp_name, pid=proc.pid: (out / n).exists() and _stopped(pid), 120, proc)
             os.kill(proc.pid, signal.SIGKILL)
         finally:
             proc.wait(30)
