@@ -8,7 +8,8 @@ assets. Figures:
 - ``push_trials_per_s``: complete collaboration-checked trials per second (solo replays included);
 - ``push_ratio_to_bare``: world-steps/s of the whole pipeline (every world counted) over
   world-steps/s of bare ``collide + solver.step`` on the same model in the same run (a captured
-  graph on CUDA, as the pipeline is);
+  graph on CUDA, as the pipeline is), the faster of bare stepping from a freshly settled state
+  and from the state a trial leaves (so the ratio errs low);
 - with ``--record-worlds N``: ``recording_overhead_fraction``, 1 - (trials/s while a
   :class:`dualwarp.viz.recorder.RolloutRecorder` records the pair worlds of the first N trials
   every ``--record-stride`` steps) / (trials/s without), rounds with and without alternating on
@@ -123,13 +124,22 @@ def bench_one(assets, extents, trial_count: int, device: str, rounds: int, seed:
         valid += int(out.valid.sum())
     trials = trial_count * rounds
     pipeline = engine.world_count * engine.steps_per_trial * rounds / elapsed
-    bare = bare_world_steps_per_s(engine, steps=min(400, engine.steps_per_trial))
+    # Bare stepping from the two ends of a trial: the state a trial leaves (grippers pressing on
+    # the objects: most contacts) and a freshly settled one (grippers parked: fewest). The faster
+    # of the two is the reference, so the ratio errs low rather than high.
+    steps = min(400, engine.steps_per_trial)
+    bare_end = bare_world_steps_per_s(engine, steps=steps)
+    engine.reset(torch.randint(0, len(assets), (trial_count,), generator=gen).to(dev))
+    bare_start = bare_world_steps_per_s(engine, steps=steps)
+    bare = max(bare_start, bare_end)
     return {
         "trials": trial_count,
         "worlds": engine.world_count,
         "trials_per_s": trials / elapsed,
         "pipeline_world_steps_per_s": pipeline,
         "bare_world_steps_per_s": bare,
+        "bare_settled_world_steps_per_s": bare_start,
+        "bare_end_of_trial_world_steps_per_s": bare_end,
         "ratio": pipeline / bare,
         "valid_fraction": valid / trials,
         "positive_fraction": positives / trials,
@@ -221,6 +231,8 @@ def main(argv=None) -> int:
                     **extra,
                     "pipeline_world_steps_per_s": r["pipeline_world_steps_per_s"],
                     "bare_world_steps_per_s": r["bare_world_steps_per_s"],
+                    "bare_settled_world_steps_per_s": r["bare_settled_world_steps_per_s"],
+                    "bare_end_of_trial_world_steps_per_s": r["bare_end_of_trial_world_steps_per_s"],
                 },
             )
             if rec:
