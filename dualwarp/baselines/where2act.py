@@ -27,6 +27,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from dualwarp.models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from dualwarp.models.inference import draw_from_top
 from dualwarp.models.losses import critic_bce_loss, l1_loss, proposal_loss
 from dualwarp.models.networks import NetworkConfig, SplitLinear
 from dualwarp.models.pointnet2 import PointNet2SSG, gather_points
@@ -254,13 +255,6 @@ class Where2ActProposalConfig:
                                  f"got {getattr(self, name)}")
 
 
-def _draw_top(scores: torch.Tensor, fraction: float, count: int, generator) -> torch.Tensor:
-    k = max(1, min(scores.shape[-1], int(scores.shape[-1] * fraction)))
-    top = scores.topk(k, dim=-1).indices
-    pick = torch.randint(0, k, (*scores.shape[:-1], count), device=scores.device, generator=generator)
-    return torch.gather(top, -1, pick)
-
-
 @torch.no_grad()
 def propose_where2act(
     model: MWhere2Act,
@@ -315,14 +309,14 @@ def _propose_chunk(model: MWhere2Act, pcs, task, valid, cfg: Where2ActProposalCo
     aff = model.affordance(f1, f2, task[:, None, None], p1, p2)  # [S, n, n]: all pairs
     eye = torch.eye(n, dtype=torch.bool, device=dev)
     aff = torch.where(eye, torch.full_like(aff, -1.0), aff).flatten(1)
-    pair = _draw_top(aff, cfg.affordance_top_fraction, cfg.pairs, generator)  # [S, K] into n*n
+    pair = draw_from_top(aff, cfg.affordance_top_fraction, cfg.pairs, generator)  # [S, K] into n*n
     i1, i2 = pair // n, pair % n
     g1, g2 = gather_points(feats, i1), gather_points(feats, i2)  # [S, K, F]
     q1, q2 = gather_points(pts, i1), gather_points(pts, i2)
     rots = model.sample(g1, g2, task[:, None], q1, q2, cfg.proposals, generator=generator)  # [S, K, R, 12]
     score = torch.sigmoid(model.critic(g1[:, :, None], g2[:, :, None], task[:, None, None], q1[:, :, None],
                                        q2[:, :, None], rots[..., :6], rots[..., 6:])).flatten(1)
-    best = _draw_top(score, cfg.critic_top_fraction, 1, generator)[:, 0]  # [S]
+    best = draw_from_top(score, cfg.critic_top_fraction, 1, generator)[:, 0]  # [S]
     rows = torch.arange(S, device=dev)
     k = best // cfg.proposals
     rot = rots.flatten(1, 2)[rows, best]

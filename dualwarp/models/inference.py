@@ -98,7 +98,7 @@ class Proposals:
         return rotation_from_6d(self.rot2)
 
 
-def _draw_from_top(scores: torch.Tensor, fraction: float, count: int, generator) -> torch.Tensor:
+def draw_from_top(scores: torch.Tensor, fraction: float, count: int, generator) -> torch.Tensor:
     """Indices along the last axis drawn uniformly (with replacement) from the top ``fraction``."""
     k = max(1, min(scores.shape[-1], int(scores.shape[-1] * fraction)))
     top = scores.topk(k, dim=-1).indices
@@ -152,14 +152,14 @@ def _propose_chunk(n: PerceptionNetworks, pcs, task, cfg: ProposalConfig, gen) -
     s = pcs.shape[0]
     ar = torch.arange(s, device=pcs.device)
     # 1. A1 -> first contact points [S, K1]
-    idx1 = _draw_from_top(n.a1.score_all(pcs, task), cfg.affordance_top_fraction, cfg.first_points, gen)
+    idx1 = draw_from_top(n.a1.score_all(pcs, task), cfg.affordance_top_fraction, cfg.first_points, gen)
     p1 = gather_points(pcs, idx1)  # [S, K1, 3]
     # 2. P1 proposals [S, K1, R, 6], rated by C1 [S, K1, R]
     r1 = n.p1.sample(gather_points(n.p1.features(pcs), idx1), task[:, None], p1, cfg.first_proposals,
                      generator=gen)
     f_c1 = gather_points(n.c1.features(pcs), idx1)
     c1 = torch.sigmoid(n.c1.head(f_c1[:, :, None], task[:, None, None], p1[:, :, None], r1)).flatten(1)
-    sel1 = _draw_from_top(c1, cfg.critic_top_fraction, cfg.first_actions, gen)  # [S, A] into K1*R
+    sel1 = draw_from_top(c1, cfg.critic_top_fraction, cfg.first_actions, gen)  # [S, A] into K1*R
     k1 = sel1 // cfg.first_proposals
     u1_idx = torch.gather(idx1, 1, k1)  # [S, A]
     u1_p = gather_points(pcs, u1_idx)  # [S, A, 3]
@@ -167,7 +167,7 @@ def _propose_chunk(n: PerceptionNetworks, pcs, task, cfg: ProposalConfig, gen) -
     u1_score = torch.gather(c1, 1, sel1)  # [S, A]
     # 3. A2 given each u1 -> second points [S, A, K2]
     a2 = n.a2.score_all(pcs, task, u1_p, u1_r)  # [S, A, N]
-    idx2 = _draw_from_top(a2, cfg.affordance_top_fraction, cfg.second_points, gen)
+    idx2 = draw_from_top(a2, cfg.affordance_top_fraction, cfg.second_points, gen)
     a, k2 = idx2.shape[1:]
     p2 = gather_points(pcs, idx2)  # [S, A, K2, 3]
     # 4. P2 proposals [S, A, K2, R, 6], rated by C2
@@ -177,7 +177,7 @@ def _propose_chunk(n: PerceptionNetworks, pcs, task, cfg: ProposalConfig, gen) -
     f_c2 = gather_points(n.c2.features(pcs), idx2)[..., None, :]
     c2 = torch.sigmoid(n.c2.head(f_c2, task[:, None, None, None], p2[..., None, :], r2,
                                  u1_p[:, :, None, None], u1_r[:, :, None, None])).flatten(1)  # [S, A*K2*R]
-    best = _draw_from_top(c2, cfg.critic_top_fraction, 1, gen)[:, 0]  # [S]
+    best = draw_from_top(c2, cfg.critic_top_fraction, 1, gen)[:, 0]  # [S]
     r = cfg.second_proposals
     ai, ki = best // (k2 * r), (best // r) % k2
     return Proposals(
@@ -341,6 +341,7 @@ def task_to_camera_base(task: torch.Tensor, task_name: str, camera_yaw: float | 
 
 
 __all__ = [
-    "PreparedScans", "ProposalConfig", "Proposals", "SCAN_SUFFIXES", "ScanError", "load_perception",
+    "PreparedScans", "ProposalConfig", "Proposals", "SCAN_SUFFIXES", "ScanError", "draw_from_top",
+    "load_perception",
     "load_scan", "prepare_scans", "propose", "task_to_camera_base", "yaw_rotation",
 ]
