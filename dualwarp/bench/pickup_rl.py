@@ -48,7 +48,7 @@ def _tally(data, counts: dict) -> None:
 def _rates(source, rounds: int, seed: int) -> dict:
     counts: dict = defaultdict(lambda: [0, 0])
     for r in range(rounds):
-        _tally(source.run_round(r, seed + r), counts)
+        _tally(source.run_round(r, seed + r).cpu(), counts)
     return dict(counts)
 
 

@@ -40,7 +40,8 @@ class RoundSource(Protocol):
         ...
 
     def run_round(self, round_index: int, seed: int) -> ShardData:
-        """Run one round of trials, deterministic given ``seed``; ``trial_id`` is overwritten."""
+        """Run one round of trials, deterministic given ``seed``; ``trial_id`` is overwritten.
+        The data may stay on the source's device (only the trials kept are moved to the host)."""
         ...
 
 
@@ -85,7 +86,7 @@ def select_round_trials(
         ``(kept, accounted)``: the trials to store, and how many of the round's trials count as
         run (those before the cut), which the statistics cover.
     """
-    positive = data.trials["positive"]
+    positive = data.trials["positive"].cpu()
     accounted = data.trial_count
     if int(positive.sum()) > needed:
         cut = int(torch.nonzero(positive, as_tuple=False).flatten()[needed - 1]) + 1
@@ -161,7 +162,7 @@ def collect(
                     data, needed=positives - store.positive_count, keep_negatives=keep_negatives,
                     generator=generator,
                 )
-                scene = data.trials["scene"][:accounted]
+                scene = data.trials["scene"][:accounted].cpu()
                 cats = [data.categories[i] for i in scene.tolist()]
                 stats = category_stats(cats, {k: v[:accounted] for k, v in data.trials.items()})
                 t_write = time.perf_counter()
@@ -205,6 +206,17 @@ class EngineSourceConfig:
     object_yaw_range: float = 0.0
     """Objects start with a yaw uniform in [-range, range] [rad] (the released code: 0, canonical
     pose, the camera in the front half)."""
+    task_labels: str = "hindsight"
+    """``"hindsight"`` (the released code): each trial is labelled with the task parameter of the
+    motion its pair produced (pushing: the horizontal displacement direction; rotating: the yaw;
+    toppling: the tilt direction; picking-up: the displacement direction), and the pair and both
+    solo replays are judged against that label. ``"drawn"``: the parameter drawn before the trial
+    is kept (the trial must then achieve it)."""
+    spawn_retries: int = 4
+    """Redraw the interaction of a trial whose grippers would spawn in contact up to this many
+    times before simulating it (one collision pass each, no stepping); 0 keeps the first draw
+    (the trial is then stored invalid, as the released code does). Retried trials are still
+    uniform over the clear spawns."""
     task_overrides: dict = field(default_factory=dict)
     """Fields of :class:`dualwarp.sim.tasks.TaskConfig` to override. Picking-up collects with
     ``steady_tilt`` = 3 deg (the released code's collection threshold; 10 deg is for evaluation)
@@ -253,6 +265,10 @@ class EngineRoundSource:
         self.cfg = config or EngineSourceConfig()
         if self.cfg.pairs_per_round < 1 or self.cfg.points < 2:
             raise ValueError(f"need pairs_per_round >= 1 and points >= 2, got {self.cfg}")
+        if self.cfg.task_labels not in ("hindsight", "drawn"):
+            raise ValueError(f"task_labels must be 'hindsight' or 'drawn', got {self.cfg.task_labels!r}")
+        if self.cfg.spawn_retries < 0:
+            raise ValueError(f"spawn_retries must be >= 0, got {self.cfg.spawn_retries}")
         if device is None:
             device = "cuda" if torch.cuda.is_available() else "cpu"
         if catalog is None:
@@ -299,11 +315,16 @@ class EngineRoundSource:
         return now
 
     def run_round(self, round_index: int, seed: int) -> ShardData:
-        """Run one round of B random trials (deterministic in ``seed`` up to the physics' own)."""
+        """Run one round of B random trials (deterministic in ``seed`` up to the physics' own).
+
+        Returns:
+            The round's scenes and trials, on the source's device (``.cpu()`` for the host).
+        """
         from dualwarp.data.sampling import sample_interactions
         from dualwarp.sensing.camera import sample_cameras
         from dualwarp.sensing.scan import sample_cloud
-        from dualwarp.sim.engine import TrialActions
+        from dualwarp.sim.engine import rejudge
+        from dualwarp.sim.success import hindsight_task_param
 
         B, dev = self.cfg.pairs_per_round, self.device
         g = torch.Generator(device=dev).manual_seed(int(seed))
@@ -322,20 +343,33 @@ class EngineRoundSource:
         cloud = sample_cloud(scan, self.cfg.points)
         t = self._lap("fps", t)
         seen = cloud.distinct()
-        inter = sample_interactions(cloud.points, cloud.normals, self.task, valid=seen,
-                                    min_distance=self.cfg.min_pair_distance, generator=g)
         base = cloud.base_rotation  # camera-base axes as world columns [B, 3, 3]
-        rows = torch.arange(B, device=dev)
-        p1w, p2w = cloud.points_world[rows, inter.index1], cloud.points_world[rows, inter.index2]
-        R1w, R2w = base @ inter.R1, base @ inter.R2
-        task_world = inter.task if self.task == "rotating" else (base @ inter.task[:, :, None])[:, :, 0]
-        usable = inter.valid
-        eye = torch.eye(3, device=dev).expand(B, 3, 3)
-        R1w = torch.where(usable[:, None, None], R1w, eye)
-        R2w = torch.where(usable[:, None, None], R2w, eye)
+
+        def draw():
+            return sample_interactions(cloud.points, cloud.normals, self.task, valid=seen,
+                                       min_distance=self.cfg.min_pair_distance, generator=g)
+
+        inter = draw()
+        actions = self._world_actions(cloud, inter)
         t = self._lap("sample", t)
-        out = self.engine.run(TrialActions(task_param=task_world, p1=p1w, R1=R1w, p2=p2w, R2=R2w))
+        for _ in range(self.cfg.spawn_retries):
+            blocked = ~self.engine.spawn_clear(actions) & inter.valid
+            # A full batch is drawn every time, so the draws stay a function of the seed alone.
+            inter = inter.where(blocked, draw())
+            actions = self._world_actions(cloud, inter)
+        t = self._lap("spawn_check", t)
+        out = self.engine.run(actions)
         t = self._lap("trial", t)
+        task_local, task_world = inter.task, actions.task_param
+        if self.cfg.task_labels == "hindsight":
+            task_world = hindsight_task_param(self.task, out.displacement, out.yaw, out.tilt_direction,
+                                              fallback=task_world)
+            out = rejudge(out, self.task_config, task_world)
+            task_local = (task_world if self.task == "rotating"
+                          else (base.transpose(1, 2) @ task_world[:, :, None])[:, :, 0])
+        usable = inter.valid
+        rows = torch.arange(B, device=dev)
+        p1w, p2w, R1w, R2w = actions.p1, actions.p2, actions.R1, actions.R2
         cambase_yaw = torch.atan2(base[:, 1, 0], base[:, 0, 0])
         scenes = {
             "points": cloud.points,
@@ -348,7 +382,7 @@ class EngineRoundSource:
         trials = {
             "scene": rows,
             "trial_id": torch.zeros(B, dtype=torch.int64, device=dev),
-            "task": inter.task,
+            "task": task_local,
             "task_world": task_world,
             "p1": inter.p1, "R1": rotation_to_6d(inter.R1), "p2": inter.p2, "R2": rotation_to_6d(inter.R2),
             "p1_world": p1w, "R1_world": rotation_to_6d(R1w),
@@ -359,8 +393,8 @@ class EngineRoundSource:
             "displacement": out.displacement, "yaw": out.yaw, "tilt": out.tilt,
             "tilt_direction": out.tilt_direction, "final_pose": out.final_pose,
         }
-        scenes = {k: v.detach().to("cpu", torch.float32) for k, v in scenes.items()}
-        trials = {k: v.detach().cpu() for k, v in trials.items()}
+        scenes = {k: v.detach().float() for k, v in scenes.items()}
+        trials = {k: v.detach() for k, v in trials.items()}
         names = obj.cpu().tolist()
         data = ShardData(
             scenes=scenes,
@@ -368,8 +402,24 @@ class EngineRoundSource:
             assets=[self.entries[i].name for i in names],
             categories=[self.entries[i].category for i in names],
         )
-        usable = usable.cpu()
         if not bool(usable.all()):
             data = data.select_trials(usable)
         self._lap("gather", t)
         return data
+
+    def _world_actions(self, cloud: Any, inter: Any) -> Any:
+        """World-frame engine actions of camera-base ``inter`` on ``cloud`` (identity rotations
+        where the cloud had no two usable points, so that the engine's checks see finite input)."""
+        from dualwarp.sim.engine import TrialActions
+
+        B = inter.p1.shape[0]
+        base = cloud.base_rotation
+        rows = torch.arange(B, device=base.device)
+        usable = inter.valid[:, None, None]
+        eye = torch.eye(3, device=base.device).expand(B, 3, 3)
+        task_world = inter.task if self.task == "rotating" else (base @ inter.task[:, :, None])[:, :, 0]
+        return TrialActions(
+            task_param=task_world,
+            p1=cloud.points_world[rows, inter.index1], R1=torch.where(usable, base @ inter.R1, eye),
+            p2=cloud.points_world[rows, inter.index2], R2=torch.where(usable, base @ inter.R2, eye),
+        )

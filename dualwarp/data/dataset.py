@@ -27,13 +27,13 @@ grippers exchanged (``--exchange_ctpts``).
 
 Differences from the released code, on purpose:
 
-- The released collection labels each trial with the motion it achieved (hindsight), so its
-  perturbed task only needs to be far from the original. dualwarp's trials carry the task they
-  were run with, so a perturbed task must fail for the *recorded motion*: it is drawn with the
-  released rule (:func:`dualwarp.data.sampling.perturb_task`) and kept only when it is at least
-  the success tolerance away from both the original task and the recorded motion (direction
-  outside ``direction_tolerance``; rotation of the wrong sign or off by ``rotation_tolerance``),
-  so the task's success check on that motion fails.
+- A perturbed task must fail for the *recorded motion*: it is drawn with the released rule
+  (:func:`dualwarp.data.sampling.perturb_task`) and kept only when it is at least the success
+  tolerance away from both the trial's task and the recorded motion (direction outside
+  ``direction_tolerance``; rotation of the wrong sign or off by ``rotation_tolerance``), so the
+  task's success check on that motion fails. With hindsight labels (the default of
+  :class:`dualwarp.data.collect.EngineSourceConfig`, as in the released collection) the trial's
+  task is its motion; with ``task_labels="drawn"`` it is the drawn one, and both rules are needed.
 - The released code draws perturbed pushing/toppling directions from the first quadrant only
   (``random.random()`` components); here they cover the whole circle.
 - Where a category lacks enough invalid trials (or failures), the shortfall is filled from the

@@ -30,7 +30,7 @@ baseline, and :func:`perturb_task` the task-perturbed negatives of the released 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import torch
 
@@ -133,6 +133,14 @@ class Interactions:
     """Task parameter, shape [B, 3] (unit vector) or [B, 1] (rotating: angle [rad])."""
     valid: torch.Tensor
     """The cloud had two usable points (else indices are 0 and the actions meaningless), [B] bool."""
+
+    def where(self, take: torch.Tensor, other: Interactions) -> Interactions:
+        """Rows of ``other`` where ``take`` ([B] bool) is True, rows of ``self`` elsewhere."""
+        def pick(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+            return torch.where(take.reshape(-1, *([1] * (a.dim() - 1))), b, a)
+
+        return Interactions(**{f.name: pick(getattr(self, f.name), getattr(other, f.name))
+                               for f in fields(self)})
 
 
 def orthonormal_basis(n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -156,7 +156,8 @@ def _resolve_shape(spec: FieldSpec, points: int, dim: int) -> tuple[int, ...]:
 
 @dataclass
 class ShardData:
-    """The contents of one shard as torch tensors (CPU).
+    """The contents of one shard as torch tensors, all on one device (written from the CPU:
+    :meth:`InteractionStore.write_shard` moves them there).
 
     Attributes:
         scenes: ``SCENE_FIELDS`` name -> tensor with ``S`` rows.
@@ -185,19 +186,28 @@ class ShardData:
         """Number of positive trials (pair succeeded, neither gripper alone did)."""
         return int(self.trials["positive"].sum())
 
+    def cpu(self) -> ShardData:
+        """The same data with every tensor on the CPU (self when it is there already)."""
+        if all(t.device.type == "cpu" for t in (*self.scenes.values(), *self.trials.values())):
+            return self
+        return ShardData(scenes={k: v.cpu() for k, v in self.scenes.items()},
+                         trials={k: v.cpu() for k, v in self.trials.items()},
+                         assets=list(self.assets), categories=list(self.categories))
+
     def select_trials(self, index: torch.Tensor) -> ShardData:
         """Keep the trials ``index`` (int64 rows or a bool mask [T]) and only the scenes they use.
 
         Returns:
             A new ``ShardData`` whose ``trials["scene"]`` points into its own compacted scenes.
         """
-        index = torch.as_tensor(index)
+        device = self.trials["scene"].device
+        index = torch.as_tensor(index).to(device)
         if index.dtype == torch.bool:
             index = torch.nonzero(index, as_tuple=False).flatten()
         trials = {k: v[index] for k, v in self.trials.items()}
         used = torch.unique(trials["scene"], sorted=True)
-        remap = torch.full((self.scene_count,), -1, dtype=torch.int64)
-        remap[used] = torch.arange(used.numel(), dtype=torch.int64)
+        remap = torch.full((self.scene_count,), -1, dtype=torch.int64, device=device)
+        remap[used] = torch.arange(used.numel(), dtype=torch.int64, device=device)
         trials["scene"] = remap[trials["scene"]]
         scenes = {k: v[used] for k, v in self.scenes.items()}
         keep = used.tolist()
@@ -268,6 +278,7 @@ def category_stats(categories: Sequence[str], trials: dict[str, torch.Tensor]) -
     names = sorted(set(categories))
     lookup = {c: i for i, c in enumerate(names)}
     cat = torch.tensor([lookup[c] for c in categories], dtype=torch.int64)
+    trials = {k: trials[k].cpu() for k in ("valid", "invalid_reason", *STAT_KEYS[2:])}
     valid = trials["valid"]
     reason = trials["invalid_reason"].to(torch.int64)
     out: dict[str, dict] = {c: {} for c in names}
@@ -738,6 +749,7 @@ class InteractionStore:
         self._require_writer()
         if round_index < self.next_round:
             raise ValueError(f"round {round_index} already stored; next round is {self.next_round}")
+        data = data.cpu()
         data.validate(task=self.task, points=self.points, where=f"round {round_index}")
         stats = stats or {}
         name = shard_name(round_index)

@@ -56,7 +56,7 @@ def run_batch(args: argparse.Namespace):
     )
     t0 = time.perf_counter()
     source = EngineRoundSource(args.task, config=config, device=device)
-    shard = source.run_round(0, seed=args.seed)
+    shard = source.run_round(0, seed=args.seed).cpu()
     return shard, time.perf_counter() - t0, device
 
 

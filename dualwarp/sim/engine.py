@@ -24,7 +24,7 @@ worlds into a preallocated device buffer every ``stride`` steps of ``run``, from
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import newton
@@ -36,6 +36,7 @@ from dualwarp.sim import kernels as K
 from dualwarp.sim.gripper import GripperSpec, add_gripper
 from dualwarp.sim.physics import PhysicsConfig, Stepper
 from dualwarp.sim.success import (
+    judge_motion,
     measure_motion_kernel,
     task_success_kernel,
     thresholds_from_config,
@@ -239,6 +240,7 @@ class TrialEngine:
         self._yaw = wp.zeros(W, dtype=float)
         self._park = wp.array([wp.vec3(*p) for p in PARK_POSITIONS], dtype=wp.vec3)
         self._invalid = wp.zeros(W, dtype=wp.int32)
+        self._spawn_flags = wp.zeros(W, dtype=wp.int32)
         self._pose0 = wp.zeros(W, dtype=wp.transform)
         self._pose1 = wp.zeros(W, dtype=wp.transform)
         self._speed = wp.zeros(W, dtype=wp.vec2)
@@ -448,8 +450,8 @@ class TrialEngine:
             )
         return wp.to_torch(self._pose0)[:B].clone()
 
-    def run(self, actions: TrialActions) -> TrialOutcome:
-        """Execute one batch of actions on the objects placed by the last :meth:`reset`."""
+    def _load_actions(self, actions: TrialActions) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Validate ``actions`` and copy them into the engine's buffers; returns (p, R, param)."""
         B = self.trial_count
         dev = self.torch_device
         p = torch.stack([_as(actions.p1, (B, 3), "p1", dev), _as(actions.p2, (B, 3), "p2", dev)], dim=1)
@@ -460,27 +462,61 @@ class TrialEngine:
             param = torch.cat([param, torch.zeros(B, 2, device=dev)], dim=1)
         param = _as(param, (B, 3), "task_param", dev)
         reps = self.world_count // B
+        wp.to_torch(self._point).copy_(p)
+        wp.to_torch(self._rotation).copy_(R)
+        wp.to_torch(self._task_param).copy_(param.repeat(reps, 1))
+        return p, R, param
+
+    def _place_grippers(self) -> None:
+        """Put each world's active grippers at their spawn poses (idle ones parked), from the
+        loaded actions; the objects stay where :meth:`reset` left them."""
+        cfg = self.config
+        L = self.layout
+        wp.launch(
+            K.plan_grippers_kernel,
+            dim=(self.world_count, 2),
+            inputs=[L, self.trial_count, int(self.solo), self._point, self._rotation, cfg.spawn_distance,
+                    self._park],
+            outputs=[self._active, self._contact, self._approach, self._angles],
+        )
+        st = self.stepper.state
+        spawn_fingers = L.finger_open if cfg.picking else 0.0
+        wp.launch(
+            K.place_grippers_kernel,
+            dim=(self.world_count, 2),
+            inputs=[L, cfg.spawn_distance, spawn_fingers, self._contact, self._approach, self._angles],
+            outputs=[st.joint_q, st.joint_qd, self.stepper.control.joint_target_q],
+        )
+        newton.eval_fk(self.model, st.joint_q, st.joint_qd, st)
+
+    def spawn_clear(self, actions: TrialActions) -> torch.Tensor:
+        """Which trials of ``actions`` would spawn clear of everything (no simulation step).
+
+        Places the grippers as :meth:`run` would, runs one collision pass and applies the spawn
+        contact check of :meth:`run`; the objects placed by the last :meth:`reset` are untouched,
+        so a caller can redraw the actions of the trials that fail and ask again.
+
+        Returns:
+            bool [B]: True where no world of the trial has a gripper within
+            ``config.spawn_contact_tolerance`` of the object, the ground or the other gripper.
+        """
+        B = self.trial_count
+        with wp.ScopedDevice(self.device):
+            self._load_actions(actions)
+            self._place_grippers()
+            self._spawn_flags.zero_()
+            self._check_spawn_contacts(self._spawn_flags)
+            hit = wp.to_torch(self._spawn_flags).view(-1, B)
+        return (hit == 0).all(dim=0)
+
+    def run(self, actions: TrialActions) -> TrialOutcome:
+        """Execute one batch of actions on the objects placed by the last :meth:`reset`."""
         cfg = self.config
         L = self.layout
         with wp.ScopedDevice(self.device):
-            wp.to_torch(self._point).copy_(p)
-            wp.to_torch(self._rotation).copy_(R)
-            wp.to_torch(self._task_param).copy_(param.repeat(reps, 1))
-            wp.launch(
-                K.plan_grippers_kernel,
-                dim=(self.world_count, 2),
-                inputs=[L, B, int(self.solo), self._point, self._rotation, cfg.spawn_distance, self._park],
-                outputs=[self._active, self._contact, self._approach, self._angles],
-            )
+            p, R, param = self._load_actions(actions)
+            self._place_grippers()
             st = self.stepper.state
-            spawn_fingers = L.finger_open if cfg.picking else 0.0
-            wp.launch(
-                K.place_grippers_kernel,
-                dim=(self.world_count, 2),
-                inputs=[L, cfg.spawn_distance, spawn_fingers, self._contact, self._approach, self._angles],
-                outputs=[st.joint_q, st.joint_qd, self.stepper.control.joint_target_q],
-            )
-            newton.eval_fk(self.model, st.joint_q, st.joint_qd, st)
             self._snapshot_safe_state()
             self._check_spawn_contacts()
             if self.recorder is not None:
@@ -540,7 +576,8 @@ class TrialEngine:
                 self.recorder.end_round(self, p, R, param, outcome)
         return outcome
 
-    def _check_spawn_contacts(self) -> None:
+    def _check_spawn_contacts(self, flags: wp.array | None = None) -> None:
+        """OR ``INVALID_SPAWN_CONTACT`` into ``flags`` (default: the trial's invalid flags) per world."""
         stp = self.stepper
         stp.collision.collide(stp.state, stp.contacts)
         c = stp.contacts
@@ -561,7 +598,7 @@ class TrialEngine:
                 self.layout.body_stride,
                 self.config.spawn_contact_tolerance,
             ],
-            outputs=[self._invalid],
+            outputs=[self._invalid if flags is None else flags],
         )
 
     def _outcome(self) -> TrialOutcome:
@@ -601,6 +638,36 @@ class TrialEngine:
             solo_tilt=tilt[1:].clone() if self.solo else torch.zeros(2, B, device=dev),
             solo_tilt_direction=tilt_dir[1:].clone() if self.solo else torch.zeros(2, B, 3, device=dev),
         )
+
+
+def rejudge(
+    outcome: TrialOutcome, config: TaskConfig, task_param: torch.Tensor, *, solo: bool = True
+) -> TrialOutcome:
+    """``outcome`` judged against another task parameter (e.g. the motion the pair produced).
+
+    The pair and both solo replays are checked with ``config``'s thresholds against
+    ``task_param`` ([B, 3] world-frame unit vectors, or [B, 1] / [B] angles [rad] for rotating);
+    validity, motion and grasps are kept. ``solo=False``: the solos stay False (no replay ran).
+    """
+    B = outcome.success.shape[0]
+    dev = outcome.displacement.device
+    param = torch.as_tensor(task_param, dtype=torch.float32, device=dev)
+    if config.task == "rotating":
+        param = torch.cat([param.reshape(B, -1)[:, :1], torch.zeros(B, 2, device=dev)], dim=1)
+    param = _as(param, (B, 3), "task_param", dev)
+    verdict = judge_motion(
+        config,
+        param.repeat(3, 1),
+        torch.cat([outcome.displacement[None], outcome.solo_displacement]).reshape(3 * B, 3),
+        torch.cat([outcome.yaw[None], outcome.solo_yaw]).reshape(3 * B),
+        torch.cat([outcome.tilt[None], outcome.solo_tilt]).reshape(3 * B),
+        torch.cat([outcome.tilt_direction[None], outcome.solo_tilt_direction]).reshape(3 * B, 3),
+    ).view(3, B)
+    success = verdict[0]
+    solo1 = verdict[1] if solo else torch.zeros_like(success)
+    solo2 = verdict[2] if solo else torch.zeros_like(success)
+    return replace(outcome, success=success, solo1=solo1, solo2=solo2,
+                   positive=outcome.valid & success & ~solo1 & ~solo2)
 
 
 def _as(x, shape, name, device) -> torch.Tensor:

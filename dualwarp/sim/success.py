@@ -12,6 +12,7 @@ The four checks follow the paper's definitions with every threshold from :class:
 
 from __future__ import annotations
 
+import torch
 import warp as wp
 
 from dualwarp.sim.tasks import TASKS, TaskConfig
@@ -193,3 +194,75 @@ def check_success(cfg: TaskConfig, task_param, pose0, pose1, *, device=None) -> 
         device=device,
     )
     return out
+
+
+def judge_motion(cfg: TaskConfig, task_param: torch.Tensor, displacement: torch.Tensor, yaw: torch.Tensor,
+                 tilt: torch.Tensor, tilt_direction: torch.Tensor) -> torch.Tensor:
+    """``cfg``'s success check on measured motions given as torch tensors (any device).
+
+    Args:
+        task_param: [N, 3] (rotating: x holds the angle [rad]).
+        displacement: [N, 3] [m]. yaw, tilt: [N] [rad]. tilt_direction: [N, 3].
+
+    Returns:
+        bool [N], the same verdict as the engine's own check (one implementation: ``task_succeeded``).
+    """
+    n = displacement.shape[0]
+    for name, t, shape in (("task_param", task_param, (n, 3)), ("displacement", displacement, (n, 3)),
+                           ("yaw", yaw, (n,)), ("tilt", tilt, (n,)),
+                           ("tilt_direction", tilt_direction, (n, 3))):
+        if tuple(t.shape) != shape:
+            raise ValueError(f"{name} must have shape {shape}, got {tuple(t.shape)}")
+    dev = displacement.device
+    success = torch.zeros(n, dtype=torch.int32, device=dev)
+    if n == 0:
+        return success.bool()
+
+    def vec(t: torch.Tensor) -> wp.array:
+        return wp.from_torch(t.detach().to(dev, torch.float32).contiguous(), dtype=wp.vec3)
+
+    def flt(t: torch.Tensor) -> wp.array:
+        return wp.from_torch(t.detach().to(dev, torch.float32).contiguous())
+
+    from dualwarp.sensing._interop import launch_scope
+
+    with launch_scope(dev):
+        wp.launch(
+            task_success_kernel,
+            dim=n,
+            inputs=[thresholds_from_config(cfg), vec(task_param), vec(displacement), flt(yaw), flt(tilt),
+                    vec(tilt_direction)],
+            outputs=[wp.from_torch(success)],
+        )
+    return success.bool()
+
+
+def hindsight_task_param(task: str, displacement: torch.Tensor, yaw: torch.Tensor,
+                         tilt_direction: torch.Tensor, fallback: torch.Tensor) -> torch.Tensor:
+    """The task parameter that names the motion a trial produced (world frame).
+
+    The released DualAfford collection labels each trial with what the pair did: pushing with
+    the horizontal direction of the displacement, rotating with the achieved yaw, toppling with
+    the tilt direction, picking-up with the direction of the displacement. Where the motion has
+    no direction (it did not move), ``fallback`` (the parameter drawn before the trial) is kept.
+
+    Args:
+        task: task name.
+        displacement: object displacement [m], [B, 3]. yaw: [B] [rad]. tilt_direction: [B, 3].
+        fallback: [B, 3], or [B, 1] for rotating (angle [rad]).
+
+    Returns:
+        [B, 3] unit vectors, or [B, 1] angles [rad] for rotating.
+    """
+    if task == "rotating":
+        return yaw.reshape(-1, 1).to(fallback.dtype)
+    if task == "pushing":
+        motion = torch.cat([displacement[:, :2], torch.zeros_like(displacement[:, 2:])], dim=1)
+    elif task == "toppling":
+        motion = tilt_direction
+    elif task == "picking-up":
+        motion = displacement
+    else:
+        raise ValueError(f"unknown task {task!r}; expected one of {TASKS}")
+    norm = motion.norm(dim=1, keepdim=True)
+    return torch.where(norm > 1e-9, motion / norm.clamp_min(1e-12), fallback)

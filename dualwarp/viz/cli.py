@@ -109,7 +109,7 @@ def record_random_round(
     source = EngineRoundSource(task, config=cfg, device=device)
     rec = RolloutRecorder(range(min(trials, record or trials)), stride=stride, solo=solo)
     source.engine.set_recorder(rec)
-    data = source.run_round(0, seed)
+    data = source.run_round(0, seed).cpu()
     return source, rec, data
 
 

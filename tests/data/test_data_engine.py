@@ -107,6 +107,23 @@ def test_one_round_is_a_consistent_shard(collected):
     assert torch.equal(tr["valid"], tr["invalid_reason"] == 0)
     stats = store.stats()
     assert stats["Box"]["trials"] == 4 and stats["Box"]["positive"] == int(pos.sum())
+    # Hindsight labels (the default): the task is the horizontal direction the pair moved the object.
+    flat = tr["displacement"] * torch.tensor([1.0, 1.0, 0.0])
+    moved = flat.norm(dim=1) > 1e-6
+    assert moved.any()
+    torch.testing.assert_close(tr["task_world"][moved], torch.nn.functional.normalize(flat[moved], dim=1),
+                               atol=1e-5, rtol=0)
+
+
+def test_spawn_retries_redraw_blocked_spawns(tmp_path):
+    catalog = _TinyCatalog(tmp_path)
+    blocked = {}
+    for retries in (0, 4):
+        config = EngineSourceConfig(pairs_per_round=16, points=128, image_size=64, spawn_retries=retries)
+        source = EngineRoundSource("pushing", config=config, catalog=catalog, device="cpu")
+        data = source.run_round(0, 7).cpu()
+        blocked[retries] = int(((data.trials["invalid_reason"] & 1) > 0).sum())
+    assert blocked[0] >= 3 and blocked[4] == 0, blocked
 
 
 def test_dataset_over_engine_data(collected):

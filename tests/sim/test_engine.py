@@ -5,7 +5,7 @@ import torch
 import warp as wp
 
 from dualwarp.sim import kernels as K
-from dualwarp.sim.engine import TrialActions
+from dualwarp.sim.engine import TrialActions, rejudge
 
 from .conftest import frame
 
@@ -41,6 +41,32 @@ def test_pair_push_moves_box_and_spawn_inside_is_invalid(box_engine):
     assert out.success[0]
     assert float(out.displacement[0, 0]) > 0.05
     assert abs(float(out.displacement[0, 1])) < 0.01
+
+
+def test_spawn_clear_predicts_the_spawn_check_and_changes_nothing(box_engine):
+    actions = push_actions([GOOD[0], INSIDE[0]], [GOOD[1], INSIDE[1]])
+    plain = run_batch(box_engine, actions)
+    box_engine.reset(torch.zeros(2, dtype=torch.int64))
+    assert box_engine.spawn_clear(actions).tolist() == [True, False]
+    assert box_engine.spawn_clear(push_actions([GOOD[0]] * 2, [GOOD[1]] * 2)).tolist() == [True, True]
+    checked = box_engine.run(actions)  # the objects were not disturbed by the checks
+    for name in ("success", "valid", "invalid_reason", "final_pose", "displacement"):
+        assert torch.equal(getattr(plain, name), getattr(checked, name)), name
+
+
+def test_rejudge_against_the_motion_the_pair_made(box_engine):
+    sideways = push_actions([GOOD[0], GOOD[0]], [GOOD[1], GOOD[1]])
+    sideways.task_param = torch.tensor([[0.0, 1.0, 0.0]] * 2)  # asked for +y, pushed along +x
+    out = run_batch(box_engine, sideways)
+    assert not out.success.any()
+    moved = torch.nn.functional.normalize(out.displacement * torch.tensor([1.0, 1.0, 0.0]), dim=1)
+    again = rejudge(out, box_engine.config, moved)
+    assert again.success.all() and torch.equal(again.valid, out.valid)
+    assert torch.equal(again.positive, again.valid & again.success & ~again.solo1 & ~again.solo2)
+    # Same verdicts as the engine's own check when judged against the parameter it ran with.
+    same = rejudge(out, box_engine.config, sideways.task_param)
+    for name in ("success", "solo1", "solo2", "positive"):
+        assert torch.equal(getattr(same, name), getattr(out, name)), name
 
 
 def test_same_batch_same_outcome(box_engine):

@@ -100,3 +100,44 @@ def test_unknown_task_rejected():
         replace(default_task_config("pushing"), no_such_field=1)
     with pytest.raises(ValueError, match="hold_steps must be an even count"):
         default_task_config("pushing", hold_steps=25)
+
+
+@pytest.mark.parametrize("task", ["pushing", "rotating", "toppling", "picking-up"])
+def test_judge_motion_agrees_with_the_kernel_check(task):
+    import torch
+
+    from dualwarp.sim.success import judge_motion
+
+    rng = np.random.default_rng(3)
+    finals = [pose(rng.normal(0, 0.06, 3) * [1, 1, 1 if task == "picking-up" else 0], rng.normal(0, 0.25, 3))
+              for _ in range(64)]
+    l = {"rotating": (30 * DEG, 0.0, 0.0), "picking-up": (0.6, 0.0, 0.8)}.get(task, (0.0, 1.0, 0.0))
+    out = run(task, l, finals)
+    verdict = judge_motion(
+        default_task_config(task), torch.tensor([l] * 64, dtype=torch.float32),
+        *(torch.from_numpy(out[k]) for k in ("displacement", "yaw", "tilt", "tilt_direction")),
+    )
+    np.testing.assert_array_equal(verdict.numpy(), out["success"].astype(bool))
+    assert 0 < int(verdict.sum()) < 64 or task == "picking-up"
+
+
+def test_hindsight_task_param_names_the_motion():
+    import torch
+
+    from dualwarp.sim.success import hindsight_task_param
+
+    disp = torch.tensor([[0.3, 0.4, 0.2], [0.0, 0.0, 0.0]])
+    yaw = torch.tensor([0.5, -0.2])
+    tilt_dir = torch.tensor([[0.0, -1.0, 0.0], [0.0, 0.0, 0.0]])
+    fallback = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    push = hindsight_task_param("pushing", disp, yaw, tilt_dir, fallback)
+    # The second trial did not move: the drawn parameter is kept.
+    torch.testing.assert_close(push, torch.tensor([[0.6, 0.8, 0.0], [0.0, 1.0, 0.0]]))
+    topple = hindsight_task_param("toppling", disp, yaw, tilt_dir, fallback)
+    torch.testing.assert_close(topple, torch.tensor([[0.0, -1.0, 0.0], [0.0, 1.0, 0.0]]))
+    lift = hindsight_task_param("picking-up", disp, yaw, tilt_dir, fallback)
+    torch.testing.assert_close(lift[0], disp[0] / disp[0].norm())
+    rot = hindsight_task_param("rotating", disp, yaw, tilt_dir, torch.zeros(2, 1))
+    torch.testing.assert_close(rot, yaw[:, None])
+    with pytest.raises(ValueError, match="unknown task"):
+        hindsight_task_param("lifting", disp, yaw, tilt_dir, fallback)
