@@ -122,9 +122,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fps-points", type=int, default=30000, help="points per FPS cloud")
     parser.add_argument("--fps-npoint", type=int, default=8192, help="FPS samples per cloud")
     parser.add_argument("--cloud", choices=("surface", "cube"), default="surface", help="FPS cloud shape")
-    parser.add_argument("--bucket-size", type=int, default=32, help="FPS kernel bucket size")
-    parser.add_argument("--group-size", type=int, default=8, help="FPS kernel buckets per group")
-    parser.add_argument("--block-dim", type=int, default=128, help="FPS threads per cloud (CUDA)")
+    parser.add_argument("--algorithm", choices=("auto", "chunk", "bucket"), default="auto", help="FPS kernel")
+    parser.add_argument("--bucket-size", type=int, default=32, help="FPS bucket kernel: points per bucket")
+    parser.add_argument("--group-size", type=int, default=8, help="FPS kernels: buckets (chunks) per group")
+    parser.add_argument("--block-dim", type=int, default=None, help="FPS threads per cloud (CUDA; default "
+                        "256 chunk, 128 bucket)")
+    parser.add_argument("--sweep", action="store_true", help="time several FPS kernel settings, check each "
+                        "against the torch reference on two clouds, record the fastest")
     parser.add_argument("--repeat", type=int, default=3, help="timed runs per figure (median reported)")
     parser.add_argument("--reference", action="store_true", help="also time the torch FPS reference")
     parser.add_argument("--only", choices=("all", "scan", "fps"), default="all", help="which figures to run")
@@ -187,35 +191,59 @@ def bench_scan(args, device: torch.device, worlds: int, npoint: int, record) -> 
 
 
 
+def pick_distances(xyz: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """Distance of each FPS pick to the nearest earlier pick [m], shape [npoint - 1] (one cloud
+    [N, 3], indices [npoint]); two correct FPS runs give the same sequence up to ties."""
+    picked = xyz[idx]
+    d = torch.cdist(picked, picked)
+    d = d.masked_fill(torch.ones_like(d, dtype=torch.bool).triu(), float("inf"))
+    return d.amin(dim=1)[1:]
+
+
+SWEEP = (
+    [{"algorithm": "chunk", "block_dim": b, "group_size": g} for b in (128, 256, 512) for g in (4, 8, 16)]
+    + [{"algorithm": "bucket", "block_dim": 128, "group_size": 8, "bucket_size": 32}]
+)
+"""FPS kernel settings timed by ``--sweep``."""
+
+
 def bench_fps(args, device: torch.device, fps_clouds: int, record) -> None:
     """Farthest-point sampling of many large clouds (and optionally the torch reference)."""
     xyz = make_clouds(args.cloud, fps_clouds, args.fps_points, args.seed, device)
-    fps_extra = {
-        "clouds": fps_clouds,
-        "points": args.fps_points,
-        "npoint": args.fps_npoint,
-        "cloud": args.cloud,
-        "bucket_size": args.bucket_size,
-        "group_size": args.group_size,
-        "block_dim": args.block_dim,
-    }
-    times = _timed(
-        lambda: farthest_point_sample(
-            xyz,
-            args.fps_npoint,
-            bucket_size=args.bucket_size,
-            group_size=args.group_size,
-            block_dim=args.block_dim,
-        ),
-        device,
-        args.repeat,
-    )
-    record("fps_8192_of_30000_x1024_ms", 1e3 * statistics.median(times), "ms", fps_extra)
+    common = {"clouds": fps_clouds, "points": args.fps_points, "npoint": args.fps_npoint, "cloud": args.cloud}
+    given = {"algorithm": args.algorithm, "block_dim": args.block_dim, "group_size": args.group_size,
+             "bucket_size": args.bucket_size}
+    settings = [{**given, **s} for s in SWEEP] if args.sweep else [given]
+    if args.sweep:
+        ref = [pick_distances(xyz[i], farthest_point_sample_reference(xyz[i:i + 1], args.fps_npoint)[0])
+               for i in range(2)]
+    results = []
+    for setting in settings:
+        def run(setting=setting):
+            return farthest_point_sample(xyz, args.fps_npoint, **setting)
+
+        times = _timed(run, device, args.repeat)
+        row = {**setting, "ms": 1e3 * statistics.median(times)}
+        if args.sweep:
+            idx = run()
+            row["matches_reference"] = all(
+                torch.allclose(pick_distances(xyz[i], idx[i]), ref[i], rtol=0, atol=1e-6) for i in range(2)
+            )
+        print("fps " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                                 for k, v in row.items()))
+        results.append(row)
+    usable = [r for r in results if r.get("matches_reference", True)]
+    if not usable:
+        raise RuntimeError("no FPS setting matched the torch reference")
+    best = min(usable, key=lambda r: r["ms"])
+    extra = {**common, **{k: v for k, v in best.items() if k not in ("ms",)}}
+    if args.sweep:
+        extra["sweep"] = [{k: (round(v, 2) if isinstance(v, float) else v) for k, v in r.items()}
+                          for r in results]
+    record("fps_8192_of_30000_x1024_ms", best["ms"], "ms", extra)
     if args.reference:
         times = _timed(lambda: farthest_point_sample_reference(xyz, args.fps_npoint), device, 1)
-        record("fps_torch_reference_ms", 1e3 * statistics.median(times), "ms",
-               {k: v for k, v in fps_extra.items() if k not in ("bucket_size", "group_size", "block_dim")})
-
+        record("fps_torch_reference_ms", 1e3 * statistics.median(times), "ms", common)
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -27,8 +27,13 @@ bucket and group keeps its bounding box and the largest current distance inside 
 sample can only lower distances inside a box that lies closer to it than that largest distance;
 all other boxes are skipped exactly (no approximation), so after the first few steps a step
 reads one box per group (about one per thread for 30,000 points) and updates a handful of
-buckets. Each thread owns the groups ``lane, lane + block_dim, ...``: groups near the new sample
-are consecutive, so their updates spread over different threads.
+buckets. Two kernels share that structure:
+
+* ``chunk`` (the CUDA default): a bucket is a *chunk* of ``block_dim`` points, one per lane, so
+  the points of a chunk near the new sample are updated by all lanes at once and reduced with a
+  block-wide argmax; all lanes walk the same group and chunk boxes.
+* ``bucket``: each thread owns the groups ``lane, lane + block_dim, ...`` and updates their
+  buckets point by point (the CPU default, where a block is one thread).
 """
 
 from __future__ import annotations
@@ -152,6 +157,78 @@ def _fps_bucket_kernel(
             out[cloud, step] = cur
 
 
+@wp.kernel
+def _fps_chunk_kernel(
+    xyz: wp.array2d(dtype=wp.vec3),
+    chunk_lo: wp.array2d(dtype=wp.vec3),
+    chunk_hi: wp.array2d(dtype=wp.vec3),
+    group_lo: wp.array2d(dtype=wp.vec3),
+    group_hi: wp.array2d(dtype=wp.vec3),
+    dist: wp.array2d(dtype=float),
+    chunk_max: wp.array2d(dtype=float),
+    chunk_arg: wp.array2d(dtype=int),
+    group_max: wp.array2d(dtype=float),
+    start: wp.array(dtype=int),
+    group_size: int,
+    npoint: int,
+    out: wp.array2d(dtype=int),
+):
+    # One block per cloud; chunk c is the block_dim consecutive (Morton-sorted) points
+    # c * block_dim + lane, one per lane, so a chunk is updated by all lanes at once. Every lane
+    # walks the same group / chunk boxes (uniform branches, broadcast loads) and skips the boxes
+    # that lie farther from the new sample than the largest distance inside them. Every lane
+    # writes the (identical) new maxima, so each lane later reads back its own writes: no
+    # barrier is needed between the updates and the final argmax.
+    cloud, lane = wp.tid()
+    T = wp.block_dim()
+    chunk_count = chunk_max.shape[1]
+    group_count = group_max.shape[1]
+    cur = start[cloud]
+    if lane == 0:
+        out[cloud, 0] = cur
+    for step in range(1, npoint):
+        q = xyz[cloud, cur]
+        for g in range(group_count):
+            if _box_gap2(group_lo[cloud, g], group_hi[cloud, g], q) < group_max[cloud, g]:
+                gm = wp.float32(-1.0)
+                c0 = g * group_size
+                for c in range(c0, c0 + group_size):
+                    m = chunk_max[cloud, c]
+                    if _box_gap2(chunk_lo[cloud, c], chunk_hi[cloud, c], q) < m:
+                        i = c * T + lane
+                        di = dist[cloud, i]
+                        if di > 0.0:
+                            dv = xyz[cloud, i] - q
+                            d = wp.dot(dv, dv)
+                            if d < di:
+                                di = d
+                                dist[cloud, i] = d
+                        values = wp.tile(di)
+                        k = wp.tile_argmax(values)[0]
+                        m = wp.tile_extract(values, k)
+                        chunk_max[cloud, c] = m
+                        chunk_arg[cloud, c] = c * T + k
+                    gm = wp.max(gm, m)
+                group_max[cloud, g] = gm
+        best = wp.float32(-2.0)
+        best_chunk = wp.int32(0)
+        c = lane
+        while c < chunk_count:
+            m = chunk_max[cloud, c]
+            if m > best:
+                best = m
+                best_chunk = c
+            c += T
+        best_tile = wp.tile(best)
+        winner = wp.tile_argmax(best_tile)[0]
+        top = wp.tile_extract(best_tile, winner)
+        chosen = wp.tile_extract(wp.tile(best_chunk), winner)
+        if top > -1.0:  # some valid point exists (padding holds -1)
+            cur = chunk_arg[cloud, chosen]
+        if lane == 0:
+            out[cloud, step] = cur
+
+
 def _spread_bits(x: torch.Tensor) -> torch.Tensor:
     """Spread the low 10 bits of ``x`` so that two zero bits follow each (Morton interleave)."""
     x = (x | (x << 16)) & 0x030000FF
@@ -180,9 +257,10 @@ def farthest_point_sample(
     *,
     counts: torch.Tensor | None = None,
     backend: str = "warp",
+    algorithm: str = "auto",
     bucket_size: int = 32,
     group_size: int = 8,
-    block_dim: int = 128,
+    block_dim: int | None = None,
 ) -> torch.Tensor:
     """Farthest-point sampling of each cloud, starting from point 0 (the PointNet++ convention).
 
@@ -193,10 +271,15 @@ def farthest_point_sample(
         counts: Valid prefix length of each cloud, shape [B] (int32 or int64), each in [0, N];
             points at or after it are ignored. ``None``: all N points are valid. A cloud with no
             valid point gets index 0 throughout.
-        backend: ``"warp"`` (bucketed block-per-cloud kernel) or ``"torch"`` (the reference).
-        bucket_size: Points per spatial bucket of the Warp kernel (a tuning knob, not semantics).
-        group_size: Buckets per group, the upper level of the Warp kernel's boxes (tuning knob).
-        block_dim: Threads per cloud on CUDA (on CPU, Warp runs one thread per block).
+        backend: ``"warp"`` (block-per-cloud kernels) or ``"torch"`` (the reference).
+        algorithm: Warp kernel: ``"chunk"`` (each lane owns one point of every chunk of
+            ``block_dim`` consecutive points; a chunk near the new sample is updated by all lanes
+            at once), ``"bucket"`` (each lane owns whole groups of buckets of ``bucket_size``
+            points), or ``"auto"`` (chunk on CUDA, bucket on CPU, where a block is one thread).
+        bucket_size: Points per spatial bucket of the bucket kernel (a tuning knob, not semantics).
+        group_size: Buckets (chunks) per group, the upper level of the kernels' boxes (tuning knob).
+        block_dim: Threads per cloud on CUDA (default 256 for chunk, 128 for bucket); on CPU
+            Warp runs one thread per block unless ``wp.config.enable_cpu_blocks`` is set.
 
     Returns:
         Indices into ``xyz``, shape [B, npoint], int64. Ties between equally far points may be
@@ -208,12 +291,22 @@ def farthest_point_sample(
         raise ValueError(f"npoint must be >= 1, got {npoint}")
     if backend == "torch":
         return farthest_point_sample_reference(xyz, npoint, counts=counts)
+    if algorithm not in ("auto", "chunk", "bucket"):
+        raise ValueError(f"algorithm must be 'auto', 'chunk' or 'bucket', got {algorithm!r}")
+    B, N, _ = xyz.shape
+    device = xyz.device
+    if algorithm == "auto":
+        algorithm = "chunk" if device.type == "cuda" else "bucket"
+    if block_dim is None:
+        block_dim = 256 if algorithm == "chunk" else 128
     if min(bucket_size, group_size, block_dim) < 1:
         raise ValueError(
             f"bucket_size, group_size, block_dim must be >= 1, got {bucket_size}, {group_size}, {block_dim}"
         )
-    B, N, _ = xyz.shape
-    device = xyz.device
+    if algorithm == "chunk":
+        # A chunk is one point per lane: as many lanes as Warp actually runs per block.
+        lanes = block_dim if device.type == "cuda" or wp.config.enable_cpu_blocks else 1
+        bucket_size = lanes
     valid = _valid_mask(xyz, counts)
     if B == 0:
         return torch.zeros(0, npoint, dtype=torch.int64, device=device)
@@ -262,6 +355,32 @@ def farthest_point_sample(
     start = (perm == 0).to(torch.int32).argmax(dim=1).to(torch.int32)
     out = torch.empty(B, int(npoint), dtype=torch.int32, device=device)
 
+    if algorithm == "chunk":
+        first = torch.arange(bucket_count, dtype=torch.int32, device=device) * S
+        bucket_arg = first.expand(B, -1).contiguous()
+        with launch_scope(device) as wdev:
+            wp.launch_tiled(
+                _fps_chunk_kernel,
+                dim=[B],
+                inputs=[
+                    vec3_array(sorted_xyz),
+                    vec3_array(bucket_lo),
+                    vec3_array(bucket_hi),
+                    vec3_array(group_lo),
+                    vec3_array(group_hi),
+                    wp.from_torch(dist),
+                    wp.from_torch(bucket_max),
+                    wp.from_torch(bucket_arg),
+                    wp.from_torch(group_max),
+                    wp.from_torch(start),
+                    G,
+                    int(npoint),
+                    wp.from_torch(out),
+                ],
+                block_dim=int(block_dim),
+                device=wdev,
+            )
+        return torch.gather(perm, 1, out.long())
     with launch_scope(device) as wdev:
         wp.launch_tiled(
             _fps_bucket_kernel,

@@ -159,3 +159,27 @@ def test_bad_inputs_get_clear_errors():
         po.ball_query(0.0, 4, xyz, xyz)
     with pytest.raises(ValueError, match="at least 3 points"):
         po.three_nn(xyz, xyz[:, :2])
+
+
+@pytest.mark.parametrize("lanes", [1, 8])
+def test_fps_chunk_kernel_matches_the_reference(lanes):
+    """The CUDA default kernel (one point per lane in each chunk), with CPU fibers for the lanes."""
+    old = wp.config.enable_cpu_blocks
+    wp.config.enable_cpu_blocks = lanes > 1
+    try:
+        xyz = _rand(3, 900, 3, seed=6)
+        xyz[2, 500:] = 50.0  # padding after the valid prefix must never be picked
+        counts = torch.tensor([900, 900, 500])
+        idx = po.farthest_point_sample(xyz, 300, counts=counts, algorithm="chunk", block_dim=lanes,
+                                       group_size=4)
+        empty = po.farthest_point_sample(xyz[:1], 5, counts=torch.tensor([0]), algorithm="chunk",
+                                         block_dim=lanes)
+    finally:
+        wp.config.enable_cpu_blocks = old
+    ref = po.farthest_point_sample_reference(xyz, 300, counts=counts)
+    _assert_same_up_to_ties(xyz[:2], idx[:2], ref[:2])
+    assert _farthest_gaps(xyz, idx, counts).abs().max() < 1e-6
+    assert idx[2].max() < 500 and len(set(idx[2].tolist())) == 300
+    assert (empty == 0).all()
+    with pytest.raises(ValueError, match="algorithm must be"):
+        po.farthest_point_sample(xyz, 4, algorithm="grid")
