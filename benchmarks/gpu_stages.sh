@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# The GPU benchmarks in stages that each fit one 10-minute device run (see BENCHMARKS.md).
+#   bash benchmarks/gpu_stages.sh engine|collect|train|pickup [OUTDIR]
+# Records go to $DUALWARP_RESULTS (default benchmarks/results.jsonl); logs and reports to OUTDIR.
+set -euo pipefail
+stage=${1:?usage: gpu_stages.sh engine|collect|train|pickup [OUTDIR]}
+out=${2:-${OUT:-/tmp/dualwarp-gpu}}
+mkdir -p "$out"
+export DUALWARP_COMMIT=${DUALWARP_COMMIT:-$(git rev-parse HEAD 2>/dev/null || echo unknown)}
+case "$stage" in
+  engine)
+    python -m dualwarp.bench.trials --device cuda:0 --trials 1024 4096 8192 --rounds 2 2>&1 | grep -v "^Module" | tee "$out/trials.log"
+    python -m dualwarp.bench.trials --device cuda:0 --trials 4096 --record-worlds 16 2>&1 | grep -v "^Module" | tee "$out/recording.log"
+    python -m dualwarp.bench.scan --device cuda:0 --sweep 2>&1 | grep -v "^Module" | tee "$out/scan.log"
+    ;;
+  collect)
+    rm -rf /tmp/dualwarp-collect
+    python -m dualwarp.bench.collect --task "${TASK:-pushing}" --device cuda:0 --pairs-per-round 4096 \
+      --max-seconds "${MAX_SECONDS:-420}" --no-progress --out /tmp/dualwarp-collect 2>&1 | grep -v "^Module" | tee "$out/collect.log"
+    for d in /tmp/dualwarp-collect/*/; do
+      python -m dualwarp.data.report "$d" > "$out/rates_$(basename "$d").md"
+    done
+    ;;
+  train)
+    python -m dualwarp.bench.train --device cuda 2>&1 | grep -v "^Module" | tee "$out/train.log"
+    ;;
+  pickup)
+    python -m dualwarp.bench.pickup_rl --device cuda --out /tmp/dualwarp-pickup --max-seconds "${MAX_SECONDS:-420}" \
+      2>&1 | grep -v "^Module" | tee "$out/pickup.log"
+    ;;
+  *) echo "unknown stage $stage (engine, collect, train, pickup)" >&2; exit 2 ;;
+esac
