@@ -14,7 +14,8 @@ The paper's (and released code's) sampling, batched over scans on the device:
 With the released defaults (10 points, 100 proposals, 10 first actions, top 10 % / 1 %) a scan
 gives 1,000 first-gripper and 10,000 pair candidates. Everything is in the frame of the clouds
 given (the camera-base frame the networks were trained in: z up, x the camera's horizontal
-forward axis, centred); :func:`prepare_scans` brings raw scans there.
+forward axis, centred); :func:`prepare_scans` brings raw scans there. The six backbones share
+one index structure of each chunk's clouds (:meth:`PerceptionNetworks.geometry`).
 """
 
 from __future__ import annotations
@@ -151,13 +152,15 @@ def propose(
 def _propose_chunk(n: PerceptionNetworks, pcs, task, cfg: ProposalConfig, gen) -> Proposals:
     s = pcs.shape[0]
     ar = torch.arange(s, device=pcs.device)
+    geo = n.geometry(pcs)  # FPS, ball query, three-NN once for the six backbones
     # 1. A1 -> first contact points [S, K1]
-    idx1 = draw_from_top(n.a1.score_all(pcs, task), cfg.affordance_top_fraction, cfg.first_points, gen)
+    idx1 = draw_from_top(n.a1.score_all(pcs, task, geometry=geo), cfg.affordance_top_fraction,
+                         cfg.first_points, gen)
     p1 = gather_points(pcs, idx1)  # [S, K1, 3]
     # 2. P1 proposals [S, K1, R, 6], rated by C1 [S, K1, R]
-    r1 = n.p1.sample(gather_points(n.p1.features(pcs), idx1), task[:, None], p1, cfg.first_proposals,
+    r1 = n.p1.sample(gather_points(n.p1.features(pcs, geo), idx1), task[:, None], p1, cfg.first_proposals,
                      generator=gen)
-    f_c1 = gather_points(n.c1.features(pcs), idx1)
+    f_c1 = gather_points(n.c1.features(pcs, geo), idx1)
     c1 = torch.sigmoid(n.c1.head(f_c1[:, :, None], task[:, None, None], p1[:, :, None], r1)).flatten(1)
     sel1 = draw_from_top(c1, cfg.critic_top_fraction, cfg.first_actions, gen)  # [S, A] into K1*R
     k1 = sel1 // cfg.first_proposals
@@ -166,15 +169,15 @@ def _propose_chunk(n: PerceptionNetworks, pcs, task, cfg: ProposalConfig, gen) -
     u1_r = gather_points(r1.flatten(1, 2), sel1)  # [S, A, 6]
     u1_score = torch.gather(c1, 1, sel1)  # [S, A]
     # 3. A2 given each u1 -> second points [S, A, K2]
-    a2 = n.a2.score_all(pcs, task, u1_p, u1_r)  # [S, A, N]
+    a2 = n.a2.score_all(pcs, task, u1_p, u1_r, geometry=geo)  # [S, A, N]
     idx2 = draw_from_top(a2, cfg.affordance_top_fraction, cfg.second_points, gen)
     a, k2 = idx2.shape[1:]
     p2 = gather_points(pcs, idx2)  # [S, A, K2, 3]
     # 4. P2 proposals [S, A, K2, R, 6], rated by C2
-    f_p2 = gather_points(n.p2.features(pcs), idx2)
+    f_p2 = gather_points(n.p2.features(pcs, geo), idx2)
     r2 = n.p2.sample(f_p2, task[:, None, None], p2, cfg.second_proposals, u1_p[:, :, None], u1_r[:, :, None],
                      generator=gen)
-    f_c2 = gather_points(n.c2.features(pcs), idx2)[..., None, :]
+    f_c2 = gather_points(n.c2.features(pcs, geo), idx2)[..., None, :]
     c2 = torch.sigmoid(n.c2.head(f_c2, task[:, None, None, None], p2[..., None, :], r2,
                                  u1_p[:, :, None, None], u1_r[:, :, None, None])).flatten(1)  # [S, A*K2*R]
     best = draw_from_top(c2, cfg.critic_top_fraction, 1, gen)[:, 0]  # [S]

@@ -25,6 +25,10 @@ inputs), and a head's inputs broadcast over any leading dimensions, so one cloud
 can be scored against many contact points, conditions and orientations without copies: the
 first layer of every MLP is a :class:`SplitLinear`, the same map as a linear layer over the
 concatenated inputs, applied piecewise.
+
+Each network keeps its own backbone weights, but the backbones' index structure (FPS centres,
+ball-query groups, three-NN of every level) depends only on the clouds and the sizes: networks
+that see the same clouds share it through ``geometry=PerceptionNetworks.geometry(pcs)``.
 """
 
 from __future__ import annotations
@@ -36,8 +40,17 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dualwarp.models.pointnet2 import PointNet2Config, PointNet2SSG, gather_points
+from dualwarp.models.pointnet2 import (
+    GeometryCache,
+    PointNet2Config,
+    PointNet2Geometry,
+    PointNet2SSG,
+    gather_points,
+)
 from dualwarp.models.rotation import normalize_6d
+
+Geometry = PointNet2Geometry | GeometryCache | None
+"""What ``features(pcs, geometry=...)`` takes: precomputed index structure of ``pcs``, or None."""
 
 TASKS = ("pushing", "rotating", "toppling", "picking-up")
 TASK_DIMS = {"pushing": 3, "rotating": 1, "toppling": 3, "picking-up": 3}
@@ -187,9 +200,14 @@ class _PerceptionNet(nn.Module):
         _check(p, 3, "p")
         return [f_p, self.task_enc(task), self.point_enc(p)]
 
-    def features(self, pcs: torch.Tensor) -> torch.Tensor:
-        """Backbone features of every point: pcs [B, N, 3] [m] -> [B, N, feat_dim]."""
-        return self.backbone(pcs)
+    def features(self, pcs: torch.Tensor, geometry: Geometry = None) -> torch.Tensor:
+        """Backbone features of every point: pcs [B, N, 3] [m] -> [B, N, feat_dim].
+
+        ``geometry``: the clouds' index structure shared with other networks (a
+        :class:`~dualwarp.models.pointnet2.GeometryCache` of ``pcs``, e.g. from
+        :meth:`PerceptionNetworks.geometry`, or a matching ``PointNet2Geometry``); None computes it.
+        The features are the same either way."""
+        return self.backbone(pcs, geometry)
 
     @staticmethod
     def gather(feats: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
@@ -230,10 +248,11 @@ class Critic(_PerceptionNet):
         x = self.fc1([*self._base(f_p, task, p), self.rot_enc(rot), *self._cond(p1, rot1)])
         return self.fc2(F.leaky_relu(x)).squeeze(-1)
 
-    def forward(self, pcs, task, p_index, p, rot, p1=None, rot1=None) -> torch.Tensor:
+    def forward(self, pcs, task, p_index, p, rot, p1=None, rot1=None, *,
+                geometry: Geometry = None) -> torch.Tensor:
         """Logits for one action a cloud: pcs [B, N, 3], task [B, T], p_index [B], p [B, 3], rot [B, 6]
-        (M2: p1 [B, 3], rot1 [B, 6]) -> [B]."""
-        f_p = self.gather(self.features(pcs), p_index)
+        (M2: p1 [B, 3], rot1 [B, 6]) -> [B]. ``geometry`` as in :meth:`features`."""
+        f_p = self.gather(self.features(pcs, geometry), p_index)
         return self.head(f_p, task, p, rot, p1, rot1)
 
 
@@ -258,12 +277,15 @@ class Affordance(_PerceptionNet):
         x = self.fc1([*self._base(f_p, task, p), *self._cond(p1, rot1)])
         return torch.sigmoid(self.fc2(F.leaky_relu(x)).squeeze(-1))
 
-    def forward(self, pcs, task, p_index, p, p1=None, rot1=None) -> torch.Tensor:
-        """Scores at one point a cloud: pcs [B, N, 3], task [B, T], p_index [B], p [B, 3] -> [B]."""
-        f_p = self.gather(self.features(pcs), p_index)
+    def forward(self, pcs, task, p_index, p, p1=None, rot1=None, *,
+                geometry: Geometry = None) -> torch.Tensor:
+        """Scores at one point a cloud: pcs [B, N, 3], task [B, T], p_index [B], p [B, 3] -> [B].
+        ``geometry`` as in :meth:`features`."""
+        f_p = self.gather(self.features(pcs, geometry), p_index)
         return self.head(f_p, task, p, p1, rot1)
 
-    def score_all(self, pcs, task, p1=None, rot1=None, *, feats: torch.Tensor | None = None) -> torch.Tensor:
+    def score_all(self, pcs, task, p1=None, rot1=None, *, feats: torch.Tensor | None = None,
+                  geometry: Geometry = None) -> torch.Tensor:
         """Scores of every point of each cloud.
 
         Args:
@@ -272,11 +294,12 @@ class Affordance(_PerceptionNet):
             p1: M2 only, first contact points [m], shape [B, 3] or [B, K, 3] (K conditions a cloud).
             rot1: M2 only, first orientations (6D), shape [B, 6] or [B, K, 6].
             feats: backbone features of ``pcs`` if already computed, shape [B, N, F].
+            geometry: index structure of ``pcs`` for the backbone, as in :meth:`features`.
 
         Returns:
             Scores in (0, 1), shape [B, N], or [B, K, N] with K conditions.
         """
-        feats = self.features(pcs) if feats is None else feats
+        feats = self.features(pcs, geometry) if feats is None else feats
         if p1 is not None and p1.dim() == 3:
             return self.head(
                 feats[:, None], task[:, None, None], pcs[:, None], p1[:, :, None], rot1[:, :, None]
@@ -324,9 +347,10 @@ class Proposal(_PerceptionNet):
         z = mu + torch.exp(0.5 * logvar) * torch.randn_like(mu)
         return self.decode(f_p, task, p, z, p1, rot1), mu, logvar
 
-    def forward(self, pcs, task, p_index, p, rot, p1=None, rot1=None):
-        """Reconstruction pass from clouds: pcs [B, N, 3], task [B, T], p_index [B], p [B, 3], rot [B, 6]."""
-        f_p = self.gather(self.features(pcs), p_index)
+    def forward(self, pcs, task, p_index, p, rot, p1=None, rot1=None, *, geometry: Geometry = None):
+        """Reconstruction pass from clouds: pcs [B, N, 3], task [B, T], p_index [B], p [B, 3], rot [B, 6]
+        (M2: p1 [B, 3], rot1 [B, 6]); ``geometry`` as in :meth:`features`."""
+        f_p = self.gather(self.features(pcs, geometry), p_index)
         return self.head(f_p, task, p, rot, p1, rot1)
 
     def sample(self, f_p, task, p, count: int, p1=None, rot1=None, *, generator=None) -> torch.Tensor:
@@ -372,6 +396,13 @@ class PerceptionNetworks(nn.Module):
             raise ValueError(f"unknown network {name!r}; expected one of {NETWORK_NAMES}")
         return getattr(self, name)
 
+    @staticmethod
+    def geometry(pcs: torch.Tensor) -> GeometryCache:
+        """A cache of the index structure of clouds ``pcs`` [B, N, 3] [m], to pass as ``geometry=`` to
+        every network that sees them: FPS, ball query and three-NN then run once per distinct
+        backbone size set (once in all with the default config) instead of once per network."""
+        return GeometryCache(pcs)
+
     def set_backend(self, backend: str) -> None:
         """Switch every backbone's index ops between ``"warp"`` and ``"torch"``."""
         self.config.backbone.backend = backend
@@ -380,6 +411,6 @@ class PerceptionNetworks(nn.Module):
 
 
 __all__ = [
-    "NETWORK_NAMES", "TASKS", "TASK_DIMS", "Affordance", "Critic", "NetworkConfig", "PerceptionNetworks",
-    "Proposal", "SplitLinear", "task_dim",
+    "Geometry", "NETWORK_NAMES", "TASKS", "TASK_DIMS", "Affordance", "Critic", "NetworkConfig",
+    "PerceptionNetworks", "Proposal", "SplitLinear", "task_dim",
 ]

@@ -11,6 +11,13 @@ tensors' device), ``backend="torch"`` its pure-torch references. Both give the s
 one set of weights gives the same features with either backend. Gathers, interpolation and the
 MLPs are torch operations (differentiable; the index ops are not and need no gradient).
 
+The index structure depends only on the clouds and the sizes (npoints, radii, nsample; plus the
+backend, which may break FPS ties differently), not on the weights: :func:`compute_geometry`
+computes it once as a :class:`PointNet2Geometry`, and every backbone of those sizes can take it
+(``PointNet2SSG.forward(xyz, geometry)``) instead of recomputing it, with the same features.
+:class:`GeometryCache` keeps one geometry per distinct size set for networks that see the same
+clouds.
+
 Defaults follow DualAfford's released backbone: SA npoint 1024/256/64/16, radius 0.1/0.2/0.4/0.8 m,
 32 samples a ball, MLPs (32,32,64)/(64,64,128)/(128,128,256)/(256,256,512), FP MLPs
 (128,128,128)/(256,128)/(256,256)/(256,256), xyz also fed as the input point features.
@@ -107,6 +114,141 @@ def _shared_mlp(widths: list[int], conv: type[nn.Module], norm: type[nn.Module])
     return nn.Sequential(*layers)
 
 
+GeometryKey = tuple
+"""``(npoints, radii, nsample, backend)``: what a cloud batch's index structure depends on besides xyz."""
+
+
+def geometry_key(config: PointNet2Config) -> GeometryKey:
+    """The sizes and index-op backend that fix a backbone's index structure (FPS centres, ball-query
+    groups, three-NN), independent of the layer widths. Backbones with equal keys share it."""
+    return (tuple(config.npoints), tuple(config.radii), int(config.nsample), str(config.backend))
+
+
+@dataclass(frozen=True)
+class PointNet2Geometry:
+    """The index structure of one cloud batch for one :func:`geometry_key`: everything a
+    :class:`PointNet2SSG` computes without weights, shared by every backbone of that key.
+
+    Shapes below: ``L = len(npoints)`` levels; level 0 is the input cloud (``S_0 = N`` points),
+    level ``l + 1`` the ``S_{l+1} = npoints[l]`` centres picked from level ``l``.
+    """
+
+    key: GeometryKey
+    """:func:`geometry_key` of the config the indices were computed for."""
+    batch_size: int
+    """Clouds B."""
+    num_points: int
+    """Points a cloud N."""
+    level_xyz: tuple[torch.Tensor, ...]
+    """L + 1 entries: points of each level [m], [B, S_l, 3] float32 (entry 0 is the input cloud)."""
+    centre_idx: tuple[torch.Tensor, ...]
+    """L entries: FPS picks of level ``l + 1`` in level ``l``, [B, S_{l+1}] int64."""
+    group_idx: tuple[torch.Tensor, ...]
+    """L entries: ball-query neighbours (in level ``l``) of each level-``l + 1`` centre,
+    [B, S_{l+1}, nsample] int64."""
+    interp_idx: tuple[torch.Tensor, ...]
+    """L entries: the three nearest level-``l + 1`` points of each level-``l`` point, [B, S_l, 3] int64."""
+    interp_weight: tuple[torch.Tensor, ...]
+    """L entries: their inverse-distance weights, [B, S_l, 3] float32, summing to 1 over the last axis."""
+
+    @property
+    def device(self) -> torch.device:
+        """Device of the index tensors."""
+        return self.level_xyz[0].device
+
+    def check(self, xyz: torch.Tensor, config: PointNet2Config) -> None:
+        """Raise ValueError unless this geometry fits clouds ``xyz`` [B, N, 3] under ``config``
+        (same B, N, device and :func:`geometry_key`). The coordinates themselves are not compared:
+        the geometry must have been computed from these clouds."""
+        problems = []
+        if xyz.shape[0] != self.batch_size or xyz.shape[1] != self.num_points:
+            problems.append(f"computed for [B={self.batch_size}, N={self.num_points}] clouds, "
+                            f"given [B={xyz.shape[0]}, N={xyz.shape[1]}]")
+        if xyz.device != self.device:
+            problems.append(f"on {self.device}, clouds on {xyz.device}")
+        key = geometry_key(config)
+        if key != self.key:
+            problems.append(f"computed for (npoints, radii, nsample, backend) {self.key}, "
+                            f"the backbone has {key}")
+        if problems:
+            raise ValueError("PointNet2Geometry does not match: " + "; ".join(problems))
+
+
+def _check_clouds(xyz: torch.Tensor, config: PointNet2Config) -> torch.Tensor:
+    if not isinstance(xyz, torch.Tensor) or xyz.dim() != 3 or xyz.shape[-1] != 3:
+        shape = list(getattr(xyz, "shape", []))
+        raise ValueError(f"PointNet2SSG expects points of shape [B, N, 3], got {shape}")
+    if xyz.shape[1] < config.npoints[0]:
+        raise ValueError(
+            f"PointNet2SSG: {xyz.shape[1]} points a cloud, fewer than the first level's "
+            f"npoint {config.npoints[0]}"
+        )
+    return xyz.contiguous().float()
+
+
+def compute_geometry(xyz: torch.Tensor, config: PointNet2Config) -> PointNet2Geometry:
+    """The index structure of clouds ``xyz`` for ``config``'s sizes and backend, computed once.
+
+    Args:
+        xyz: point clouds [m], shape [B, N, 3], N >= ``config.npoints[0]``.
+        config: backbone config (only npoints, radii, nsample and backend matter).
+
+    Returns:
+        A :class:`PointNet2Geometry` to pass to every backbone of the same :func:`geometry_key`
+        (``PointNet2SSG.forward(xyz, geometry)``); the features are the same as without it.
+    """
+    xyz = _check_clouds(xyz, config)
+    backend = config.backend
+    level_xyz = [xyz]
+    centres, groups = [], []
+    with torch.no_grad():
+        for npoint, radius in zip(config.npoints, config.radii):
+            src = level_xyz[-1]
+            centre_idx = pointops.farthest_point_sample(src, npoint, backend=backend)
+            new_xyz = gather_points(src, centre_idx)
+            centres.append(centre_idx)
+            groups.append(pointops.ball_query(radius, config.nsample, src, new_xyz, backend=backend))
+            level_xyz.append(new_xyz)
+        interp_idx, interp_weight = [], []
+        for fine, coarse in zip(level_xyz, level_xyz[1:]):
+            # Euclidean distances [m] and indices, [B, n, 3]
+            dist, idx = pointops.three_nn(fine, coarse, backend=backend)
+            interp_idx.append(idx)
+            interp_weight.append(pointops.three_interpolation_weights(dist))
+    return PointNet2Geometry(
+        key=geometry_key(config), batch_size=int(xyz.shape[0]), num_points=int(xyz.shape[1]),
+        level_xyz=tuple(level_xyz), centre_idx=tuple(centres), group_idx=tuple(groups),
+        interp_idx=tuple(interp_idx), interp_weight=tuple(interp_weight),
+    )
+
+
+class GeometryCache:
+    """Geometries of one cloud batch, computed on first request once per distinct :func:`geometry_key`.
+
+    Pass one cache to every network that sees the same clouds (``features(pcs, geometry=cache)``):
+    backbones of equal sizes share one :class:`PointNet2Geometry`, a backbone of other sizes gets
+    its own.
+
+    Args:
+        xyz: the clouds [m], shape [B, N, 3].
+    """
+
+    def __init__(self, xyz: torch.Tensor):
+        self.xyz = xyz
+        self._by_key: dict[GeometryKey, PointNet2Geometry] = {}
+
+    def get(self, config: PointNet2Config) -> PointNet2Geometry:
+        """The geometry of the cached clouds for ``config`` (computed now if it is the first)."""
+        key = geometry_key(config)
+        if key not in self._by_key:
+            self._by_key[key] = compute_geometry(self.xyz, config)
+        return self._by_key[key]
+
+    def __len__(self) -> int:
+        """Distinct geometries computed so far."""
+        return len(self._by_key)
+
+
 class SetAbstraction(nn.Module):
     """One SA level: FPS centres, ball-query groups, shared MLP, max pool."""
 
@@ -117,13 +259,18 @@ class SetAbstraction(nn.Module):
         self.backend = backend
         self.mlp = _shared_mlp([in_channels + 3, *widths], nn.Conv2d, nn.BatchNorm2d)
 
-    def forward(self, xyz: torch.Tensor, feats: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Args: xyz [B, N, 3] [m]; feats [B, N, C] or None. Returns centres [B, S, 3], feats [B, S, C']."""
-        with torch.no_grad():
-            centre_idx = pointops.farthest_point_sample(xyz, self.npoint, backend=self.backend)
+    def forward(self, xyz: torch.Tensor, feats: torch.Tensor | None, centre_idx: torch.Tensor | None = None,
+                group_idx: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Args: xyz [B, N, 3] [m]; feats [B, N, C] or None; optionally precomputed FPS centres
+        centre_idx [B, S] and ball-query groups group_idx [B, S, nsample] (int64, as
+        :func:`compute_geometry` gives). Returns centres [B, S, 3], feats [B, S, C']."""
+        if centre_idx is None:
+            with torch.no_grad():
+                centre_idx = pointops.farthest_point_sample(xyz, self.npoint, backend=self.backend)
         new_xyz = gather_points(xyz, centre_idx)
-        with torch.no_grad():
-            group_idx = pointops.ball_query(self.radius, self.nsample, xyz, new_xyz, backend=self.backend)
+        if group_idx is None:
+            with torch.no_grad():
+                group_idx = pointops.ball_query(self.radius, self.nsample, xyz, new_xyz, backend=self.backend)
         grouped = gather_points(xyz, group_idx) - new_xyz.unsqueeze(2)  # [B, S, K, 3]
         if feats is not None:
             grouped = torch.cat([grouped, gather_points(feats, group_idx)], dim=-1)
@@ -140,13 +287,18 @@ class FeaturePropagation(nn.Module):
         self.mlp = _shared_mlp([in_channels, *widths], nn.Conv1d, nn.BatchNorm1d)
 
     def forward(self, fine_xyz: torch.Tensor, coarse_xyz: torch.Tensor, fine_feats: torch.Tensor | None,
-                coarse_feats: torch.Tensor) -> torch.Tensor:
+                coarse_feats: torch.Tensor, idx: torch.Tensor | None = None,
+                weight: torch.Tensor | None = None) -> torch.Tensor:
         """Args: fine_xyz [B, n, 3], coarse_xyz [B, m, 3], fine_feats [B, n, C1] or None, coarse_feats
-        [B, m, C2]. Returns features [B, n, C'] of the fine points."""
-        with torch.no_grad():
-            # Euclidean distances [m] and indices, [B, n, 3]
-            dist, idx = pointops.three_nn(fine_xyz, coarse_xyz, backend=self.backend)
-            weight = pointops.three_interpolation_weights(dist)
+        [B, m, C2]; optionally precomputed three-NN indices idx [B, n, 3] int64 and their weights
+        [B, n, 3] (both or neither). Returns features [B, n, C'] of the fine points."""
+        if (idx is None) != (weight is None):
+            raise ValueError("FeaturePropagation: give both idx and weight, or neither")
+        if idx is None:
+            with torch.no_grad():
+                # Euclidean distances [m] and indices, [B, n, 3]
+                dist, idx = pointops.three_nn(fine_xyz, coarse_xyz, backend=self.backend)
+                weight = pointops.three_interpolation_weights(dist)
         interp = (gather_points(coarse_feats, idx) * weight.unsqueeze(-1)).sum(2)  # [B, n, C2]
         x = interp if fine_feats is None else torch.cat([interp, fine_feats], dim=-1)
         return self.mlp(x.transpose(1, 2)).transpose(1, 2).contiguous()
@@ -194,35 +346,52 @@ class PointNet2SSG(nn.Module):
         for m in (*self.sa, *self.fp):
             m.backend = backend
 
-    def forward(self, xyz: torch.Tensor) -> torch.Tensor:
+    def geometry(self, xyz: torch.Tensor) -> PointNet2Geometry:
+        """The index structure of clouds ``xyz`` [B, N, 3] for this backbone (:func:`compute_geometry`)."""
+        return compute_geometry(xyz, self.config)
+
+    def forward(self, xyz: torch.Tensor,
+                geometry: PointNet2Geometry | GeometryCache | None = None) -> torch.Tensor:
         """Per-point features.
 
         Args:
             xyz: point cloud [m], float32, shape [B, N, 3] with N >= ``config.npoints[0]``.
+            geometry: the clouds' index structure if already computed (a :class:`PointNet2Geometry`
+                of this backbone's :func:`geometry_key`, or a :class:`GeometryCache` of these
+                clouds); None computes it. The features are the same either way.
 
         Returns:
             Features, shape [B, N, feat_dim].
+
+        Raises:
+            ValueError: bad clouds, or a geometry of other clouds' shape or other sizes.
         """
-        if xyz.dim() != 3 or xyz.shape[-1] != 3:
-            raise ValueError(f"PointNet2SSG expects points of shape [B, N, 3], got {list(xyz.shape)}")
-        if xyz.shape[1] < self.config.npoints[0]:
-            raise ValueError(
-                f"PointNet2SSG: {xyz.shape[1]} points a cloud, fewer than the first level's "
-                f"npoint {self.config.npoints[0]}"
-            )
-        xyz = xyz.contiguous().float()
+        xyz = _check_clouds(xyz, self.config)
+        if geometry is None:
+            geometry = compute_geometry(xyz, self.config)
+        elif isinstance(geometry, GeometryCache):
+            if tuple(geometry.xyz.shape) != tuple(xyz.shape):
+                raise ValueError(f"GeometryCache of clouds {list(geometry.xyz.shape)}, "
+                                 f"given {list(xyz.shape)}")
+            geometry = geometry.get(self.config)
+        elif not isinstance(geometry, PointNet2Geometry):
+            raise ValueError(f"geometry must be a PointNet2Geometry, a GeometryCache or None, "
+                             f"got {type(geometry).__name__}")
+        geometry.check(xyz, self.config)
         l_xyz = [xyz]
         l_feats: list[torch.Tensor | None] = [xyz if self.config.use_xyz_features else None]
-        for sa in self.sa:
-            nx, nf = sa(l_xyz[-1], l_feats[-1])
+        for sa, centre_idx, group_idx in zip(self.sa, geometry.centre_idx, geometry.group_idx):
+            nx, nf = sa(l_xyz[-1], l_feats[-1], centre_idx, group_idx)
             l_xyz.append(nx)
             l_feats.append(nf)
         feats = l_feats[-1]
         for i in reversed(range(len(self.fp))):
-            feats = self.fp[i](l_xyz[i], l_xyz[i + 1], l_feats[i], feats)
+            feats = self.fp[i](l_xyz[i], l_xyz[i + 1], l_feats[i], feats, geometry.interp_idx[i],
+                               geometry.interp_weight[i])
         return self.head(feats.transpose(1, 2)).transpose(1, 2).contiguous()
 
 
 __all__ = [
-    "BACKENDS", "FeaturePropagation", "PointNet2Config", "PointNet2SSG", "SetAbstraction", "gather_points",
+    "BACKENDS", "FeaturePropagation", "GeometryCache", "GeometryKey", "PointNet2Config", "PointNet2Geometry",
+    "PointNet2SSG", "SetAbstraction", "compute_geometry", "gather_points", "geometry_key",
 ]

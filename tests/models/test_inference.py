@@ -19,8 +19,10 @@ from dualwarp.models.inference import (
     propose,
     yaw_rotation,
 )
+from dualwarp.models.networks import PerceptionNetworks
 from dualwarp.models.rotation import random_rotations, rotation_to_6d
 from dualwarp.models.synthetic import SyntheticPairDataset, success_rule
+from dualwarp.sensing import pointops
 
 from .conftest import POINTS
 
@@ -52,6 +54,31 @@ def test_proposals_shapes_indices_and_scores(nets):
     again = propose(nets, pcs, torch.tensor([0.0, 1.0, 0.0]), generator=torch.Generator().manual_seed(0),
                     config=ProposalConfig(first_proposals=20, second_proposals=20, scans_per_chunk=2))
     assert torch.equal(again.p1_index, out.p1_index) and torch.equal(again.rot2, out.rot2)
+
+
+@pytest.mark.parametrize("backend", ["warp", "torch"])
+def test_proposals_share_one_geometry_and_match_per_network_path(nets, backend, monkeypatch):
+    nets.set_backend(backend)
+    try:
+        pcs = _clouds(3, seed=11)
+        cfg = ProposalConfig(first_points=4, first_proposals=8, first_actions=3, second_points=4,
+                             second_proposals=8, scans_per_chunk=2)
+        calls = []
+        real = pointops.farthest_point_sample
+        monkeypatch.setattr(pointops, "farthest_point_sample",
+                            lambda *a, **k: calls.append(1) or real(*a, **k))
+        task = torch.tensor([1.0, 0.0, 0.0])
+        shared = propose(nets, pcs, task, config=cfg, generator=torch.Generator().manual_seed(3))
+        levels = len(nets.config.backbone.npoints)
+        assert len(calls) == 2 * levels  # two chunks, one geometry each for all six backbones
+        monkeypatch.setattr(PerceptionNetworks, "geometry", staticmethod(lambda pcs: None))
+        calls.clear()
+        own = propose(nets, pcs, task, config=cfg, generator=torch.Generator().manual_seed(3))
+        assert len(calls) == 2 * 6 * levels
+        for f in shared.__dataclass_fields__:
+            assert torch.equal(getattr(shared, f), getattr(own, f)), f
+    finally:
+        nets.set_backend("warp")
 
 
 def test_proposals_follow_the_learnt_rule(nets):

@@ -3,8 +3,15 @@ import copy
 import pytest
 import torch
 
-from dualwarp.models.pointnet2 import PointNet2Config, PointNet2SSG
+from dualwarp.models.pointnet2 import (
+    GeometryCache,
+    PointNet2Config,
+    PointNet2SSG,
+    compute_geometry,
+    geometry_key,
+)
 from dualwarp.models.synthetic import box_surface_points
+from dualwarp.sensing import pointops
 
 
 def _clouds(b=2, n=256, seed=0):
@@ -66,3 +73,91 @@ def test_bad_config_and_input_errors():
 def test_config_dict_round_trip():
     cfg = PointNet2Config.small(backend="torch")
     assert PointNet2Config.from_dict(cfg.to_dict()) == cfg
+
+
+# ------------------------------------------------------------------ shared geometry
+
+
+def _count_index_ops(monkeypatch) -> dict:
+    """Count calls of the three index ops made through pointnet2's module reference."""
+    calls = {"fps": 0, "ball": 0, "three_nn": 0}
+    for key, name in (("fps", "farthest_point_sample"), ("ball", "ball_query"), ("three_nn", "three_nn")):
+        real = getattr(pointops, name)
+
+        def counted(*a, _real=real, _key=key, **k):
+            calls[_key] += 1
+            return _real(*a, **k)
+
+        monkeypatch.setattr(pointops, name, counted)
+    return calls
+
+
+@pytest.mark.parametrize("backend", ["warp", "torch"])
+def test_shared_geometry_gives_bit_identical_features_and_gradients(backend):
+    cfg = PointNet2Config.small(backend=backend)
+    torch.manual_seed(1)
+    nets = [PointNet2SSG(copy.deepcopy(cfg)) for _ in range(2)]  # separate weights, same sizes
+    twins = [copy.deepcopy(n) for n in nets]
+    x = _clouds(3, 200, seed=5)
+    geo = compute_geometry(x, cfg)
+    assert geo.key == geometry_key(cfg) and geo.batch_size == 3 and geo.num_points == 200
+    assert [t.shape[1] for t in geo.level_xyz] == [200, 64, 32, 16, 8]
+    assert geo.group_idx[0].shape == (3, 64, cfg.nsample) and geo.interp_idx[0].shape == (3, 200, 3)
+    # training mode: batch-norm batch statistics and gradients
+    for net, twin in zip(nets, twins):
+        shared, own = net(x, geo), twin(x)
+        assert torch.equal(shared, own)
+        shared.square().mean().backward()
+        own.square().mean().backward()
+        for (name, p), (_, q) in zip(net.named_parameters(), twin.named_parameters()):
+            assert torch.equal(p.grad, q.grad), name
+        for (name, p), (_, q) in zip(net.named_buffers(), twin.named_buffers()):
+            assert torch.equal(p, q), name  # running statistics
+    # the two backbones really differ (separate weights), so the comparison is not trivial
+    assert not torch.equal(nets[0].eval()(x, geo), nets[1].eval()(x, geo))
+    # a cache computes once for both
+    cache = GeometryCache(x)
+    for net, twin in zip(nets, twins):
+        assert torch.equal(net(x, cache), twin.eval()(x))
+    assert len(cache) == 1
+
+
+def test_geometry_is_computed_once_per_distinct_size_set(monkeypatch):
+    x = _clouds(2, 128, seed=6)
+    a = PointNet2SSG(PointNet2Config.small())
+    b = PointNet2SSG(PointNet2Config.small(sa_mlps=((8,), (8,), (16,), (16,))))  # other widths, same sizes
+    c = PointNet2SSG(PointNet2Config.small(nsample=4))  # other sizes
+    ref = {name: net.eval()(x) for name, net in zip("abc", (a, b, c))}
+    calls = _count_index_ops(monkeypatch)
+    cache = GeometryCache(x)
+    for name, net in zip("abc", (a, b, c)):
+        assert torch.equal(net(x, cache), ref[name])
+    assert len(cache) == 2  # a and b share, c has its own
+    levels = len(a.config.npoints)
+    assert calls == {"fps": 2 * levels, "ball": 2 * levels, "three_nn": 2 * levels}
+    for net in (a, b, c):  # without a geometry each backbone computes its own
+        net(x)
+    assert calls["fps"] == 5 * levels
+
+
+def test_geometry_mismatch_errors():
+    cfg = PointNet2Config.small()
+    net = PointNet2SSG(cfg)
+    x = _clouds(2, 128)
+    geo = compute_geometry(x, cfg)
+    with pytest.raises(ValueError, match=r"computed for \[B=2, N=128\] clouds, given \[B=1, N=128\]"):
+        net(x[:1], geo)
+    with pytest.raises(ValueError, match=r"given \[B=2, N=100\]"):
+        net(x[:, :100], geo)
+    with pytest.raises(ValueError, match="nsample, backend"):
+        PointNet2SSG(PointNet2Config.small(nsample=4))(x, geo)
+    with pytest.raises(ValueError, match="nsample, backend"):
+        PointNet2SSG(PointNet2Config.small(radii=(0.1, 0.3, 0.6, 1.2)))(x, geo)
+    with pytest.raises(ValueError, match="nsample, backend"):
+        PointNet2SSG(PointNet2Config.small(backend="torch"))(x, geo)
+    with pytest.raises(ValueError, match="GeometryCache of clouds"):
+        net(x[:1], GeometryCache(x))
+    with pytest.raises(ValueError, match="PointNet2Geometry, a GeometryCache or None"):
+        net(x, {"centre_idx": None})
+    with pytest.raises(ValueError, match="both idx and weight"):
+        net.fp[0](x, geo.level_xyz[1], None, torch.zeros(2, 64, 32), idx=geo.interp_idx[0])
