@@ -4,8 +4,9 @@ Run ``python -m dualwarp.bench.train [--device cuda]``. Figures (each printed an
 ``benchmarks/results.jsonl`` through :func:`dualwarp.bench.records.append_record`):
 
 * ``train_samples_per_s_warp`` / ``train_samples_per_s_torch``: interactions a second through a
-  training step of the first stage (C2 + P2: two PointNet++ backbones forward and backward),
-  with the Warp point ops and with their pure-torch references, same weights, same run.
+  training step of the first stage (C2 + P2: two PointNet++ backbones forward and backward,
+  sharing one index structure of the batch), with the Warp point ops and with their pure-torch
+  references, same weights, same precision (``amp``), same run.
 * ``warp_ops_speedup_vs_torch``: the ratio of the two.
 * ``proposal_latency_ms``: one scan through A1 -> P1 -> C1 -> A2 -> P2 -> C2 with the paper's
   sampling (10 x 100 first-gripper and 10 x 10 x 100 pair candidates), Warp ops.
@@ -14,6 +15,10 @@ Run ``python -m dualwarp.bench.train [--device cuda]``. Figures (each printed an
 * ``train_all_networks_100k_minutes``: time to train all six networks (the four stages) on
   100,000 interactions, from each stage's measured step time x its steps (``--epochs`` passes
   over the interactions at the batch size); the record says so in ``derived``.
+
+Training steps run as :func:`dualwarp.models.training.train_step` does: the networks of a stage
+share one index structure a batch, and on CUDA the forward passes run under bf16 autocast unless
+``--no-amp`` (every training record says ``amp``). Proposals run in float32.
 
 Batches are synthetic (random boxes, :mod:`dualwarp.models.synthetic`) and stay on the device,
 so the figures exclude data loading. Defaults: 8,192 points and batch 32 on CUDA (the paper's
@@ -50,10 +55,11 @@ def _batch(batch_size: int, points: int, device: torch.device, seed: int) -> dic
 
 
 def time_stage(nets: PerceptionNetworks, stage: str, batch: dict, *, backend: str, steps: int, warmup: int,
-               device: torch.device) -> float:
-    """Seconds a training step of ``stage`` with the given point-op backend (mean over ``steps``)."""
+               device: torch.device, amp: bool = True) -> float:
+    """Seconds a training step of ``stage`` with the given point-op backend (mean over ``steps``);
+    ``amp``: bf16 autocast on CUDA (the stage config's default)."""
     nets.set_backend(backend)
-    logic = StageLogic(stage, nets, default_stage_config(stage, batch_size=batch["pcs"].shape[0]))
+    logic = StageLogic(stage, nets, default_stage_config(stage, batch_size=batch["pcs"].shape[0], amp=amp))
     logic.set_mode(True)
     opt, sched = make_optimizer(logic)
     for _ in range(warmup):
@@ -93,6 +99,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--interactions", type=int, default=100_000, help="dataset size of the extrapolation")
     parser.add_argument("--epochs", type=int, default=1, help="passes over the interactions a stage")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+    parser.add_argument("--no-amp", action="store_true",
+                        help="train in float32 on CUDA too (default: bf16 autocast, as training does)")
     parser.add_argument("--no-record", action="store_true", help="print only; do not append records")
     args = parser.parse_args(argv)
 
@@ -109,7 +117,9 @@ def main(argv: list[str] | None = None) -> int:
     steps = args.steps or (20 if gpu else 3)
     scans = args.scans or (16 if gpu else 2)
     card = device_name("cpu" if not gpu else f"cuda:{device.index}")
+    amp = not args.no_amp and gpu  # autocast is CUDA-only
     sizes = {"points": points, "batch_size": batch_size, "timed_steps": steps, "warmup_steps": args.warmup}
+    train_extra = {"amp": amp, "shared_geometry": True}
 
     def record(name: str, value: float, unit: str, **extra) -> None:
         print(f"{name}: {value:.4g} {unit}")
@@ -134,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
         record("inference_gpu_mb", peak_mb, "MB", scans=1,
                note="torch.cuda.max_memory_allocated over single-scan proposals, weights included")
     many = time_proposal(nets, batch["pcs"][:scans], task, reps=max(steps // 4, 1), warmup=1, device=device)
-    record("proposal_latency_ms", latency * 1e3, "ms", scans=1, batched_scans=scans,
+    record("proposal_latency_ms", latency * 1e3, "ms", scans=1, batched_scans=scans, shared_geometry=True,
            batched_ms_per_scan=many * 1e3 / scans,
            sampling="10 p1 x 100 R1 -> 10 u1 x 10 p2 x 100 R2, top 10% points / 1% critic")
     del one
@@ -146,26 +156,27 @@ def main(argv: list[str] | None = None) -> int:
     per_backend = {}
     for backend in ("warp", "torch"):
         per_backend[backend] = time_stage(nets, "c2p2", batch, backend=backend, steps=steps,
-                                          warmup=args.warmup, device=device)
+                                          warmup=args.warmup, device=device, amp=amp)
         record(f"train_samples_per_s_{backend}", batch_size / per_backend[backend], "samples/s",
-               stage="c2p2", backend=backend)
+               stage="c2p2", backend=backend, **train_extra)
     record("warp_ops_speedup_vs_torch", per_backend["torch"] / per_backend["warp"], "x", stage="c2p2",
-           note="ratio of c2p2 training steps/s, Warp point ops over the torch references")
+           note="ratio of c2p2 training steps/s, Warp point ops over the torch references (same weights, "
+                "batch and precision; one shared index structure a step either way)", **train_extra)
 
     # --- all stages (Warp ops): extrapolate to the dataset size
     steps_per_epoch = math.ceil(args.interactions / batch_size)
     stage_s = {"c2p2": per_backend["warp"]}
     for stage in STAGES[1:]:
         stage_s[stage] = time_stage(nets, stage, batch, backend="warp", steps=steps, warmup=args.warmup,
-                                    device=device)
+                                    device=device, amp=amp)
     for stage, sec in stage_s.items():
         print(f"  stage {stage}: {sec * 1e3:.1f} ms/step, {batch_size / sec:.1f} samples/s")
     minutes = sum(stage_s.values()) * steps_per_epoch * args.epochs / 60.0
     record("train_all_networks_100k_minutes", minutes, "min", interactions=args.interactions,
-           epochs=args.epochs, stage_ms_per_step={k: v * 1e3 for k, v in stage_s.items()},
+           epochs=args.epochs, stage_ms_per_step={k: v * 1e3 for k, v in stage_s.items()}, **train_extra,
            derived=(f"extrapolated: sum over stages {list(STAGES)} of measured s/step (Warp ops, "
-                    f"synthetic on-device batches) x ceil({args.interactions}/{batch_size}) steps x "
-                    f"{args.epochs} epoch(s)"))
+                    f"synthetic on-device batches, amp={amp}) x ceil({args.interactions}/{batch_size}) "
+                    f"steps x {args.epochs} epoch(s)"))
     return 0
 
 

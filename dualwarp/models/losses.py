@@ -10,6 +10,14 @@
 Every target is computed without gradients from networks trained earlier (the teachers).
 Masked means divide by ``max(count, 1)``, so a batch without positives gives a zero proposal
 loss instead of a host synchronisation or a NaN.
+
+Under mixed precision (``torch.autocast``, e.g. a stage with ``amp``), the losses and the targets'
+final probabilities are computed in float32 with autocast off (BCE with logits, the geodesic
+distance's Gram-Schmidt and acos, the KL's exp), whatever the dtype of the network outputs.
+
+The target functions take ``geometry``: the clouds' shared index structure
+(:meth:`dualwarp.models.networks.PerceptionNetworks.geometry`), so the teachers' backbones do not
+recompute FPS, ball query and three-NN (None: each computes its own; same result).
 """
 
 from __future__ import annotations
@@ -17,8 +25,13 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from dualwarp.models.networks import Affordance, Critic, Proposal
+from dualwarp.models.networks import Affordance, Critic, Geometry, Proposal
 from dualwarp.models.rotation import geodesic_distance_6d
+
+
+def _fp32(device: torch.device):
+    """A context with autocast off on ``device``'s type (losses run in float32)."""
+    return torch.autocast(device.type, enabled=False)
 
 
 def _masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
@@ -29,8 +42,9 @@ def _masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
 
 
 def critic_bce_loss(logits: torch.Tensor, success: torch.Tensor) -> torch.Tensor:
-    """BCE of success logits [B] against outcomes [B] in {0, 1}; returns a scalar."""
-    return F.binary_cross_entropy_with_logits(logits, success.to(logits.dtype))
+    """BCE of success logits [B] against outcomes [B] in {0, 1}; returns a float32 scalar."""
+    with _fp32(logits.device):
+        return F.binary_cross_entropy_with_logits(logits.float(), success.float())
 
 
 def kl_divergence(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
@@ -60,22 +74,30 @@ def proposal_loss(
         kl_weight: weight of the KL term.
 
     Returns:
-        ``{"total", "geodesic" [rad], "kl"}`` scalars (means over the counted rows).
+        ``{"total", "geodesic" [rad], "kl"}`` float32 scalars (means over the counted rows).
     """
-    geo = _masked_mean(geodesic_distance_6d(pred6, true6), mask)
-    kl = _masked_mean(kl_divergence(mu, logvar), mask)
+    with _fp32(pred6.device):
+        geo = _masked_mean(geodesic_distance_6d(pred6.float(), true6.float()), mask)
+        kl = _masked_mean(kl_divergence(mu.float(), logvar.float()), mask)
     return {"total": geodesic_weight * geo + kl_weight * kl, "geodesic": geo, "kl": kl}
 
 
 def l1_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Mean absolute error of scores [B] against targets [B]; returns a scalar."""
-    return (pred - target).abs().mean()
+    """Mean absolute error of scores [B] against targets [B]; returns a float32 scalar."""
+    with _fp32(pred.device):
+        return (pred.float() - target.float()).abs().mean()
+
+
+def _probability(logits: torch.Tensor) -> torch.Tensor:
+    """sigmoid in float32 (autocast off): logits [...] -> probabilities [...]."""
+    with _fp32(logits.device):
+        return torch.sigmoid(logits.float())
 
 
 @torch.no_grad()
 def a2_targets(p2: Proposal, c2: Critic, pcs, task, p2_index, p2_pos, p1_pos, rot1, *, proposals: int,
                feats_p2: torch.Tensor | None = None, feats_c2: torch.Tensor | None = None,
-               generator: torch.Generator | None = None) -> torch.Tensor:
+               generator: torch.Generator | None = None, geometry: Geometry = None) -> torch.Tensor:
     """A2's target: mean C2 probability over ``proposals`` P2 orientations at the second point.
 
     Args:
@@ -83,21 +105,23 @@ def a2_targets(p2: Proposal, c2: Critic, pcs, task, p2_index, p2_pos, p1_pos, ro
         pcs: clouds [m], shape [B, N, 3]; task [B, T]; p2_index [B]; p2_pos, p1_pos [B, 3] [m]; rot1 [B, 6].
         proposals: P2 samples per row.
         feats_p2, feats_c2: the two backbones' features of ``pcs`` if already computed, [B, N, F].
+        geometry: shared index structure of ``pcs`` (see the module docstring), or None.
 
     Returns:
         Targets in [0, 1], shape [B].
     """
-    fp = p2.gather(p2.features(pcs) if feats_p2 is None else feats_p2, p2_index)
-    fc = c2.gather(c2.features(pcs) if feats_c2 is None else feats_c2, p2_index)
+    fp = p2.gather(p2.features(pcs, geometry) if feats_p2 is None else feats_p2, p2_index)
+    fc = c2.gather(c2.features(pcs, geometry) if feats_c2 is None else feats_c2, p2_index)
     rot2 = p2.sample(fp, task, p2_pos, proposals, p1_pos, rot1, generator=generator)  # [B, n, 6]
     u = lambda x: x[:, None]  # noqa: E731
-    prob = torch.sigmoid(c2.head(u(fc), u(task), u(p2_pos), rot2, u(p1_pos), u(rot1)))  # [B, n]
+    prob = _probability(c2.head(u(fc), u(task), u(p2_pos), rot2, u(p1_pos), u(rot1)))  # [B, n]
     return prob.mean(-1)
 
 
 @torch.no_grad()
 def c1_targets(a2: Affordance, p2: Proposal, c2: Critic, pcs, task, p1_pos, rot1, *, top_points: int,
-               proposals: int, generator: torch.Generator | None = None) -> torch.Tensor:
+               proposals: int, generator: torch.Generator | None = None,
+               geometry: Geometry = None) -> torch.Tensor:
     """C1's target: mean C2 probability over A2's ``top_points`` best second points x ``proposals`` P2
     orientations at each, given u1 = (p1, R1).
 
@@ -106,20 +130,21 @@ def c1_targets(a2: Affordance, p2: Proposal, c2: Critic, pcs, task, p1_pos, rot1
         pcs: clouds [m], shape [B, N, 3]; task [B, T]; p1_pos [B, 3] [m]; rot1 [B, 6].
         top_points: second points kept from A2's ranking.
         proposals: P2 samples per second point.
+        geometry: shared index structure of ``pcs`` (see the module docstring), or None.
 
     Returns:
         Targets in [0, 1], shape [B].
     """
-    scores = a2.score_all(pcs, task, p1_pos, rot1)  # [B, N]
+    scores = a2.score_all(pcs, task, p1_pos, rot1, geometry=geometry)  # [B, N]
     k = min(int(top_points), pcs.shape[1])
     idx = scores.topk(k, dim=1).indices  # [B, k]
     pos = p2.gather(pcs, idx)  # [B, k, 3]
-    fp = p2.gather(p2.features(pcs), idx)
-    fc = c2.gather(c2.features(pcs), idx)
+    fp = p2.gather(p2.features(pcs, geometry), idx)
+    fc = c2.gather(c2.features(pcs, geometry), idx)
     u = lambda x: x[:, None]  # noqa: E731
     rot2 = p2.sample(fp, u(task), pos, proposals, u(p1_pos), u(rot1), generator=generator)  # [B, k, n, 6]
     uu = lambda x: x[:, :, None]  # noqa: E731
-    prob = torch.sigmoid(
+    prob = _probability(
         c2.head(uu(fc), task[:, None, None], uu(pos), rot2, p1_pos[:, None, None], rot1[:, None, None])
     )  # [B, k, n]
     return prob.flatten(1).mean(-1)
@@ -127,18 +152,19 @@ def c1_targets(a2: Affordance, p2: Proposal, c2: Critic, pcs, task, p1_pos, rot1
 
 @torch.no_grad()
 def a1_targets(p1: Proposal, c1: Critic, pcs, task, p1_index, p1_pos, *, proposals: int,
-               generator: torch.Generator | None = None) -> torch.Tensor:
+               generator: torch.Generator | None = None, geometry: Geometry = None) -> torch.Tensor:
     """A1's target: mean C1 probability over ``proposals`` P1 orientations at p1.
 
     Args:
         p1, c1: trained M1 proposal and critic (eval mode).
         pcs: clouds [m], shape [B, N, 3]; task [B, T]; p1_index [B]; p1_pos [B, 3] [m].
+        geometry: shared index structure of ``pcs`` (see the module docstring), or None.
 
     Returns:
         Targets in [0, 1], shape [B].
     """
-    fp = p1.gather(p1.features(pcs), p1_index)
-    fc = c1.gather(c1.features(pcs), p1_index)
+    fp = p1.gather(p1.features(pcs, geometry), p1_index)
+    fc = c1.gather(c1.features(pcs, geometry), p1_index)
     rot1 = p1.sample(fp, task, p1_pos, proposals, generator=generator)  # [B, n, 6]
     u = lambda x: x[:, None]  # noqa: E731
-    return torch.sigmoid(c1.head(u(fc), u(task), u(p1_pos), rot1)).mean(-1)
+    return _probability(c1.head(u(fc), u(task), u(p1_pos), rot1)).mean(-1)

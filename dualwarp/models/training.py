@@ -37,6 +37,7 @@ from earlier stages' checkpoints, which must be finished.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime as _dt
 import json
@@ -96,6 +97,10 @@ class StageConfig:
     """Write the checkpoint every this many steps (and at every epoch end and the stage end)."""
     tensorboard: bool = True
     """Also log to tensorboard when it is installed."""
+    amp: bool = True
+    """Mixed precision on CUDA: bf16 autocast around the networks' forward passes in training and
+    validation (losses and target probabilities stay float32, weights and optimizer state float32).
+    Ignored on other devices. Checkpoints written before this field existed resume with it off."""
 
     def __post_init__(self):
         for name in ("epochs", "batch_size", "log_every", "val_batches", "checkpoint_every"):
@@ -111,7 +116,11 @@ class StageConfig:
 
 # Fields a resumed stage may change (the rest must equal the checkpoint's).
 RESUMABLE_FIELDS = ("epochs", "max_steps", "log_every", "val_every", "val_batches", "checkpoint_every",
-                    "num_workers", "tensorboard")
+                    "num_workers", "tensorboard", "amp")
+
+# Values of fields added after the first checkpoints were written, for checkpoints that lack them
+# (what those runs did): old runs trained in float32.
+LEGACY_FIELD_DEFAULTS = {"amp": False}
 
 
 @dataclass
@@ -284,37 +293,52 @@ class StageLogic:
             net.train(train)
             net.requires_grad_(True)
 
+    def autocast(self, device: torch.device | str):
+        """The mixed-precision context of this stage on ``device``: bf16 autocast when
+        ``config.amp`` is set and the device is CUDA, else a no-op context."""
+        device = torch.device(device)
+        if getattr(self.config, "amp", False) and device.type == "cuda":
+            return torch.autocast("cuda", dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
     def losses(self, b: dict) -> dict[str, torch.Tensor]:
-        """Loss terms of the batch; ``"total"`` is what the optimizer minimises."""
+        """Loss terms of the batch; ``"total"`` is what the optimizer minimises.
+
+        Every network the stage evaluates (trainees and teachers) shares one index structure of
+        the batch's clouds (:meth:`PerceptionNetworks.geometry`): FPS, ball query and three-NN run
+        once a batch, not once a backbone."""
         n, c = self.nets, self.config
         pcs, task, pos = b["pcs"], b["task"], b["success"] > 0.5
+        geo = n.geometry(pcs)
         if self.stage == "c2p2":
-            logits = n.c2(pcs, task, b["p2_index"], b["p2"], b["R2"], b["p1"], b["R1"])
+            logits = n.c2(pcs, task, b["p2_index"], b["p2"], b["R2"], b["p1"], b["R1"], geometry=geo)
             bce = critic_bce_loss(logits, b["success"])
-            pred, mu, logvar = n.p2(pcs, task, b["p2_index"], b["p2"], b["R2"], b["p1"], b["R1"])
+            pred, mu, logvar = n.p2(pcs, task, b["p2_index"], b["p2"], b["R2"], b["p1"], b["R1"],
+                                    geometry=geo)
             p = proposal_loss(pred, b["R2"], mu, logvar, mask=pos, geodesic_weight=c.geodesic_weight,
                               kl_weight=c.kl_weight)
-            acc = ((logits.detach() > 0) == pos).float().mean()
+            acc = ((logits.detach().float() > 0) == pos).float().mean()
             return {"total": bce + p["total"], "c2_bce": bce, "c2_accuracy": acc, "p2_total": p["total"],
                     "p2_geodesic": p["geodesic"], "p2_kl": p["kl"]}
         if self.stage == "a2":
             target = a2_targets(n.p2, n.c2, pcs, task, b["p2_index"], b["p2"], b["p1"], b["R1"],
-                                proposals=c.proposals)
-            pred = n.a2(pcs, task, b["p2_index"], b["p2"], b["p1"], b["R1"])
+                                proposals=c.proposals, geometry=geo)
+            pred = n.a2(pcs, task, b["p2_index"], b["p2"], b["p1"], b["R1"], geometry=geo)
             loss = l1_loss(pred, target)
             return {"total": loss, "a2_l1": loss, "a2_target_mean": target.mean()}
         if self.stage == "c1p1":
             target = c1_targets(n.a2, n.p2, n.c2, pcs, task, b["p1"], b["R1"], top_points=c.top_points,
-                                proposals=c.proposals)
-            score = torch.sigmoid(n.c1(pcs, task, b["p1_index"], b["p1"], b["R1"]))
+                                proposals=c.proposals, geometry=geo)
+            score = torch.sigmoid(n.c1(pcs, task, b["p1_index"], b["p1"], b["R1"], geometry=geo).float())
             l1 = l1_loss(score, target)
-            pred, mu, logvar = n.p1(pcs, task, b["p1_index"], b["p1"], b["R1"])
+            pred, mu, logvar = n.p1(pcs, task, b["p1_index"], b["p1"], b["R1"], geometry=geo)
             p = proposal_loss(pred, b["R1"], mu, logvar, mask=pos, geodesic_weight=c.geodesic_weight,
                               kl_weight=c.kl_weight)
             return {"total": l1 + p["total"], "c1_l1": l1, "c1_target_mean": target.mean(),
                     "p1_total": p["total"], "p1_geodesic": p["geodesic"], "p1_kl": p["kl"]}
-        target = a1_targets(n.p1, n.c1, pcs, task, b["p1_index"], b["p1"], proposals=c.proposals)
-        pred = n.a1(pcs, task, b["p1_index"], b["p1"])
+        target = a1_targets(n.p1, n.c1, pcs, task, b["p1_index"], b["p1"], proposals=c.proposals,
+                            geometry=geo)
+        pred = n.a1(pcs, task, b["p1_index"], b["p1"], geometry=geo)
         loss = l1_loss(pred, target)
         return {"total": loss, "a1_l1": loss, "a1_target_mean": target.mean()}
 
@@ -329,8 +353,12 @@ def make_optimizer(logic: StageLogic) -> tuple[torch.optim.Optimizer, torch.opti
 
 
 def train_step(logic: StageLogic, opt: torch.optim.Optimizer, sched, batch: dict) -> dict[str, torch.Tensor]:
-    """One optimizer step on a device batch; returns the detached loss terms (no host sync)."""
-    losses = logic.losses(batch)
+    """One optimizer step on a device batch; returns the detached loss terms (no host sync).
+
+    The forward pass and losses run under :meth:`StageLogic.autocast` (bf16 on CUDA with
+    ``config.amp``); the backward pass and the step outside it."""
+    with logic.autocast(batch["pcs"].device):
+        losses = logic.losses(batch)
     opt.zero_grad(set_to_none=True)
     losses["total"].backward()
     opt.step()
@@ -362,7 +390,9 @@ def evaluate(logic: StageLogic, dataset: Dataset, *, device: torch.device, max_b
             for batch in loader:
                 batch = _to_device(batch, device)
                 b = check_batch(batch, logic.nets.config.task_dim)
-                for k, v in logic.losses(batch).items():
+                with logic.autocast(device):
+                    terms = logic.losses(batch)
+                for k, v in terms.items():
                     sums[k] = sums.get(k, 0.0) + v.detach() * b
                 count += b
         finally:
@@ -548,7 +578,7 @@ def train_stage(
     if config is not None and not isinstance(config, cfg_cls):
         raise TypeError(f"stage {stage!r} takes a {cfg_cls.__name__}, got {type(config).__name__}")
     if ckpt is not None:
-        saved = cfg_cls(**ckpt["config"])
+        saved = cfg_cls(**{**LEGACY_FIELD_DEFAULTS, **ckpt["config"]})
         if config is not None:
             diff = {k: (getattr(saved, k), getattr(config, k)) for k in _config_to_dict(saved)
                     if k not in RESUMABLE_FIELDS and getattr(saved, k) != getattr(config, k)}
@@ -709,7 +739,8 @@ def estimate_total_steps(dataset_size: int, config: StageConfig) -> int:
 
 
 __all__ = [
-    "BATCH_KEYS", "RESUMABLE_FIELDS", "STAGES", "STAGE_CONFIGS", "STAGE_NETWORKS", "STAGE_TEACHERS",
+    "BATCH_KEYS", "LEGACY_FIELD_DEFAULTS", "RESUMABLE_FIELDS", "STAGES",
+    "STAGE_CONFIGS", "STAGE_NETWORKS", "STAGE_TEACHERS",
     "EpochBatchSampler", "M1AffordanceConfig", "M1CriticProposalConfig", "M2AffordanceConfig",
     "M2CriticProposalConfig", "RunLog", "StageConfig", "StageLogic", "StageResult", "check_batch",
     "default_stage_config", "estimate_total_steps", "evaluate", "load_stage_networks", "make_optimizer",

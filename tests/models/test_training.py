@@ -1,6 +1,9 @@
+import contextlib
+import copy
 import dataclasses
 import os
 import shutil
+import warnings
 
 import pytest
 import torch
@@ -14,6 +17,7 @@ from dualwarp.models.checkpoint import (
     stage_checkpoint_path,
 )
 from dualwarp.models.inference import load_perception
+from dualwarp.models.networks import PerceptionNetworks
 from dualwarp.models.synthetic import SyntheticPairDataset
 from dualwarp.models.training import (
     STAGE_NETWORKS,
@@ -21,10 +25,13 @@ from dualwarp.models.training import (
     EpochBatchSampler,
     M2AffordanceConfig,
     M2CriticProposalConfig,
+    StageLogic,
     check_batch,
+    default_stage_config,
     read_log,
     train_stage,
 )
+from dualwarp.sensing import pointops
 
 from .conftest import POINTS, small_network_config
 
@@ -202,3 +209,109 @@ def test_epoch_batches_follow_a_base_sampler():
     assert a == list(EpochBatchSampler(10, 2, seed=1, epoch=3)) and a != list(EpochBatchSampler(10, 2, seed=1,
                                                                                                  epoch=4))
     assert list(EpochBatchSampler(10, 2, seed=1, epoch=3, start=2)) == a[2:]
+
+
+# ------------------------------------------------------------------ shared geometry, mixed precision
+SMALL_STAGE = {
+    "c2p2": {}, "a2": {"proposals": 4}, "c1p1": {"top_points": 3, "proposals": 4}, "a1": {"proposals": 4},
+}
+
+
+def _stage_batch():
+    data = SyntheticPairDataset(8, num_clouds=4, num_points=POINTS, seed=3)
+    return torch.utils.data.default_collate([data[i] for i in range(8)])
+
+
+def _losses_and_grads(logic: StageLogic, batch: dict, seed: int):
+    torch.manual_seed(seed)
+    logic.set_mode(True)
+    for p in logic.parameters():
+        p.grad = None
+    terms = logic.losses(batch)
+    terms["total"].backward()
+    return terms, [p.grad.clone() for p in logic.parameters()]
+
+
+@pytest.mark.parametrize("backend", ["warp", "torch"])
+@pytest.mark.parametrize("stage", STAGES)
+def test_stage_shares_one_geometry_and_matches_per_network_path(stage, backend, monkeypatch):
+    torch.manual_seed(0)
+    nets = PerceptionNetworks(small_network_config(backend=backend))
+    twin = copy.deepcopy(nets)
+    batch = _stage_batch()
+    cfg = default_stage_config(stage, **SMALL_STAGE[stage])
+    calls = []
+    real = pointops.farthest_point_sample
+    monkeypatch.setattr(pointops, "farthest_point_sample", lambda *a, **k: calls.append(1) or real(*a, **k))
+    shared, shared_grads = _losses_and_grads(StageLogic(stage, nets, cfg), batch, seed=4)
+    levels = len(nets.config.backbone.npoints)
+    assert len(calls) == levels  # one FPS per level for the whole batch, whatever the networks
+    # the old path: every backbone computes its own index structure
+    monkeypatch.setattr(PerceptionNetworks, "geometry", staticmethod(lambda pcs: None))
+    calls.clear()
+    own, own_grads = _losses_and_grads(StageLogic(stage, twin, cfg), batch, seed=4)
+    evaluated = {"c2p2": 2, "a2": 3, "c1p1": 5, "a1": 3}[stage]  # trainees + teachers
+    assert len(calls) == evaluated * levels
+    assert shared.keys() == own.keys()
+    for k in shared:
+        assert torch.equal(shared[k], own[k]), k
+    assert len(shared_grads) > 0
+    for g, h in zip(shared_grads, own_grads):
+        assert torch.equal(g, h)
+
+
+@pytest.mark.parametrize("stage", STAGES)
+def test_stage_losses_stay_float32_under_bf16_autocast(stage):
+    # CPU autocast stands in for CUDA's here: the networks run in bf16, the losses must not
+    torch.manual_seed(0)
+    nets = PerceptionNetworks(small_network_config())
+    logic = StageLogic(stage, nets, default_stage_config(stage, **SMALL_STAGE[stage]))
+    logic.set_mode(False)  # eval-mode batch norm: the two runs see the same statistics
+    batch = _stage_batch()
+    torch.manual_seed(1)
+    ref = logic.losses(batch)
+    torch.manual_seed(1)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        low = logic.losses(batch)
+    low["total"].backward()
+    for k, v in low.items():
+        assert v.dtype == torch.float32 and torch.isfinite(v), k
+        # bf16 keeps ~3 significant digits; proposal noise is the same draw in both runs
+        v, r = float(v.detach()), float(ref[k].detach())
+        assert abs(v - r) <= 0.05 + 0.05 * abs(r), (k, v, r)
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in logic.parameters())
+
+
+def test_amp_autocast_only_on_cuda():
+    nets = PerceptionNetworks(small_network_config())
+    on = StageLogic("a2", nets, default_stage_config("a2"))
+    off = StageLogic("a2", nets, default_stage_config("a2", amp=False))
+    assert on.config.amp is True  # the default
+    assert isinstance(on.autocast("cpu"), contextlib.nullcontext)
+    assert isinstance(off.autocast("cuda"), contextlib.nullcontext)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "CUDA is not available" on CPU-only machines
+        ctx = on.autocast("cuda")
+    assert isinstance(ctx, torch.autocast) and ctx.fast_dtype == torch.bfloat16
+
+
+@no_val_warning
+def test_checkpoints_from_before_amp_resume(tmp_path):
+    data = _tiny()
+    cfg = M2CriticProposalConfig(epochs=1, batch_size=8, checkpoint_every=2, tensorboard=False)
+    nc = small_network_config()
+    for run in ("a", "b"):
+        part = train_stage("c2p2", tmp_path / run, data, config=dataclasses.replace(cfg, max_steps=2),
+                           network_config=nc, device="cpu", progress=False)
+        ckpt = load_checkpoint(part.checkpoint)
+        assert ckpt["config"]["amp"] is True
+        # what a checkpoint written before the field existed holds: no "amp", an unfinished stage
+        old = {k: v for k, v in ckpt["config"].items() if k != "amp"}
+        save_checkpoint(part.checkpoint, {**ckpt, "config": old, "done": False, "step": 1})
+    # no config given: the saved one, which trained in float32
+    res = train_stage("c2p2", tmp_path / "a", data, device="cpu", progress=False)
+    assert res.step == 2 and load_checkpoint(res.checkpoint)["config"]["amp"] is False
+    # a config given (defaults, amp on) resumes too: amp is a resumable setting
+    res = train_stage("c2p2", tmp_path / "b", data, config=dataclasses.replace(cfg, max_steps=3),
+                      device="cpu", progress=False)
+    assert res.step == 3 and load_checkpoint(res.checkpoint)["config"]["amp"] is True
