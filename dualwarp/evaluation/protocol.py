@@ -4,7 +4,7 @@ A *configuration* is (object, initial yaw, camera azimuth and elevation, task pa
 the CPU from ``(seed, split)`` so it does not depend on the device. For a batch of configurations
 the engine settles the objects, the scanner takes the partial scans, and every method proposes
 ``trials`` action pairs per configuration (fresh proposal randomness per trial); each proposal is
-executed in its own world (the object settled again before each batch). The sample-success-rate
+executed in its own world (the settled objects restored before each batch). The sample-success-rate
 is successes / executed proposals; a trial the engine marks invalid (a gripper spawned in contact)
 counts as a failure and is reported separately. The paper: 500 configurations x 3 trials a task.
 
@@ -244,7 +244,7 @@ def evaluate(
                     latency_count[method.name] += B
                     check_actions(act, B, where=f"method {method.name!r}")
                     if not fresh:
-                        engine.reset(obj, yaw=yaw)
+                        engine.restore()  # the same settled objects, without settling again
                     fresh = False
                     out = engine.run(TrialActions(task_param=task_world, p1=act.p1, R1=act.R1, p2=act.p2,
                                                   R2=act.R2))

@@ -260,6 +260,9 @@ class TrialEngine:
         self._tilt_dir = wp.zeros(W, dtype=wp.vec3)
         self._success = wp.zeros(W, dtype=wp.int32)
         self._safe_joint_q = wp.zeros_like(self.model.joint_q)
+        self._settled_q = wp.zeros_like(self.model.joint_q)
+        self._settled_qd = wp.zeros_like(self.model.joint_qd)
+        self._settled_invalid = wp.zeros(W, dtype=wp.int32)
         self._safe_body_q = wp.zeros_like(self.stepper.state.body_q)
         self._thresholds = thresholds_from_config(self.config)
         self._phases = self._phase_plan()
@@ -448,7 +451,27 @@ class TrialEngine:
                 inputs=[self._speed, self.config.settled_speed],
                 outputs=[self._invalid],
             )
+            wp.copy(self._settled_q, st.joint_q)
+            wp.copy(self._settled_qd, st.joint_qd)
+            wp.copy(self._settled_invalid, self._invalid)
+        self._has_settled = True
         return wp.to_torch(self._pose0)[:B].clone()
+
+    def restore(self) -> None:
+        """Put every world back as the last :meth:`reset` left it (objects settled, grippers
+        parked) without settling again, e.g. to execute several proposals on the same settled
+        objects. Costs a copy, not the settle phase."""
+        if not getattr(self, "_has_settled", False):
+            raise RuntimeError("restore() needs a reset() first")
+        with wp.ScopedDevice(self.device):
+            st = self.stepper.state
+            wp.copy(st.joint_q, self._settled_q)
+            wp.copy(st.joint_qd, self._settled_qd)
+            wp.copy(self._invalid, self._settled_invalid)
+            self._held_closed.fill_(1)
+            self._held_lifted.fill_(1)
+            newton.eval_fk(self.model, st.joint_q, st.joint_qd, st)
+            self._snapshot_safe_state()
 
     def _load_actions(self, actions: TrialActions) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Validate ``actions`` and copy them into the engine's buffers; returns (p, R, param)."""

@@ -69,6 +69,20 @@ def test_rejudge_against_the_motion_the_pair_made(box_engine):
         assert torch.equal(getattr(same, name), getattr(out, name)), name
 
 
+def test_restore_replays_the_settled_state(box_engine):
+    actions = push_actions([GOOD[0], [-0.2, 0.3, 0.1]], [GOOD[1], [-0.2, 0.1, 0.3]])
+    first = run_batch(box_engine, actions)
+    box_engine.restore()
+    again = box_engine.run(actions)
+    for name in ("success", "solo1", "solo2", "valid", "invalid_reason"):
+        assert torch.equal(getattr(first, name), getattr(again, name)), name
+    torch.testing.assert_close(again.initial_pose, first.initial_pose, atol=0, rtol=0)
+    # Not bit-identical: the solver's warm start differs from that after a fresh settle.
+    torch.testing.assert_close(again.final_pose, first.final_pose, atol=1e-2, rtol=0.1)
+    with pytest.raises(RuntimeError, match="needs a reset"):
+        type(box_engine).restore(object.__new__(type(box_engine)))
+
+
 def test_same_batch_same_outcome(box_engine):
     actions = push_actions([GOOD[0], [-0.2, 0.3, 0.1]], [GOOD[1], [-0.2, 0.1, 0.3]])
     a = run_batch(box_engine, actions)
