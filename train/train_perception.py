@@ -8,10 +8,18 @@ Examples::
     # a CPU smoke run on the synthetic rule (small backbone, a few steps a stage)
     python train/train_perception.py --synthetic --small --max-steps 20 --device cpu --out runs/demo
 
+    # several GPUs of one host (DistributedDataParallel; each rank a shard of every epoch)
+    torchrun --nproc-per-node 4 train/train_perception.py --data data/push_train --out runs/push
+
 Every stage resumes from ``<out>/<stage>/last.pt`` (run the same command again after an
 interruption); finished stages are skipped. Losses go to ``<out>/<stage>/log.jsonl`` and, when
 tensorboard is installed, ``tensorboard --logdir <out>``. ``dualwarp propose --checkpoint <out>``
 uses the result.
+
+Under ``torchrun`` (``WORLD_SIZE`` > 1 in the environment) the script joins the process group
+(NCCL on CUDA, each rank on ``cuda:LOCAL_RANK``; gloo on CPU) and every stage trains with
+DistributedDataParallel, see :mod:`dualwarp.models.training`: an optimizer step then sees
+``world size x --batch-size`` interactions; only rank 0 writes checkpoints, logs and output.
 """
 
 from __future__ import annotations
@@ -19,6 +27,7 @@ from __future__ import annotations
 import argparse
 import ast
 import inspect
+import os
 import sys
 import textwrap
 from dataclasses import dataclass, fields
@@ -66,6 +75,8 @@ class Args:
     """Read every scan into memory first."""
     num_workers: int = 0
     """DataLoader worker processes."""
+    no_amp: bool = False
+    """Train in float32 on CUDA too (default: bf16 autocast of the forward passes; CPU is float32)."""
     no_resume: bool = False
     """Start every stage over instead of resuming its checkpoint."""
     no_progress: bool = False
@@ -123,14 +134,49 @@ def build_datasets(args: Args):
     return train, val, sampler, val_sampler, train.task
 
 
+def init_distributed(device: str) -> tuple[str, bool]:
+    """Join the ``torchrun`` process group when ``WORLD_SIZE`` > 1.
+
+    Args:
+        device: the ``--device`` given (empty: cuda if available).
+
+    Returns:
+        (the device this rank trains on, whether a process group was started here).
+    """
+    import torch
+    import torch.distributed as dist
+
+    if int(os.environ.get("WORLD_SIZE", "1")) <= 1 or dist.is_initialized():
+        return device, False
+    cuda = (device or ("cuda" if torch.cuda.is_available() else "cpu")).startswith("cuda")
+    if cuda:
+        local = int(os.environ.get("LOCAL_RANK", "0"))
+        torch.cuda.set_device(local)
+        device = f"cuda:{local}"
+    dist.init_process_group(backend="nccl" if cuda else "gloo")
+    return device or "cpu", True
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    device, started = init_distributed(args.device)
+    try:
+        return _train(args, device)
+    finally:
+        if started:
+            import torch.distributed as dist
+
+            dist.destroy_process_group()
+
+
+def _train(args: Args, device: str) -> int:
+    rank = int(os.environ.get("RANK", "0"))
     train, val, sampler, val_sampler, task = build_datasets(args)
     backbone = PointNet2Config.small if args.small else PointNet2Config
     network_config = NetworkConfig(task=task, backbone=backbone(backend=args.backend))
     stages = tuple(s for s in args.stages.split(",") if s)
     overrides = {"batch_size": args.batch_size, "lr": args.lr, "seed": args.seed,
-                 "num_workers": args.num_workers}
+                 "num_workers": args.num_workers, "amp": not args.no_amp}
     if args.epochs:
         overrides["epochs"] = args.epochs
     if args.max_steps:
@@ -138,9 +184,11 @@ def main(argv: list[str] | None = None) -> int:
     configs = {s: default_stage_config(s, **overrides) for s in stages if s in STAGE_CONFIGS}
     results = train_perception(
         args.out, train, val_dataset=val, network_config=network_config, configs=configs, stages=stages,
-        device=args.device or None, resume=not args.no_resume, progress=not args.no_progress, sampler=sampler,
+        device=device or None, resume=not args.no_resume, progress=not args.no_progress, sampler=sampler,
         val_sampler=val_sampler,
     )
+    if rank != 0:
+        return 0
     for stage, r in results.items():
         shown = ", ".join(f"{k}={v:.4g}" for k, v in r.val.items()) or "no validation"
         print(f"{stage}: {r.step} steps, {r.checkpoint}; {shown}")

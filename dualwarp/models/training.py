@@ -28,6 +28,16 @@ tensors (default collation stacks them into a batch):
   released code instead writes the contact points into slots 0 and 1 of the cloud; any index
   convention works, as long as the index names the contact point).
 
+**Several processes (DDP).** Launched by ``torchrun`` (or any launcher that initialises the
+default ``torch.distributed`` process group before :func:`train_stage`), a stage trains with
+:class:`~torch.nn.parallel.DistributedDataParallel`: each of the W ranks takes a disjoint shard of
+every epoch's batches (rank r the batches r, r + W, r + 2W, ... of the epoch's order), gradients are
+averaged over the ranks, so one optimizer step sees W x ``batch_size`` interactions and an epoch
+has ``(items // batch_size) // W`` steps. Only rank 0 validates and writes checkpoints and logs
+(the logged training losses are means over the ranks); a checkpoint keeps every rank's RNG
+state, so a stage resumes exactly with the same W. Batch-norm running statistics are rank 0's
+(DDP broadcasts them before every forward pass).
+
 **Runs and checkpoints.** A run directory holds ``<stage>/last.pt`` (see
 :mod:`dualwarp.models.checkpoint`), ``<stage>/log.jsonl`` (one JSON object a logged step) and,
 when tensorboard is installed, ``<stage>/tb``. A stage resumes from its checkpoint (same batch
@@ -236,17 +246,28 @@ class EpochBatchSampler(Sampler):
         batch_size: items a batch (a short last batch is dropped).
         seed: permutation seed (unused with ``base``).
         epoch: the epoch.
-        start: first batch to yield.
+        start: first batch to yield (counted in this rank's shard).
         base: a sampler of dataset indices, or None.
+        rank, world: this process's shard of ``world``: the epoch's batches ``rank``,
+            ``rank + world``, ... (``(size // batch_size) // world`` of them, the same count on
+            every rank); the default is the whole epoch.
     """
 
     def __init__(self, size: int, batch_size: int, *, seed: int, epoch: int, start: int = 0,
-                 base: Sampler | None = None):
+                 base: Sampler | None = None, rank: int = 0, world: int = 1):
         self.size, self.batch_size, self.seed, self.epoch, self.start = size, batch_size, seed, epoch, start
         self.base = base
+        if not 0 <= rank < world:
+            raise ValueError(f"EpochBatchSampler: rank {rank} outside a world of {world}")
+        self.rank, self.world = rank, world
+
+    @property
+    def batches_per_rank(self) -> int:
+        """Batches of each rank's shard of an epoch."""
+        return self.size // self.batch_size // self.world
 
     def __len__(self) -> int:
-        return max(self.size // self.batch_size - self.start, 0)
+        return max(self.batches_per_rank - self.start, 0)
 
     def order(self) -> torch.Tensor:
         """The epoch's item order, int64 [size]."""
@@ -263,7 +284,8 @@ class EpochBatchSampler(Sampler):
 
     def __iter__(self):
         order = self.order()
-        for i in range(self.start, self.size // self.batch_size):
+        for j in range(self.start, self.batches_per_rank):
+            i = j * self.world + self.rank
             yield order[i * self.batch_size:(i + 1) * self.batch_size].tolist()
 
 
@@ -271,9 +293,21 @@ class EpochBatchSampler(Sampler):
 class StageLogic:
     """The losses of one stage over a batch; ``networks`` holds all six (teachers included)."""
 
-    def __init__(self, stage: str, networks: PerceptionNetworks, config: StageConfig):
+    def __init__(self, stage: str, networks: PerceptionNetworks, config: StageConfig, *,
+                 wrapped: dict[str, torch.nn.Module] | None = None):
+        """``wrapped``: modules to call instead of the trainable networks' own forward passes, by
+        network name (the DistributedDataParallel wrappers of a multi-process run); teachers and
+        validation use ``networks`` directly."""
         _check_stage(stage)
         self.stage, self.nets, self.config = stage, networks, config
+        self.wrapped = dict(wrapped or {})
+        unknown = set(self.wrapped) - set(STAGE_NETWORKS[stage])
+        if unknown:
+            raise ValueError(f"stage {stage!r} trains {STAGE_NETWORKS[stage]}; cannot wrap {sorted(unknown)}")
+
+    def _trainee(self, name: str):
+        """The callable forward pass of trainable network ``name`` (its wrapper, if any)."""
+        return self.wrapped[name] if name in self.wrapped else self.nets.network(name)
 
     @property
     def trainable(self) -> list[torch.nn.Module]:
@@ -311,10 +345,11 @@ class StageLogic:
         pcs, task, pos = b["pcs"], b["task"], b["success"] > 0.5
         geo = n.geometry(pcs)
         if self.stage == "c2p2":
-            logits = n.c2(pcs, task, b["p2_index"], b["p2"], b["R2"], b["p1"], b["R1"], geometry=geo)
+            logits = self._trainee("c2")(pcs, task, b["p2_index"], b["p2"], b["R2"], b["p1"], b["R1"],
+                                         geometry=geo)
             bce = critic_bce_loss(logits, b["success"])
-            pred, mu, logvar = n.p2(pcs, task, b["p2_index"], b["p2"], b["R2"], b["p1"], b["R1"],
-                                    geometry=geo)
+            pred, mu, logvar = self._trainee("p2")(pcs, task, b["p2_index"], b["p2"], b["R2"], b["p1"],
+                                                   b["R1"], geometry=geo)
             p = proposal_loss(pred, b["R2"], mu, logvar, mask=pos, geodesic_weight=c.geodesic_weight,
                               kl_weight=c.kl_weight)
             acc = ((logits.detach().float() > 0) == pos).float().mean()
@@ -323,22 +358,23 @@ class StageLogic:
         if self.stage == "a2":
             target = a2_targets(n.p2, n.c2, pcs, task, b["p2_index"], b["p2"], b["p1"], b["R1"],
                                 proposals=c.proposals, geometry=geo)
-            pred = n.a2(pcs, task, b["p2_index"], b["p2"], b["p1"], b["R1"], geometry=geo)
+            pred = self._trainee("a2")(pcs, task, b["p2_index"], b["p2"], b["p1"], b["R1"], geometry=geo)
             loss = l1_loss(pred, target)
             return {"total": loss, "a2_l1": loss, "a2_target_mean": target.mean()}
         if self.stage == "c1p1":
             target = c1_targets(n.a2, n.p2, n.c2, pcs, task, b["p1"], b["R1"], top_points=c.top_points,
                                 proposals=c.proposals, geometry=geo)
-            score = torch.sigmoid(n.c1(pcs, task, b["p1_index"], b["p1"], b["R1"], geometry=geo).float())
+            logits = self._trainee("c1")(pcs, task, b["p1_index"], b["p1"], b["R1"], geometry=geo)
+            score = torch.sigmoid(logits.float())
             l1 = l1_loss(score, target)
-            pred, mu, logvar = n.p1(pcs, task, b["p1_index"], b["p1"], b["R1"], geometry=geo)
+            pred, mu, logvar = self._trainee("p1")(pcs, task, b["p1_index"], b["p1"], b["R1"], geometry=geo)
             p = proposal_loss(pred, b["R1"], mu, logvar, mask=pos, geodesic_weight=c.geodesic_weight,
                               kl_weight=c.kl_weight)
             return {"total": l1 + p["total"], "c1_l1": l1, "c1_target_mean": target.mean(),
                     "p1_total": p["total"], "p1_geodesic": p["geodesic"], "p1_kl": p["kl"]}
         target = a1_targets(n.p1, n.c1, pcs, task, b["p1_index"], b["p1"], proposals=c.proposals,
                             geometry=geo)
-        pred = n.a1(pcs, task, b["p1_index"], b["p1"], geometry=geo)
+        pred = self._trainee("a1")(pcs, task, b["p1_index"], b["p1"], geometry=geo)
         loss = l1_loss(pred, target)
         return {"total": loss, "a1_l1": loss, "a1_target_mean": target.mean()}
 
@@ -477,6 +513,25 @@ def _set_rng_state(state: dict, device: torch.device) -> None:
         torch.cuda.set_rng_state(state["cuda"].cpu(), device)
 
 
+def _rank_world() -> tuple[int, int]:
+    """(rank, world size) of the default ``torch.distributed`` process group, (0, 1) without one."""
+    import torch.distributed as dist
+
+    if dist.is_available() and dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+class _NoLog:
+    """What ranks other than 0 log to: nothing."""
+
+    def scalars(self, split: str, step: int, values: dict[str, float]) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
 def _config_to_dict(config: StageConfig) -> dict:
     return dataclasses.asdict(config)
 
@@ -541,6 +596,10 @@ def train_stage(
 ) -> StageResult:
     """Train one stage, resuming from its checkpoint.
 
+    Every rank of an initialised ``torch.distributed`` process group calls it with the same
+    arguments (its own ``device``); it then trains with DistributedDataParallel, each rank on a
+    shard of every epoch (module docstring). Ranks other than 0 return empty ``val``.
+
     Args:
         stage: one of ``STAGES``; earlier stages of the run must be finished.
         run_dir: the run directory (checkpoints and logs).
@@ -591,21 +650,30 @@ def train_stage(
     else:
         cfg = config or cfg_cls()
 
+    rank, world = _rank_world()
+    main = rank == 0
     torch.manual_seed(cfg.seed)
     nets = PerceptionNetworks(net_cfg)
     for teacher in STAGE_TEACHERS[stage]:
         load_stage_networks(run_dir, teacher, nets)
     nets.to(device)  # before the optimizer exists, so its (loaded) state lands on the device too
+    if world > 1:  # each rank its own proposal and latent noise (the weights come from rank 0)
+        torch.manual_seed(cfg.seed + 7_919 * rank)
     logic = StageLogic(stage, nets, cfg)
     opt, sched = make_optimizer(logic)
 
     size = len(sampler) if sampler is not None else len(train_dataset)
-    spe = size // cfg.batch_size
+    spe = size // cfg.batch_size // world
     if spe == 0:
-        raise ValueError(f"training set of {size} items is smaller than one batch ({cfg.batch_size})")
+        raise ValueError(f"training set of {size} items is smaller than one batch ({cfg.batch_size})"
+                         + (f" for each of {world} ranks" if world > 1 else ""))
     step = 0
     val: dict = {}
     if ckpt is not None:
+        if ckpt.get("world_size", 1) != world:
+            raise ValueError(f"{ckpt_path}: checkpoint was trained by {ckpt.get('world_size', 1)} "
+                             f"process(es), this run has {world}; resume with the same number or pass "
+                             f"resume=False")
         if ckpt.get("dataset_size") != size or ckpt.get("steps_per_epoch") != spe:
             raise ValueError(f"{ckpt_path}: checkpoint was trained on {ckpt.get('dataset_size')} items an "
                              f"epoch, this training set gives {size}; pass resume=False to start over")
@@ -615,23 +683,41 @@ def train_stage(
         if sched is not None and ckpt.get("scheduler") is not None:
             sched.load_state_dict(ckpt["scheduler"])
         step, val = int(ckpt["step"]), dict(ckpt.get("val") or {})
-        _set_rng_state(ckpt["rng"], device)
+        _set_rng_state(ckpt["rng_ranks"][rank] if world > 1 else ckpt["rng"], device)
     total = cfg.epochs * spe if cfg.max_steps is None else min(cfg.max_steps, cfg.epochs * spe)
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        ids = [device.index] if device.type == "cuda" and device.index is not None else None
+        logic.wrapped = {n: DistributedDataParallel(nets.network(n), device_ids=ids)
+                         for n in STAGE_NETWORKS[stage]}  # broadcasts rank 0's weights
+        # 1x1 convolutions' weight gradients [C', C, 1, 1] get strides that differ from the bucket
+        # views' in the size-1 dimensions only: the reducer copies them, nothing is wrong
+        warnings.filterwarnings("ignore", message="Grad strides do not match bucket view strides")
 
     def save(done: bool) -> None:
+        """Every rank calls it (a multi-process run gathers the RNG states); rank 0 writes."""
+        rng = _rng_state(device)
+        rng_ranks = None
+        if world > 1:
+            rng_ranks = [None] * world
+            torch.distributed.all_gather_object(rng_ranks, rng)
+        if not main:
+            return
         save_checkpoint(ckpt_path, {
             "stage": stage, "config": _config_to_dict(cfg), "network_config": net_cfg.to_dict(),
             "networks": {n: nets.network(n).state_dict() for n in STAGE_NETWORKS[stage]},
             "optimizer": opt.state_dict(), "scheduler": sched.state_dict() if sched is not None else None,
             "step": step, "steps_per_epoch": spe, "dataset_size": size, "done": done, "val": val,
-            "rng": _rng_state(device), "saved_at": _dt.datetime.now(_dt.timezone.utc).isoformat(),
+            "rng": rng, "saved_at": _dt.datetime.now(_dt.timezone.utc).isoformat(),
+            **({"world_size": world, "rng_ranks": rng_ranks} if world > 1 else {}),
         })
 
     if ckpt is not None and ckpt.get("done") and step >= total:
         return StageResult(stage, step, True, ckpt_path, {}, val)
 
-    log = RunLog(ckpt_path.parent, tensorboard=cfg.tensorboard, fresh=ckpt is None)
-    if val_dataset is None:
+    log = RunLog(ckpt_path.parent, tensorboard=cfg.tensorboard, fresh=ckpt is None) if main else _NoLog()
+    if val_dataset is None and main:
         warnings.warn(f"stage {stage!r}: no validation set given; training without validation", stacklevel=2)
 
     validated_at = -1
@@ -639,9 +725,9 @@ def train_stage(
     def validate() -> dict:
         nonlocal validated_at
         validated_at = step
-        if val_dataset is None:
+        if val_dataset is None or not main:
             return {}
-        v = evaluate(logic, val_dataset, device=device, max_batches=cfg.val_batches,
+        v = evaluate(StageLogic(stage, nets, cfg), val_dataset, device=device, max_batches=cfg.val_batches,
                      batch_size=cfg.batch_size, num_workers=cfg.num_workers, sampler=val_sampler,
                      seed=cfg.seed)
         log.scalars("val", step, v)
@@ -652,12 +738,13 @@ def train_stage(
     window = 0
     last_train: dict = {}
     checked = False
-    bar = tqdm(total=total, initial=step, desc=f"train {stage}", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(total=total, initial=step, desc=f"train {stage}", disable=not (progress and main),
+               dynamic_ncols=True)
     try:
         while step < total:
             epoch, start = divmod(step, spe)
             batches = EpochBatchSampler(size, cfg.batch_size, seed=cfg.seed, epoch=epoch, start=start,
-                                        base=sampler)
+                                        base=sampler, rank=rank, world=world)
             loader = DataLoader(train_dataset, batch_sampler=batches, num_workers=cfg.num_workers,
                                 pin_memory=device.type == "cuda",
                                 generator=torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch))
@@ -672,6 +759,11 @@ def train_stage(
                 step += 1
                 bar.update(1)
                 if step % cfg.log_every == 0 or step == total:
+                    if world > 1:  # means over the ranks
+                        keys = sorted(sums)
+                        stacked = torch.stack([sums[k].float() for k in keys])
+                        torch.distributed.all_reduce(stacked)
+                        sums = dict(zip(keys, stacked / world))
                     last_train = {k: float(v) / window for k, v in sums.items()}
                     last_train["lr"] = opt.param_groups[0]["lr"]
                     log.scalars("train", step, last_train)
@@ -688,10 +780,12 @@ def train_stage(
         if validated_at != step:
             val = validate()
         save(done=True)
+        if world > 1:
+            torch.distributed.barrier()  # the checkpoint exists before any rank moves on (next stage)
     finally:
         bar.close()
         log.close()
-    if progress and val:
+    if progress and main and val:
         tqdm.write(f"{stage}: validation " + ", ".join(f"{k}={v:.4g}" for k, v in val.items()))
     return StageResult(stage, step, True, ckpt_path, last_train, val)
 

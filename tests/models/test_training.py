@@ -315,3 +315,99 @@ def test_checkpoints_from_before_amp_resume(tmp_path):
     res = train_stage("c2p2", tmp_path / "b", data, config=dataclasses.replace(cfg, max_steps=3),
                       device="cpu", progress=False)
     assert res.step == 3 and load_checkpoint(res.checkpoint)["config"]["amp"] is True
+
+
+# ------------------------------------------------------------------ several processes (DDP)
+def test_epoch_batch_shards_are_disjoint_and_cover_the_epoch():
+    whole = list(EpochBatchSampler(70, 4, seed=3, epoch=2))
+    shards = [list(EpochBatchSampler(70, 4, seed=3, epoch=2, rank=r, world=3)) for r in range(3)]
+    assert [len(s) for s in shards] == [5, 5, 5]  # 17 batches: 15 shared out evenly, 2 dropped
+    assert [b for j in range(5) for b in (shards[0][j], shards[1][j], shards[2][j])] == whole[:15]
+    resumed = list(EpochBatchSampler(70, 4, seed=3, epoch=2, start=2, rank=1, world=3))
+    assert resumed == shards[1][2:]
+    with pytest.raises(ValueError, match="rank 3 outside a world of 3"):
+        EpochBatchSampler(70, 4, seed=3, epoch=0, rank=3, world=3)
+
+
+def _ddp_worker(rank: int, world: int, init_file: str, root: str) -> None:
+    """One rank of test_ddp_ranks_agree_and_only_rank_0_writes (a spawned process)."""
+    import json
+    from pathlib import Path
+
+    import torch.distributed as dist
+
+    import dualwarp.models.training as tr
+
+    torch.set_num_threads(1)
+    warnings.simplefilter("ignore")
+    dist.init_process_group("gloo", init_method=f"file://{init_file}", rank=rank, world_size=world)
+    try:
+        saves, created = [], []
+        real_save = tr.save_checkpoint
+
+        def counted_save(path, payload):
+            saves.append([Path(path).parent.parent.name, int(payload["step"])])
+            return real_save(path, payload)
+
+        class Recorded(tr.PerceptionNetworks):
+            def __init__(self, *a, **k):
+                super().__init__(*a, **k)
+                created.append(self)
+
+        tr.save_checkpoint, tr.PerceptionNetworks = counted_save, Recorded
+        root = Path(root)
+        data = _tiny()
+        cfg = M2CriticProposalConfig(epochs=2, batch_size=8, log_every=2, checkpoint_every=3,
+                                     tensorboard=False)
+        nc = small_network_config()
+        # 64 items, batch 8, 2 ranks: 4 steps an epoch; 7 steps cross the epoch end
+        tr.train_stage("c2p2", root / "a", data, config=dataclasses.replace(cfg, max_steps=7),
+                       network_config=nc, device="cpu", progress=False)
+        final = {n: {k: v.detach().clone() for k, v in created[-1].network(n).named_parameters()}
+                 for n in ("c2", "p2")}
+        tr.train_stage("c2p2", root / "b", data, config=dataclasses.replace(cfg, max_steps=3),
+                       network_config=nc, device="cpu", progress=False)
+        tr.train_stage("c2p2", root / "b", data, config=dataclasses.replace(cfg, max_steps=7), device="cpu",
+                       progress=False)
+        torch.save(final, root / f"rank{rank}.pt")
+        (root / f"rank{rank}_saves.json").write_text(json.dumps(saves))
+    finally:
+        dist.destroy_process_group()
+
+
+@no_val_warning
+def test_ddp_ranks_agree_and_only_rank_0_writes(tmp_path):
+    import json
+
+    import torch.multiprocessing as mp
+
+    world = 2
+    mp.spawn(_ddp_worker, args=(world, str(tmp_path / "init"), str(tmp_path)), nprocs=world, join=True)
+    w0, w1 = (torch.load(tmp_path / f"rank{r}.pt") for r in range(world))
+    for name in w0:  # different shards and noise on each rank, yet the same weights (averaged gradients)
+        for k in w0[name]:
+            assert torch.equal(w0[name][k], w1[name][k]), (name, k)
+    saves = [json.loads((tmp_path / f"rank{r}_saves.json").read_text()) for r in range(world)]
+    assert saves[1] == []  # only rank 0 writes checkpoints
+    # run a: every 3 steps, the epoch end (4) and the end; run b: 3 (and done at 3), then resumed
+    assert saves[0] == [["a", 3], ["a", 4], ["a", 6], ["a", 7],
+                        ["b", 3], ["b", 3], ["b", 4], ["b", 6], ["b", 7]]
+    ckpt = load_checkpoint(stage_checkpoint_path(tmp_path / "a", "c2p2"))
+    assert ckpt["step"] == 7 and ckpt["steps_per_epoch"] == 4 and ckpt["world_size"] == 2 and ckpt["done"]
+    assert len(ckpt["rng_ranks"]) == 2
+    # one log record a logged step (rank 0's), not one a rank
+    assert [r["step"] for r in read_log(tmp_path / "a", "c2p2") if r["split"] == "train"] == [2, 4, 6, 7]
+    # the checkpoint's weights are the ranks' weights
+    for name in w0:
+        for k, v in w0[name].items():
+            assert torch.equal(ckpt["networks"][name][k], v), (name, k)
+    # resumed after step 3 == straight through, under DDP too
+    resumed = load_checkpoint(stage_checkpoint_path(tmp_path / "b", "c2p2"))["networks"]
+    for name in ckpt["networks"]:
+        for k in ckpt["networks"][name]:
+            assert torch.equal(ckpt["networks"][name][k], resumed[name][k]), (name, k)
+    # a single process cannot resume a two-process checkpoint silently
+    with pytest.raises(ValueError, match="trained by 2 process"):
+        train_stage("c2p2", tmp_path / "b", _tiny(), config=M2CriticProposalConfig(
+            epochs=2, batch_size=8, log_every=2, checkpoint_every=3, tensorboard=False, max_steps=8),
+            device="cpu", progress=False)
