@@ -189,6 +189,69 @@ def collect(
 # --------------------------------------------------------------------------- the real source
 
 
+def round_shard(
+    entries: Sequence, object_index: torch.Tensor, cloud: Any, cameras: Any, pose: torch.Tensor, *,
+    task: torch.Tensor, task_world: torch.Tensor, index1: torch.Tensor, index2: torch.Tensor,
+    R1_world: torch.Tensor, R2_world: torch.Tensor, outcome: Any, usable: torch.Tensor | None = None,
+) -> ShardData:
+    """One round's scenes and trials as a :class:`ShardData` (on the round's device), one scene a trial.
+
+    Args:
+        entries: catalog entries the objects come from (``name``, ``category``).
+        object_index: entry index per trial, [B].
+        cloud: the scans (:class:`dualwarp.sensing.scan.Cloud`, camera-base frame, with world points).
+        cameras: the cameras (``azimuth``, ``elevation``, ``distance`` [B]).
+        pose: settled object poses [B, 7].
+        task: task parameter in the camera-base frame, [B, 3] ([B, 1] rotating); task_world: world frame.
+        index1, index2: contact point indices into the cloud, [B].
+        R1_world, R2_world: the executed gripper rotations (world frame), [B, 3, 3].
+        outcome: the engine's :class:`dualwarp.sim.engine.TrialOutcome`.
+        usable: trials to keep, [B] bool (default all).
+
+    The camera-base contact points and rotations are derived from the indices and the world
+    rotations, so the two frames of a stored trial always agree.
+    """
+    B = object_index.shape[0]
+    dev = pose.device
+    base = cloud.base_rotation
+    rows = torch.arange(B, device=dev)
+    to_base = base.transpose(1, 2)
+    out = outcome
+    scenes = {
+        "points": cloud.points,
+        "normals": cloud.normals,
+        "camera": torch.stack([cameras.azimuth, cameras.elevation, cameras.distance], dim=-1),
+        "cambase_yaw": torch.atan2(base[:, 1, 0], base[:, 0, 0]),
+        "cambase_origin": cloud.center,
+        "object_pose": pose,
+    }
+    trials = {
+        "scene": rows,
+        "trial_id": torch.zeros(B, dtype=torch.int64, device=dev),
+        "task": task,
+        "task_world": task_world,
+        "p1": cloud.points[rows, index1], "R1": rotation_to_6d(to_base @ R1_world),
+        "p2": cloud.points[rows, index2], "R2": rotation_to_6d(to_base @ R2_world),
+        "p1_world": cloud.points_world[rows, index1], "R1_world": rotation_to_6d(R1_world),
+        "p2_world": cloud.points_world[rows, index2], "R2_world": rotation_to_6d(R2_world),
+        "p1_index": index1, "p2_index": index2,
+        "success": out.success, "solo1": out.solo1, "solo2": out.solo2, "positive": out.positive,
+        "valid": out.valid, "invalid_reason": out.invalid_reason.to(torch.int32),
+        "displacement": out.displacement, "yaw": out.yaw, "tilt": out.tilt,
+        "tilt_direction": out.tilt_direction, "final_pose": out.final_pose,
+    }
+    names = object_index.cpu().tolist()
+    data = ShardData(
+        scenes={k: v.detach().float() for k, v in scenes.items()},
+        trials={k: v.detach() for k, v in trials.items()},
+        assets=[entries[i].name for i in names],
+        categories=[entries[i].category for i in names],
+    )
+    if usable is not None and not bool(usable.all()):
+        data = data.select_trials(usable)
+    return data
+
+
 @dataclass
 class EngineSourceConfig:
     """Settings of :class:`EngineRoundSource` (everything that decides which trials are run)."""
@@ -323,9 +386,6 @@ class EngineRoundSource:
         from dualwarp.data.sampling import sample_interactions
         from dualwarp.sensing.camera import sample_cameras
         from dualwarp.sensing.scan import sample_cloud
-        from dualwarp.sim.engine import rejudge
-        from dualwarp.sim.success import hindsight_task_param
-
         B, dev = self.cfg.pairs_per_round, self.device
         g = torch.Generator(device=dev).manual_seed(int(seed))
         t = time.perf_counter()
@@ -360,52 +420,38 @@ class EngineRoundSource:
         t = self._lap("spawn_check", t)
         out = self.engine.run(actions)
         t = self._lap("trial", t)
-        task_local, task_world = inter.task, actions.task_param
-        if self.cfg.task_labels == "hindsight":
-            task_world = hindsight_task_param(self.task, out.displacement, out.yaw, out.tilt_direction,
-                                              fallback=task_world)
-            out = rejudge(out, self.task_config, task_world)
-            task_local = (task_world if self.task == "rotating"
-                          else (base.transpose(1, 2) @ task_world[:, :, None])[:, :, 0])
-        usable = inter.valid
-        rows = torch.arange(B, device=dev)
-        p1w, p2w, R1w, R2w = actions.p1, actions.p2, actions.R1, actions.R2
-        cambase_yaw = torch.atan2(base[:, 1, 0], base[:, 0, 0])
-        scenes = {
-            "points": cloud.points,
-            "normals": cloud.normals,
-            "camera": torch.stack([cams.azimuth, cams.elevation, cams.distance], dim=-1),
-            "cambase_yaw": cambase_yaw,
-            "cambase_origin": cloud.center,
-            "object_pose": pose,
-        }
-        trials = {
-            "scene": rows,
-            "trial_id": torch.zeros(B, dtype=torch.int64, device=dev),
-            "task": task_local,
-            "task_world": task_world,
-            "p1": inter.p1, "R1": rotation_to_6d(inter.R1), "p2": inter.p2, "R2": rotation_to_6d(inter.R2),
-            "p1_world": p1w, "R1_world": rotation_to_6d(R1w),
-            "p2_world": p2w, "R2_world": rotation_to_6d(R2w),
-            "p1_index": inter.index1, "p2_index": inter.index2,
-            "success": out.success, "solo1": out.solo1, "solo2": out.solo2, "positive": out.positive,
-            "valid": out.valid, "invalid_reason": out.invalid_reason.to(torch.int32),
-            "displacement": out.displacement, "yaw": out.yaw, "tilt": out.tilt,
-            "tilt_direction": out.tilt_direction, "final_pose": out.final_pose,
-        }
-        scenes = {k: v.detach().float() for k, v in scenes.items()}
-        trials = {k: v.detach() for k, v in trials.items()}
-        names = obj.cpu().tolist()
-        data = ShardData(
-            scenes=scenes,
-            trials=trials,
-            assets=[self.entries[i].name for i in names],
-            categories=[self.entries[i].category for i in names],
+        out, task_local, task_world = self.label(out, inter.task, actions.task_param, base)
+        data = round_shard(
+            self.entries, obj, cloud, cams, pose, task=task_local, task_world=task_world,
+            index1=inter.index1, index2=inter.index2, R1_world=actions.R1, R2_world=actions.R2, outcome=out,
+            usable=inter.valid,
         )
-        if not bool(usable.all()):
-            data = data.select_trials(usable)
         self._lap("gather", t)
         return data
+
+    def label(self, outcome: Any, task: torch.Tensor, task_world: torch.Tensor, base: torch.Tensor):
+        """Apply ``task_labels``: with ``"hindsight"``, the task parameter of the motion the pair
+        produced, and the outcome judged against it; with ``"drawn"``, everything unchanged.
+
+        Args:
+            outcome: the engine's outcome of the round.
+            task, task_world: the drawn task parameter, camera-base and world frame.
+            base: camera-base axes as world columns, [B, 3, 3].
+
+        Returns:
+            ``(outcome, task, task_world)``.
+        """
+        from dualwarp.sim.engine import rejudge
+        from dualwarp.sim.success import hindsight_task_param
+
+        if self.cfg.task_labels == "drawn":
+            return outcome, task, task_world
+        task_world = hindsight_task_param(self.task, outcome.displacement, outcome.yaw,
+                                          outcome.tilt_direction, fallback=task_world)
+        outcome = rejudge(outcome, self.task_config, task_world)
+        if self.task == "rotating":
+            return outcome, task_world, task_world
+        return outcome, (base.transpose(1, 2) @ task_world[:, :, None])[:, :, 0], task_world
 
     def _world_actions(self, cloud: Any, inter: Any) -> Any:
         """World-frame engine actions of camera-base ``inter`` on ``cloud`` (identity rotations

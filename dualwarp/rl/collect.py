@@ -30,10 +30,10 @@ from pathlib import Path
 
 import torch
 
+from dualwarp.data.collect import round_shard
 from dualwarp.data.store import ShardData
 from dualwarp.io import write_atomic
 from dualwarp.models.pointnet2 import PointNet2Config
-from dualwarp.models.rotation import rotation_to_6d
 from dualwarp.rl.env import DualGripperEnv
 from dualwarp.rl.options import add_rl_arguments
 from dualwarp.rl.policy import load_policy, policy_actions, ppo_config, save_policy, train_policy
@@ -143,7 +143,7 @@ class RLRoundSource:
     def run_round(self, round_index: int, seed: int) -> ShardData:
         """One round of B policy-chosen trials with the collaboration check (deterministic in ``seed``
         up to the physics and, with ``stochastic``, the policy's sampling on the device)."""
-        B, dev = self.base.cfg.pairs_per_round, self.base.device
+        dev = self.base.device
         g = torch.Generator(device=dev).manual_seed(int(seed))
         e = self.env.new_episodes(g)
         obs = self.env.get_observations()
@@ -153,57 +153,14 @@ class RLRoundSource:
         last = self.env.execute(actions)
         out = last["outcome"]
         ob = e["observation"]
-        cloud, cams = ob.cloud, ob.cameras
-        base = cloud.base_rotation
-        rows = torch.arange(B, device=dev)
-        R1w, R2w = last["R1"], last["R2"]
-        R1c, R2c = base.transpose(1, 2) @ R1w, base.transpose(1, 2) @ R2w
-        scenes = {
-            "points": cloud.points,
-            "normals": cloud.normals,
-            "camera": torch.stack([cams.azimuth, cams.elevation, cams.distance], dim=-1),
-            "cambase_yaw": torch.atan2(base[:, 1, 0], base[:, 0, 0]),
-            "cambase_origin": cloud.center,
-            "object_pose": ob.pose,
-        }
-        trials = {
-            "scene": rows,
-            "trial_id": torch.zeros(B, dtype=torch.int64, device=dev),
-            "task": e["task"],
-            "task_world": e["task_world"],
-            "p1": cloud.points[rows, e["index1"]],
-            "R1": rotation_to_6d(R1c),
-            "p2": cloud.points[rows, e["index2"]],
-            "R2": rotation_to_6d(R2c),
-            "p1_world": e["p1"],
-            "R1_world": rotation_to_6d(R1w),
-            "p2_world": e["p2"],
-            "R2_world": rotation_to_6d(R2w),
-            "p1_index": e["index1"],
-            "p2_index": e["index2"],
-            "success": out.success,
-            "solo1": out.solo1,
-            "solo2": out.solo2,
-            "positive": out.positive,
-            "valid": out.valid,
-            "invalid_reason": out.invalid_reason.to(torch.int32),
-            "displacement": out.displacement,
-            "yaw": out.yaw,
-            "tilt": out.tilt,
-            "tilt_direction": out.tilt_direction,
-            "final_pose": out.final_pose,
-        }
-        scenes = {k: v.detach().to("cpu", torch.float32) for k, v in scenes.items()}
-        trials = {k: v.detach().cpu() for k, v in trials.items()}
-        names = ob.object_index.cpu().tolist()
-        data = ShardData(
-            scenes=scenes,
-            trials=trials,
-            assets=[self.base.entries[i].name for i in names],
-            categories=[self.base.entries[i].category for i in names],
+        # The contact points are the cloud points the episodes drew (world p1/p2 of the env are
+        # those points unless a caller replaced them with set_contacts, which rounds never do).
+        out, task, task_world = self.base.label(out, e["task"], e["task_world"], ob.cloud.base_rotation)
+        return round_shard(
+            self.base.entries, ob.object_index, ob.cloud, ob.cameras, ob.pose, task=task,
+            task_world=task_world, index1=e["index1"], index2=e["index2"], R1_world=last["R1"],
+            R2_world=last["R2"], outcome=out, usable=last["usable"],
         )
-        usable = last["usable"].cpu()
-        return data if bool(usable.all()) else data.select_trials(usable)
 
 
 def default_rl_dir(out: str | Path) -> Path:
