@@ -40,7 +40,7 @@ from dualwarp.models.checkpoint import (
     save_checkpoint,
     stage_checkpoint_path,
 )
-from dualwarp.models.rotation import quat_rotate, rotation_to_6d
+from dualwarp.models.rotation import rotation_to_6d
 
 STATE_NAME = "state.pt"
 ITEM_KEYS = ("pcs", "task", "p1", "p2", "R1", "R2", "success", "p1_index", "p2_index")
@@ -182,7 +182,7 @@ def adapt(
     from dualwarp.models.losses import critic_bce_loss
     from dualwarp.models.training import STAGE_NETWORKS, STAGES, StageLogic, default_stage_config
     from dualwarp.scenes.usd import read_render_mesh
-    from dualwarp.sensing.camera import CameraConfig, sample_cameras
+    from dualwarp.sensing.camera import CameraConfig, object_centres, sample_cameras
     from dualwarp.sensing.scan import Scanner, sample_cloud
     from dualwarp.sim.engine import TrialActions, TrialEngine
     from dualwarp.sim.physics import PhysicsConfig
@@ -234,9 +234,7 @@ def adapt(
         # 1. training states
         obj = torch.randint(len(entries), (B,), generator=g, device=dev)
         pose = engine.reset(obj)
-        up = torch.zeros(B, 3, device=dev)
-        up[:, 2] = 0.5 * heights[obj]
-        cams = sample_cameras(B, target=pose[:, :3] + quat_rotate(pose[:, 3:], up), config=camera,
+        cams = sample_cameras(B, target=object_centres(pose, heights[obj]), config=camera,
                               generator=g, device=dev)
         cloud = sample_cloud(scanner.scan(obj, pose, cams), cfg.points)
         from dualwarp.data.sampling import sample_task

@@ -25,7 +25,7 @@ import torch
 from tqdm import tqdm
 
 from dualwarp.data.store import ROUND_STRIDE, DatasetError, InteractionStore, ShardData, category_stats
-from dualwarp.models.rotation import quat_rotate, rotation_to_6d
+from dualwarp.models.rotation import rotation_to_6d
 
 
 class RoundSource(Protocol):
@@ -384,7 +384,7 @@ class EngineRoundSource:
             The round's scenes and trials, on the source's device (``.cpu()`` for the host).
         """
         from dualwarp.data.sampling import sample_interactions
-        from dualwarp.sensing.camera import sample_cameras
+        from dualwarp.sensing.camera import object_centres, sample_cameras
         from dualwarp.sensing.scan import sample_cloud
         B, dev = self.cfg.pairs_per_round, self.device
         g = torch.Generator(device=dev).manual_seed(int(seed))
@@ -393,10 +393,7 @@ class EngineRoundSource:
         yaw = (torch.rand(B, generator=g, device=dev) * 2.0 - 1.0) * self.cfg.object_yaw_range
         pose = self.engine.reset(obj, yaw=yaw)
         t = self._lap("settle", t)
-        # The camera looks at the middle of the object's bounding box (its origin is the bottom centre).
-        up = torch.zeros(B, 3, device=dev)
-        up[:, 2] = 0.5 * self._height[obj]
-        cams = sample_cameras(B, target=pose[:, :3] + quat_rotate(pose[:, 3:], up), config=self.camera,
+        cams = sample_cameras(B, target=object_centres(pose, self._height[obj]), config=self.camera,
                               generator=g, device=dev)
         scan = self.scanner.scan(obj, pose, cams)
         t = self._lap("scan", t)

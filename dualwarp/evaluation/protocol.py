@@ -21,7 +21,6 @@ import numpy as np
 import torch
 
 from dualwarp.baselines.common import Observation, check_actions
-from dualwarp.models.rotation import quat_rotate
 
 SPLITS = ("test_shapes", "test_categories")
 """The paper's two evaluation splits: train-category test shapes, and unseen categories."""
@@ -165,7 +164,7 @@ def evaluate(
     from tqdm import tqdm
 
     from dualwarp.scenes.usd import read_render_mesh
-    from dualwarp.sensing.camera import CameraConfig, cameras_from_angles
+    from dualwarp.sensing.camera import CameraConfig, cameras_from_angles, object_centres
     from dualwarp.sensing.scan import Scanner, sample_cloud
     from dualwarp.sim.engine import TrialActions, TrialEngine
     from dualwarp.sim.physics import PhysicsConfig, device_name
@@ -217,11 +216,8 @@ def evaluate(
             obj = confs.object_index[sel].to(dev)
             yaw = confs.yaw[sel].to(dev)
             pose = engine.reset(obj, yaw=yaw)
-            up = torch.zeros(B, 3, device=dev)
-            up[:, 2] = 0.5 * heights[obj]
-            target = pose[:, :3] + quat_rotate(pose[:, 3:], up)
             cams = cameras_from_angles(confs.azimuth[sel].to(dev), confs.elevation[sel].to(dev), count=B,
-                                       target=target, config=camera, device=dev)
+                                       target=object_centres(pose, heights[obj]), config=camera, device=dev)
             cloud = sample_cloud(scanner.scan(obj, pose, cams), cfg.points)
             task_world = confs.task_world[sel].to(dev)
             base = cloud.base_rotation

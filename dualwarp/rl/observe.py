@@ -11,8 +11,6 @@ from dataclasses import dataclass
 
 import torch
 
-from dualwarp.models.rotation import quat_rotate
-
 __all__ = ["Observation", "observe_round"]
 
 
@@ -44,7 +42,7 @@ def observe_round(source, generator: torch.Generator) -> Observation:
     Returns:
         An :class:`Observation`.
     """
-    from dualwarp.sensing.camera import sample_cameras
+    from dualwarp.sensing.camera import object_centres, sample_cameras
     from dualwarp.sensing.scan import sample_cloud
 
     B, dev = source.cfg.pairs_per_round, source.device
@@ -52,11 +50,9 @@ def observe_round(source, generator: torch.Generator) -> Observation:
     yaw = (torch.rand(B, generator=generator, device=dev) * 2.0 - 1.0) * source.cfg.object_yaw_range
     pose = source.engine.reset(obj, yaw=yaw)
     height = torch.tensor([float(e.extents[2]) for e in source.entries], device=dev)
-    up = torch.zeros(B, 3, device=dev)
-    up[:, 2] = 0.5 * height[obj]  # the camera looks at the middle of the bounding box
     cams = sample_cameras(
         B,
-        target=pose[:, :3] + quat_rotate(pose[:, 3:], up),
+        target=object_centres(pose, height[obj]),
         config=source.camera,
         generator=generator,
         device=dev,

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-__all__ = ["CameraConfig", "Cameras", "cameras_from_angles", "sample_cameras"]
+__all__ = ["CameraConfig", "Cameras", "cameras_from_angles", "object_centres", "sample_cameras"]
 
 
 @dataclass
@@ -303,3 +303,18 @@ def sample_cameras(
         config=config,
         device=device,
     )
+
+
+def object_centres(pose: torch.Tensor, height: torch.Tensor) -> torch.Tensor:
+    """Where the camera looks: the middle of each object's bounding box [m], shape [B, 3].
+
+    Args:
+        pose: object poses (x, y, z, qx, qy, qz, qw), shape [B, 7]; the object frame's origin is
+            the centre of the bounding box's bottom face (dualwarp's asset convention).
+        height: bounding-box height of each object [m], shape [B].
+    """
+    from dualwarp.models.rotation import quat_rotate
+
+    up = torch.zeros(pose.shape[0], 3, device=pose.device, dtype=pose.dtype)
+    up[:, 2] = 0.5 * height
+    return pose[:, :3] + quat_rotate(pose[:, 3:], up)
