@@ -25,10 +25,19 @@ from tensordict import TensorDict
 
 from dualwarp.models.rotation import rotation_from_6d
 
-__all__ = ["OBS_DIM", "ACTION_DIM", "DualGripperEnv", "RewardConfig", "trial_reward"]
+__all__ = ["OBS_DIM", "ACTION_DIM", "DualGripperEnv", "RewardConfig", "observation_dim", "trial_reward"]
 
 OBS_DIM = 13
-"""Observation width: object position (3), quaternion (4), p1 (3), p2 (3)."""
+"""Observation width of picking-up (the paper's state): object position (3), quaternion (4), p1 (3),
+p2 (3). The other tasks append their task parameter: see :func:`observation_dim`."""
+
+
+def observation_dim(task: str) -> int:
+    """Observation width for ``task``: :data:`OBS_DIM`, plus the world-frame task parameter
+    (3, rotating 1) for every task but picking-up."""
+    from dualwarp.sim.tasks import TASK_PARAM_DIM
+
+    return OBS_DIM if task == "picking-up" else OBS_DIM + TASK_PARAM_DIM[task]
 ACTION_DIM = 12
 """Action width: two 6D orientations."""
 

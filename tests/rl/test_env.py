@@ -12,7 +12,7 @@ from dualwarp.data.collect import collect
 from dualwarp.data.store import InteractionStore
 from dualwarp.models.rotation import rotation_to_6d
 from dualwarp.rl.collect import RLRoundSource, RLSamplerConfig
-from dualwarp.rl.env import ACTION_DIM, OBS_DIM, DualGripperEnv, RewardConfig, trial_reward
+from dualwarp.rl.env import ACTION_DIM, OBS_DIM, DualGripperEnv, RewardConfig, observation_dim, trial_reward
 from dualwarp.rl.policy import (
     DOWNWARD_GRASPS,
     load_policy,
@@ -70,6 +70,8 @@ def env(source):
 def test_observations_and_scripted_rim_grasp(env, rims):
     obs = env.get_observations()["policy"]
     assert obs.shape == (2, OBS_DIM) and env.num_actions == ACTION_DIM
+    assert observation_dim(env.source.task) == OBS_DIM == 13
+    assert observation_dim("pushing") == 16 and observation_dim("rotating") == 14
     e = env.episode
     torch.testing.assert_close(obs[:, :7], e["observation"].pose)
     torch.testing.assert_close(obs[:, 7:10], e["p1"])
