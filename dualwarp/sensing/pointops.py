@@ -355,56 +355,19 @@ def farthest_point_sample(
     start = (perm == 0).to(torch.int32).argmax(dim=1).to(torch.int32)
     out = torch.empty(B, int(npoint), dtype=torch.int32, device=device)
 
-    if algorithm == "chunk":
-        first = torch.arange(bucket_count, dtype=torch.int32, device=device) * S
-        bucket_arg = first.expand(B, -1).contiguous()
-        with launch_scope(device) as wdev:
-            wp.launch_tiled(
-                _fps_chunk_kernel,
-                dim=[B],
-                inputs=[
-                    vec3_array(sorted_xyz),
-                    vec3_array(bucket_lo),
-                    vec3_array(bucket_hi),
-                    vec3_array(group_lo),
-                    vec3_array(group_hi),
-                    wp.from_torch(dist),
-                    wp.from_torch(bucket_max),
-                    wp.from_torch(bucket_arg),
-                    wp.from_torch(group_max),
-                    wp.from_torch(start),
-                    G,
-                    int(npoint),
-                    wp.from_torch(out),
-                ],
-                block_dim=int(block_dim),
-                device=wdev,
-            )
-        return torch.gather(perm, 1, out.long())
     with launch_scope(device) as wdev:
-        wp.launch_tiled(
-            _fps_bucket_kernel,
-            dim=[B],
-            inputs=[
-                vec3_array(sorted_xyz),
-                vec3_array(bucket_lo),
-                vec3_array(bucket_hi),
-                vec3_array(group_lo),
-                vec3_array(group_hi),
-                wp.from_torch(dist),
-                wp.from_torch(bucket_max),
-                wp.from_torch(bucket_arg),
-                wp.from_torch(group_max),
-                wp.from_torch(group_arg),
-                wp.from_torch(start),
-                S,
-                G,
-                int(npoint),
-                wp.from_torch(out),
-            ],
-            block_dim=int(block_dim),
-            device=wdev,
-        )
+        boxes = [vec3_array(sorted_xyz), vec3_array(bucket_lo), vec3_array(bucket_hi), vec3_array(group_lo),
+                 vec3_array(group_hi), wp.from_torch(dist), wp.from_torch(bucket_max)]
+        if algorithm == "chunk":
+            first = (torch.arange(bucket_count, dtype=torch.int32, device=device) * S).expand(B, -1)
+            kernel = _fps_chunk_kernel
+            inputs = [*boxes, wp.from_torch(first.contiguous()), wp.from_torch(group_max),
+                      wp.from_torch(start), G, int(npoint), wp.from_torch(out)]
+        else:
+            kernel = _fps_bucket_kernel
+            inputs = [*boxes, wp.from_torch(bucket_arg), wp.from_torch(group_max), wp.from_torch(group_arg),
+                      wp.from_torch(start), S, G, int(npoint), wp.from_torch(out)]
+        wp.launch_tiled(kernel, dim=[B], inputs=inputs, block_dim=int(block_dim), device=wdev)
     return torch.gather(perm, 1, out.long())
 
 
