@@ -128,3 +128,23 @@ def test_bad_inputs_are_rejected(box_engine):
     bad.p1 = torch.zeros(3, 3)
     with pytest.raises(ValueError, match=r"p1 must have shape \(2, 3\)"):
         box_engine.run(bad)
+
+
+@pytest.mark.skipif(not wp.is_cuda_available(), reason="CUDA graph capture needs a GPU")
+def test_cuda_graph_replay_matches_eager_stepping():
+    """Each phase's captured graph gives the outcome of stepping the same phase launch by launch."""
+    from dualwarp.sim.engine import TrialEngine
+
+    from .conftest import box_variant
+
+    actions = push_actions([GOOD[0], INSIDE[0]], [GOOD[1], INSIDE[1]])
+    outs = []
+    for use_graph in (True, False):
+        engine = TrialEngine([box_variant(0.2, 0.4, 0.2)], task="pushing", trial_count=2, device="cuda:0",
+                             use_graph=use_graph)
+        assert engine.use_graph is use_graph
+        outs.append([run_batch(engine, actions).to("cpu") for _ in range(2)])  # second round replays graphs
+    for graphed, eager in zip(*outs):
+        for name in ("success", "solo1", "solo2", "valid", "invalid_reason"):
+            assert torch.equal(getattr(graphed, name), getattr(eager, name)), name
+        torch.testing.assert_close(graphed.final_pose, eager.final_pose, atol=2e-3, rtol=0)
