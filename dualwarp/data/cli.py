@@ -1,9 +1,16 @@
-"""``dualwarp collect``: random interaction data for one task, resumable, with exact positive counts."""
+"""``dualwarp collect``: random interaction data for one task, resumable, with exact positive counts.
+
+Under ``torchrun --nproc-per-node W -m dualwarp collect ...`` (``WORLD_SIZE`` > 1 in the
+environment) each rank collects its share of the positives into ``DIR/rank-<r>`` on its own
+device (``cuda:LOCAL_RANK`` when CUDA is available, else the CPU), see :mod:`dualwarp.data.parts`;
+every reader takes DIR as one dataset.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 
 from dualwarp.data.store import TASKS
 
@@ -34,7 +41,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "--pairs-per-round", type=int, metavar="W", help="trials per round (default 1024 on CUDA, 16 on CPU)"
     )
     p.add_argument("--points", type=int, help="points per scan after FPS (default 8192 on CUDA, 1024 on CPU)")
-    p.add_argument("--device", help="torch/Warp device, e.g. cuda:0 or cpu (default: CUDA when available)")
+    p.add_argument("--device", help="torch/Warp device, e.g. cuda:0 or cpu (default: CUDA when available; "
+                   "under torchrun cuda:LOCAL_RANK)")
     p.add_argument(
         "--seed", type=int, default=0, help="collection seed; round r uses a seed derived from (seed, r)"
     )
@@ -63,15 +71,36 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     return p
 
 
+def rank_device(device: str | None, local_rank: int, world: int, *, cuda: bool) -> str:
+    """The device a collecting rank uses.
+
+    Args:
+        device: ``--device`` (None: the default).
+        local_rank: the rank on this host (``LOCAL_RANK``).
+        world: number of ranks.
+        cuda: CUDA is available.
+
+    Returns:
+        ``device`` when it names one device (``cpu``, ``cuda:K``); for None or a bare ``cuda``,
+        ``cuda:LOCAL_RANK`` with several ranks (``cuda`` with one) when CUDA is available, else ``cpu``.
+    """
+    if device is None:
+        device = "cuda" if cuda else "cpu"
+    if device == "cuda" and world > 1:
+        return f"cuda:{local_rank}"
+    return device
+
+
 def run(args: argparse.Namespace) -> int:
-    """Run ``dualwarp collect`` with parsed ``args``."""
+    """Run ``dualwarp collect`` with parsed ``args`` (one rank of it under ``torchrun``)."""
     import torch
 
-    from dualwarp.data.collect import EngineRoundSource, EngineSourceConfig, collect
+    from dualwarp.data.collect import EngineRoundSource, EngineSourceConfig, collect_sharded
+    from dualwarp.data.parts import launch_rank, open_dataset, part_positives
     from dualwarp.data.report import rates_table
-    from dualwarp.data.store import InteractionStore
 
-    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    rank, world, local = launch_rank()
+    device = rank_device(args.device, local, world, cuda=torch.cuda.is_available())
     pairs, points = DEFAULTS["cpu" if device.startswith("cpu") else "cuda"]
     config = EngineSourceConfig(
         pairs_per_round=args.pairs_per_round or pairs,
@@ -79,25 +108,45 @@ def run(args: argparse.Namespace) -> int:
         split=args.split,
         image_size=args.image_size,
     )
+    if args.sampler == "rl" and world > 1:
+        raise SystemExit("dualwarp collect: --sampler rl trains one sampler under --rl-dir and is not "
+                         "supported under torchrun yet; collect with one process")
     source = EngineRoundSource(args.task, config=config, device=device)
     if args.sampler == "rl":
         from dualwarp.rl.collect import rl_source_from_args
 
         source = rl_source_from_args(source, args)
-    summary = collect(
-        source,
-        args.out,
-        positives=args.positives,
-        seed=args.seed,
-        keep_negatives=args.keep_negatives,
-        max_rounds=args.max_rounds,
-        progress=not args.no_progress,
-    )
+    group = _join_launcher_group(world)
+    try:
+        summary = collect_sharded(
+            source,
+            args.out,
+            positives=args.positives,
+            rank=rank,
+            world=world,
+            seed=args.seed,
+            keep_negatives=args.keep_negatives,
+            max_rounds=args.max_rounds,
+            progress=not args.no_progress,
+        )
+        complete = summary.complete
+        if group:  # wait for every rank, so that torchrun stops none early; one exit status for all
+            import torch.distributed as dist
+
+            flag = torch.tensor([int(complete)])
+            dist.all_reduce(flag, op=dist.ReduceOp.MIN)
+            complete = bool(flag.item())
+    finally:
+        if group:
+            import torch.distributed as dist
+
+            dist.destroy_process_group()
     rate = summary.trials_run / summary.seconds if summary.seconds > 0 else 0.0
     print(
         json.dumps(
             {
                 "out": str(args.out),
+                **({"rank": rank, "world_size": world, "device": device} if world > 1 else {}),
                 "positives": summary.positives,
                 "trials_stored": summary.trials_stored,
                 "rounds_this_run": summary.rounds,
@@ -107,9 +156,55 @@ def run(args: argparse.Namespace) -> int:
             }
         )
     )
-    print(rates_table(InteractionStore(args.out)))
-    if not summary.complete:
-        print(f"stopped by --max-rounds with {summary.positives} of {args.positives} positives; "
-              "run the same command again to continue")
+    import warnings
+
+    if world == 1 or (group and rank == 0):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the table's first line names parts still short
+            print(rates_table(open_dataset(args.out)))
+    elif not group:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # parts still collecting are named below
+            whole = open_dataset(args.out) if _all_parts_started(args.out, world) else None
+        if whole is not None and whole.complete:
+            print(rates_table(whole))
+        else:
+            print(f"rank {rank}: {summary.positives} positives in its part; other parts still collecting; "
+                  f"`python -m dualwarp.data.report {args.out}` reports all parts")
+    if not complete:
+        print(f"rank {rank}: stopped by --max-rounds with {summary.positives} of its "
+              f"{part_positives(args.positives, rank, world)} positives" if world > 1 else
+              f"stopped by --max-rounds with {summary.positives} of {args.positives} positives")
+        print("run the same command again to continue")
         return 1
     return 0
+
+
+def _join_launcher_group(world: int) -> bool:
+    """Join a gloo process group when a launcher (``torchrun``: ``MASTER_ADDR``) started W > 1 ranks.
+
+    The group is used once, after collecting, so that every rank waits for the slowest (torchrun
+    stops all ranks as soon as one exits with an error); its timeout is 30 days. Without
+    ``MASTER_ADDR`` (ranks started by hand) each rank runs and exits on its own.
+
+    Returns:
+        Whether a group was started here.
+    """
+    import datetime
+
+    import torch.distributed as dist
+
+    if world <= 1 or "MASTER_ADDR" not in os.environ or not dist.is_available() or dist.is_initialized():
+        return False
+    dist.init_process_group(backend="gloo", timeout=datetime.timedelta(days=30))
+    return True
+
+
+def _all_parts_started(out: str, world: int) -> bool:
+    """Every rank's part of ``out`` has its manifest (a reader can open the whole dataset)."""
+    from pathlib import Path
+
+    from dualwarp.data.parts import part_name
+    from dualwarp.data.store import MANIFEST_NAME
+
+    return all((Path(out) / part_name(r) / MANIFEST_NAME).is_file() for r in range(world))

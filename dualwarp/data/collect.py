@@ -8,6 +8,10 @@ number of positives, optionally thins the negatives, and writes the round as one
 Resuming: a restarted collection opens the same directory, which names the next round (one past
 the last complete shard); a round killed before its shard was listed is simply run again with the
 same seed, so no trial is stored twice and none is lost.
+
+Several processes (:func:`collect_sharded`, what ``dualwarp collect`` runs under ``torchrun``):
+each rank collects its share of the positives into its own part, an ordinary store, see
+:mod:`dualwarp.data.parts`.
 """
 
 from __future__ import annotations
@@ -24,7 +28,15 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from dualwarp.data.store import ROUND_STRIDE, DatasetError, InteractionStore, ShardData, category_stats
+from dualwarp.data.parts import PARTS_NAME, is_sharded, part_name, part_positives, prepare_sharded
+from dualwarp.data.store import (
+    ROUND_STRIDE,
+    DatasetError,
+    InteractionStore,
+    ShardData,
+    category_stats,
+    task_dim,
+)
 from dualwarp.models.rotation import rotation_to_6d
 
 
@@ -45,9 +57,11 @@ class RoundSource(Protocol):
         ...
 
 
-def round_seed(seed: int, round_index: int) -> int:
-    """The seed of round ``round_index`` of a collection seeded with ``seed`` (a 63-bit int)."""
-    state = np.random.SeedSequence([int(seed), int(round_index)]).generate_state(2, dtype=np.uint32)
+def round_seed(seed: int, round_index: int, *, rank: int = 0, world: int = 1) -> int:
+    """The seed of round ``round_index`` of a collection seeded with ``seed`` (a 63-bit int);
+    for part ``rank`` of a ``world``-rank collection (``world`` > 1) also derived from both."""
+    entropy = [int(seed), int(round_index)] + ([int(world), int(rank)] if world > 1 else [])
+    state = np.random.SeedSequence(entropy).generate_state(2, dtype=np.uint32)
     return int((int(state[0]) << 31) ^ int(state[1])) & (2**63 - 1)
 
 
@@ -109,6 +123,8 @@ def collect(
     max_rounds: int | None = None,
     max_seconds: float | None = None,
     progress: bool = True,
+    rank: int = 0,
+    world: int = 1,
 ) -> CollectSummary:
     """Run rounds of ``source`` until ``out`` holds exactly ``positives`` positive trials.
 
@@ -125,6 +141,10 @@ def collect(
         max_seconds: stop after the first round that ends later than this many seconds after the
             start (at least one round runs); a later call resumes.
         progress: show a tqdm bar (positives so far, trials/s).
+        rank, world: with ``world`` > 1, ``out`` is part ``rank`` of a sharded collection (use
+            :func:`collect_sharded`): the config also records ``rank`` and ``world_size``, round
+            ``r`` runs with ``round_seed(seed, r, rank=rank, world=world)`` and its trial ids are
+            ``(r * world + rank) * 2**32 + index``, unique over all parts.
 
     Returns:
         A :class:`CollectSummary`.
@@ -136,8 +156,17 @@ def collect(
         raise ValueError(f"positives must be a positive int, got {positives!r}")
     if not 0.0 <= keep_negatives <= 1.0:
         raise ValueError(f"keep_negatives must be in [0, 1], got {keep_negatives!r}")
+    if world < 1 or not 0 <= rank < world:
+        raise ValueError(f"need 0 <= rank < world, got rank {rank}, world {world}")
+    if world == 1 and is_sharded(out):
+        raise DatasetError(
+            f"{out}: holds a dataset collected by several ranks ({PARTS_NAME}); resume it under torchrun "
+            "with the same --nproc-per-node"
+        )
     config = dict(source.config())
     config.update(seed=int(seed), keep_negatives=float(keep_negatives))
+    if world > 1:
+        config.update(rank=int(rank), world_size=int(world))
     start = time.perf_counter()
     rounds = trials_run = 0
     write_seconds = 0.0
@@ -147,16 +176,18 @@ def collect(
             raise DatasetError(
                 f"{store.root}: already holds {have} positives, more than the {positives} requested"
             )
-        bar = tqdm(total=positives, initial=have, unit="pos", desc=f"collect {source.task}",
+        desc = f"collect {source.task}" + (f" rank {rank}/{world}" if world > 1 else "")
+        bar = tqdm(total=positives, initial=have, unit="pos", desc=desc,
                    disable=not progress, dynamic_ncols=True)
         try:
             while store.positive_count < positives:
                 if max_rounds is not None and rounds >= max_rounds:
                     break
                 r = store.next_round
-                rs = round_seed(seed, r)
+                rs = round_seed(seed, r, rank=rank, world=world)
                 data = source.run_round(r, rs)
-                data.trials["trial_id"] = r * ROUND_STRIDE + torch.arange(data.trial_count, dtype=torch.int64)
+                first = (r * world + rank) * ROUND_STRIDE
+                data.trials["trial_id"] = first + torch.arange(data.trial_count, dtype=torch.int64)
                 generator = torch.Generator().manual_seed(rs ^ 0x5DEECE66D)
                 kept, accounted = select_round_trials(
                     data, needed=positives - store.positive_count, keep_negatives=keep_negatives,
@@ -183,6 +214,56 @@ def collect(
             trials_stored=store.trial_count, seconds=time.perf_counter() - start,
             write_seconds=write_seconds, complete=store.positive_count == positives,
         )
+
+
+def collect_sharded(
+    source: RoundSource,
+    out: str | os.PathLike,
+    *,
+    positives: int,
+    rank: int,
+    world: int,
+    seed: int = 0,
+    keep_negatives: float = 1.0,
+    max_rounds: int | None = None,
+    max_seconds: float | None = None,
+    progress: bool = True,
+) -> CollectSummary:
+    """Collect rank ``rank``'s share of ``positives`` into ``out/rank-<rank>`` (one of ``world`` processes).
+
+    With ``world == 1`` this is :func:`collect` into ``out`` itself (the single-process layout).
+    Otherwise it writes (or checks) ``out/parts.json`` and runs :func:`collect` on the part with
+    ``part_positives(positives, rank, world)`` positives; the ranks share nothing but the index,
+    so each resumes on its own (kill one and start all again: the others find their part done).
+    Every rank must get the same ``source`` settings, ``seed``, ``keep_negatives`` and ``positives``.
+
+    Args:
+        source: this rank's round source (on this rank's device).
+        out: the dataset directory of all ranks.
+        positives: positives of the whole dataset at the end.
+        rank, world: this process's rank and the number of processes.
+        seed, keep_negatives, max_rounds, max_seconds, progress: as for :func:`collect`.
+
+    Returns:
+        This rank's :class:`CollectSummary` (counts of its part).
+
+    Raises:
+        DatasetError: as for :func:`collect` and :func:`dualwarp.data.parts.prepare_sharded`
+            (another task, config or world size; a single-process dataset in ``out``).
+    """
+    if not isinstance(positives, int) or positives < world:
+        raise ValueError(f"positives must be an int >= the world size {world}, got {positives!r}")
+    if world == 1:
+        return collect(source, out, positives=positives, seed=seed, keep_negatives=keep_negatives,
+                       max_rounds=max_rounds, max_seconds=max_seconds, progress=progress)
+    task_dim(source.task)
+    config = dict(source.config())
+    config.update(seed=int(seed), keep_negatives=float(keep_negatives))
+    root = prepare_sharded(out, task=source.task, config=config, world=world, positives=positives)
+    share = part_positives(positives, rank, world)
+    return collect(source, root / part_name(rank), positives=share, seed=seed, keep_negatives=keep_negatives,
+                   max_rounds=max_rounds, max_seconds=max_seconds,
+                   progress=progress, rank=rank, world=world)
 
 
 

@@ -52,7 +52,8 @@ from collections.abc import Callable, Iterator
 import torch
 from torch.utils.data import Dataset, Sampler
 
-from dualwarp.data.store import InteractionStore, task_dim
+from dualwarp.data.parts import open_dataset
+from dualwarp.data.store import task_dim
 from dualwarp.sim.tasks import TaskConfig, default_task_config
 
 KIND_POSITIVE = 0
@@ -162,14 +163,15 @@ class InteractionDataset(Dataset):
     swapped. :class:`BalancedSampler` picks the paper's mix from it; plain iteration yields all.
 
     Args:
-        root: dataset directory (see :mod:`dualwarp.data.store`).
+        root: dataset directory: one store (see :mod:`dualwarp.data.store`) or the parts of a
+            rank-sharded collection (see :mod:`dualwarp.data.parts`), read as one.
         task: when given, the dataset's task must equal it.
         exchange_grippers: add each item with the grippers swapped (the outcome is symmetric).
         in_memory: read every scan into memory at construction (else one chunk per item).
         perturb_seed: seed of the perturbed tasks (fixed per dataset, so items are reproducible).
         config: thresholds for the perturbation (default: the task's default config).
         candidates: candidate perturbed tasks (default :func:`default_task_candidates`).
-        verify: shard verification level, as for :class:`InteractionStore`.
+        verify: shard verification level, as for :class:`dualwarp.data.store.InteractionStore`.
     """
 
     def __init__(
@@ -184,7 +186,8 @@ class InteractionDataset(Dataset):
         candidates: Callable[[str, torch.Tensor, torch.Generator], torch.Tensor] | None = None,
         verify: str = "size",
     ):
-        self.store = InteractionStore(root, task=task, verify=verify)
+        self.store = open_dataset(root, task=task, verify=verify)
+        """The :class:`InteractionStore` or :class:`dualwarp.data.parts.MultiStore` read."""
         self.task = self.store.task
         self.task_dim = task_dim(self.task)
         self.config = config or default_task_config(self.task)

@@ -11,6 +11,7 @@ import argparse
 import math
 import sys
 
+from dualwarp.data.parts import MultiStore, open_dataset
 from dualwarp.data.store import InteractionStore
 
 
@@ -25,20 +26,27 @@ def wilson_interval(k: int, n: int, *, z: float = 1.96) -> tuple[float, float]:
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
-def rates_table(store: InteractionStore) -> str:
+def rates_table(store: InteractionStore | MultiStore) -> str:
     """Markdown table of valid / pair-success / solo / positive rates per category and in total.
 
     Rates are over valid trials except ``valid`` itself (over all trials); the positive column
-    also gives its 95 % Wilson interval. A last line counts the invalid trials by reason.
+    also gives its 95 % Wilson interval. A last line counts the invalid trials by reason. A
+    sharded dataset's parts are summed; a line names the parts still collecting.
     """
     stats = store.stats()
     total = {
         k: sum(c[k] for c in stats.values())
         for k in ("trials", "valid", "success", "positive", "solo1", "solo2")
     }
+    head = (f"task **{store.task}**, {len(store.shards)} rounds of "
+            f"{store.config.get('pairs_per_round', '?')} pairs")
+    if isinstance(store, MultiStore):
+        head += f" over {store.world_size} parts"
+        if store.incomplete:
+            head += " (still collecting: " + ", ".join(
+                f"{n} {h}/{w} positives" for n, (h, w) in store.incomplete.items()) + ")"
     lines = [
-        f"task **{store.task}**, {len(store.shards)} rounds of "
-        f"{store.config.get('pairs_per_round', '?')} pairs",
+        head,
         "",
         "| category | trials | valid % | pair success % | solo 1 % | solo 2 % | positive % (95 % CI) |",
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
@@ -80,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         if i:
             print()
         print(f"{root}:\n")
-        print(rates_table(InteractionStore(root)))
+        print(rates_table(open_dataset(root)))
     return 0
 
 

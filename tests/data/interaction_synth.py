@@ -116,10 +116,11 @@ class SyntheticSource:
 
 
 def main(argv: list[str]) -> int:
-    """``python tests/data/interaction_synth.py OUT POSITIVES``: a collection (the SIGKILL test's child)."""
+    """``python tests/data/interaction_synth.py OUT POSITIVES [RANK WORLD]``: a collection, or
+    rank RANK of a WORLD-rank sharded one (the SIGKILL tests' child)."""
     import h5py
 
-    from dualwarp.data.collect import collect
+    from dualwarp.data.collect import collect, collect_sharded
 
     # With DUALWARP_TEST_STOP_ROUND=r, the writer stops itself (SIGSTOP) right after writing the
     # first dataset of round r's shard, so the parent's SIGKILL lands mid-shard deterministically,
@@ -137,7 +138,11 @@ def main(argv: list[str]) -> int:
     h5py.Group.create_dataset = stopping_create
     out, positives = argv[0], int(argv[1])
     source = SyntheticSource(pairs=256, points=2048, trials_per_scene=1, positive_rate=0.05)
-    collect(source, out, positives=positives, seed=7, progress=False)
+    if len(argv) > 2:
+        collect_sharded(source, out, positives=positives, rank=int(argv[2]), world=int(argv[3]), seed=7,
+                        progress=False)
+    else:
+        collect(source, out, positives=positives, seed=7, progress=False)
     return 0
 
 
