@@ -83,6 +83,22 @@ def _box_gap2(lo: wp.vec3, hi: wp.vec3, q: wp.vec3):
     return wp.dot(gap, gap)
 
 
+@wp.func
+def _lower_distance(
+    xyz: wp.array2d(dtype=wp.vec3), dist: wp.array2d(dtype=float), cloud: int, i: int, q: wp.vec3
+):
+    # Squared distance of point i to the nearest sample so far, lowered by the new sample q and
+    # stored back; taken points (0) and padding (-1) are left as they are.
+    di = dist[cloud, i]
+    if di > 0.0:
+        dv = xyz[cloud, i] - q
+        d = wp.dot(dv, dv)
+        if d < di:
+            di = d
+            dist[cloud, i] = d
+    return di
+
+
 @wp.kernel
 def _fps_bucket_kernel(
     xyz: wp.array2d(dtype=wp.vec3),
@@ -128,13 +144,7 @@ def _fps_bucket_kernel(
                         arg = wp.int32(-1)
                         i0 = k * bucket_size
                         for i in range(i0, i0 + bucket_size):
-                            di = dist[cloud, i]
-                            if di > 0.0:
-                                dv = xyz[cloud, i] - q
-                                d = wp.dot(dv, dv)
-                                if d < di:
-                                    di = d
-                                    dist[cloud, i] = d
+                            di = _lower_distance(xyz, dist, cloud, i, q)
                             if di > m:
                                 m = di
                                 arg = i
@@ -195,15 +205,7 @@ def _fps_chunk_kernel(
                 for c in range(c0, c0 + group_size):
                     m = chunk_max[cloud, c]
                     if _box_gap2(chunk_lo[cloud, c], chunk_hi[cloud, c], q) < m:
-                        i = c * T + lane
-                        di = dist[cloud, i]
-                        if di > 0.0:
-                            dv = xyz[cloud, i] - q
-                            d = wp.dot(dv, dv)
-                            if d < di:
-                                di = d
-                                dist[cloud, i] = d
-                        values = wp.tile(di)
+                        values = wp.tile(_lower_distance(xyz, dist, cloud, c * T + lane, q))
                         k = wp.tile_argmax(values)[0]
                         m = wp.tile_extract(values, k)
                         chunk_max[cloud, c] = m
