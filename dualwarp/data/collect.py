@@ -467,6 +467,7 @@ class EngineRoundSource:
         from dualwarp.data.sampling import sample_interactions
         from dualwarp.sensing.camera import object_centres, sample_cameras
         from dualwarp.sensing.scan import sample_cloud
+
         B, dev = self.cfg.pairs_per_round, self.device
         g = torch.Generator(device=dev).manual_seed(int(seed))
         t = time.perf_counter()
