@@ -10,7 +10,7 @@ export DUALWARP_COMMIT=${DUALWARP_COMMIT:-$(git rev-parse HEAD 2>/dev/null || ec
 case "$stage" in
   engine)
     python -m dualwarp.bench.trials --device cuda:0 --trials 1024 4096 8192 --rounds 2 2>&1 | grep -v "^Module" | tee "$out/trials.log"
-    python -m dualwarp.bench.trials --device cuda:0 --trials 4096 --record-worlds 16 2>&1 | grep -v "^Module" | tee "$out/recording.log"
+    python -m dualwarp.bench.trials --device cuda:0 --trials 4096 --rounds 2 --record-worlds 16 2>&1 | grep -v "^Module" | tee "$out/recording.log"
     python -m dualwarp.bench.scan --device cuda:0 --sweep 2>&1 | grep -v "^Module" | tee "$out/scan.log"
     ;;
   collect)

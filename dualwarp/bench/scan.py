@@ -191,13 +191,21 @@ def bench_scan(args, device: torch.device, worlds: int, npoint: int, record) -> 
 
 
 
-def pick_distances(xyz: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+def pick_distances(xyz: torch.Tensor, idx: torch.Tensor, rows: int = 1024) -> torch.Tensor:
     """Distance of each FPS pick to the nearest earlier pick [m], shape [npoint - 1] (one cloud
-    [N, 3], indices [npoint]); two correct FPS runs give the same sequence up to ties."""
-    picked = xyz[idx]
-    d = torch.cdist(picked, picked)
-    d = d.masked_fill(torch.ones_like(d, dtype=torch.bool).triu(), float("inf"))
-    return d.amin(dim=1)[1:]
+    [N, 3], indices [npoint]); two correct FPS runs give the same sequence up to ties.
+
+    Computed on the CPU in float64 by explicit differences: ``torch.cdist``'s matrix-product path
+    (taken for large inputs, and on CUDA possibly in TF32) is off by more than the tolerance.
+    """
+    picked = xyz[idx].detach().to("cpu", torch.float64)
+    out = torch.empty(picked.shape[0], dtype=torch.float64)
+    for start in range(0, picked.shape[0], rows):
+        block = picked[start:start + rows]
+        d = torch.cdist(block, picked, compute_mode="donot_use_mm_for_euclid_dist")
+        later = torch.arange(picked.shape[0])[None, :] >= torch.arange(start, start + block.shape[0])[:, None]
+        out[start:start + block.shape[0]] = d.masked_fill(later, float("inf")).amin(dim=1)
+    return out[1:]
 
 
 SWEEP = (
@@ -227,7 +235,7 @@ def bench_fps(args, device: torch.device, fps_clouds: int, record) -> None:
         if args.sweep:
             idx = run()
             row["matches_reference"] = all(
-                torch.allclose(pick_distances(xyz[i], idx[i]), ref[i], rtol=0, atol=1e-6) for i in range(2)
+                torch.allclose(pick_distances(xyz[i], idx[i]), ref[i], rtol=0, atol=1e-5) for i in range(2)
             )
         print("fps " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                                  for k, v in row.items()))

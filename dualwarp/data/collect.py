@@ -323,8 +323,9 @@ def round_shard(
     }
     names = object_index.cpu().tolist()
     data = ShardData(
-        scenes={k: v.detach().float() for k, v in scenes.items()},
-        trials={k: v.detach() for k, v in trials.items()},
+        # Some inputs (the task draw, hindsight labels) may come from the host: one device for the shard.
+        scenes={k: v.detach().to(dev).float() for k, v in scenes.items()},
+        trials={k: v.detach().to(dev) for k, v in trials.items()},
         assets=[entries[i].name for i in names],
         categories=[entries[i].category for i in names],
     )

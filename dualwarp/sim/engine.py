@@ -182,6 +182,7 @@ class TrialEngine:
             self.stepper = Stepper(self.model, self.physics)
             self._allocate()
         self.recorder = None
+        self._graph_recorder = None
         self.set_recorder(recorder)
 
     # -- construction -------------------------------------------------------------------------
@@ -286,21 +287,27 @@ class TrialEngine:
     def set_recorder(self, recorder) -> None:
         """Attach (or with None detach) a rollout recorder.
 
-        Step graphs are captured per recorder: those without one are kept (switching recording off
-        and on costs no re-capture), those of a previous recorder are dropped.
+        Step graphs are captured per recorder. Those without one and those of the last attached
+        recorder are kept, so switching recording off and on again costs no re-capture; attaching a
+        different recorder drops the graphs of the previous one.
         """
         if recorder is not None:
             with wp.ScopedDevice(self.device):
                 recorder.attach(self)
+            if recorder is not self._graph_recorder:
+                # Held while its graphs are, so that its id (part of the graph key) is not reused.
+                self._graph_recorder = recorder
         self.recorder = recorder
-        key = self._recorder_key()
-        self._graphs = {k: g for k, g in self._graphs.items() if k[1] is None or k[1] == key}
+        keep = None if self._graph_recorder is None else self._recorder_key(self._graph_recorder)
+        self._graphs = {k: g for k, g in self._graphs.items() if k[1] is None or k[1] == keep}
 
-    def _recorder_key(self):
-        """Identity of the recorder's buffers (graphs captured with them are valid while it holds)."""
-        if self.recorder is None:
+    def _recorder_key(self, recorder=None):
+        """Identity of a recorder's buffers (default: the attached one); graphs captured with them
+        are valid while it holds."""
+        recorder = self.recorder if recorder is None else recorder
+        if recorder is None:
             return None
-        return (id(self.recorder), getattr(self.recorder, "generation", 0))
+        return (id(recorder), getattr(recorder, "generation", 0))
 
     @property
     def run_phases(self) -> list[tuple[str, int]]:

@@ -147,4 +147,8 @@ def test_cuda_graph_replay_matches_eager_stepping():
     for graphed, eager in zip(*outs):
         for name in ("success", "solo1", "solo2", "valid", "invalid_reason"):
             assert torch.equal(getattr(graphed, name), getattr(eager, name)), name
-        torch.testing.assert_close(graphed.final_pose, eager.final_pose, atol=2e-3, rtol=0)
+        # Contact order on the GPU is not deterministic; a trial that spawns inside the object is pushed out
+        # violently and amplifies that (2.3 mm on an H100), so only valid trials must agree on the pose.
+        valid = eager.valid
+        assert valid.any()
+        torch.testing.assert_close(graphed.final_pose[valid], eager.final_pose[valid], atol=2e-3, rtol=0)

@@ -88,6 +88,21 @@ def test_recording_does_not_change_the_outcome(recorded):
         assert torch.equal(getattr(plain, name), getattr(out, name)), name
 
 
+def test_switching_recording_off_and_on_keeps_its_captured_graphs(recorded):
+    engine, rec, *_ = recorded
+    plain, with_rec = ("approach", None), ("approach", engine._recorder_key(rec))
+    engine._graphs = {plain: "plain graph", with_rec: "recording graph"}  # stand-ins for CUDA graphs
+    try:
+        engine.set_recorder(None)
+        engine.set_recorder(rec)
+        assert set(engine._graphs) == {plain, with_rec}
+        engine.set_recorder(RolloutRecorder([0], stride=STRIDE, solo=True))
+        assert set(engine._graphs) == {plain}
+    finally:
+        engine.set_recorder(rec)
+        engine._graphs = {}
+
+
 def test_rrd_holds_entities_frames_and_simulated_poses(recorded, tmp_path):
     from dualwarp.viz.output import close_recording, open_recording
     from dualwarp.viz.rollout import BODY_NAMES, log_rollout
