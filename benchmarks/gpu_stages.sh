@@ -1,13 +1,26 @@
 #!/usr/bin/env bash
 # The GPU benchmarks in stages that each fit one 10-minute device run (see BENCHMARKS.md).
-#   bash benchmarks/gpu_stages.sh engine|collect|train|pickup [OUTDIR]
+#   bash benchmarks/gpu_stages.sh smoke|engine|collect|train|pickup|pipeline [OUTDIR]
 # Records go to $DUALWARP_RESULTS (default benchmarks/results.jsonl); logs and reports to OUTDIR.
 set -euo pipefail
-stage=${1:?usage: gpu_stages.sh engine|collect|train|pickup [OUTDIR]}
+stage=${1:?usage: gpu_stages.sh smoke|engine|collect|train|pickup|pipeline [OUTDIR]}
 out=${2:-${OUT:-/tmp/dualwarp-gpu}}
 mkdir -p "$out"
 export DUALWARP_COMMIT=${DUALWARP_COMMIT:-$(git rev-parse HEAD 2>/dev/null || echo unknown)}
 case "$stage" in
+  smoke)
+    # Every pipeline stage at tiny sizes on the GPU (a minute or two once compiled): device
+    # mix-ups that the CPU suite cannot see show up here before a long stage is started.
+    rm -rf /tmp/dualwarp-smoke
+    python -m dualwarp pipeline --task "${TASK:-pushing}" --preset smoke --device cuda --run-dir /tmp/dualwarp-smoke \
+      2>&1 | grep -v "^Module" | tee "$out/smoke.log"
+    ;;
+  pipeline)
+    # The full preset, resumable: repeat the call (on the same warm machine) until it prints its times.
+    timeout "${MAX_SECONDS:-570}" python -m dualwarp pipeline --task "${TASK:-pushing}" --preset full \
+      --run-dir "/tmp/dualwarp-full-${TASK:-pushing}" 2>&1 | grep -v "^Module" | tee -a "$out/pipeline.log" || true
+    cp "/tmp/dualwarp-full-${TASK:-pushing}"/evaluate/results.* "$out/" 2>/dev/null || true
+    ;;
   engine)
     python -m dualwarp.bench.trials --device cuda:0 --trials 1024 4096 8192 --rounds 2 2>&1 | grep -v "^Module" | tee "$out/trials.log"
     python -m dualwarp.bench.trials --device cuda:0 --trials 4096 --rounds 2 --record-worlds 16 2>&1 | grep -v "^Module" | tee "$out/recording.log"
@@ -28,5 +41,5 @@ case "$stage" in
     python -m dualwarp.bench.pickup_rl --device cuda --out /tmp/dualwarp-pickup --max-seconds "${MAX_SECONDS:-420}" \
       2>&1 | grep -v "^Module" | tee "$out/pickup.log"
     ;;
-  *) echo "unknown stage $stage (engine, collect, train, pickup)" >&2; exit 2 ;;
+  *) echo "unknown stage $stage (smoke, engine, collect, train, pickup, pipeline)" >&2; exit 2 ;;
 esac

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 
 from dualwarp.data.store import TASKS
@@ -54,6 +55,13 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         default=1.0,
         metavar="P",
         help="store each non-positive trial with probability P (all are counted; default 1)",
+    )
+    p.add_argument(
+        "--solo-window",
+        type=float,
+        metavar="DEG",
+        help="a solo replay did the task alone when its motion lies within DEG degrees of the pair's "
+        "(default: the task's own window, 30; the released code: 5)",
     )
     p.add_argument("--max-rounds", type=int, help="stop after this many rounds (exit status 1 if short)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -107,6 +115,7 @@ def run(args: argparse.Namespace) -> int:
         points=args.points or points,
         split=args.split,
         image_size=args.image_size,
+        solo_direction_tolerance=None if args.solo_window is None else math.radians(args.solo_window),
     )
     if args.sampler == "rl" and world > 1:
         raise SystemExit("dualwarp collect: --sampler rl trains one sampler under --rl-dir and is not "

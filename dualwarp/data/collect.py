@@ -21,7 +21,7 @@ import os
 import time
 from collections import defaultdict
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -362,6 +362,11 @@ class EngineSourceConfig:
     times before simulating it (one collision pass each, no stepping); 0 keeps the first draw
     (the trial is then stored invalid, as the released code does). Retried trials are still
     uniform over the clear spawns."""
+    solo_direction_tolerance: float | None = None
+    """With hindsight labels: a solo replay counts as doing the task alone when its motion lies
+    within this angle [rad] of the pair's (pushing, toppling, picking-up). None: the task's own
+    ``direction_tolerance`` (30 deg; 45 deg for picking-up), which calls more solos successful and
+    so keeps fewer, surer collaborative positives. The released collection uses 5 deg."""
     task_overrides: dict = field(default_factory=dict)
     """Fields of :class:`dualwarp.sim.tasks.TaskConfig` to override. Picking-up collects with
     ``steady_tilt`` = 3 deg (the released code's collection threshold; 10 deg is for evaluation)
@@ -426,6 +431,11 @@ class EngineRoundSource:
         overrides = {"steady_tilt": math.radians(3.0)} if task == "picking-up" else {}
         overrides.update(self.cfg.task_overrides)
         self.task_config = default_task_config(task, **overrides)
+        tolerance = self.cfg.solo_direction_tolerance
+        if tolerance is not None and not 0.0 < float(tolerance) <= math.pi:
+            raise ValueError(f"solo_direction_tolerance must lie in (0, pi] rad, got {tolerance}")
+        self.solo_task_config = (self.task_config if tolerance is None
+                                 else replace(self.task_config, direction_tolerance=float(tolerance)))
         self.physics = physics or PhysicsConfig()
         self.camera = CameraConfig(width=self.cfg.image_size, height=self.cfg.image_size)
         self.engine = TrialEngine(
@@ -528,7 +538,7 @@ class EngineRoundSource:
             return outcome, task, task_world
         task_world = hindsight_task_param(self.task, outcome.displacement, outcome.yaw,
                                           outcome.tilt_direction, fallback=task_world)
-        outcome = rejudge(outcome, self.task_config, task_world)
+        outcome = rejudge(outcome, self.task_config, task_world, solo_config=self.solo_task_config)
         if self.task == "rotating":
             return outcome, task_world, task_world
         return outcome, (base.transpose(1, 2) @ task_world[:, :, None])[:, :, 0], task_world

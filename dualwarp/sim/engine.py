@@ -671,13 +671,16 @@ class TrialEngine:
 
 
 def rejudge(
-    outcome: TrialOutcome, config: TaskConfig, task_param: torch.Tensor, *, solo: bool = True
+    outcome: TrialOutcome, config: TaskConfig, task_param: torch.Tensor, *, solo: bool = True,
+    solo_config: TaskConfig | None = None,
 ) -> TrialOutcome:
     """``outcome`` judged against another task parameter (e.g. the motion the pair produced).
 
     The pair and both solo replays are checked with ``config``'s thresholds against
     ``task_param`` ([B, 3] world-frame unit vectors, or [B, 1] / [B] angles [rad] for rotating);
     validity, motion and grasps are kept. ``solo=False``: the solos stay False (no replay ran).
+    ``solo_config``: thresholds for the solo replays instead of ``config`` (e.g. the released
+    collection's narrower direction window for "a gripper alone did the same").
     """
     B = outcome.success.shape[0]
     dev = outcome.displacement.device
@@ -685,14 +688,18 @@ def rejudge(
     if config.task == "rotating":
         param = torch.cat([param.reshape(B, -1)[:, :1], torch.zeros(B, 2, device=dev)], dim=1)
     param = _as(param, (B, 3), "task_param", dev)
-    verdict = judge_motion(
-        config,
-        param.repeat(3, 1),
+    motion = (
         torch.cat([outcome.displacement[None], outcome.solo_displacement]).reshape(3 * B, 3),
         torch.cat([outcome.yaw[None], outcome.solo_yaw]).reshape(3 * B),
         torch.cat([outcome.tilt[None], outcome.solo_tilt]).reshape(3 * B),
         torch.cat([outcome.tilt_direction[None], outcome.solo_tilt_direction]).reshape(3 * B, 3),
-    ).view(3, B)
+    )
+    if solo_config is None or solo_config == config:
+        verdict = judge_motion(config, param.repeat(3, 1), *motion).view(3, B)
+    else:
+        pair = judge_motion(config, param, *(m[:B] for m in motion))
+        solos = judge_motion(solo_config, param.repeat(2, 1), *(m[B:] for m in motion))
+        verdict = torch.cat([pair, solos]).view(3, B)
     success = verdict[0]
     solo1 = verdict[1] if solo else torch.zeros_like(success)
     solo2 = verdict[2] if solo else torch.zeros_like(success)

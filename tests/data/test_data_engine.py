@@ -132,3 +132,18 @@ def test_dataset_over_engine_data(collected):
     item = ds[0]
     assert item["pcs"].shape == (128, 3) and item["task"].shape == (3,)
     assert torch.equal(item["pcs"][item["p1_index"]], item["p1"])
+
+
+def test_solo_window_is_checked_and_reaches_the_solo_thresholds(tmp_path):
+    import math
+
+    catalog = _TinyCatalog(tmp_path)
+    with pytest.raises(ValueError, match="solo_direction_tolerance"):
+        EngineRoundSource("pushing", config=EngineSourceConfig(solo_direction_tolerance=-1.0),
+                          catalog=catalog, device="cpu")
+    config = EngineSourceConfig(pairs_per_round=2, points=64, image_size=32,
+                                solo_direction_tolerance=math.radians(5.0))
+    source = EngineRoundSource("pushing", config=config, catalog=catalog, device="cpu")
+    assert source.solo_task_config.direction_tolerance == pytest.approx(math.radians(5.0))
+    assert source.task_config.direction_tolerance == pytest.approx(math.radians(30.0))
+    assert source.config()["solo_direction_tolerance"] == pytest.approx(math.radians(5.0))

@@ -1,5 +1,8 @@
 """The trial engine on a box: validity flags, NaN isolation, reproducibility, API errors."""
 
+import math
+from dataclasses import replace
+
 import pytest
 import torch
 import warp as wp
@@ -67,6 +70,23 @@ def test_rejudge_against_the_motion_the_pair_made(box_engine):
     same = rejudge(out, box_engine.config, sideways.task_param)
     for name in ("success", "solo1", "solo2", "positive"):
         assert torch.equal(getattr(same, name), getattr(out, name)), name
+
+
+def test_solos_can_be_judged_with_their_own_direction_window(box_engine):
+    out = run_batch(box_engine, push_actions([GOOD[0]] * 2, [GOOD[1]] * 2))
+    moved = torch.nn.functional.normalize(out.displacement * torch.tensor([1.0, 1.0, 0.0]), dim=1)
+    # Gripper 1 alone moved the box 10 cm, 10 deg off the pair's motion; gripper 2 alone did nothing.
+    turn = math.radians(10.0)
+    off = torch.stack([moved[:, 0] * math.cos(turn) - moved[:, 1] * math.sin(turn),
+                       moved[:, 0] * math.sin(turn) + moved[:, 1] * math.cos(turn), moved[:, 2]], dim=1)
+    solo_disp = torch.stack([0.1 * off, torch.zeros_like(off)])
+    staged = replace(out, solo_displacement=solo_disp, solo_yaw=torch.zeros(2, 2),
+                     solo_tilt=torch.zeros(2, 2), solo_tilt_direction=torch.zeros(2, 2, 3))
+    wide = rejudge(staged, box_engine.config, moved)  # the task's 30 deg window
+    assert wide.success.all() and wide.solo1.all() and not wide.solo2.any() and not wide.positive.any()
+    narrow = replace(box_engine.config, direction_tolerance=math.radians(5.0))
+    released = rejudge(staged, box_engine.config, moved, solo_config=narrow)
+    assert released.success.all() and not released.solo1.any() and released.positive.all()
 
 
 def test_restore_replays_the_settled_state(box_engine):
