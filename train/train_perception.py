@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import ast
 import inspect
-import os
 import sys
 import textwrap
 from dataclasses import dataclass, fields
@@ -146,11 +145,13 @@ def init_distributed(device: str) -> tuple[str, bool]:
     import torch
     import torch.distributed as dist
 
-    if int(os.environ.get("WORLD_SIZE", "1")) <= 1 or dist.is_initialized():
+    from dualwarp.data.parts import launch_rank
+
+    _, world, local = launch_rank()
+    if world <= 1 or dist.is_initialized():
         return device, False
     cuda = (device or ("cuda" if torch.cuda.is_available() else "cpu")).startswith("cuda")
     if cuda:
-        local = int(os.environ.get("LOCAL_RANK", "0"))
         torch.cuda.set_device(local)
         device = f"cuda:{local}"
     dist.init_process_group(backend="nccl" if cuda else "gloo")
@@ -170,7 +171,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _train(args: Args, device: str) -> int:
-    rank = int(os.environ.get("RANK", "0"))
+    from dualwarp.data.parts import launch_rank
+
+    rank = launch_rank()[0]
     train, val, sampler, val_sampler, task = build_datasets(args)
     backbone = PointNet2Config.small if args.small else PointNet2Config
     network_config = NetworkConfig(task=task, backbone=backbone(backend=args.backend))
