@@ -169,6 +169,8 @@ def write_rrd(path_usda: Path, out: Path, *, name: str) -> Path:
     import numpy as np
     import rerun as rr
 
+    from dualwarp.viz.output import mesh3d
+
     from .render import asset_color
     from .usd import read_asset_info, read_collision_parts, read_render_mesh
 
@@ -178,28 +180,10 @@ def write_rrd(path_usda: Path, out: Path, *, name: str) -> Path:
     rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     mesh = read_render_mesh(path_usda)
     color = (np.array(asset_color(path_usda)) * 255).astype(np.uint8)
-    rec.log(
-        f"{name}/render",
-        rr.Mesh3D(
-            vertex_positions=mesh.vertices.astype(np.float32),
-            triangle_indices=mesh.faces.astype(np.uint32),
-            vertex_normals=mesh.vertex_normals.astype(np.float32),
-            albedo_factor=[*color.tolist(), 255],
-        ),
-        static=True,
-    )
+    rec.log(f"{name}/render", mesh3d(mesh, [*color.tolist(), 255]), static=True)
     for i, part in enumerate(read_collision_parts(path_usda, sections=24)):
         c = (np.array(COLLISION_COLOURS[i % len(COLLISION_COLOURS)]) * 255).astype(np.uint8)
-        rec.log(
-            f"{name}/collision/part_{i:02d}",
-            rr.Mesh3D(
-                vertex_positions=part.vertices.astype(np.float32),
-                triangle_indices=part.faces.astype(np.uint32),
-                vertex_normals=part.vertex_normals.astype(np.float32),
-                albedo_factor=[*c.tolist(), 160],
-            ),
-            static=True,
-        )
+        rec.log(f"{name}/collision/part_{i:02d}", mesh3d(part, [*c.tolist(), 160]), static=True)
     info = read_asset_info(path_usda)
     rec.log(
         f"{name}/info", rr.TextDocument("\n".join(f"{k}: {v}" for k, v in sorted(info.items()))), static=True

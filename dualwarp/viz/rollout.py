@@ -23,7 +23,7 @@ import torch
 
 from dualwarp.sim import kernels as K
 from dualwarp.sim.gripper import GripperSpec
-from dualwarp.viz.output import require_rerun
+from dualwarp.viz.output import mesh3d, require_rerun
 from dualwarp.viz.recorder import RolloutRound
 
 BODY_NAMES = (
@@ -149,16 +149,7 @@ def log_rollout(
             if b == 0:
                 if meshes is not None:
                     m = meshes[int(rnd.variant[r])]
-                    recording.log(
-                        f"{root}/object/mesh",
-                        rr.Mesh3D(
-                            vertex_positions=np.asarray(m.vertices, dtype=np.float32),
-                            triangle_indices=np.asarray(m.faces, dtype=np.uint32),
-                            vertex_normals=np.asarray(m.vertex_normals, dtype=np.float32),
-                            albedo_factor=(200, 200, 190, 255),
-                        ),
-                        static=True,
-                    )
+                    recording.log(f"{root}/object/mesh", mesh3d(m, (200, 200, 190, 255)), static=True)
             else:
                 centre, half = boxes[(b - 1) % 3]
                 recording.log(
