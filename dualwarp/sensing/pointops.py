@@ -18,22 +18,21 @@ Autograd-friendly helpers that consume those indices are plain torch indexing:
 :func:`three_interpolate` (channel-first features ``[B, C, N]`` as in ``pointnet2_ops``) and
 :func:`three_interpolation_weights`.
 
-Farthest-point sampling on the GPU: one thread block per cloud, every step a block-wide argmax
-(``wp.tile`` + ``wp.tile_argmax``). A plain per-step sweep over all points reads every point at
-every step (1,024 clouds x 30,000 points x 8,192 steps is about 4 TB of memory traffic, over a
-second on an H100), so the points are first sorted along a Morton curve and cut into buckets of
-``bucket_size`` consecutive points, ``group_size`` consecutive buckets forming a group; each
-bucket and group keeps its bounding box and the largest current distance inside it. A new
-sample can only lower distances inside a box that lies closer to it than that largest distance;
-all other boxes are skipped exactly (no approximation), so after the first few steps a step
-reads one box per group (about one per thread for 30,000 points) and updates a handful of
-buckets. Two kernels share that structure:
+Farthest-point sampling on the GPU: one thread block per cloud. A plain per-step sweep over all
+points reads every point at every step (1,024 clouds x 30,000 points x 8,192 steps is about 4 TB
+of memory traffic, over a second on an H100), so the points are first sorted along a Morton curve
+and each lane (thread of the block) keeps its own two-level boxes over the points it owns: buckets
+of ``bucket_size`` of its points, ``group_size`` buckets a group, each box with the largest current
+distance inside it. A new sample can only lower distances inside a box that lies closer to it than
+that largest distance; all other boxes are skipped exactly (no approximation). Lanes share no box,
+so a step needs no cross-lane work but the final argmax, one block-wide max of a packed
+(distance bits, index) key. Two ownerships, one kernel:
 
-* ``chunk`` (the CUDA default): a bucket is a *chunk* of ``block_dim`` points, one per lane, so
-  the points of a chunk near the new sample are updated by all lanes at once and reduced with a
-  block-wide argmax; all lanes walk the same group and chunk boxes.
-* ``bucket``: each thread owns the groups ``lane, lane + block_dim, ...`` and updates their
-  buckets point by point (the CPU default, where a block is one thread).
+* ``strided`` (the CUDA default): lane l owns the sorted points l, l + block_dim, ...; its buckets
+  are its shares of runs of ``bucket_size * block_dim`` consecutive points, so all lanes of a warp
+  test boxes of the same region of space at once (few divergent branches, coalesced loads).
+* ``bucket``: each lane owns whole groups of buckets of ``bucket_size`` consecutive points (the
+  CPU default, where a block is one thread and the two coincide).
 """
 
 from __future__ import annotations
@@ -99,8 +98,17 @@ def _lower_distance(
     return di
 
 
+@wp.func
+def _child(parent: int, k: int, fanout: int, stride: int, offset: int):
+    # Flat index of the k-th of the `fanout` children of entry `parent` one level down. Contiguous
+    # layout (stride 1, offset 0): parent * fanout + k. Interleaved layout (stride = lanes,
+    # offset = lane): the entries of lane l are l, l + lanes, ...; its p-th entry's k-th child is
+    # the lane's (p * fanout + k)-th entry of the level below.
+    return (parent - offset) * fanout + k * stride + offset
+
+
 @wp.kernel
-def _fps_bucket_kernel(
+def _fps_kernel(
     xyz: wp.array2d(dtype=wp.vec3),
     bucket_lo: wp.array2d(dtype=wp.vec3),
     bucket_hi: wp.array2d(dtype=wp.vec3),
@@ -114,21 +122,30 @@ def _fps_bucket_kernel(
     start: wp.array(dtype=int),
     bucket_size: int,
     group_size: int,
+    interleave: int,
     npoint: int,
     out: wp.array2d(dtype=int),
 ):
     # One block per cloud. `xyz` is Morton-sorted and padded (padding has dist -1, empty boxes).
-    # Groups of `group_size` buckets of `bucket_size` points; a box that lies farther from the new
-    # sample than the largest current distance inside it cannot change: it is skipped.
+    # Each lane owns the group entries lane, lane + block_dim, ... and, below them, its own buckets
+    # of `bucket_size` points, `group_size` buckets a group (see _child for the two layouts). A box
+    # that lies farther from the new sample than the largest current distance inside it cannot
+    # change: it is skipped. Lanes never share a box, so a step needs no cross-lane work but its
+    # final argmax: one block-wide max of a packed key (distance bits, index).
     cloud, lane = wp.tid()
+    lanes = wp.block_dim()
+    stride = wp.int32(1)
+    offset = wp.int32(0)
+    if interleave != 0:
+        stride = lanes
+        offset = lane
     group_count = group_max.shape[1]
-    stride = wp.block_dim()
     cur = start[cloud]
     if lane == 0:
         out[cloud, 0] = cur
     for step in range(1, npoint):
         q = xyz[cloud, cur]
-        best = wp.float32(-2.0)
+        best = wp.float32(-1.0)
         best_index = wp.int32(-1)
         g = lane
         while g < group_count:
@@ -136,14 +153,14 @@ def _fps_bucket_kernel(
             if _box_gap2(group_lo[cloud, g], group_hi[cloud, g], q) < gm:
                 gm = wp.float32(-1.0)
                 garg = wp.int32(-1)
-                k0 = g * group_size
-                for k in range(k0, k0 + group_size):
+                for kb in range(group_size):
+                    k = _child(g, kb, group_size, stride, offset)
                     m = bucket_max[cloud, k]
                     if _box_gap2(bucket_lo[cloud, k], bucket_hi[cloud, k], q) < m:
                         m = wp.float32(-1.0)
                         arg = wp.int32(-1)
-                        i0 = k * bucket_size
-                        for i in range(i0, i0 + bucket_size):
+                        for ki in range(bucket_size):
+                            i = _child(k, ki, bucket_size, stride, offset)
                             di = _lower_distance(xyz, dist, cloud, i, q)
                             if di > m:
                                 m = di
@@ -158,75 +175,15 @@ def _fps_bucket_kernel(
             if gm > best:
                 best = gm
                 best_index = group_arg[cloud, g]
-            g += stride
-        winner = wp.tile_argmax(wp.tile(best))[0]
-        chosen = wp.tile_extract(wp.tile(best_index), winner)
-        if chosen >= 0:
-            cur = chosen
-        if lane == 0:
-            out[cloud, step] = cur
-
-
-@wp.kernel
-def _fps_chunk_kernel(
-    xyz: wp.array2d(dtype=wp.vec3),
-    chunk_lo: wp.array2d(dtype=wp.vec3),
-    chunk_hi: wp.array2d(dtype=wp.vec3),
-    group_lo: wp.array2d(dtype=wp.vec3),
-    group_hi: wp.array2d(dtype=wp.vec3),
-    dist: wp.array2d(dtype=float),
-    chunk_max: wp.array2d(dtype=float),
-    chunk_arg: wp.array2d(dtype=int),
-    group_max: wp.array2d(dtype=float),
-    start: wp.array(dtype=int),
-    group_size: int,
-    npoint: int,
-    out: wp.array2d(dtype=int),
-):
-    # One block per cloud; chunk c is the block_dim consecutive (Morton-sorted) points
-    # c * block_dim + lane, one per lane, so a chunk is updated by all lanes at once. Every lane
-    # walks the same group / chunk boxes (uniform branches, broadcast loads) and skips the boxes
-    # that lie farther from the new sample than the largest distance inside them. Every lane
-    # writes the (identical) new maxima, so each lane later reads back its own writes: no
-    # barrier is needed between the updates and the final argmax.
-    cloud, lane = wp.tid()
-    T = wp.block_dim()
-    chunk_count = chunk_max.shape[1]
-    group_count = group_max.shape[1]
-    cur = start[cloud]
-    if lane == 0:
-        out[cloud, 0] = cur
-    for step in range(1, npoint):
-        q = xyz[cloud, cur]
-        for g in range(group_count):
-            if _box_gap2(group_lo[cloud, g], group_hi[cloud, g], q) < group_max[cloud, g]:
-                gm = wp.float32(-1.0)
-                c0 = g * group_size
-                for c in range(c0, c0 + group_size):
-                    m = chunk_max[cloud, c]
-                    if _box_gap2(chunk_lo[cloud, c], chunk_hi[cloud, c], q) < m:
-                        values = wp.tile(_lower_distance(xyz, dist, cloud, c * T + lane, q))
-                        k = wp.tile_argmax(values)[0]
-                        m = wp.tile_extract(values, k)
-                        chunk_max[cloud, c] = m
-                        chunk_arg[cloud, c] = c * T + k
-                    gm = wp.max(gm, m)
-                group_max[cloud, g] = gm
-        best = wp.float32(-2.0)
-        best_chunk = wp.int32(0)
-        c = lane
-        while c < chunk_count:
-            m = chunk_max[cloud, c]
-            if m > best:
-                best = m
-                best_chunk = c
-            c += T
-        best_tile = wp.tile(best)
-        winner = wp.tile_argmax(best_tile)[0]
-        top = wp.tile_extract(best_tile, winner)
-        chosen = wp.tile_extract(wp.tile(best_chunk), winner)
-        if top > -1.0:  # some valid point exists (padding holds -1)
-            cur = chunk_arg[cloud, chosen]
+            g += lanes
+        # Distances are >= 0 for valid points (0 once taken), -1 for padding: the bits of a
+        # non-negative float order like the float, so the largest key is a farthest point.
+        key = wp.int64(-1)
+        if best >= 0.0:
+            key = (wp.int64(wp.cast(best, wp.int32)) << wp.int64(32)) | wp.int64(best_index)
+        top = wp.tile_extract(wp.tile_max(wp.tile(key)), 0)
+        if top >= wp.int64(0):  # some valid point exists
+            cur = wp.int32(top & wp.int64(0xFFFFFFFF))
         if lane == 0:
             out[cloud, step] = cur
 
@@ -253,6 +210,17 @@ def _valid_mask(xyz: torch.Tensor, counts: torch.Tensor | None) -> torch.Tensor 
     return torch.arange(N, device=xyz.device)[None, :] < counts[:, None].long()
 
 
+_FPS_ALGORITHMS = ("auto", "strided", "bucket")
+
+# Defaults per kernel: (block_dim on CUDA, bucket_size). Strided: the chunk kernel this one
+# replaced was timed on an H100 (1,024 x 30,000 -> 8,192, group 8) at 311 / 413 / 811 ms for
+# block_dim 128 / 256 / 512: smaller blocks were faster (less redundant per-lane work, all blocks
+# resident). This kernel does no redundant work and one block reduction a step, a single-warp
+# tile_max for block_dim 32 (no shared-memory partials); 64 keeps two warps per cloud to hide
+# load latency. Untimed on a GPU so far: `python -m dualwarp.bench.scan --sweep` times 32-256.
+_FPS_DEFAULTS = {"strided": (64, 4), "bucket": (128, 32)}
+
+
 def farthest_point_sample(
     xyz: torch.Tensor,
     npoint: int,
@@ -260,11 +228,15 @@ def farthest_point_sample(
     counts: torch.Tensor | None = None,
     backend: str = "warp",
     algorithm: str = "auto",
-    bucket_size: int = 32,
+    bucket_size: int | None = None,
     group_size: int = 8,
     block_dim: int | None = None,
 ) -> torch.Tensor:
     """Farthest-point sampling of each cloud, starting from point 0 (the PointNet++ convention).
+
+    Both Warp kernels sort the points along a Morton curve and give each lane (thread of a cloud's
+    block) its own buckets of ``bucket_size`` points, ``group_size`` buckets a group, each with a
+    bounding box and its largest current distance; they differ in which points a lane owns.
 
     Args:
         xyz: Points [m], shape [B, N, 3], float32.
@@ -274,13 +246,16 @@ def farthest_point_sample(
             points at or after it are ignored. ``None``: all N points are valid. A cloud with no
             valid point gets index 0 throughout.
         backend: ``"warp"`` (block-per-cloud kernels) or ``"torch"`` (the reference).
-        algorithm: Warp kernel: ``"chunk"`` (each lane owns one point of every chunk of
-            ``block_dim`` consecutive points; a chunk near the new sample is updated by all lanes
-            at once), ``"bucket"`` (each lane owns whole groups of buckets of ``bucket_size``
-            points), or ``"auto"`` (chunk on CUDA, bucket on CPU, where a block is one thread).
-        bucket_size: Points per spatial bucket of the bucket kernel (a tuning knob, not semantics).
-        group_size: Buckets (chunks) per group, the upper level of the kernels' boxes (tuning knob).
-        block_dim: Threads per cloud on CUDA (default 256 for chunk, 128 for bucket); on CPU
+        algorithm: Warp kernel: ``"strided"`` (lane l of ``block_dim`` owns the sorted points
+            l, l + block_dim, l + 2 block_dim, ...: a lane's bucket is its share of
+            ``bucket_size * block_dim`` consecutive points, so all lanes work on the same region
+            of space at once), ``"bucket"`` (a lane owns whole groups of ``bucket_size``
+            consecutive points each), or ``"auto"`` (strided on CUDA, bucket on CPU, where a
+            block is one thread and the two coincide).
+        bucket_size: Points of one lane per bucket (a tuning knob, not semantics); default 4 for
+            strided, 32 for bucket.
+        group_size: Buckets per group, the upper level of the boxes (tuning knob).
+        block_dim: Threads per cloud on CUDA (default 64 for strided, 128 for bucket); on CPU
             Warp runs one thread per block unless ``wp.config.enable_cpu_blocks`` is set.
 
     Returns:
@@ -293,22 +268,19 @@ def farthest_point_sample(
         raise ValueError(f"npoint must be >= 1, got {npoint}")
     if backend == "torch":
         return farthest_point_sample_reference(xyz, npoint, counts=counts)
-    if algorithm not in ("auto", "chunk", "bucket"):
-        raise ValueError(f"algorithm must be 'auto', 'chunk' or 'bucket', got {algorithm!r}")
+    if algorithm not in _FPS_ALGORITHMS:
+        raise ValueError(f"algorithm must be one of {_FPS_ALGORITHMS}, got {algorithm!r}")
     B, N, _ = xyz.shape
     device = xyz.device
     if algorithm == "auto":
-        algorithm = "chunk" if device.type == "cuda" else "bucket"
-    if block_dim is None:
-        block_dim = 256 if algorithm == "chunk" else 128
+        algorithm = "strided" if device.type == "cuda" else "bucket"
+    default_block, default_bucket = _FPS_DEFAULTS[algorithm]
+    block_dim = default_block if block_dim is None else block_dim
+    bucket_size = default_bucket if bucket_size is None else bucket_size
     if min(bucket_size, group_size, block_dim) < 1:
         raise ValueError(
             f"bucket_size, group_size, block_dim must be >= 1, got {bucket_size}, {group_size}, {block_dim}"
         )
-    if algorithm == "chunk":
-        # A chunk is one point per lane: as many lanes as Warp actually runs per block.
-        lanes = block_dim if device.type == "cuda" or wp.config.enable_cpu_blocks else 1
-        bucket_size = lanes
     valid = _valid_mask(xyz, counts)
     if B == 0:
         return torch.zeros(0, npoint, dtype=torch.int64, device=device)
@@ -333,10 +305,16 @@ def farthest_point_sample(
         code = torch.where(valid, code, torch.full_like(code, 1 << 31))
     _, perm = torch.sort(code, dim=1, stable=True)
 
+    # Box hierarchy over the sorted (padded) points, entries of L interleaved lanes side by side:
+    # sorted point (j * L + l) is the j-th point of lane l, bucket entry (b * L + l) the box of
+    # the lane's points j in [b * S, (b + 1) * S), group entry (g * L + l) that of its buckets
+    # [g * G, (g + 1) * G). L = 1 (bucket kernel, or one thread a block): plain consecutive runs.
+    strided = algorithm == "strided"
+    L = (block_dim if device.type == "cuda" or wp.config.enable_cpu_blocks else 1) if strided else 1
     S, G = int(bucket_size), int(group_size)
-    group_count = (N + S * G - 1) // (S * G)
+    group_count = (N + S * G * L - 1) // (S * G * L)  # per lane
     bucket_count = group_count * G
-    padded = bucket_count * S
+    padded = bucket_count * S * L
     sorted_xyz = xyz.new_zeros(B, padded, 3)
     sorted_xyz[:, :N] = torch.gather(xyz, 1, perm[..., None].expand(-1, -1, 3))
     sorted_valid = torch.zeros(B, padded, dtype=torch.bool, device=device)
@@ -344,32 +322,40 @@ def farthest_point_sample(
 
     masked_lo = torch.where(sorted_valid[..., None], sorted_xyz, inf)
     masked_hi = torch.where(sorted_valid[..., None], sorted_xyz, -inf)
-    bucket_lo = masked_lo.view(B, bucket_count, S, 3).amin(dim=2).contiguous()
-    bucket_hi = masked_hi.view(B, bucket_count, S, 3).amax(dim=2).contiguous()
-    group_lo = bucket_lo.view(B, group_count, G, 3).amin(dim=2).contiguous()
-    group_hi = bucket_hi.view(B, group_count, G, 3).amax(dim=2).contiguous()
+    bucket_lo = masked_lo.view(B, bucket_count, S, L, 3).amin(dim=2)  # [B, buckets, L, 3]
+    bucket_hi = masked_hi.view(B, bucket_count, S, L, 3).amax(dim=2)
+    group_lo = bucket_lo.view(B, group_count, G, L, 3).amin(dim=2).reshape(B, group_count * L, 3)
+    group_hi = bucket_hi.view(B, group_count, G, L, 3).amax(dim=2).reshape(B, group_count * L, 3)
+    bucket_filled = sorted_valid.view(B, bucket_count, S, L).any(dim=2)  # [B, buckets, L]
+    group_filled = bucket_filled.view(B, group_count, G, L).any(dim=2)
     dist = torch.where(sorted_valid, inf, -1.0).contiguous()
-    bucket_filled = sorted_valid.view(B, bucket_count, S).any(dim=2)
-    bucket_max = torch.where(bucket_filled, inf, -1.0).contiguous()
-    group_max = torch.where(bucket_filled.view(B, group_count, G).any(dim=2), inf, -1.0).contiguous()
-    bucket_arg = torch.zeros(B, bucket_count, dtype=torch.int32, device=device)
-    group_arg = torch.zeros(B, group_count, dtype=torch.int32, device=device)
+    bucket_max = torch.where(bucket_filled, inf, -1.0).reshape(B, bucket_count * L)
+    group_max = torch.where(group_filled, inf, -1.0).reshape(B, group_count * L)
+    bucket_arg = torch.zeros(B, bucket_count * L, dtype=torch.int32, device=device)
+    group_arg = torch.zeros(B, group_count * L, dtype=torch.int32, device=device)
     start = (perm == 0).to(torch.int32).argmax(dim=1).to(torch.int32)
     out = torch.empty(B, int(npoint), dtype=torch.int32, device=device)
 
     with launch_scope(device) as wdev:
-        boxes = [vec3_array(sorted_xyz), vec3_array(bucket_lo), vec3_array(bucket_hi), vec3_array(group_lo),
-                 vec3_array(group_hi), wp.from_torch(dist), wp.from_torch(bucket_max)]
-        if algorithm == "chunk":
-            first = (torch.arange(bucket_count, dtype=torch.int32, device=device) * S).expand(B, -1)
-            kernel = _fps_chunk_kernel
-            inputs = [*boxes, wp.from_torch(first.contiguous()), wp.from_torch(group_max),
-                      wp.from_torch(start), G, int(npoint), wp.from_torch(out)]
-        else:
-            kernel = _fps_bucket_kernel
-            inputs = [*boxes, wp.from_torch(bucket_arg), wp.from_torch(group_max), wp.from_torch(group_arg),
-                      wp.from_torch(start), S, G, int(npoint), wp.from_torch(out)]
-        wp.launch_tiled(kernel, dim=[B], inputs=inputs, block_dim=int(block_dim), device=wdev)
+        inputs = [
+            vec3_array(sorted_xyz),
+            vec3_array(bucket_lo.reshape(B, bucket_count * L, 3)),
+            vec3_array(bucket_hi.reshape(B, bucket_count * L, 3)),
+            vec3_array(group_lo),
+            vec3_array(group_hi),
+            wp.from_torch(dist),
+            wp.from_torch(bucket_max),
+            wp.from_torch(bucket_arg),
+            wp.from_torch(group_max),
+            wp.from_torch(group_arg),
+            wp.from_torch(start),
+            S,
+            G,
+            int(strided),
+            int(npoint),
+            wp.from_torch(out),
+        ]
+        wp.launch_tiled(_fps_kernel, dim=[B], inputs=inputs, block_dim=int(block_dim), device=wdev)
     return torch.gather(perm, 1, out.long())
 
 

@@ -161,19 +161,25 @@ def test_bad_inputs_get_clear_errors():
         po.three_nn(xyz, xyz[:, :2])
 
 
-@pytest.mark.parametrize("lanes", [1, 8])
-def test_fps_chunk_kernel_matches_the_reference(lanes):
-    """The CUDA default kernel (one point per lane in each chunk), with CPU fibers for the lanes."""
+@pytest.mark.parametrize(
+    ("algorithm", "lanes", "bucket_size", "group_size"),
+    [("strided", 1, 4, 8), ("strided", 8, 2, 4), ("strided", 32, 1, 2), ("strided", 5, 3, 3),
+     ("strided", 64, 4, 8), ("bucket", 8, 8, 2)],
+)
+def test_fps_kernels_match_the_reference(algorithm, lanes, bucket_size, group_size):
+    """Both ownerships with several lane counts (CPU fibers for the lanes; 5: not a power of 2)."""
     old = wp.config.enable_cpu_blocks
     wp.config.enable_cpu_blocks = lanes > 1
     try:
         xyz = _rand(3, 900, 3, seed=6)
         xyz[2, 500:] = 50.0  # padding after the valid prefix must never be picked
         counts = torch.tensor([900, 900, 500])
-        idx = po.farthest_point_sample(xyz, 300, counts=counts, algorithm="chunk", block_dim=lanes,
-                                       group_size=4)
-        empty = po.farthest_point_sample(xyz[:1], 5, counts=torch.tensor([0]), algorithm="chunk",
-                                         block_dim=lanes)
+        kw = {"algorithm": algorithm, "block_dim": lanes, "bucket_size": bucket_size,
+              "group_size": group_size}
+        idx = po.farthest_point_sample(xyz, 300, counts=counts, **kw)
+        empty = po.farthest_point_sample(xyz[:1], 5, counts=torch.tensor([0]), **kw)
+        # more samples than valid points: every valid point once, then taken points repeat
+        few = po.farthest_point_sample(xyz[2:], 520, counts=counts[2:], **kw)
     finally:
         wp.config.enable_cpu_blocks = old
     ref = po.farthest_point_sample_reference(xyz, 300, counts=counts)
@@ -181,5 +187,6 @@ def test_fps_chunk_kernel_matches_the_reference(lanes):
     assert _farthest_gaps(xyz, idx, counts).abs().max() < 1e-6
     assert idx[2].max() < 500 and len(set(idx[2].tolist())) == 300
     assert (empty == 0).all()
+    assert few.max() < 500 and len(set(few[0, :500].tolist())) == 500
     with pytest.raises(ValueError, match="algorithm must be"):
-        po.farthest_point_sample(xyz, 4, algorithm="grid")
+        po.farthest_point_sample(xyz, 4, algorithm="chunk")
