@@ -75,26 +75,39 @@ def _check_xyz(name: str, xyz: torch.Tensor) -> None:
 # ----------------------------------------------------------------------------------------------
 
 
+_box = wp.types.vector(length=7, dtype=wp.float32)
+"""A box entry: lo (0-2), hi (3-5) [m], largest current squared distance inside it (6) [m^2]."""
+
+
 @wp.func
-def _box_gap2(lo: wp.vec3, hi: wp.vec3, q: wp.vec3):
-    # squared distance from q to the box [lo, hi] (inf for an empty box, lo = +inf)
+def _box_gap2(box: _box, q: wp.vec3):
+    # squared distance from q to the box (inf for an empty box, lo = +inf)
+    lo = wp.vec3(box[0], box[1], box[2])
+    hi = wp.vec3(box[3], box[4], box[5])
     gap = wp.max(wp.max(lo - q, q - hi), wp.vec3(0.0))
     return wp.dot(gap, gap)
 
 
 @wp.func
-def _lower_distance(
-    xyz: wp.array2d(dtype=wp.vec3), dist: wp.array2d(dtype=float), cloud: int, i: int, q: wp.vec3
-):
-    # Squared distance of point i to the nearest sample so far, lowered by the new sample q and
-    # stored back; taken points (0) and padding (-1) are left as they are.
-    di = dist[cloud, i]
+def _with_max(box: _box, m: float):
+    out = box
+    out[6] = m
+    return out
+
+
+@wp.func
+def _lower_distance(points: wp.array2d(dtype=wp.vec4), cloud: int, i: int, q: wp.vec3):
+    # Squared distance of point i (x, y, z, distance) to the nearest sample so far, lowered by the
+    # new sample q and stored back; taken points (0) and padding (-1) are left as they are.
+    p = points[cloud, i]
+    di = p[3]
     if di > 0.0:
-        dv = xyz[cloud, i] - q
+        dv = wp.vec3(p[0], p[1], p[2]) - q
         d = wp.dot(dv, dv)
         if d < di:
             di = d
-            dist[cloud, i] = d
+            p[3] = d
+            points[cloud, i] = p
     return di
 
 
@@ -109,15 +122,10 @@ def _child(parent: int, k: int, fanout: int, stride: int, offset: int):
 
 @wp.kernel
 def _fps_kernel(
-    xyz: wp.array2d(dtype=wp.vec3),
-    bucket_lo: wp.array2d(dtype=wp.vec3),
-    bucket_hi: wp.array2d(dtype=wp.vec3),
-    group_lo: wp.array2d(dtype=wp.vec3),
-    group_hi: wp.array2d(dtype=wp.vec3),
-    dist: wp.array2d(dtype=float),
-    bucket_max: wp.array2d(dtype=float),
+    points: wp.array2d(dtype=wp.vec4),
+    buckets: wp.array2d(dtype=_box),
     bucket_arg: wp.array2d(dtype=int),
-    group_max: wp.array2d(dtype=float),
+    groups: wp.array2d(dtype=_box),
     group_arg: wp.array2d(dtype=int),
     start: wp.array(dtype=int),
     bucket_size: int,
@@ -126,12 +134,14 @@ def _fps_kernel(
     npoint: int,
     out: wp.array2d(dtype=int),
 ):
-    # One block per cloud. `xyz` is Morton-sorted and padded (padding has dist -1, empty boxes).
-    # Each lane owns the group entries lane, lane + block_dim, ... and, below them, its own buckets
-    # of `bucket_size` points, `group_size` buckets a group (see _child for the two layouts). A box
-    # that lies farther from the new sample than the largest current distance inside it cannot
-    # change: it is skipped. Lanes never share a box, so a step needs no cross-lane work but its
-    # final argmax: one block-wide max of a packed key (distance bits, index).
+    # One block per cloud. `points` are Morton-sorted and padded (padding has distance -1, empty
+    # boxes). Each lane owns the group entries lane, lane + block_dim, ... and, below them, its own
+    # buckets of `bucket_size` points, `group_size` buckets a group (see _child for the two
+    # layouts). A box that lies farther from the new sample than the largest current distance
+    # inside it cannot change: it is skipped. Lanes never share a box, so a step needs no
+    # cross-lane work but its final argmax: one block-wide max of a packed key (distance bits,
+    # index). Points and boxes are packed with their distances (one array each) to keep address
+    # arithmetic and registers down.
     cloud, lane = wp.tid()
     lanes = wp.block_dim()
     stride = wp.int32(1)
@@ -139,38 +149,41 @@ def _fps_kernel(
     if interleave != 0:
         stride = lanes
         offset = lane
-    group_count = group_max.shape[1]
+    group_count = groups.shape[1]
     cur = start[cloud]
     if lane == 0:
         out[cloud, 0] = cur
     for step in range(1, npoint):
-        q = xyz[cloud, cur]
+        p = points[cloud, cur]
+        q = wp.vec3(p[0], p[1], p[2])
         best = wp.float32(-1.0)
         best_index = wp.int32(-1)
         g = lane
         while g < group_count:
-            gm = group_max[cloud, g]
-            if _box_gap2(group_lo[cloud, g], group_hi[cloud, g], q) < gm:
+            group = groups[cloud, g]
+            gm = group[6]
+            if _box_gap2(group, q) < gm:
                 gm = wp.float32(-1.0)
                 garg = wp.int32(-1)
                 for kb in range(group_size):
                     k = _child(g, kb, group_size, stride, offset)
-                    m = bucket_max[cloud, k]
-                    if _box_gap2(bucket_lo[cloud, k], bucket_hi[cloud, k], q) < m:
+                    bucket = buckets[cloud, k]
+                    m = bucket[6]
+                    if _box_gap2(bucket, q) < m:
                         m = wp.float32(-1.0)
                         arg = wp.int32(-1)
                         for ki in range(bucket_size):
                             i = _child(k, ki, bucket_size, stride, offset)
-                            di = _lower_distance(xyz, dist, cloud, i, q)
+                            di = _lower_distance(points, cloud, i, q)
                             if di > m:
                                 m = di
                                 arg = i
-                        bucket_max[cloud, k] = m
+                        buckets[cloud, k] = _with_max(bucket, m)
                         bucket_arg[cloud, k] = arg
                     if m > gm:
                         gm = m
                         garg = bucket_arg[cloud, k]
-                group_max[cloud, g] = gm
+                groups[cloud, g] = _with_max(group, gm)
                 group_arg[cloud, g] = garg
             if gm > best:
                 best = gm
@@ -324,13 +337,16 @@ def farthest_point_sample(
     masked_hi = torch.where(sorted_valid[..., None], sorted_xyz, -inf)
     bucket_lo = masked_lo.view(B, bucket_count, S, L, 3).amin(dim=2)  # [B, buckets, L, 3]
     bucket_hi = masked_hi.view(B, bucket_count, S, L, 3).amax(dim=2)
-    group_lo = bucket_lo.view(B, group_count, G, L, 3).amin(dim=2).reshape(B, group_count * L, 3)
-    group_hi = bucket_hi.view(B, group_count, G, L, 3).amax(dim=2).reshape(B, group_count * L, 3)
+    group_lo = bucket_lo.view(B, group_count, G, L, 3).amin(dim=2)  # [B, groups, L, 3]
+    group_hi = bucket_hi.view(B, group_count, G, L, 3).amax(dim=2)
     bucket_filled = sorted_valid.view(B, bucket_count, S, L).any(dim=2)  # [B, buckets, L]
     group_filled = bucket_filled.view(B, group_count, G, L).any(dim=2)
-    dist = torch.where(sorted_valid, inf, -1.0).contiguous()
-    bucket_max = torch.where(bucket_filled, inf, -1.0).reshape(B, bucket_count * L)
-    group_max = torch.where(group_filled, inf, -1.0).reshape(B, group_count * L)
+    dist = torch.where(sorted_valid, inf, -1.0)
+    bucket_max = torch.where(bucket_filled, inf, -1.0)
+    group_max = torch.where(group_filled, inf, -1.0)
+    points = torch.cat([sorted_xyz, dist[..., None]], dim=-1)  # [B, padded, 4]: x, y, z, distance
+    bucket_box = torch.cat([bucket_lo, bucket_hi, bucket_max[..., None]], dim=-1).view(B, -1, 7)
+    group_box = torch.cat([group_lo, group_hi, group_max[..., None]], dim=-1).view(B, -1, 7)
     bucket_arg = torch.zeros(B, bucket_count * L, dtype=torch.int32, device=device)
     group_arg = torch.zeros(B, group_count * L, dtype=torch.int32, device=device)
     start = (perm == 0).to(torch.int32).argmax(dim=1).to(torch.int32)
@@ -338,15 +354,10 @@ def farthest_point_sample(
 
     with launch_scope(device) as wdev:
         inputs = [
-            vec3_array(sorted_xyz),
-            vec3_array(bucket_lo.reshape(B, bucket_count * L, 3)),
-            vec3_array(bucket_hi.reshape(B, bucket_count * L, 3)),
-            vec3_array(group_lo),
-            vec3_array(group_hi),
-            wp.from_torch(dist),
-            wp.from_torch(bucket_max),
+            wp.from_torch(points, dtype=wp.vec4),
+            wp.from_torch(bucket_box, dtype=_box),
             wp.from_torch(bucket_arg),
-            wp.from_torch(group_max),
+            wp.from_torch(group_box, dtype=_box),
             wp.from_torch(group_arg),
             wp.from_torch(start),
             S,
