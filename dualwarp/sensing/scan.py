@@ -369,7 +369,7 @@ def sample_cloud(
     *,
     capacity: int | None = None,
     backend: str = "warp",
-    bucket_size: int = 32,
+    bucket_size: int | None = None,
 ) -> Cloud:
     """Farthest-point sample ``npoint`` visible points of every world (batched, no loop over worlds).
 
@@ -379,7 +379,8 @@ def sample_cloud(
             :data:`DEFAULT_NPOINT_CPU` (2,048) on the CPU.
         capacity: See :func:`compact_visible`.
         backend: FPS backend, ``"warp"`` or ``"torch"``.
-        bucket_size: FPS tuning knob (see :func:`~dualwarp.sensing.pointops.farthest_point_sample`).
+        bucket_size: FPS tuning knob (see :func:`~dualwarp.sensing.pointops.farthest_point_sample`;
+            None: its default for the device's kernel).
 
     Returns:
         :class:`Cloud`. Sampling starts at the first visible pixel in raster order.
