@@ -38,8 +38,17 @@ case "$stage" in
     python -m dualwarp.bench.train --device cuda 2>&1 | grep -v "^Module" | tee "$out/train.log"
     ;;
   pickup)
-    python -m dualwarp.bench.pickup_rl --device cuda --out /tmp/dualwarp-pickup --max-seconds "${MAX_SECONDS:-420}" \
-      2>&1 | grep -v "^Module" | tee "$out/pickup.log"
+    # Three calls on one warm machine, each under 10 minutes (they share /tmp/dualwarp-pickup):
+    #   PHASE=train: prior + PPO from no policy; PHASE=table: random vs RL rates (Table 2);
+    #   PHASE=collect: RL positives until 10,000 (repeat until it prints pickup_10k_positives_minutes).
+    case "${PHASE:-train}" in
+      train) flags=(--skip-table --positives 0) ;;
+      table) flags=(--positives 0) ;;
+      collect) flags=(--skip-table --max-seconds "${MAX_SECONDS:-420}") ;;
+      *) echo "unknown PHASE ${PHASE} (train, table, collect)" >&2; exit 2 ;;
+    esac
+    python -m dualwarp.bench.pickup_rl --device cuda --out /tmp/dualwarp-pickup "${flags[@]}" \
+      2>&1 | grep -v "^Module" | tee -a "$out/pickup.log"
     ;;
   *) echo "unknown stage $stage (smoke, engine, collect, train, pickup, pipeline)" >&2; exit 2 ;;
 esac

@@ -216,6 +216,8 @@ def prepare_sampler(
         )
         save_prior(prior_path, prior, info={"trials": data.count, **stats})
         times["prior_seconds"] = time.perf_counter() - t
+        # Recorded now, so that a call killed during PPO keeps the prior's training time.
+        _update_sampler_record(rl_dir, cfg, base.task, times)
         log(f"prior: trained on {data.count} single-gripper trials ({stats}) -> {prior_path}")
     t = time.perf_counter()
     env = DualGripperEnv(
@@ -230,11 +232,16 @@ def prepare_sampler(
         save_policy(policy_path, runner, info={"iterations": cfg.ppo_iterations})
         times["ppo_seconds"] = time.perf_counter() - t
         log(f"policy: {cfg.ppo_iterations} PPO iterations -> {policy_path}")
-    old = rl_dir / "sampler.json"
-    previous = json.loads(old.read_text()) if old.exists() else {}
-    record = {**previous, "config": asdict(cfg), "task": base.task, **times}
-    write_atomic(old, json.dumps(record, indent=2) + "\n")
+    _update_sampler_record(rl_dir, cfg, base.task, times)
     return RLRoundSource(base, prior, runner, config=cfg, policy_id=_sha256(policy_path))
+
+
+def _update_sampler_record(rl_dir: Path, cfg: RLSamplerConfig, task: str, times: dict) -> None:
+    """Merge ``times`` (training wall times [s]) into ``rl_dir/sampler.json``, atomically."""
+    path = rl_dir / "sampler.json"
+    previous = json.loads(path.read_text()) if path.exists() else {}
+    record = {**previous, "config": asdict(cfg), "task": task, **times}
+    write_atomic(path, json.dumps(record, indent=2) + "\n")
 
 
 # ----------------------------------------------------------------------------- command line

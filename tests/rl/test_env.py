@@ -128,3 +128,27 @@ def test_two_ppo_iterations_and_policy_round_trip(env, tmp_path):
     store = InteractionStore(tmp_path / "data")
     assert store.config["source"] == "rl" and store.config["rl"]["policy"] == "test"
     assert store.trial_count == 2
+
+
+def test_sampler_record_keeps_the_prior_time_when_ppo_is_killed(source, tmp_path, monkeypatch):
+    import json
+
+    import dualwarp.rl.collect as rc
+
+    monkeypatch.setattr(rc, "run_single_gripper_trials", lambda base, rounds, seed: SimpleNamespace(count=2))
+    monkeypatch.setattr(rc, "train_prior", lambda prior, data, config: {"critic_loss": 0.5})
+    real_train_policy = rc.train_policy
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt("killed during PPO")
+
+    monkeypatch.setattr(rc, "train_policy", killed)
+    cfg = RLSamplerConfig(ppo_iterations=1)
+    with pytest.raises(KeyboardInterrupt):
+        rc.prepare_sampler(source, tmp_path, config=cfg, log=lambda line: None)
+    first = json.loads((tmp_path / "sampler.json").read_text())
+    assert first["prior_seconds"] > 0 and "ppo_seconds" not in first
+    monkeypatch.setattr(rc, "train_policy", real_train_policy)
+    rc.prepare_sampler(source, tmp_path, config=cfg, log=lambda line: None)
+    second = json.loads((tmp_path / "sampler.json").read_text())
+    assert second["prior_seconds"] == first["prior_seconds"] and second["ppo_seconds"] > 0
