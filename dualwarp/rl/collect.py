@@ -36,7 +36,7 @@ from dualwarp.io import write_atomic
 from dualwarp.models.pointnet2 import PointNet2Config
 from dualwarp.rl.env import DualGripperEnv
 from dualwarp.rl.options import add_rl_arguments
-from dualwarp.rl.policy import load_policy, policy_actions, ppo_config, save_policy, train_policy
+from dualwarp.rl.policy import load_policy, make_runner, policy_actions, ppo_config, save_policy, train_policy
 from dualwarp.rl.prior import (
     GeometricPrior,
     PriorTrainConfig,
@@ -228,12 +228,48 @@ def prepare_sampler(
         runner = load_policy(policy_path, env)
         log(f"policy: loaded {policy_path}")
     else:
-        runner = train_policy(env, cfg.ppo_iterations, config=ppo_config(), log_dir=rl_dir / "ppo")
+        runner, seconds = _train_policy_resumably(env, cfg.ppo_iterations, rl_dir, log)
         save_policy(policy_path, runner, info={"iterations": cfg.ppo_iterations})
-        times["ppo_seconds"] = time.perf_counter() - t
+        (rl_dir / PARTIAL_POLICY).unlink(missing_ok=True)
+        times["ppo_seconds"] = seconds
         log(f"policy: {cfg.ppo_iterations} PPO iterations -> {policy_path}")
     _update_sampler_record(rl_dir, cfg, base.task, times)
     return RLRoundSource(base, prior, runner, config=cfg, policy_id=_sha256(policy_path))
+
+
+PARTIAL_POLICY = "policy.partial.pt"
+"""The policy of an unfinished PPO run, saved every :data:`PPO_SEGMENT` iterations."""
+PPO_SEGMENT = 10
+"""PPO iterations between saves of the unfinished policy (what a killed run loses at most)."""
+
+
+def _train_policy_resumably(env, iterations: int, rl_dir: Path, log) -> tuple:
+    """Train ``iterations`` PPO iterations in segments, continuing ``rl_dir/policy.partial.pt``.
+
+    A call cut off (a time limit, a kill) loses at most one segment. The resumed run continues
+    the saved networks and optimiser, not the random streams, so it is not bit-identical to an
+    uninterrupted one.
+
+    Returns:
+        ``(runner, seconds)``: the trained runner and the PPO wall time over all calls [s].
+    """
+    partial = rl_dir / PARTIAL_POLICY
+    if partial.exists():
+        runner = load_policy(partial, env, log_dir=rl_dir / "ppo")
+        done = int(runner.dualwarp_info.get("iterations_done", 0))
+        spent = float(runner.dualwarp_info.get("seconds", 0.0))
+        log(f"policy: resuming {partial} after {done} of {iterations} PPO iterations")
+    else:
+        runner, done, spent = make_runner(env, ppo_config(), log_dir=rl_dir / "ppo"), 0, 0.0
+    t = time.perf_counter()
+    while done < iterations:
+        n = min(PPO_SEGMENT, iterations - done)
+        runner.current_learning_iteration = done
+        train_policy(env, n, runner=runner)
+        done += n
+        elapsed = spent + time.perf_counter() - t
+        save_policy(partial, runner, info={"iterations_done": done, "seconds": elapsed})
+    return runner, spent + time.perf_counter() - t
 
 
 def _update_sampler_record(rl_dir: Path, cfg: RLSamplerConfig, task: str, times: dict) -> None:

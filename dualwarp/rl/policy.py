@@ -203,6 +203,7 @@ def load_policy(path: str | os.PathLike, env, *, log_dir: str | os.PathLike | No
     except RuntimeError as e:
         raise ValueError(f"{path}: policy does not fit this env's observation/action sizes ({e})") from e
     runner.current_learning_iteration = int(d["iteration"])
+    runner.dualwarp_info = dict(d.get("info") or {})
     return runner
 
 

@@ -130,25 +130,34 @@ def test_two_ppo_iterations_and_policy_round_trip(env, tmp_path):
     assert store.trial_count == 2
 
 
-def test_sampler_record_keeps_the_prior_time_when_ppo_is_killed(source, tmp_path, monkeypatch):
+def test_ppo_cut_off_resumes_and_the_record_keeps_every_time(source, tmp_path, monkeypatch):
     import json
 
     import dualwarp.rl.collect as rc
 
     monkeypatch.setattr(rc, "run_single_gripper_trials", lambda base, rounds, seed: SimpleNamespace(count=2))
     monkeypatch.setattr(rc, "train_prior", lambda prior, data, config: {"critic_loss": 0.5})
+    monkeypatch.setattr(rc, "PPO_SEGMENT", 1)
     real_train_policy = rc.train_policy
+    segments = []
 
-    def killed(*args, **kwargs):
-        raise KeyboardInterrupt("killed during PPO")
+    def cut_off_in_the_second_segment(*args, **kwargs):
+        segments.append(1)
+        if len(segments) == 2:
+            raise KeyboardInterrupt("killed during PPO")
+        return real_train_policy(*args, **kwargs)
 
-    monkeypatch.setattr(rc, "train_policy", killed)
-    cfg = RLSamplerConfig(ppo_iterations=1)
+    monkeypatch.setattr(rc, "train_policy", cut_off_in_the_second_segment)
+    cfg = RLSamplerConfig(ppo_iterations=2)
     with pytest.raises(KeyboardInterrupt):
         rc.prepare_sampler(source, tmp_path, config=cfg, log=lambda line: None)
     first = json.loads((tmp_path / "sampler.json").read_text())
     assert first["prior_seconds"] > 0 and "ppo_seconds" not in first
-    monkeypatch.setattr(rc, "train_policy", real_train_policy)
-    rc.prepare_sampler(source, tmp_path, config=cfg, log=lambda line: None)
+    assert (tmp_path / rc.PARTIAL_POLICY).exists() and not (tmp_path / "policy.pt").exists()
+    lines = []
+    rc.prepare_sampler(source, tmp_path, config=cfg, log=lines.append)
+    assert any("resuming" in line and "after 1 of 2" in line for line in lines)
+    assert len(segments) == 3  # one segment before the cut, the cut one, one after resuming
     second = json.loads((tmp_path / "sampler.json").read_text())
     assert second["prior_seconds"] == first["prior_seconds"] and second["ppo_seconds"] > 0
+    assert (tmp_path / "policy.pt").exists() and not (tmp_path / rc.PARTIAL_POLICY).exists()
