@@ -372,7 +372,7 @@ def _stage_adapt(run_dir: Path, cfg: dict) -> dict:
     return {"rounds": s.rounds_done, "proposal_positive_rate": s.proposal_positive_rate}
 
 
-def _stage_evaluate(run_dir: Path, cfg: dict) -> dict:
+def _stage_evaluate(run_dir: Path, cfg: dict, *, records: bool = False) -> dict:
     from dualwarp.baselines.where2act import Where2ActProposalConfig
     from dualwarp.evaluation.methods import build_methods
     from dualwarp.evaluation.protocol import EvaluationConfig, evaluate
@@ -400,7 +400,7 @@ def _stage_evaluate(run_dir: Path, cfg: dict) -> dict:
         task_overrides=dict(e.get("task_overrides", {})),
     )
     result = evaluate(cfg["task"], methods, catalog=_catalog(run_dir), config=ec, device=device)
-    write_results(result, run_dir / "evaluate")
+    write_results(result, run_dir / "evaluate", records=records)
     print(markdown_table(result), flush=True)
     return {"rates": {m: {s: result.rate(m, s) for s in result.success[m]} for m in result.methods}}
 
@@ -422,7 +422,7 @@ def run_pipeline(
     preset: str = "smoke",
     overrides: dict | None = None,
     stages: tuple[str, ...] | None = None,
-    records: bool = True,
+    records: bool | None = None,
 ) -> dict[str, float]:
     """Run the pipeline's stages in order, skipping finished ones.
 
@@ -432,7 +432,10 @@ def run_pipeline(
         preset: ``"smoke"`` or ``"full"``.
         overrides: ``{"stage.field": value}`` changes to the preset.
         stages: run only up to these stages (default all, ``STAGE_ORDER``); earlier ones must be done.
-        records: append ``pipeline_<task>_<preset>_minutes`` when the last stage finishes.
+        records: append the benchmark records (``sample_success_rate`` and ``proposal_latency``
+            per method, ``pipeline_<task>_<preset>_minutes``) when the evaluation finishes
+            (``dualwarp.bench.records``; default: only for the ``full`` preset, since smoke
+            numbers mean nothing).
 
     Returns:
         Wall time of every finished stage [s] (from its ``stage.json``).
@@ -457,6 +460,8 @@ def run_pipeline(
             )
     else:
         write_atomic(cfg_path, text)
+    if records is None:
+        records = preset == "full"
     wanted = stages or STAGE_ORDER
     unknown = [s for s in wanted if s not in STAGE_ORDER]
     if unknown:
@@ -476,7 +481,8 @@ def run_pipeline(
         print(f"pipeline: {stage} ...", flush=True)
         t0 = time.perf_counter()
         (run_dir / stage).mkdir(parents=True, exist_ok=True)
-        extra = _STAGES[stage](run_dir, cfg)
+        options = {"records": records} if stage == "evaluate" else {}
+        extra = _STAGES[stage](run_dir, cfg, **options)
         times[stage] = time.perf_counter() - t0
         _finish(run_dir, stage, cfg.get(stage, {}), times[stage], **(extra or {}))
         print(f"pipeline: {stage} finished in {times[stage]:.1f} s", flush=True)
@@ -533,6 +539,13 @@ def register(subparsers) -> argparse.ArgumentParser:
         help="override a preset field (JSON value), repeatable",
     )
     p.add_argument("--device", default=None, help="override the preset's device (cpu, cuda)")
+    p.add_argument(
+        "--records",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="append the evaluation and wall-time records to benchmarks/results.jsonl (default: "
+        "only for --preset full)",
+    )
     p.set_defaults(func=_run)
     return p
 
@@ -543,7 +556,8 @@ def _run(args) -> int:
         if args.device is not None:
             overrides["device"] = args.device
         stages = STAGE_ORDER[: STAGE_ORDER.index(args.until) + 1] if args.until else None
-        times = run_pipeline(args.task, args.run_dir, preset=args.preset, overrides=overrides, stages=stages)
+        times = run_pipeline(args.task, args.run_dir, preset=args.preset, overrides=overrides, stages=stages,
+                             records=args.records)
     except PipelineIncomplete as e:
         print(f"dualwarp pipeline: {e}", file=sys.stderr)
         return 3

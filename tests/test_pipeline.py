@@ -26,7 +26,7 @@ def test_smoke_pipeline_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
     records = tmp_path / "records.jsonl"
     monkeypatch.setenv("DUALWARP_RESULTS", str(records))
     run = tmp_path / "run"
-    times = run_pipeline("pushing", run, preset="smoke", overrides=TINY)
+    times = run_pipeline("pushing", run, preset="smoke", overrides=TINY, records=True)
     assert list(times) == list(STAGE_ORDER) and all(stage_done(run, s) for s in STAGE_ORDER)
     md = (run / "evaluate" / "results.md").read_text()
     for name in ("Random", "Heuristic", "M-Where2Act", "Ours w/o CA", "Ours"):
@@ -42,6 +42,11 @@ def test_smoke_pipeline_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
     again = run_pipeline("pushing", run, preset="smoke", overrides=TINY)
     assert again == pytest.approx(times, rel=1e-6)
     assert (run / "evaluate" / "results.md").stat().st_mtime_ns == mtime
+    # A smoke evaluation run again without records=True appends nothing (smoke numbers mean nothing).
+    (run / "evaluate" / "stage.json").unlink()
+    run_pipeline("pushing", run, preset="smoke", overrides=TINY)
+    assert stage_done(run, "evaluate")
+    assert len(records.read_text().splitlines()) == len(recs)
     # Another configuration in the same directory is refused.
     with pytest.raises(PipelineError, match="another configuration"):
         run_pipeline("pushing", run, preset="smoke", overrides={**TINY, "seed": 1})
