@@ -187,7 +187,9 @@ def collect(
                 rs = round_seed(seed, r, rank=rank, world=world)
                 data = source.run_round(r, rs)
                 first = (r * world + rank) * ROUND_STRIDE
-                data.trials["trial_id"] = first + torch.arange(data.trial_count, dtype=torch.int64)
+                data.trials["trial_id"] = first + torch.arange(
+                    data.trial_count, dtype=torch.int64, device=data.trials["scene"].device
+                )
                 generator = torch.Generator().manual_seed(rs ^ 0x5DEECE66D)
                 kept, accounted = select_round_trials(
                     data, needed=positives - store.positive_count, keep_negatives=keep_negatives,
@@ -323,9 +325,8 @@ def round_shard(
     }
     names = object_index.cpu().tolist()
     data = ShardData(
-        # Some inputs (the task draw, hindsight labels) may come from the host: one device for the shard.
-        scenes={k: v.detach().to(dev).float() for k, v in scenes.items()},
-        trials={k: v.detach().to(dev) for k, v in trials.items()},
+        scenes={k: v.detach().float() for k, v in scenes.items()},
+        trials={k: v.detach() for k, v in trials.items()},
         assets=[entries[i].name for i in names],
         categories=[entries[i].category for i in names],
     )

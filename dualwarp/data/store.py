@@ -201,6 +201,9 @@ class ShardData:
             A new ``ShardData`` whose ``trials["scene"]`` points into its own compacted scenes.
         """
         device = self.trials["scene"].device
+        stray = [k for k, v in (*self.scenes.items(), *self.trials.items()) if v.device != device]
+        if stray:
+            raise ValueError(f"ShardData tensors {stray} are not on the trials' device {device}")
         index = torch.as_tensor(index).to(device)
         if index.dtype == torch.bool:
             index = torch.nonzero(index, as_tuple=False).flatten()

@@ -72,6 +72,13 @@ def test_scenes_shared_by_trials_are_stored_once(tmp_path):
     assert torch.equal(sub.scenes["points"][1], written[0].scenes["points"][2])
 
 
+def test_select_trials_names_a_tensor_on_another_device():
+    data = SyntheticSource(pairs=4).run_round(0, 0)
+    data.trials["trial_id"] = data.trials["trial_id"].to("meta")  # stands in for a CPU/CUDA mix
+    with pytest.raises(ValueError, match=r"\['trial_id'\] are not on the trials' device cpu"):
+        data.select_trials(torch.tensor([0, 1]))
+
+
 def test_missing_shard(tmp_path):
     _write(tmp_path)
     (tmp_path / shard_name(1)).unlink()
