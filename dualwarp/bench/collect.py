@@ -39,6 +39,7 @@ def bench_task(task: str, args: argparse.Namespace) -> dict:
         pairs_per_round=args.pairs_per_round or (16 if cpu else 1024),
         points=args.points or (1024 if cpu else 8192),
         image_size=args.image_size,
+        solo_replays=args.solo_replays,
     )
     positives = args.positives or (5 if cpu else 10_000)
     t0 = time.perf_counter()
@@ -78,6 +79,7 @@ def bench_task(task: str, args: argparse.Namespace) -> dict:
         "pairs_per_round": config.pairs_per_round,
         "points": config.points,
         "image_size": config.image_size,
+        "solo_replays": config.solo_replays,
         "keep_negatives": args.keep_negatives,
         "positives": s.positives,
         "requested": positives,
@@ -139,6 +141,12 @@ def main(argv: list[str] | None = None) -> int:
         type=float,
         default=480.0,
         help="stop after the round that passes this time and report the rate reached",
+    )
+    parser.add_argument(
+        "--solo-replays",
+        choices=("all", "pair_successes"),
+        default="all",
+        help="run the solo replays for every trial, or only for the pairs that succeeded (two passes)",
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", help="keep the datasets under OUT/<task> (default: temporary, removed)")

@@ -63,6 +63,13 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="a solo replay did the task alone when its motion lies within DEG degrees of the pair's "
         "(default: the task's own window, 30; the released code: 5)",
     )
+    p.add_argument(
+        "--solo-replays",
+        choices=("all", "pair_successes"),
+        default="all",
+        help="run each trial's two solo replays always, or only when the pair succeeded (a second "
+        "pass, the released collection's order; fewer world-steps where pairs rarely succeed)",
+    )
     p.add_argument("--max-rounds", type=int, help="stop after this many rounds (exit status 1 if short)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
@@ -116,7 +123,11 @@ def run(args: argparse.Namespace) -> int:
         split=args.split,
         image_size=args.image_size,
         solo_direction_tolerance=None if args.solo_window is None else math.radians(args.solo_window),
+        solo_replays=args.solo_replays,
     )
+    if args.sampler == "rl" and args.solo_replays != "all":
+        raise SystemExit("dualwarp collect: --sampler rl runs every trial with its solo replays; "
+                         "drop --solo-replays pair_successes")
     if args.sampler == "rl" and world > 1:
         raise SystemExit("dualwarp collect: --sampler rl trains one sampler under --rl-dir and is not "
                          "supported under torchrun yet; collect with one process")

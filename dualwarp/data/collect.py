@@ -363,6 +363,16 @@ class EngineSourceConfig:
     times before simulating it (one collision pass each, no stepping); 0 keeps the first draw
     (the trial is then stored invalid, as the released code does). Retried trials are still
     uniform over the clear spawns."""
+    solo_replays: str = "all"
+    """``"all"``: every trial runs with both solo replays (3 B worlds a round). ``"pair_successes"``
+    (the released collection's order): the round runs the pairs alone (B worlds), and only the
+    trials whose pair succeeded are run again, pair and both solos, in a second engine of
+    ``solo_check_trials`` trials; their outcome replaces the first. Failed pairs then carry no solo
+    verdict (solo1 = solo2 = False), which is all a negative needs. Far fewer world-steps a
+    positive where pairs rarely succeed (pushing: about 4 % of pairs)."""
+    solo_check_trials: int | None = None
+    """Trials of the second engine with ``solo_replays="pair_successes"`` (None: B / 8, at least
+    1); more successful pairs than that are checked in several batches."""
     solo_direction_tolerance: float | None = None
     """With hindsight labels: a solo replay counts as doing the task alone when its motion lies
     within this angle [rad] of the pair's (pushing, toppling, picking-up). None: the task's own
@@ -420,6 +430,12 @@ class EngineRoundSource:
             raise ValueError(f"task_labels must be 'hindsight' or 'drawn', got {self.cfg.task_labels!r}")
         if self.cfg.spawn_retries < 0:
             raise ValueError(f"spawn_retries must be >= 0, got {self.cfg.spawn_retries}")
+        if self.cfg.solo_replays not in ("all", "pair_successes"):
+            raise ValueError(
+                f"solo_replays must be 'all' or 'pair_successes', got {self.cfg.solo_replays!r}"
+            )
+        if self.cfg.solo_check_trials is not None and self.cfg.solo_check_trials < 1:
+            raise ValueError(f"solo_check_trials must be >= 1 or None, got {self.cfg.solo_check_trials}")
         if device is None:
             device = "cuda" if torch.cuda.is_available() else "cpu"
         if catalog is None:
@@ -439,10 +455,19 @@ class EngineRoundSource:
                                  else replace(self.task_config, direction_tolerance=float(tolerance)))
         self.physics = physics or PhysicsConfig()
         self.camera = CameraConfig(width=self.cfg.image_size, height=self.cfg.image_size)
+        two_pass = self.cfg.solo_replays == "pair_successes"
         self.engine = TrialEngine(
             [e.path for e in self.entries], task=task, trial_count=self.cfg.pairs_per_round, device=device,
-            config=self.task_config, physics=self.physics,
+            config=self.task_config, physics=self.physics, solo=not two_pass,
         )
+        self.check_engine = None
+        """With ``solo_replays="pair_successes"``: the engine that re-runs successful pairs with solos."""
+        if two_pass:
+            checks = self.cfg.solo_check_trials or max(1, self.cfg.pairs_per_round // 8)
+            self.check_engine = TrialEngine(
+                [e.path for e in self.entries], task=task, trial_count=checks, device=device,
+                config=self.task_config, physics=self.physics,
+            )
         self.device = torch.device(self.engine.torch_device)
         self.scanner = Scanner([read_render_mesh(e.path) for e in self.entries], device=self.device)
         self._height = torch.tensor([float(e.extents[2]) for e in self.entries], device=self.device)
@@ -512,6 +537,9 @@ class EngineRoundSource:
         out = self.engine.run(actions)
         t = self._lap("trial", t)
         out, task_local, task_world = self.label(out, inter.task, actions.task_param, base)
+        if self.check_engine is not None:
+            out = self._check_pair_successes(out, obj, yaw, actions, task_world)
+            t = self._lap("solo_check", t)
         data = round_shard(
             self.entries, obj, cloud, cams, pose, task=task_local, task_world=task_world,
             index1=inter.index1, index2=inter.index2, R1_world=actions.R1, R2_world=actions.R2, outcome=out,
@@ -519,6 +547,34 @@ class EngineRoundSource:
         )
         self._lap("gather", t)
         return data
+
+    def _check_pair_successes(self, out: Any, obj: torch.Tensor, yaw: torch.Tensor, actions: Any,
+                              task_world: torch.Tensor) -> Any:
+        """Re-run the trials whose pair succeeded, with both solo replays, on :attr:`check_engine`
+        (same object, yaw and actions; the object settles again), and put their outcomes in ``out``.
+
+        Args:
+            out: the pair-only outcome of the round (already labelled).
+            obj, yaw: the round's object indices [B] and yaws [B] [rad].
+            actions: the round's world-frame actions.
+            task_world: the task parameter each trial is judged against (world frame).
+        """
+        from dualwarp.sim.engine import rejudge
+
+        check = self.check_engine
+        K = check.trial_count
+        candidates = torch.nonzero(out.valid & out.success, as_tuple=False).flatten()
+        for start in range(0, int(candidates.numel()), K):
+            index = candidates[start:start + K]
+            n = int(index.numel())
+            padded = torch.cat([index, index[:1].expand(K - n)]) if n < K else index
+            check.reset(obj[padded], yaw=yaw[padded])
+            verdict = check.run(actions.take(padded))
+            if self.cfg.task_labels == "hindsight":
+                verdict = rejudge(verdict, self.task_config, task_world[padded],
+                                  solo_config=self.solo_task_config)
+            out = out.put(index, verdict.take(torch.arange(n, device=index.device)))
+        return out
 
     def label(self, outcome: Any, task: torch.Tensor, task_world: torch.Tensor, base: torch.Tensor):
         """Apply ``task_labels``: with ``"hindsight"``, the task parameter of the motion the pair
@@ -539,7 +595,8 @@ class EngineRoundSource:
             return outcome, task, task_world
         task_world = hindsight_task_param(self.task, outcome.displacement, outcome.yaw,
                                           outcome.tilt_direction, fallback=task_world)
-        outcome = rejudge(outcome, self.task_config, task_world, solo_config=self.solo_task_config)
+        outcome = rejudge(outcome, self.task_config, task_world, solo=self.engine.solo,
+                          solo_config=self.solo_task_config)
         if self.task == "rotating":
             return outcome, task_world, task_world
         return outcome, (base.transpose(1, 2) @ task_world[:, :, None])[:, :, 0], task_world

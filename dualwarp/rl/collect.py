@@ -114,6 +114,9 @@ class RLRoundSource:
     """
 
     def __init__(self, base, prior, runner, *, config: RLSamplerConfig | None = None, policy_id: str = ""):
+        if getattr(base, "check_engine", None) is not None:
+            raise ValueError("the RL sampler runs every trial with its solo replays; build its base source "
+                             "with solo_replays='all' (--solo-replays all)")
         self.base = base
         self.task = base.task
         self.cfg = config or RLSamplerConfig()

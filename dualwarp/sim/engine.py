@@ -67,6 +67,10 @@ class TrialActions:
     p2: torch.Tensor
     R2: torch.Tensor
 
+    def take(self, index: torch.Tensor) -> TrialActions:
+        """The actions of trials ``index`` (int64 [K]), in that order."""
+        return TrialActions(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
+
 
 @dataclass
 class TrialOutcome:
@@ -112,6 +116,26 @@ class TrialOutcome:
 
     def to(self, device) -> TrialOutcome:
         return TrialOutcome(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})
+
+    def take(self, index: torch.Tensor) -> TrialOutcome:
+        """The outcomes of trials ``index`` (int64 [K]), in that order."""
+        out = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            out[f.name] = value[:, index] if f.name.startswith("solo_") else value[index]  # solo_*: [2, B]
+        return TrialOutcome(**out)
+
+    def put(self, index: torch.Tensor, other: TrialOutcome) -> TrialOutcome:
+        """A copy with trials ``index`` (int64 [K]) replaced by the K trials of ``other``."""
+        out = {}
+        for f in fields(self):
+            mine, theirs = getattr(self, f.name).clone(), getattr(other, f.name)
+            if f.name.startswith("solo_"):  # [2, B, ...]
+                mine[:, index] = theirs
+            else:
+                mine[index] = theirs
+            out[f.name] = mine
+        return TrialOutcome(**out)
 
 
 def load_variant(path: str | Path) -> newton.ModelBuilder:
