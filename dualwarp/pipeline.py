@@ -46,6 +46,8 @@ _SMOKE = {
         "max_rounds": 2,
         "accept_incomplete": True,
         "keep_negatives": 1.0,
+        # "pair_successes": solo replays only for the pairs that succeeded (not with RL sampling)
+        "solo_replays": "all",
         # picking-up only: RL-augmented sampling (dualwarp.rl), tiny for the smoke run
         "rl": {
             "prior_rounds": 1,
@@ -120,6 +122,7 @@ _FULL = {
         "accept_incomplete": False,
         # ~1-5 % of random trials are positives: keep about 2 negatives a positive (RAM: scans are in memory)
         "keep_negatives": 0.05,
+        "solo_replays": "all",
         # picking-up only: RL-augmented sampling with dualwarp.rl's GPU defaults
         "rl": {},
         "task_overrides": {},
@@ -248,6 +251,7 @@ def _stage_data(run_dir: Path, cfg: dict) -> dict:
         pairs_per_round=int(d["pairs_per_round"]),
         points=int(d["points"]),
         image_size=int(d["image_size"]),
+        solo_replays=str(d.get("solo_replays", "all")),
         task_overrides=dict(d.get("task_overrides", {})),
     )
     source = EngineRoundSource(cfg["task"], config=src_cfg, catalog=_catalog(run_dir), device=cfg["device"])

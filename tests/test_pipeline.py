@@ -68,3 +68,13 @@ def test_an_unfinished_collection_is_not_marked_done(tmp_path):
     assert stage_done(run, "scenes") and not stage_done(run, "data")
     with pytest.raises(PipelineError, match="needs stage 'data'"):
         run_pipeline("pushing", run, preset="smoke", overrides=over, stages=("train",), records=False)
+
+
+def test_data_stage_takes_the_solo_replay_mode(tmp_path):
+    from dualwarp.data.store import InteractionStore
+
+    run = tmp_path / "run"
+    over = {**TINY, "data.solo_replays": "pair_successes"}
+    run_pipeline("pushing", run, preset="smoke", overrides=over, stages=("scenes", "data"), records=False)
+    store = InteractionStore(run / "data" / "interactions")
+    assert store.config["solo_replays"] == "pair_successes" and store.trial_count > 0
