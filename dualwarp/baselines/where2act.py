@@ -32,6 +32,7 @@ from dualwarp.models.losses import critic_bce_loss, l1_loss, proposal_loss
 from dualwarp.models.networks import NetworkConfig, SplitLinear
 from dualwarp.models.pointnet2 import PointNet2SSG, gather_points
 from dualwarp.models.rotation import normalize_6d
+from dualwarp.models.training import batch_to_device
 
 STAGE = "m-where2act"
 """Checkpoint stage name of the baseline."""
@@ -193,12 +194,13 @@ def train_where2act(
     g = torch.Generator().manual_seed(cfg.seed)
     loader = torch.utils.data.DataLoader(
         dataset, batch_size=cfg.batch_size, drop_last=len(dataset) >= cfg.batch_size,
-        sampler=sampler, shuffle=sampler is None, generator=g if sampler is None else None)
+        sampler=sampler, shuffle=sampler is None, generator=g if sampler is None else None,
+        pin_memory=device.type == "cuda")
     step, total = 0, cfg.steps + cfg.affordance_steps
     last: dict[str, float] = {}
     while step < total:
         for batch in loader:
-            batch = {k: v.to(device) for k, v in batch.items()}
+            batch = batch_to_device(batch, device)
             losses = model.losses(batch, proposals=cfg.proposals, affordance=step >= cfg.steps)
             opt.zero_grad(set_to_none=True)
             losses["total"].backward()

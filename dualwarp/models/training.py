@@ -222,7 +222,8 @@ def _shape(v) -> str:
     return str(list(v.shape)) if isinstance(v, torch.Tensor) else type(v).__name__
 
 
-def _to_device(batch: dict, device: torch.device) -> dict:
+def batch_to_device(batch: dict, device: torch.device) -> dict:
+    """A collated batch on ``device`` (non-blocking from pinned memory), floats as float32."""
     out = {}
     for k, v in batch.items():
         if isinstance(v, torch.Tensor):
@@ -424,7 +425,7 @@ def evaluate(logic: StageLogic, dataset: Dataset, *, device: torch.device, max_b
         logic.set_mode(False)
         try:
             for batch in loader:
-                batch = _to_device(batch, device)
+                batch = batch_to_device(batch, device)
                 b = check_batch(batch, logic.nets.config.task_dim)
                 with logic.autocast(device):
                     terms = logic.losses(batch)
@@ -749,7 +750,7 @@ def train_stage(
                                 pin_memory=device.type == "cuda",
                                 generator=torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch))
             for batch in loader:
-                batch = _to_device(batch, device)
+                batch = batch_to_device(batch, device)
                 if not checked:
                     check_batch(batch, net_cfg.task_dim)
                     checked = True
