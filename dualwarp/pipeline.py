@@ -46,7 +46,7 @@ _SMOKE = {
         "max_rounds": 2,
         "accept_incomplete": True,
         "keep_negatives": 1.0,
-        # "pair_successes": solo replays only for the pairs that succeeded (not with RL sampling)
+        # "pair_successes": solo replays only for the pairs that succeeded
         "solo_replays": "all",
         # picking-up only: RL-augmented sampling (dualwarp.rl), tiny for the smoke run
         "rl": {

@@ -86,6 +86,13 @@ def main(argv: list[str] | None = None) -> int:
         default=["train", "test_categories"],
         help="catalog splits to report (train, test_shapes, test_categories)",
     )
+    p.add_argument(
+        "--solo-replays",
+        choices=("all", "pair_successes"),
+        default="pair_successes",
+        help="solo replays of every trial, or of the successful pairs only (same verdicts, fewer "
+        "world-steps: PPO then steps B worlds, not 3 B)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed")
     p.add_argument(
         "--skip-table",
@@ -105,6 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         pairs_per_round=args.pairs_per_round or (4 if cpu else 1024),
         points=args.points or (512 if cpu else 8192),
         image_size=args.image_size,
+        solo_replays=args.solo_replays,
     )
     if "train" not in args.splits:
         raise SystemExit("--splits must include train (the policy trains there)")
@@ -180,6 +188,7 @@ def main(argv: list[str] | None = None) -> int:
         "rl_rounds": args.rl_rounds,
         "ppo_iterations": args.ppo_iterations,
         "prior": args.prior,
+        "solo_replays": args.solo_replays,
     }
     if finite:
         worst = min(finite)

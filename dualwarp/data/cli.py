@@ -125,9 +125,6 @@ def run(args: argparse.Namespace) -> int:
         solo_direction_tolerance=None if args.solo_window is None else math.radians(args.solo_window),
         solo_replays=args.solo_replays,
     )
-    if args.sampler == "rl" and args.solo_replays != "all":
-        raise SystemExit("dualwarp collect: --sampler rl runs every trial with its solo replays; "
-                         "drop --solo-replays pair_successes")
     if args.sampler == "rl" and world > 1:
         raise SystemExit("dualwarp collect: --sampler rl trains one sampler under --rl-dir and is not "
                          "supported under torchrun yet; collect with one process")

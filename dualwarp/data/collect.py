@@ -538,7 +538,7 @@ class EngineRoundSource:
         t = self._lap("trial", t)
         out, task_local, task_world = self.label(out, inter.task, actions.task_param, base)
         if self.check_engine is not None:
-            out = self._check_pair_successes(out, obj, yaw, actions, task_world)
+            out = self.check_pair_successes(out, obj, yaw, actions, task_world)
             t = self._lap("solo_check", t)
         data = round_shard(
             self.entries, obj, cloud, cams, pose, task=task_local, task_world=task_world,
@@ -548,7 +548,7 @@ class EngineRoundSource:
         self._lap("gather", t)
         return data
 
-    def _check_pair_successes(self, out: Any, obj: torch.Tensor, yaw: torch.Tensor, actions: Any,
+    def check_pair_successes(self, out: Any, obj: torch.Tensor, yaw: torch.Tensor, actions: Any,
                               task_world: torch.Tensor) -> Any:
         """Re-run the trials whose pair succeeded, with both solo replays, on :attr:`check_engine`
         (same object, yaw and actions; the object settles again), and put their outcomes in ``out``.

@@ -4,7 +4,9 @@
 scanner, catalog, cameras and collaboration check) and plugs into :func:`dualwarp.data.collect.collect`
 unchanged, so RL data has the dataset format, resumption and exact positive counts of random data.
 Per round: objects settle and are scanned, the prior's top points give the two contact points,
-the policy gives the two orientations, and the engine runs the pair with both solo replays.
+the policy gives the two orientations, and the engine runs the pair with both solo replays (with the
+base source's ``solo_replays="pair_successes"``: the pair alone, then its check engine replays only
+the pairs that succeeded; PPO then steps B worlds, not 3 B, since its reward needs the pair alone).
 
 :func:`prepare_sampler` trains (or loads) the prior and the policy and keeps them, with rsl-rl's
 logs and checkpoints, in an RL directory beside the dataset (``<out>.rl`` by default: the dataset
@@ -114,9 +116,6 @@ class RLRoundSource:
     """
 
     def __init__(self, base, prior, runner, *, config: RLSamplerConfig | None = None, policy_id: str = ""):
-        if getattr(base, "check_engine", None) is not None:
-            raise ValueError("the RL sampler runs every trial with its solo replays; build its base source "
-                             "with solo_replays='all' (--solo-replays all)")
         self.base = base
         self.task = base.task
         self.cfg = config or RLSamplerConfig()
@@ -159,6 +158,10 @@ class RLRoundSource:
         # The contact points are the cloud points the episodes drew (world p1/p2 of the env are
         # those points unless a caller replaced them with set_contacts, which rounds never do).
         out, task, task_world = self.base.label(out, e["task"], e["task_world"], ob.cloud.base_rotation)
+        if self.base.check_engine is not None:  # solo_replays="pair_successes": replay the pair successes
+            out = self.base.check_pair_successes(
+                out, ob.object_index, ob.yaw, last["trial_actions"], task_world
+            )
         return round_shard(
             self.base.entries, ob.object_index, ob.cloud, ob.cameras, ob.pose, task=task,
             task_world=task_world, index1=e["index1"], index2=e["index2"], R1_world=last["R1"],

@@ -143,7 +143,8 @@ class DualGripperEnv(VecEnv):
         self.rounds = 0
         """Episode rounds drawn so far."""
         self.last: dict | None = None
-        """The last step: ``actions``, ``R1``, ``R2``, ``outcome``, ``reward``, ``usable`` and the episode."""
+        """The last step: ``actions``, ``R1``, ``R2``, ``trial_actions``, ``outcome``, ``reward``, ``usable``
+        and the episode."""
         self.new_episodes()
 
     # -- episodes ------------------------------------------------------------------------------
@@ -235,7 +236,8 @@ class DualGripperEnv(VecEnv):
 
         Returns:
             The step record (also kept as :attr:`last`): ``actions``, ``R1``, ``R2`` (world
-            rotations [B, 3, 3]), ``outcome``, ``reward`` [B], ``usable`` [B] and ``episode``.
+            rotations [B, 3, 3]), ``trial_actions`` (what the engine ran), ``outcome``, ``reward`` [B],
+            ``usable`` [B] and ``episode``.
         """
         from dualwarp.sim.engine import TrialActions
 
@@ -249,15 +251,15 @@ class DualGripperEnv(VecEnv):
         eye = torch.eye(3, device=self.device).expand(B, 3, 3)
         R1 = torch.where(usable[:, None, None], R1, eye)
         R2 = torch.where(usable[:, None, None], R2, eye)
-        outcome = self.source.engine.run(
-            TrialActions(task_param=e["task_world"], p1=e["p1"], R1=R1, p2=e["p2"], R2=R2)
-        )
+        trial_actions = TrialActions(task_param=e["task_world"], p1=e["p1"], R1=R1, p2=e["p2"], R2=R2)
+        outcome = self.source.engine.run(trial_actions)
         reward = trial_reward(outcome, self.source.task_config, config=self.reward_config)
         reward = torch.where(usable, reward, torch.zeros_like(reward))
         self.last = {
             "actions": actions,
             "R1": R1,
             "R2": R2,
+            "trial_actions": trial_actions,
             "outcome": outcome,
             "reward": reward,
             "usable": usable,

@@ -21,6 +21,8 @@ class Observation:
 
     object_index: torch.Tensor
     """Asset index of each trial's object (into ``source.entries``), int64 [B]."""
+    yaw: torch.Tensor
+    """Yaw each object started with before settling [rad], shape [B]."""
     pose: torch.Tensor
     """Settled object poses (x, y, z, qx, qy, qz, qw) [m], shape [B, 7]."""
     cameras: object
@@ -60,4 +62,4 @@ def observe_round(source, generator: torch.Generator) -> Observation:
     scan = source.scanner.scan(obj, pose, cams)
     cloud = sample_cloud(scan, source.cfg.points)
     seen = cloud.distinct()
-    return Observation(object_index=obj, pose=pose, cameras=cams, cloud=cloud, seen=seen)
+    return Observation(object_index=obj, yaw=yaw, pose=pose, cameras=cams, cloud=cloud, seen=seen)

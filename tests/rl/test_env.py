@@ -161,3 +161,45 @@ def test_ppo_cut_off_resumes_and_the_record_keeps_every_time(source, tmp_path, m
     second = json.loads((tmp_path / "sampler.json").read_text())
     assert second["prior_seconds"] == first["prior_seconds"] and second["ppo_seconds"] > 0
     assert (tmp_path / "policy.pt").exists() and not (tmp_path / rc.PARTIAL_POLICY).exists()
+
+
+def test_rl_rounds_with_solo_replays_of_pair_successes_give_the_same_verdicts(source, rims, monkeypatch):
+    """A two-pass RL round (pairs alone, then the successful pair replayed with both solos) labels
+    its trials exactly as the one-pass round: env 0 grips both rims (pair succeeds, no solo does),
+    env 1 points both grippers away from the rims (an invalid trial, so no solo replay runs)."""
+    from dataclasses import replace
+
+    import dualwarp.rl.collect as rc
+    from dualwarp.data.collect import EngineRoundSource
+
+    down, up = rotation_to_6d(DOWN), rotation_to_6d(UP)
+    scripted = torch.stack([torch.cat([down, down]), torch.cat([up, up])])
+    monkeypatch.setattr(rc, "policy_actions", lambda runner, obs, stochastic: scripted)
+    p1, p2 = rims
+
+    def rounds_of(base):
+        rl = RLRoundSource(
+            base, GeometricPrior(), SimpleNamespace(), config=RLSamplerConfig(prior="geometric")
+        )
+        draw = rl.env.new_episodes
+
+        def rim_episodes(generator=None):
+            e = draw(generator)
+            rl.env.set_contacts(torch.stack([p1, p1]), torch.stack([p2, p2]),
+                                task_world=torch.tensor([[0.0, 0, 1]] * 2))
+            return e
+
+        rl.env.new_episodes = rim_episodes
+        return rl.run_round(0, 11).trials
+
+    two_pass_config = replace(source.cfg, solo_replays="pair_successes", solo_check_trials=1)
+    catalog = SimpleNamespace(assets=lambda task, split: source.entries)
+    two_pass = EngineRoundSource("picking-up", config=two_pass_config, catalog=catalog, device="cpu")
+    a, b = rounds_of(source), rounds_of(two_pass)
+    assert a["valid"][0] and a["success"][0] and a["positive"].tolist() == [True, False]
+    for name in ("success", "valid", "positive"):
+        assert torch.equal(a[name], b[name]), name
+    replayed = a["valid"] & a["success"]
+    for name in ("solo1", "solo2"):
+        assert torch.equal(a[name][replayed], b[name][replayed]), name
+        assert not b[name][~replayed].any(), name
