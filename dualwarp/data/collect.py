@@ -170,7 +170,8 @@ def collect(
     start = time.perf_counter()
     rounds = trials_run = 0
     write_seconds = 0.0
-    with InteractionStore.open_for_writing(out, task=source.task, config=config) as store:
+    defaults = source.config_defaults() if hasattr(source, "config_defaults") else None
+    with InteractionStore.open_for_writing(out, task=source.task, config=config, defaults=defaults) as store:
         have = store.positive_count
         if have > positives:
             raise DatasetError(
@@ -261,7 +262,9 @@ def collect_sharded(
     task_dim(source.task)
     config = dict(source.config())
     config.update(seed=int(seed), keep_negatives=float(keep_negatives))
-    root = prepare_sharded(out, task=source.task, config=config, world=world, positives=positives)
+    defaults = source.config_defaults() if hasattr(source, "config_defaults") else None
+    root = prepare_sharded(out, task=source.task, config=config, world=world, positives=positives,
+                           defaults=defaults)
     share = part_positives(positives, rank, world)
     return collect(source, root / part_name(rank), positives=share, seed=seed, keep_negatives=keep_negatives,
                    max_rounds=max_rounds, max_seconds=max_seconds,
@@ -485,6 +488,13 @@ class EngineRoundSource:
             "physics": asdict(self.physics),
             "camera": asdict(self.camera),
         }
+
+    @staticmethod
+    def config_defaults() -> dict:
+        """What a manifest written before a setting of :class:`EngineSourceConfig` existed was
+        collected with: each field's default (new fields keep the old behaviour as their default),
+        so such datasets resume."""
+        return asdict(EngineSourceConfig())
 
     def _lap(self, name: str, since: float) -> float:
         if not self.timing:

@@ -119,7 +119,8 @@ def _config_diff(a: dict, b: dict) -> str:
     return ", ".join(f"{k}: {a.get(k)!r} vs {b.get(k)!r}" for k in keys)
 
 
-def prepare_sharded(root: str | os.PathLike, *, task: str, config: dict, world: int, positives: int) -> Path:
+def prepare_sharded(root: str | os.PathLike, *, task: str, config: dict, world: int, positives: int,
+                    defaults: dict | None = None) -> Path:
     """Create or check ``root/parts.json`` before a rank collects into its part.
 
     Every rank calls this at its start; the index it writes depends only on the arguments, so
@@ -132,6 +133,8 @@ def prepare_sharded(root: str | os.PathLike, *, task: str, config: dict, world: 
         config: the common collection config (JSON-serialisable; no rank keys).
         world: number of ranks W (>= 2).
         positives: positives the whole dataset must hold at the end.
+        defaults: settings an older index may lack, with the value it was collected under (as
+            for :meth:`InteractionStore.open_for_writing`); such an index is rewritten with them.
 
     Returns:
         ``root`` as a Path.
@@ -157,10 +160,12 @@ def prepare_sharded(root: str | os.PathLike, *, task: str, config: dict, world: 
             )
         if old["task"] != task:
             raise DatasetError(f"{path}: dataset task is {old['task']!r}, this run's is {task!r}")
+        added = {k: v for k, v in json.loads(json.dumps(defaults or {})).items() if k not in old["config"]}
+        old["config"] = {**old["config"], **added}
         if old["config"] != config:
             raise DatasetError(f"{path}: collection config differs from this run "
                                f"({_config_diff(old['config'], config)})")
-        if old == index:
+        if old == index and not added:
             return root
     else:
         if (root / MANIFEST_NAME).exists():

@@ -405,7 +405,8 @@ class InteractionStore:
     # ------------------------------------------------------------------ opening
     @classmethod
     def open_for_writing(
-        cls, root: str | os.PathLike, *, task: str, config: dict, verify: str = "size"
+        cls, root: str | os.PathLike, *, task: str, config: dict, verify: str = "size",
+        defaults: dict | None = None,
     ) -> InteractionStore:
         """Create ``root`` as a new dataset, or resume the one there.
 
@@ -419,6 +420,9 @@ class InteractionStore:
             config: JSON-serialisable collection settings; must include ``"points"`` (points
                 per scan N). Stored in the manifest and compared on resume.
             verify: as for the constructor.
+            defaults: settings added after older datasets were written, with the value such a
+                dataset was collected under; a manifest without one of these keys resumes as if it
+                held that value (and is rewritten with it).
 
         Raises:
             DatasetError: as for the constructor, a config mismatch, or another writer holding the lock.
@@ -460,14 +464,15 @@ class InteractionStore:
                 if _is_leftover(p.name):
                     p.unlink()
             self._load(task=task, verify=verify, writing=True)
-            if self.config != config:
-                diff = sorted(
-                    k for k in set(self.config) | set(config) if self.config.get(k) != config.get(k)
-                )
-                details = ", ".join(
-                    f"{k}: {self.config.get(k)!r} in manifest vs {config.get(k)!r}" for k in diff
-                )
+            added = {k: v for k, v in _normalise_config(defaults or {}).items() if k not in self.config}
+            saved = {**self.config, **added}
+            if saved != config:
+                diff = sorted(k for k in set(saved) | set(config) if saved.get(k) != config.get(k))
+                details = ", ".join(f"{k}: {saved.get(k)!r} in manifest vs {config.get(k)!r}" for k in diff)
                 raise DatasetError(f"{manifest_path}: collection config differs from this run ({details})")
+            if added:
+                self.config = saved
+                self._write_manifest_dict(self._manifest_dict())
             self._adopt_orphans()
         except BaseException:
             self.close()

@@ -142,6 +142,10 @@ class RLRoundSource:
             "rl": {**asdict(self.cfg), "prior_kind": self.prior.describe(), "policy": self.policy_id},
         }
 
+    def config_defaults(self) -> dict:
+        """The base source's (see :meth:`EngineRoundSource.config_defaults`)."""
+        return self.base.config_defaults()
+
     def run_round(self, round_index: int, seed: int) -> ShardData:
         """One round of B policy-chosen trials with the collaboration check (deterministic in ``seed``
         up to the physics and, with ``stochastic``, the policy's sampling on the device)."""

@@ -258,3 +258,17 @@ def test_cli_under_torchrun_env(tmp_path, monkeypatch, capsys):
     assert "over 2 parts" in printed  # the last rank to finish prints the whole table
     store = open_dataset(out)
     assert store.positive_count == 7 and [p.positive_count for p in store.parts] == [4, 3]
+
+
+def test_an_index_that_predates_a_setting_resumes_at_its_default(tmp_path):
+    import json
+
+    from dualwarp.data.parts import prepare_sharded
+
+    prepare_sharded(tmp_path, task="pushing", config={"points": 8}, world=2, positives=4)
+    newer = {"points": 8, "solo_replays": "all"}
+    with pytest.raises(DatasetError, match="solo_replays: None vs 'all'"):
+        prepare_sharded(tmp_path, task="pushing", config=newer, world=2, positives=4)
+    prepare_sharded(tmp_path, task="pushing", config=newer, world=2, positives=4,
+                    defaults={"solo_replays": "all"})
+    assert json.loads((tmp_path / "parts.json").read_text())["config"] == newer

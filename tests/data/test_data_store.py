@@ -156,6 +156,25 @@ def test_config_mismatch_on_resume(tmp_path):
         InteractionStore.open_for_writing(tmp_path, task="pushing", config=SyntheticSource(pairs=64).config())
 
 
+def test_a_setting_added_later_resumes_at_its_default(tmp_path):
+    import json
+
+    _write(tmp_path)
+    config = SyntheticSource().config()
+    newer = {**config, "solo_replays": "all"}  # a setting the manifest predates
+    with pytest.raises(DatasetError, match=r"solo_replays: None in manifest vs 'all'"):
+        InteractionStore.open_for_writing(tmp_path, task="pushing", config=newer)
+    with pytest.raises(DatasetError, match=r"solo_replays: 'all' in manifest vs 'pair_successes'"):
+        InteractionStore.open_for_writing(tmp_path, task="pushing", defaults={"solo_replays": "all"},
+                                          config={**config, "solo_replays": "pair_successes"})
+    assert "solo_replays" not in json.loads((tmp_path / "manifest.json").read_text())["config"]
+    defaults = {"solo_replays": "all"}
+    with InteractionStore.open_for_writing(tmp_path, task="pushing", config=newer, defaults=defaults):
+        pass
+    assert json.loads((tmp_path / "manifest.json").read_text())["config"] == newer
+    assert InteractionStore(tmp_path).trial_count > 0
+
+
 def test_single_writer(tmp_path):
     source = SyntheticSource()
     with InteractionStore.open_for_writing(tmp_path, task="pushing", config=source.config()):
