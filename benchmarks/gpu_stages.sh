@@ -40,17 +40,19 @@ case "$stage" in
     python -m dualwarp.bench.train --device cuda 2>&1 | grep -v "^Module" | tee "$out/train.log"
     ;;
   pickup)
-    # Three calls on one warm machine, each under 10 minutes (they share /tmp/dualwarp-pickup):
-    #   PHASE=train: prior + PPO from no policy; PHASE=table: random vs RL rates (Table 2);
-    #   PHASE=collect: RL positives until 10,000 (repeat until it prints pickup_10k_positives_minutes).
+    # Calls on one warm machine, each cut off at CALL_SECONDS (they share /tmp/dualwarp-pickup and
+    # resume there: PPO in segments, the random rates and the collection kept):
+    #   PHASE=train: prior + PPO from no policy; PHASE=table: random vs RL rates (Table 2), training
+    #   the sampler first where none is there; PHASE=collect: RL positives until 10,000 (repeat until
+    #   it prints pickup_10k_positives_minutes).
     case "${PHASE:-train}" in
       train) flags=(--skip-table --positives 0) ;;
       table) flags=(--positives 0) ;;
       collect) flags=(--skip-table --max-seconds "${MAX_SECONDS:-420}") ;;
       *) echo "unknown PHASE ${PHASE} (train, table, collect)" >&2; exit 2 ;;
     esac
-    python -m dualwarp.bench.pickup_rl --device cuda --out /tmp/dualwarp-pickup "${flags[@]}" \
-      2>&1 | grep -v "^Module" | tee -a "$out/pickup.log"
+    timeout "${CALL_SECONDS:-570}" python -m dualwarp.bench.pickup_rl --device cuda --out /tmp/dualwarp-pickup \
+      "${flags[@]}" 2>&1 | grep -v "^Module" | tee -a "$out/pickup.log" || echo "cut off: repeat the call to resume"
     ;;
   *) echo "unknown stage $stage (smoke, engine, collect, train, pickup, pipeline)" >&2; exit 2 ;;
 esac

@@ -12,7 +12,8 @@
 4. Collects ``--positives`` (default 10,000) RL positives on the train split into ``<out>/data``
    with :func:`dualwarp.data.collect.collect`; the wall time from no policy to that count is prior
    + PPO training + collection. ``--max-seconds`` bounds one call's collection; a later call with
-   the same ``--out`` resumes it and adds up the time (kept in ``<out>/bench_state.json``).
+   the same ``--out`` resumes it and adds up the time (kept in ``<out>/bench_state.json``, with the
+   random rates, so a call cut off during PPO does not run them again).
 
 Prints a markdown table (category, split, random %, RL %, RL / random) and appends
 ``pickup_rl_over_random_min_ratio`` (the worst category's ratio; a category without a random
@@ -128,11 +129,18 @@ def main(argv: list[str] | None = None) -> int:
         f"device {dev_name}; build + warm-up [s]: {json.dumps({k: round(v, 1) for k, v in warmups.items()})}"
     )
 
-    random_counts = (
-        {}
-        if args.skip_table
-        else {s: _rates(src, args.random_rounds, args.seed * 1000 + 1) for s, src in sources.items()}
-    )
+    # The random rates are kept in the bench state, so a call cut off during PPO does not redo them.
+    random_key = json.dumps({**base_cfg, "solo_replays": args.solo_replays, "rounds": args.random_rounds,
+                             "seed": args.seed}, sort_keys=True)
+    random_counts = {}
+    if not args.skip_table:
+        kept = state.get("random", {}).get(random_key, {})
+        for split, src in sources.items():
+            if split not in kept:
+                kept[split] = _rates(src, args.random_rounds, args.seed * 1000 + 1)
+                state.setdefault("random", {})[random_key] = kept
+                write_atomic(state_path, json.dumps(state, indent=2) + "\n")
+            random_counts[split] = kept[split]
 
     rl_cfg = RLSamplerConfig(
         prior=args.prior,
