@@ -387,6 +387,11 @@ class EngineSourceConfig:
     unless overridden here."""
 
 
+ADDED_SOURCE_SETTINGS = {"solo_replays": "all", "solo_check_trials": None, "solo_direction_tolerance": None}
+"""Fields of :class:`EngineSourceConfig` that datasets written before them lack, with the behaviour
+those datasets were collected under. A new field goes here too."""
+
+
 class EngineRoundSource:
     """Random dual-gripper trials on catalog objects, run by :class:`dualwarp.sim.engine.TrialEngine`.
 
@@ -491,10 +496,10 @@ class EngineRoundSource:
 
     @staticmethod
     def config_defaults() -> dict:
-        """What a manifest written before a setting of :class:`EngineSourceConfig` existed was
-        collected with: each field's default (new fields keep the old behaviour as their default),
-        so such datasets resume."""
-        return asdict(EngineSourceConfig())
+        """The settings of :class:`EngineSourceConfig` added after datasets were first written, with
+        the value an older manifest (one without the key) was collected under, so such datasets
+        resume (:data:`ADDED_SOURCE_SETTINGS`)."""
+        return dict(ADDED_SOURCE_SETTINGS)
 
     def _lap(self, name: str, since: float) -> float:
         if not self.timing:

@@ -172,3 +172,12 @@ def test_solo_replays_of_pair_successes_only_give_the_same_verdicts(tmp_path):
     with pytest.raises(ValueError, match="solo_replays"):
         EngineRoundSource("rotating", config=replace(every, solo_replays="some"), catalog=catalog,
                           device="cpu")
+
+
+def test_added_source_settings_are_fields_of_the_source_config():
+    from dataclasses import fields
+
+    from dualwarp.data.collect import ADDED_SOURCE_SETTINGS
+
+    assert set(ADDED_SOURCE_SETTINGS) <= {f.name for f in fields(EngineSourceConfig)}
+    assert EngineRoundSource.config_defaults() == ADDED_SOURCE_SETTINGS
