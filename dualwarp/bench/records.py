@@ -21,7 +21,11 @@ DEFAULT_RESULTS = REPO_ROOT / "benchmarks" / "results.jsonl"
 
 
 def current_commit() -> str:
-    """The checked-out commit, ``-dirty`` when tracked files changed, ``"unknown"`` outside git."""
+    """``$DUALWARP_COMMIT`` when set (a copied tree, e.g. on a device machine, may carry a stale
+    ``.git``), else the checked-out commit, ``-dirty`` when tracked files changed, ``"unknown"``
+    outside git."""
+    if os.environ.get("DUALWARP_COMMIT"):
+        return os.environ["DUALWARP_COMMIT"]
     try:
         sha = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True, check=True
@@ -32,7 +36,7 @@ def current_commit() -> str:
         ).stdout.strip()
         return sha + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
-        return os.environ.get("DUALWARP_COMMIT", "unknown")
+        return "unknown"
 
 
 def command_line() -> str:

@@ -122,13 +122,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fps-points", type=int, default=30000, help="points per FPS cloud")
     parser.add_argument("--fps-npoint", type=int, default=8192, help="FPS samples per cloud")
     parser.add_argument("--cloud", choices=("surface", "cube"), default="surface", help="FPS cloud shape")
-    parser.add_argument("--algorithm", choices=("auto", "strided", "bucket"), default="auto",
+    parser.add_argument("--algorithm", choices=("auto", "chunk", "strided", "bucket"), default="auto",
                         help="FPS kernel")
     parser.add_argument("--bucket-size", type=int, default=None, help="FPS kernels: points of one lane per "
-                        "bucket (default 4 strided, 32 bucket)")
+                        "bucket (default 8 strided, 32 bucket; chunk: block_dim)")
     parser.add_argument("--group-size", type=int, default=8, help="FPS kernels: buckets per group")
     parser.add_argument("--block-dim", type=int, default=None, help="FPS threads per cloud (CUDA; default "
-                        "64 strided, 128 bucket)")
+                        "128 chunk and bucket, 64 strided)")
     parser.add_argument("--sweep", action="store_true", help="time several FPS kernel settings, check each "
                         "against the torch reference on two clouds, record the fastest")
     parser.add_argument("--repeat", type=int, default=3, help="timed runs per figure (median reported)")
@@ -211,14 +211,14 @@ def pick_distances(xyz: torch.Tensor, idx: torch.Tensor, rows: int = 1024) -> to
 
 
 SWEEP = (
-    [{"algorithm": "strided", "block_dim": b, "bucket_size": s, "group_size": g}
-     for b in (32, 64, 128, 256) for s in (1, 2, 4, 8) for g in (4, 8, 16)]
-    + [{"algorithm": "bucket", "block_dim": b, "bucket_size": 32, "group_size": 8} for b in (32, 128)]
+    [{"algorithm": "chunk", "block_dim": b, "group_size": g} for b in (32, 64, 128) for g in (4, 8, 16)]
+    + [{"algorithm": "strided", "block_dim": b, "bucket_size": s, "group_size": g}
+       for b in (32, 64) for s in (8, 16, 32) for g in (2, 4)]
 )
-"""FPS kernel settings timed by ``--sweep``: the strided kernel over lanes per cloud (block_dim 32
-is one warp: its block max needs no shared memory; at 96 registers a thread an H100 holds all
-1,024 clouds' blocks at once up to block_dim 64), points per lane and bucket, and buckets per
-group; the bucket kernel for comparison."""
+"""FPS kernel settings timed by ``--sweep`` (about 20, a few minutes on a warm H100): the chunk
+kernel below the block_dim 128 it was fastest at among 128 / 256 / 512 (32 is one warp: its block
+max needs no shared memory), and the strided kernel around its best (block_dim 64, bucket 8, group
+4: it got faster with every larger bucket up to 8, the largest timed)."""
 
 
 def bench_fps(args, device: torch.device, fps_clouds: int, record) -> None:

@@ -21,18 +21,20 @@ Autograd-friendly helpers that consume those indices are plain torch indexing:
 Farthest-point sampling on the GPU: one thread block per cloud. A plain per-step sweep over all
 points reads every point at every step (1,024 clouds x 30,000 points x 8,192 steps is about 4 TB
 of memory traffic, over a second on an H100), so the points are first sorted along a Morton curve
-and each lane (thread of the block) keeps its own two-level boxes over the points it owns: buckets
-of ``bucket_size`` of its points, ``group_size`` buckets a group, each box with the largest current
-distance inside it. A new sample can only lower distances inside a box that lies closer to it than
-that largest distance; all other boxes are skipped exactly (no approximation). Lanes share no box,
-so a step needs no cross-lane work but the final argmax, one block-wide max of a packed
-(distance bits, index) key. Two ownerships, one kernel:
+and covered by two levels of boxes (buckets of consecutive points, ``group_size`` buckets a
+group), each with the largest current distance inside it. A new sample can only lower distances
+inside a box that lies closer to it than that largest distance; all other boxes are skipped
+exactly (no approximation). A step ends with one block-wide max of a packed (distance bits,
+index) key. Two kernels, three ownerships:
 
-* ``strided`` (the CUDA default): lane l owns the sorted points l, l + block_dim, ...; its buckets
-  are its shares of runs of ``bucket_size * block_dim`` consecutive points, so all lanes of a warp
-  test boxes of the same region of space at once (few divergent branches, coalesced loads).
+* ``chunk`` (the CUDA default, fastest measured): a bucket is a chunk of ``block_dim``
+  consecutive points, one a lane; every lane tests the same boxes (broadcast loads, uniform
+  branches) and a touched chunk is updated by all lanes at once and reduced by one block max.
+* ``strided``: lane l owns the sorted points l, l + block_dim, ...; its buckets are its shares of
+  runs of ``bucket_size * block_dim`` consecutive points, with boxes of its own, so lanes share no
+  box and a step needs no cross-lane work but the final argmax.
 * ``bucket``: each lane owns whole groups of buckets of ``bucket_size`` consecutive points (the
-  CPU default, where a block is one thread and the two coincide).
+  CPU default, where a block is one thread and the ownerships coincide).
 """
 
 from __future__ import annotations
@@ -120,6 +122,17 @@ def _child(parent: int, k: int, fanout: int, stride: int, offset: int):
     return (parent - offset) * fanout + k * stride + offset
 
 
+@wp.func
+def _key(distance: float, index: int):
+    # Packed (distance bits, index): distances are >= 0 for valid points (0 once taken), -1 for
+    # padding; the bits of a non-negative float order like the float, so the largest key is a
+    # farthest point, and -1 means none.
+    key = wp.int64(-1)
+    if distance >= 0.0:
+        key = (wp.int64(wp.cast(distance, wp.int32)) << wp.int64(32)) | wp.int64(index)
+    return key
+
+
 @wp.kernel
 def _fps_kernel(
     points: wp.array2d(dtype=wp.vec4),
@@ -189,12 +202,72 @@ def _fps_kernel(
                 best = gm
                 best_index = group_arg[cloud, g]
             g += lanes
-        # Distances are >= 0 for valid points (0 once taken), -1 for padding: the bits of a
-        # non-negative float order like the float, so the largest key is a farthest point.
-        key = wp.int64(-1)
-        if best >= 0.0:
-            key = (wp.int64(wp.cast(best, wp.int32)) << wp.int64(32)) | wp.int64(best_index)
-        top = wp.tile_extract(wp.tile_max(wp.tile(key)), 0)
+        top = wp.tile_extract(wp.tile_max(wp.tile(_key(best, best_index))), 0)
+        if top >= wp.int64(0):  # some valid point exists
+            cur = wp.int32(top & wp.int64(0xFFFFFFFF))
+        if lane == 0:
+            out[cloud, step] = cur
+
+
+@wp.kernel
+def _fps_chunk_kernel(
+    points: wp.array2d(dtype=wp.vec4),
+    chunks: wp.array2d(dtype=_box),
+    chunk_arg: wp.array2d(dtype=int),
+    groups: wp.array2d(dtype=_box),
+    group_arg: wp.array2d(dtype=int),
+    start: wp.array(dtype=int),
+    group_size: int,
+    npoint: int,
+    out: wp.array2d(dtype=int),
+):
+    # One block per cloud; chunk c is the block_dim consecutive (Morton-sorted, padded) points
+    # c * block_dim + lane, one a lane, so all lanes update a chunk at once (coalesced) and reduce
+    # it with one block max. Every lane walks the same group and chunk boxes (uniform branches,
+    # broadcast loads) and skips those farther from the new sample than their largest distance.
+    # Every lane writes the same new maxima and later reads back its own writes: no barrier is
+    # needed between the updates and the step's argmax over the groups.
+    cloud, lane = wp.tid()
+    lanes = wp.block_dim()
+    group_count = groups.shape[1]
+    cur = start[cloud]
+    if lane == 0:
+        out[cloud, 0] = cur
+    for step in range(1, npoint):
+        p = points[cloud, cur]
+        q = wp.vec3(p[0], p[1], p[2])
+        for g in range(group_count):
+            group = groups[cloud, g]
+            if _box_gap2(group, q) < group[6]:
+                gm = wp.float32(-1.0)
+                garg = wp.int32(-1)
+                for kc in range(group_size):
+                    c = g * group_size + kc
+                    chunk = chunks[cloud, c]
+                    m = chunk[6]
+                    arg = chunk_arg[cloud, c]
+                    if _box_gap2(chunk, q) < m:
+                        i = c * lanes + lane
+                        key = _key(_lower_distance(points, cloud, i, q), i)
+                        top = wp.tile_extract(wp.tile_max(wp.tile(key)), 0)
+                        m = wp.float32(-1.0)
+                        arg = wp.int32(-1)
+                        if top >= wp.int64(0):
+                            m = wp.cast(wp.int32(top >> wp.int64(32)), wp.float32)
+                            arg = wp.int32(top & wp.int64(0xFFFFFFFF))
+                        chunks[cloud, c] = _with_max(chunk, m)
+                        chunk_arg[cloud, c] = arg
+                    if m > gm:
+                        gm = m
+                        garg = arg
+                groups[cloud, g] = _with_max(group, gm)
+                group_arg[cloud, g] = garg
+        best = wp.int64(-1)
+        g = lane
+        while g < group_count:
+            best = wp.max(best, _key(groups[cloud, g][6], group_arg[cloud, g]))
+            g += lanes
+        top = wp.tile_extract(wp.tile_max(wp.tile(best)), 0)
         if top >= wp.int64(0):  # some valid point exists
             cur = wp.int32(top & wp.int64(0xFFFFFFFF))
         if lane == 0:
@@ -223,15 +296,15 @@ def _valid_mask(xyz: torch.Tensor, counts: torch.Tensor | None) -> torch.Tensor 
     return torch.arange(N, device=xyz.device)[None, :] < counts[:, None].long()
 
 
-_FPS_ALGORITHMS = ("auto", "strided", "bucket")
+_FPS_ALGORITHMS = ("auto", "chunk", "strided", "bucket")
 
-# Defaults per kernel: (block_dim on CUDA, bucket_size). Strided: the chunk kernel this one
-# replaced was timed on an H100 (1,024 x 30,000 -> 8,192, group 8) at 311 / 413 / 811 ms for
-# block_dim 128 / 256 / 512: smaller blocks were faster (less redundant per-lane work, all blocks
-# resident). This kernel does no redundant work and one block reduction a step, a single-warp
-# tile_max for block_dim 32 (no shared-memory partials); 64 keeps two warps per cloud to hide
-# load latency. Untimed on a GPU so far: `python -m dualwarp.bench.scan --sweep` times 32-256.
-_FPS_DEFAULTS = {"strided": (64, 4), "bucket": (128, 32)}
+# Defaults per kernel: (block_dim on CUDA, bucket_size), from H100 sweeps of 1,024 x 30,000 ->
+# 8,192 (`python -m dualwarp.bench.scan --device cuda:0 --only fps --sweep`, BENCHMARKS.md).
+# chunk, group 8: 311 / 413 / 811 ms at block_dim 128 / 256 / 512 (smaller not yet timed).
+# strided: best 404 ms (block_dim 64, bucket 8, group 4), faster with larger buckets all the way
+# to 8 (1,039 / 676 / 483 / 404 ms at buckets 1 / 2 / 4 / 8): a lane's boxes each span
+# bucket_size * block_dim consecutive points, so they are loose, and every lane loads its own.
+_FPS_DEFAULTS = {"chunk": (128, None), "strided": (64, 8), "bucket": (128, 32)}
 
 
 def farthest_point_sample(
@@ -259,16 +332,18 @@ def farthest_point_sample(
             points at or after it are ignored. ``None``: all N points are valid. A cloud with no
             valid point gets index 0 throughout.
         backend: ``"warp"`` (block-per-cloud kernels) or ``"torch"`` (the reference).
-        algorithm: Warp kernel: ``"strided"`` (lane l of ``block_dim`` owns the sorted points
-            l, l + block_dim, l + 2 block_dim, ...: a lane's bucket is its share of
+        algorithm: Warp kernel: ``"chunk"`` (chunk c is the ``block_dim`` consecutive sorted
+            points c * block_dim + lane, one a lane: all lanes test the same boxes and update a
+            chunk together, one block max a touched chunk), ``"strided"`` (lane l of
+            ``block_dim`` owns the sorted points l, l + block_dim, ...: a lane's bucket is its share of
             ``bucket_size * block_dim`` consecutive points, so all lanes work on the same region
             of space at once), ``"bucket"`` (a lane owns whole groups of ``bucket_size``
-            consecutive points each), or ``"auto"`` (strided on CUDA, bucket on CPU, where a
-            block is one thread and the two coincide).
-        bucket_size: Points of one lane per bucket (a tuning knob, not semantics); default 4 for
-            strided, 32 for bucket.
+            consecutive points each), or ``"auto"`` (chunk on CUDA, the fastest measured; bucket
+            on CPU, where a block is one thread).
+        bucket_size: Points of one lane per bucket (a tuning knob, not semantics); default 8 for
+            strided, 32 for bucket; chunk ignores it (a chunk is ``block_dim`` points).
         group_size: Buckets per group, the upper level of the boxes (tuning knob).
-        block_dim: Threads per cloud on CUDA (default 64 for strided, 128 for bucket); on CPU
+        block_dim: Threads per cloud on CUDA (default 128 for chunk and bucket, 64 for strided); on CPU
             Warp runs one thread per block unless ``wp.config.enable_cpu_blocks`` is set.
 
     Returns:
@@ -286,9 +361,11 @@ def farthest_point_sample(
     B, N, _ = xyz.shape
     device = xyz.device
     if algorithm == "auto":
-        algorithm = "strided" if device.type == "cuda" else "bucket"
+        algorithm = "chunk" if device.type == "cuda" else "bucket"
     default_block, default_bucket = _FPS_DEFAULTS[algorithm]
     block_dim = default_block if block_dim is None else block_dim
+    if algorithm == "chunk":
+        bucket_size = block_dim  # a chunk holds one point a lane
     bucket_size = default_bucket if bucket_size is None else bucket_size
     if min(bucket_size, group_size, block_dim) < 1:
         raise ValueError(
@@ -323,8 +400,10 @@ def farthest_point_sample(
     # the lane's points j in [b * S, (b + 1) * S), group entry (g * L + l) that of its buckets
     # [g * G, (g + 1) * G). L = 1 (bucket kernel, or one thread a block): plain consecutive runs.
     strided = algorithm == "strided"
-    L = (block_dim if device.type == "cuda" or wp.config.enable_cpu_blocks else 1) if strided else 1
-    S, G = int(bucket_size), int(group_size)
+    lanes = block_dim if device.type == "cuda" or wp.config.enable_cpu_blocks else 1
+    L = lanes if strided else 1
+    # chunk: a bucket is a chunk of one point a lane
+    S, G = (lanes if algorithm == "chunk" else int(bucket_size)), int(group_size)
     group_count = (N + S * G * L - 1) // (S * G * L)  # per lane
     bucket_count = group_count * G
     padded = bucket_count * S * L
@@ -353,20 +432,19 @@ def farthest_point_sample(
     out = torch.empty(B, int(npoint), dtype=torch.int32, device=device)
 
     with launch_scope(device) as wdev:
-        inputs = [
+        arrays = [
             wp.from_torch(points, dtype=wp.vec4),
             wp.from_torch(bucket_box, dtype=_box),
             wp.from_torch(bucket_arg),
             wp.from_torch(group_box, dtype=_box),
             wp.from_torch(group_arg),
             wp.from_torch(start),
-            S,
-            G,
-            int(strided),
-            int(npoint),
-            wp.from_torch(out),
         ]
-        wp.launch_tiled(_fps_kernel, dim=[B], inputs=inputs, block_dim=int(block_dim), device=wdev)
+        if algorithm == "chunk":
+            kernel, inputs = _fps_chunk_kernel, [*arrays, G, int(npoint), wp.from_torch(out)]
+        else:
+            kernel, inputs = _fps_kernel, [*arrays, S, G, int(strided), int(npoint), wp.from_torch(out)]
+        wp.launch_tiled(kernel, dim=[B], inputs=inputs, block_dim=int(block_dim), device=wdev)
     return torch.gather(perm, 1, out.long())
 
 

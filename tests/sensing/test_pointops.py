@@ -164,10 +164,11 @@ def test_bad_inputs_get_clear_errors():
 @pytest.mark.parametrize(
     ("algorithm", "lanes", "bucket_size", "group_size"),
     [("strided", 1, 4, 8), ("strided", 8, 2, 4), ("strided", 32, 1, 2), ("strided", 5, 3, 3),
-     ("strided", 64, 4, 8), ("bucket", 8, 8, 2)],
+     ("strided", 64, 4, 8), ("bucket", 8, 8, 2), ("chunk", 1, None, 4), ("chunk", 8, None, 3),
+     ("chunk", 32, None, 2), ("chunk", 5, None, 4)],
 )
 def test_fps_kernels_match_the_reference(algorithm, lanes, bucket_size, group_size):
-    """Both ownerships with several lane counts (CPU fibers for the lanes; 5: not a power of 2)."""
+    """Every kernel with several lane counts (CPU fibers for the lanes; 5: not a power of 2)."""
     old = wp.config.enable_cpu_blocks
     wp.config.enable_cpu_blocks = lanes > 1
     try:
@@ -189,4 +190,4 @@ def test_fps_kernels_match_the_reference(algorithm, lanes, bucket_size, group_si
     assert (empty == 0).all()
     assert few.max() < 500 and len(set(few[0, :500].tolist())) == 500
     with pytest.raises(ValueError, match="algorithm must be"):
-        po.farthest_point_sample(xyz, 4, algorithm="chunk")
+        po.farthest_point_sample(xyz, 4, algorithm="tiles")
