@@ -129,6 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--group-size", type=int, default=8, help="FPS kernels: buckets per group")
     parser.add_argument("--block-dim", type=int, default=None, help="FPS threads per cloud (CUDA; default "
                         "128 chunk and bucket, 64 strided)")
+    parser.add_argument("--parallel-groups", action="store_true", help="chunk kernel: test the group "
+                        "boxes side by side across the lanes")
     parser.add_argument("--sweep", action="store_true", help="time several FPS kernel settings, check each "
                         "against the torch reference on two clouds, record the fastest")
     parser.add_argument("--repeat", type=int, default=3, help="timed runs per figure (median reported)")
@@ -211,14 +213,16 @@ def pick_distances(xyz: torch.Tensor, idx: torch.Tensor, rows: int = 1024) -> to
 
 
 SWEEP = (
-    [{"algorithm": "chunk", "block_dim": b, "group_size": g} for b in (32, 64, 128) for g in (4, 8, 16)]
-    + [{"algorithm": "strided", "block_dim": b, "bucket_size": s, "group_size": g}
-       for b in (32, 64) for s in (8, 16, 32) for g in (2, 4)]
+    [{"algorithm": "chunk", "block_dim": b, "group_size": g, "parallel_groups": par}
+     for par in (False, True) for b in (32, 64, 128) for g in (4, 8, 16)]
+    + [{"algorithm": "strided", "block_dim": 64, "bucket_size": s, "group_size": g}
+       for s in (8, 16, 32) for g in (2, 4)]
 )
-"""FPS kernel settings timed by ``--sweep`` (about 20, a few minutes on a warm H100): the chunk
-kernel below the block_dim 128 it was fastest at among 128 / 256 / 512 (32 is one warp: its block
-max needs no shared memory), and the strided kernel around its best (block_dim 64, bucket 8, group
-4: it got faster with every larger bucket up to 8, the largest timed)."""
+"""FPS kernel settings timed by ``--sweep`` (24, a few minutes on a warm H100): the chunk kernel
+below the block_dim 128 it was fastest at among 128 / 256 / 512 (32 is one warp: its block max
+needs no shared memory), with its group boxes tested one after another or side by side, and the
+strided kernel around its best (block_dim 64, bucket 8, group 4: it got faster with every larger
+bucket up to 8, the largest timed)."""
 
 
 def bench_fps(args, device: torch.device, fps_clouds: int, record) -> None:
@@ -226,7 +230,7 @@ def bench_fps(args, device: torch.device, fps_clouds: int, record) -> None:
     xyz = make_clouds(args.cloud, fps_clouds, args.fps_points, args.seed, device)
     common = {"clouds": fps_clouds, "points": args.fps_points, "npoint": args.fps_npoint, "cloud": args.cloud}
     given = {"algorithm": args.algorithm, "block_dim": args.block_dim, "group_size": args.group_size,
-             "bucket_size": args.bucket_size}
+             "bucket_size": args.bucket_size, "parallel_groups": args.parallel_groups}
     settings = [{**given, **s} for s in SWEEP] if args.sweep else [given]
     if args.sweep:
         ref = [pick_distances(xyz[i], farthest_point_sample_reference(xyz[i:i + 1], args.fps_npoint)[0])

@@ -218,6 +218,7 @@ def _fps_chunk_kernel(
     group_arg: wp.array2d(dtype=int),
     start: wp.array(dtype=int),
     group_size: int,
+    parallel_groups: int,
     npoint: int,
     out: wp.array2d(dtype=int),
 ):
@@ -227,6 +228,9 @@ def _fps_chunk_kernel(
     # broadcast loads) and skips those farther from the new sample than their largest distance.
     # Every lane writes the same new maxima and later reads back its own writes: no barrier is
     # needed between the updates and the step's argmax over the groups.
+    # parallel_groups != 0 (at most 32 groups a lane): the group boxes are first tested side by
+    # side, lane l testing groups l, l + block_dim, ... (bit j of its mask: group l + j block_dim),
+    # so the walk reads one shared mask a group instead of waiting on one box load after another.
     cloud, lane = wp.tid()
     lanes = wp.block_dim()
     group_count = groups.shape[1]
@@ -236,9 +240,26 @@ def _fps_chunk_kernel(
     for step in range(1, npoint):
         p = points[cloud, cur]
         q = wp.vec3(p[0], p[1], p[2])
+        mask = wp.int32(0)
+        if parallel_groups != 0:
+            bit = wp.int32(0)
+            g = lane
+            while g < group_count:
+                group = groups[cloud, g]
+                if _box_gap2(group, q) < group[6]:
+                    mask = mask | (wp.int32(1) << bit)
+                bit += 1
+                g += lanes
+        masks = wp.tile(mask)
         for g in range(group_count):
-            group = groups[cloud, g]
-            if _box_gap2(group, q) < group[6]:
+            touched = False
+            if parallel_groups != 0:
+                touched = ((wp.tile_extract(masks, g % lanes) >> (g // lanes)) & 1) != 0
+            else:
+                box = groups[cloud, g]
+                touched = _box_gap2(box, q) < box[6]
+            if touched:
+                group = groups[cloud, g]
                 gm = wp.float32(-1.0)
                 garg = wp.int32(-1)
                 for kc in range(group_size):
@@ -317,6 +338,7 @@ def farthest_point_sample(
     bucket_size: int | None = None,
     group_size: int = 8,
     block_dim: int | None = None,
+    parallel_groups: bool = False,
 ) -> torch.Tensor:
     """Farthest-point sampling of each cloud, starting from point 0 (the PointNet++ convention).
 
@@ -345,6 +367,8 @@ def farthest_point_sample(
         group_size: Buckets per group, the upper level of the boxes (tuning knob).
         block_dim: Threads per cloud on CUDA (default 128 for chunk and bucket, 64 for strided); on CPU
             Warp runs one thread per block unless ``wp.config.enable_cpu_blocks`` is set.
+        parallel_groups: chunk kernel: test the group boxes side by side across the lanes before
+            walking them (where there are at most 32 groups a lane) instead of one after another.
 
     Returns:
         Indices into ``xyz``, shape [B, npoint], int64. Ties between equally far points may be
@@ -441,7 +465,8 @@ def farthest_point_sample(
             wp.from_torch(start),
         ]
         if algorithm == "chunk":
-            kernel, inputs = _fps_chunk_kernel, [*arrays, G, int(npoint), wp.from_torch(out)]
+            parallel = int(parallel_groups and group_count <= 32 * lanes)
+            kernel, inputs = _fps_chunk_kernel, [*arrays, G, parallel, int(npoint), wp.from_torch(out)]
         else:
             kernel, inputs = _fps_kernel, [*arrays, S, G, int(strided), int(npoint), wp.from_torch(out)]
         wp.launch_tiled(kernel, dim=[B], inputs=inputs, block_dim=int(block_dim), device=wdev)

@@ -165,7 +165,8 @@ def test_bad_inputs_get_clear_errors():
     ("algorithm", "lanes", "bucket_size", "group_size"),
     [("strided", 1, 4, 8), ("strided", 8, 2, 4), ("strided", 32, 1, 2), ("strided", 5, 3, 3),
      ("strided", 64, 4, 8), ("bucket", 8, 8, 2), ("chunk", 1, None, 4), ("chunk", 8, None, 3),
-     ("chunk", 32, None, 2), ("chunk", 5, None, 4)],
+     ("chunk", 32, None, 2), ("chunk", 5, None, 4), ("chunk-parallel", 8, None, 3),
+     ("chunk-parallel", 5, None, 2), ("chunk-parallel", 32, None, 1)],
 )
 def test_fps_kernels_match_the_reference(algorithm, lanes, bucket_size, group_size):
     """Every kernel with several lane counts (CPU fibers for the lanes; 5: not a power of 2)."""
@@ -175,8 +176,9 @@ def test_fps_kernels_match_the_reference(algorithm, lanes, bucket_size, group_si
         xyz = _rand(3, 900, 3, seed=6)
         xyz[2, 500:] = 50.0  # padding after the valid prefix must never be picked
         counts = torch.tensor([900, 900, 500])
-        kw = {"algorithm": algorithm, "block_dim": lanes, "bucket_size": bucket_size,
-              "group_size": group_size}
+        kw = {"algorithm": algorithm.removesuffix("-parallel"), "block_dim": lanes,
+              "bucket_size": bucket_size, "group_size": group_size,
+              "parallel_groups": algorithm.endswith("-parallel")}
         idx = po.farthest_point_sample(xyz, 300, counts=counts, **kw)
         empty = po.farthest_point_sample(xyz[:1], 5, counts=torch.tensor([0]), **kw)
         # more samples than valid points: every valid point once, then taken points repeat
