@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # The GPU benchmarks in stages that each fit one 10-minute device run (see BENCHMARKS.md).
-#   bash benchmarks/gpu_stages.sh smoke|engine|collect|train|pickup|pipeline [OUTDIR]
+#   bash benchmarks/gpu_stages.sh smoke|engine|fps|collect|train|pickup|pipeline [OUTDIR]
 # Records go to $DUALWARP_RESULTS (default benchmarks/results.jsonl); logs and reports to OUTDIR.
 set -euo pipefail
-stage=${1:?usage: gpu_stages.sh smoke|engine|collect|train|pickup|pipeline [OUTDIR]}
+stage=${1:?usage: gpu_stages.sh smoke|engine|fps|collect|train|pickup|pipeline [OUTDIR]}
 out=${2:-${OUT:-/tmp/dualwarp-gpu}}
 mkdir -p "$out"
 export DUALWARP_COMMIT=${DUALWARP_COMMIT:-$(git rev-parse HEAD 2>/dev/null || echo unknown)}
@@ -26,6 +26,11 @@ case "$stage" in
     python -m dualwarp.bench.trials --device cuda:0 --trials 4096 --rounds 2 --record-worlds 16 2>&1 | grep -v "^Module" | tee "$out/recording.log"
     python -m dualwarp.bench.scan --device cuda:0 --sweep 2>&1 | grep -v "^Module" | tee "$out/scan.log"
     ;;
+  fps)
+    # The FPS kernel sweep alone (24 settings, each checked against the reference; records the fastest).
+    timeout "${CALL_SECONDS:-570}" python -m dualwarp.bench.scan --device cuda:0 --only fps --sweep 2>&1 \
+      | grep -v "^Module" | tee "$out/fps_sweep.log"
+    ;;
   collect)
     rm -rf /tmp/dualwarp-collect
     # SOLO_REPLAYS=pair_successes: the two-pass collection (PAIRS=8192 is worth a try with it).
@@ -46,13 +51,13 @@ case "$stage" in
     #   the sampler first where none is there; PHASE=collect: RL positives until 10,000 (repeat until
     #   it prints pickup_10k_positives_minutes).
     case "${PHASE:-train}" in
-      train) flags=(--skip-table --positives 0) ;;
-      table) flags=(--positives 0) ;;
-      collect) flags=(--skip-table --max-seconds "${MAX_SECONDS:-420}") ;;
+      train) flags=(--skip-table --positives 0 --ppo-iterations "${PPO_ITERATIONS:-100}") ;;
+      table) flags=(--positives 0 --ppo-iterations "${PPO_ITERATIONS:-100}") ;;
+      collect) flags=(--skip-table --max-seconds "${MAX_SECONDS:-420}" --ppo-iterations "${PPO_ITERATIONS:-100}") ;;
       *) echo "unknown PHASE ${PHASE} (train, table, collect)" >&2; exit 2 ;;
     esac
     timeout "${CALL_SECONDS:-570}" python -m dualwarp.bench.pickup_rl --device cuda --out /tmp/dualwarp-pickup \
       "${flags[@]}" 2>&1 | grep -v "^Module" | tee -a "$out/pickup.log" || echo "cut off: repeat the call to resume"
     ;;
-  *) echo "unknown stage $stage (smoke, engine, collect, train, pickup, pipeline)" >&2; exit 2 ;;
+  *) echo "unknown stage $stage (smoke, engine, fps, collect, train, pickup, pipeline)" >&2; exit 2 ;;
 esac
