@@ -10,6 +10,8 @@ BENCHMARKS = {
     "scan": "ray-cast scan throughput and farthest-point sampling",
     "collect": "collaboration-checked positives per minute",
     "train": "perception training samples/s (Warp ops vs torch), proposal latency, memory",
+    "pickup_rl": "pick-up data success per category, random vs RL (Table 2), time to 10k positives",
+    "grasp_noise": "fixed top-down pick-up grasps at prior contacts under orientation noise",
 }
 
 

@@ -79,8 +79,11 @@ class RLSamplerConfig:
     """Affordance epochs of the learned prior."""
     ppo_iterations: int = 100
     """PPO iterations (one batch of B trials each) when no policy is found."""
-    stochastic: bool = True
-    """Collect with actions sampled from the policy's Gaussian (False: its mean)."""
+    stochastic: bool = False
+    """Collect with actions sampled from the policy's Gaussian (True) or take its mean (False, the
+    default). Pick-up grasps are needle-sharp in orientation: on the CPU (geometric prior, 3 rounds
+    of 32 pairs) fixed top-down grasps succeeded in 8 of 61 valid trials, and none of 56 once each
+    6D component got Gaussian noise of std 0.15, so sampling throws most of a policy's skill away."""
     seed: int = 0
     """Seed of the prior's trials and of PPO's episodes."""
 
@@ -300,7 +303,7 @@ def rl_sampler_config(args: argparse.Namespace, task: str) -> RLSamplerConfig:
         min_distance=args.min_pair_distance,
         prior_rounds=args.prior_rounds,
         ppo_iterations=args.ppo_iterations,
-        stochastic=not args.deterministic,
+        stochastic=args.stochastic,
         seed=args.seed,
     )
 

@@ -27,10 +27,11 @@ def test_defaults_match_the_sampler_config():
     push = rl_sampler_config(args, "pushing")
     assert push.prior == "geometric" and push.top_fraction == 1.0
     args = _parser().parse_args(
-        ["--prior", "geometric", "--top-fraction", "0.2", "--deterministic", "--seed", "4"]
+        ["--prior", "geometric", "--top-fraction", "0.2", "--stochastic", "--seed", "4"]
     )
     cfg = rl_sampler_config(args, "picking-up")
-    assert (cfg.prior, cfg.top_fraction, cfg.stochastic, cfg.seed) == ("geometric", 0.2, False, 4)
+    assert (cfg.prior, cfg.top_fraction, cfg.stochastic, cfg.seed) == ("geometric", 0.2, True, 4)
+    assert not rl_sampler_config(_parser().parse_args([]), "picking-up").stochastic
     assert default_rl_dir("runs/data").as_posix() == "runs/data.rl"
 
 

@@ -1,0 +1,108 @@
+"""How sharp a pick-up grasp is: fixed top-down grasps at prior contacts, under orientation noise.
+
+``python -m dualwarp.bench.grasp_noise --device cuda --stds 0 0.03 0.06 0.1 0.15 0.5``
+
+Each round draws B objects of the split, settles and scans them, and picks two contact points
+from the prior's top points (the RL env's episodes, :class:`dualwarp.rl.env.DualGripperEnv`). The
+same episodes then run once per noise level: both grippers at the untrained policy's mean action,
+:data:`dualwarp.rl.policy.DOWNWARD_GRASPS` (straight down, fingers opening along world y), plus
+Gaussian noise of that standard deviation on each of the 12 6D components (what the PPO actor's
+exploration, and a stochastic collection, add). Prints, per level, the share of valid trials
+whose pair succeeds, whose two grasps close, and whose two grasps survive the lift, per category
+and overall, and appends ``pickup_fixed_grasp_success`` (overall success share) per level.
+
+It measures what an RL sampler has to work with: a fixed grasp that already lifts some objects,
+and how much of that noise of a given size destroys.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections import defaultdict
+
+import torch
+
+from dualwarp.bench.records import append_record
+
+
+def main(argv: list[str] | None = None) -> int:
+    from dualwarp.data.collect import EngineRoundSource, EngineSourceConfig
+    from dualwarp.rl.env import DualGripperEnv
+    from dualwarp.rl.policy import DOWNWARD_GRASPS
+    from dualwarp.rl.prior import GeometricPrior, load_prior
+    from dualwarp.sim.physics import device_name
+
+    p = argparse.ArgumentParser(
+        prog="python -m dualwarp.bench.grasp_noise", description=__doc__.split("\n\n")[0]
+    )
+    p.add_argument("--device", help="torch/Warp device (default: CUDA when available)")
+    p.add_argument("--pairs-per-round", type=int, help="trials per round (default 1024 on CUDA, 32 on CPU)")
+    p.add_argument("--rounds", type=int, default=3, help="rounds (each run once per noise level)")
+    p.add_argument("--points", type=int, help="points per scan (default 8192 on CUDA, 512 on CPU)")
+    p.add_argument("--image-size", type=int,
+                   help="camera resolution [pixels] (default 448 on CUDA, 128 on CPU)")
+    p.add_argument("--split", default="train", help="catalog split")
+    p.add_argument("--stds", type=float, nargs="+", default=[0.0, 0.03, 0.06, 0.1, 0.15, 0.5],
+                   help="noise standard deviations of the 6D components")
+    p.add_argument("--prior", default="geometric",
+                   help="'geometric' (point height) or the path of a trained prior.pt")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-record", action="store_true", help="print only")
+    args = p.parse_args(argv)
+    if any(s < 0 for s in args.stds):
+        raise SystemExit(f"--stds must be >= 0, got {args.stds}")
+
+    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    cpu = device.startswith("cpu")
+    B = args.pairs_per_round or (32 if cpu else 1024)
+    config = EngineSourceConfig(
+        pairs_per_round=B, points=args.points or (512 if cpu else 8192),
+        image_size=args.image_size or (128 if cpu else 448), split=args.split,
+        solo_replays="pair_successes",
+    )
+    source = EngineRoundSource("picking-up", config=config, device=device)
+    prior = GeometricPrior() if args.prior == "geometric" else load_prior(args.prior, device=source.device)
+    env = DualGripperEnv(source, prior, seed=args.seed)
+    categories = [e.category for e in source.entries]
+    mean = torch.tensor(DOWNWARD_GRASPS, device=source.device).expand(B, 12)
+    # counts[std][category] = [valid, success, both closed, both lifted]
+    counts: dict = defaultdict(lambda: defaultdict(lambda: [0, 0, 0, 0]))
+    start = time.perf_counter()
+    for r in range(args.rounds):
+        g = torch.Generator(device=source.device).manual_seed(args.seed * 1000 + r)
+        episode = env.new_episodes(g)
+        cats = [categories[i] for i in episode["observation"].object_index.tolist()]
+        for std in args.stds:
+            noise = torch.randn(B, 12, generator=g, device=source.device)
+            out = env.execute(mean + std * noise)["outcome"]
+            valid = (out.valid & episode["usable"]).cpu()
+            flags = torch.stack([valid, out.success.cpu() & valid, out.grasp_closed.all(dim=1).cpu() & valid,
+                                 out.grasp_lifted.all(dim=1).cpu() & valid], dim=1).int()
+            for cat, row in zip(cats, flags.tolist()):
+                c = counts[std][cat]
+                for k in range(4):
+                    c[k] += row[k]
+        print(f"round {r + 1}/{args.rounds} done after {time.perf_counter() - start:.1f} s", flush=True)
+
+    dev_name = device_name(device)
+    print(f"\ndevice {dev_name}; {args.rounds} rounds of {B} pairs, split {args.split}, prior {args.prior}")
+    print("| noise std | category | valid | success % | both closed % | both lifted % |")
+    print("| ---: | --- | ---: | ---: | ---: | ---: |")
+    for std in args.stds:
+        rows = dict(sorted(counts[std].items()))
+        rows["all"] = [sum(v[k] for v in counts[std].values()) for k in range(4)]
+        for cat, (n, s, c, lifted) in rows.items():
+            pct = [100.0 * x / n if n else float("nan") for x in (s, c, lifted)]
+            print(f"| {std:g} | {cat} | {n} | {pct[0]:.1f} | {pct[1]:.1f} | {pct[2]:.1f} |")
+        n, s = rows["all"][0], rows["all"][1]
+        if n and not args.no_record:
+            append_record("pickup_fixed_grasp_success", s / n, "fraction", dev_name,
+                          extra={"noise_std": std, "valid_trials": n, "pairs_per_round": B,
+                                 "rounds": args.rounds, "split": args.split, "prior": args.prior})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
