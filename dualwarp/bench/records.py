@@ -30,8 +30,10 @@ def current_commit() -> str:
         sha = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True, check=True
         ).stdout.strip()
+        # The records file itself is left out: the first record of a run must not make the next dirty.
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+             f":!{DEFAULT_RESULTS.relative_to(REPO_ROOT).as_posix()}"],
             cwd=REPO_ROOT, capture_output=True, text=True, check=True,
         ).stdout.strip()
         return sha + ("-dirty" if dirty else "")
@@ -40,8 +42,11 @@ def current_commit() -> str:
 
 
 def command_line() -> str:
-    """The command that started this process, as a user would type it."""
-    return " ".join(shlex.quote(a) for a in [Path(sys.executable).name, *sys.argv])
+    """The command that started this process, as a user would type it (``python -m module ...``
+    for a module run with ``-m``)."""
+    spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+    head = ["-m", spec.name] if spec is not None and spec.name else sys.argv[:1]
+    return " ".join(shlex.quote(a) for a in ["python", *head, *sys.argv[1:]])
 
 
 def append_record(

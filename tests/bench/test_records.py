@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import sys
+from types import SimpleNamespace
 
-from dualwarp.bench.records import append_record
+from dualwarp.bench.records import append_record, command_line
 
 
 def test_a_record_has_the_required_fields_and_an_explicit_commit_wins(tmp_path, monkeypatch):
@@ -17,3 +19,12 @@ def test_a_record_has_the_required_fields_and_an_explicit_commit_wins(tmp_path, 
     assert set(first) >= {"name", "value", "unit", "device", "command", "commit", "date", "clouds"}
     assert first["commit"] == "0123abc" and first["value"] == 12.5
     assert second["commit"] != "0123abc" and second["commit"]  # the checkout's (or "unknown")
+
+
+def test_the_command_of_a_module_run_reads_as_typed(monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["/repo/dualwarp/bench/scan.py", "--sweep"])
+    spec = SimpleNamespace(name="dualwarp.bench.scan")
+    monkeypatch.setitem(sys.modules, "__main__", SimpleNamespace(__spec__=spec))
+    assert command_line() == "python -m dualwarp.bench.scan --sweep"
+    monkeypatch.setitem(sys.modules, "__main__", SimpleNamespace(__spec__=None))
+    assert command_line() == "python /repo/dualwarp/bench/scan.py --sweep"
