@@ -46,7 +46,7 @@ def ppo_config(
     hidden_dims: tuple[int, ...] = (256, 256, 128),
     learning_rate: float = 3e-4,
     entropy_coef: float = 0.005,
-    init_std: float = 0.5,
+    init_std: float = 0.1,
     num_learning_epochs: int = 5,
     num_mini_batches: int = 4,
     save_interval: int = 50,
@@ -58,7 +58,11 @@ def ppo_config(
         hidden_dims: hidden widths of the actor and critic MLPs.
         learning_rate: Adam learning rate (adaptive schedule on the KL).
         entropy_coef: entropy bonus.
-        init_std: initial standard deviation of the Gaussian over each action component.
+        init_std: initial standard deviation of the Gaussian over each action component. Pick-up
+            grasps are sharp in orientation (``python -m dualwarp.bench.grasp_noise``, CPU, 3 rounds
+            of 32 pairs: the fixed top-down grasps succeed in 12.5 % of valid trials, 4.9 % with
+            noise of std 0.1, 1.7 % at 0.15, none at 0.5), so exploring at 0.5 left PPO almost no
+            successes to learn from (H100, 40 iterations: no better than random sampling).
         num_learning_epochs: PPO epochs per iteration.
         num_mini_batches: mini-batches per epoch (at most ``num_envs``).
         save_interval: iterations between rsl-rl's own checkpoints in the log directory.
