@@ -170,8 +170,8 @@ def collect(
     start = time.perf_counter()
     rounds = trials_run = 0
     write_seconds = 0.0
-    defaults = source.config_defaults() if hasattr(source, "config_defaults") else None
-    with InteractionStore.open_for_writing(out, task=source.task, config=config, defaults=defaults) as store:
+    with InteractionStore.open_for_writing(out, task=source.task, config=config,
+                                           defaults=_config_defaults(source)) as store:
         have = store.positive_count
         if have > positives:
             raise DatasetError(
@@ -219,6 +219,12 @@ def collect(
         )
 
 
+def _config_defaults(source) -> dict | None:
+    """The source's settings that older manifests may lack (``source.config_defaults()``, optional)."""
+    method = getattr(source, "config_defaults", None)
+    return method() if method is not None else None
+
+
 def collect_sharded(
     source: RoundSource,
     out: str | os.PathLike,
@@ -262,9 +268,8 @@ def collect_sharded(
     task_dim(source.task)
     config = dict(source.config())
     config.update(seed=int(seed), keep_negatives=float(keep_negatives))
-    defaults = source.config_defaults() if hasattr(source, "config_defaults") else None
     root = prepare_sharded(out, task=source.task, config=config, world=world, positives=positives,
-                           defaults=defaults)
+                           defaults=_config_defaults(source))
     share = part_positives(positives, rank, world)
     return collect(source, root / part_name(rank), positives=share, seed=seed, keep_negatives=keep_negatives,
                    max_rounds=max_rounds, max_seconds=max_seconds,

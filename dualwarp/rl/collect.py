@@ -81,9 +81,10 @@ class RLSamplerConfig:
     """PPO iterations (one batch of B trials each) when no policy is found."""
     stochastic: bool = False
     """Collect with actions sampled from the policy's Gaussian (True) or take its mean (False, the
-    default). Pick-up grasps are needle-sharp in orientation: on the CPU (geometric prior, 3 rounds
-    of 32 pairs) fixed top-down grasps succeeded in 8 of 61 valid trials, and none of 56 once each
-    6D component got Gaussian noise of std 0.15, so sampling throws most of a policy's skill away."""
+    default). Pick-up grasps are sharp in orientation (``python -m dualwarp.bench.grasp_noise``,
+    CPU, geometric prior, 3 rounds of 32 pairs): fixed top-down grasps succeed in 12.5 % of valid
+    trials, 1.7 % with Gaussian noise of std 0.15 on each 6D component, none at 0.5, so sampling
+    throws most of a policy's skill away."""
     seed: int = 0
     """Seed of the prior's trials and of PPO's episodes."""
 
