@@ -27,7 +27,7 @@ inside a box that lies closer to it than that largest distance; all other boxes 
 exactly (no approximation). A step ends with one block-wide max of a packed (distance bits,
 index) key. Two kernels, three ownerships:
 
-* ``chunk`` (the CUDA default, fastest measured): a bucket is a chunk of ``block_dim``
+* ``chunk`` (the CUDA default; its first form was the fastest measured): a bucket is a chunk of ``block_dim``
   consecutive points, one a lane; every lane tests the same boxes (broadcast loads, uniform
   branches) and a touched chunk is updated by all lanes at once and reduced by one block max.
 * ``strided``: lane l owns the sorted points l, l + block_dim, ...; its buckets are its shares of
@@ -360,8 +360,8 @@ def farthest_point_sample(
             ``block_dim`` owns the sorted points l, l + block_dim, ...: a lane's bucket is its share of
             ``bucket_size * block_dim`` consecutive points, so all lanes work on the same region
             of space at once), ``"bucket"`` (a lane owns whole groups of ``bucket_size``
-            consecutive points each), or ``"auto"`` (chunk on CUDA, the fastest measured; bucket
-            on CPU, where a block is one thread).
+            consecutive points each), or ``"auto"`` (chunk on CUDA, whose first form was the
+            fastest measured; bucket on CPU, where a block is one thread).
         bucket_size: Points of one lane per bucket (a tuning knob, not semantics); default 8 for
             strided, 32 for bucket; chunk ignores it (a chunk is ``block_dim`` points).
         group_size: Buckets per group, the upper level of the boxes (tuning knob).
