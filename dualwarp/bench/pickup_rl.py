@@ -15,7 +15,8 @@
    the same ``--out`` resumes it and adds up the time (kept in ``<out>/bench_state.json``, with the
    random rates, so a call cut off during PPO does not run them again).
 
-Prints a markdown table (category, split, random %, RL %, RL / random) and appends
+Prints a markdown table (category, split, random %, untrained actor %: the same prior with both
+grippers top-down, PPO's starting point; RL %, RL / random) and appends
 ``pickup_rl_over_random_min_ratio`` (the worst category's ratio; a category without a random
 positive counts its random rate as 1 / its valid trials, so the ratio is a lower bound there) and
 ``pickup_10k_positives_minutes`` (only once the collection is complete).
@@ -28,6 +29,7 @@ import json
 import sys
 import time
 from collections import defaultdict
+from dataclasses import replace
 from pathlib import Path
 
 from dualwarp.bench.records import append_record
@@ -63,6 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     from dualwarp.data.collect import EngineRoundSource, EngineSourceConfig, collect
     from dualwarp.io import write_atomic
     from dualwarp.rl.collect import RLRoundSource, RLSamplerConfig, prepare_sampler
+    from dualwarp.rl.policy import make_runner
     from dualwarp.sim.physics import device_name
 
     p = argparse.ArgumentParser(
@@ -162,32 +165,40 @@ def main(argv: list[str] | None = None) -> int:
             rl_sources[split] = RLRoundSource(
                 src, train_rl.prior, train_rl.runner, config=rl_cfg, policy_id=train_rl.policy_id
             )
-    rl_counts = (
-        {}
-        if args.skip_table
-        else {s: _rates(src, args.rl_rounds, args.seed * 1000 + 500) for s, src in rl_sources.items()}
-    )
+    rl_counts, fixed_counts = {}, {}
+    if not args.skip_table:
+        rl_counts = {s: _rates(src, args.rl_rounds, args.seed * 1000 + 500) for s, src in rl_sources.items()}
+        # The same prior and rounds with an untrained actor at its mean (both grippers top-down): what
+        # PPO started from, so the table shows what training added.
+        untrained = make_runner(train_rl.env)
+        fixed_counts = {
+            s: _rates(RLRoundSource(src.base, src.prior, untrained, config=replace(rl_cfg, stochastic=False),
+                                    policy_id="untrained"), args.rl_rounds, args.seed * 1000 + 500)
+            for s, src in rl_sources.items()
+        }
 
     rows, ratios = [], []
     for split in random_counts:
         for cat in sorted(set(random_counts[split]) | set(rl_counts[split])):
             rn, rp = random_counts[split].get(cat, [0, 0])
             ln, lp = rl_counts[split].get(cat, [0, 0])
+            fn, fp = fixed_counts[split].get(cat, [0, 0])
             r_rate = rp / rn if rn else float("nan")
             l_rate = lp / ln if ln else float("nan")
+            f_rate = fp / fn if fn else float("nan")
             bound = rp == 0 and rn > 0
             ratio = l_rate / (max(rp, 1) / rn) if rn and ln else float("nan")
             ratios.append(ratio)
             rows.append(
-                f"| {cat} | {split} | {rn} | {100 * r_rate:.3f} | {ln} | {100 * l_rate:.2f} | "
-                f"{'>= ' if bound else ''}{ratio:.1f} |"
+                f"| {cat} | {split} | {rn} | {100 * r_rate:.3f} | {fn} | {100 * f_rate:.2f} | {ln} | "
+                f"{100 * l_rate:.2f} | {'>= ' if bound else ''}{ratio:.1f} |"
             )
     if rows:
         print(
-            "| category | split | random valid trials | random positive % | RL valid trials "
-            "| RL positive % | RL / random |"
+            "| category | split | random valid trials | random positive % | untrained actor valid trials "
+            "| untrained actor positive % | RL valid trials | RL positive % | RL / random |"
         )
-        print("| --- | --- | ---: | ---: | ---: | ---: | ---: |")
+        print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
         print("\n".join(rows))
     finite = [r for r in ratios if r == r]
     extra = {
