@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # The GPU benchmarks in stages that each fit one 10-minute device run (see BENCHMARKS.md).
-#   bash benchmarks/gpu_stages.sh smoke|engine|fps|collect|train|pickup|pipeline [OUTDIR]
+#   bash benchmarks/gpu_stages.sh smoke|engine|fps|collect|train|pickup|pipeline|cache-out|cache-in [OUTDIR]
 # Records go to $DUALWARP_RESULTS (default benchmarks/results.jsonl); logs and reports to OUTDIR.
 set -euo pipefail
-stage=${1:?usage: gpu_stages.sh smoke|engine|fps|collect|train|pickup|pipeline [OUTDIR]}
+stage=${1:?usage: gpu_stages.sh smoke|engine|fps|collect|train|pickup|pipeline|cache-out|cache-in [OUTDIR]}
 out=${2:-${OUT:-/tmp/dualwarp-gpu}}
 mkdir -p "$out"
 export DUALWARP_COMMIT=${DUALWARP_COMMIT:-$(git rev-parse HEAD 2>/dev/null || echo unknown)}
@@ -59,5 +59,18 @@ case "$stage" in
     timeout "${CALL_SECONDS:-570}" python -m dualwarp.bench.pickup_rl --device cuda --out /tmp/dualwarp-pickup \
       "${flags[@]}" 2>&1 | grep -v "^Module" | tee -a "$out/pickup.log" || echo "cut off: repeat the call to resume"
     ;;
-  *) echo "unknown stage $stage (smoke, engine, fps, collect, train, pickup, pipeline)" >&2; exit 2 ;;
+  cache-out)
+    # Warp's kernel cache (Warp, Newton and MuJoCo kernels compiled on this card) into OUTDIR as
+    # xz parts of 15 MiB, to keep in .gpucache/ and carry into the next fresh machine (cache-in):
+    # a cold H100 spends minutes compiling. Same warp-lang version and card arch only.
+    tar -C "$HOME/.cache" -cf - warp | xz -T0 -6 | split -b 15M -d - "$out/warpcache.txz."
+    ls -l "$out"/warpcache.txz.*
+    ;;
+  cache-in)
+    # The parts of cache-out, carried in (carry [".gpucache"]), unpacked into ~/.cache/warp.
+    mkdir -p "$HOME/.cache"
+    cat .gpucache/warpcache.txz.* | xz -d | tar -C "$HOME/.cache" -x
+    du -sh "$HOME/.cache/warp"
+    ;;
+  *) echo "unknown stage $stage (smoke, engine, fps, collect, train, pickup, pipeline, cache-out, cache-in)" >&2; exit 2 ;;
 esac
