@@ -6,9 +6,11 @@
    (kernel compilation, graph capture; timed apart).
 2. Random: ``--random-rounds`` rounds of the released random sampler per split; per category, the
    share of valid trials that are positives (pair succeeds, neither solo replay does).
-3. RL: from no policy, trains the single-gripper prior and the PPO policy on the train split
-   (:func:`dualwarp.rl.collect.prepare_sampler`; a ``--out`` holding them reuses them and their
-   recorded training times), then ``--rl-rounds`` RL rounds per split, the same statistics.
+3. RL: from no policy, trains the single-gripper prior and the PPO policy on each split, as
+   ``dualwarp collect --sampler rl`` trains one per category set (``<out>/sampler-<split>``;
+   :func:`dualwarp.rl.collect.prepare_sampler`; a ``--out`` holding them reuses them and their
+   recorded training times; ``--shared-policy``: the train split's for every split), then
+   ``--rl-rounds`` RL rounds per split, the same statistics.
 4. Collects ``--positives`` (default 10,000) RL positives on the train split into ``<out>/data``
    with :func:`dualwarp.data.collect.collect`; the wall time from no policy to that count is prior
    + PPO training + collection. ``--max-seconds`` bounds one call's collection; a later call with
@@ -97,6 +99,12 @@ def main(argv: list[str] | None = None) -> int:
         help="solo replays of every trial, or of the successful pairs only (same verdicts, fewer "
         "world-steps: PPO then steps B worlds, not 3 B)",
     )
+    p.add_argument(
+        "--shared-policy",
+        action="store_true",
+        help="score every split with the train split's prior and policy (default: each split trains "
+        "its own, as `dualwarp collect --sampler rl` does for each dataset)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed")
     p.add_argument(
         "--skip-table",
@@ -153,18 +161,22 @@ def main(argv: list[str] | None = None) -> int:
         ppo_iterations=args.ppo_iterations,
         seed=args.seed,
     )
-    t = time.perf_counter()
-    train_rl = prepare_sampler(sources["train"], out / "sampler", config=rl_cfg)
-    prepare_wall = time.perf_counter() - t
-    record = json.loads((out / "sampler" / "sampler.json").read_text())
-    train_seconds = float(record.get("prior_seconds", 0.0)) + float(record.get("ppo_seconds", 0.0))
-    print(f"sampler ready in {prepare_wall:.1f} s this call; training recorded {train_seconds:.1f} s")
-    rl_sources = {"train": train_rl}
-    for split, src in sources.items():
-        if split != "train":
+    rl_sources, train_times = {}, {}
+    for split in sorted(sources, key=lambda name: name != "train"):  # train first
+        src = sources[split]
+        if split != "train" and args.shared_policy:
+            train_rl = rl_sources["train"]
             rl_sources[split] = RLRoundSource(
                 src, train_rl.prior, train_rl.runner, config=rl_cfg, policy_id=train_rl.policy_id
             )
+            continue
+        t = time.perf_counter()
+        rl_sources[split] = prepare_sampler(src, out / f"sampler-{split}", config=rl_cfg)
+        record = json.loads((out / f"sampler-{split}" / "sampler.json").read_text())
+        train_times[split] = float(record.get("prior_seconds", 0.0)) + float(record.get("ppo_seconds", 0.0))
+        print(f"{split} sampler ready in {time.perf_counter() - t:.1f} s this call; training recorded "
+              f"{train_times[split]:.1f} s")
+    train_rl, train_seconds = rl_sources["train"], train_times["train"]
     rl_counts, fixed_counts = {}, {}
     if not args.skip_table:
         rl_counts = {s: _rates(src, args.rl_rounds, args.seed * 1000 + 500) for s, src in rl_sources.items()}
@@ -208,6 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         "ppo_iterations": args.ppo_iterations,
         "prior": args.prior,
         "solo_replays": args.solo_replays,
+        "shared_policy": args.shared_policy,
     }
     if finite:
         worst = min(finite)
