@@ -47,9 +47,10 @@ case "$stage" in
   pickup)
     # Calls on one warm machine, each cut off at CALL_SECONDS (they share /tmp/dualwarp-pickup and
     # resume there: PPO in segments, the random rates and the collection kept):
-    #   PHASE=train: prior + PPO from no policy; PHASE=table: random vs RL rates (Table 2), training
-    #   the sampler first where none is there; PHASE=collect: RL positives until 10,000 (repeat until
-    #   it prints pickup_10k_positives_minutes).
+    #   PHASE=train: the train split's prior + PPO from no policy; PHASE=table: random vs RL rates
+    #   (Table 2), training each split's sampler first where none is there (the test categories'
+    #   one here); PHASE=collect: RL positives until 10,000 (repeat until it prints
+    #   pickup_10k_positives_minutes).
     case "${PHASE:-train}" in
       train) flags=(--skip-table --positives 0 --ppo-iterations "${PPO_ITERATIONS:-100}") ;;
       table) flags=(--positives 0 --ppo-iterations "${PPO_ITERATIONS:-100}") ;;
