@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fps-points", type=int, default=30000, help="points per FPS cloud")
     parser.add_argument("--fps-npoint", type=int, default=8192, help="FPS samples per cloud")
     parser.add_argument("--cloud", choices=("surface", "cube"), default="surface", help="FPS cloud shape")
-    parser.add_argument("--algorithm", choices=("auto", "chunk", "strided", "bucket"), default="auto",
+    parser.add_argument("--algorithm", choices=("auto", "warp", "chunk", "strided", "bucket"), default="auto",
                         help="FPS kernel")
     parser.add_argument("--bucket-size", type=int, default=None, help="FPS kernels: points of one lane per "
                         "bucket (default 8 strided, 32 bucket; chunk: block_dim)")
@@ -131,6 +131,8 @@ def main(argv: list[str] | None = None) -> int:
                         "128 chunk and bucket, 64 strided)")
     parser.add_argument("--parallel-groups", action="store_true", help="chunk kernel: test the group "
                         "boxes side by side across the lanes")
+    parser.add_argument("--no-chunk-pairs", dest="chunk_pairs", action="store_false", help="warp kernel: "
+                        "update touched chunks one at a time, not two at once")
     parser.add_argument("--sweep", action="store_true", help="time several FPS kernel settings, check each "
                         "against the torch reference on two clouds, record the fastest")
     parser.add_argument("--repeat", type=int, default=3, help="timed runs per figure (median reported)")
@@ -213,12 +215,15 @@ def pick_distances(xyz: torch.Tensor, idx: torch.Tensor, rows: int = 1024) -> to
 
 
 SWEEP = (
-    [{"algorithm": "chunk", "block_dim": b, "group_size": g, "parallel_groups": par}
+    [{"algorithm": "warp", "block_dim": b, "chunk_pairs": pairs} for pairs in (True, False) for b in (32, 16)]
+    + [{"algorithm": "chunk", "block_dim": b, "group_size": g, "parallel_groups": par}
      for par in (False, True) for b in (32, 64, 128) for g in (4, 8, 16)]
     + [{"algorithm": "strided", "block_dim": 64, "bucket_size": s, "group_size": g}
        for s in (8, 16, 32) for g in (2, 4)]
 )
-"""FPS kernel settings timed by ``--sweep`` (24, a few minutes on a warm H100): the chunk kernel
+"""FPS kernel settings timed by ``--sweep`` (28, a few minutes on a warm H100): the warp kernel
+(one warp a cloud, untimed before this sweep) at 32 and 16 lanes with and without chunk pairs,
+the chunk kernel
 below the block_dim 128 it was fastest at among 128 / 256 / 512 (32 is one warp: its block max
 needs no shared memory), with its group boxes tested one after another or side by side, and the
 strided kernel around its best (block_dim 64, bucket 8, group 4: it got faster with every larger
@@ -230,7 +235,8 @@ def bench_fps(args, device: torch.device, fps_clouds: int, record) -> None:
     xyz = make_clouds(args.cloud, fps_clouds, args.fps_points, args.seed, device)
     common = {"clouds": fps_clouds, "points": args.fps_points, "npoint": args.fps_npoint, "cloud": args.cloud}
     given = {"algorithm": args.algorithm, "block_dim": args.block_dim, "group_size": args.group_size,
-             "bucket_size": args.bucket_size, "parallel_groups": args.parallel_groups}
+             "bucket_size": args.bucket_size, "parallel_groups": args.parallel_groups,
+             "chunk_pairs": args.chunk_pairs}
     settings = [{**given, **s} for s in SWEEP] if args.sweep else [given]
     if args.sweep:
         ref = [pick_distances(xyz[i], farthest_point_sample_reference(xyz[i:i + 1], args.fps_npoint)[0])

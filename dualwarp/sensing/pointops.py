@@ -25,8 +25,14 @@ and covered by two levels of boxes (buckets of consecutive points, ``group_size`
 group), each with the largest current distance inside it. A new sample can only lower distances
 inside a box that lies closer to it than that largest distance; all other boxes are skipped
 exactly (no approximation). A step ends with one block-wide max of a packed (distance bits,
-index) key. Two kernels, three ownerships:
+index) key. Three kernels, four ownerships:
 
+* ``warp``: one warp (``block_dim`` <= 32 lanes) a cloud; a chunk is ``block_dim`` consecutive
+  points, a group ``block_dim`` chunks. Each level's boxes are tested side by side across the
+  lanes and the touched ones gathered into a bit mask by a block sum, which for one warp is a
+  register shuffle reduction (no shared memory, no barrier across warps). A step then waits on
+  one memory round trip per touched group and per touched chunk (two chunks a trip with
+  ``chunk_pairs``), not on one per box as a walk over boxes does.
 * ``chunk`` (the CUDA default; its first form was the fastest measured): a bucket is a chunk of ``block_dim``
   consecutive points, one a lane; every lane tests the same boxes (broadcast loads, uniform
   branches) and a touched chunk is updated by all lanes at once and reduced by one block max.
@@ -98,19 +104,24 @@ def _with_max(box: _box, m: float):
 
 
 @wp.func
-def _lower_distance(points: wp.array2d(dtype=wp.vec4), cloud: int, i: int, q: wp.vec3):
-    # Squared distance of point i (x, y, z, distance) to the nearest sample so far, lowered by the
-    # new sample q and stored back; taken points (0) and padding (-1) are left as they are.
-    p = points[cloud, i]
+def _lowered(points: wp.array2d(dtype=wp.vec4), cloud: int, i: int, p: wp.vec4, q: wp.vec3):
+    # Squared distance of point i, already loaded as p = (x, y, z, distance), to the nearest
+    # sample so far, lowered by the new sample q and stored back; taken points (0) and padding
+    # (-1) are left as they are.
     di = p[3]
     if di > 0.0:
         dv = wp.vec3(p[0], p[1], p[2]) - q
         d = wp.dot(dv, dv)
         if d < di:
             di = d
-            p[3] = d
-            points[cloud, i] = p
+            points[cloud, i] = wp.vec4(p[0], p[1], p[2], d)
     return di
+
+
+@wp.func
+def _lower_distance(points: wp.array2d(dtype=wp.vec4), cloud: int, i: int, q: wp.vec3):
+    # _lowered of point i loaded here
+    return _lowered(points, cloud, i, points[cloud, i], q)
 
 
 @wp.func
@@ -295,6 +306,129 @@ def _fps_chunk_kernel(
             out[cloud, step] = cur
 
 
+@wp.func
+def _lowest_bit(bits: int):
+    # index of the lowest set bit of a non-zero int32
+    return wp.bit_count((bits & (-bits)) - 1)
+
+
+@wp.func
+def _key_distance(key: wp.int64):
+    # the distance packed into a key (-1 for none)
+    d = wp.float32(-1.0)
+    if key >= wp.int64(0):
+        d = wp.cast(wp.int32(key >> wp.int64(32)), wp.float32)
+    return d
+
+
+@wp.func
+def _key_index(key: wp.int64):
+    # the index packed into a key (-1 for none)
+    i = wp.int32(-1)
+    if key >= wp.int64(0):
+        i = wp.int32(key & wp.int64(0xFFFFFFFF))
+    return i
+
+
+@wp.kernel
+def _fps_warp_kernel(
+    points: wp.array2d(dtype=wp.vec4),
+    chunks: wp.array2d(dtype=_box),
+    chunk_arg: wp.array2d(dtype=int),
+    groups: wp.array2d(dtype=_box),
+    group_arg: wp.array2d(dtype=int),
+    start: wp.array(dtype=int),
+    chunk_pairs: int,
+    npoint: int,
+    out: wp.array2d(dtype=int),
+):
+    # One warp per cloud (W = block_dim <= 32 lanes). Chunk c is the W consecutive sorted points
+    # c * W + lane, group g the W chunks g * W + lane. A step tests the group boxes side by side
+    # (lane l: groups l, l + W, ...) and gathers the touched ones into one bit mask (a block sum
+    # of distinct bits, which is a warp shuffle reduction on CUDA: no shared memory, no barrier
+    # across warps); for each touched group the lanes test its W chunk boxes side by side the same
+    # way, and each touched chunk is updated by all lanes at once and reduced by one block max.
+    # So a step waits on one memory round trip per touched group and per touched chunk, not on
+    # one per box. Each lane keeps the best key of its groups in a register (exact where it owns
+    # one group, i.e. up to W^3 points; otherwise re-read after a change).
+    cloud, lane = wp.tid()
+    W = wp.block_dim()
+    group_count = groups.shape[1]
+    rows = (group_count + W - 1) // W
+    cur = start[cloud]
+    if lane == 0:
+        out[cloud, 0] = cur
+    mine = wp.int64(-1)  # best (distance, index) key of this lane's groups; none before step 1
+    for step in range(1, npoint):
+        p = points[cloud, cur]
+        q = wp.vec3(p[0], p[1], p[2])
+        changed = int(0)
+        for row in range(rows):
+            own = row * W + lane
+            hit = int(0)
+            box = _box()
+            if own < group_count:
+                box = groups[cloud, own]
+                if _box_gap2(box, q) < box[6]:
+                    hit = 1
+            touched = wp.tile_extract(wp.tile_sum(wp.tile(hit << lane)), 0)
+            while touched != 0:
+                k = _lowest_bit(touched)
+                touched = touched & (touched - 1)
+                c = (row * W + k) * W + lane
+                chunk = chunks[cloud, c]
+                m = chunk[6]
+                arg = chunk_arg[cloud, c]
+                chit = int(0)
+                if _box_gap2(chunk, q) < m:
+                    chit = 1
+                ctouched = wp.tile_extract(wp.tile_sum(wp.tile(chit << lane)), 0)
+                while ctouched != 0:
+                    kc = _lowest_bit(ctouched)
+                    ctouched = ctouched & (ctouched - 1)
+                    kd = kc  # with chunk_pairs: a second touched chunk, its points loaded alongside
+                    if chunk_pairs != 0 and ctouched != 0:
+                        kd = _lowest_bit(ctouched)
+                        ctouched = ctouched & (ctouched - 1)
+                    base = (row * W + k) * W * W + lane
+                    i = base + kc * W
+                    j = base + kd * W
+                    pi = points[cloud, i]
+                    pj = points[cloud, j]  # issued before pi is used: both loads in flight at once
+                    top = wp.tile_extract(wp.tile_max(wp.tile(_key(_lowered(points, cloud, i, pi, q), i))), 0)
+                    top_d = top
+                    if kd != kc:
+                        key_d = _key(_lowered(points, cloud, j, pj, q), j)
+                        top_d = wp.tile_extract(wp.tile_max(wp.tile(key_d)), 0)
+                    if lane == kc:
+                        m = _key_distance(top)
+                        arg = _key_index(top)
+                    if lane == kd:
+                        m = _key_distance(top_d)
+                        arg = _key_index(top_d)
+                    if lane == kc or lane == kd:
+                        chunks[cloud, c] = _with_max(chunk, m)
+                        chunk_arg[cloud, c] = arg
+                gtop = wp.tile_extract(wp.tile_max(wp.tile(_key(m, arg))), 0)
+                if lane == k:
+                    groups[cloud, own] = _with_max(box, _key_distance(gtop))
+                    group_arg[cloud, own] = _key_index(gtop)
+                    changed = 1
+                    if rows == 1:
+                        mine = gtop
+        if changed != 0 and rows > 1:
+            mine = wp.int64(-1)
+            g = lane
+            while g < group_count:
+                mine = wp.max(mine, _key(groups[cloud, g][6], group_arg[cloud, g]))
+                g += W
+        top = wp.tile_extract(wp.tile_max(wp.tile(mine)), 0)
+        if top >= wp.int64(0):  # some valid point exists
+            cur = _key_index(top)
+        if lane == 0:
+            out[cloud, step] = cur
+
+
 def _spread_bits(x: torch.Tensor) -> torch.Tensor:
     """Spread the low 10 bits of ``x`` so that two zero bits follow each (Morton interleave)."""
     x = (x | (x << 16)) & 0x030000FF
@@ -317,7 +451,7 @@ def _valid_mask(xyz: torch.Tensor, counts: torch.Tensor | None) -> torch.Tensor 
     return torch.arange(N, device=xyz.device)[None, :] < counts[:, None].long()
 
 
-_FPS_ALGORITHMS = ("auto", "chunk", "strided", "bucket")
+_FPS_ALGORITHMS = ("auto", "warp", "chunk", "strided", "bucket")
 
 # Defaults per kernel: (block_dim on CUDA, bucket_size), from H100 sweeps of 1,024 x 30,000 ->
 # 8,192 (`python -m dualwarp.bench.scan --device cuda:0 --only fps --sweep`, BENCHMARKS.md).
@@ -325,7 +459,7 @@ _FPS_ALGORITHMS = ("auto", "chunk", "strided", "bucket")
 # strided: best 404 ms (block_dim 64, bucket 8, group 4), faster with larger buckets all the way
 # to 8 (1,039 / 676 / 483 / 404 ms at buckets 1 / 2 / 4 / 8): a lane's boxes each span
 # bucket_size * block_dim consecutive points, so they are loose, and every lane loads its own.
-_FPS_DEFAULTS = {"chunk": (128, None), "strided": (64, 8), "bucket": (128, 32)}
+_FPS_DEFAULTS = {"warp": (32, None), "chunk": (128, None), "strided": (64, 8), "bucket": (128, 32)}
 
 
 def farthest_point_sample(
@@ -339,10 +473,11 @@ def farthest_point_sample(
     group_size: int = 8,
     block_dim: int | None = None,
     parallel_groups: bool = False,
+    chunk_pairs: bool = True,
 ) -> torch.Tensor:
     """Farthest-point sampling of each cloud, starting from point 0 (the PointNet++ convention).
 
-    Both Warp kernels sort the points along a Morton curve and give each lane (thread of a cloud's
+    The Warp kernels sort the points along a Morton curve and give each lane (thread of a cloud's
     block) its own buckets of ``bucket_size`` points, ``group_size`` buckets a group, each with a
     bounding box and its largest current distance; they differ in which points a lane owns.
 
@@ -354,7 +489,10 @@ def farthest_point_sample(
             points at or after it are ignored. ``None``: all N points are valid. A cloud with no
             valid point gets index 0 throughout.
         backend: ``"warp"`` (block-per-cloud kernels) or ``"torch"`` (the reference).
-        algorithm: Warp kernel: ``"chunk"`` (chunk c is the ``block_dim`` consecutive sorted
+        algorithm: Warp kernel: ``"warp"`` (one warp a cloud, ``block_dim`` <= 32: chunks of
+            ``block_dim`` consecutive sorted points, groups of ``block_dim`` chunks; the boxes of a
+            level are tested side by side across the lanes and gathered with warp reductions),
+            ``"chunk"`` (chunk c is the ``block_dim`` consecutive sorted
             points c * block_dim + lane, one a lane: all lanes test the same boxes and update a
             chunk together, one block max a touched chunk), ``"strided"`` (lane l of
             ``block_dim`` owns the sorted points l, l + block_dim, ...: a lane's bucket is its share of
@@ -369,6 +507,8 @@ def farthest_point_sample(
             Warp runs one thread per block unless ``wp.config.enable_cpu_blocks`` is set.
         parallel_groups: chunk kernel: test the group boxes side by side across the lanes before
             walking them (where there are at most 32 groups a lane) instead of one after another.
+        chunk_pairs: warp kernel: update two touched chunks of a group at once (both point loads
+            in flight together) instead of one after another.
 
     Returns:
         Indices into ``xyz``, shape [B, npoint], int64. Ties between equally far points may be
@@ -388,8 +528,14 @@ def farthest_point_sample(
         algorithm = "chunk" if device.type == "cuda" else "bucket"
     default_block, default_bucket = _FPS_DEFAULTS[algorithm]
     block_dim = default_block if block_dim is None else block_dim
-    if algorithm == "chunk":
+    if algorithm in ("chunk", "warp"):
         bucket_size = block_dim  # a chunk holds one point a lane
+    if algorithm == "warp":
+        group_size = block_dim  # a group holds one chunk a lane
+        if not 1 <= block_dim <= 32:
+            raise ValueError(
+                f"the warp kernel runs one warp a cloud: block_dim must lie in [1, 32], got {block_dim}"
+            )
     bucket_size = default_bucket if bucket_size is None else bucket_size
     if min(bucket_size, group_size, block_dim) < 1:
         raise ValueError(
@@ -427,7 +573,8 @@ def farthest_point_sample(
     lanes = block_dim if device.type == "cuda" or wp.config.enable_cpu_blocks else 1
     L = lanes if strided else 1
     # chunk: a bucket is a chunk of one point a lane
-    S, G = (lanes if algorithm == "chunk" else int(bucket_size)), int(group_size)
+    S = lanes if algorithm in ("chunk", "warp") else int(bucket_size)
+    G = lanes if algorithm == "warp" else int(group_size)
     group_count = (N + S * G * L - 1) // (S * G * L)  # per lane
     bucket_count = group_count * G
     padded = bucket_count * S * L
@@ -464,7 +611,9 @@ def farthest_point_sample(
             wp.from_torch(group_arg),
             wp.from_torch(start),
         ]
-        if algorithm == "chunk":
+        if algorithm == "warp":
+            kernel, inputs = _fps_warp_kernel, [*arrays, int(chunk_pairs), int(npoint), wp.from_torch(out)]
+        elif algorithm == "chunk":
             parallel = int(parallel_groups and group_count <= 32 * lanes)
             kernel, inputs = _fps_chunk_kernel, [*arrays, G, parallel, int(npoint), wp.from_torch(out)]
         else:

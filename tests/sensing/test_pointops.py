@@ -166,7 +166,9 @@ def test_bad_inputs_get_clear_errors():
     [("strided", 1, 4, 8), ("strided", 8, 2, 4), ("strided", 32, 1, 2), ("strided", 5, 3, 3),
      ("strided", 64, 4, 8), ("bucket", 8, 8, 2), ("chunk", 1, None, 4), ("chunk", 8, None, 3),
      ("chunk", 32, None, 2), ("chunk", 5, None, 4), ("chunk-parallel", 8, None, 3),
-     ("chunk-parallel", 5, None, 2), ("chunk-parallel", 32, None, 1)],
+     ("chunk-parallel", 5, None, 2), ("chunk-parallel", 32, None, 1), ("warp", 1, None, None),
+     ("warp", 5, None, None), ("warp", 8, None, None), ("warp", 32, None, None),
+     ("warp-single", 8, None, None), ("warp-single", 32, None, None)],
 )
 def test_fps_kernels_match_the_reference(algorithm, lanes, bucket_size, group_size):
     """Every kernel with several lane counts (CPU fibers for the lanes; 5: not a power of 2)."""
@@ -176,9 +178,11 @@ def test_fps_kernels_match_the_reference(algorithm, lanes, bucket_size, group_si
         xyz = _rand(3, 900, 3, seed=6)
         xyz[2, 500:] = 50.0  # padding after the valid prefix must never be picked
         counts = torch.tensor([900, 900, 500])
-        kw = {"algorithm": algorithm.removesuffix("-parallel"), "block_dim": lanes,
-              "bucket_size": bucket_size, "group_size": group_size,
-              "parallel_groups": algorithm.endswith("-parallel")}
+        kw = {"algorithm": algorithm.split("-")[0], "block_dim": lanes, "bucket_size": bucket_size,
+              "parallel_groups": algorithm.endswith("-parallel"),
+              "chunk_pairs": not algorithm.endswith("-single")}
+        if group_size is not None:
+            kw["group_size"] = group_size
         idx = po.farthest_point_sample(xyz, 300, counts=counts, **kw)
         empty = po.farthest_point_sample(xyz[:1], 5, counts=torch.tensor([0]), **kw)
         # more samples than valid points: every valid point once, then taken points repeat
@@ -193,3 +197,5 @@ def test_fps_kernels_match_the_reference(algorithm, lanes, bucket_size, group_si
     assert few.max() < 500 and len(set(few[0, :500].tolist())) == 500
     with pytest.raises(ValueError, match="algorithm must be"):
         po.farthest_point_sample(xyz, 4, algorithm="tiles")
+    with pytest.raises(ValueError, match=r"block_dim must lie in \[1, 32\], got 64"):
+        po.farthest_point_sample(xyz, 4, algorithm="warp", block_dim=64)
