@@ -111,8 +111,9 @@ def bench_task(task: str, args: argparse.Namespace) -> dict:
         )
     extra = {k: v for k, v in figures.items() if k not in ("device", "stage_s")}
     extra["stage_s"] = {k: round(v, 3) for k, v in stages.items()}
-    append_record(f"{SHORT[task]}_positives_per_min", per_min, "positives/min", card, extra=extra)
-    append_record(f"collect_{SHORT[task]}_trials_per_s", trials_per_s, "trials/s", card, extra=extra)
+    if not args.no_record:
+        append_record(f"{SHORT[task]}_positives_per_min", per_min, "positives/min", card, extra=extra)
+        append_record(f"collect_{SHORT[task]}_trials_per_s", trials_per_s, "trials/s", card, extra=extra)
     return figures
 
 
@@ -151,6 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", help="keep the datasets under OUT/<task> (default: temporary, removed)")
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--no-record", action="store_true", help="print only (a warm-up call that compiles)")
     args = parser.parse_args(argv)
     for task in TASKS if args.task == "all" else [args.task]:
         bench_task(task, args)
