@@ -131,8 +131,8 @@ def main(argv: list[str] | None = None) -> int:
                         "128 chunk and bucket, 64 strided)")
     parser.add_argument("--parallel-groups", action="store_true", help="chunk kernel: test the group "
                         "boxes side by side across the lanes")
-    parser.add_argument("--no-chunk-pairs", dest="chunk_pairs", action="store_false", help="warp kernel: "
-                        "update touched chunks one at a time, not two at once")
+    parser.add_argument("--no-pairs", dest="pairs", action="store_false", help="warp kernel: "
+                        "take touched groups and chunks one at a time, not two at once")
     parser.add_argument("--sweep", action="store_true", help="time several FPS kernel settings, check each "
                         "against the torch reference on two clouds, record the fastest")
     parser.add_argument("--repeat", type=int, default=3, help="timed runs per figure (median reported)")
@@ -215,14 +215,14 @@ def pick_distances(xyz: torch.Tensor, idx: torch.Tensor, rows: int = 1024) -> to
 
 
 SWEEP = (
-    [{"algorithm": "warp", "block_dim": b, "chunk_pairs": pairs} for pairs in (True, False) for b in (32, 16)]
+    [{"algorithm": "warp", "block_dim": b, "pairs": pairs} for pairs in (True, False) for b in (32, 16)]
     + [{"algorithm": "chunk", "block_dim": b, "group_size": g, "parallel_groups": par}
      for par in (False, True) for b in (32, 64, 128) for g in (4, 8, 16)]
     + [{"algorithm": "strided", "block_dim": 64, "bucket_size": s, "group_size": g}
        for s in (8, 16, 32) for g in (2, 4)]
 )
 """FPS kernel settings timed by ``--sweep`` (28, a few minutes on a warm H100): the warp kernel
-(one warp a cloud, untimed before this sweep) at 32 and 16 lanes with and without chunk pairs,
+(one warp a cloud, untimed before this sweep) at 32 and 16 lanes, boxes taken two or one at a time,
 the chunk kernel
 below the block_dim 128 it was fastest at among 128 / 256 / 512 (32 is one warp: its block max
 needs no shared memory), with its group boxes tested one after another or side by side, and the
@@ -236,7 +236,7 @@ def bench_fps(args, device: torch.device, fps_clouds: int, record) -> None:
     common = {"clouds": fps_clouds, "points": args.fps_points, "npoint": args.fps_npoint, "cloud": args.cloud}
     given = {"algorithm": args.algorithm, "block_dim": args.block_dim, "group_size": args.group_size,
              "bucket_size": args.bucket_size, "parallel_groups": args.parallel_groups,
-             "chunk_pairs": args.chunk_pairs}
+             "pairs": args.pairs}
     settings = [{**given, **s} for s in SWEEP] if args.sweep else [given]
     if args.sweep:
         ref = [pick_distances(xyz[i], farthest_point_sample_reference(xyz[i:i + 1], args.fps_npoint)[0])

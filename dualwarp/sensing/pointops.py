@@ -31,8 +31,8 @@ index) key. Three kernels, four ownerships:
   points, a group ``block_dim`` chunks. Each level's boxes are tested side by side across the
   lanes and the touched ones gathered into a bit mask by a block sum, which for one warp is a
   register shuffle reduction (no shared memory, no barrier across warps). A step then waits on
-  one memory round trip per touched group and per touched chunk (two chunks a trip with
-  ``chunk_pairs``), not on one per box as a walk over boxes does.
+  one memory round trip per touched group and per touched chunk (two a trip with ``pairs``),
+  not on one per box as a walk over boxes does.
 * ``chunk`` (the CUDA default; its first form was the fastest measured): a bucket is a chunk of ``block_dim``
   consecutive points, one a lane; every lane tests the same boxes (broadcast loads, uniform
   branches) and a touched chunk is updated by all lanes at once and reduced by one block max.
@@ -313,6 +313,12 @@ def _lowest_bit(bits: int):
 
 
 @wp.func
+def _lowest_bit(bits: wp.int64):
+    # index of the lowest set bit of a non-zero int64
+    return wp.bit_count((bits & (-bits)) - wp.int64(1))
+
+
+@wp.func
 def _key_distance(key: wp.int64):
     # the distance packed into a key (-1 for none)
     d = wp.float32(-1.0)
@@ -330,6 +336,12 @@ def _key_index(key: wp.int64):
     return i
 
 
+@wp.func
+def _block_max(key: wp.int64):
+    # the largest key over the block's lanes, on every lane
+    return wp.tile_extract(wp.tile_max(wp.tile(key)), 0)
+
+
 @wp.kernel
 def _fps_warp_kernel(
     points: wp.array2d(dtype=wp.vec4),
@@ -338,19 +350,21 @@ def _fps_warp_kernel(
     groups: wp.array2d(dtype=_box),
     group_arg: wp.array2d(dtype=int),
     start: wp.array(dtype=int),
-    chunk_pairs: int,
+    pairs: int,
     npoint: int,
     out: wp.array2d(dtype=int),
 ):
     # One warp per cloud (W = block_dim <= 32 lanes). Chunk c is the W consecutive sorted points
     # c * W + lane, group g the W chunks g * W + lane. A step tests the group boxes side by side
-    # (lane l: groups l, l + W, ...) and gathers the touched ones into one bit mask (a block sum
-    # of distinct bits, which is a warp shuffle reduction on CUDA: no shared memory, no barrier
-    # across warps); for each touched group the lanes test its W chunk boxes side by side the same
-    # way, and each touched chunk is updated by all lanes at once and reduced by one block max.
-    # So a step waits on one memory round trip per touched group and per touched chunk, not on
-    # one per box. Each lane keeps the best key of its groups in a register (exact where it owns
-    # one group, i.e. up to W^3 points; otherwise re-read after a change).
+    # (lane l: groups l, l + W, ..., one row of W groups at a time) and gathers the touched ones
+    # into a bit mask (a block sum of distinct bits: a shuffle reduction for one warp, with no
+    # shared memory and no barrier across warps). Touched groups go two at a time (pairs != 0):
+    # lane l loads chunk l of both, and the touched chunks of the two form one 64-bit mask (bit
+    # lane: first group, bit 32 + lane: second), whose chunks are again updated two at a time, all
+    # lanes at once, each reduced by one block max. So a step waits on one memory round trip per
+    # pair of touched groups and per pair of touched chunks, not on one per box. Each lane keeps
+    # the best key of its groups in a register (exact where it owns one group, i.e. up to W^3
+    # points; otherwise re-read after a change).
     cloud, lane = wp.tid()
     W = wp.block_dim()
     group_count = groups.shape[1]
@@ -373,56 +387,87 @@ def _fps_warp_kernel(
                     hit = 1
             touched = wp.tile_extract(wp.tile_sum(wp.tile(hit << lane)), 0)
             while touched != 0:
-                k = _lowest_bit(touched)
+                ka = _lowest_bit(touched)
                 touched = touched & (touched - 1)
-                c = (row * W + k) * W + lane
-                chunk = chunks[cloud, c]
-                m = chunk[6]
-                arg = chunk_arg[cloud, c]
-                chit = int(0)
-                if _box_gap2(chunk, q) < m:
-                    chit = 1
-                ctouched = wp.tile_extract(wp.tile_sum(wp.tile(chit << lane)), 0)
-                while ctouched != 0:
-                    kc = _lowest_bit(ctouched)
-                    ctouched = ctouched & (ctouched - 1)
-                    kd = kc  # with chunk_pairs: a second touched chunk, its points loaded alongside
-                    if chunk_pairs != 0 and ctouched != 0:
-                        kd = _lowest_bit(ctouched)
-                        ctouched = ctouched & (ctouched - 1)
-                    base = (row * W + k) * W * W + lane
-                    i = base + kc * W
-                    j = base + kd * W
+                kb = int(-1)
+                if pairs != 0 and touched != 0:
+                    kb = _lowest_bit(touched)
+                    touched = touched & (touched - 1)
+                ga = row * W + ka
+                gb = ga
+                if kb >= 0:
+                    gb = row * W + kb
+                ca = ga * W + lane
+                cb = gb * W + lane
+                chunk_a = chunks[cloud, ca]
+                chunk_b = chunks[cloud, cb]  # issued before chunk_a is used: both loads in flight
+                arg_a = chunk_arg[cloud, ca]
+                arg_b = chunk_arg[cloud, cb]
+                ma = chunk_a[6]
+                mb = chunk_b[6]
+                hits = wp.int64(0)
+                if _box_gap2(chunk_a, q) < ma:
+                    hits = hits | (wp.int64(1) << wp.int64(lane))
+                if kb >= 0 and _box_gap2(chunk_b, q) < mb:
+                    hits = hits | (wp.int64(1) << wp.int64(32 + lane))
+                hits = wp.tile_extract(wp.tile_sum(wp.tile(hits)), 0)
+                while hits != wp.int64(0):
+                    b1 = _lowest_bit(hits)
+                    hits = hits & (hits - wp.int64(1))
+                    b2 = b1
+                    if pairs != 0 and hits != wp.int64(0):
+                        b2 = _lowest_bit(hits)
+                        hits = hits & (hits - wp.int64(1))
+                    g1 = ga
+                    if b1 >= 32:
+                        g1 = gb
+                    g2 = ga
+                    if b2 >= 32:
+                        g2 = gb
+                    i = (g1 * W + b1 % 32) * W + lane
+                    j = (g2 * W + b2 % 32) * W + lane
                     pi = points[cloud, i]
-                    pj = points[cloud, j]  # issued before pi is used: both loads in flight at once
-                    top = wp.tile_extract(wp.tile_max(wp.tile(_key(_lowered(points, cloud, i, pi, q), i))), 0)
-                    top_d = top
-                    if kd != kc:
-                        key_d = _key(_lowered(points, cloud, j, pj, q), j)
-                        top_d = wp.tile_extract(wp.tile_max(wp.tile(key_d)), 0)
-                    if lane == kc:
-                        m = _key_distance(top)
-                        arg = _key_index(top)
-                    if lane == kd:
-                        m = _key_distance(top_d)
-                        arg = _key_index(top_d)
-                    if lane == kc or lane == kd:
-                        chunks[cloud, c] = _with_max(chunk, m)
-                        chunk_arg[cloud, c] = arg
-                gtop = wp.tile_extract(wp.tile_max(wp.tile(_key(m, arg))), 0)
-                if lane == k:
-                    groups[cloud, own] = _with_max(box, _key_distance(gtop))
-                    group_arg[cloud, own] = _key_index(gtop)
+                    pj = points[cloud, j]  # issued before pi is used: both loads in flight
+                    top_i = _block_max(_key(_lowered(points, cloud, i, pi, q), i))
+                    top_j = top_i
+                    if b2 != b1:
+                        top_j = _block_max(_key(_lowered(points, cloud, j, pj, q), j))
+                    if b1 == lane or b2 == lane:
+                        top = top_i
+                        if b2 == lane:
+                            top = top_j
+                        ma = _key_distance(top)
+                        arg_a = _key_index(top)
+                        chunks[cloud, ca] = _with_max(chunk_a, ma)
+                        chunk_arg[cloud, ca] = arg_a
+                    if b1 == 32 + lane or b2 == 32 + lane:
+                        top = top_i
+                        if b2 == 32 + lane:
+                            top = top_j
+                        mb = _key_distance(top)
+                        arg_b = _key_index(top)
+                        chunks[cloud, cb] = _with_max(chunk_b, mb)
+                        chunk_arg[cloud, cb] = arg_b
+                top_a = _block_max(_key(ma, arg_a))
+                top_b = top_a
+                if kb >= 0:
+                    top_b = _block_max(_key(mb, arg_b))
+                if lane == ka or lane == kb:
+                    top = top_a
+                    if lane == kb:
+                        top = top_b
+                    groups[cloud, own] = _with_max(box, _key_distance(top))
+                    group_arg[cloud, own] = _key_index(top)
                     changed = 1
                     if rows == 1:
-                        mine = gtop
+                        mine = top
         if changed != 0 and rows > 1:
             mine = wp.int64(-1)
             g = lane
             while g < group_count:
                 mine = wp.max(mine, _key(groups[cloud, g][6], group_arg[cloud, g]))
                 g += W
-        top = wp.tile_extract(wp.tile_max(wp.tile(mine)), 0)
+        top = _block_max(mine)
         if top >= wp.int64(0):  # some valid point exists
             cur = _key_index(top)
         if lane == 0:
@@ -473,7 +518,7 @@ def farthest_point_sample(
     group_size: int = 8,
     block_dim: int | None = None,
     parallel_groups: bool = False,
-    chunk_pairs: bool = True,
+    pairs: bool = True,
 ) -> torch.Tensor:
     """Farthest-point sampling of each cloud, starting from point 0 (the PointNet++ convention).
 
@@ -507,8 +552,8 @@ def farthest_point_sample(
             Warp runs one thread per block unless ``wp.config.enable_cpu_blocks`` is set.
         parallel_groups: chunk kernel: test the group boxes side by side across the lanes before
             walking them (where there are at most 32 groups a lane) instead of one after another.
-        chunk_pairs: warp kernel: update two touched chunks of a group at once (both point loads
-            in flight together) instead of one after another.
+        pairs: warp kernel: take touched groups and touched chunks two at a time (both loads of a
+            pair in flight together) instead of one after another.
 
     Returns:
         Indices into ``xyz``, shape [B, npoint], int64. Ties between equally far points may be
@@ -612,7 +657,7 @@ def farthest_point_sample(
             wp.from_torch(start),
         ]
         if algorithm == "warp":
-            kernel, inputs = _fps_warp_kernel, [*arrays, int(chunk_pairs), int(npoint), wp.from_torch(out)]
+            kernel, inputs = _fps_warp_kernel, [*arrays, int(pairs), int(npoint), wp.from_torch(out)]
         elif algorithm == "chunk":
             parallel = int(parallel_groups and group_count <= 32 * lanes)
             kernel, inputs = _fps_chunk_kernel, [*arrays, G, parallel, int(npoint), wp.from_torch(out)]

@@ -180,7 +180,7 @@ def test_fps_kernels_match_the_reference(algorithm, lanes, bucket_size, group_si
         counts = torch.tensor([900, 900, 500])
         kw = {"algorithm": algorithm.split("-")[0], "block_dim": lanes, "bucket_size": bucket_size,
               "parallel_groups": algorithm.endswith("-parallel"),
-              "chunk_pairs": not algorithm.endswith("-single")}
+              "pairs": not algorithm.endswith("-single")}
         if group_size is not None:
             kw["group_size"] = group_size
         idx = po.farthest_point_sample(xyz, 300, counts=counts, **kw)
