@@ -5,11 +5,13 @@
 Each round draws B objects of the split, settles and scans them, and picks two contact points
 from the prior's top points (the RL env's episodes, :class:`dualwarp.rl.env.DualGripperEnv`). The
 same episodes then run once per noise level: both grippers at the untrained policy's mean action,
-:data:`dualwarp.rl.policy.DOWNWARD_GRASPS` (straight down, fingers opening along world y), plus
+:data:`dualwarp.rl.policy.DOWNWARD_GRASPS` (straight down, fingers opening along world x), plus
 Gaussian noise of that standard deviation on each of the 12 6D components (what the PPO actor's
 exploration, and a stochastic collection, add). Prints, per level, the share of valid trials
 whose pair succeeds, whose two grasps close, and whose two grasps survive the lift, per category
 and overall, and appends ``pickup_fixed_grasp_success`` (overall success share) per level.
+Success is judged as collection judges it (steady tilt 3 deg, the released code's collection
+threshold), not at the 10 deg of evaluation.
 
 It measures what an RL sampler has to work with: a fixed grasp that already lifts some objects,
 and how much of that noise of a given size destroys.
