@@ -61,6 +61,15 @@ def _round(x, decimals: int = 6) -> np.ndarray:
     return out
 
 
+def _unit_quat(rotation) -> np.ndarray:
+    # (w, x, y, z) of a rotation matrix, rounded for the file. Components at the eigen solver's
+    # noise level (a few 1e-9, which varies with the LAPACK build) would make the bytes differ
+    # between machines; below 1e-7 (float32 resolution) they are written as zero.
+    q = _round(quat_wxyz(rotation), 9)
+    q[np.abs(q) < 1e-7] = 0.0
+    return q
+
+
 def _author_mesh(stage, path: str, mesh: trimesh.Trimesh):
     Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt = _pxr()
     prim = UsdGeom.Mesh.Define(stage, path)
@@ -78,7 +87,7 @@ def _set_pose(xformable, position: np.ndarray, rotation: np.ndarray, scale: np.n
     Gf = _pxr()[0]
     p = _round(position)
     xformable.AddTranslateOp().Set(Gf.Vec3d(*[float(v) for v in p]))
-    q = _round(quat_wxyz(rotation), 9)
+    q = _unit_quat(rotation)
     xformable.AddOrientOp(precision=_pxr()[3].XformOp.PrecisionDouble).Set(
         Gf.Quatd(float(q[0]), Gf.Vec3d(float(q[1]), float(q[2]), float(q[3])))
     )
@@ -130,7 +139,7 @@ def build_stage(
     mass_api = UsdPhysics.MassAPI.Apply(root.GetPrim())
     com, inertia, _ = mass_properties(parts, mass)
     moments, axes = _principal(inertia)
-    q = _round(quat_wxyz(axes), 9)
+    q = _unit_quat(axes)
     mass_api.CreateMassAttr(float(round(mass, 6)))
     mass_api.CreateCenterOfMassAttr(Gf.Vec3f(*[float(v) for v in _round(com)]))
     mass_api.CreateDiagonalInertiaAttr(Gf.Vec3f(*[float(v) for v in _round(moments, 9)]))
