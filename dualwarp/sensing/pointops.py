@@ -144,6 +144,30 @@ def _key(distance: float, index: int):
     return key
 
 
+@wp.func
+def _key_distance(key: wp.int64):
+    # the distance packed into a key (-1 for none)
+    d = wp.float32(-1.0)
+    if key >= wp.int64(0):
+        d = wp.cast(wp.int32(key >> wp.int64(32)), wp.float32)
+    return d
+
+
+@wp.func
+def _key_index(key: wp.int64):
+    # the index packed into a key (-1 for none)
+    i = wp.int32(-1)
+    if key >= wp.int64(0):
+        i = wp.int32(key & wp.int64(0xFFFFFFFF))
+    return i
+
+
+@wp.func
+def _block_max(key: wp.int64):
+    # the largest key over the block's lanes, on every lane
+    return wp.tile_extract(wp.tile_max(wp.tile(key)), 0)
+
+
 @wp.kernel
 def _fps_kernel(
     points: wp.array2d(dtype=wp.vec4),
@@ -213,9 +237,9 @@ def _fps_kernel(
                 best = gm
                 best_index = group_arg[cloud, g]
             g += lanes
-        top = wp.tile_extract(wp.tile_max(wp.tile(_key(best, best_index))), 0)
+        top = _block_max(_key(best, best_index))
         if top >= wp.int64(0):  # some valid point exists
-            cur = wp.int32(top & wp.int64(0xFFFFFFFF))
+            cur = _key_index(top)
         if lane == 0:
             out[cloud, step] = cur
 
@@ -281,12 +305,9 @@ def _fps_chunk_kernel(
                     if _box_gap2(chunk, q) < m:
                         i = c * lanes + lane
                         key = _key(_lower_distance(points, cloud, i, q), i)
-                        top = wp.tile_extract(wp.tile_max(wp.tile(key)), 0)
-                        m = wp.float32(-1.0)
-                        arg = wp.int32(-1)
-                        if top >= wp.int64(0):
-                            m = wp.cast(wp.int32(top >> wp.int64(32)), wp.float32)
-                            arg = wp.int32(top & wp.int64(0xFFFFFFFF))
+                        top = _block_max(key)
+                        m = _key_distance(top)
+                        arg = _key_index(top)
                         chunks[cloud, c] = _with_max(chunk, m)
                         chunk_arg[cloud, c] = arg
                     if m > gm:
@@ -299,9 +320,9 @@ def _fps_chunk_kernel(
         while g < group_count:
             best = wp.max(best, _key(groups[cloud, g][6], group_arg[cloud, g]))
             g += lanes
-        top = wp.tile_extract(wp.tile_max(wp.tile(best)), 0)
+        top = _block_max(best)
         if top >= wp.int64(0):  # some valid point exists
-            cur = wp.int32(top & wp.int64(0xFFFFFFFF))
+            cur = _key_index(top)
         if lane == 0:
             out[cloud, step] = cur
 
@@ -316,30 +337,6 @@ def _lowest_bit(bits: int):
 def _lowest_bit(bits: wp.int64):
     # index of the lowest set bit of a non-zero int64
     return wp.bit_count((bits & (-bits)) - wp.int64(1))
-
-
-@wp.func
-def _key_distance(key: wp.int64):
-    # the distance packed into a key (-1 for none)
-    d = wp.float32(-1.0)
-    if key >= wp.int64(0):
-        d = wp.cast(wp.int32(key >> wp.int64(32)), wp.float32)
-    return d
-
-
-@wp.func
-def _key_index(key: wp.int64):
-    # the index packed into a key (-1 for none)
-    i = wp.int32(-1)
-    if key >= wp.int64(0):
-        i = wp.int32(key & wp.int64(0xFFFFFFFF))
-    return i
-
-
-@wp.func
-def _block_max(key: wp.int64):
-    # the largest key over the block's lanes, on every lane
-    return wp.tile_extract(wp.tile_max(wp.tile(key)), 0)
 
 
 @wp.kernel
