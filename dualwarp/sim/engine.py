@@ -23,6 +23,7 @@ worlds into a preallocated device buffer every ``stride`` steps of ``run``, from
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -85,8 +86,9 @@ class TrialOutcome:
         displacement: object displacement in the pair world [m], [B, 3].
         yaw: object rotation about world z [rad], [B]. tilt: up-axis tilt [rad], [B].
         tilt_direction: horizontal unit vector of the tilt, [B, 3].
-        grasp_closed, grasp_lifted: each gripper held something after closing / after lifting
-            (picking-up; all True otherwise), bool [B, 2].
+        grasp_closed, grasp_lifted: each gripper held the object after closing / after lifting:
+            fingers apart and both squeezing it along the finger axis (picking-up; all True
+            otherwise), bool [B, 2].
         initial_pose, final_pose: object poses (x, y, z, qx, qy, qz, qw) [B, 7].
         solo_displacement: object displacement in the solo worlds [m], [2, B, 3].
         solo_yaw, solo_tilt: object yaw and tilt in the solo worlds [rad], [2, B].
@@ -248,6 +250,8 @@ class TrialEngine:
         layout.finger_open = self.gripper.finger_travel
         # Closing drives past zero so that the fingers squeeze with their force limit.
         layout.finger_closed = -0.5 * self.gripper.finger_travel
+        if any(g.fingers != (g.palm + 1, g.palm + 2) for g in self._grippers):
+            raise RuntimeError("finger_contact_kernel expects each gripper's fingers right after its palm")
         if (
             layout.finger_coord_1 != layout.drive_coord_1 + 6
             or layout.finger_coord_2 != layout.drive_coord_2 + 6
@@ -278,6 +282,7 @@ class TrialEngine:
         self._angles = wp.zeros((W, 2), dtype=wp.vec3)
         self._held_closed = wp.ones((W, 2), dtype=wp.int32)
         self._held_lifted = wp.ones((W, 2), dtype=wp.int32)
+        self._pinched = wp.zeros((W, 2), dtype=wp.int32)
         self._step = wp.zeros(1, dtype=wp.int32)
         self._displacement = wp.zeros(W, dtype=wp.vec3)
         self._yaw_out = wp.zeros(W, dtype=float)
@@ -580,20 +585,10 @@ class TrialEngine:
                 hold = cfg.grasp_depth - cfg.lift_distance if cfg.picking else cfg.push_depth
                 self._run_phase(name, kind, steps, finger, hold)
                 if name == "close":
-                    wp.launch(
-                        K.finger_gap_kernel,
-                        dim=(self.world_count, 2),
-                        inputs=[L, st.joint_q, self._active, cfg.grasp_min_gap],
-                        outputs=[self._held_closed],
-                    )
+                    self._check_grasp(self._held_closed)
                 st = self.stepper.state
             if cfg.picking:
-                wp.launch(
-                    K.finger_gap_kernel,
-                    dim=(self.world_count, 2),
-                    inputs=[L, st.joint_q, self._active, cfg.grasp_min_gap],
-                    outputs=[self._held_lifted],
-                )
+                self._check_grasp(self._held_lifted)
             wp.launch(
                 K.gather_object_kernel,
                 dim=self.world_count,
@@ -629,6 +624,39 @@ class TrialEngine:
             if self.recorder is not None:
                 self.recorder.end_round(self, p, R, param, outcome)
         return outcome
+
+    def _check_grasp(self, held: wp.array) -> None:
+        """Write into ``held`` [W, 2] which grippers hold the object now (fingers apart and both
+        squeezing it), from the contacts of the last step."""
+        stp, cfg = self.stepper, self.config
+        c = stp.contacts
+        self._pinched.zero_()
+        wp.launch(
+            K.finger_contact_kernel,
+            dim=c.rigid_contact_max,
+            inputs=[
+                self.layout,
+                c.rigid_contact_count,
+                c.rigid_contact_shape0,
+                c.rigid_contact_shape1,
+                c.rigid_contact_point0,
+                c.rigid_contact_point1,
+                c.rigid_contact_normal,
+                c.rigid_contact_margin0,
+                c.rigid_contact_margin1,
+                self.model.shape_body,
+                stp.state.body_q,
+                cfg.grasp_contact_tolerance,
+                math.cos(cfg.grasp_max_normal_angle),
+            ],
+            outputs=[self._pinched],
+        )
+        wp.launch(
+            K.grasp_held_kernel,
+            dim=(self.world_count, 2),
+            inputs=[self.layout, stp.state.joint_q, self._active, cfg.grasp_min_gap, self._pinched],
+            outputs=[held],
+        )
 
     def _check_spawn_contacts(self, flags: wp.array | None = None) -> None:
         """OR ``INVALID_SPAWN_CONTACT`` into ``flags`` (default: the trial's invalid flags) per world."""

@@ -274,6 +274,28 @@ def place_grippers_kernel(
     joint_qd[fd + 1] = 0.0
 
 
+@wp.func
+def contact_separation(
+    c: int,
+    b0: int,
+    b1: int,
+    point0: wp.array[wp.vec3],
+    point1: wp.array[wp.vec3],
+    normal: wp.array[wp.vec3],
+    margin0: wp.array[float],
+    margin1: wp.array[float],
+    body_q: wp.array[wp.transform],
+) -> float:
+    """Signed gap [m] of rigid contact ``c`` between bodies ``b0`` and ``b1`` (-1: static)."""
+    p0 = point0[c]
+    p1 = point1[c]
+    if b0 >= 0:
+        p0 = wp.transform_point(body_q[b0], p0)
+    if b1 >= 0:
+        p1 = wp.transform_point(body_q[b1], p1)
+    return wp.dot(normal[c], p1 - p0) - (margin0[c] + margin1[c])
+
+
 @wp.kernel
 def spawn_contact_kernel(
     contact_count: wp.array[wp.int32],
@@ -309,15 +331,68 @@ def spawn_contact_kernel(
             g1 = 1
     if g0 == 0 and g1 == 0:
         return
-    p0 = point0[c]
-    p1 = point1[c]
-    if b0 >= 0:
-        p0 = wp.transform_point(body_q[b0], p0)
-    if b1 >= 0:
-        p1 = wp.transform_point(body_q[b1], p1)
-    separation = wp.dot(normal[c], p1 - p0) - (margin0[c] + margin1[c])
-    if separation < tolerance:
+    if contact_separation(c, b0, b1, point0, point1, normal, margin0, margin1, body_q) < tolerance:
         wp.atomic_or(invalid, world, INVALID_SPAWN_CONTACT)
+
+
+@wp.kernel
+def finger_contact_kernel(
+    layout: WorldLayout,
+    contact_count: wp.array[wp.int32],
+    shape0: wp.array[wp.int32],
+    shape1: wp.array[wp.int32],
+    point0: wp.array[wp.vec3],
+    point1: wp.array[wp.vec3],
+    normal: wp.array[wp.vec3],
+    margin0: wp.array[float],
+    margin1: wp.array[float],
+    shape_body: wp.array[wp.int32],
+    body_q: wp.array[wp.transform],
+    tolerance: float,
+    min_cos: float,
+    pinched: wp.array2d[wp.int32],
+):
+    """Mark the fingers that squeeze the object: bit 1 (finger on +y) and bit 2 (finger on -y) of
+    ``pinched[world, gripper]`` are set by an object contact within ``tolerance`` [m] whose normal
+    lies within ``acos(min_cos)`` of the gripper's finger axis (palm local y).
+
+    A finger pressed on a lid or on the top of a wall touches the object too, but its contact
+    normal runs along the approach axis: such a contact cannot hold anything up."""
+    c = wp.tid()
+    if c >= contact_count[0]:
+        return
+    b0 = shape_body[shape0[c]]
+    b1 = shape_body[shape1[c]]
+    if b0 < 0 or b1 < 0:
+        return
+    stride = layout.body_stride
+    world = b0 / stride
+    if b1 / stride != world:
+        return
+    local = b0 % stride
+    if local == layout.object_body:
+        local = b1 % stride
+    elif b1 % stride != layout.object_body:
+        return
+    # Each gripper's fingers are the two bodies after its palm (+y finger first).
+    k = int(-1)
+    bit = int(0)
+    if local == layout.palm_body_1 + 1 or local == layout.palm_body_1 + 2:
+        k = 0
+        bit = local - layout.palm_body_1
+    if local == layout.palm_body_2 + 1 or local == layout.palm_body_2 + 2:
+        k = 1
+        bit = local - layout.palm_body_2
+    if k < 0:
+        return
+    if contact_separation(c, b0, b1, point0, point1, normal, margin0, margin1, body_q) > tolerance:
+        return
+    palm = world * stride + layout.palm_body_1
+    if k == 1:
+        palm = world * stride + layout.palm_body_2
+    axis = wp.quat_rotate(wp.transform_get_rotation(body_q[palm]), wp.vec3(0.0, 1.0, 0.0))
+    if wp.abs(wp.dot(normal[c], axis)) >= min_cos:
+        wp.atomic_or(pinched, world, k, bit)
 
 
 @wp.kernel
@@ -382,20 +457,23 @@ def check_settled_kernel(speed: wp.array[wp.vec2], max_speed: float, invalid: wp
 
 
 @wp.kernel
-def finger_gap_kernel(
+def grasp_held_kernel(
     layout: WorldLayout,
     joint_q: wp.array[float],
     active: wp.array2d[wp.int32],
     min_gap: float,
+    pinched: wp.array2d[wp.int32],
     held: wp.array2d[wp.int32],
 ):
-    """1 where an active gripper's fingers stay more than ``min_gap`` [m] apart (something held)."""
+    """1 where an active gripper holds something: its fingers stay more than ``min_gap`` [m] apart
+    and both squeeze the object (``pinched`` bits 1 and 2, from :func:`finger_contact_kernel`).
+    An idle gripper counts as holding, so that solo replays judge the acting one alone."""
     w, k = wp.tid()
     f = finger_coord(layout, w, k)
     gap = joint_q[f] + joint_q[f + 1]
     if active[w, k] == 0:
         held[w, k] = 1
-    elif gap > min_gap:
+    elif gap > min_gap and pinched[w, k] == 3:
         held[w, k] = 1
     else:
         held[w, k] = 0

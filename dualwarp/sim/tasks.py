@@ -53,6 +53,12 @@ class TaskConfig:
     grasp_min_gap: float = 0.004
     """A grasp holds when the fingers stay more than this apart [m] after closing (the released code
     used 0.01 m; dualwarp's walls and rims are 6-10 mm thick, so 4 mm tells a wall from nothing)."""
+    grasp_max_normal_angle: float = math.radians(45.0)
+    """A grasp also needs each finger to touch the object with a contact normal within this angle of
+    the finger axis: a finger jammed on a lid or a wall's top keeps the fingers apart but squeezes
+    nothing (45 deg is the friction cone of the pads' friction coefficient 1)."""
+    grasp_contact_tolerance: float = 0.001
+    """A finger contact counts as touching when its gap is below this [m]."""
     # Success thresholds (paper, Sec. 4.1 and released code).
     min_distance: float = 0.05
     """Pushing / picking-up: the object moves (rises) more than this [m]."""

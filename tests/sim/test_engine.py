@@ -172,3 +172,45 @@ def test_cuda_graph_replay_matches_eager_stepping():
         valid = eager.valid
         assert valid.any()
         torch.testing.assert_close(graphed.final_pose[valid], eager.final_pose[valid], atol=2e-3, rtol=0)
+
+
+def test_a_grasp_holds_only_when_both_fingers_squeeze_the_object():
+    """A 16 mm wall gripped from above: across the wall the fingers pinch it and lift it; along
+    the wall they land on its top and stay apart, which the finger gap alone would call held."""
+    from dualwarp.sim.engine import TrialEngine
+
+    from .conftest import box_variant
+
+    wall = box_variant(0.2, 0.008, 0.05, density=200.0, mu=0.8)
+    engine = TrialEngine([wall], task="picking-up", trial_count=2, device="cpu", solo=False)
+    engine.reset(torch.zeros(2, dtype=torch.int64))
+    across = frame((0.0, 0.0, -1.0), (0.0, 1.0, 0.0))
+    along = frame((0.0, 0.0, -1.0), (1.0, 0.0, 0.0))
+    R = torch.stack([across, along])
+    L = engine.layout
+    gaps = []  # [check][world][gripper] finger gap [m] when the grasp is judged
+
+    def judge(held, check=engine._check_grasp):
+        q = engine.stepper.state.joint_q.numpy()
+        gaps.append([[q[w * L.coord_stride + f] + q[w * L.coord_stride + f + 1]
+                      for f in (L.finger_coord_1, L.finger_coord_2)] for w in range(2)])
+        check(held)
+
+    engine._check_grasp = judge
+    out = engine.run(
+        TrialActions(
+            task_param=torch.tensor([[0.0, 0.0, 1.0]] * 2),
+            p1=torch.tensor([[0.12, 0.0, 0.1]] * 2),
+            R1=R,
+            p2=torch.tensor([[-0.12, 0.0, 0.1]] * 2),
+            R2=R,
+        )
+    )
+    assert out.valid.all()
+    assert out.grasp_closed[0].all() and out.grasp_lifted[0].all()
+    assert out.displacement[0, 2] > 0.05 and out.success[0]
+    assert not out.grasp_closed[1].any() and not out.grasp_lifted[1].any()
+    assert out.displacement[1, 2] < 0.01 and not out.success[1]
+    # After closing, the fingers on the wall's top stand wider apart than those across it.
+    closed = gaps[0]
+    assert min(closed[1]) > max(closed[0]) > engine.config.grasp_min_gap
