@@ -5,7 +5,8 @@
 Each round draws B objects of the split, settles and scans them, and picks two contact points
 from the prior's top points (the RL env's episodes, :class:`dualwarp.rl.env.DualGripperEnv`). The
 same episodes then run once per noise level: both grippers at the untrained policy's mean action,
-:data:`dualwarp.rl.policy.DOWNWARD_GRASPS` (straight down, fingers opening along world x), plus
+:data:`dualwarp.rl.policy.DOWNWARD_GRASPS` (straight down, fingers opening along x of the env's
+contact frame: across the rim at each contact by default, world x with ``--contact-frame world``), plus
 Gaussian noise of that standard deviation on each of the 12 6D components (what the PPO actor's
 exploration, and a stochastic collection, add). Prints, per level, the share of valid trials
 whose pair succeeds, whose two grasps close, and whose two grasps survive the lift, per category
@@ -50,6 +51,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="noise standard deviations of the 6D components")
     p.add_argument("--prior", default="geometric",
                    help="'geometric' (point height) or the path of a trained prior.pt")
+    p.add_argument("--contact-frame", choices=("rim", "world"), default="rim",
+                   help="frame of the grasps: fingers across the rim at each contact, or along world x")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-record", action="store_true", help="print only")
     args = p.parse_args(argv)
@@ -66,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     source = EngineRoundSource("picking-up", config=config, device=device)
     prior = GeometricPrior() if args.prior == "geometric" else load_prior(args.prior, device=source.device)
-    env = DualGripperEnv(source, prior, seed=args.seed)
+    env = DualGripperEnv(source, prior, seed=args.seed, contact_frame=args.contact_frame)
     categories = [e.category for e in source.entries]
     mean = torch.tensor(DOWNWARD_GRASPS, device=source.device).expand(B, 12)
     # counts[std][category] = [valid, success, both closed, both lifted]
@@ -89,7 +92,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"round {r + 1}/{args.rounds} done after {time.perf_counter() - start:.1f} s", flush=True)
 
     dev_name = device_name(device)
-    print(f"\ndevice {dev_name}; {args.rounds} rounds of {B} pairs, split {args.split}, prior {args.prior}")
+    print(f"\ndevice {dev_name}; {args.rounds} rounds of {B} pairs, split {args.split}, prior {args.prior}, "
+          f"contact frame {args.contact_frame}")
     print("| noise std | category | valid | success % | both closed % | both lifted % |")
     print("| ---: | --- | ---: | ---: | ---: | ---: |")
     for std in args.stds:
@@ -102,7 +106,8 @@ def main(argv: list[str] | None = None) -> int:
         if n and not args.no_record:
             append_record("pickup_fixed_grasp_success", s / n, "fraction", dev_name,
                           extra={"noise_std": std, "valid_trials": n, "pairs_per_round": B,
-                                 "rounds": args.rounds, "split": args.split, "prior": args.prior})
+                                 "rounds": args.rounds, "split": args.split, "prior": args.prior,
+                                 "contact_frame": args.contact_frame})
     return 0
 
 

@@ -36,7 +36,7 @@ from dualwarp.data.collect import round_shard
 from dualwarp.data.store import ShardData
 from dualwarp.io import write_atomic
 from dualwarp.models.pointnet2 import PointNet2Config
-from dualwarp.rl.env import DualGripperEnv
+from dualwarp.rl.env import CONTACT_FRAMES, DualGripperEnv
 from dualwarp.rl.options import add_rl_arguments
 from dualwarp.rl.policy import load_policy, make_runner, policy_actions, ppo_config, save_policy, train_policy
 from dualwarp.rl.prior import (
@@ -85,12 +85,19 @@ class RLSamplerConfig:
     CPU, geometric prior, 3 rounds of 32 pairs): fixed top-down grasps succeed in 12.5 % of valid
     trials, 1.7 % with Gaussian noise of std 0.15 on each 6D component, none at 0.5, so sampling
     throws most of a policy's skill away."""
+    contact_frame: str = "rim"
+    """Frame the policy's orientations are read in: ``"rim"`` (turned about z so that x lies across
+    the rim at each contact) or ``"world"`` (see :mod:`dualwarp.rl.env`)."""
     seed: int = 0
     """Seed of the prior's trials and of PPO's episodes."""
 
     def __post_init__(self):
         if self.prior not in ("learned", "geometric"):
             raise ValueError(f"RLSamplerConfig.prior must be 'learned' or 'geometric', got {self.prior!r}")
+        if self.contact_frame not in CONTACT_FRAMES:
+            raise ValueError(
+                f"RLSamplerConfig.contact_frame must be one of {CONTACT_FRAMES}, got {self.contact_frame!r}"
+            )
         if not 0.0 < self.top_fraction <= 1.0:
             raise ValueError(f"RLSamplerConfig.top_fraction must lie in (0, 1], got {self.top_fraction}")
         if self.min_distance < 0.0 or self.prior_rounds < 1 or self.ppo_iterations < 1:
@@ -135,6 +142,7 @@ class RLRoundSource:
                 top_fraction=self.cfg.top_fraction,
                 min_distance=self.cfg.min_distance,
                 seed=self.cfg.seed,
+                contact_frame=self.cfg.contact_frame,
             )
         )
 
@@ -235,7 +243,8 @@ def prepare_sampler(
         log(f"prior: trained on {data.count} single-gripper trials ({stats}) -> {prior_path}")
     t = time.perf_counter()
     env = DualGripperEnv(
-        base, prior, top_fraction=cfg.top_fraction, min_distance=cfg.min_distance, seed=cfg.seed
+        base, prior, top_fraction=cfg.top_fraction, min_distance=cfg.min_distance, seed=cfg.seed,
+        contact_frame=cfg.contact_frame,
     )
     policy_path = rl_dir / "policy.pt"
     if policy_path.exists():
@@ -305,6 +314,7 @@ def rl_sampler_config(args: argparse.Namespace, task: str) -> RLSamplerConfig:
         prior_rounds=args.prior_rounds,
         ppo_iterations=args.ppo_iterations,
         stochastic=args.stochastic,
+        contact_frame=args.contact_frame,
         seed=args.seed,
     )
 

@@ -8,6 +8,13 @@ gripper 1 and gripper 2 (approach, finger; world frame), mapped to rotations by 
 Every step runs one batch of trials on the engine and ends every episode; the next observation is
 a fresh round of objects, scans and contact points.
 
+Contact frames (``contact_frame="rim"``, the default): each gripper's action is read in a frame
+turned about world z so that its x axis lies across the surface at the contact point
+(:func:`rim_finger_axes`: across a rim or a wall top, the thin way), so the untrained actor's mean,
+straight down with the fingers along x (:data:`dualwarp.rl.policy.DOWNWARD_GRASPS`), pinches a rim
+wherever it runs; the fixed world-x finger axis lands the fingers on the top of every wall that
+runs along x. ``contact_frame="world"`` reads the actions in the world frame, as the paper did.
+
 Reward (:func:`trial_reward`, the paper's pick-up reward, batched on the device): 1 for task
 success; else, when the lifted object stayed steady but rose only ``d`` < the success distance,
 ``20 d``; else, when it rose enough but not steadily (rotated), 0.15; plus 0.5 when both grasps
@@ -25,7 +32,19 @@ from tensordict import TensorDict
 
 from dualwarp.models.rotation import rotation_from_6d
 
-__all__ = ["OBS_DIM", "ACTION_DIM", "DualGripperEnv", "RewardConfig", "observation_dim", "trial_reward"]
+__all__ = [
+    "OBS_DIM",
+    "ACTION_DIM",
+    "CONTACT_FRAMES",
+    "DualGripperEnv",
+    "RewardConfig",
+    "observation_dim",
+    "rim_finger_axes",
+    "trial_reward",
+]
+
+CONTACT_FRAMES = ("rim", "world")
+"""Frames the env can read each gripper's action in (see the module docstring)."""
 
 OBS_DIM = 13
 """Observation width of picking-up (the paper's state): object position (3), quaternion (4), p1 (3),
@@ -95,6 +114,64 @@ def trial_reward(outcome, task_config, *, config: RewardConfig | None = None) ->
     return torch.where(outcome.valid, total, torch.zeros_like(total)).float()
 
 
+def rim_finger_axes(
+    points: torch.Tensor,
+    valid: torch.Tensor,
+    contact: torch.Tensor,
+    *,
+    radius: float = 0.03,
+    height: float = 0.02,
+    min_anisotropy: float = 2.0,
+) -> torch.Tensor:
+    """Horizontal finger axes across the surface at contact points: across a rim, the thin way.
+
+    The scan points within ``radius`` (horizontally) and ``height`` (vertically) of the contact
+    spread along a rim or a wall's top and little across it; the axis is the horizontal direction
+    of least spread (the minor axis of their xy covariance). Where fewer than three points are near,
+    or the spread is round (major/minor standard deviation below ``min_anisotropy``, a flat top),
+    the axis is world x. Batched; no host synchronisation.
+
+    Args:
+        points: clouds in the world frame [m], shape [B, N, 3].
+        valid: usable points, bool [B, N].
+        contact: contact points in the world frame [m], shape [B, 3].
+        radius, height: neighbourhood half-sizes [m].
+        min_anisotropy: smallest ratio of the spread's major to minor standard deviation.
+
+    Returns:
+        Unit axes (x, y, 0), shape [B, 3] (sign arbitrary: a parallel gripper is symmetric).
+    """
+    d = points - contact[:, None, :]
+    near = valid & (d[..., :2].norm(dim=-1) < radius) & (d[..., 2].abs() < height)
+    w = near.float()
+    count = w.sum(dim=1)
+    xy = d[..., :2]
+    mean = (w[..., None] * xy).sum(dim=1) / count.clamp_min(1.0)[:, None]
+    c = (xy - mean[:, None, :]) * w[..., None]
+    cxx = (c[..., 0] * c[..., 0]).sum(dim=1)
+    cyy = (c[..., 1] * c[..., 1]).sum(dim=1)
+    cxy = (c[..., 0] * c[..., 1]).sum(dim=1)
+    # Eigen-decomposition of the 2 x 2 covariance in closed form: the major axis is at angle theta.
+    theta = 0.5 * torch.atan2(2.0 * cxy, cxx - cyy)
+    half_sum, half_diff = 0.5 * (cxx + cyy), torch.sqrt((0.5 * (cxx - cyy)) ** 2 + cxy**2)
+    major, minor = half_sum + half_diff, (half_sum - half_diff).clamp_min(0.0)
+    shaped = (count >= 3) & (major > min_anisotropy**2 * minor)
+    across = torch.stack([-torch.sin(theta), torch.cos(theta), torch.zeros_like(theta)], dim=-1)
+    world_x = torch.zeros_like(across)
+    world_x[:, 0] = 1.0
+    return torch.where(shaped[:, None], across, world_x)
+
+
+def yaw_frame(axis: torch.Tensor) -> torch.Tensor:
+    """Rotations about world z taking x to the horizontal unit ``axis`` [B, 3]: shape [B, 3, 3]."""
+    c, s = axis[:, 0], axis[:, 1]
+    zero, one = torch.zeros_like(c), torch.ones_like(c)
+    return torch.stack(
+        [torch.stack([c, -s, zero], -1), torch.stack([s, c, zero], -1), torch.stack([zero, zero, one], -1)],
+        dim=1,
+    )
+
+
 class DualGripperEnv(VecEnv):
     """One-step episodes of dual-gripper trials (``num_envs`` = the source's trials per round).
 
@@ -107,6 +184,7 @@ class DualGripperEnv(VecEnv):
         reward: reward terms.
         seed: seed of the episode draws (episode round r uses ``seed + r``).
         score_chunk: clouds scored by the prior at once (bounds its memory on large batches).
+        contact_frame: ``"rim"`` (actions in each contact's rim frame) or ``"world"``.
     """
 
     def __init__(
@@ -119,7 +197,11 @@ class DualGripperEnv(VecEnv):
         reward: RewardConfig | None = None,
         seed: int = 0,
         score_chunk: int = 256,
+        contact_frame: str = "rim",
     ):
+        if contact_frame not in CONTACT_FRAMES:
+            raise ValueError(f"contact_frame must be one of {CONTACT_FRAMES}, got {contact_frame!r}")
+        self.contact_frame = contact_frame
         self.source = source
         self.prior = prior
         self.top_fraction = float(top_fraction)
@@ -138,6 +220,7 @@ class DualGripperEnv(VecEnv):
             "min_distance": self.min_distance,
             "reward": asdict(self.reward_config),
             "seed": self.seed,
+            "contact_frame": self.contact_frame,
             "prior": prior.describe(),
         }
         self.rounds = 0
@@ -247,6 +330,10 @@ class DualGripperEnv(VecEnv):
         actions = actions.to(self.device).float()
         e = self.episode
         R1, R2 = rotation_from_6d(actions[:, :6]), rotation_from_6d(actions[:, 6:])
+        if self.contact_frame == "rim":
+            cloud, seen = e["observation"].cloud, e["observation"].seen
+            R1 = yaw_frame(rim_finger_axes(cloud.points_world, seen, e["p1"])) @ R1
+            R2 = yaw_frame(rim_finger_axes(cloud.points_world, seen, e["p2"])) @ R2
         usable = e["usable"]
         eye = torch.eye(3, device=self.device).expand(B, 3, 3)
         R1 = torch.where(usable[:, None, None], R1, eye)

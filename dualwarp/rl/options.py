@@ -38,6 +38,9 @@ def add_rl_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     )
     g.add_argument("--prior-rounds", type=int, default=4, help="rounds of single-gripper trials")
     g.add_argument("--ppo-iterations", type=int, default=100, help="PPO iterations if no policy")
+    g.add_argument("--contact-frame", choices=("rim", "world"), default="rim",
+                   help="frame the policy's orientations are read in: turned about z to lie across the "
+                   "rim at each contact (default), or the world frame (the paper's)")
     g.add_argument("--stochastic", action="store_true",
                    help="collect with actions sampled from the policy's Gaussian (default: its mean)")
     return p

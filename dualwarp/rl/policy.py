@@ -177,6 +177,7 @@ def save_policy(path: str | os.PathLike, runner: OnPolicyRunner, *, info: dict |
         "version": 1,
         "config": copy.deepcopy(getattr(runner, "dualwarp_config", runner.cfg)),
         "iteration": int(runner.current_learning_iteration),
+        "contact_frame": getattr(runner.env, "contact_frame", "world"),
         "state": runner.alg.save(),
         "info": dict(info or {}),
     }
@@ -189,8 +190,8 @@ def load_policy(path: str | os.PathLike, env, *, log_dir: str | os.PathLike | No
     """A runner on ``env`` with the networks and optimiser of the checkpoint at ``path``.
 
     Raises:
-        FileNotFoundError: no file. ValueError: not a dualwarp policy checkpoint, or one for
-        other observation / action sizes.
+        FileNotFoundError: no file. ValueError: not a dualwarp policy checkpoint, one for other
+        observation / action sizes, or one whose actions are read in another contact frame.
     """
     path = Path(path)
     if not path.is_file():
@@ -201,6 +202,12 @@ def load_policy(path: str | os.PathLike, env, *, log_dir: str | os.PathLike | No
         raise ValueError(f"{path}: not a readable policy checkpoint ({e})") from e
     if not isinstance(d, dict) or d.get("format") != POLICY_FORMAT or d.get("version") != 1:
         raise ValueError(f"{path}: not a {POLICY_FORMAT} version 1 checkpoint")
+    frame = d.get("contact_frame", "world")  # checkpoints before contact frames acted in the world frame
+    if frame != getattr(env, "contact_frame", "world"):
+        raise ValueError(
+            f"{path}: the policy's actions are in the {frame!r} contact frame, the env reads them in "
+            f"{env.contact_frame!r} (pass contact_frame={frame!r}, or train a new policy)"
+        )
     runner = make_runner(env, d["config"], log_dir=log_dir)
     try:
         runner.alg.load(d["state"], None, True)

@@ -12,7 +12,16 @@ from dualwarp.data.collect import collect
 from dualwarp.data.store import InteractionStore
 from dualwarp.models.rotation import rotation_to_6d
 from dualwarp.rl.collect import RLRoundSource, RLSamplerConfig
-from dualwarp.rl.env import ACTION_DIM, OBS_DIM, DualGripperEnv, RewardConfig, observation_dim, trial_reward
+from dualwarp.rl.env import (
+    ACTION_DIM,
+    OBS_DIM,
+    DualGripperEnv,
+    RewardConfig,
+    observation_dim,
+    rim_finger_axes,
+    trial_reward,
+    yaw_frame,
+)
 from dualwarp.rl.policy import (
     DOWNWARD_GRASPS,
     load_policy,
@@ -60,6 +69,37 @@ def test_reward_terms():
     # Other tasks earn the success term only.
     push = trial_reward(out, default_task_config("pushing"))
     torch.testing.assert_close(push, torch.tensor([1.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+
+
+def test_rim_finger_axes_lie_across_rims_and_walls():
+    g = torch.Generator().manual_seed(0)
+    # A ring rim of radius 0.15 m and 8 mm width, and a straight wall top along y; 2,000 points each.
+    angle = torch.rand(2000, generator=g) * 2 * math.pi
+    radius = 0.15 + (torch.rand(2000, generator=g) - 0.5) * 0.008
+    ring = torch.stack([radius * angle.cos(), radius * angle.sin(), torch.full_like(angle, 0.3)], -1)
+    wall = torch.stack([
+        (torch.rand(2000, generator=g) - 0.5) * 0.008 + 0.05,
+        (torch.rand(2000, generator=g) - 0.5) * 0.4,
+        torch.full((2000,), 0.2),
+    ], -1)
+    flat = torch.cat([(torch.rand(2000, 2, generator=g) - 0.5) * 0.4, torch.full((2000, 1), 0.1)], -1)
+    points = torch.stack([ring, ring, wall, flat])
+    valid = torch.ones(4, 2000, dtype=torch.bool)
+    valid[1, :] = False  # nothing seen near the contact: world x
+    at = math.radians(60.0)
+    contact = torch.tensor([[0.15 * math.cos(at), 0.15 * math.sin(at), 0.3], [0.15, 0.0, 0.3],
+                            [0.05, 0.03, 0.2], [0.0, 0.0, 0.1]])
+    axes = rim_finger_axes(points, valid, contact)
+    torch.testing.assert_close(axes.norm(dim=1), torch.ones(4))
+    assert axes[:, 2].abs().max() == 0.0
+    radial = torch.tensor([math.cos(at), math.sin(at)])
+    assert abs(float(axes[0, :2] @ radial)) > math.cos(math.radians(10.0))  # across the ring: radial
+    torch.testing.assert_close(axes[1], torch.tensor([1.0, 0.0, 0.0]))
+    assert abs(float(axes[2, 0])) > math.cos(math.radians(10.0))  # across the wall along y: x
+    torch.testing.assert_close(axes[3], torch.tensor([1.0, 0.0, 0.0]))  # a flat top: no rim
+    R = yaw_frame(axes)
+    torch.testing.assert_close(R @ R.transpose(1, 2), torch.eye(3).expand(4, 3, 3), atol=1e-6, rtol=0)
+    torch.testing.assert_close(R[:, :, 0], axes)
 
 
 @pytest.fixture(scope="module")
@@ -116,6 +156,9 @@ def test_two_ppo_iterations_and_policy_round_trip(env, tmp_path):
     torch.testing.assert_close(a, b)
     for k, v in runner.alg.actor.state_dict().items():
         torch.testing.assert_close(v, loaded.alg.actor.state_dict()[k])
+    world = DualGripperEnv(env.source, env.prior, seed=3, contact_frame="world")
+    with pytest.raises(ValueError, match="'rim' contact frame"):
+        load_policy(path, world)
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="junk.pt"):
         load_policy(tmp_path / "junk.pt", env)

@@ -40,6 +40,8 @@ def test_bad_settings_are_refused():
         RLSamplerConfig(top_fraction=0.0)
     with pytest.raises(ValueError, match="prior"):
         RLSamplerConfig(prior="magic")
+    with pytest.raises(ValueError, match="contact_frame"):
+        RLSamplerConfig(contact_frame="camera")
 
 
 def test_options_import_without_torch():
