@@ -625,27 +625,34 @@ class TrialEngine:
                 self.recorder.end_round(self, p, R, param, outcome)
         return outcome
 
+    def _contact_inputs(self) -> list:
+        """The kernel inputs every contact check takes: the contacts of the last collision pass
+        (count, shapes, points, normal, margins), each shape's body, and the body poses."""
+        c = self.stepper.contacts
+        return [
+            c.rigid_contact_count,
+            c.rigid_contact_shape0,
+            c.rigid_contact_shape1,
+            c.rigid_contact_point0,
+            c.rigid_contact_point1,
+            c.rigid_contact_normal,
+            c.rigid_contact_margin0,
+            c.rigid_contact_margin1,
+            self.model.shape_body,
+            self.stepper.state.body_q,
+        ]
+
     def _check_grasp(self, held: wp.array) -> None:
         """Write into ``held`` [W, 2] which grippers hold the object now (fingers apart and both
         squeezing it), from the contacts of the last step."""
-        stp, cfg = self.stepper, self.config
-        c = stp.contacts
+        cfg = self.config
         self._pinched.zero_()
         wp.launch(
             K.finger_contact_kernel,
-            dim=c.rigid_contact_max,
+            dim=self.stepper.contacts.rigid_contact_max,
             inputs=[
                 self.layout,
-                c.rigid_contact_count,
-                c.rigid_contact_shape0,
-                c.rigid_contact_shape1,
-                c.rigid_contact_point0,
-                c.rigid_contact_point1,
-                c.rigid_contact_normal,
-                c.rigid_contact_margin0,
-                c.rigid_contact_margin1,
-                self.model.shape_body,
-                stp.state.body_q,
+                *self._contact_inputs(),
                 cfg.grasp_contact_tolerance,
                 math.cos(cfg.grasp_max_normal_angle),
             ],
@@ -654,7 +661,7 @@ class TrialEngine:
         wp.launch(
             K.grasp_held_kernel,
             dim=(self.world_count, 2),
-            inputs=[self.layout, stp.state.joint_q, self._active, cfg.grasp_min_gap, self._pinched],
+            inputs=[self.layout, self.stepper.state.joint_q, self._active, cfg.grasp_min_gap, self._pinched],
             outputs=[held],
         )
 
@@ -662,24 +669,10 @@ class TrialEngine:
         """OR ``INVALID_SPAWN_CONTACT`` into ``flags`` (default: the trial's invalid flags) per world."""
         stp = self.stepper
         stp.collision.collide(stp.state, stp.contacts)
-        c = stp.contacts
         wp.launch(
             K.spawn_contact_kernel,
-            dim=c.rigid_contact_max,
-            inputs=[
-                c.rigid_contact_count,
-                c.rigid_contact_shape0,
-                c.rigid_contact_shape1,
-                c.rigid_contact_point0,
-                c.rigid_contact_point1,
-                c.rigid_contact_normal,
-                c.rigid_contact_margin0,
-                c.rigid_contact_margin1,
-                self.model.shape_body,
-                stp.state.body_q,
-                self.layout.body_stride,
-                self.config.spawn_contact_tolerance,
-            ],
+            dim=stp.contacts.rigid_contact_max,
+            inputs=[*self._contact_inputs(), self.layout.body_stride, self.config.spawn_contact_tolerance],
             outputs=[self._invalid if flags is None else flags],
         )
 
