@@ -12,7 +12,8 @@ kinematic gripper has infinite strength, so pressing an object into the ground o
 gripper makes the contact solver explode or tunnel, whereas a drive behaves like a robot arm under
 impedance control, stalls against what it cannot move, and keeps contact forces plausible. The
 palm's weight is cancelled by MuJoCo gravity compensation, so the drive only fights contacts.
-Each finger is a prismatic link on the palm, position-driven with the Franka Hand's 70 N limit.
+Each finger is a prismatic link on the palm, position-driven with a force limit (``finger_force``,
+20 N: the Franka Hand allows 70 N, which tilts buckets more and presses 2.8 mm into thin walls).
 """
 
 from __future__ import annotations
