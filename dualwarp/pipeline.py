@@ -31,9 +31,9 @@ import time
 from pathlib import Path
 
 from dualwarp.io import write_atomic
+from dualwarp.tasks import get_task, task_names
 
 STAGE_ORDER = ("scenes", "data", "train", "where2act", "adapt", "evaluate")
-SHORT_TASK = {"pushing": "push", "rotating": "rotate", "toppling": "topple", "picking-up": "pickup"}
 
 _SMOKE = {
     "device": "cpu",
@@ -256,7 +256,7 @@ def _stage_data(run_dir: Path, cfg: dict) -> dict:
     )
     source = EngineRoundSource(cfg["task"], config=src_cfg, catalog=_catalog(run_dir), device=cfg["device"])
     extra = {}
-    if cfg["task"] == "picking-up" and d.get("rl") is not None:
+    if get_task(cfg["task"]).grasps and d.get("rl") is not None:
         # The paper's RL-augmented sampling for picking-up (random pick-ups almost never succeed).
         from dualwarp.rl.collect import RLSamplerConfig, prepare_sampler
 
@@ -447,10 +447,7 @@ def run_pipeline(
     Raises:
         PipelineError: ``run_dir`` holds a run of another configuration.
     """
-    from dualwarp.data.sampling import TASKS
-
-    if task not in TASKS:
-        raise ValueError(f"unknown task {task!r}; expected one of {TASKS}")
+    get_task(task)  # a registered task, or a ValueError naming them
     run_dir = Path(run_dir)
     cfg = preset_config(task, preset, overrides)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -496,7 +493,7 @@ def run_pipeline(
 
             total = sum(float(json.loads(_marker(run_dir, s).read_text())["seconds"]) for s in STAGE_ORDER)
             append_record(
-                f"pipeline_{SHORT_TASK[task]}_{preset}_minutes",
+                f"pipeline_{get_task(task).label_name}_{preset}_minutes",
                 total / 60.0,
                 "min",
                 device_name(cfg["device"] or ("cuda" if _cuda() else "cpu")),
@@ -526,7 +523,7 @@ def register(subparsers) -> argparse.ArgumentParser:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--task", required=True, choices=tuple(SHORT_TASK))
+    p.add_argument("--task", required=True, choices=task_names())
     p.add_argument("--preset", default="smoke", choices=tuple(PRESETS))
     p.add_argument("--run-dir", required=True, help="directory of the run (resumed when it exists)")
     p.add_argument(

@@ -18,13 +18,14 @@ import sys
 from dataclasses import fields
 
 from dualwarp.adaptation import AdaptationConfig, adapt
+from dualwarp.tasks import task_names
 
 _SKIP = {"proposal", "task_overrides"}
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--task", required=True, choices=("pushing", "rotating", "toppling", "picking-up"))
+    p.add_argument("--task", required=True, choices=task_names())
     p.add_argument("--perception", required=True, help="training run directory (all stages finished)")
     p.add_argument("--out", required=True, help="adaptation directory (resumed when it exists)")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")

@@ -31,9 +31,10 @@ import sys
 import textwrap
 from dataclasses import dataclass, fields
 
-from dualwarp.models.networks import TASKS, NetworkConfig
+from dualwarp.models.networks import NetworkConfig
 from dualwarp.models.pointnet2 import PointNet2Config
 from dualwarp.models.training import STAGE_CONFIGS, STAGES, default_stage_config, train_perception
+from dualwarp.tasks import task_names
 
 
 @dataclass
@@ -109,8 +110,8 @@ def parse_args(argv: list[str] | None = None) -> Args:
         parser.error("--out is required")
     if bool(args.data) == args.synthetic:
         parser.error("give either --data DIR or --synthetic")
-    if args.task not in TASKS:
-        parser.error(f"--task must be one of {TASKS}")
+    if args.task not in task_names():
+        parser.error(f"--task must be one of {task_names()}")
     return args
 
 

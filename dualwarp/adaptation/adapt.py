@@ -23,7 +23,6 @@ from __future__ import annotations
 import datetime as _dt
 import io
 import json
-import math
 import os
 import time
 from dataclasses import asdict, dataclass, field
@@ -41,6 +40,7 @@ from dualwarp.models.checkpoint import (
     stage_checkpoint_path,
 )
 from dualwarp.models.rotation import rotation_to_6d
+from dualwarp.tasks import get_task
 
 STATE_NAME = "state.pt"
 ITEM_KEYS = ("pcs", "task", "p1", "p2", "R1", "R2", "success", "p1_index", "p2_index")
@@ -79,8 +79,8 @@ class AdaptationConfig:
     proposal: dict = field(default_factory=dict)
     """Fields of :class:`dualwarp.models.inference.ProposalConfig` for the proposals."""
     task_overrides: dict = field(default_factory=dict)
-    """Fields of :class:`dualwarp.sim.tasks.TaskConfig` to override (picking-up defaults to the
-    collection's 3 deg steady threshold, as in data collection)."""
+    """Fields of :class:`dualwarp.tasks.TaskConfig` to override, on top of the task's collection
+    protocol (picking-up: the 3 deg steady threshold, as in data collection)."""
     seed: int = 0
     """Seed of the states, proposals and batch orders."""
 
@@ -211,11 +211,8 @@ def adapt(
     entries = list(catalog.assets(task, cfg.split))
     if not entries:
         raise ValueError(f"adapt: the catalog has no {cfg.split!r} assets for task {task!r}")
-    overrides = {"steady_tilt": math.radians(3.0)} if task == "picking-up" else {}
-    overrides.update(cfg.task_overrides)
-    from dualwarp.sim.tasks import default_task_config
-
-    task_cfg = default_task_config(task, **overrides)
+    spec = get_task(task)
+    task_cfg = spec.collection_protocol(**cfg.task_overrides)
     B = cfg.states_per_round
     rounds_run = 0
     engine = scanner = None
@@ -237,11 +234,9 @@ def adapt(
         cams = sample_cameras(B, target=object_centres(pose, heights[obj]), config=camera,
                               generator=g, device=dev)
         cloud = sample_cloud(scanner.scan(obj, pose, cams), cfg.points)
-        from dualwarp.data.sampling import sample_task
-
-        task_cb = sample_task(task, B, generator=g, device=dev)
+        task_cb = spec.sample(B, generator=g, device=dev)
         base = cloud.base_rotation
-        task_world = task_cb if task == "rotating" else (base @ task_cb[..., None])[..., 0]
+        task_world = spec.turn(task_cb, base)
         # 2. proposals of M1 + M2 (camera-base frame)
         prop = propose(nets, cloud.points, task_cb, config=pcfg, generator=g)
         rows = torch.arange(B, device=dev)

@@ -21,7 +21,7 @@ import tempfile
 import time
 
 from dualwarp.bench.records import append_record
-from dualwarp.data.store import TASKS
+from dualwarp.tasks import TASKS
 
 SHORT = {"pushing": "push", "rotating": "rotate", "toppling": "topple", "picking-up": "pickup"}
 

@@ -13,7 +13,7 @@ import json
 import math
 import os
 
-from dualwarp.data.store import TASKS
+from dualwarp.tasks import task_names
 
 DEFAULTS = {
     # (pairs per round, points per scan) by device kind
@@ -33,7 +33,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
             "any moment and started again with the same arguments, it resumes where it stopped."
         ),
     )
-    p.add_argument("--task", required=True, choices=TASKS, help="task to collect")
+    p.add_argument("--task", required=True, choices=task_names(), help="task to collect")
     p.add_argument(
         "--positives", required=True, type=int, metavar="N", help="positives DIR must hold at the end"
     )

@@ -35,9 +35,9 @@ from dualwarp.data.store import (
     InteractionStore,
     ShardData,
     category_stats,
-    task_dim,
 )
 from dualwarp.models.rotation import rotation_to_6d
+from dualwarp.tasks import get_task
 
 
 class RoundSource(Protocol):
@@ -265,7 +265,7 @@ def collect_sharded(
     if world == 1:
         return collect(source, out, positives=positives, seed=seed, keep_negatives=keep_negatives,
                        max_rounds=max_rounds, max_seconds=max_seconds, progress=progress)
-    task_dim(source.task)
+    get_task(source.task)
     config = dict(source.config())
     config.update(seed=int(seed), keep_negatives=float(keep_negatives))
     root = prepare_sharded(out, task=source.task, config=config, world=world, positives=positives,
@@ -387,9 +387,9 @@ class EngineSourceConfig:
     ``direction_tolerance`` (30 deg; 45 deg for picking-up), which calls more solos successful and
     so keeps fewer, surer collaborative positives. The released collection uses 5 deg."""
     task_overrides: dict = field(default_factory=dict)
-    """Fields of :class:`dualwarp.sim.tasks.TaskConfig` to override. Picking-up collects with
-    ``steady_tilt`` = 3 deg (the released code's collection threshold; 10 deg is for evaluation)
-    unless overridden here."""
+    """Fields of :class:`dualwarp.tasks.TaskConfig` to override, on top of the task's collection
+    protocol (:meth:`dualwarp.tasks.Task.collection_protocol`: picking-up collects with ``steady_tilt``
+    = 3 deg, the released code's collection threshold; 10 deg is for evaluation)."""
 
 
 ADDED_SOURCE_SETTINGS = {"solo_replays": "all", "solo_check_trials": None, "solo_direction_tolerance": None}
@@ -433,7 +433,6 @@ class EngineRoundSource:
         from dualwarp.sensing.scan import Scanner
         from dualwarp.sim.engine import TrialEngine
         from dualwarp.sim.physics import PhysicsConfig
-        from dualwarp.sim.tasks import default_task_config
 
         self.task = task
         self.cfg = config or EngineSourceConfig()
@@ -458,9 +457,7 @@ class EngineRoundSource:
         self.entries: Sequence = list(catalog.assets(task, self.cfg.split))
         if not self.entries:
             raise ValueError(f"catalog has no {self.cfg.split!r} assets for task {task!r}")
-        overrides = {"steady_tilt": math.radians(3.0)} if task == "picking-up" else {}
-        overrides.update(self.cfg.task_overrides)
-        self.task_config = default_task_config(task, **overrides)
+        self.task_config = get_task(task).collection_protocol(**self.cfg.task_overrides)
         tolerance = self.cfg.solo_direction_tolerance
         if tolerance is not None and not 0.0 < float(tolerance) <= math.pi:
             raise ValueError(f"solo_direction_tolerance must lie in (0, pi] rad, got {tolerance}")
@@ -609,17 +606,15 @@ class EngineRoundSource:
             ``(outcome, task, task_world)``.
         """
         from dualwarp.sim.engine import rejudge
-        from dualwarp.sim.success import hindsight_task_param
 
         if self.cfg.task_labels == "drawn":
             return outcome, task, task_world
-        task_world = hindsight_task_param(self.task, outcome.displacement, outcome.yaw,
-                                          outcome.tilt_direction, fallback=task_world)
+        spec = get_task(self.task)
+        task_world = spec.hindsight(outcome.displacement, outcome.yaw, outcome.tilt_direction,
+                                    fallback=task_world)
         outcome = rejudge(outcome, self.task_config, task_world, solo=self.engine.solo,
                           solo_config=self.solo_task_config)
-        if self.task == "rotating":
-            return outcome, task_world, task_world
-        return outcome, (base.transpose(1, 2) @ task_world[:, :, None])[:, :, 0], task_world
+        return outcome, spec.turn(task_world, base.transpose(1, 2)), task_world
 
     def _world_actions(self, cloud: Any, inter: Any) -> Any:
         """World-frame engine actions of camera-base ``inter`` on ``cloud`` (identity rotations
@@ -631,7 +626,7 @@ class EngineRoundSource:
         rows = torch.arange(B, device=base.device)
         usable = inter.valid[:, None, None]
         eye = torch.eye(3, device=base.device).expand(B, 3, 3)
-        task_world = inter.task if self.task == "rotating" else (base @ inter.task[:, :, None])[:, :, 0]
+        task_world = get_task(self.task).turn(inter.task, base)
         return TrialActions(
             task_param=task_world,
             p1=cloud.points_world[rows, inter.index1], R1=torch.where(usable, base @ inter.R1, eye),

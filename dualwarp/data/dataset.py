@@ -53,8 +53,8 @@ import torch
 from torch.utils.data import Dataset, Sampler
 
 from dualwarp.data.parts import open_dataset
-from dualwarp.data.store import task_dim
-from dualwarp.sim.tasks import TaskConfig, default_task_config
+from dualwarp.tasks import TaskConfig, get_task
+from dualwarp.tasks.base import yaw_matrix
 
 KIND_POSITIVE = 0
 KIND_PERTURBED = 1
@@ -63,28 +63,11 @@ KIND_INVALID = 3
 KIND_NAMES = ("positive", "perturbed", "failure", "invalid")
 
 
-def _yaw_rotate(v: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
-    """Rotate vectors ``v`` [..., 3] about z by ``yaw`` [...] [rad]."""
-    c, s = torch.cos(yaw), torch.sin(yaw)
-    x, y = v[..., 0], v[..., 1]
-    return torch.stack([c * x - s * y, s * x + c * y, v[..., 2]], dim=-1)
-
-
-def _angle(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Angle between vectors [..., 3] [rad]; pi where either is (near) zero, as the success check does."""
-    na, nb = a.norm(dim=-1), b.norm(dim=-1)
-    cos = (a * b).sum(-1) / (na * nb).clamp_min(1e-12)
-    ang = torch.acos(cos.clamp(-1.0, 1.0))
-    return torch.where((na < 1e-9) | (nb < 1e-9), torch.full_like(ang, math.pi), ang)
-
-
 def default_task_candidates(task: str, original: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
     """Candidate perturbed tasks, one per row of ``original`` [n, D] (CPU): the collection
-    sampler's :func:`dualwarp.data.sampling.perturb_task` (the released code's rule: at least
-    30 deg away for pushing/toppling, 20 deg for rotating, 45 deg for picking-up)."""
-    from dualwarp.data.sampling import perturb_task
-
-    return perturb_task(task, original, generator=generator)
+    task's :meth:`dualwarp.tasks.Task.perturb` (the released code's rule: at least 30 deg away for
+    pushing/toppling, 20 deg for rotating, 45 deg for picking-up)."""
+    return get_task(task).perturb(original, generator=generator)
 
 
 def perturbed_tasks(
@@ -118,6 +101,7 @@ def perturbed_tasks(
         RuntimeError: some row found no acceptable candidate (the task distribution is too
             narrow for the tolerance).
     """
+    spec = get_task(task)
     P, D = original.shape
     out = original.clone()
     todo = torch.arange(P)
@@ -129,19 +113,7 @@ def perturbed_tasks(
         repeated = orig.expand(n, draws, D).reshape(n * draws, D)
         cand = candidates(task, repeated, generator).reshape(n, draws, D)
         mot = motion[todo][:, None, :]
-        if task == "rotating":
-            theta, yaw = cand[..., 0], mot[..., 0]
-            tol = config.rotation_tolerance
-            fails = (yaw * theta <= 0.0) | ((yaw - theta).abs() >= tol)
-            ok = fails & ((theta - orig[..., 0]).abs() >= tol)
-        else:
-            tol = config.direction_tolerance
-            if task in ("pushing", "toppling"):
-                flat = torch.tensor([1.0, 1.0, 0.0])
-                c, m, o = cand * flat, mot * flat, orig * flat
-            else:
-                c, m, o = cand, mot, orig
-            ok = (_angle(c, m) >= tol) & (_angle(c, o) >= tol)
+        ok = spec.is_negative(cand, mot, orig, config)
         has = ok.any(dim=1)
         first = ok.float().argmax(dim=1)
         rows = todo[has]
@@ -189,8 +161,8 @@ class InteractionDataset(Dataset):
         self.store = open_dataset(root, task=task, verify=verify)
         """The :class:`InteractionStore` or :class:`dualwarp.data.parts.MultiStore` read."""
         self.task = self.store.task
-        self.task_dim = task_dim(self.task)
-        self.config = config or default_task_config(self.task)
+        self.task_dim = get_task(self.task).param_dim
+        self.config = config or get_task(self.task).protocol()
         if self.config.task != self.task:
             raise ValueError(f"config is for {self.config.task!r}, dataset task is {self.task!r}")
         data = self.store.read_all(scenes=in_memory)
@@ -236,12 +208,9 @@ class InteractionDataset(Dataset):
         rows = self.positive_rows
         trials = self.trials
         yaw = cambase_yaw[trials["scene"][rows]]
-        if self.task == "rotating":
-            motion = trials["yaw"][rows][:, None]
-        else:
-            key = "tilt_direction" if self.task == "toppling" else "displacement"
-            world = trials[key][rows]
-            motion = _yaw_rotate(world, -yaw)  # world -> camera-base (a rotation about z by -yaw)
+        spec = get_task(self.task)
+        world = spec.label(trials["displacement"][rows], trials["yaw"][rows], trials["tilt_direction"][rows])
+        motion = spec.turn(world, yaw_matrix(-yaw))  # world -> camera-base (a rotation about z by -yaw)
         g = torch.Generator().manual_seed(int(seed))
         return perturbed_tasks(
             self.task, trials["task"][rows], motion, config=self.config, generator=g,

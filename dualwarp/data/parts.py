@@ -35,7 +35,6 @@ import torch
 from dualwarp.data.store import (
     FORMAT,
     MANIFEST_NAME,
-    TASKS,
     TRIAL_FIELDS,
     DatasetError,
     InteractionStore,
@@ -44,6 +43,7 @@ from dualwarp.data.store import (
     merge_stats,
 )
 from dualwarp.io import write_atomic
+from dualwarp.tasks import task_names
 
 PARTS_NAME = "parts.json"
 PARTS_FORMAT = FORMAT + "-parts"
@@ -101,7 +101,7 @@ def _read_index(root: Path) -> dict:
         raise DatasetError(f"{path}: not a {PARTS_FORMAT} index")
     if index.get("version") != PARTS_VERSION:
         raise DatasetError(f"{path}: index version {index.get('version')!r}, expected {PARTS_VERSION}")
-    if index.get("task") not in TASKS:
+    if index.get("task") not in task_names():
         raise DatasetError(f"{path}: unknown task {index.get('task')!r}")
     world = index.get("world_size")
     if not isinstance(world, int) or world < 2:
@@ -129,7 +129,7 @@ def prepare_sharded(root: str | os.PathLike, *, task: str, config: dict, world: 
 
     Args:
         root: the sharded dataset directory (created if absent).
-        task: one of ``TASKS``.
+        task: a registered task name.
         config: the common collection config (JSON-serialisable; no rank keys).
         world: number of ranks W (>= 2).
         positives: positives the whole dataset must hold at the end.

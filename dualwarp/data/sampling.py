@@ -11,20 +11,9 @@ A random interaction (released DualAfford code, ``collect_data.py`` / ``utils.ca
   hemisphere); here the half-normal is truncated at ``max_deviation`` (default 90 deg) by
   inverse-CDF sampling, so every approach points into the surface.
 
-Task parameters (:func:`sample_task`), in the frame of the points (world or camera-base; both
-are z up, and every distribution here is invariant under rotations about z):
-
-* ``pushing`` -- a horizontal unit vector, uniform azimuth;
-* ``rotating`` -- a signed angle [rad], magnitude uniform in [10, 50] deg (the success check
-  needs more than 10 deg; the released code's task range is (-50, 50) deg), random sign;
-* ``toppling`` -- a horizontal unit vector, uniform azimuth;
-* ``picking-up`` -- a unit vector uniform in a cone of half-angle 30 deg about +z ("mostly up").
-
-In the released collection the task of a trial is its *observed* motion, so a random trial
-needs no task up front; :func:`sample_task` serves evaluation configurations and the random
-baseline, and :func:`perturb_task` the task-perturbed negatives of the released dataset
-(a task at least 30 deg (pushing, toppling), 20 deg (rotating, within (-50, 50) deg) or
-45 deg (picking-up) away from the observed one).
+The task parameter comes from the task's module (:meth:`dualwarp.tasks.Task.sample`); in the
+released collection the task of a trial is its *observed* motion, so a random trial needs no task up
+front and the drawn one serves only as the fallback of the hindsight label.
 """
 
 from __future__ import annotations
@@ -34,32 +23,16 @@ from dataclasses import dataclass, fields
 
 import torch
 
+from dualwarp.tasks import get_task
+from dualwarp.tasks.base import orthonormal_basis, unit
+
 __all__ = [
-    "TASKS",
     "Interactions",
     "OrientationConfig",
-    "TaskConfig",
-    "orthonormal_basis",
-    "perturb_task",
     "sample_contact_pairs",
     "sample_interactions",
     "sample_orientations",
-    "sample_task",
-    "task_dim",
 ]
-
-TASKS = ("pushing", "rotating", "toppling", "picking-up")
-
-
-def _check_task(task: str) -> None:
-    if task not in TASKS:
-        raise ValueError(f"task must be one of {TASKS}, got {task!r}")
-
-
-def task_dim(task: str) -> int:
-    """Length of the task parameter: 1 for rotating (an angle), else 3 (a unit vector)."""
-    _check_task(task)
-    return 1 if task == "rotating" else 3
 
 
 @dataclass
@@ -78,39 +51,6 @@ class OrientationConfig:
             raise ValueError(
                 f"OrientationConfig.max_deviation must lie in (0, pi/2] [rad], got {self.max_deviation}"
             )
-
-
-@dataclass
-class TaskConfig:
-    """Ranges of the random task parameters."""
-
-    rotate_min: float = math.radians(10.0)
-    """Smallest rotation magnitude [rad]."""
-    rotate_max: float = math.radians(50.0)
-    """Largest rotation magnitude [rad]."""
-    pickup_cone: float = math.radians(30.0)
-    """Half-angle of the cone about +z of pick-up directions [rad]."""
-    perturb_angle: dict | None = None
-    """Smallest angle [rad] between a perturbed and the original task, per task name; default the
-    released code's 30 deg (pushing, toppling), 20 deg (rotating), 45 deg (picking-up)."""
-
-    def __post_init__(self):
-        if not 0.0 <= self.rotate_min <= self.rotate_max:
-            raise ValueError(
-                f"TaskConfig needs 0 <= rotate_min <= rotate_max, got {self.rotate_min}, {self.rotate_max}"
-            )
-        if not 0.0 <= self.pickup_cone <= math.pi:
-            raise ValueError(f"TaskConfig.pickup_cone must lie in [0, pi] [rad], got {self.pickup_cone}")
-        default = {
-            "pushing": math.radians(30.0),
-            "rotating": math.radians(20.0),
-            "toppling": math.radians(30.0),
-            "picking-up": math.radians(45.0),
-        }
-        default.update(self.perturb_angle or {})
-        for name in default:
-            _check_task(name)
-        self.perturb_angle = default
 
 
 @dataclass
@@ -143,24 +83,6 @@ class Interactions:
                                for f in fields(self)})
 
 
-def orthonormal_basis(n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Two unit vectors completing unit vectors ``n`` [B, 3] to a right-handed frame (b1, b2, n).
-
-    Branch-free construction of Duff et al. (2017), continuous except at n_z = -1 exactly.
-    """
-    x, y, z = n.unbind(-1)
-    sign = torch.where(z >= 0, torch.ones_like(z), -torch.ones_like(z))
-    a = -1.0 / (sign + z)
-    b = x * y * a
-    b1 = torch.stack([1.0 + sign * x * x * a, sign * b, -sign * x], dim=-1)
-    b2 = torch.stack([b, sign + y * y * a, -y], dim=-1)
-    return b1, b2
-
-
-def _unit(v: torch.Tensor) -> torch.Tensor:
-    return v / v.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-
-
 def sample_orientations(
     normals: torch.Tensor,
     *,
@@ -183,7 +105,7 @@ def sample_orientations(
     config = config or OrientationConfig()
     B = normals.shape[0]
     dev, dt = normals.device, normals.dtype
-    inward = -_unit(normals)
+    inward = -unit(normals)
     u = torch.rand(3, B, generator=generator, device=dev, dtype=dt)
     # truncated half-normal by inverse CDF: P(|X| < t) = erf(t / (sigma sqrt 2))
     s = config.deviation_std * math.sqrt(2.0)
@@ -192,10 +114,10 @@ def sample_orientations(
     e1, e2 = orthonormal_basis(inward)
     phi = 2.0 * math.pi * u[1]
     tilt = phi.cos()[:, None] * e1 + phi.sin()[:, None] * e2
-    approach = _unit(deviation.cos()[:, None] * inward + deviation.sin()[:, None] * tilt)
+    approach = unit(deviation.cos()[:, None] * inward + deviation.sin()[:, None] * tilt)
     f1, f2 = orthonormal_basis(approach)
     psi = 2.0 * math.pi * u[2]
-    finger = _unit(psi.cos()[:, None] * f1 + psi.sin()[:, None] * f2)
+    finger = unit(psi.cos()[:, None] * f1 + psi.sin()[:, None] * f2)
     return torch.stack([approach, finger, torch.cross(approach, finger, dim=-1)], dim=-1)
 
 
@@ -240,102 +162,6 @@ def sample_contact_pairs(
     return torch.where(ok, index1, zero), torch.where(ok, index2, zero), ok
 
 
-def _horizontal(angle: torch.Tensor) -> torch.Tensor:
-    return torch.stack([angle.cos(), angle.sin(), torch.zeros_like(angle)], dim=-1)
-
-
-def sample_task(
-    task: str,
-    count: int,
-    *,
-    config: TaskConfig | None = None,
-    generator: torch.Generator | None = None,
-    device: torch.device | str | None = None,
-) -> torch.Tensor:
-    """Random task parameters (see the module docstring for the distributions).
-
-    Args:
-        task: ``"pushing"``, ``"rotating"``, ``"toppling"`` or ``"picking-up"``.
-        count: Batch size B.
-        config: Ranges; default :class:`TaskConfig`.
-        generator: Torch generator on ``device``.
-        device: Torch device; default the generator's, else CPU.
-
-    Returns:
-        Shape [B, 3] (unit vectors) or [B, 1] (rotating: signed angle [rad], > 0 anticlockwise).
-    """
-    _check_task(task)
-    config = config or TaskConfig()
-    if device is None:
-        device = generator.device if generator is not None else "cpu"
-    u = torch.rand(2, int(count), generator=generator, device=device)
-    if task in ("pushing", "toppling"):
-        return _horizontal(2.0 * math.pi * u[0])
-    if task == "rotating":
-        magnitude = config.rotate_min + (config.rotate_max - config.rotate_min) * u[0]
-        sign = torch.where(u[1] < 0.5, -1.0, 1.0)
-        return (sign * magnitude)[:, None]
-    # picking-up: uniform on the spherical cap of half-angle pickup_cone about +z
-    cos_theta = 1.0 - u[0] * (1.0 - math.cos(config.pickup_cone))
-    sin_theta = (1.0 - cos_theta**2).clamp_min(0.0).sqrt()
-    phi = 2.0 * math.pi * u[1]
-    return torch.stack([sin_theta * phi.cos(), sin_theta * phi.sin(), cos_theta], dim=-1)
-
-
-def perturb_task(
-    task: str,
-    l: torch.Tensor,
-    *,
-    config: TaskConfig | None = None,
-    generator: torch.Generator | None = None,
-) -> torch.Tensor:
-    """Random tasks at least ``config.perturb_angle[task]`` away from ``l`` (negatives' tasks).
-
-    Pushing/toppling: a horizontal unit vector whose azimuth differs from that of ``l`` by at
-    least the angle. Rotating: an angle in [-rotate_max, rotate_max] at least the angle away
-    from ``l``. Picking-up: a unit vector uniform on the sphere outside the cone of that
-    half-angle about ``l``. All rejection-free.
-
-    Args:
-        task: Task name.
-        l: Tasks to move away from, shape [B, 3] or [B, 1] (rotating) as :func:`sample_task`.
-        config: Ranges; default :class:`TaskConfig`.
-        generator: Torch generator on the device of ``l``.
-
-    Returns:
-        Tasks, same shape as ``l``.
-    """
-    _check_task(task)
-    config = config or TaskConfig()
-    dim = task_dim(task)
-    if l.dim() != 2 or l.shape[1] != dim:
-        raise ValueError(f"l for {task!r} must have shape [B, {dim}], got {tuple(l.shape)}")
-    gap = float(config.perturb_angle[task])
-    B = l.shape[0]
-    u = torch.rand(2, B, generator=generator, device=l.device, dtype=l.dtype)
-    if task in ("pushing", "toppling"):
-        if not 0.0 <= gap <= math.pi:
-            raise ValueError(f"perturb_angle for {task!r} must lie in [0, pi], got {gap}")
-        base = torch.atan2(l[:, 1], l[:, 0])
-        return _horizontal(base + gap + (2.0 * math.pi - 2.0 * gap) * u[0])
-    if task == "rotating":
-        lo, hi = -config.rotate_max, config.rotate_max
-        if not 0.0 <= gap < hi:
-            raise ValueError(f"perturb_angle['rotating'] must lie in [0, rotate_max={hi}) [rad], got {gap}")
-        theta = l[:, 0]
-        left = (theta - gap).clamp(lo, hi) - lo  # length of [lo, theta - gap]
-        right = hi - (theta + gap).clamp(lo, hi)  # length of [theta + gap, hi]
-        s = u[0] * (left + right)  # left + right >= 2 (hi - gap) > 0
-        return torch.where(s < left, lo + s, (theta + gap).clamp(lo, hi) + (s - left))[:, None]
-    # picking-up: cos(angle to l) uniform in [-1, cos(gap)]
-    axis = _unit(l)
-    cos_a = -1.0 + u[0] * (1.0 + math.cos(gap))
-    sin_a = (1.0 - cos_a**2).clamp_min(0.0).sqrt()
-    e1, e2 = orthonormal_basis(axis)
-    phi = 2.0 * math.pi * u[1]
-    return cos_a[:, None] * axis + sin_a[:, None] * (phi.cos()[:, None] * e1 + phi.sin()[:, None] * e2)
-
-
 def sample_interactions(
     points: torch.Tensor,
     normals: torch.Tensor,
@@ -344,7 +170,6 @@ def sample_interactions(
     valid: torch.Tensor | None = None,
     min_distance: float = 0.0,
     orientation: OrientationConfig | None = None,
-    task_config: TaskConfig | None = None,
     generator: torch.Generator | None = None,
 ) -> Interactions:
     """One random two-gripper interaction per cloud.
@@ -357,14 +182,13 @@ def sample_interactions(
         valid: Usable points, shape [B, P] bool; default all.
         min_distance: Smallest distance between the two contact points [m].
         orientation: Orientation distribution; default :class:`OrientationConfig`.
-        task_config: Task ranges; default :class:`TaskConfig`.
         generator: Torch generator on the points' device; one generator and seed give the same
             batch again.
 
     Returns:
         :class:`Interactions` in the frame of ``points``.
     """
-    _check_task(task)
+    task_spec = get_task(task)
     if points.dim() != 3 or points.shape[-1] != 3 or normals.shape != points.shape:
         raise ValueError(
             f"points and normals must both have shape [B, P, 3], got {tuple(points.shape)} and "
@@ -379,7 +203,7 @@ def sample_interactions(
     rows = torch.arange(B, device=points.device)
     both = torch.cat([normals[rows, i1], normals[rows, i2]], dim=0)
     R = sample_orientations(both, config=orientation, generator=generator)
-    l = sample_task(task, B, config=task_config, generator=generator, device=points.device).to(points.dtype)
+    l = task_spec.sample(B, generator=generator, device=points.device).to(points.dtype)
     return Interactions(
         p1=points[rows, i1],
         R1=R[:B],

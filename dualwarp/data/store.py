@@ -53,6 +53,7 @@ import numpy as np
 import torch
 
 from dualwarp.io import write_atomic
+from dualwarp.tasks import get_task, task_names
 
 FORMAT = "dualwarp-interactions"
 """Value of the ``format`` key of the manifest and of each shard's attributes."""
@@ -62,7 +63,6 @@ MANIFEST_NAME = "manifest.json"
 LOCK_NAME = ".lock"
 ROUND_STRIDE = 2**32
 """``trial_id = round * ROUND_STRIDE + index of the trial in its round``."""
-TASKS = ("pushing", "rotating", "toppling", "picking-up")
 
 _SHARD_RE = re.compile(r"^shard-(\d{6,})\.h5$")
 _SHARD_TMP_RE = re.compile(r"^\.shard-(\d{6,})\.h5\.tmp$")
@@ -78,13 +78,6 @@ def _is_leftover(name: str) -> bool:
 
 class DatasetError(ValueError):
     """A dataset directory, manifest or shard is missing, corrupt, foreign or mismatched."""
-
-
-def task_dim(task: str) -> int:
-    """Length of the task parameter of ``task``: 1 for rotating (an angle), else 3 (a unit vector)."""
-    if task not in TASKS:
-        raise ValueError(f"task must be one of {TASKS}, got {task!r}")
-    return 1 if task == "rotating" else 3
 
 
 def shard_name(round_index: int) -> str:
@@ -227,7 +220,7 @@ class ShardData:
         Raises:
             DatasetError: naming ``where`` and the offending field.
         """
-        dim = task_dim(task)
+        dim = get_task(task).param_dim
         S, T = self.scene_count, None
         if len(self.categories) != S:
             raise DatasetError(f"{where}: {len(self.categories)} categories for {S} assets")
@@ -416,7 +409,7 @@ class InteractionStore:
 
         Args:
             root: dataset directory (created if absent).
-            task: one of ``TASKS``.
+            task: a registered task name (:func:`dualwarp.tasks.task_names`).
             config: JSON-serialisable collection settings; must include ``"points"`` (points
                 per scan N). Stored in the manifest and compared on resume.
             verify: as for the constructor.
@@ -427,7 +420,7 @@ class InteractionStore:
         Raises:
             DatasetError: as for the constructor, a config mismatch, or another writer holding the lock.
         """
-        task_dim(task)
+        get_task(task)
         config = _normalise_config(config)
         if not isinstance(config.get("points"), int) or config["points"] <= 0:
             raise ValueError(f"config['points'] must be a positive int, got {config.get('points')!r}")
@@ -497,7 +490,7 @@ class InteractionStore:
             raise DatasetError(
                 f"{manifest_path}: layout version {manifest.get('version')!r}, expected {VERSION}"
             )
-        if manifest.get("task") not in TASKS:
+        if manifest.get("task") not in task_names():
             raise DatasetError(f"{manifest_path}: unknown task {manifest.get('task')!r}")
         if task is not None and manifest["task"] != task:
             raise DatasetError(f"{manifest_path}: dataset task is {manifest['task']!r}, expected {task!r}")

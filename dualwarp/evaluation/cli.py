@@ -13,13 +13,14 @@ import sys
 
 from dualwarp.evaluation.methods import METHOD_NAMES
 from dualwarp.evaluation.protocol import SPLITS
+from dualwarp.tasks import task_names
 
 
 def register(subparsers) -> argparse.ArgumentParser:
     """Add the ``evaluate`` sub-parser."""
     p = subparsers.add_parser("evaluate", help="sample-success-rate of methods on seeded configurations",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--task", required=True, choices=("pushing", "rotating", "toppling", "picking-up"))
+    p.add_argument("--task", required=True, choices=task_names())
     p.add_argument("--methods", default="random,heuristic",
                    help=f"comma-separated, from {','.join(METHOD_NAMES)} (default: random,heuristic)")
     p.add_argument("--where2act", help="M-Where2Act checkpoint file (for m-where2act)")

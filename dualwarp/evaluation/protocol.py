@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from dualwarp.baselines.common import Observation, check_actions
+from dualwarp.tasks import get_task
 
 SPLITS = ("test_shapes", "test_categories")
 """The paper's two evaluation splits: train-category test shapes, and unseen categories."""
@@ -50,7 +51,7 @@ class EvaluationConfig:
     splits: tuple[str, ...] = SPLITS
     """Catalog splits to evaluate on."""
     task_overrides: dict = field(default_factory=dict)
-    """Fields of :class:`dualwarp.sim.tasks.TaskConfig` to override."""
+    """Fields of :class:`dualwarp.tasks.TaskConfig` to override."""
 
     def __post_init__(self):
         for name in ("configurations", "trials", "batch", "points", "image_size"):
@@ -83,7 +84,6 @@ def _seed(*parts: int) -> int:
 def make_configurations(task: str, asset_count: int, count: int, *, seed: int, split_index: int,
                         camera: Any = None, yaw_range: float = 0.0) -> Configurations:
     """Draw ``count`` configurations (deterministic in ``seed`` and ``split_index``, on the CPU)."""
-    from dualwarp.data.sampling import sample_task
     from dualwarp.sensing.camera import CameraConfig
 
     if asset_count < 1:
@@ -96,7 +96,7 @@ def make_configurations(task: str, asset_count: int, count: int, *, seed: int, s
     a0, a1 = camera.azimuth_range
     e0, e1 = camera.elevation_range
     return Configurations(obj, yaw, a0 + (a1 - a0) * u[0], e0 + (e1 - e0) * u[1],
-                          sample_task(task, count, generator=g))
+                          get_task(task).sample(count, generator=g))
 
 
 @dataclass
@@ -168,7 +168,6 @@ def evaluate(
     from dualwarp.sensing.scan import Scanner, sample_cloud
     from dualwarp.sim.engine import TrialActions, TrialEngine
     from dualwarp.sim.physics import PhysicsConfig, device_name
-    from dualwarp.sim.tasks import default_task_config
 
     cfg = config or EvaluationConfig()
     if not methods:
@@ -184,7 +183,7 @@ def evaluate(
         catalog = Catalog.load()
     physics = physics or PhysicsConfig()
     camera = CameraConfig(width=cfg.image_size, height=cfg.image_size)
-    task_cfg = default_task_config(task, **cfg.task_overrides)
+    task_cfg = get_task(task).protocol(**cfg.task_overrides)
     success = {n: {} for n in names}
     invalid = {n: {} for n in names}
     latency_sum = dict.fromkeys(names, 0.0)
@@ -221,8 +220,7 @@ def evaluate(
             cloud = sample_cloud(scanner.scan(obj, pose, cams), cfg.points)
             task_world = confs.task_world[sel].to(dev)
             base = cloud.base_rotation
-            task_cb = (task_world if task == "rotating"
-                       else (base.transpose(1, 2) @ task_world[..., None])[..., 0])
+            task_cb = get_task(task).turn(task_world, base.transpose(1, 2))
             seen = cloud.distinct()
             obs = Observation(task=task, points=cloud.points, normals=cloud.normals,
                               points_world=cloud.points_world,

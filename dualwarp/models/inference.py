@@ -32,6 +32,8 @@ from dualwarp.models.networks import NetworkConfig, PerceptionNetworks
 from dualwarp.models.pointnet2 import gather_points
 from dualwarp.models.rotation import rotation_from_6d
 from dualwarp.sensing import pointops
+from dualwarp.tasks import get_task
+from dualwarp.tasks.base import yaw_matrix
 
 SCAN_SUFFIXES = (".npy", ".ply")
 
@@ -275,14 +277,6 @@ def load_scan(path: str | os.PathLike) -> np.ndarray:
     return pts.astype(np.float32)
 
 
-def yaw_rotation(yaw: torch.Tensor) -> torch.Tensor:
-    """Rotations about z by ``yaw`` [rad], shape [S] -> [S, 3, 3]."""
-    c, s = torch.cos(yaw), torch.sin(yaw)
-    z, o = torch.zeros_like(yaw), torch.ones_like(yaw)
-    rows = [torch.stack([c, -s, z], -1), torch.stack([s, c, z], -1), torch.stack([z, z, o], -1)]
-    return torch.stack(rows, -2)
-
-
 @dataclass
 class PreparedScans:
     """Scans brought into the networks' frame by :func:`prepare_scans`."""
@@ -325,7 +319,7 @@ def prepare_scans(points: torch.Tensor, *, num_points: int = 8192,
     s = points.shape[0]
     yaw = torch.zeros(s, device=points.device) if camera_yaw is None else \
         torch.as_tensor(camera_yaw, dtype=torch.float32, device=points.device).expand(s)
-    to_input = yaw_rotation(yaw)  # camera-base -> input (world)
+    to_input = yaw_matrix(yaw)  # camera-base -> input (world)
     local = points.float() @ to_input  # row vectors: p_cb = R^T p
     idx = pointops.farthest_point_sample(local.contiguous(), int(num_points), backend=backend)
     pcs = gather_points(local, idx)
@@ -337,14 +331,14 @@ def prepare_scans(points: torch.Tensor, *, num_points: int = 8192,
 
 def task_to_camera_base(task: torch.Tensor, task_name: str, camera_yaw: float | None) -> torch.Tensor:
     """Task parameter from the input frame to camera-base: vectors rotate by -yaw, angles stay."""
-    if camera_yaw is None or task_name == "rotating":
+    if camera_yaw is None:
         return task
-    rot = yaw_rotation(torch.tensor([float(camera_yaw)]))[0].to(task)
-    return task @ rot  # row vector: l_cb = R^T l
+    rot = yaw_matrix(torch.tensor([float(camera_yaw)])).to(task)
+    return get_task(task_name).turn(task, rot.transpose(1, 2).expand(task.shape[0], 3, 3))
 
 
 __all__ = [
     "PreparedScans", "ProposalConfig", "Proposals", "SCAN_SUFFIXES", "ScanError", "draw_from_top",
     "load_perception",
-    "load_scan", "prepare_scans", "propose", "task_to_camera_base", "yaw_rotation",
+    "load_scan", "prepare_scans", "propose", "task_to_camera_base",
 ]

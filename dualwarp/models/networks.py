@@ -48,21 +48,12 @@ from dualwarp.models.pointnet2 import (
     gather_points,
 )
 from dualwarp.models.rotation import normalize_6d
+from dualwarp.tasks import get_task
 
 Geometry = PointNet2Geometry | GeometryCache | None
 """What ``features(pcs, geometry=...)`` takes: precomputed index structure of ``pcs``, or None."""
 
-TASKS = ("pushing", "rotating", "toppling", "picking-up")
-TASK_DIMS = {"pushing": 3, "rotating": 1, "toppling": 3, "picking-up": 3}
 NETWORK_NAMES = ("a1", "p1", "c1", "a2", "p2", "c2")
-
-
-def task_dim(task: str) -> int:
-    """Length of the task parameter l of ``task`` (3, or 1 for rotating)."""
-    try:
-        return TASK_DIMS[task]
-    except KeyError:
-        raise ValueError(f"unknown task {task!r}; expected one of {TASKS}") from None
 
 
 @dataclass
@@ -70,7 +61,7 @@ class NetworkConfig:
     """Sizes shared by the six networks of one task."""
 
     task: str = "pushing"
-    """Task name: one of ``TASKS``; sets the task parameter's length."""
+    """Task name (registered in :mod:`dualwarp.tasks`); sets the task parameter's length."""
     backbone: PointNet2Config = field(default_factory=PointNet2Config)
     """PointNet++ sizes and index-op backend (its ``feat_dim`` is the point-feature width)."""
     task_feat_dim: int = 32
@@ -87,7 +78,7 @@ class NetworkConfig:
     def __post_init__(self):
         if isinstance(self.backbone, dict):
             self.backbone = PointNet2Config.from_dict(self.backbone)
-        task_dim(self.task)
+        get_task(self.task)
         for name in ("task_feat_dim", "point_feat_dim", "rot_feat_dim", "hidden_dim", "z_dim"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"NetworkConfig.{name} must be positive, got {getattr(self, name)}")
@@ -95,7 +86,7 @@ class NetworkConfig:
     @property
     def task_dim(self) -> int:
         """Length of the task parameter l."""
-        return task_dim(self.task)
+        return get_task(self.task).param_dim
 
     def to_dict(self) -> dict:
         """Plain-type dict (for checkpoints)."""
@@ -411,6 +402,6 @@ class PerceptionNetworks(nn.Module):
 
 
 __all__ = [
-    "Geometry", "NETWORK_NAMES", "TASKS", "TASK_DIMS", "Affordance", "Critic", "NetworkConfig",
-    "PerceptionNetworks", "Proposal", "SplitLinear", "task_dim",
+    "Geometry", "NETWORK_NAMES", "Affordance", "Critic", "NetworkConfig",
+    "PerceptionNetworks", "Proposal", "SplitLinear",
 ]

@@ -15,13 +15,11 @@ them succeed. Generation is vectorised torch and seeded, so a dataset is reprodu
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch.utils.data import Dataset
 
-from dualwarp.models.networks import task_dim
 from dualwarp.models.rotation import rotation_to_6d
+from dualwarp.tasks import get_task
 
 
 def box_surface_points(count: int, points: int, *, generator: torch.Generator) -> torch.Tensor:
@@ -46,8 +44,7 @@ class SyntheticPairDataset(Dataset):
         size: number of records.
         num_clouds: distinct clouds the records share.
         num_points: points a cloud.
-        task: task name (sets the task parameter: a random horizontal unit vector, or an angle
-            [rad] in [-pi/2, pi/2] for rotating).
+        task: task name (sets the task parameter, drawn by :meth:`dualwarp.tasks.Task.sample`).
         positive_fraction: fraction of successful records.
         approach_noise: standard deviation of the noise added to the inward direction (unitless).
         seed: generator seed.
@@ -81,12 +78,8 @@ class SyntheticPairDataset(Dataset):
         self.p1, self.p2 = p1[pick], p2[pick]
         self.rot1, self.rot2 = rotation_to_6d(r1[pick]), rotation_to_6d(r2[pick])
         self.success = ok[pick].float()
-        if task == "rotating":
-            self.task = (torch.rand(size, 1, generator=g) - 0.5) * math.pi
-        else:
-            task_dim(task)
-            yaw = torch.rand(size, generator=g) * 2 * math.pi
-            self.task = torch.stack([yaw.cos(), yaw.sin(), torch.zeros_like(yaw)], -1)
+        # The rule ignores the task: its parameter is drawn from the task's own distribution.
+        self.task = get_task(task).sample(size, generator=g)
 
     @staticmethod
     def _orientations(p: torch.Tensor, noise: float, g: torch.Generator) -> torch.Tensor:

@@ -48,6 +48,7 @@ from dualwarp.rl.prior import (
     save_prior,
     train_prior,
 )
+from dualwarp.tasks import get_task
 
 __all__ = [
     "RLRoundSource",
@@ -217,7 +218,7 @@ def prepare_sampler(
         prior = load_prior(prior_path, device=base.device)
         log(f"prior: loaded {prior_path}")
     else:
-        if base.task != "picking-up":
+        if not get_task(base.task).grasps:
             raise ValueError(
                 f"the learned prior is a grasp primitive for picking-up; use --prior geometric "
                 f"for task {base.task!r}"
@@ -306,7 +307,7 @@ def _update_sampler_record(rl_dir: Path, cfg: RLSamplerConfig, task: str, times:
 # ----------------------------------------------------------------------------- command line
 def rl_sampler_config(args: argparse.Namespace, task: str) -> RLSamplerConfig:
     """The :class:`RLSamplerConfig` of parsed arguments (task-dependent defaults filled in)."""
-    picking = task == "picking-up"
+    picking = get_task(task).grasps
     return RLSamplerConfig(
         prior=args.prior or ("learned" if picking else "geometric"),
         top_fraction=args.top_fraction if args.top_fraction is not None else (0.1 if picking else 1.0),

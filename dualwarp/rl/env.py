@@ -31,6 +31,7 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from dualwarp.models.rotation import rotation_from_6d
+from dualwarp.tasks import get_task
 
 __all__ = [
     "OBS_DIM",
@@ -53,10 +54,9 @@ p2 (3). The other tasks append their task parameter: see :func:`observation_dim`
 
 def observation_dim(task: str) -> int:
     """Observation width for ``task``: :data:`OBS_DIM`, plus the world-frame task parameter
-    (3, rotating 1) for every task but picking-up."""
-    from dualwarp.sim.tasks import TASK_PARAM_DIM
-
-    return OBS_DIM if task == "picking-up" else OBS_DIM + TASK_PARAM_DIM[task]
+    (3, rotating 1) for every task that does not grasp (picking-up's lift is "mostly up")."""
+    spec = get_task(task)
+    return OBS_DIM if spec.grasps else OBS_DIM + spec.param_dim
 ACTION_DIM = 12
 """Action width: two 6D orientations."""
 
@@ -250,7 +250,6 @@ class DualGripperEnv(VecEnv):
             ``episode`` dict: ``observation`` (:class:`dualwarp.rl.observe.Observation`),
             ``index1``, ``index2`` [B], ``usable`` [B] bool, ``far`` [B] bool, ``p1``, ``p2`` (world) [B, 3].
         """
-        from dualwarp.data.sampling import sample_task
         from dualwarp.rl.observe import observe_round
         from dualwarp.rl.prior import sample_prior_pairs
 
@@ -268,9 +267,10 @@ class DualGripperEnv(VecEnv):
             generator=generator,
         )
         rows = torch.arange(self.num_envs, device=self.device)
-        task = sample_task(self.source.task, self.num_envs, generator=generator, device=self.device)
+        spec = get_task(self.source.task)
+        task = spec.sample(self.num_envs, generator=generator, device=self.device)
         base = cloud.base_rotation
-        task_world = task if self.source.task == "rotating" else (base @ task[:, :, None])[:, :, 0]
+        task_world = spec.turn(task, base)
         self.episode = {
             "observation": obs,
             "index1": i1,

@@ -31,6 +31,7 @@ from dualwarp.data.sampling import sample_contact_pairs, sample_orientations
 from dualwarp.io import atomic_file
 from dualwarp.models.pointnet2 import PointNet2Config, PointNet2SSG
 from dualwarp.models.rotation import rotation_to_6d
+from dualwarp.tasks import get_task
 
 __all__ = [
     "GeometricPrior",
@@ -268,8 +269,9 @@ def run_single_gripper_trials(source, *, rounds: int, seed: int = 0) -> SingleGr
     from dualwarp.rl.observe import observe_round
     from dualwarp.sim.engine import TrialActions
 
-    if source.task != "picking-up":
-        raise ValueError(f"single-gripper grasp trials need a picking-up source, got task {source.task!r}")
+    if not get_task(source.task).grasps:
+        raise ValueError(f"single-gripper grasp trials need a grasping task's source (picking-up), "
+                         f"got task {source.task!r}")
     if rounds < 1:
         raise ValueError(f"rounds must be >= 1, got {rounds}")
     out: SingleGripperData | None = None

@@ -9,7 +9,7 @@
 * :mod:`~dualwarp.scenes.cli`: ``dualwarp scenes {build,list,import,show,gallery}``.
 """
 
-from .catalog import SPLITS, TASKS, AssetEntry, Catalog, build_default
+from .catalog import SPLITS, AssetEntry, Catalog, build_default
 from .categories import CATEGORIES, MATERIALS, MAX_PARTS, ObjectSpec, category_slug, generate_object
 from .importers import MeshImportError, import_asset
 from .usd import (
@@ -26,7 +26,6 @@ __all__ = [
     "MATERIALS",
     "MAX_PARTS",
     "SPLITS",
-    "TASKS",
     "AssetEntry",
     "Catalog",
     "MeshImportError",

@@ -27,12 +27,11 @@ from pathlib import Path
 import numpy as np
 
 from dualwarp.io import write_atomic
+from dualwarp.tasks import TASKS, get_task, task_names
 
 from .categories import CATEGORIES, GENERATOR_VERSION, category_slug, generate_object
 from .usd import write_object
 
-TASKS = ("pushing", "rotating", "toppling", "picking-up")
-"""Task names."""
 SPLITS = ("train", "test_shapes", "test_categories")
 """Evaluation splits accepted by :meth:`Catalog.assets`."""
 SHAPE_SPLITS = ("train", "test")
@@ -45,22 +44,8 @@ DEFAULT_COUNT = 12
 """Default instances per category (9 train + 3 test shapes)."""
 
 PAPER_TASK_SPLITS: dict[str, dict[str, list[str]]] = {
-    "pushing": {
-        "train": ["box", "dishwasher", "display", "bench", "keyboard"],
-        "test": ["kitchen_pot", "toaster", "basket"],
-    },
-    "rotating": {
-        "train": ["box", "dishwasher", "display", "bench", "keyboard"],
-        "test": ["kitchen_pot", "toaster", "basket"],
-    },
-    "toppling": {
-        "train": ["box", "bucket", "dishwasher", "display", "bench", "bowl"],
-        "test": ["kitchen_pot", "toaster", "basket"],
-    },
-    "picking-up": {
-        "train": ["eyeglasses", "bucket", "trash_can", "pliers", "basket", "display"],
-        "test": ["box", "kitchen_pot", "scissors", "laptop"],
-    },
+    name: {"train": list(get_task(name).train_categories), "test": list(get_task(name).test_categories)}
+    for name in TASKS
 }
 """The paper's train / test categories per task (DualAfford, ICLR 2023, Sec. 5 and Table 1)."""
 
@@ -194,8 +179,9 @@ class Catalog:
         if data.get("format") != CATALOG_FORMAT:
             raise ValueError(f"{path}: catalog format {data.get('format')!r}, expected {CATALOG_FORMAT}")
         tasks = data.get("tasks", {})
-        if sorted(tasks) != sorted(TASKS):
-            raise ValueError(f"{path}: tasks {sorted(tasks)}, expected {sorted(TASKS)}")
+        if not set(TASKS) <= set(tasks) <= set(task_names()):
+            raise ValueError(f"{path}: tasks {sorted(tasks)}, expected the paper's {sorted(TASKS)} and "
+                             f"only registered ones ({sorted(task_names())})")
         for task, splits in tasks.items():
             if sorted(splits) != ["test", "train"]:
                 raise ValueError(
@@ -244,7 +230,10 @@ class Catalog:
     def categories(self, task: str) -> dict[str, list[str]]:
         """``{"train": [...], "test": [...]}`` category slugs of ``task``."""
         if task not in self.tasks:
-            raise KeyError(f"unknown task {task!r}; expected one of {TASKS}")
+            if task in task_names():  # a task registered after the catalog was built: its own split
+                spec = get_task(task)
+                return {"train": list(spec.train_categories), "test": list(spec.test_categories)}
+            raise KeyError(f"unknown task {task!r}; expected one of {sorted(self.tasks)}")
         return {"train": list(self.tasks[task]["train"]), "test": list(self.tasks[task]["test"])}
 
     def assets(self, task: str, split: str) -> list[AssetEntry]:

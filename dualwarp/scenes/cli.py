@@ -102,7 +102,8 @@ def _build(args) -> int:
 
 def format_list(catalog) -> str:
     """The table printed by ``dualwarp scenes list``."""
-    from .catalog import TASKS
+    from dualwarp.tasks import TASKS
+
     from .categories import CATEGORIES
 
     counts = catalog.category_counts()

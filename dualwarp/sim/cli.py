@@ -12,11 +12,11 @@ import time
 from collections import Counter
 
 from dualwarp.sim.kernels import INVALID_REASONS
-from dualwarp.sim.tasks import TASKS
+from dualwarp.tasks import task_names
 
 
 def add_batch_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--task", default="pushing", choices=TASKS)
+    parser.add_argument("--task", default="pushing", choices=task_names())
     parser.add_argument(
         "--trials", type=int, default=None, help="trials in the batch (default 8 CPU, 4096 CUDA)"
     )

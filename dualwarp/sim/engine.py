@@ -36,13 +36,8 @@ import warp as wp
 from dualwarp.sim import kernels as K
 from dualwarp.sim.gripper import GripperSpec, add_gripper
 from dualwarp.sim.physics import PhysicsConfig, Stepper
-from dualwarp.sim.success import (
-    judge_motion,
-    measure_motion_kernel,
-    task_success_kernel,
-    thresholds_from_config,
-)
-from dualwarp.sim.tasks import TaskConfig, default_task_config
+from dualwarp.sim.success import judge_motion, measure_motion_kernel, success_kernel
+from dualwarp.tasks import TaskConfig, get_task, thresholds_from_config
 
 PARK_POSITIONS = ((-1.5, 0.0, 3.0), (1.5, 0.0, 3.0))
 """Where an idle gripper waits [m]: far above its world's object."""
@@ -161,7 +156,7 @@ class TrialEngine:
         task: ``"pushing"``, ``"rotating"``, ``"toppling"`` or ``"picking-up"``.
         trial_count: trials per batch B.
         device: Warp/torch device (``"cpu"``, ``"cuda:0"``).
-        config: the task protocol (default :func:`default_task_config`).
+        config: the task protocol (default ``get_task(task).protocol()``).
         physics: solver settings. gripper: gripper dimensions and gains.
         solo: replay each gripper alone in extra worlds (the collaboration check).
         use_graph: capture each phase's step loop as a CUDA graph (CUDA only; default on CUDA).
@@ -190,7 +185,7 @@ class TrialEngine:
             raise ValueError("TrialEngine needs at least one asset")
         self.device = wp.get_device(device)
         self.torch_device = wp.device_to_torch(self.device)
-        self.config = config or default_task_config(task)
+        self.config = config or get_task(task).protocol()
         if self.config.task != task:
             raise ValueError(f"config is for task {self.config.task!r}, engine task is {task!r}")
         self.task = task
@@ -516,10 +511,7 @@ class TrialEngine:
         p = torch.stack([_as(actions.p1, (B, 3), "p1", dev), _as(actions.p2, (B, 3), "p2", dev)], dim=1)
         R = torch.stack([_as(actions.R1, (B, 3, 3), "R1", dev), _as(actions.R2, (B, 3, 3), "R2", dev)], dim=1)
         param = torch.as_tensor(actions.task_param, dtype=torch.float32, device=dev)
-        if self.task == "rotating":
-            param = param.reshape(B, -1)[:, :1]
-            param = torch.cat([param, torch.zeros(B, 2, device=dev)], dim=1)
-        param = _as(param, (B, 3), "task_param", dev)
+        param = _as(get_task(self.task).as_vec3(param), (B, 3), "task_param", dev)
         reps = self.world_count // B
         wp.to_torch(self._point).copy_(p)
         wp.to_torch(self._rotation).copy_(R)
@@ -608,7 +600,7 @@ class TrialEngine:
                 outputs=[self._displacement, self._yaw_out, self._tilt, self._tilt_dir],
             )
             wp.launch(
-                task_success_kernel,
+                success_kernel(self.task),
                 dim=self.world_count,
                 inputs=[
                     self._thresholds,
@@ -730,9 +722,7 @@ def rejudge(
     B = outcome.success.shape[0]
     dev = outcome.displacement.device
     param = torch.as_tensor(task_param, dtype=torch.float32, device=dev)
-    if config.task == "rotating":
-        param = torch.cat([param.reshape(B, -1)[:, :1], torch.zeros(B, 2, device=dev)], dim=1)
-    param = _as(param, (B, 3), "task_param", dev)
+    param = _as(get_task(config.task).as_vec3(param), (B, 3), "task_param", dev)
     motion = (
         torch.cat([outcome.displacement[None], outcome.solo_displacement]).reshape(3 * B, 3),
         torch.cat([outcome.yaw[None], outcome.solo_yaw]).reshape(3 * B),

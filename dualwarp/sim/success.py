@@ -7,7 +7,8 @@ Motion of one object between its settled pose ``pose0`` and its final pose ``pos
 - tilt: the angle between the object's up axis before and after [rad];
 - tilt direction: the horizontal unit vector the up axis moved toward.
 
-The four checks follow the paper's definitions with every threshold from :class:`TaskConfig`.
+Each task's check is the rule of its module in :mod:`dualwarp.tasks`, with every threshold from
+:class:`TaskConfig`; :func:`success_kernel` builds its kernel.
 """
 
 from __future__ import annotations
@@ -15,9 +16,7 @@ from __future__ import annotations
 import torch
 import warp as wp
 
-from dualwarp.sim.tasks import TASKS, TaskConfig
-
-TASK_ID = {name: i for i, name in enumerate(TASKS)}
+from dualwarp.tasks import SuccessThresholds, Task, TaskConfig, get_task, thresholds_from_config
 
 
 @wp.func
@@ -29,16 +28,6 @@ def twist_about_z(q_rel: wp.quat) -> float:
     if angle <= -wp.pi:
         angle += 2.0 * wp.pi
     return angle
-
-
-@wp.func
-def angle_between(a: wp.vec3, b: wp.vec3) -> float:
-    """Angle between two non-zero vectors [rad]; pi when either is zero."""
-    la = wp.length(a)
-    lb = wp.length(b)
-    if la < 1.0e-9 or lb < 1.0e-9:
-        return wp.pi
-    return wp.acos(wp.clamp(wp.dot(a, b) / (la * lb), -1.0, 1.0))
 
 
 @wp.kernel
@@ -70,86 +59,36 @@ def measure_motion_kernel(
         tilt_direction[w] = wp.vec3(0.0, 0.0, 0.0)
 
 
-@wp.struct
-class SuccessThresholds:
-    """The thresholds of :class:`TaskConfig` as a Warp struct (angles [rad], distances [m])."""
-
-    task: int
-    min_distance: float
-    direction_tolerance: float
-    min_rotation: float
-    rotation_tolerance: float
-    max_yaw: float
-    max_tilt: float
-    steady_tilt: float
+_SUCCESS_KERNELS: dict = {}
 
 
-def thresholds_from_config(cfg: TaskConfig) -> SuccessThresholds:
-    s = SuccessThresholds()
-    s.task = TASK_ID[cfg.task]
-    s.min_distance = cfg.min_distance
-    s.direction_tolerance = cfg.direction_tolerance
-    s.min_rotation = cfg.min_rotation
-    s.rotation_tolerance = cfg.rotation_tolerance
-    s.max_yaw = cfg.max_yaw
-    s.max_tilt = cfg.max_tilt
-    s.steady_tilt = cfg.steady_tilt
-    return s
+def success_kernel(task: Task | str) -> wp.Kernel:
+    """The success kernel of ``task``: its rule (:attr:`Task.success`) over each world's motion.
 
+    Kernel inputs: thresholds (:class:`SuccessThresholds`), task parameters (vec3 [W]; an angle in
+    x), displacement (vec3 [W] [m]), yaw, tilt ([W] [rad]), tilt direction (vec3 [W]); output: int32
+    [W], 1 where the task succeeded. One kernel per rule, built once.
+    """
+    task = get_task(task) if isinstance(task, str) else task
+    rule = type(task).success
+    kernel = _SUCCESS_KERNELS.get(rule)
+    if kernel is None:
 
-@wp.func
-def task_succeeded(
-    th: SuccessThresholds, l: wp.vec3, displacement: wp.vec3, yaw: float, tilt: float, tilt_dir: wp.vec3
-) -> int:
-    """1 when the motion accomplishes the task with parameter ``l`` (rotating: ``l[0]`` = angle)."""
-    if th.task == 0:  # pushing: horizontal motion along l, neither turned nor toppled
-        moved = wp.vec3(displacement[0], displacement[1], 0.0)
-        want = wp.vec3(l[0], l[1], 0.0)
-        if wp.length(moved) <= th.min_distance:
-            return 0
-        if angle_between(moved, want) >= th.direction_tolerance:
-            return 0
-        if wp.abs(yaw) >= th.max_yaw or tilt >= th.max_tilt:
-            return 0
-        return 1
-    if th.task == 1:  # rotating: yaw of the requested sign, close to the requested angle
-        theta = l[0]
-        if wp.abs(yaw) <= th.min_rotation or yaw * theta <= 0.0:
-            return 0
-        if wp.abs(yaw - theta) >= th.rotation_tolerance or tilt >= th.max_tilt:
-            return 0
-        return 1
-    if th.task == 2:  # toppling: tilt toward l, not turned
-        want = wp.vec3(l[0], l[1], 0.0)
-        if tilt <= th.min_rotation:
-            return 0
-        if angle_between(tilt_dir, want) >= th.direction_tolerance:
-            return 0
-        if wp.abs(yaw) >= th.max_yaw:
-            return 0
-        return 1
-    # picking-up: rises along l and stays steady
-    if displacement[2] <= th.min_distance:
-        return 0
-    if angle_between(displacement, l) >= th.direction_tolerance:
-        return 0
-    if tilt >= th.steady_tilt:
-        return 0
-    return 1
+        @wp.kernel(module="unique")
+        def task_success_kernel(
+            th: SuccessThresholds,
+            task_param: wp.array[wp.vec3],
+            displacement: wp.array[wp.vec3],
+            yaw: wp.array[float],
+            tilt: wp.array[float],
+            tilt_direction: wp.array[wp.vec3],
+            success: wp.array[wp.int32],
+        ):
+            w = wp.tid()
+            success[w] = rule(th, task_param[w], displacement[w], yaw[w], tilt[w], tilt_direction[w])
 
-
-@wp.kernel
-def task_success_kernel(
-    th: SuccessThresholds,
-    task_param: wp.array[wp.vec3],
-    displacement: wp.array[wp.vec3],
-    yaw: wp.array[float],
-    tilt: wp.array[float],
-    tilt_direction: wp.array[wp.vec3],
-    success: wp.array[wp.int32],
-):
-    w = wp.tid()
-    success[w] = task_succeeded(th, task_param[w], displacement[w], yaw[w], tilt[w], tilt_direction[w])
+        kernel = _SUCCESS_KERNELS[rule] = task_success_kernel
+    return kernel
 
 
 def check_success(cfg: TaskConfig, task_param, pose0, pose1, *, device=None) -> dict:
@@ -180,7 +119,7 @@ def check_success(cfg: TaskConfig, task_param, pose0, pose1, *, device=None) -> 
         device=device,
     )
     wp.launch(
-        task_success_kernel,
+        success_kernel(cfg.task),
         dim=n,
         inputs=[
             thresholds_from_config(cfg),
@@ -228,41 +167,10 @@ def judge_motion(cfg: TaskConfig, task_param: torch.Tensor, displacement: torch.
 
     with launch_scope(dev):
         wp.launch(
-            task_success_kernel,
+            success_kernel(cfg.task),
             dim=n,
             inputs=[thresholds_from_config(cfg), vec(task_param), vec(displacement), flt(yaw), flt(tilt),
                     vec(tilt_direction)],
             outputs=[wp.from_torch(success)],
         )
     return success.bool()
-
-
-def hindsight_task_param(task: str, displacement: torch.Tensor, yaw: torch.Tensor,
-                         tilt_direction: torch.Tensor, fallback: torch.Tensor) -> torch.Tensor:
-    """The task parameter that names the motion a trial produced (world frame).
-
-    The released DualAfford collection labels each trial with what the pair did: pushing with
-    the horizontal direction of the displacement, rotating with the achieved yaw, toppling with
-    the tilt direction, picking-up with the direction of the displacement. Where the motion has
-    no direction (it did not move), ``fallback`` (the parameter drawn before the trial) is kept.
-
-    Args:
-        task: task name.
-        displacement: object displacement [m], [B, 3]. yaw: [B] [rad]. tilt_direction: [B, 3].
-        fallback: [B, 3], or [B, 1] for rotating (angle [rad]).
-
-    Returns:
-        [B, 3] unit vectors, or [B, 1] angles [rad] for rotating.
-    """
-    if task == "rotating":
-        return yaw.reshape(-1, 1).to(fallback.dtype)
-    if task == "pushing":
-        motion = torch.cat([displacement[:, :2], torch.zeros_like(displacement[:, 2:])], dim=1)
-    elif task == "toppling":
-        motion = tilt_direction
-    elif task == "picking-up":
-        motion = displacement
-    else:
-        raise ValueError(f"unknown task {task!r}; expected one of {TASKS}")
-    norm = motion.norm(dim=1, keepdim=True)
-    return torch.where(norm > 1e-9, motion / norm.clamp_min(1e-12), fallback)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from dualwarp.tasks import task_names
 from dualwarp.viz.output import RerunMissing, add_output_arguments
 
 
@@ -29,7 +30,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="viz_command", metavar="VIEW", required=True)
 
     r = sub.add_parser("rollout", help="run a random trial batch and record it")
-    r.add_argument("--task", default="pushing", choices=("pushing", "rotating", "toppling", "picking-up"))
+    r.add_argument("--task", default="pushing", choices=task_names())
     r.add_argument(
         "--trials", type=int, default=4, help="trials B in the batch (all recorded unless --record)"
     )
@@ -46,7 +47,7 @@ def register(subparsers) -> argparse.ArgumentParser:
         choices=("random", "heuristic"),
         default="random",
         help="random: a collection round (random cameras, scans and interactions); heuristic: the "
-        "pushing baseline from ground-truth pose and extents (pushing only; no scan)",
+        "task's heuristic baseline from ground-truth pose and extents (no scan)",
     )
     r.add_argument("--save-scan", default=None, help="write trial 0's cloud (camera-base, .npy)")
     r.add_argument(
@@ -127,6 +128,7 @@ def pick_world(rnd) -> int:
 def record_heuristic_round(
     trials: int,
     *,
+    task: str = "pushing",
     record: int | None = None,
     stride: int = 10,
     solo: bool = False,
@@ -134,37 +136,35 @@ def record_heuristic_round(
     seed: int = 0,
     split: str = "train",
 ):
-    """Run one batch of the heuristic pushing baseline (random objects and directions), recorded.
+    """Run one batch of ``task``'s heuristic baseline (random objects and task parameters), recorded.
 
     Returns:
         (entries, engine, recorder): the catalog entries (asset index order), the engine, and the
         :class:`RolloutRecorder` holding the round.
     """
-    import math
-
     import torch
 
-    from dualwarp.baselines.heuristic import heuristic_pushing
+    from dualwarp.baselines.heuristic import heuristic_actions
     from dualwarp.scenes.catalog import Catalog
     from dualwarp.sim.engine import TrialActions, TrialEngine
+    from dualwarp.tasks import get_task
     from dualwarp.viz.recorder import RolloutRecorder
 
-    entries = list(Catalog.load().assets("pushing", split))
+    entries = list(Catalog.load().assets(task, split))
     if not entries:
-        raise ValueError(f"catalog has no {split!r} pushing assets: run `dualwarp scenes build` first")
+        raise ValueError(f"catalog has no {split!r} {task} assets: run `dualwarp scenes build` first")
     rec = RolloutRecorder(range(min(trials, record or trials)), stride=stride, solo=solo)
     engine = TrialEngine(
-        [e.path for e in entries], task="pushing", trial_count=trials, device=device, recorder=rec
+        [e.path for e in entries], task=task, trial_count=trials, device=device, recorder=rec
     )
     dev = engine.torch_device
     g = torch.Generator().manual_seed(int(seed))
     index = torch.randint(0, len(entries), (trials,), generator=g)
-    angle = torch.rand(trials, generator=g) * 2.0 * math.pi
-    direction = torch.stack([torch.cos(angle), torch.sin(angle), torch.zeros_like(angle)], dim=1).to(dev)
+    task_world = get_task(task).sample(trials, generator=g).to(dev)
     extents = torch.tensor([list(e.extents) for e in entries], dtype=torch.float32, device=dev)
     pose = engine.reset(index.to(dev))
-    p1, R1, p2, R2 = heuristic_pushing(pose, extents[index.to(dev)], direction)
-    engine.run(TrialActions(direction, p1, R1, p2, R2))
+    p1, R1, p2, R2 = heuristic_actions(task, pose, extents[index.to(dev)], task_world)
+    engine.run(TrialActions(task_world, p1, R1, p2, R2))
     return entries, engine, rec
 
 
@@ -186,11 +186,12 @@ def run_rollout(args: argparse.Namespace) -> int:
 
     data = None
     if args.policy == "heuristic":
-        if args.task != "pushing" or args.save_scan:
-            return _fail("--policy heuristic runs the pushing baseline only, and takes no scan (--save-scan)")
+        if args.save_scan:
+            return _fail("--policy heuristic takes no scan (--save-scan)")
         try:
             entries, engine, recorder = record_heuristic_round(
                 args.trials,
+                task=args.task,
                 record=args.record,
                 stride=args.stride,
                 solo=args.solo,

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from dualwarp.sim.gripper import GripperSpec
+from dualwarp.tasks import get_task
 from dualwarp.viz.perception import PerceptionMaps, map_range, score_colors
 from dualwarp.viz.recorder import RolloutRound
 from dualwarp.viz.rollout import GRIPPER_COLORS, gripper_boxes, invalid_reason_text
@@ -133,7 +134,7 @@ def render_rollout_png(
         ax.add_collection3d(coll)
         pts = rnd.point[world].numpy()[active]
         ax.scatter(*pts.T, color="k", s=12)
-        if rnd.task != "rotating":
+        if get_task(rnd.task).param_dim == 3:  # a direction (an angle has no arrow)
             d = rnd.task_param[world].numpy()
             ax.quiver(*(centre + [0, 0, 0.02]), *(0.3 * d), color=(0.15, 0.75, 0.35), linewidth=2)
         lo, hi = bounds

@@ -23,6 +23,7 @@ import torch
 
 from dualwarp.sim import kernels as K
 from dualwarp.sim.gripper import GripperSpec
+from dualwarp.tasks import get_task
 from dualwarp.viz.output import mesh3d, require_rerun
 from dualwarp.viz.recorder import RolloutRound
 
@@ -200,7 +201,7 @@ def _log_task(rr, recording, path: str, rnd: RolloutRound, r: int, length: float
     start = rnd.initial_pose[r, :3].numpy().astype(np.float64)
     l = rnd.task_param[r].numpy().astype(np.float64)
     color = (40, 200, 90)
-    if rnd.task == "rotating":
+    if get_task(rnd.task).param_dim == 1:  # an angle about z: an arc
         angle = float(l[0])
         a = np.linspace(0.0, angle, 24)
         arc = start + np.stack([length * np.cos(a), length * np.sin(a), np.zeros_like(a)], axis=1)

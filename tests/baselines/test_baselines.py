@@ -102,7 +102,7 @@ def test_heuristic_picking_up_on_a_box():
 
 
 def test_heuristic_rejects_bad_input():
-    with pytest.raises(ValueError, match="task must be one of"):
+    with pytest.raises(ValueError, match="unknown task 'lifting'"):
         heuristic_actions("lifting", _pose(0, 0, 0), EXT, torch.zeros(1, 3))
     with pytest.raises(ValueError, match="pose must be"):
         heuristic_actions("pushing", torch.zeros(1, 6), EXT, torch.zeros(1, 3))

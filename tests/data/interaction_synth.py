@@ -15,7 +15,8 @@ import time
 
 import torch
 
-from dualwarp.data.store import ShardData, task_dim
+from dualwarp.data.store import ShardData
+from dualwarp.tasks import get_task
 
 ASSETS = [("box_000", "Box"), ("box_001", "Box"), ("bench_000", "Bench"), ("display_000", "Display")]
 
@@ -53,7 +54,7 @@ class SyntheticSource:
         if self.delay:
             time.sleep(self.delay)
         g = torch.Generator().manual_seed(seed)
-        T, N, D = self.pairs, self.points, task_dim(self.task)
+        T, N, D = self.pairs, self.points, get_task(self.task).param_dim
         S = T // self.trials_per_scene
         pts = torch.rand(S, N, 3, generator=g) - 0.5
         yaw = torch.rand(S, generator=g) * 2 * math.pi - math.pi

@@ -18,7 +18,7 @@ from dualwarp.data.dataset import (
     InteractionDataset,
     perturbed_tasks,
 )
-from dualwarp.sim.tasks import default_task_config
+from dualwarp.tasks import get_task
 from tests.data.interaction_synth import SyntheticSource
 
 
@@ -73,7 +73,7 @@ def test_items_follow_the_batch_contract(pushing_dir):
 @pytest.mark.parametrize("candidates", [None, uniform_candidates], ids=["released-rule", "uniform"])
 def test_perturbed_tasks_fail_the_recorded_motion(pushing_dir, candidates):
     ds = InteractionDataset(pushing_dir, candidates=candidates, perturb_seed=3)
-    tol = default_task_config("pushing").direction_tolerance
+    tol = get_task("pushing").protocol().direction_tolerance
     cambase_yaw = ds.store.read_all(scenes=False).scenes["cambase_yaw"]
     for j, row in enumerate(ds.positive_rows.tolist()):
         item = ds[ds.trial_count + j]
@@ -96,7 +96,7 @@ def test_perturbed_tasks_fail_the_recorded_motion(pushing_dir, candidates):
 
 
 def test_perturbed_rotation_fails():
-    cfg = default_task_config("rotating")
+    cfg = get_task("rotating").protocol()
     yaw = torch.tensor([[0.3], [-0.5], [0.6]])
     original = torch.tensor([[0.35], [-0.4], [0.7]])
     out = perturbed_tasks("rotating", original, yaw, config=cfg, generator=torch.Generator().manual_seed(0),

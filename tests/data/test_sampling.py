@@ -1,4 +1,4 @@
-"""The random interaction sampler: contact pairs, orientations, task parameters, seeding."""
+"""The random interaction sampler: contact pairs, orientations, seeding (task parameters: tests/tasks)."""
 
 from __future__ import annotations
 
@@ -8,14 +8,10 @@ import pytest
 import torch
 
 from dualwarp.data.sampling import (
-    TASKS,
     OrientationConfig,
-    TaskConfig,
-    perturb_task,
     sample_contact_pairs,
     sample_interactions,
     sample_orientations,
-    sample_task,
 )
 
 
@@ -90,44 +86,6 @@ def test_min_distance_between_contacts():
     assert ok.float().mean() > 0.9 and (d[ok] >= 0.6).all()
     with pytest.raises(ValueError, match="min_distance needs points"):
         sample_contact_pairs(valid, min_distance=0.1)
-
-
-def test_task_parameters():
-    g = _gen(9)
-    for task in ("pushing", "toppling"):
-        l = sample_task(task, 4000, generator=g)
-        assert l.shape == (4000, 3)
-        assert torch.allclose(l.norm(dim=-1), torch.ones(4000), atol=1e-6) and (l[:, 2] == 0).all()
-        assert float(l.mean(0).norm()) < 0.05
-    rot = sample_task("rotating", 4000, generator=g)
-    assert rot.shape == (4000, 1)
-    mag = rot.abs()
-    assert (mag >= math.radians(10) - 1e-6).all() and (mag <= math.radians(50) + 1e-6).all()
-    assert 0.45 < float((rot > 0).float().mean()) < 0.55
-    up = sample_task("picking-up", 4000, generator=g)
-    assert torch.allclose(up.norm(dim=-1), torch.ones(4000), atol=1e-6)
-    assert (up[:, 2] >= math.cos(math.radians(30)) - 1e-6).all()
-    with pytest.raises(ValueError, match="task must be one of"):
-        sample_task("pulling", 3)
-
-
-def test_perturbed_tasks_keep_away_from_the_original():
-    g = _gen(10)
-    for task in TASKS:
-        l = sample_task(task, 3000, generator=g)
-        neg = perturb_task(task, l, generator=g)
-        assert neg.shape == l.shape
-        gap = TaskConfig().perturb_angle[task]
-        if task == "rotating":
-            assert ((neg - l).abs() >= gap - 1e-5).all() and (neg.abs() <= math.radians(50) + 1e-6).all()
-        else:
-            cos = (neg * l).sum(-1) / neg.norm(dim=-1)
-            assert (cos <= math.cos(gap) + 1e-5).all()
-            assert torch.allclose(neg.norm(dim=-1), torch.ones(3000), atol=1e-5)
-            if task != "picking-up":
-                assert (neg[:, 2] == 0).all()
-    with pytest.raises(ValueError, match=r"shape \[B, 1\]"):
-        perturb_task("rotating", torch.zeros(4, 3))
 
 
 def test_interactions_from_a_cloud_and_seeding():

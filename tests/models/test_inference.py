@@ -17,12 +17,12 @@ from dualwarp.models.inference import (
     load_scan,
     prepare_scans,
     propose,
-    yaw_rotation,
 )
 from dualwarp.models.networks import PerceptionNetworks
 from dualwarp.models.rotation import random_rotations, rotation_to_6d
 from dualwarp.models.synthetic import SyntheticPairDataset, success_rule
 from dualwarp.sensing import pointops
+from dualwarp.tasks.base import yaw_matrix
 
 from .conftest import POINTS
 
@@ -142,7 +142,7 @@ def test_prepare_scans_frames_round_trip():
     prep = prepare_scans(world, num_points=100, camera_yaw=yaw)
     assert prep.pcs.shape == (2, 100, 3)
     # origin at the box centre of all scan points in camera-base axes, as dualwarp.sensing.scan's clouds
-    local = torch.stack([world[i] @ yaw_rotation(yaw[i : i + 1])[0] for i in range(2)])
+    local = torch.stack([world[i] @ yaw_matrix(yaw[i : i + 1])[0] for i in range(2)])
     box_centre = 0.5 * (local.amax(1) + local.amin(1))
     assert torch.allclose(prep.centre, box_centre, atol=1e-5)
     assert not torch.allclose(prep.pcs.mean(1), torch.zeros(2, 3), atol=1e-3)
@@ -152,7 +152,7 @@ def test_prepare_scans_frames_round_trip():
     # camera-base x is the camera's forward axis: world direction (cos yaw, sin yaw, 0) maps to +x
     fwd = torch.stack([yaw.cos(), yaw.sin(), torch.zeros(2)], -1)
     assert torch.allclose((fwd[:, None] @ prep.to_input)[:, 0], torch.tensor([[1.0, 0, 0]] * 2), atol=1e-6)
-    assert torch.allclose(prep.rotations_to_input(torch.eye(3).expand(2, 3, 3)), yaw_rotation(yaw))
+    assert torch.allclose(prep.rotations_to_input(torch.eye(3).expand(2, 3, 3)), yaw_matrix(yaw))
     # fewer points than asked: points repeat, nothing breaks
     assert prepare_scans(world[:, :20], num_points=64).pcs.shape == (2, 64, 3)
 

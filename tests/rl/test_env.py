@@ -31,7 +31,7 @@ from dualwarp.rl.policy import (
     train_policy,
 )
 from dualwarp.rl.prior import GeometricPrior
-from dualwarp.sim.tasks import default_task_config
+from dualwarp.tasks import get_task
 
 DOWN = torch.tensor([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])  # approach -z, finger +x
 UP = torch.tensor([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])  # approach +z, finger +x
@@ -52,7 +52,7 @@ def _outcome(rise, tilt, success, valid, closed, lifted):
 
 
 def test_reward_terms():
-    cfg = default_task_config("picking-up", steady_tilt=math.radians(3.0))
+    cfg = get_task("picking-up").protocol(steady_tilt=math.radians(3.0))
     out = _outcome(
         rise=[0.10, 0.02, 0.10, 0.02, 0.10, -0.01],
         tilt=[0.01, 0.01, 0.5, 0.5, 0.01, 0.0],
@@ -67,7 +67,7 @@ def test_reward_terms():
     r2 = trial_reward(out, cfg, config=RewardConfig(grasp_closed=0.0, grasp_lifted=0.0))
     torch.testing.assert_close(r2, torch.tensor([1.0, 0.4, 0.15, 0.0, 0.0, 0.0]))
     # Other tasks earn the success term only.
-    push = trial_reward(out, default_task_config("pushing"))
+    push = trial_reward(out, get_task("pushing").protocol())
     torch.testing.assert_close(push, torch.tensor([1.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
 
 

@@ -10,12 +10,12 @@ import pytest
 from dualwarp.scenes.catalog import (
     REPO_CATALOG,
     SPLITS,
-    TASKS,
     Catalog,
     build_default,
     write_procedural,
 )
 from dualwarp.scenes.categories import CATEGORIES, category_slug
+from dualwarp.tasks import TASKS
 
 # DESIGN.md, "Categories (paper)", spelled as there
 DESIGN_SPLITS = {

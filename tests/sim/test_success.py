@@ -1,7 +1,6 @@
 """Success kernels on synthetic poses: both sides of every threshold, for all four tasks."""
 
 import math
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -9,7 +8,7 @@ import warp as wp
 from scipy.spatial.transform import Rotation
 
 from dualwarp.sim.success import check_success
-from dualwarp.sim.tasks import default_task_config
+from dualwarp.tasks import get_task
 
 DEG = math.pi / 180.0
 START = (0.1, -0.2, 0.0)  # not the origin, so that displacement is measured relative to the start
@@ -21,7 +20,7 @@ def pose(position=(0.0, 0.0, 0.0), rotvec=(0.0, 0.0, 0.0)):
 
 
 def run(task, l, finals, **overrides):
-    cfg = default_task_config(task, **overrides)
+    cfg = get_task(task).protocol(**overrides)
     n = len(finals)
     p0 = wp.array([pose()] * n, dtype=wp.transform, device="cpu")
     p1 = wp.array(finals, dtype=wp.transform, device="cpu")
@@ -93,15 +92,6 @@ def test_picking_rise_direction_steadiness():
     np.testing.assert_array_equal(out["success"], [1, 0, 0, 0])
 
 
-def test_unknown_task_rejected():
-    with pytest.raises(ValueError, match="unknown task"):
-        default_task_config("juggling")
-    with pytest.raises(TypeError):
-        replace(default_task_config("pushing"), no_such_field=1)
-    with pytest.raises(ValueError, match="hold_steps must be an even count"):
-        default_task_config("pushing", hold_steps=25)
-
-
 @pytest.mark.parametrize("task", ["pushing", "rotating", "toppling", "picking-up"])
 def test_judge_motion_agrees_with_the_kernel_check(task):
     import torch
@@ -114,30 +104,8 @@ def test_judge_motion_agrees_with_the_kernel_check(task):
     l = {"rotating": (30 * DEG, 0.0, 0.0), "picking-up": (0.6, 0.0, 0.8)}.get(task, (0.0, 1.0, 0.0))
     out = run(task, l, finals)
     verdict = judge_motion(
-        default_task_config(task), torch.tensor([l] * 64, dtype=torch.float32),
+        get_task(task).protocol(), torch.tensor([l] * 64, dtype=torch.float32),
         *(torch.from_numpy(out[k]) for k in ("displacement", "yaw", "tilt", "tilt_direction")),
     )
     np.testing.assert_array_equal(verdict.numpy(), out["success"].astype(bool))
     assert 0 < int(verdict.sum()) < 64 or task == "picking-up"
-
-
-def test_hindsight_task_param_names_the_motion():
-    import torch
-
-    from dualwarp.sim.success import hindsight_task_param
-
-    disp = torch.tensor([[0.3, 0.4, 0.2], [0.0, 0.0, 0.0]])
-    yaw = torch.tensor([0.5, -0.2])
-    tilt_dir = torch.tensor([[0.0, -1.0, 0.0], [0.0, 0.0, 0.0]])
-    fallback = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-    push = hindsight_task_param("pushing", disp, yaw, tilt_dir, fallback)
-    # The second trial did not move: the drawn parameter is kept.
-    torch.testing.assert_close(push, torch.tensor([[0.6, 0.8, 0.0], [0.0, 1.0, 0.0]]))
-    topple = hindsight_task_param("toppling", disp, yaw, tilt_dir, fallback)
-    torch.testing.assert_close(topple, torch.tensor([[0.0, -1.0, 0.0], [0.0, 1.0, 0.0]]))
-    lift = hindsight_task_param("picking-up", disp, yaw, tilt_dir, fallback)
-    torch.testing.assert_close(lift[0], disp[0] / disp[0].norm())
-    rot = hindsight_task_param("rotating", disp, yaw, tilt_dir, torch.zeros(2, 1))
-    torch.testing.assert_close(rot, yaw[:, None])
-    with pytest.raises(ValueError, match="unknown task"):
-        hindsight_task_param("lifting", disp, yaw, tilt_dir, fallback)

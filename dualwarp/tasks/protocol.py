@@ -1,9 +1,11 @@
-"""Per-task trial protocols and success thresholds, with documented defaults.
+"""The trial protocol and success thresholds of a task, with documented defaults.
 
 One :class:`TaskConfig` describes one task's open-loop trial: how far back the grippers spawn,
 how deep they push, how fast they move, how long each phase lasts, and the success thresholds of
 the paper (DualAfford, ICLR 2023, and its released code). Distances are measured at the gripper's
 tool centre point (TCP, the fingertip centre) along the approach axis, from the contact point.
+Each task module sets the fields where its protocol differs (:attr:`dualwarp.tasks.Task.protocol_overrides`);
+``get_task(name).protocol()`` is a task's default.
 
 The paper's released protocol ran SAPIEN at 500 Hz with 3500-4000 steps per approach; dualwarp
 moves faster (``approach_speed``) and settles shorter, keeping every count here so that a user can
@@ -13,13 +15,9 @@ check that success rates do not depend on them.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
-TASKS = ("pushing", "rotating", "toppling", "picking-up")
-"""The four tasks, in the paper's order."""
-
-TASK_PARAM_DIM = {"pushing": 3, "rotating": 1, "toppling": 3, "picking-up": 3}
-"""Size of the task parameter l: a unit vector, or the signed rotation angle [rad] for rotating."""
+import warp as wp
 
 
 @dataclass(frozen=True)
@@ -79,8 +77,9 @@ class TaskConfig:
     10 deg for evaluation; use ``replace(cfg, steady_tilt=math.radians(3))`` when collecting)."""
 
     def __post_init__(self):
-        if self.task not in TASKS:
-            raise ValueError(f"unknown task {self.task!r}; expected one of {TASKS}")
+        from dualwarp.tasks import get_task
+
+        get_task(self.task)  # a registered task, or a ValueError naming the registered ones
         # A captured phase must leave the double-buffered state where it found it (even steps).
         for name in ("object_settle_steps", "hold_steps", "close_steps"):
             value = getattr(self, name)
@@ -89,7 +88,10 @@ class TaskConfig:
 
     @property
     def picking(self) -> bool:
-        return self.task == "picking-up"
+        """The protocol grasps and lifts (the task's :attr:`~dualwarp.tasks.Task.grasps`)."""
+        from dualwarp.tasks import get_task
+
+        return get_task(self.task).grasps
 
     def phase_steps(self, dt: float) -> dict[str, int]:
         """Step count of each phase after the object settled, in order, for step size ``dt`` [s]."""
@@ -115,12 +117,30 @@ def _steps(seconds: float, dt: float) -> int:
     return n + (n % 2)
 
 
-def default_task_config(task: str, **overrides) -> TaskConfig:
-    """The default protocol of ``task``, with field ``overrides``."""
-    cfg = TaskConfig(task=task)
-    if task == "picking-up":
-        cfg = replace(cfg, spawn_distance=0.30, direction_tolerance=math.radians(45.0))
-    elif task == "rotating":
-        # Turning about a fulcrum needs a longer push than translating (30 deg at 0.3 m is 0.16 m).
-        cfg = replace(cfg, push_depth=0.25, max_tilt=math.radians(20.0))
-    return replace(cfg, **overrides) if overrides else cfg
+@wp.struct
+class SuccessThresholds:
+    """The thresholds of :class:`TaskConfig` as a Warp struct (angles [rad], distances [m])."""
+
+    min_distance: float
+    direction_tolerance: float
+    min_rotation: float
+    rotation_tolerance: float
+    max_yaw: float
+    max_tilt: float
+    steady_tilt: float
+
+
+def thresholds_from_config(cfg: TaskConfig) -> SuccessThresholds:
+    """``cfg``'s thresholds for the success kernels."""
+    s = SuccessThresholds()
+    s.min_distance = cfg.min_distance
+    s.direction_tolerance = cfg.direction_tolerance
+    s.min_rotation = cfg.min_rotation
+    s.rotation_tolerance = cfg.rotation_tolerance
+    s.max_yaw = cfg.max_yaw
+    s.max_tilt = cfg.max_tilt
+    s.steady_tilt = cfg.steady_tilt
+    return s
+
+
+__all__ = ["SuccessThresholds", "TaskConfig", "thresholds_from_config"]

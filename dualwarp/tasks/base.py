@@ -1,0 +1,204 @@
+"""What a task is: the interface every task module implements, and the helpers they share.
+
+A :class:`Task` holds everything that differs between pushing, rotating, toppling and picking-up:
+the trial protocol's defaults (a :class:`~dualwarp.tasks.protocol.TaskConfig`), the task
+parameter l (its length, its random distribution, its perturbation for negatives, its hindsight
+label, how it turns between frames), the success rule (a Warp function), the heuristic
+baseline's rule, and the paper's category split. Generic code asks the registry
+(:func:`dualwarp.tasks.get_task`) and never branches on a task's name.
+
+Frames: world z up; the camera-base frame is z up with x the camera's horizontal forward axis.
+A directional task parameter (a unit vector) turns with the frame; an angle about z does not.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import torch
+import warp as wp
+
+from dualwarp.tasks.protocol import SuccessThresholds, TaskConfig
+
+Actions = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
+"""(p1 [B, 3] [m], R1 [B, 3, 3], p2 [B, 3] [m], R2 [B, 3, 3]), world frame."""
+
+
+@wp.func
+def angle_between(a: wp.vec3, b: wp.vec3) -> float:
+    """Angle between two non-zero vectors [rad]; pi when either is zero."""
+    la = wp.length(a)
+    lb = wp.length(b)
+    if la < 1.0e-9 or lb < 1.0e-9:
+        return wp.pi
+    return wp.acos(wp.clamp(wp.dot(a, b) / (la * lb), -1.0, 1.0))
+
+
+def angle_between_torch(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Angle between vectors [..., 3] [rad]; pi where either is (near) zero, as :func:`angle_between`."""
+    na, nb = a.norm(dim=-1), b.norm(dim=-1)
+    cos = (a * b).sum(-1) / (na * nb).clamp_min(1e-12)
+    ang = torch.acos(cos.clamp(-1.0, 1.0))
+    return torch.where((na < 1e-9) | (nb < 1e-9), torch.full_like(ang, math.pi), ang)
+
+
+def unit(v: torch.Tensor) -> torch.Tensor:
+    """``v`` [..., 3] normalised along the last axis (zero vectors stay near zero)."""
+    return v / v.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+
+
+def horizontal(angle: torch.Tensor) -> torch.Tensor:
+    """Horizontal unit vectors [..., 3] at azimuths ``angle`` [...] [rad]."""
+    return torch.stack([angle.cos(), angle.sin(), torch.zeros_like(angle)], dim=-1)
+
+
+def orthonormal_basis(n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Two unit vectors completing unit vectors ``n`` [B, 3] to a right-handed frame (b1, b2, n).
+
+    Branch-free construction of Duff et al. (2017), continuous except at n_z = -1 exactly.
+    """
+    x, y, z = n.unbind(-1)
+    sign = torch.where(z >= 0, torch.ones_like(z), -torch.ones_like(z))
+    a = -1.0 / (sign + z)
+    b = x * y * a
+    b1 = torch.stack([1.0 + sign * x * x * a, sign * b, -sign * x], dim=-1)
+    b2 = torch.stack([b, sign + y * y * a, -y], dim=-1)
+    return b1, b2
+
+
+def yaw_matrix(yaw: torch.Tensor) -> torch.Tensor:
+    """Rotations about z by ``yaw`` [B] [rad], shape [B, 3, 3]."""
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    zero, one = torch.zeros_like(yaw), torch.ones_like(yaw)
+    return torch.stack([torch.stack([c, -s, zero], -1), torch.stack([s, c, zero], -1),
+                        torch.stack([zero, zero, one], -1)], -2)
+
+
+@dataclass(frozen=True)
+class Task:
+    """One task of the kit. Subclasses set the fields' defaults and implement the rules.
+
+    The default methods serve a task whose parameter is a unit vector (pushing, toppling,
+    picking-up); a task with an angle parameter (rotating) overrides the frame turn and the
+    perturbation rules.
+    """
+
+    name: str
+    """Registry key, e.g. ``"pushing"``."""
+    short_name: str = ""
+    """Short name for record and file names, e.g. ``"push"`` (default: :attr:`name`)."""
+    param_dim: int = 3
+    """Length of the task parameter l: 3 for a unit vector, 1 for an angle [rad]."""
+    grasps: bool = False
+    """The protocol grasps and lifts (open, approach, close, lift) instead of pushing through."""
+    protocol_overrides: dict[str, Any] = field(default_factory=dict)
+    """:class:`TaskConfig` fields that differ from the generic defaults for this task."""
+    collection_overrides: dict[str, Any] = field(default_factory=dict)
+    """:class:`TaskConfig` fields that data collection (and adaptation) sets on top of the protocol
+    (the released code judges picking-up's steadiness at 3 deg when collecting, 10 deg when evaluating)."""
+    perturb_gap: float = math.radians(30.0)
+    """Smallest angle [rad] between a perturbed negative's task and the original one."""
+    train_categories: tuple[str, ...] = ()
+    """The paper's training categories (DualAfford, Sec. 5 and Table 1)."""
+    test_categories: tuple[str, ...] = ()
+    """The paper's unseen test categories."""
+    direction_axes: tuple[float, float, float] = (1.0, 1.0, 0.0)
+    """Components of a directional parameter that the success rule compares (horizontal: z dropped)."""
+
+    success: ClassVar[Any]
+    """A ``@wp.func (th: SuccessThresholds, l: vec3, displacement: vec3, yaw: float, tilt: float,
+    tilt_direction: vec3) -> int``: 1 when the motion accomplishes the task with parameter ``l``
+    (an angle parameter sits in ``l[0]``)."""
+
+    @property
+    def label_name(self) -> str:
+        """:attr:`short_name`, or :attr:`name` where none is set."""
+        return self.short_name or self.name
+
+    # ------------------------------------------------------------------ protocol
+    def protocol(self, **overrides) -> TaskConfig:
+        """This task's trial protocol and thresholds, with field ``overrides``."""
+        return TaskConfig(task=self.name, **{**self.protocol_overrides, **overrides})
+
+    def collection_protocol(self, **overrides) -> TaskConfig:
+        """The protocol data collection (and adaptation) judges with: :meth:`protocol` with
+        :attr:`collection_overrides`, then field ``overrides``."""
+        return self.protocol(**{**self.collection_overrides, **overrides})
+
+    # ------------------------------------------------------------------ the task parameter
+    def sample(self, count: int, *, generator: torch.Generator | None = None,
+               device: torch.device | str | None = None) -> torch.Tensor:
+        """Random task parameters, shape [count, param_dim], in any z-up frame."""
+        raise NotImplementedError
+
+    def perturb(self, l: torch.Tensor, *, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Random tasks at least :attr:`perturb_gap` away from ``l`` [B, param_dim] (negatives' tasks)."""
+        raise NotImplementedError
+
+    def check_param(self, l: torch.Tensor, what: str = "l") -> None:
+        """ValueError unless ``l`` has shape [B, param_dim]."""
+        if l.dim() != 2 or l.shape[1] != self.param_dim:
+            raise ValueError(f"{what} for {self.name!r} must have shape [B, {self.param_dim}], "
+                             f"got {tuple(l.shape)}")
+
+    def label(self, displacement: torch.Tensor, yaw: torch.Tensor,
+              tilt_direction: torch.Tensor) -> torch.Tensor:
+        """The motion that names this task's parameter, world frame: [B, param_dim] (not normalised).
+
+        Args:
+            displacement: object displacement [m], [B, 3]. yaw: [B] [rad]. tilt_direction: [B, 3].
+        """
+        raise NotImplementedError
+
+    def hindsight(self, displacement: torch.Tensor, yaw: torch.Tensor, tilt_direction: torch.Tensor,
+                  fallback: torch.Tensor) -> torch.Tensor:
+        """The task parameter of the motion a trial produced (the released collection's label).
+
+        Where the motion has no direction (it did not move), ``fallback`` (the parameter drawn
+        before the trial) is kept. Shapes as :meth:`label`; returns [B, param_dim].
+        """
+        motion = self.label(displacement, yaw, tilt_direction)
+        norm = motion.norm(dim=1, keepdim=True)
+        return torch.where(norm > 1e-9, motion / norm.clamp_min(1e-12), fallback)
+
+    def turn(self, l: torch.Tensor, rotation: torch.Tensor) -> torch.Tensor:
+        """``l`` [B, param_dim] expressed after the frame change ``rotation`` [B, 3, 3] (l' = R l).
+
+        World to camera-base is ``rotation = base.transpose(1, 2)``; camera-base to world is
+        ``rotation = base`` (``base``: the camera-base axes as world columns).
+        """
+        return (rotation @ l[..., None])[..., 0]
+
+    def as_vec3(self, l: torch.Tensor) -> torch.Tensor:
+        """``l`` in the Warp kernels' vec3 layout: a [B, 3] vector parameter as it is (the caller
+        checks its shape), an angle ([B, 1] or [B]) in x with zeros in y and z."""
+        if self.param_dim == 3:
+            return l
+        l = l.reshape(l.shape[0], -1)[:, :self.param_dim]
+        return torch.cat([l, l.new_zeros(l.shape[0], 3 - self.param_dim)], dim=1)
+
+    def is_negative(self, candidate: torch.Tensor, motion: torch.Tensor, original: torch.Tensor,
+                    config: TaskConfig) -> torch.Tensor:
+        """Whether ``candidate`` tasks are fair perturbed negatives: the recorded ``motion`` does
+        not accomplish them and they lie at least the success tolerance away from ``original``.
+
+        Shapes [..., param_dim], one frame (motion as :meth:`label`); returns bool [...].
+        """
+        axes = torch.tensor(self.direction_axes, dtype=candidate.dtype, device=candidate.device)
+        c, m, o = candidate * axes, motion * axes, original * axes
+        tol = config.direction_tolerance
+        return (angle_between_torch(c, m) >= tol) & (angle_between_torch(c, o) >= tol)
+
+    # ------------------------------------------------------------------ baseline
+    def heuristic(self, pose: torch.Tensor, extents: torch.Tensor, task_world: torch.Tensor) -> Actions:
+        """The paper's heuristic pair from ground-truth pose [B, 7] and extents [B, 3] [m] for
+        world-frame parameters ``task_world`` [B, param_dim]."""
+        raise NotImplementedError
+
+
+__all__ = [
+    "Actions", "SuccessThresholds", "Task", "angle_between", "angle_between_torch", "horizontal",
+    "orthonormal_basis", "unit", "yaw_matrix",
+]
