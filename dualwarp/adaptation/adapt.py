@@ -181,11 +181,9 @@ def adapt(
     from dualwarp.models.inference import ProposalConfig, load_perception, propose
     from dualwarp.models.losses import critic_bce_loss
     from dualwarp.models.training import STAGE_NETWORKS, STAGES, StageLogic, default_stage_config
-    from dualwarp.scenes.usd import read_render_mesh
-    from dualwarp.sensing.camera import CameraConfig, object_centres, sample_cameras
-    from dualwarp.sensing.scan import Scanner, sample_cloud
-    from dualwarp.sim.engine import TrialActions, TrialEngine
-    from dualwarp.sim.physics import PhysicsConfig
+    from dualwarp.sensing.camera import CameraConfig
+    from dualwarp.sim.engine import TrialActions
+    from dualwarp.trials import SceneBatch
 
     start = time.perf_counter()
     out_dir = Path(out_dir)
@@ -215,25 +213,21 @@ def adapt(
     task_cfg = spec.collection_protocol(**cfg.task_overrides)
     B = cfg.states_per_round
     rounds_run = 0
-    engine = scanner = None
+    scenes = None
     camera = CameraConfig(width=cfg.image_size, height=cfg.image_size)
     pcfg = ProposalConfig(**cfg.proposal)
     (out_dir / "rounds").mkdir(parents=True, exist_ok=True)
     while done < cfg.rounds:
         t0 = time.perf_counter()
-        if engine is None:
-            engine = TrialEngine([e.path for e in entries], task=task, trial_count=B, device=device,
-                                 config=task_cfg, physics=physics or PhysicsConfig(), solo=True)
-            dev = torch.device(engine.torch_device)
-            scanner = Scanner([read_render_mesh(e.path) for e in entries], device=dev)
-            heights = torch.tensor([float(e.extents[2]) for e in entries], device=dev)
+        if scenes is None:
+            scenes = SceneBatch(entries, task, B, config=task_cfg, physics=physics, solo=True, camera=camera,
+                                points=cfg.points, device=device)
+            engine, dev = scenes.engine, scenes.device
         g = torch.Generator(device=dev).manual_seed(_seed(cfg.seed, done, 0xADA))
-        # 1. training states
+        # 1. training states (the objects start unturned)
         obj = torch.randint(len(entries), (B,), generator=g, device=dev)
-        pose = engine.reset(obj)
-        cams = sample_cameras(B, target=object_centres(pose, heights[obj]), config=camera,
-                              generator=g, device=dev)
-        cloud = sample_cloud(scanner.scan(obj, pose, cams), cfg.points)
+        pose = scenes.settle(obj)
+        cloud = scenes.observe(obj, pose, scenes.random_cameras(obj, pose, g)).cloud
         task_cb = spec.sample(B, generator=g, device=dev)
         base = cloud.base_rotation
         task_world = spec.turn(task_cb, base)

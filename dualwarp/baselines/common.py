@@ -1,9 +1,9 @@
-"""What every action proposer sees, and what it returns.
+"""What every action proposer returns.
 
-An :class:`Observation` is one batch of evaluation states: the partial scans (camera-base frame,
-as the networks take them, and world frame), the task, and -- for the Heuristic baseline only --
-the ground-truth object pose and extents. Proposers return :class:`PairActions` in the world
-frame, which the trial engine executes.
+A proposer sees a :class:`dualwarp.trials.Observation` (the partial scans in the camera-base frame,
+as the networks take them, and the world frame, the task, and -- for the Heuristic baseline only --
+the ground-truth object pose and extents) and returns :class:`PairActions` in the world frame,
+which the trial engine executes.
 """
 
 from __future__ import annotations
@@ -12,44 +12,7 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["Observation", "PairActions", "check_actions", "snap_to_scan"]
-
-
-@dataclass
-class Observation:
-    """A batch of B evaluation states (torch tensors on one device)."""
-
-    task: str
-    """Task name."""
-    points: torch.Tensor
-    """Scan points, camera-base frame, centred [m], shape [B, N, 3]."""
-    normals: torch.Tensor
-    """Outward unit normals, camera-base frame, shape [B, N, 3]."""
-    points_world: torch.Tensor
-    """The same points in the world frame [m], shape [B, N, 3]."""
-    base_rotation: torch.Tensor
-    """Camera-base axes as world columns, shape [B, 3, 3]."""
-    task_param: torch.Tensor
-    """Task parameter in the camera-base frame, shape [B, 3] (unit vector) or [B, 1] (angle [rad])."""
-    task_world: torch.Tensor
-    """Task parameter in the world frame, same shape as ``task_param``."""
-    pose: torch.Tensor
-    """Settled object poses (x, y, z, qx, qy, qz, qw), world frame, shape [B, 7]."""
-    extents: torch.Tensor
-    """Full bounding-box sizes of the objects in their own frame [m], shape [B, 3]."""
-    valid: torch.Tensor
-    """Points that belong to a seen object, shape [B, N] bool."""
-    centre: torch.Tensor
-    """World position of the camera-base origin (the cloud centre) [m], shape [B, 3]."""
-
-    @property
-    def count(self) -> int:
-        """Batch size B."""
-        return int(self.points.shape[0])
-
-    def to_world(self, p: torch.Tensor, R: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Camera-base points [B, 3] and rotations [B, 3, 3] to the world frame: ``(p_w, R_w)``."""
-        return (self.base_rotation @ p[..., None])[..., 0] + self.centre, self.base_rotation @ R
+__all__ = ["PairActions", "check_actions", "snap_to_scan"]
 
 
 @dataclass

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import torch
 
-from dualwarp.baselines.common import Observation, PairActions
+from dualwarp.baselines.common import PairActions
 from dualwarp.data.sampling import OrientationConfig, sample_interactions
+from dualwarp.trials import Observation
 
 
 def random_actions(

@@ -428,11 +428,10 @@ class EngineRoundSource:
         physics: Any = None,
         timing: bool = False,
     ):
-        from dualwarp.scenes.usd import read_render_mesh
         from dualwarp.sensing.camera import CameraConfig
-        from dualwarp.sensing.scan import Scanner
         from dualwarp.sim.engine import TrialEngine
         from dualwarp.sim.physics import PhysicsConfig
+        from dualwarp.trials import SceneBatch
 
         self.task = task
         self.cfg = config or EngineSourceConfig()
@@ -466,10 +465,11 @@ class EngineRoundSource:
         self.physics = physics or PhysicsConfig()
         self.camera = CameraConfig(width=self.cfg.image_size, height=self.cfg.image_size)
         two_pass = self.cfg.solo_replays == "pair_successes"
-        self.engine = TrialEngine(
-            [e.path for e in self.entries], task=task, trial_count=self.cfg.pairs_per_round, device=device,
-            config=self.task_config, physics=self.physics, solo=not two_pass,
-        )
+        self.scenes = SceneBatch(self.entries, task, self.cfg.pairs_per_round, config=self.task_config,
+                                 physics=self.physics, solo=not two_pass, camera=self.camera,
+                                 points=self.cfg.points, device=device)
+        """The engine, scanner and asset table of the rounds."""
+        self.engine = self.scenes.engine
         self.check_engine = None
         """With ``solo_replays="pair_successes"``: the engine that re-runs successful pairs with solos."""
         if two_pass:
@@ -478,9 +478,7 @@ class EngineRoundSource:
                 [e.path for e in self.entries], task=task, trial_count=checks, device=device,
                 config=self.task_config, physics=self.physics,
             )
-        self.device = torch.device(self.engine.torch_device)
-        self.scanner = Scanner([read_render_mesh(e.path) for e in self.entries], device=self.device)
-        self._height = torch.tensor([float(e.extents[2]) for e in self.entries], device=self.device)
+        self.device = self.scenes.device
         self.timing = timing
         self.timings: dict[str, float] = defaultdict(float)
         """Accumulated wall time per stage [s] (with ``timing``)."""
@@ -519,23 +517,17 @@ class EngineRoundSource:
             The round's scenes and trials, on the source's device (``.cpu()`` for the host).
         """
         from dualwarp.data.sampling import sample_interactions
-        from dualwarp.sensing.camera import object_centres, sample_cameras
-        from dualwarp.sensing.scan import sample_cloud
 
-        B, dev = self.cfg.pairs_per_round, self.device
-        g = torch.Generator(device=dev).manual_seed(int(seed))
-        t = time.perf_counter()
-        obj = torch.randint(len(self.entries), (B,), generator=g, device=dev)
-        yaw = (torch.rand(B, generator=g, device=dev) * 2.0 - 1.0) * self.cfg.object_yaw_range
-        pose = self.engine.reset(obj, yaw=yaw)
-        t = self._lap("settle", t)
-        cams = sample_cameras(B, target=object_centres(pose, self._height[obj]), config=self.camera,
-                              generator=g, device=dev)
-        scan = self.scanner.scan(obj, pose, cams)
-        t = self._lap("scan", t)
-        cloud = sample_cloud(scan, self.cfg.points)
-        t = self._lap("fps", t)
-        seen = cloud.distinct()
+        g = torch.Generator(device=self.device).manual_seed(int(seed))
+        clock = [time.perf_counter()]
+
+        def lap(name: str) -> None:
+            clock[0] = self._lap(name, clock[0])
+
+        scene = self.scenes.random_round(g, yaw_range=self.cfg.object_yaw_range, lap=lap)
+        obj, yaw, pose = scene.object_index, scene.yaw, scene.pose
+        cams, cloud, seen = scene.cameras, scene.cloud, scene.valid
+        t = clock[0]
         base = cloud.base_rotation  # camera-base axes as world columns [B, 3, 3]
 
         def draw():

@@ -1,6 +1,6 @@
 """Action proposers behind one interface: ``method.propose(obs, *, generator) -> PairActions``.
 
-Each method gets the same :class:`~dualwarp.baselines.common.Observation` (scans in the camera-base
+Each method gets the same :class:`~dualwarp.trials.Observation` (scans in the camera-base
 frame, and the ground truth only the Heuristic reads) and returns world-frame actions.
 """
 
@@ -12,9 +12,10 @@ from typing import Protocol
 
 import torch
 
-from dualwarp.baselines.common import Observation, PairActions, snap_to_scan
+from dualwarp.baselines.common import PairActions, snap_to_scan
 from dualwarp.baselines.heuristic import heuristic_actions
 from dualwarp.baselines.random import random_actions
+from dualwarp.trials import Observation
 
 __all__ = ["METHOD_NAMES", "DualAffordMethod", "HeuristicMethod", "Method", "RandomMethod", "Where2ActMethod",
            "build_methods"]

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from dualwarp.baselines.common import Observation, check_actions
+from dualwarp.baselines.common import check_actions
 from dualwarp.tasks import get_task
 
 SPLITS = ("test_shapes", "test_categories")
@@ -163,11 +163,10 @@ def evaluate(
     """
     from tqdm import tqdm
 
-    from dualwarp.scenes.usd import read_render_mesh
-    from dualwarp.sensing.camera import CameraConfig, cameras_from_angles, object_centres
-    from dualwarp.sensing.scan import Scanner, sample_cloud
-    from dualwarp.sim.engine import TrialActions, TrialEngine
+    from dualwarp.sensing.camera import CameraConfig
+    from dualwarp.sim.engine import TrialActions
     from dualwarp.sim.physics import PhysicsConfig, device_name
+    from dualwarp.trials import SceneBatch
 
     cfg = config or EvaluationConfig()
     if not methods:
@@ -199,13 +198,10 @@ def evaluate(
                                     camera=camera, yaw_range=cfg.object_yaw_range)
         categories[split] = [entries[i].category for i in confs.object_index.tolist()]
         B = min(cfg.batch, cfg.configurations)
-        engine = TrialEngine([e.path for e in entries], task=task, trial_count=B, device=device,
-                             config=task_cfg, physics=physics, solo=False)
-        dev = torch.device(engine.torch_device)
+        scenes = SceneBatch(entries, task, B, config=task_cfg, physics=physics, solo=False, camera=camera,
+                            points=cfg.points, device=device)
+        engine, dev = scenes.engine, scenes.device
         dev_name = device_name(engine.device)
-        scanner = Scanner([read_render_mesh(e.path) for e in entries], device=dev)
-        heights = torch.tensor([float(e.extents[2]) for e in entries], device=dev)
-        extents_all = torch.tensor([list(map(float, e.extents)) for e in entries], device=dev)
         outcomes = {n: torch.zeros(cfg.configurations, cfg.trials, dtype=torch.bool) for n in names}
         bad = dict.fromkeys(names, 0)
         chunks = range(0, cfg.configurations, B)
@@ -214,18 +210,11 @@ def evaluate(
             sel = torch.arange(c0, c0 + B) % cfg.configurations if take < B else torch.arange(c0, c0 + B)
             obj = confs.object_index[sel].to(dev)
             yaw = confs.yaw[sel].to(dev)
-            pose = engine.reset(obj, yaw=yaw)
-            cams = cameras_from_angles(confs.azimuth[sel].to(dev), confs.elevation[sel].to(dev), count=B,
-                                       target=object_centres(pose, heights[obj]), config=camera, device=dev)
-            cloud = sample_cloud(scanner.scan(obj, pose, cams), cfg.points)
+            pose = scenes.settle(obj, yaw)
+            cams = scenes.cameras_at(obj, pose, confs.azimuth[sel], confs.elevation[sel])
             task_world = confs.task_world[sel].to(dev)
-            base = cloud.base_rotation
-            task_cb = get_task(task).turn(task_world, base.transpose(1, 2))
-            seen = cloud.distinct()
-            obs = Observation(task=task, points=cloud.points, normals=cloud.normals,
-                              points_world=cloud.points_world,
-                              base_rotation=base, task_param=task_cb, task_world=task_world, pose=pose,
-                              extents=extents_all[obj], valid=seen, centre=cloud.center)
+            obs = scenes.observe(obj, pose, cams, yaw=yaw).with_task(task, task_world=task_world)
+            cloud = obs.cloud
             fresh = True
             for mi, method in enumerate(methods):
                 for t in range(cfg.trials):

@@ -247,21 +247,20 @@ class DualGripperEnv(VecEnv):
             generator: torch generator on the device (default: seeded from ``seed`` and the round).
 
         Returns:
-            ``episode`` dict: ``observation`` (:class:`dualwarp.rl.observe.Observation`),
+            ``episode`` dict: ``observation`` (:class:`dualwarp.trials.Observation`),
             ``index1``, ``index2`` [B], ``usable`` [B] bool, ``far`` [B] bool, ``p1``, ``p2`` (world) [B, 3].
         """
-        from dualwarp.rl.observe import observe_round
         from dualwarp.rl.prior import sample_prior_pairs
 
         if generator is None:
             generator = torch.Generator(device=self.device).manual_seed(self.seed + self.rounds)
-        obs = observe_round(self.source, generator)
+        obs = self.source.scenes.random_round(generator, yaw_range=self.source.cfg.object_yaw_range)
         cloud = obs.cloud
         scores = self.scores(cloud.points, cloud.normals)
         i1, i2, ok, far = sample_prior_pairs(
             scores,
             cloud.points,
-            obs.seen,
+            obs.valid,
             top_fraction=self.top_fraction,
             min_distance=self.min_distance,
             generator=generator,
@@ -331,7 +330,7 @@ class DualGripperEnv(VecEnv):
         e = self.episode
         R1, R2 = rotation_from_6d(actions[:, :6]), rotation_from_6d(actions[:, 6:])
         if self.contact_frame == "rim":
-            cloud, seen = e["observation"].cloud, e["observation"].seen
+            cloud, seen = e["observation"].cloud, e["observation"].valid
             R1 = yaw_frame(rim_finger_axes(cloud.points_world, seen, e["p1"])) @ R1
             R2 = yaw_frame(rim_finger_axes(cloud.points_world, seen, e["p2"])) @ R2
         usable = e["usable"]

@@ -266,7 +266,6 @@ def run_single_gripper_trials(source, *, rounds: int, seed: int = 0) -> SingleGr
     Returns:
         The valid trials as :class:`SingleGripperData`.
     """
-    from dualwarp.rl.observe import observe_round
     from dualwarp.sim.engine import TrialActions
 
     if not get_task(source.task).grasps:
@@ -277,11 +276,11 @@ def run_single_gripper_trials(source, *, rounds: int, seed: int = 0) -> SingleGr
     out: SingleGripperData | None = None
     for r in range(rounds):
         g = torch.Generator(device=source.device).manual_seed(int(seed) + r)
-        obs = observe_round(source, g)
+        obs = source.scenes.random_round(g, yaw_range=source.cfg.object_yaw_range)
         cloud = obs.cloud
         B = obs.pose.shape[0]
         rows = torch.arange(B, device=source.device)
-        i1, _, ok = sample_contact_pairs(obs.seen, generator=g)
+        i1, _, ok = sample_contact_pairs(obs.valid, generator=g)
         R = sample_orientations(cloud.normals[rows, i1], generator=g)
         base = cloud.base_rotation
         Rw = torch.where(ok[:, None, None], base @ R, torch.eye(3, device=source.device).expand(B, 3, 3))

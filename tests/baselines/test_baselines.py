@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from dualwarp.baselines.common import Observation, snap_to_scan
+from dualwarp.baselines.common import snap_to_scan
 from dualwarp.baselines.heuristic import heuristic_actions
 from dualwarp.baselines.random import random_actions
 from dualwarp.baselines.where2act import (
@@ -22,6 +22,9 @@ from dualwarp.models.networks import NetworkConfig
 from dualwarp.models.pointnet2 import PointNet2Config
 from dualwarp.models.rotation import rotation_from_6d
 from dualwarp.models.synthetic import SyntheticPairDataset, box_surface_points
+from dualwarp.sensing.scan import Cloud
+from dualwarp.tasks import get_task
+from dualwarp.trials import Observation
 
 torch.set_num_threads(1)
 
@@ -119,12 +122,12 @@ def _observation(task="pushing", B=3, N=96):
     base = torch.stack(rows, -2)
     centre = torch.randn(B, 3, generator=g)
     world = pts @ base.transpose(1, 2) + centre[:, None]
-    tdim = 1 if task == "rotating" else 3
-    return Observation(task=task, points=pts, normals=normals, points_world=world, base_rotation=base,
-                       task_param=torch.ones(B, tdim), task_world=torch.ones(B, tdim),
-                       pose=torch.zeros(B, 7), extents=torch.ones(B, 3),
-                       valid=torch.ones(B, N, dtype=torch.bool),
-                       centre=centre)
+    cloud = Cloud(points=pts, normals=normals, points_world=world,
+                  normals_world=normals @ base.transpose(1, 2), pixel=torch.zeros(B, N, dtype=torch.int64),
+                  counts=torch.full((B,), N), center=centre, base_rotation=base)
+    obs = Observation(object_index=torch.zeros(B, dtype=torch.int64), pose=torch.zeros(B, 7),
+                      extents=torch.ones(B, 3), cloud=cloud, valid=torch.ones(B, N, dtype=torch.bool))
+    return obs.with_task(task, task_world=torch.ones(B, get_task(task).param_dim))
 
 
 def test_random_actions_are_on_the_scan_and_orthonormal():

@@ -10,7 +10,6 @@ import torch
 import trimesh
 
 from dualwarp.models.pointnet2 import PointNet2Config
-from dualwarp.rl.observe import observe_round
 from dualwarp.rl.prior import (
     GeometricPrior,
     PriorTrainConfig,
@@ -93,17 +92,17 @@ def test_learned_prior_trains_and_its_top_points_lie_on_the_object(source, bucke
     )
     stats = train_prior(prior, data, config=cfg)
     assert math.isfinite(stats["critic_loss"]) and math.isfinite(stats["affordance_loss"])
-    obs = observe_round(source, torch.Generator().manual_seed(5))
+    obs = source.scenes.random_round(torch.Generator().manual_seed(5), yaw_range=source.cfg.object_yaw_range)
     cloud = obs.cloud
     scores = prior.scores(cloud.points, cloud.normals)
     assert scores.shape == (2, 256) and bool(((scores >= 0) & (scores <= 1)).all())
-    top = top_fraction_mask(scores, obs.seen, 0.1)
+    top = top_fraction_mask(scores, obs.valid, 0.1)
     assert top.sum(1).tolist() == [26, 26]
     for b in range(2):
         dist = _object_distance(bucket, obs.pose[b], cloud.points_world[b][top[b]])
         assert dist.max() < 0.01, f"top prior points off the bucket by up to {dist.max():.4f} m"
     i1, i2, ok, far = sample_prior_pairs(
-        scores, cloud.points, obs.seen, generator=torch.Generator().manual_seed(0)
+        scores, cloud.points, obs.valid, generator=torch.Generator().manual_seed(0)
     )
     rows = torch.arange(2)
     assert ok.all() and bool(top[rows, i1].all() and top[rows, i2].all())
