@@ -6,11 +6,12 @@ Figures (each printed and appended to ``benchmarks/results.jsonl``):
   per second), W worlds of mixed meshes (box, cylinder, sphere, capsule) at random yaw, one
   paper camera each;
 - ``scan_sample_cloud_ms``: :func:`sample_cloud` on that scan (compaction + FPS to ``npoint``);
-- ``fps_8192_of_30000_x1024_ms``: :func:`farthest_point_sample` of ``--fps-clouds`` clouds of
-  ``--fps-points`` points to ``--fps-npoint`` (defaults 1,024 x 30,000 -> 8,192 on CUDA; fewer
-  clouds on CPU: the sizes go in the record), Morton sort included. Clouds: surface samples of
-  the same meshes at random rotation, scale and offset (``--cloud surface``), or uniform in a
-  cube (``--cloud cube``);
+- ``fps_8192_of_30000_x1024_ms``: :func:`farthest_point_sample_variant` (the production kernels
+  of :func:`~dualwarp.sensing.pointops.farthest_point_sample` unless ``--algorithm`` or ``--sweep``
+  pick a variant) of ``--fps-clouds`` clouds of ``--fps-points`` points to ``--fps-npoint``
+  (defaults 1,024 x 30,000 -> 8,192 on CUDA; fewer clouds on CPU: the sizes go in the record),
+  Morton sort included. Clouds: surface samples of the same meshes at random rotation, scale and
+  offset (``--cloud surface``), or uniform in a cube (``--cloud cube``);
 - ``fps_torch_reference_ms`` (with ``--reference``): the torch reference on the same clouds.
 
 Times are medians over ``--repeat`` runs after a warm-up run (kernel compilation excluded).
@@ -30,10 +31,11 @@ import torch
 import trimesh
 import warp as wp
 
+from dualwarp.bench.fps_variants import ALGORITHMS, farthest_point_sample_variant
 from dualwarp.bench.records import append_record
 from dualwarp.sensing._interop import ensure_warp
 from dualwarp.sensing.camera import CameraConfig, sample_cameras
-from dualwarp.sensing.pointops import farthest_point_sample, farthest_point_sample_reference
+from dualwarp.sensing.pointops import farthest_point_sample_reference
 from dualwarp.sensing.scan import Scanner, sample_cloud
 from dualwarp.sim.physics import device_name
 
@@ -122,8 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fps-points", type=int, default=30000, help="points per FPS cloud")
     parser.add_argument("--fps-npoint", type=int, default=8192, help="FPS samples per cloud")
     parser.add_argument("--cloud", choices=("surface", "cube"), default="surface", help="FPS cloud shape")
-    parser.add_argument("--algorithm", choices=("auto", "warp", "chunk", "strided", "bucket"), default="auto",
-                        help="FPS kernel")
+    parser.add_argument("--algorithm", choices=ALGORITHMS, default="auto", help="FPS kernel")
     parser.add_argument("--bucket-size", type=int, default=None, help="FPS kernels: points of one lane per "
                         "bucket (default 8 strided, 32 bucket; chunk: block_dim)")
     parser.add_argument("--group-size", type=int, default=8, help="FPS kernels: buckets per group")
@@ -244,7 +245,7 @@ def bench_fps(args, device: torch.device, fps_clouds: int, record) -> None:
     results = []
     for setting in settings:
         def run(setting=setting):
-            return farthest_point_sample(xyz, args.fps_npoint, **setting)
+            return farthest_point_sample_variant(xyz, args.fps_npoint, **setting)
 
         times = _timed(run, device, args.repeat)
         row = {**setting, "ms": 1e3 * statistics.median(times)}

@@ -25,22 +25,18 @@ and covered by two levels of boxes (buckets of consecutive points, ``group_size`
 group), each with the largest current distance inside it. A new sample can only lower distances
 inside a box that lies closer to it than that largest distance; all other boxes are skipped
 exactly (no approximation). A step ends with one block-wide max of a packed (distance bits,
-index) key. Three kernels, four ownerships:
+index) key. Two kernels, the defaults of :func:`farthest_point_sample`:
 
-* ``warp``: one warp (``block_dim`` <= 32 lanes) a cloud; a chunk is ``block_dim`` consecutive
-  points, a group ``block_dim`` chunks. Each level's boxes are tested side by side across the
-  lanes and the touched ones gathered into a bit mask by a block sum, which for one warp is a
-  register shuffle reduction (no shared memory, no barrier across warps). A step then waits on
-  one memory round trip per touched group and per touched chunk (two a trip with ``pairs``),
-  not on one per box as a walk over boxes does.
-* ``chunk`` (the CUDA default; its first form was the fastest measured): a bucket is a chunk of ``block_dim``
-  consecutive points, one a lane; every lane tests the same boxes (broadcast loads, uniform
-  branches) and a touched chunk is updated by all lanes at once and reduced by one block max.
-* ``strided``: lane l owns the sorted points l, l + block_dim, ...; its buckets are its shares of
-  runs of ``bucket_size * block_dim`` consecutive points, with boxes of its own, so lanes share no
-  box and a step needs no cross-lane work but the final argmax.
-* ``bucket``: each lane owns whole groups of buckets of ``bucket_size`` consecutive points (the
-  CPU default, where a block is one thread and the ownerships coincide).
+* ``chunk`` (the CUDA default; its first form was the fastest measured): a bucket is a chunk of
+  ``block_dim`` consecutive points, one a lane; every lane tests the same boxes (broadcast loads,
+  uniform branches) and a touched chunk is updated by all lanes at once and reduced by one block
+  max.
+* ``bucket`` (the CPU default, where a block is one thread): each lane owns whole groups of buckets
+  of ``bucket_size`` consecutive points.
+
+The variants timed by the benchmark sweep (a warp-per-cloud kernel, strided lane ownership, the
+chunk kernel with its group boxes tested side by side) are in :mod:`dualwarp.bench.fps_variants`,
+built on the private kernel helpers and host code here.
 """
 
 from __future__ import annotations
@@ -125,6 +121,13 @@ def _lower_distance(points: wp.array2d(dtype=wp.vec4), cloud: int, i: int, q: wp
 
 
 @wp.func
+def _sample_xyz(points: wp.array2d(dtype=wp.vec4), cloud: int, i: int):
+    # position of sorted point i
+    p = points[cloud, i]
+    return wp.vec3(p[0], p[1], p[2])
+
+
+@wp.func
 def _child(parent: int, k: int, fanout: int, stride: int, offset: int):
     # Flat index of the k-th of the `fanout` children of entry `parent` one level down. Contiguous
     # layout (stride 1, offset 0): parent * fanout + k. Interleaved layout (stride = lanes,
@@ -168,8 +171,91 @@ def _block_max(key: wp.int64):
     return wp.tile_extract(wp.tile_max(wp.tile(key)), 0)
 
 
+@wp.func
+def _record(top: wp.int64, cur: int, out: wp.array2d(dtype=int), cloud: int, lane: int, step: int):
+    # The sample of `step`: the point of the block's largest key `top`, or `cur` again where no
+    # valid point is left (top = -1); lane 0 writes it out. With top = -1 and cur = the start
+    # point, step 0.
+    pick = cur
+    if top >= wp.int64(0):
+        pick = _key_index(top)
+    if lane == 0:
+        out[cloud, step] = pick
+    return pick
+
+
+@wp.func
+def _groups_key(groups: wp.array2d(dtype=_box), group_arg: wp.array2d(dtype=int), cloud: int, lane: int,
+                lanes: int):
+    # the best (distance, index) key over the group entries lane, lane + lanes, ...
+    best = wp.int64(-1)
+    g = lane
+    while g < groups.shape[1]:
+        best = wp.max(best, _key(groups[cloud, g][6], group_arg[cloud, g]))
+        g += lanes
+    return best
+
+
+@wp.func
+def _walk_buckets(
+    points: wp.array2d(dtype=wp.vec4),
+    buckets: wp.array2d(dtype=_box),
+    bucket_arg: wp.array2d(dtype=int),
+    groups: wp.array2d(dtype=_box),
+    group_arg: wp.array2d(dtype=int),
+    cloud: int,
+    lane: int,
+    lanes: int,
+    q: wp.vec3,
+    bucket_size: int,
+    group_size: int,
+    stride: int,
+    offset: int,
+):
+    # One lane's share of a step of the bucket kernel: the lane owns the group entries lane,
+    # lane + lanes, ... and, below them, its own buckets of `bucket_size` points, `group_size`
+    # buckets a group (layout of _child: stride 1, offset 0 here; interleaved in the bench's
+    # strided variant). A box that lies farther from the new sample q than the largest current
+    # distance inside it cannot change: it is skipped. Returns the key of the lane's farthest point.
+    group_count = groups.shape[1]
+    best = wp.float32(-1.0)
+    best_index = wp.int32(-1)
+    g = lane
+    while g < group_count:
+        group = groups[cloud, g]
+        gm = group[6]
+        if _box_gap2(group, q) < gm:
+            gm = wp.float32(-1.0)
+            garg = wp.int32(-1)
+            for kb in range(group_size):
+                k = _child(g, kb, group_size, stride, offset)
+                bucket = buckets[cloud, k]
+                m = bucket[6]
+                if _box_gap2(bucket, q) < m:
+                    m = wp.float32(-1.0)
+                    arg = wp.int32(-1)
+                    for ki in range(bucket_size):
+                        i = _child(k, ki, bucket_size, stride, offset)
+                        di = _lower_distance(points, cloud, i, q)
+                        if di > m:
+                            m = di
+                            arg = i
+                    buckets[cloud, k] = _with_max(bucket, m)
+                    bucket_arg[cloud, k] = arg
+                if m > gm:
+                    gm = m
+                    garg = bucket_arg[cloud, k]
+            groups[cloud, g] = _with_max(group, gm)
+            group_arg[cloud, g] = garg
+        if gm > best:
+            best = gm
+            best_index = group_arg[cloud, g]
+        g += lanes
+    return _key(best, best_index)
+
+
 @wp.kernel
-def _fps_kernel(
+def _fps_bucket_kernel(
     points: wp.array2d(dtype=wp.vec4),
     buckets: wp.array2d(dtype=_box),
     bucket_arg: wp.array2d(dtype=int),
@@ -178,70 +264,64 @@ def _fps_kernel(
     start: wp.array(dtype=int),
     bucket_size: int,
     group_size: int,
-    interleave: int,
     npoint: int,
     out: wp.array2d(dtype=int),
 ):
     # One block per cloud. `points` are Morton-sorted and padded (padding has distance -1, empty
-    # boxes). Each lane owns the group entries lane, lane + block_dim, ... and, below them, its own
-    # buckets of `bucket_size` points, `group_size` buckets a group (see _child for the two
-    # layouts). A box that lies farther from the new sample than the largest current distance
-    # inside it cannot change: it is skipped. Lanes never share a box, so a step needs no
-    # cross-lane work but its final argmax: one block-wide max of a packed key (distance bits,
-    # index). Points and boxes are packed with their distances (one array each) to keep address
-    # arithmetic and registers down.
+    # boxes). Each lane owns whole groups of buckets of consecutive points (_walk_buckets). Lanes
+    # never share a box, so a step needs no cross-lane work but its final argmax: one block-wide
+    # max of a packed key (distance bits, index). Points and boxes are packed with their distances
+    # (one array each) to keep address arithmetic and registers down.
     cloud, lane = wp.tid()
-    lanes = wp.block_dim()
-    stride = wp.int32(1)
-    offset = wp.int32(0)
-    if interleave != 0:
-        stride = lanes
-        offset = lane
-    group_count = groups.shape[1]
-    cur = start[cloud]
-    if lane == 0:
-        out[cloud, 0] = cur
+    cur = _record(wp.int64(-1), start[cloud], out, cloud, lane, 0)
     for step in range(1, npoint):
-        p = points[cloud, cur]
-        q = wp.vec3(p[0], p[1], p[2])
-        best = wp.float32(-1.0)
-        best_index = wp.int32(-1)
-        g = lane
-        while g < group_count:
-            group = groups[cloud, g]
-            gm = group[6]
-            if _box_gap2(group, q) < gm:
-                gm = wp.float32(-1.0)
-                garg = wp.int32(-1)
-                for kb in range(group_size):
-                    k = _child(g, kb, group_size, stride, offset)
-                    bucket = buckets[cloud, k]
-                    m = bucket[6]
-                    if _box_gap2(bucket, q) < m:
-                        m = wp.float32(-1.0)
-                        arg = wp.int32(-1)
-                        for ki in range(bucket_size):
-                            i = _child(k, ki, bucket_size, stride, offset)
-                            di = _lower_distance(points, cloud, i, q)
-                            if di > m:
-                                m = di
-                                arg = i
-                        buckets[cloud, k] = _with_max(bucket, m)
-                        bucket_arg[cloud, k] = arg
-                    if m > gm:
-                        gm = m
-                        garg = bucket_arg[cloud, k]
-                groups[cloud, g] = _with_max(group, gm)
-                group_arg[cloud, g] = garg
-            if gm > best:
-                best = gm
-                best_index = group_arg[cloud, g]
-            g += lanes
-        top = _block_max(_key(best, best_index))
-        if top >= wp.int64(0):  # some valid point exists
-            cur = _key_index(top)
-        if lane == 0:
-            out[cloud, step] = cur
+        q = _sample_xyz(points, cloud, cur)
+        key = _walk_buckets(
+            points, buckets, bucket_arg, groups, group_arg, cloud, lane, wp.block_dim(), q, bucket_size,
+            group_size, 1, 0,
+        )
+        cur = _record(_block_max(key), cur, out, cloud, lane, step)
+
+
+@wp.func
+def _update_chunk_group(
+    points: wp.array2d(dtype=wp.vec4),
+    chunks: wp.array2d(dtype=_box),
+    chunk_arg: wp.array2d(dtype=int),
+    groups: wp.array2d(dtype=_box),
+    group_arg: wp.array2d(dtype=int),
+    cloud: int,
+    lane: int,
+    lanes: int,
+    g: int,
+    q: wp.vec3,
+    group_size: int,
+):
+    # Group g of the chunk kernel lies closer to the new sample q than its largest distance: every
+    # lane walks its chunks alike (uniform branches, broadcast loads), skips those farther from q
+    # than their largest distance, updates a touched chunk together (one point a lane) and reduces
+    # it with one block max; the group box gets its new largest distance.
+    group = groups[cloud, g]
+    gm = wp.float32(-1.0)
+    garg = wp.int32(-1)
+    for kc in range(group_size):
+        c = g * group_size + kc
+        chunk = chunks[cloud, c]
+        m = chunk[6]
+        arg = chunk_arg[cloud, c]
+        if _box_gap2(chunk, q) < m:
+            i = c * lanes + lane
+            key = _key(_lower_distance(points, cloud, i, q), i)
+            top = _block_max(key)
+            m = _key_distance(top)
+            arg = _key_index(top)
+            chunks[cloud, c] = _with_max(chunk, m)
+            chunk_arg[cloud, c] = arg
+        if m > gm:
+            gm = m
+            garg = arg
+    groups[cloud, g] = _with_max(group, gm)
+    group_arg[cloud, g] = garg
 
 
 @wp.kernel
@@ -253,222 +333,28 @@ def _fps_chunk_kernel(
     group_arg: wp.array2d(dtype=int),
     start: wp.array(dtype=int),
     group_size: int,
-    parallel_groups: int,
     npoint: int,
     out: wp.array2d(dtype=int),
 ):
     # One block per cloud; chunk c is the block_dim consecutive (Morton-sorted, padded) points
     # c * block_dim + lane, one a lane, so all lanes update a chunk at once (coalesced) and reduce
-    # it with one block max. Every lane walks the same group and chunk boxes (uniform branches,
-    # broadcast loads) and skips those farther from the new sample than their largest distance.
+    # it with one block max. Every lane walks the same group boxes one after another and updates
+    # those that lie closer to the new sample than their largest distance (_update_chunk_group).
     # Every lane writes the same new maxima and later reads back its own writes: no barrier is
     # needed between the updates and the step's argmax over the groups.
-    # parallel_groups != 0 (at most 32 groups a lane): the group boxes are first tested side by
-    # side, lane l testing groups l, l + block_dim, ... (bit j of its mask: group l + j block_dim),
-    # so the walk reads one shared mask a group instead of waiting on one box load after another.
     cloud, lane = wp.tid()
     lanes = wp.block_dim()
-    group_count = groups.shape[1]
-    cur = start[cloud]
-    if lane == 0:
-        out[cloud, 0] = cur
+    cur = _record(wp.int64(-1), start[cloud], out, cloud, lane, 0)
     for step in range(1, npoint):
-        p = points[cloud, cur]
-        q = wp.vec3(p[0], p[1], p[2])
-        mask = wp.int32(0)
-        if parallel_groups != 0:
-            bit = wp.int32(0)
-            g = lane
-            while g < group_count:
-                group = groups[cloud, g]
-                if _box_gap2(group, q) < group[6]:
-                    mask = mask | (wp.int32(1) << bit)
-                bit += 1
-                g += lanes
-        masks = wp.tile(mask)
-        for g in range(group_count):
-            touched = False
-            if parallel_groups != 0:
-                touched = ((wp.tile_extract(masks, g % lanes) >> (g // lanes)) & 1) != 0
-            else:
-                box = groups[cloud, g]
-                touched = _box_gap2(box, q) < box[6]
-            if touched:
-                group = groups[cloud, g]
-                gm = wp.float32(-1.0)
-                garg = wp.int32(-1)
-                for kc in range(group_size):
-                    c = g * group_size + kc
-                    chunk = chunks[cloud, c]
-                    m = chunk[6]
-                    arg = chunk_arg[cloud, c]
-                    if _box_gap2(chunk, q) < m:
-                        i = c * lanes + lane
-                        key = _key(_lower_distance(points, cloud, i, q), i)
-                        top = _block_max(key)
-                        m = _key_distance(top)
-                        arg = _key_index(top)
-                        chunks[cloud, c] = _with_max(chunk, m)
-                        chunk_arg[cloud, c] = arg
-                    if m > gm:
-                        gm = m
-                        garg = arg
-                groups[cloud, g] = _with_max(group, gm)
-                group_arg[cloud, g] = garg
-        best = wp.int64(-1)
-        g = lane
-        while g < group_count:
-            best = wp.max(best, _key(groups[cloud, g][6], group_arg[cloud, g]))
-            g += lanes
-        top = _block_max(best)
-        if top >= wp.int64(0):  # some valid point exists
-            cur = _key_index(top)
-        if lane == 0:
-            out[cloud, step] = cur
-
-
-@wp.func
-def _lowest_bit(bits: int):
-    # index of the lowest set bit of a non-zero int32
-    return wp.bit_count((bits & (-bits)) - 1)
-
-
-@wp.func
-def _lowest_bit(bits: wp.int64):
-    # index of the lowest set bit of a non-zero int64
-    return wp.bit_count((bits & (-bits)) - wp.int64(1))
-
-
-@wp.kernel
-def _fps_warp_kernel(
-    points: wp.array2d(dtype=wp.vec4),
-    chunks: wp.array2d(dtype=_box),
-    chunk_arg: wp.array2d(dtype=int),
-    groups: wp.array2d(dtype=_box),
-    group_arg: wp.array2d(dtype=int),
-    start: wp.array(dtype=int),
-    pairs: int,
-    npoint: int,
-    out: wp.array2d(dtype=int),
-):
-    # One warp per cloud (W = block_dim <= 32 lanes). Chunk c is the W consecutive sorted points
-    # c * W + lane, group g the W chunks g * W + lane. A step tests the group boxes side by side
-    # (lane l: groups l, l + W, ..., one row of W groups at a time) and gathers the touched ones
-    # into a bit mask (a block sum of distinct bits: a shuffle reduction for one warp, with no
-    # shared memory and no barrier across warps). Touched groups go two at a time (pairs != 0):
-    # lane l loads chunk l of both, and the touched chunks of the two form one 64-bit mask (bit
-    # lane: first group, bit 32 + lane: second), whose chunks are again updated two at a time, all
-    # lanes at once, each reduced by one block max. So a step waits on one memory round trip per
-    # pair of touched groups and per pair of touched chunks, not on one per box. Each lane keeps
-    # the best key of its groups in a register (exact where it owns one group, i.e. up to W^3
-    # points; otherwise re-read after a change).
-    cloud, lane = wp.tid()
-    W = wp.block_dim()
-    group_count = groups.shape[1]
-    rows = (group_count + W - 1) // W
-    cur = start[cloud]
-    if lane == 0:
-        out[cloud, 0] = cur
-    mine = wp.int64(-1)  # best (distance, index) key of this lane's groups; none before step 1
-    for step in range(1, npoint):
-        p = points[cloud, cur]
-        q = wp.vec3(p[0], p[1], p[2])
-        changed = int(0)
-        for row in range(rows):
-            own = row * W + lane
-            hit = int(0)
-            box = _box()
-            if own < group_count:
-                box = groups[cloud, own]
-                if _box_gap2(box, q) < box[6]:
-                    hit = 1
-            touched = wp.tile_extract(wp.tile_sum(wp.tile(hit << lane)), 0)
-            while touched != 0:
-                ka = _lowest_bit(touched)
-                touched = touched & (touched - 1)
-                kb = int(-1)
-                if pairs != 0 and touched != 0:
-                    kb = _lowest_bit(touched)
-                    touched = touched & (touched - 1)
-                ga = row * W + ka
-                gb = ga
-                if kb >= 0:
-                    gb = row * W + kb
-                ca = ga * W + lane
-                cb = gb * W + lane
-                chunk_a = chunks[cloud, ca]
-                chunk_b = chunks[cloud, cb]  # issued before chunk_a is used: both loads in flight
-                arg_a = chunk_arg[cloud, ca]
-                arg_b = chunk_arg[cloud, cb]
-                ma = chunk_a[6]
-                mb = chunk_b[6]
-                hits = wp.int64(0)
-                if _box_gap2(chunk_a, q) < ma:
-                    hits = hits | (wp.int64(1) << wp.int64(lane))
-                if kb >= 0 and _box_gap2(chunk_b, q) < mb:
-                    hits = hits | (wp.int64(1) << wp.int64(32 + lane))
-                hits = wp.tile_extract(wp.tile_sum(wp.tile(hits)), 0)
-                while hits != wp.int64(0):
-                    b1 = _lowest_bit(hits)
-                    hits = hits & (hits - wp.int64(1))
-                    b2 = b1
-                    if pairs != 0 and hits != wp.int64(0):
-                        b2 = _lowest_bit(hits)
-                        hits = hits & (hits - wp.int64(1))
-                    g1 = ga
-                    if b1 >= 32:
-                        g1 = gb
-                    g2 = ga
-                    if b2 >= 32:
-                        g2 = gb
-                    i = (g1 * W + b1 % 32) * W + lane
-                    j = (g2 * W + b2 % 32) * W + lane
-                    pi = points[cloud, i]
-                    pj = points[cloud, j]  # issued before pi is used: both loads in flight
-                    top_i = _block_max(_key(_lowered(points, cloud, i, pi, q), i))
-                    top_j = top_i
-                    if b2 != b1:
-                        top_j = _block_max(_key(_lowered(points, cloud, j, pj, q), j))
-                    if b1 == lane or b2 == lane:
-                        top = top_i
-                        if b2 == lane:
-                            top = top_j
-                        ma = _key_distance(top)
-                        arg_a = _key_index(top)
-                        chunks[cloud, ca] = _with_max(chunk_a, ma)
-                        chunk_arg[cloud, ca] = arg_a
-                    if b1 == 32 + lane or b2 == 32 + lane:
-                        top = top_i
-                        if b2 == 32 + lane:
-                            top = top_j
-                        mb = _key_distance(top)
-                        arg_b = _key_index(top)
-                        chunks[cloud, cb] = _with_max(chunk_b, mb)
-                        chunk_arg[cloud, cb] = arg_b
-                top_a = _block_max(_key(ma, arg_a))
-                top_b = top_a
-                if kb >= 0:
-                    top_b = _block_max(_key(mb, arg_b))
-                if lane == ka or lane == kb:
-                    top = top_a
-                    if lane == kb:
-                        top = top_b
-                    groups[cloud, own] = _with_max(box, _key_distance(top))
-                    group_arg[cloud, own] = _key_index(top)
-                    changed = 1
-                    if rows == 1:
-                        mine = top
-        if changed != 0 and rows > 1:
-            mine = wp.int64(-1)
-            g = lane
-            while g < group_count:
-                mine = wp.max(mine, _key(groups[cloud, g][6], group_arg[cloud, g]))
-                g += W
-        top = _block_max(mine)
-        if top >= wp.int64(0):  # some valid point exists
-            cur = _key_index(top)
-        if lane == 0:
-            out[cloud, step] = cur
+        q = _sample_xyz(points, cloud, cur)
+        for g in range(groups.shape[1]):
+            box = groups[cloud, g]
+            if _box_gap2(box, q) < box[6]:
+                _update_chunk_group(
+                    points, chunks, chunk_arg, groups, group_arg, cloud, lane, lanes, g, q, group_size
+                )
+        top = _block_max(_groups_key(groups, group_arg, cloud, lane, lanes))
+        cur = _record(top, cur, out, cloud, lane, step)
 
 
 def _spread_bits(x: torch.Tensor) -> torch.Tensor:
@@ -493,96 +379,83 @@ def _valid_mask(xyz: torch.Tensor, counts: torch.Tensor | None) -> torch.Tensor 
     return torch.arange(N, device=xyz.device)[None, :] < counts[:, None].long()
 
 
-_FPS_ALGORITHMS = ("auto", "warp", "chunk", "strided", "bucket")
+_FPS_ALGORITHMS = ("auto", "chunk", "bucket")
 
 # Defaults per kernel: (block_dim on CUDA, bucket_size), from H100 sweeps of 1,024 x 30,000 ->
 # 8,192 (`python -m dualwarp.bench.scan --device cuda:0 --only fps --sweep`, BENCHMARKS.md).
 # chunk, group 8: 311 / 413 / 811 ms at block_dim 128 / 256 / 512 (smaller not yet timed).
-# strided: best 404 ms (block_dim 64, bucket 8, group 4), faster with larger buckets all the way
-# to 8 (1,039 / 676 / 483 / 404 ms at buckets 1 / 2 / 4 / 8): a lane's boxes each span
-# bucket_size * block_dim consecutive points, so they are loose, and every lane loads its own.
-_FPS_DEFAULTS = {"warp": (32, None), "chunk": (128, None), "strided": (64, 8), "bucket": (128, 32)}
+_FPS_DEFAULTS = {"chunk": (128, None), "bucket": (128, 32)}
 
 
-def farthest_point_sample(
-    xyz: torch.Tensor,
-    npoint: int,
-    *,
-    counts: torch.Tensor | None = None,
-    backend: str = "warp",
-    algorithm: str = "auto",
-    bucket_size: int | None = None,
-    group_size: int = 8,
-    block_dim: int | None = None,
-    parallel_groups: bool = False,
-    pairs: bool = True,
-) -> torch.Tensor:
-    """Farthest-point sampling of each cloud, starting from point 0 (the PointNet++ convention).
-
-    The Warp kernels sort the points along a Morton curve and give each lane (thread of a cloud's
-    block) its own buckets of ``bucket_size`` points, ``group_size`` buckets a group, each with a
-    bounding box and its largest current distance; they differ in which points a lane owns.
-
-    Args:
-        xyz: Points [m], shape [B, N, 3], float32.
-        npoint: Number of samples per cloud (may exceed the valid count: then, once every valid
-            point is taken, already-taken points repeat).
-        counts: Valid prefix length of each cloud, shape [B] (int32 or int64), each in [0, N];
-            points at or after it are ignored. ``None``: all N points are valid. A cloud with no
-            valid point gets index 0 throughout.
-        backend: ``"warp"`` (block-per-cloud kernels) or ``"torch"`` (the reference).
-        algorithm: Warp kernel: ``"warp"`` (one warp a cloud, ``block_dim`` <= 32: chunks of
-            ``block_dim`` consecutive sorted points, groups of ``block_dim`` chunks; the boxes of a
-            level are tested side by side across the lanes and gathered with warp reductions),
-            ``"chunk"`` (chunk c is the ``block_dim`` consecutive sorted
-            points c * block_dim + lane, one a lane: all lanes test the same boxes and update a
-            chunk together, one block max a touched chunk), ``"strided"`` (lane l of
-            ``block_dim`` owns the sorted points l, l + block_dim, ...: a lane's bucket is its share of
-            ``bucket_size * block_dim`` consecutive points, so all lanes work on the same region
-            of space at once), ``"bucket"`` (a lane owns whole groups of ``bucket_size``
-            consecutive points each), or ``"auto"`` (chunk on CUDA, whose first form was the
-            fastest measured; bucket on CPU, where a block is one thread).
-        bucket_size: Points of one lane per bucket (a tuning knob, not semantics); default 8 for
-            strided, 32 for bucket; chunk ignores it (a chunk is ``block_dim`` points).
-        group_size: Buckets per group, the upper level of the boxes (tuning knob).
-        block_dim: Threads per cloud on CUDA (default 128 for chunk and bucket, 64 for strided); on CPU
-            Warp runs one thread per block unless ``wp.config.enable_cpu_blocks`` is set.
-        parallel_groups: chunk kernel: test the group boxes side by side across the lanes before
-            walking them (where there are at most 32 groups a lane) instead of one after another.
-        pairs: warp kernel: take touched groups and touched chunks two at a time (both loads of a
-            pair in flight together) instead of one after another.
-
-    Returns:
-        Indices into ``xyz``, shape [B, npoint], int64. Ties between equally far points may be
-        broken differently from the reference.
-    """
-    _check_backend(backend)
+def _check_fps(xyz: torch.Tensor, npoint: int) -> None:
     _check_xyz("xyz", xyz)
     if int(npoint) < 1:
         raise ValueError(f"npoint must be >= 1, got {npoint}")
-    if backend == "torch":
-        return farthest_point_sample_reference(xyz, npoint, counts=counts)
-    if algorithm not in _FPS_ALGORITHMS:
-        raise ValueError(f"algorithm must be one of {_FPS_ALGORITHMS}, got {algorithm!r}")
-    B, N, _ = xyz.shape
-    device = xyz.device
+
+
+def _auto_fps_algorithm(algorithm: str, device: torch.device, algorithms: tuple[str, ...]) -> str:
+    """``algorithm`` checked against ``algorithms``, ``"auto"`` resolved for ``device``: chunk on
+    CUDA, bucket on the CPU."""
+    if algorithm not in algorithms:
+        raise ValueError(f"algorithm must be one of {algorithms}, got {algorithm!r}")
     if algorithm == "auto":
-        algorithm = "chunk" if device.type == "cuda" else "bucket"
-    default_block, default_bucket = _FPS_DEFAULTS[algorithm]
+        return "chunk" if device.type == "cuda" else "bucket"
+    return algorithm
+
+
+def _fps_sizes(
+    defaults: tuple[int, int | None], bucket_size: int | None, group_size: int, block_dim: int | None,
+    *, chunked: bool,
+) -> tuple[int, int]:
+    """``(bucket_size, block_dim)`` with the kernel's defaults ``(block_dim, bucket_size)`` filled in
+    (``chunked``: a bucket is a chunk of one point a lane), checked with ``group_size``."""
+    default_block, default_bucket = defaults
     block_dim = default_block if block_dim is None else block_dim
-    if algorithm in ("chunk", "warp"):
-        bucket_size = block_dim  # a chunk holds one point a lane
-    if algorithm == "warp":
-        group_size = block_dim  # a group holds one chunk a lane
-        if not 1 <= block_dim <= 32:
-            raise ValueError(
-                f"the warp kernel runs one warp a cloud: block_dim must lie in [1, 32], got {block_dim}"
-            )
+    if chunked:
+        bucket_size = block_dim
     bucket_size = default_bucket if bucket_size is None else bucket_size
     if min(bucket_size, group_size, block_dim) < 1:
         raise ValueError(
             f"bucket_size, group_size, block_dim must be >= 1, got {bucket_size}, {group_size}, {block_dim}"
         )
+    return bucket_size, block_dim
+
+
+def _fps_lanes(device: torch.device, block_dim: int) -> int:
+    """Threads a cloud's block really has: ``block_dim`` on CUDA, 1 on the CPU unless
+    ``wp.config.enable_cpu_blocks`` is set."""
+    return block_dim if device.type == "cuda" or wp.config.enable_cpu_blocks else 1
+
+
+def _fps_group_count(points: int, bucket_size: int, group_size: int, interleave: int = 1) -> int:
+    """Group entries of each lane in the box hierarchy of :func:`_run_fps_kernel` (of the whole cloud
+    when ``interleave`` is 1)."""
+    per_group = bucket_size * group_size * interleave
+    return (points + per_group - 1) // per_group
+
+
+def _run_fps_kernel(
+    kernel,
+    params: list[int],
+    xyz: torch.Tensor,
+    npoint: int,
+    counts: torch.Tensor | None,
+    *,
+    block_dim: int,
+    bucket_size: int,
+    group_size: int,
+    interleave: int = 1,
+) -> torch.Tensor:
+    """Farthest-point sampling by one of the block-per-cloud kernels.
+
+    Sorts each cloud along a Morton curve, builds the two box levels over the sorted, padded points
+    (buckets of ``bucket_size`` points, groups of ``group_size`` buckets, ``interleave`` lanes side
+    by side: 1 for consecutive runs) and launches ``kernel(points, buckets, bucket_arg, groups,
+    group_arg, start, *params, npoint, out)`` with ``block_dim`` threads a cloud. Arguments as for
+    :func:`farthest_point_sample`, already checked but for ``counts``.
+    """
+    B, N, _ = xyz.shape
+    device = xyz.device
     valid = _valid_mask(xyz, counts)
     if B == 0:
         return torch.zeros(0, npoint, dtype=torch.int64, device=device)
@@ -610,14 +483,9 @@ def farthest_point_sample(
     # Box hierarchy over the sorted (padded) points, entries of L interleaved lanes side by side:
     # sorted point (j * L + l) is the j-th point of lane l, bucket entry (b * L + l) the box of
     # the lane's points j in [b * S, (b + 1) * S), group entry (g * L + l) that of its buckets
-    # [g * G, (g + 1) * G). L = 1 (bucket kernel, or one thread a block): plain consecutive runs.
-    strided = algorithm == "strided"
-    lanes = block_dim if device.type == "cuda" or wp.config.enable_cpu_blocks else 1
-    L = lanes if strided else 1
-    # chunk: a bucket is a chunk of one point a lane
-    S = lanes if algorithm in ("chunk", "warp") else int(bucket_size)
-    G = lanes if algorithm == "warp" else int(group_size)
-    group_count = (N + S * G * L - 1) // (S * G * L)  # per lane
+    # [g * G, (g + 1) * G). L = 1: plain consecutive runs.
+    S, G, L = int(bucket_size), int(group_size), int(interleave)
+    group_count = _fps_group_count(N, S, G, L)  # per lane
     bucket_count = group_count * G
     padded = bucket_count * S * L
     sorted_xyz = xyz.new_zeros(B, padded, 3)
@@ -653,15 +521,67 @@ def farthest_point_sample(
             wp.from_torch(group_arg),
             wp.from_torch(start),
         ]
-        if algorithm == "warp":
-            kernel, inputs = _fps_warp_kernel, [*arrays, int(pairs), int(npoint), wp.from_torch(out)]
-        elif algorithm == "chunk":
-            parallel = int(parallel_groups and group_count <= 32 * lanes)
-            kernel, inputs = _fps_chunk_kernel, [*arrays, G, parallel, int(npoint), wp.from_torch(out)]
-        else:
-            kernel, inputs = _fps_kernel, [*arrays, S, G, int(strided), int(npoint), wp.from_torch(out)]
+        inputs = [*arrays, *(int(v) for v in params), int(npoint), wp.from_torch(out)]
         wp.launch_tiled(kernel, dim=[B], inputs=inputs, block_dim=int(block_dim), device=wdev)
     return torch.gather(perm, 1, out.long())
+
+
+def farthest_point_sample(
+    xyz: torch.Tensor,
+    npoint: int,
+    *,
+    counts: torch.Tensor | None = None,
+    backend: str = "warp",
+    algorithm: str = "auto",
+    bucket_size: int | None = None,
+    group_size: int = 8,
+    block_dim: int | None = None,
+) -> torch.Tensor:
+    """Farthest-point sampling of each cloud, starting from point 0 (the PointNet++ convention).
+
+    The Warp kernels sort the points along a Morton curve and cover them by buckets of consecutive
+    points, ``group_size`` buckets a group, each with a bounding box and its largest current
+    distance; they differ in which points a lane (thread of a cloud's block) owns. The variants
+    timed by the benchmark sweep live in :mod:`dualwarp.bench.fps_variants`.
+
+    Args:
+        xyz: Points [m], shape [B, N, 3], float32.
+        npoint: Number of samples per cloud (may exceed the valid count: then, once every valid
+            point is taken, already-taken points repeat).
+        counts: Valid prefix length of each cloud, shape [B] (int32 or int64), each in [0, N];
+            points at or after it are ignored. ``None``: all N points are valid. A cloud with no
+            valid point gets index 0 throughout.
+        backend: ``"warp"`` (block-per-cloud kernels) or ``"torch"`` (the reference).
+        algorithm: Warp kernel: ``"chunk"`` (chunk c is the ``block_dim`` consecutive sorted
+            points c * block_dim + lane, one a lane: all lanes test the same boxes and update a
+            chunk together, one block max a touched chunk), ``"bucket"`` (a lane owns whole groups
+            of buckets of ``bucket_size`` consecutive points each), or ``"auto"`` (chunk on CUDA,
+            whose first form was the fastest measured; bucket on CPU, where a block is one thread).
+        bucket_size: Points of one lane per bucket (a tuning knob, not semantics); default 32 for
+            bucket; chunk ignores it (a chunk is ``block_dim`` points).
+        group_size: Buckets per group, the upper level of the boxes (tuning knob).
+        block_dim: Threads per cloud on CUDA (default 128); on CPU Warp runs one thread per block
+            unless ``wp.config.enable_cpu_blocks`` is set.
+
+    Returns:
+        Indices into ``xyz``, shape [B, npoint], int64. Ties between equally far points may be
+        broken differently from the reference.
+    """
+    _check_backend(backend)
+    _check_fps(xyz, npoint)
+    if backend == "torch":
+        return farthest_point_sample_reference(xyz, npoint, counts=counts)
+    algorithm = _auto_fps_algorithm(algorithm, xyz.device, _FPS_ALGORITHMS)
+    chunked = algorithm == "chunk"
+    bucket_size, block_dim = _fps_sizes(
+        _FPS_DEFAULTS[algorithm], bucket_size, group_size, block_dim, chunked=chunked
+    )
+    if chunked:
+        lanes = _fps_lanes(xyz.device, block_dim)
+        return _run_fps_kernel(_fps_chunk_kernel, [group_size], xyz, npoint, counts, block_dim=block_dim,
+                               bucket_size=lanes, group_size=group_size)
+    return _run_fps_kernel(_fps_bucket_kernel, [bucket_size, group_size], xyz, npoint, counts,
+                           block_dim=block_dim, bucket_size=bucket_size, group_size=group_size)
 
 
 def farthest_point_sample_reference(

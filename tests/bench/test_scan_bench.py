@@ -4,6 +4,7 @@ setting of the sweep passes it."""
 import torch
 import warp as wp
 
+from dualwarp.bench.fps_variants import farthest_point_sample_variant
 from dualwarp.bench.scan import SWEEP, pick_distances
 from dualwarp.sensing import pointops as po
 
@@ -28,7 +29,7 @@ def test_every_sweep_setting_runs_and_matches_the_reference():
     wp.config.enable_cpu_blocks = True
     try:
         for setting in SWEEP:
-            got = po.farthest_point_sample(xyz, 120, **setting)[0]
+            got = farthest_point_sample_variant(xyz, 120, **setting)[0]
             assert torch.allclose(pick_distances(xyz[0], got), ref, rtol=0, atol=1e-5), setting
     finally:
         wp.config.enable_cpu_blocks = old

@@ -7,51 +7,17 @@ import torch
 import warp as wp
 
 from dualwarp.sensing import pointops as po
-
-
-def _rand(*shape, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    return torch.rand(*shape, generator=g)
-
-
-def _farthest_gaps(xyz: torch.Tensor, idx: torch.Tensor, counts: torch.Tensor | None = None) -> torch.Tensor:
-    """For each step k >= 1: (max over valid points of the distance to picks[:k]) - (that of pick k)."""
-    B, N, _ = xyz.shape
-    valid = torch.ones(B, N, dtype=torch.bool) if counts is None else torch.arange(N)[None] < counts[:, None]
-    picks = torch.gather(xyz, 1, idx[..., None].expand(-1, -1, 3)).double()
-    x = xyz.double()
-    d = torch.full((B, N), float("inf"), dtype=torch.float64)
-    gaps = []
-    for k in range(1, idx.shape[1]):
-        d = torch.minimum(d, ((x - picks[:, k - 1 : k]) ** 2).sum(-1))
-        best = torch.where(valid, d, torch.full_like(d, -1.0)).amax(dim=1)
-        gaps.append(best - torch.gather(d, 1, idx[:, k : k + 1])[:, 0])
-    return torch.stack(gaps, dim=1)
-
-
-def _assert_same_up_to_ties(xyz, a, b, counts=None):
-    """Sequences equal until they first differ; there the two candidates must be equally far."""
-    for row in range(a.shape[0]):
-        diff = (a[row] != b[row]).nonzero()
-        if len(diff) == 0:
-            continue
-        k = int(diff[0])
-        n = xyz.shape[1] if counts is None else int(counts[row])
-        sel = xyz[row, a[row, :k]].double()
-        pts = xyz[row, :n].double()
-        d = ((pts[:, None] - sel[None]) ** 2).sum(-1).amin(dim=1)
-        da, db = d[a[row, k]], d[b[row, k]]
-        assert torch.isclose(da, db, rtol=1e-5, atol=1e-9), f"row {row} step {k}: {da} vs {db}"
+from tests.sensing.fps_checks import assert_same_up_to_ties, check_fps_kernel, farthest_gaps, rand
 
 
 def test_fps_matches_reference_and_picks_the_farthest_point():
-    xyz = _rand(3, 2000, 3)
+    xyz = rand(3, 2000, 3)
     idx = po.farthest_point_sample(xyz, 400)
     assert idx.shape == (3, 400) and idx.dtype == torch.int64
     assert (idx[:, 0] == 0).all()
     ref = po.farthest_point_sample_reference(xyz, 400)
-    _assert_same_up_to_ties(xyz, idx, ref)
-    assert _farthest_gaps(xyz, idx).abs().max() < 1e-6
+    assert_same_up_to_ties(xyz, idx, ref)
+    assert farthest_gaps(xyz, idx).abs().max() < 1e-6
     # distinct picks while points remain
     assert all(len(set(row.tolist())) == 400 for row in idx)
 
@@ -64,17 +30,17 @@ def test_fps_on_surface_clouds_with_duplicates_and_scale():
     plane_b = torch.cat([torch.zeros(1500, 1), uv[1]], dim=1)
     xyz = (torch.cat([plane_a, plane_b, plane_a[:200]], dim=0) * 0.7 + torch.tensor([10.0, -3.0, 2.0]))[None]
     idx = po.farthest_point_sample(xyz, 600, bucket_size=16)
-    assert _farthest_gaps(xyz, idx).abs().max() < 1e-5
+    assert farthest_gaps(xyz, idx).abs().max() < 1e-5
 
 
 def test_fps_counts_ignore_the_padding_and_repeat_when_exhausted():
-    xyz = _rand(3, 600, 3, seed=1)
+    xyz = rand(3, 600, 3, seed=1)
     xyz[1, 250:] = 100.0  # far padding must never be picked
     counts = torch.tensor([600, 250, 0])
     idx = po.farthest_point_sample(xyz, 300, counts=counts)
     ref = po.farthest_point_sample_reference(xyz, 300, counts=counts)
-    _assert_same_up_to_ties(xyz[:1], idx[:1], ref[:1])
-    assert _farthest_gaps(xyz[:2], idx[:2, :250], counts[:2]).abs().max() < 1e-6
+    assert_same_up_to_ties(xyz[:1], idx[:1], ref[:1])
+    assert farthest_gaps(xyz[:2], idx[:2, :250], counts[:2]).abs().max() < 1e-6
     assert idx[1].max() < 250 and len(set(idx[1, :250].tolist())) == 250
     assert (idx[2] == 0).all()
     assert (ref[1] < 250).all() and (ref[2] == 0).all()
@@ -85,18 +51,18 @@ def test_fps_with_cooperative_cpu_blocks():
     old = wp.config.enable_cpu_blocks
     wp.config.enable_cpu_blocks = True
     try:
-        xyz = _rand(2, 700, 3, seed=2)
+        xyz = rand(2, 700, 3, seed=2)
         counts = torch.tensor([700, 333])
         idx = po.farthest_point_sample(xyz, 200, counts=counts, block_dim=8, bucket_size=8, group_size=2)
     finally:
         wp.config.enable_cpu_blocks = old
-    assert _farthest_gaps(xyz, idx, counts).abs().max() < 1e-6
+    assert farthest_gaps(xyz, idx, counts).abs().max() < 1e-6
     assert idx[1].max() < 333
 
 
 def test_ball_query_matches_reference():
-    xyz = _rand(2, 500, 3, seed=4)
-    new_xyz = torch.cat([xyz[:, :40], _rand(2, 20, 3, seed=5) * 3.0 + 2.0], dim=1)  # last 20: nothing near
+    xyz = rand(2, 500, 3, seed=4)
+    new_xyz = torch.cat([xyz[:, :40], rand(2, 20, 3, seed=5) * 3.0 + 2.0], dim=1)  # last 20: nothing near
     idx = po.ball_query(0.15, 16, xyz, new_xyz)
     ref = po.ball_query_reference(0.15, 16, xyz, new_xyz)
     assert idx.shape == (2, 60, 16) and idx.dtype == torch.int64
@@ -114,7 +80,7 @@ def test_ball_query_matches_reference():
 
 
 def test_three_nn_and_interpolation_match_reference():
-    unknown, known = _rand(2, 300, 3, seed=6), _rand(2, 40, 3, seed=7)
+    unknown, known = rand(2, 300, 3, seed=6), rand(2, 40, 3, seed=7)
     dist, idx = po.three_nn(unknown, known)
     rdist, ridx = po.three_nn_reference(unknown, known)
     assert dist.shape == (2, 300, 3) and idx.dtype == torch.int64
@@ -146,7 +112,7 @@ def test_gathers_are_plain_indexing_and_differentiable():
 
 
 def test_bad_inputs_get_clear_errors():
-    xyz = _rand(2, 10, 3)
+    xyz = rand(2, 10, 3)
     with pytest.raises(ValueError, match="backend"):
         po.farthest_point_sample(xyz, 4, backend="cuda")
     with pytest.raises(TypeError, match="xyz must have dtype float32"):
@@ -163,39 +129,15 @@ def test_bad_inputs_get_clear_errors():
 
 @pytest.mark.parametrize(
     ("algorithm", "lanes", "bucket_size", "group_size"),
-    [("strided", 1, 4, 8), ("strided", 8, 2, 4), ("strided", 32, 1, 2), ("strided", 5, 3, 3),
-     ("strided", 64, 4, 8), ("bucket", 8, 8, 2), ("chunk", 1, None, 4), ("chunk", 8, None, 3),
-     ("chunk", 32, None, 2), ("chunk", 5, None, 4), ("chunk-parallel", 8, None, 3),
-     ("chunk-parallel", 5, None, 2), ("chunk-parallel", 32, None, 1), ("warp", 1, None, None),
-     ("warp", 5, None, None), ("warp", 8, None, None), ("warp", 32, None, None),
-     ("warp-single", 8, None, None), ("warp-single", 32, None, None)],
+    [("bucket", 8, 8, 2), ("chunk", 1, None, 4), ("chunk", 8, None, 3), ("chunk", 32, None, 2),
+     ("chunk", 5, None, 4)],
 )
 def test_fps_kernels_match_the_reference(algorithm, lanes, bucket_size, group_size):
-    """Every kernel with several lane counts (CPU fibers for the lanes; 5: not a power of 2)."""
-    old = wp.config.enable_cpu_blocks
-    wp.config.enable_cpu_blocks = lanes > 1
-    try:
-        xyz = _rand(3, 900, 3, seed=6)
-        xyz[2, 500:] = 50.0  # padding after the valid prefix must never be picked
-        counts = torch.tensor([900, 900, 500])
-        kw = {"algorithm": algorithm.split("-")[0], "block_dim": lanes, "bucket_size": bucket_size,
-              "parallel_groups": algorithm.endswith("-parallel"),
-              "pairs": not algorithm.endswith("-single")}
-        if group_size is not None:
-            kw["group_size"] = group_size
-        idx = po.farthest_point_sample(xyz, 300, counts=counts, **kw)
-        empty = po.farthest_point_sample(xyz[:1], 5, counts=torch.tensor([0]), **kw)
-        # more samples than valid points: every valid point once, then taken points repeat
-        few = po.farthest_point_sample(xyz[2:], 520, counts=counts[2:], **kw)
-    finally:
-        wp.config.enable_cpu_blocks = old
-    ref = po.farthest_point_sample_reference(xyz, 300, counts=counts)
-    _assert_same_up_to_ties(xyz[:2], idx[:2], ref[:2])
-    assert _farthest_gaps(xyz, idx, counts).abs().max() < 1e-6
-    assert idx[2].max() < 500 and len(set(idx[2].tolist())) == 300
-    assert (empty == 0).all()
-    assert few.max() < 500 and len(set(few[0, :500].tolist())) == 500
-    with pytest.raises(ValueError, match="algorithm must be"):
-        po.farthest_point_sample(xyz, 4, algorithm="tiles")
-    with pytest.raises(ValueError, match=r"block_dim must lie in \[1, 32\], got 64"):
-        po.farthest_point_sample(xyz, 4, algorithm="warp", block_dim=64)
+    """Both default kernels with several lane counts (CPU fibers for the lanes; 5: not a power of 2);
+    the sweep's variants: tests/bench/test_fps_variants.py."""
+    check_fps_kernel(po.farthest_point_sample, lanes, algorithm=algorithm, bucket_size=bucket_size,
+                     group_size=group_size)
+    xyz = rand(1, 10, 3)
+    for name in ("tiles", "warp", "strided"):
+        with pytest.raises(ValueError, match="algorithm must be"):
+            po.farthest_point_sample(xyz, 4, algorithm=name)
