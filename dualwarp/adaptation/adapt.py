@@ -40,7 +40,7 @@ from dualwarp.models.checkpoint import (
     save_checkpoint,
     stage_checkpoint_path,
 )
-from dualwarp.models.rotation import rotation_to_6d
+from dualwarp.rotation import rotation_to_6d
 
 STATE_NAME = "state.pt"
 ITEM_KEYS = ("pcs", "task", "p1", "p2", "R1", "R2", "success", "p1_index", "p2_index")

@@ -31,8 +31,8 @@ from dualwarp.models.inference import draw_from_top
 from dualwarp.models.losses import critic_bce_loss, l1_loss, proposal_loss
 from dualwarp.models.networks import NetworkConfig, SplitLinear
 from dualwarp.models.pointnet2 import PointNet2SSG, gather_points
-from dualwarp.models.rotation import normalize_6d
 from dualwarp.models.training import batch_to_device
+from dualwarp.rotation import normalize_6d
 
 STAGE = "m-where2act"
 """Checkpoint stage name of the baseline."""

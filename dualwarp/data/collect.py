@@ -37,7 +37,7 @@ from dualwarp.data.store import (
     category_stats,
     task_dim,
 )
-from dualwarp.models.rotation import rotation_to_6d
+from dualwarp.rotation import rotation_to_6d
 
 
 class RoundSource(Protocol):

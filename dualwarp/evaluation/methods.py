@@ -88,7 +88,7 @@ class Where2ActMethod:
 
     def propose(self, obs: Observation, *, generator: torch.Generator) -> PairActions:
         from dualwarp.baselines.where2act import propose_where2act
-        from dualwarp.models.rotation import rotation_from_6d
+        from dualwarp.rotation import rotation_from_6d
 
         out = propose_where2act(self.model, obs.points, obs.task_param, valid=obs.valid, config=self.config,
                                 generator=generator)

@@ -2,7 +2,6 @@
 
 - :mod:`~dualwarp.models.pointnet2`: PointNet++ SSG segmentation backbone over
   :mod:`dualwarp.sensing.pointops` (``backend="warp"`` kernels or ``"torch"`` references).
-- :mod:`~dualwarp.models.rotation`: 6D orientation <-> rotation (Gram-Schmidt), geodesic distance.
 - :mod:`~dualwarp.models.networks`: A1, P1, C1 (first gripper) and A2, P2, C2 (second, given u1).
 - :mod:`~dualwarp.models.losses`: BCE, cVAE (geodesic + KL) and the critic-made L1 targets.
 - :mod:`~dualwarp.models.training`: the four stages in the paper's order, resumable checkpoints.

@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         propose,
         task_to_camera_base,
     )
-    from dualwarp.models.rotation import rotation_from_6d
+    from dualwarp.rotation import rotation_from_6d
 
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     try:

@@ -30,7 +30,7 @@ import torch
 from dualwarp.models.checkpoint import CheckpointError, load_checkpoint, stage_checkpoint_path
 from dualwarp.models.networks import NetworkConfig, PerceptionNetworks
 from dualwarp.models.pointnet2 import gather_points
-from dualwarp.models.rotation import rotation_from_6d
+from dualwarp.rotation import rotation_from_6d
 from dualwarp.sensing import pointops
 
 SCAN_SUFFIXES = (".npy", ".ply")

@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 
 from dualwarp.models.networks import Affordance, Critic, Geometry, Proposal
-from dualwarp.models.rotation import geodesic_distance_6d
+from dualwarp.rotation import geodesic_distance_6d
 
 
 def _fp32(device: torch.device):

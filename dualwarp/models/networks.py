@@ -47,7 +47,7 @@ from dualwarp.models.pointnet2 import (
     PointNet2SSG,
     gather_points,
 )
-from dualwarp.models.rotation import normalize_6d
+from dualwarp.rotation import normalize_6d
 
 Geometry = PointNet2Geometry | GeometryCache | None
 """What ``features(pcs, geometry=...)`` takes: precomputed index structure of ``pcs``, or None."""

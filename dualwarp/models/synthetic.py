@@ -21,7 +21,7 @@ import torch
 from torch.utils.data import Dataset
 
 from dualwarp.models.networks import task_dim
-from dualwarp.models.rotation import rotation_to_6d
+from dualwarp.rotation import rotation_to_6d
 
 
 def box_surface_points(count: int, points: int, *, generator: torch.Generator) -> torch.Tensor:

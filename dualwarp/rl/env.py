@@ -30,7 +30,7 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from dualwarp.models.rotation import rotation_from_6d
+from dualwarp.rotation import rotation_from_6d
 
 __all__ = [
     "OBS_DIM",

@@ -30,7 +30,7 @@ from torch.nn import functional as F
 from dualwarp.data.sampling import sample_contact_pairs, sample_orientations
 from dualwarp.io import atomic_file
 from dualwarp.models.pointnet2 import PointNet2Config, PointNet2SSG
-from dualwarp.models.rotation import rotation_to_6d
+from dualwarp.rotation import rotation_to_6d
 
 __all__ = [
     "GeometricPrior",

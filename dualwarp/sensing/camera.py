@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 
 import torch
 
+from dualwarp.rotation import quat_rotate
+
 __all__ = ["CameraConfig", "Cameras", "cameras_from_angles", "object_centres", "sample_cameras"]
 
 
@@ -313,8 +315,6 @@ def object_centres(pose: torch.Tensor, height: torch.Tensor) -> torch.Tensor:
             the centre of the bounding box's bottom face (dualwarp's asset convention).
         height: bounding-box height of each object [m], shape [B].
     """
-    from dualwarp.models.rotation import quat_rotate
-
     up = torch.zeros(pose.shape[0], 3, device=pose.device, dtype=pose.dtype)
     up[:, 2] = 0.5 * height
     return pose[:, :3] + quat_rotate(pose[:, 3:], up)

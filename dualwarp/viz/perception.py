@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from dualwarp.models.rotation import rotation_from_6d
+from dualwarp.rotation import rotation_from_6d
 from dualwarp.viz.output import require_rerun
 
 VIEWS = ("a1", "a2", "c1", "c2", "proposal")

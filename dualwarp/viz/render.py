@@ -177,7 +177,7 @@ def render_heatmaps_png(
     panels = [("a1", "A1 (first contact)"), ("a2", "A2 | u1"), ("c1", "C1 | R"), ("c2", "C2 | R, u1")]
     n = len(panels) + (maps.proposal is not None)
     fig = plt.figure(figsize=(3.6 * n, 4.0))
-    from dualwarp.models.rotation import rotation_from_6d
+    from dualwarp.rotation import rotation_from_6d
 
     R1 = rotation_from_6d(maps.rot1[None])[0].numpy()
     p1 = maps.p1.numpy()

@@ -20,8 +20,8 @@ from dualwarp.baselines.where2act import (
 )
 from dualwarp.models.networks import NetworkConfig
 from dualwarp.models.pointnet2 import PointNet2Config
-from dualwarp.models.rotation import rotation_from_6d
 from dualwarp.models.synthetic import SyntheticPairDataset, box_surface_points
+from dualwarp.rotation import rotation_from_6d
 
 torch.set_num_threads(1)
 

@@ -20,8 +20,8 @@ from dualwarp.models.inference import (
     yaw_rotation,
 )
 from dualwarp.models.networks import PerceptionNetworks
-from dualwarp.models.rotation import random_rotations, rotation_to_6d
 from dualwarp.models.synthetic import SyntheticPairDataset, success_rule
+from dualwarp.rotation import random_rotations, rotation_to_6d
 from dualwarp.sensing import pointops
 
 from .conftest import POINTS

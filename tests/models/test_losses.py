@@ -3,7 +3,7 @@ import math
 import torch
 
 from dualwarp.models.losses import critic_bce_loss, kl_divergence, l1_loss, proposal_loss
-from dualwarp.models.rotation import random_rotations, rotation_to_6d
+from dualwarp.rotation import random_rotations, rotation_to_6d
 
 
 def test_proposal_loss_terms_and_weights():

@@ -4,8 +4,8 @@ from torch import nn
 from torch.utils.data import default_collate
 
 from dualwarp.models.networks import NetworkConfig, PerceptionNetworks, SplitLinear
-from dualwarp.models.rotation import rotation_from_6d
 from dualwarp.models.synthetic import SyntheticPairDataset
+from dualwarp.rotation import rotation_from_6d
 
 from .conftest import POINTS, small_network_config
 

@@ -10,7 +10,6 @@ import torch
 
 from dualwarp.data.collect import collect
 from dualwarp.data.store import InteractionStore
-from dualwarp.models.rotation import rotation_to_6d
 from dualwarp.rl.collect import RLRoundSource, RLSamplerConfig
 from dualwarp.rl.env import (
     ACTION_DIM,
@@ -31,6 +30,7 @@ from dualwarp.rl.policy import (
     train_policy,
 )
 from dualwarp.rl.prior import GeometricPrior
+from dualwarp.rotation import rotation_to_6d
 from dualwarp.sim.tasks import default_task_config
 
 DOWN = torch.tensor([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])  # approach -z, finger +x

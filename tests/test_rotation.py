@@ -3,7 +3,7 @@ import math
 import pytest
 import torch
 
-from dualwarp.models.rotation import (
+from dualwarp.rotation import (
     geodesic_distance,
     geodesic_distance_6d,
     normalize_6d,
