@@ -169,10 +169,14 @@ def write_rrd(path_usda: Path, out: Path, *, name: str) -> Path:
     import numpy as np
     import rerun as rr
 
-    from dualwarp.viz.output import mesh3d
-
+    from .geometry import mesh_buffers
     from .render import asset_color
     from .usd import read_asset_info, read_collision_parts, read_render_mesh
+
+    def mesh3d(mesh, rgba):
+        vertices, faces, normals = mesh_buffers(mesh)
+        return rr.Mesh3D(vertex_positions=vertices, triangle_indices=faces, vertex_normals=normals,
+                         albedo_factor=rgba)
 
     rec = rr.RecordingStream("dualwarp_scenes")
     out.parent.mkdir(parents=True, exist_ok=True)

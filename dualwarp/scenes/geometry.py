@@ -437,3 +437,13 @@ def min_thickness(part: Part) -> float:
 def render_mesh(parts: list[Part], *, sections: int = 24) -> trimesh.Trimesh:
     """The parts' surfaces concatenated into one mesh [m] (not a boolean union: hidden faces remain)."""
     return trimesh.util.concatenate([part_mesh(p, sections=sections) for p in parts])
+
+
+def mesh_buffers(mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A trimesh-like mesh as the buffers a renderer takes: vertex positions [m] (float32 [V, 3]),
+    triangle indices (uint32 [F, 3]) and vertex normals (float32 [V, 3])."""
+    return (
+        np.asarray(mesh.vertices, dtype=np.float32),
+        np.asarray(mesh.faces, dtype=np.uint32),
+        np.asarray(mesh.vertex_normals, dtype=np.float32),
+    )

@@ -30,15 +30,12 @@ def require_rerun():
 def mesh3d(mesh, rgba) -> object:
     """A ``rerun.Mesh3D`` of a trimesh-like ``mesh`` (vertices [m], faces, vertex normals) in one
     colour ``rgba`` (4 ints in [0, 255])."""
-    import numpy as np
+    from dualwarp.scenes.geometry import mesh_buffers
 
     rr = require_rerun()
-    return rr.Mesh3D(
-        vertex_positions=np.asarray(mesh.vertices, dtype=np.float32),
-        triangle_indices=np.asarray(mesh.faces, dtype=np.uint32),
-        vertex_normals=np.asarray(mesh.vertex_normals, dtype=np.float32),
-        albedo_factor=[int(c) for c in rgba],
-    )
+    vertices, faces, normals = mesh_buffers(mesh)
+    return rr.Mesh3D(vertex_positions=vertices, triangle_indices=faces, vertex_normals=normals,
+                     albedo_factor=[int(c) for c in rgba])
 
 
 def add_output_arguments(parser: argparse.ArgumentParser, *, default_out: str) -> None:
