@@ -39,7 +39,7 @@ from dualwarp.models.checkpoint import (
     save_checkpoint,
     stage_checkpoint_path,
 )
-from dualwarp.models.rotation import rotation_to_6d
+from dualwarp.rotation import rotation_to_6d
 from dualwarp.tasks import get_task
 
 STATE_NAME = "state.pt"

@@ -36,7 +36,7 @@ from dualwarp.data.store import (
     ShardData,
     category_stats,
 )
-from dualwarp.models.rotation import rotation_to_6d
+from dualwarp.rotation import rotation_to_6d
 from dualwarp.tasks import get_task
 
 

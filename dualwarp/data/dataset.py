@@ -53,8 +53,8 @@ import torch
 from torch.utils.data import Dataset, Sampler
 
 from dualwarp.data.parts import open_dataset
+from dualwarp.rotation import yaw_matrix
 from dualwarp.tasks import TaskConfig, get_task
-from dualwarp.tasks.base import yaw_matrix
 
 KIND_POSITIVE = 0
 KIND_PERTURBED = 1

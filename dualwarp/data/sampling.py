@@ -23,8 +23,9 @@ from dataclasses import dataclass, fields
 
 import torch
 
+from dualwarp.rotation import orthonormal_basis
 from dualwarp.tasks import get_task
-from dualwarp.tasks.base import orthonormal_basis, unit
+from dualwarp.tasks.base import unit
 
 __all__ = [
     "Interactions",

@@ -30,10 +30,9 @@ import torch
 from dualwarp.models.checkpoint import CheckpointError, load_checkpoint, stage_checkpoint_path
 from dualwarp.models.networks import NetworkConfig, PerceptionNetworks
 from dualwarp.models.pointnet2 import gather_points
-from dualwarp.models.rotation import rotation_from_6d
+from dualwarp.rotation import rotation_from_6d, yaw_matrix
 from dualwarp.sensing import pointops
 from dualwarp.tasks import get_task
-from dualwarp.tasks.base import yaw_matrix
 
 SCAN_SUFFIXES = (".npy", ".ply")
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import torch
 from torch.utils.data import Dataset
 
-from dualwarp.models.rotation import rotation_to_6d
+from dualwarp.rotation import rotation_to_6d
 from dualwarp.tasks import get_task
 
 

@@ -54,28 +54,6 @@ def horizontal(angle: torch.Tensor) -> torch.Tensor:
     return torch.stack([angle.cos(), angle.sin(), torch.zeros_like(angle)], dim=-1)
 
 
-def orthonormal_basis(n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Two unit vectors completing unit vectors ``n`` [B, 3] to a right-handed frame (b1, b2, n).
-
-    Branch-free construction of Duff et al. (2017), continuous except at n_z = -1 exactly.
-    """
-    x, y, z = n.unbind(-1)
-    sign = torch.where(z >= 0, torch.ones_like(z), -torch.ones_like(z))
-    a = -1.0 / (sign + z)
-    b = x * y * a
-    b1 = torch.stack([1.0 + sign * x * x * a, sign * b, -sign * x], dim=-1)
-    b2 = torch.stack([b, sign + y * y * a, -y], dim=-1)
-    return b1, b2
-
-
-def yaw_matrix(yaw: torch.Tensor) -> torch.Tensor:
-    """Rotations about z by ``yaw`` [B] [rad], shape [B, 3, 3]."""
-    c, s = torch.cos(yaw), torch.sin(yaw)
-    zero, one = torch.zeros_like(yaw), torch.ones_like(yaw)
-    return torch.stack([torch.stack([c, -s, zero], -1), torch.stack([s, c, zero], -1),
-                        torch.stack([zero, zero, one], -1)], -2)
-
-
 @dataclass(frozen=True)
 class Task:
     """One task of the kit. Subclasses set the fields' defaults and implement the rules.
@@ -199,6 +177,5 @@ class Task:
 
 
 __all__ = [
-    "Actions", "SuccessThresholds", "Task", "angle_between", "angle_between_torch", "horizontal",
-    "orthonormal_basis", "unit", "yaw_matrix",
+    "Actions", "SuccessThresholds", "Task", "angle_between", "angle_between_torch", "horizontal", "unit",
 ]

@@ -15,7 +15,8 @@ from typing import Any
 import torch
 import warp as wp
 
-from dualwarp.tasks.base import Actions, SuccessThresholds, Task, angle_between, orthonormal_basis, unit
+from dualwarp.rotation import orthonormal_basis
+from dualwarp.tasks.base import Actions, SuccessThresholds, Task, angle_between, unit
 from dualwarp.tasks.frames import gripper_frame, unit_axes, vec_to_world, yaw_frame
 
 

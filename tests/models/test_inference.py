@@ -19,10 +19,9 @@ from dualwarp.models.inference import (
     propose,
 )
 from dualwarp.models.networks import PerceptionNetworks
-from dualwarp.models.rotation import random_rotations, rotation_to_6d
 from dualwarp.models.synthetic import SyntheticPairDataset, success_rule
+from dualwarp.rotation import random_rotations, rotation_to_6d, yaw_matrix
 from dualwarp.sensing import pointops
-from dualwarp.tasks.base import yaw_matrix
 
 from .conftest import POINTS
 

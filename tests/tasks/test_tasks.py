@@ -7,8 +7,8 @@ import math
 import pytest
 import torch
 
+from dualwarp.rotation import yaw_matrix
 from dualwarp.tasks import TASKS, get_task, task_names
-from dualwarp.tasks.base import yaw_matrix
 
 
 def _gen(seed):

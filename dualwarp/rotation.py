@@ -115,3 +115,25 @@ def quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     xyz, w = q[:, :3], q[:, 3:]
     t = 2.0 * torch.linalg.cross(xyz, v, dim=-1)
     return v + w * t + torch.linalg.cross(xyz, t, dim=-1)
+
+
+def orthonormal_basis(n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Two unit vectors completing unit vectors ``n`` [B, 3] to a right-handed frame (b1, b2, n).
+
+    Branch-free construction of Duff et al. (2017), continuous except at n_z = -1 exactly.
+    """
+    x, y, z = n.unbind(-1)
+    sign = torch.where(z >= 0, torch.ones_like(z), -torch.ones_like(z))
+    a = -1.0 / (sign + z)
+    b = x * y * a
+    b1 = torch.stack([1.0 + sign * x * x * a, sign * b, -sign * x], dim=-1)
+    b2 = torch.stack([b, sign + y * y * a, -y], dim=-1)
+    return b1, b2
+
+
+def yaw_matrix(yaw: torch.Tensor) -> torch.Tensor:
+    """Rotations about z by ``yaw`` [B] [rad], shape [B, 3, 3]."""
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    zero, one = torch.zeros_like(yaw), torch.ones_like(yaw)
+    return torch.stack([torch.stack([c, -s, zero], -1), torch.stack([s, c, zero], -1),
+                        torch.stack([zero, zero, one], -1)], -2)
