@@ -7,7 +7,7 @@ resume inside their stage). ``RUN_DIR/config.json`` holds the whole configuratio
 must use the same one.
 
 Stages: ``scenes`` (procedural USD assets and the catalog, ``RUN_DIR/scenes/catalog.json``),
-``data`` (random interactions, :func:`dualwarp.data.collect.collect`; picking-up uses the
+``data`` (random interactions, :func:`dualwarp.trials.collect.collect`; picking-up uses the
 RL-augmented sampler of :mod:`dualwarp.rl` unless ``data.rl`` is null), ``train`` (the four
 perception stages, :func:`dualwarp.models.training.train_perception`), ``where2act`` (the
 M-Where2Act baseline), ``adapt`` (collaborative adaptation, :func:`dualwarp.adaptation.adapt`)
@@ -244,7 +244,7 @@ def _catalog(run_dir: Path):
 
 
 def _stage_data(run_dir: Path, cfg: dict) -> dict:
-    from dualwarp.data.collect import EngineRoundSource, EngineSourceConfig, collect
+    from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig, collect
 
     d = cfg["data"]
     src_cfg = EngineSourceConfig(

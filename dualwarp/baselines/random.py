@@ -1,6 +1,6 @@
 """The Random baseline: two distinct visible scan points, orientations above their tangent planes.
 
-The same distribution as the random data collection (:func:`dualwarp.data.sampling.sample_interactions`),
+The same distribution as the random data collection (:func:`dualwarp.trials.sampling.sample_interactions`),
 drawn in the camera-base frame and brought to the world frame; the task parameter is ignored.
 """
 
@@ -9,8 +9,8 @@ from __future__ import annotations
 import torch
 
 from dualwarp.baselines.common import PairActions
-from dualwarp.data.sampling import OrientationConfig, sample_interactions
 from dualwarp.trials import Observation
+from dualwarp.trials.sampling import OrientationConfig, sample_interactions
 
 
 def random_actions(

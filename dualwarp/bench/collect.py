@@ -4,7 +4,7 @@
 
 Builds the engine and scanner on the catalog's train split, runs one warm-up round (kernel
 compilation and CUDA graph capture, not counted), then collects ``--positives`` positives into a
-fresh dataset directory with :func:`dualwarp.data.collect.collect` (every cost counted: settle,
+fresh dataset directory with :func:`dualwarp.trials.collect.collect` (every cost counted: settle,
 scan, FPS, sampling, the trial with its two solo replays, and writing the shards) and prints
 positives per minute, trials per second and the time per stage. ``--max-seconds`` stops early
 and reports the rate reached. Appends ``<task>_positives_per_min`` (``push``, ``rotate``,
@@ -30,8 +30,8 @@ def bench_task(task: str, args: argparse.Namespace) -> dict:
     """Run the benchmark for one task and return its figures."""
     import torch
 
-    from dualwarp.data.collect import EngineRoundSource, EngineSourceConfig, collect
     from dualwarp.sim.physics import device_name
+    from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig, collect
 
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
     cpu = device.startswith("cpu")

@@ -31,11 +31,11 @@ from dualwarp.bench.records import append_record
 
 
 def main(argv: list[str] | None = None) -> int:
-    from dualwarp.data.collect import EngineRoundSource, EngineSourceConfig
     from dualwarp.rl.env import DualGripperEnv
     from dualwarp.rl.policy import DOWNWARD_GRASPS
     from dualwarp.rl.prior import GeometricPrior, load_prior
     from dualwarp.sim.physics import device_name
+    from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig
 
     p = argparse.ArgumentParser(
         prog="python -m dualwarp.bench.grasp_noise", description=__doc__.split("\n\n")[0]

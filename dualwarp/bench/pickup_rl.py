@@ -12,7 +12,7 @@
    recorded training times; ``--shared-policy``: the train split's for every split), then
    ``--rl-rounds`` RL rounds per split, the same statistics.
 4. Collects ``--positives`` (default 10,000) RL positives on the train split into ``<out>/data``
-   with :func:`dualwarp.data.collect.collect`; the wall time from no policy to that count is prior
+   with :func:`dualwarp.trials.collect.collect`; the wall time from no policy to that count is prior
    + PPO training + collection. ``--max-seconds`` bounds one call's collection; a later call with
    the same ``--out`` resumes it and adds up the time (kept in ``<out>/bench_state.json``, with the
    random rates, so a call cut off during PPO does not run them again).
@@ -64,11 +64,11 @@ def _load_state(path: Path) -> dict:
 def main(argv: list[str] | None = None) -> int:
     import torch
 
-    from dualwarp.data.collect import EngineRoundSource, EngineSourceConfig, collect
     from dualwarp.io import write_atomic
     from dualwarp.rl.collect import RLRoundSource, RLSamplerConfig, prepare_sampler
     from dualwarp.rl.policy import make_runner
     from dualwarp.sim.physics import device_name
+    from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig, collect
 
     p = argparse.ArgumentParser(
         prog="python -m dualwarp.bench.pickup_rl", description=__doc__.split("\n\n")[0]

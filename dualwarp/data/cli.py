@@ -110,9 +110,9 @@ def run(args: argparse.Namespace) -> int:
     """Run ``dualwarp collect`` with parsed ``args`` (one rank of it under ``torchrun``)."""
     import torch
 
-    from dualwarp.data.collect import EngineRoundSource, EngineSourceConfig, collect_sharded
     from dualwarp.data.parts import launch_rank, open_dataset, part_positives
     from dualwarp.data.report import rates_table
+    from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig, collect_sharded
 
     rank, world, local = launch_rank()
     device = rank_device(args.device, local, world, cuda=torch.cuda.is_available())

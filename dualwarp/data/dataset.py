@@ -28,11 +28,11 @@ grippers exchanged (``--exchange_ctpts``).
 Differences from the released code, on purpose:
 
 - A perturbed task must fail for the *recorded motion*: it is drawn with the released rule
-  (:func:`dualwarp.data.sampling.perturb_task`) and kept only when it is at least the success
+  (:func:`dualwarp.trials.sampling.perturb_task`) and kept only when it is at least the success
   tolerance away from both the trial's task and the recorded motion (direction outside
   ``direction_tolerance``; rotation of the wrong sign or off by ``rotation_tolerance``), so the
   task's success check on that motion fails. With hindsight labels (the default of
-  :class:`dualwarp.data.collect.EngineSourceConfig`, as in the released collection) the trial's
+  :class:`dualwarp.trials.collect.EngineSourceConfig`, as in the released collection) the trial's
   task is its motion; with ``task_labels="drawn"`` it is the drawn one, and both rules are needed.
 - The released code draws perturbed pushing/toppling directions from the first quadrant only
   (``random.random()`` components); here they cover the whole circle.

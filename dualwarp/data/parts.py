@@ -1,7 +1,7 @@
 """Rank-sharded interaction datasets: several stores collected side by side, read as one.
 
 ``torchrun --nproc-per-node W -m dualwarp collect ... --out DIR`` collects with W processes
-(see :func:`dualwarp.data.collect.collect_sharded`). Each rank ``r`` writes an ordinary store
+(see :func:`dualwarp.trials.collect.collect_sharded`). Each rank ``r`` writes an ordinary store
 (:mod:`dualwarp.data.store`) of its own, so every part is crash-safe and resumes on its own::
 
     DIR/parts.json     format, task, world size W, part names, the common collection config and

@@ -1,7 +1,7 @@
 """RL-augmented collection: a round source whose orientations come from a PPO policy.
 
-:class:`RLRoundSource` wraps a :class:`dualwarp.data.collect.EngineRoundSource` (same engine,
-scanner, catalog, cameras and collaboration check) and plugs into :func:`dualwarp.data.collect.collect`
+:class:`RLRoundSource` wraps a :class:`dualwarp.trials.collect.EngineRoundSource` (same engine,
+scanner, catalog, cameras and collaboration check) and plugs into :func:`dualwarp.trials.collect.collect`
 unchanged, so RL data has the dataset format, resumption and exact positive counts of random data.
 Per round: objects settle and are scanned, the prior's top points give the two contact points,
 the policy gives the two orientations, and the engine runs the pair with both solo replays (with the
@@ -32,7 +32,6 @@ from pathlib import Path
 
 import torch
 
-from dualwarp.data.collect import round_shard
 from dualwarp.data.store import ShardData
 from dualwarp.io import write_atomic
 from dualwarp.models.pointnet2 import PointNet2Config
@@ -49,6 +48,7 @@ from dualwarp.rl.prior import (
     train_prior,
 )
 from dualwarp.tasks import get_task
+from dualwarp.trials.collect import round_shard
 
 __all__ = [
     "RLRoundSource",
@@ -117,7 +117,7 @@ def _sha256(path: Path) -> str:
 
 
 class RLRoundSource:
-    """Rounds of policy-chosen trials for :func:`dualwarp.data.collect.collect`.
+    """Rounds of policy-chosen trials for :func:`dualwarp.trials.collect.collect`.
 
     Args:
         base: the random source whose engine, scanner and catalog are used.
@@ -198,7 +198,7 @@ def prepare_sampler(
     """Load the prior and policy from ``rl_dir``, training and saving whichever is missing.
 
     Args:
-        base: a :class:`dualwarp.data.collect.EngineRoundSource`.
+        base: a :class:`dualwarp.trials.collect.EngineRoundSource`.
         rl_dir: the sampler's directory (created).
         config: sampler settings.
         log: where progress lines go.

@@ -176,7 +176,7 @@ class DualGripperEnv(VecEnv):
     """One-step episodes of dual-gripper trials (``num_envs`` = the source's trials per round).
 
     Args:
-        source: a :class:`dualwarp.data.collect.EngineRoundSource` (engine, scanner, catalog).
+        source: a :class:`dualwarp.trials.collect.EngineRoundSource` (engine, scanner, catalog).
         prior: contact-point prior with ``scores(points, normals) -> [B, N]``
             (:class:`~dualwarp.rl.prior.SingleGripperPrior` or :class:`~dualwarp.rl.prior.GeometricPrior`).
         top_fraction: share of a scan's points the contact points are drawn from (best scores).

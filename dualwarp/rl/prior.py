@@ -27,11 +27,11 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from dualwarp.data.sampling import sample_contact_pairs, sample_orientations
 from dualwarp.io import atomic_file
 from dualwarp.models.pointnet2 import PointNet2Config, PointNet2SSG
 from dualwarp.rotation import rotation_to_6d
 from dualwarp.tasks import get_task
+from dualwarp.trials.sampling import sample_contact_pairs, sample_orientations
 
 __all__ = [
     "GeometricPrior",
@@ -258,7 +258,7 @@ def run_single_gripper_trials(source, *, rounds: int, seed: int = 0) -> SingleGr
     """Run ``rounds`` rounds of single-gripper grasp trials on ``source``'s engine.
 
     Args:
-        source: a :class:`dualwarp.data.collect.EngineRoundSource` of task ``"picking-up"`` (its
+        source: a :class:`dualwarp.trials.collect.EngineRoundSource` of task ``"picking-up"`` (its
             engine runs the grasp-close-lift protocol; B trials a round).
         rounds: rounds to run (B trials each; invalid trials and unseen objects are dropped).
         seed: seed of the first round (round r uses ``seed + r``).

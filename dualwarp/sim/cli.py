@@ -44,7 +44,7 @@ def run_batch(args: argparse.Namespace):
     """Run one round of ``args.trials`` random trials; returns (ShardData, seconds, device)."""
     import torch
 
-    from dualwarp.data.collect import EngineRoundSource, EngineSourceConfig
+    from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig
 
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
     cpu = device.startswith("cpu")

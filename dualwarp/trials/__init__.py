@@ -1,4 +1,13 @@
-"""Driving trials: the scene batch every round starts from (settle, scan, observe)."""
+"""dualwarp.trials: driving trials in the engine to make data.
+
+- :mod:`dualwarp.trials.scene_batch`: :class:`SceneBatch` (engine, scanner and asset table of one
+  set of assets: settle, cameras, scans) and the one :class:`Observation` every round starts from.
+- :mod:`dualwarp.trials.sampling`: the paper's random interaction sampler (contact points,
+  hemisphere orientations, the task's parameter), batched on the device.
+- :mod:`dualwarp.trials.collect`: the random round source (:class:`EngineRoundSource`)
+  and rounds of trials appended to a :mod:`dualwarp.data` store, resumable, ending with an exact
+  positive count (``dualwarp collect``).
+"""
 
 from dualwarp.trials.scene_batch import Observation, SceneBatch
 

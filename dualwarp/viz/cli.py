@@ -103,7 +103,7 @@ def record_random_round(
         (source, recorder, data): the :class:`EngineRoundSource`, the :class:`RolloutRecorder`
         holding the round, and the round's :class:`ShardData`.
     """
-    from dualwarp.data.collect import EngineRoundSource, EngineSourceConfig
+    from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig
     from dualwarp.viz.recorder import RolloutRecorder
 
     cfg = EngineSourceConfig(pairs_per_round=trials, points=points, image_size=image_size, split=split)

@@ -2,7 +2,7 @@
 
 It produces structurally valid rounds (random scans, unit 6D rotations, outcomes with a set
 positive rate) so the crash-safety and balancing logic can be tested without physics. It is
-test infrastructure only; real data comes from :class:`dualwarp.data.collect.EngineRoundSource`.
+test infrastructure only; real data comes from :class:`dualwarp.trials.collect.EngineRoundSource`.
 """
 
 from __future__ import annotations
@@ -121,7 +121,7 @@ def main(argv: list[str]) -> int:
     rank RANK of a WORLD-rank sharded one (the SIGKILL tests' child)."""
     import h5py
 
-    from dualwarp.data.collect import collect, collect_sharded
+    from dualwarp.trials.collect import collect, collect_sharded
 
     # With DUALWARP_TEST_STOP_ROUND=r, the writer stops itself (SIGSTOP) right after writing the
     # first dataset of round r's shard, so the parent's SIGKILL lands mid-shard deterministically,

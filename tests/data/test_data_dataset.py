@@ -8,7 +8,6 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from dualwarp.data.collect import collect
 from dualwarp.data.dataset import (
     KIND_FAILURE,
     KIND_INVALID,
@@ -19,6 +18,7 @@ from dualwarp.data.dataset import (
     perturbed_tasks,
 )
 from dualwarp.tasks import get_task
+from dualwarp.trials.collect import collect
 from tests.data.interaction_synth import SyntheticSource
 
 

@@ -17,14 +17,14 @@ import torch
 import torch.multiprocessing as mp
 
 from dualwarp.data import cli as data_cli
-from dualwarp.data.collect import collect, collect_sharded
 from dualwarp.data.dataset import InteractionDataset
 from dualwarp.data.parts import PARTS_NAME, MultiStore, launch_rank, open_dataset, part_positives
 from dualwarp.data.report import main as report_main
 from dualwarp.data.report import rates_table
 from dualwarp.data.store import DatasetError, InteractionStore
+from dualwarp.trials.collect import collect, collect_sharded
 from tests.data.interaction_synth import SyntheticSource
-from tests.data.test_data_collect import _stopped, _trial_keys, _wait_for
+from tests.trials.test_collect import _stopped, _trial_keys, _wait_for
 
 HERE = Path(__file__).resolve().parent
 P = 23  # odd: rank 0 collects 12, rank 1 11
@@ -238,7 +238,7 @@ def test_cli_under_torchrun_env(tmp_path, monkeypatch, capsys):
         return SyntheticSource(task=task, pairs=config.pairs_per_round, points=config.points,
                                positive_rate=0.2)
 
-    monkeypatch.setattr("dualwarp.data.collect.EngineRoundSource", fake_source)
+    monkeypatch.setattr("dualwarp.trials.collect.EngineRoundSource", fake_source)
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     parser = argparse.ArgumentParser()
     data_cli.register(parser.add_subparsers(dest="command"))

@@ -7,9 +7,9 @@ import argparse
 import pytest
 
 from dualwarp.data.cli import register
-from dualwarp.data.collect import collect
 from dualwarp.data.report import main, rates_table, wilson_interval
 from dualwarp.data.store import InteractionStore
+from dualwarp.trials.collect import collect
 from tests.data.interaction_synth import SyntheticSource
 
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from dualwarp.data.collect import EngineRoundSource, EngineSourceConfig
 from dualwarp.scenes.catalog import Catalog
 from dualwarp.scenes.usd import read_asset_info, read_collision_parts, read_render_mesh
+from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig
 
 
 class OneAssetCatalog:

@@ -8,7 +8,6 @@ from types import SimpleNamespace
 import pytest
 import torch
 
-from dualwarp.data.collect import collect
 from dualwarp.data.store import InteractionStore
 from dualwarp.rl.collect import RLRoundSource, RLSamplerConfig
 from dualwarp.rl.env import (
@@ -32,6 +31,7 @@ from dualwarp.rl.policy import (
 from dualwarp.rl.prior import GeometricPrior
 from dualwarp.rotation import rotation_to_6d
 from dualwarp.tasks import get_task
+from dualwarp.trials.collect import collect
 
 DOWN = torch.tensor([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])  # approach -z, finger +x
 UP = torch.tensor([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])  # approach +z, finger +x
@@ -213,7 +213,7 @@ def test_rl_rounds_with_solo_replays_of_pair_successes_give_the_same_verdicts(so
     from dataclasses import replace
 
     import dualwarp.rl.collect as rc
-    from dualwarp.data.collect import EngineRoundSource
+    from dualwarp.trials.collect import EngineRoundSource
 
     down, up = rotation_to_6d(DOWN), rotation_to_6d(UP)
     scripted = torch.stack([torch.cat([down, down]), torch.cat([up, up])])

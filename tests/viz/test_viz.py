@@ -212,7 +212,7 @@ def test_output_options_are_checked(tmp_path):
 def test_missing_rerun_gives_a_clear_message_and_recording_needs_none():
     code = (
         "import sys; sys.modules['rerun'] = None\n"
-        "import dualwarp.viz.recorder, dualwarp.sim.engine, dualwarp.data.collect\n"
+        "import dualwarp.viz.recorder, dualwarp.sim.engine, dualwarp.trials.collect\n"
         "from dualwarp.viz.output import RerunMissing, require_rerun\n"
         "try:\n    require_rerun()\nexcept RerunMissing as e:\n    print('MSG', e)\n"
     )

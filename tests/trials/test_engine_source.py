@@ -7,9 +7,9 @@ from dataclasses import dataclass
 import pytest
 import torch
 
-from dualwarp.data.collect import EngineRoundSource, EngineSourceConfig, collect
 from dualwarp.data.dataset import InteractionDataset
 from dualwarp.data.store import InteractionStore
+from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig, collect
 
 
 @dataclass
@@ -177,7 +177,7 @@ def test_solo_replays_of_pair_successes_only_give_the_same_verdicts(tmp_path):
 def test_added_source_settings_are_fields_of_the_source_config():
     from dataclasses import fields
 
-    from dualwarp.data.collect import ADDED_SOURCE_SETTINGS
+    from dualwarp.trials.collect import ADDED_SOURCE_SETTINGS
 
     assert set(ADDED_SOURCE_SETTINGS) <= {f.name for f in fields(EngineSourceConfig)}
     assert EngineRoundSource.config_defaults() == ADDED_SOURCE_SETTINGS

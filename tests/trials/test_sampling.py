@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from dualwarp.data.sampling import (
+from dualwarp.trials.sampling import (
     OrientationConfig,
     sample_contact_pairs,
     sample_interactions,

@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from dualwarp.data.collect import collect, round_seed
 from dualwarp.data.store import DatasetError, InteractionStore
+from dualwarp.trials.collect import collect, round_seed
 from tests.data.interaction_synth import SyntheticSource
 
 HERE = Path(__file__).resolve().parent

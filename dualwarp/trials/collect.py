@@ -516,7 +516,7 @@ class EngineRoundSource:
         Returns:
             The round's scenes and trials, on the source's device (``.cpu()`` for the host).
         """
-        from dualwarp.data.sampling import sample_interactions
+        from dualwarp.trials.sampling import sample_interactions
 
         g = torch.Generator(device=self.device).manual_seed(int(seed))
         clock = [time.perf_counter()]
