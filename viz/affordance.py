@@ -2,12 +2,12 @@
 
 ``python viz/affordance.py --checkpoint RUN --scan FILE --task 1,0,0 --out heat.rrd``
 
-A thin script over ``dualwarp viz affordance`` (see ``dualwarp/viz/cli.py``).
+A thin script over ``dualwarp viz affordance`` (see ``dualwarp/cli/viz.py``).
 """
 
 import sys
 
-from dualwarp.viz.cli import main
+from dualwarp.cli.viz import main
 
 if __name__ == "__main__":
     sys.exit(main(["affordance", *sys.argv[1:]]))

@@ -2,12 +2,12 @@
 
 ``python viz/rollout.py --task pushing --trials 4 --out rollout.rrd``
 
-A thin script over ``dualwarp viz rollout`` (see ``dualwarp/viz/cli.py``).
+A thin script over ``dualwarp viz rollout`` (see ``dualwarp/cli/viz.py``).
 """
 
 import sys
 
-from dualwarp.viz.cli import main
+from dualwarp.cli.viz import main
 
 if __name__ == "__main__":
     sys.exit(main(["rollout", *sys.argv[1:]]))

@@ -6,6 +6,6 @@
 - :mod:`~dualwarp.models.losses`: BCE, cVAE (geodesic + KL) and the critic-made L1 targets.
 - :mod:`~dualwarp.models.training`: the four stages in the paper's order, resumable checkpoints.
 - :mod:`~dualwarp.models.inference`: A1 -> P1 -> C1 -> A2 -> P2 -> C2 proposals, scan loading.
-- :mod:`~dualwarp.models.cli`: ``dualwarp propose``.
+- :mod:`~dualwarp.cli.propose`: ``dualwarp propose``.
 - :mod:`~dualwarp.models.synthetic`: a dataset with a known success rule (tests, benchmarks).
 """

@@ -17,15 +17,13 @@ directory itself may only hold the store's files)::
     <out>.rl/ppo/            rsl-rl's TensorBoard logs and model_<it>.pt checkpoints
     <out>.rl/sampler.json    what was trained, how long it took
 
-Command line: ``python -m dualwarp.rl.collect --task picking-up --positives N --out DIR``.
+Command line: ``dualwarp collect --task picking-up --sampler rl --positives N --out DIR``.
 """
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
-import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -36,7 +34,6 @@ from dualwarp.data.store import ShardData
 from dualwarp.io import write_atomic
 from dualwarp.models.pointnet2 import PointNet2Config
 from dualwarp.rl.env import CONTACT_FRAMES, DualGripperEnv
-from dualwarp.rl.options import add_rl_arguments
 from dualwarp.rl.policy import load_policy, make_runner, policy_actions, ppo_config, save_policy, train_policy
 from dualwarp.rl.prior import (
     GeometricPrior,
@@ -53,10 +50,7 @@ from dualwarp.trials.collect import round_shard
 __all__ = [
     "RLRoundSource",
     "RLSamplerConfig",
-    "add_rl_arguments",
-    "main",
     "prepare_sampler",
-    "rl_source_from_args",
 ]
 
 
@@ -302,42 +296,3 @@ def _update_sampler_record(rl_dir: Path, cfg: RLSamplerConfig, task: str, times:
     previous = json.loads(path.read_text()) if path.exists() else {}
     record = {**previous, "config": asdict(cfg), "task": task, **times}
     write_atomic(path, json.dumps(record, indent=2) + "\n")
-
-
-# ----------------------------------------------------------------------------- command line
-def rl_sampler_config(args: argparse.Namespace, task: str) -> RLSamplerConfig:
-    """The :class:`RLSamplerConfig` of parsed arguments (task-dependent defaults filled in)."""
-    picking = get_task(task).grasps
-    return RLSamplerConfig(
-        prior=args.prior or ("learned" if picking else "geometric"),
-        top_fraction=args.top_fraction if args.top_fraction is not None else (0.1 if picking else 1.0),
-        min_distance=args.min_pair_distance,
-        prior_rounds=args.prior_rounds,
-        ppo_iterations=args.ppo_iterations,
-        stochastic=args.stochastic,
-        contact_frame=args.contact_frame,
-        seed=args.seed,
-    )
-
-
-def rl_source_from_args(base, args: argparse.Namespace) -> RLRoundSource:
-    """Wrap ``base`` (an EngineRoundSource built from ``args``) as the RL source of ``args``."""
-    rl_dir = Path(args.rl_dir) if getattr(args, "rl_dir", None) else default_rl_dir(args.out)
-    return prepare_sampler(
-        base, rl_dir, config=rl_sampler_config(args, base.task), log=lambda s: print(s, file=sys.stderr)
-    )
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m dualwarp.rl.collect``: ``dualwarp collect --sampler rl`` with the same options."""
-    from dualwarp.data import cli as data_cli
-
-    root = argparse.ArgumentParser(prog="python -m dualwarp.rl.collect")
-    data_cli.register(root.add_subparsers(dest="command"))
-    args = root.parse_args(["collect", *(sys.argv[1:] if argv is None else argv)])
-    args.sampler = "rl"
-    return data_cli.run(args)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -6,7 +6,7 @@
   ``add_usd`` (:func:`load_object_builder`), and read back (render mesh, collision parts, info);
 * :mod:`~dualwarp.scenes.catalog`: the task splits and the default asset set (``scenes/``);
 * :mod:`~dualwarp.scenes.importers`: a user's meshes and PartNet-Mobility style folders;
-* :mod:`~dualwarp.scenes.cli`: ``dualwarp scenes {build,list,import,show,gallery}``.
+* :mod:`~dualwarp.cli.scenes`: ``dualwarp scenes {build,list,import,show,gallery}``.
 """
 
 from .catalog import SPLITS, AssetEntry, Catalog, build_default

@@ -8,5 +8,5 @@
 - :mod:`dualwarp.viz.output`: .rrd file / ``--spawn`` / ``--serve-web`` / ``--connect`` sinks, and
   the optional rerun import;
 - :mod:`dualwarp.viz.render`: headless matplotlib PNGs of both;
-- :mod:`dualwarp.viz.cli`: ``dualwarp viz rollout|affordance``.
+- :mod:`dualwarp.cli.viz`: ``dualwarp viz rollout|affordance``.
 """

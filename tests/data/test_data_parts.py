@@ -16,7 +16,7 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
-from dualwarp.data import cli as data_cli
+from dualwarp.cli import collect as data_cli
 from dualwarp.data.dataset import InteractionDataset
 from dualwarp.data.parts import PARTS_NAME, MultiStore, launch_rank, open_dataset, part_positives
 from dualwarp.data.report import main as report_main

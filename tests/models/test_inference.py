@@ -7,9 +7,9 @@ import pytest
 import torch
 import trimesh
 
+from dualwarp.cli.propose import main as cli_main
+from dualwarp.cli.propose import parse_task
 from dualwarp.models.checkpoint import CheckpointError
-from dualwarp.models.cli import main as cli_main
-from dualwarp.models.cli import parse_task
 from dualwarp.models.inference import (
     ProposalConfig,
     ScanError,

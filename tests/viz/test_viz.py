@@ -222,7 +222,7 @@ def test_missing_rerun_gives_a_clear_message_and_recording_needs_none():
 
 
 def test_cli_reports_bad_scan_clearly(tmp_path, capsys):
-    from dualwarp.viz.cli import main
+    from dualwarp.cli.viz import main
 
     missing = tmp_path / "none.npy"
     code = main(

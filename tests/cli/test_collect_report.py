@@ -6,7 +6,7 @@ import argparse
 
 import pytest
 
-from dualwarp.data.cli import register
+from dualwarp.cli.collect import register
 from dualwarp.data.report import main, rates_table, wilson_interval
 from dualwarp.data.store import InteractionStore
 from dualwarp.trials.collect import collect

@@ -131,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Standalone entry (``python -m dualwarp.models.cli ...``) until the top-level CLI lists it."""
+    """Standalone entry (``python -m dualwarp.cli.propose ...``) until the top-level CLI lists it."""
     parser = argparse.ArgumentParser(prog="dualwarp")
     sub = parser.add_subparsers(dest="command", required=True)
     register(sub)

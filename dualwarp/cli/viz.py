@@ -250,8 +250,8 @@ def run_affordance(args: argparse.Namespace) -> int:
     """``dualwarp viz affordance``."""
     import torch
 
+    from dualwarp.cli.propose import parse_task
     from dualwarp.models.checkpoint import CheckpointError
-    from dualwarp.models.cli import parse_task
     from dualwarp.models.inference import (
         ProposalConfig,
         ScanError,

@@ -83,7 +83,7 @@ def register(subparsers) -> None:
 
 
 def _build(args) -> int:
-    from .catalog import DEFAULT_COUNT, build_default
+    from dualwarp.scenes.catalog import DEFAULT_COUNT, build_default
 
     start = time.perf_counter()
     catalog = build_default(
@@ -102,9 +102,8 @@ def _build(args) -> int:
 
 def format_list(catalog) -> str:
     """The table printed by ``dualwarp scenes list``."""
+    from dualwarp.scenes.categories import CATEGORIES
     from dualwarp.tasks import TASKS
-
-    from .categories import CATEGORIES
 
     counts = catalog.category_counts()
     header = (
@@ -131,14 +130,14 @@ def format_list(catalog) -> str:
 
 
 def _list(args) -> int:
-    from .catalog import Catalog
+    from dualwarp.scenes.catalog import Catalog
 
     print(format_list(Catalog.load(args.catalog)))
     return 0
 
 
 def _import(args) -> int:
-    from .importers import MeshImportError, import_asset
+    from dualwarp.scenes.importers import MeshImportError, import_asset
 
     try:
         result = import_asset(
@@ -170,9 +169,9 @@ def write_rrd(path_usda: Path, out: Path, *, name: str) -> Path:
     import numpy as np
     import rerun as rr
 
-    from .geometry import mesh_buffers
-    from .render import asset_color
-    from .usd import read_asset_info, read_collision_parts, read_render_mesh
+    from dualwarp.scenes.geometry import mesh_buffers
+    from dualwarp.scenes.render import asset_color
+    from dualwarp.scenes.usd import read_asset_info, read_collision_parts, read_render_mesh
 
     def mesh3d(mesh, rgba):
         vertices, faces, normals = mesh_buffers(mesh)
@@ -199,8 +198,8 @@ def write_rrd(path_usda: Path, out: Path, *, name: str) -> Path:
 
 
 def _show(args) -> int:
-    from .catalog import Catalog
-    from .render import render_assets
+    from dualwarp.scenes.catalog import Catalog
+    from dualwarp.scenes.render import render_assets
 
     catalog = Catalog.load(args.catalog)
     try:
@@ -220,8 +219,8 @@ def _show(args) -> int:
 def _check(args) -> int:
     import numpy as np
 
-    from .catalog import Catalog
-    from .settle import settle_assets
+    from dualwarp.scenes.catalog import Catalog
+    from dualwarp.scenes.settle import settle_assets
 
     entries = Catalog.load(args.catalog).entries
     start = time.perf_counter()
@@ -245,7 +244,7 @@ def _check(args) -> int:
 
 def gallery_entries(catalog, seed: int = 0) -> list:
     """One procedural entry per category (instance ``seed``, else the first), in the paper's order."""
-    from .categories import CATEGORIES
+    from dualwarp.scenes.categories import CATEGORIES
 
     picked = []
     for slug in CATEGORIES:
@@ -258,9 +257,9 @@ def gallery_entries(catalog, seed: int = 0) -> list:
 
 
 def _gallery(args) -> int:
-    from .catalog import Catalog
-    from .categories import CATEGORIES
-    from .render import render_assets
+    from dualwarp.scenes.catalog import Catalog
+    from dualwarp.scenes.categories import CATEGORIES
+    from dualwarp.scenes.render import render_assets
 
     catalog = Catalog.load(args.catalog)
     entries = gallery_entries(catalog, args.seed)
@@ -274,7 +273,7 @@ def _gallery(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run ``scenes`` directly (``python -m dualwarp.scenes.cli ...``)."""
+    """Run ``scenes`` directly (``python -m dualwarp.cli.scenes ...``)."""
     parser = argparse.ArgumentParser(prog="dualwarp")
     register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["scenes", *(sys.argv[1:] if argv is None else argv)])

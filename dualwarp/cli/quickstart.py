@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from dualwarp.sim.cli import add_batch_arguments, print_summary, run_batch
+from dualwarp.cli.trials import add_batch_arguments, print_summary, run_batch
 
 
 def register(subparsers) -> argparse.ArgumentParser:

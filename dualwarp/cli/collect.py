@@ -79,8 +79,6 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="how actions are chosen: random (the paper's sampler) or rl (PPO orientations over a "
         "single-gripper prior's contact points; trains or loads it under --rl-dir)",
     )
-    from dualwarp.rl.options import add_rl_arguments
-
     add_rl_arguments(p)
     p.set_defaults(func=run)
     return p
@@ -130,8 +128,6 @@ def run(args: argparse.Namespace) -> int:
                          "supported under torchrun yet; collect with one process")
     source = EngineRoundSource(args.task, config=config, device=device)
     if args.sampler == "rl":
-        from dualwarp.rl.collect import rl_source_from_args
-
         source = rl_source_from_args(source, args)
     group = _join_launcher_group(world)
     try:
@@ -225,3 +221,73 @@ def _all_parts_started(out: str, world: int) -> bool:
     from dualwarp.data.store import MANIFEST_NAME
 
     return all((Path(out) / part_name(r) / MANIFEST_NAME).is_file() for r in range(world))
+
+
+def add_rl_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The RL sampler's options of ``dualwarp collect --sampler rl`` (defaults: :class:`RLSamplerConfig`'s,
+    a test checks that)."""
+    if any(a.dest == "rl_dir" for a in p._actions):
+        return p  # already added (e.g. by ``dualwarp collect`` itself)
+    g = p.add_argument_group("RL sampler")
+    g.add_argument("--rl-dir", metavar="DIR", help="prior, policy and rsl-rl logs (default <out>.rl)")
+    g.add_argument(
+        "--prior",
+        choices=("learned", "geometric"),
+        default=None,
+        help="contact-point prior (default learned for picking-up, geometric otherwise)",
+    )
+    g.add_argument(
+        "--top-fraction",
+        type=float,
+        default=None,
+        help="share of the best-scored points the contacts come from (default 0.1 for picking-up, "
+        "1.0 otherwise)",
+    )
+    g.add_argument(
+        "--min-pair-distance",
+        type=float,
+        default=0.25,
+        metavar="M",
+        help="smallest contact-point distance [m] (default 0.25)",
+    )
+    g.add_argument("--prior-rounds", type=int, default=4, help="rounds of single-gripper trials")
+    g.add_argument("--ppo-iterations", type=int, default=100, help="PPO iterations if no policy")
+    g.add_argument("--contact-frame", choices=("rim", "world"), default="rim",
+                   help="frame the policy's orientations are read in: turned about z to lie across the "
+                   "rim at each contact (default), or the world frame (the paper's)")
+    g.add_argument("--stochastic", action="store_true",
+                   help="collect with actions sampled from the policy's Gaussian (default: its mean)")
+    return p
+
+
+def rl_sampler_config(args: argparse.Namespace, task: str):
+    """The :class:`dualwarp.rl.collect.RLSamplerConfig` of parsed arguments (task-dependent defaults
+    filled in)."""
+    from dualwarp.rl.collect import RLSamplerConfig
+    from dualwarp.tasks import get_task
+
+    picking = get_task(task).grasps
+    return RLSamplerConfig(
+        prior=args.prior or ("learned" if picking else "geometric"),
+        top_fraction=args.top_fraction if args.top_fraction is not None else (0.1 if picking else 1.0),
+        min_distance=args.min_pair_distance,
+        prior_rounds=args.prior_rounds,
+        ppo_iterations=args.ppo_iterations,
+        stochastic=args.stochastic,
+        contact_frame=args.contact_frame,
+        seed=args.seed,
+    )
+
+
+def rl_source_from_args(base, args: argparse.Namespace):
+    """Wrap ``base`` (an EngineRoundSource built from ``args``) as the RL source
+    (:class:`dualwarp.rl.collect.RLRoundSource`) of ``args``."""
+    import sys
+    from pathlib import Path
+
+    from dualwarp.rl.collect import default_rl_dir, prepare_sampler
+
+    rl_dir = Path(args.rl_dir) if getattr(args, "rl_dir", None) else default_rl_dir(args.out)
+    return prepare_sampler(
+        base, rl_dir, config=rl_sampler_config(args, base.task), log=lambda s: print(s, file=sys.stderr)
+    )

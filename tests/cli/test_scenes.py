@@ -7,8 +7,7 @@ import trimesh
 from dualwarp.cli import main
 from dualwarp.scenes.catalog import Catalog
 from dualwarp.scenes.categories import CATEGORIES
-
-from .helpers import ell_prism
+from tests.scenes.helpers import ell_prism
 
 
 def test_list_prints_the_categories_splits_and_counts(capsys):

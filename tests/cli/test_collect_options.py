@@ -8,8 +8,8 @@ import sys
 
 import pytest
 
-from dualwarp.rl.collect import RLSamplerConfig, default_rl_dir, rl_sampler_config
-from dualwarp.rl.options import add_rl_arguments
+from dualwarp.cli.collect import add_rl_arguments, rl_sampler_config
+from dualwarp.rl.collect import RLSamplerConfig, default_rl_dir
 
 
 def _parser():
@@ -44,8 +44,8 @@ def test_bad_settings_are_refused():
         RLSamplerConfig(contact_frame="camera")
 
 
-def test_options_import_without_torch():
-    code = "import sys, dualwarp.rl.options; assert 'torch' not in sys.modules"
+def test_the_top_level_parser_imports_without_torch():
+    code = "import sys, dualwarp.cli; dualwarp.cli.build_parser([]); assert 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
