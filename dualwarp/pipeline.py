@@ -436,7 +436,7 @@ def run_pipeline(
         stages: run only up to these stages (default all, ``STAGE_ORDER``); earlier ones must be done.
         records: append the benchmark records (``sample_success_rate`` and ``proposal_latency``
             per method, ``pipeline_<task>_<preset>_minutes``) when the evaluation finishes
-            (``dualwarp.bench.records``; default: only for the ``full`` preset, since smoke
+            (``dualwarp.records``; default: only for the ``full`` preset, since smoke
             numbers mean nothing).
 
     Returns:
@@ -486,7 +486,7 @@ def run_pipeline(
         _finish(run_dir, stage, cfg.get(stage, {}), times[stage], **(extra or {}))
         print(f"pipeline: {stage} finished in {times[stage]:.1f} s", flush=True)
         if stage == STAGE_ORDER[-1] and records:
-            from dualwarp.bench.records import append_record
+            from dualwarp.records import append_record
             from dualwarp.sim.physics import device_name
 
             total = sum(float(json.loads(_marker(run_dir, s).read_text())["seconds"]) for s in STAGE_ORDER)

@@ -20,7 +20,7 @@ import sys
 import tempfile
 import time
 
-from dualwarp.bench.records import append_record
+from dualwarp.records import append_record
 from dualwarp.tasks import TASKS
 
 SHORT = {"pushing": "push", "rotating": "rotate", "toppling": "topple", "picking-up": "pickup"}

@@ -27,7 +27,7 @@ from collections import defaultdict
 
 import torch
 
-from dualwarp.bench.records import append_record
+from dualwarp.records import append_record
 
 
 def main(argv: list[str] | None = None) -> int:

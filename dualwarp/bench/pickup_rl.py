@@ -34,7 +34,7 @@ from collections import defaultdict
 from dataclasses import replace
 from pathlib import Path
 
-from dualwarp.bench.records import append_record
+from dualwarp.records import append_record
 
 
 def _tally(data, counts: dict) -> None:

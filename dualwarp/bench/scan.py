@@ -32,12 +32,12 @@ import trimesh
 import warp as wp
 
 from dualwarp.bench.fps_variants import ALGORITHMS, farthest_point_sample_variant
-from dualwarp.bench.records import append_record
-from dualwarp.sensing._interop import ensure_warp
+from dualwarp.records import append_record
 from dualwarp.sensing.camera import CameraConfig, sample_cameras
 from dualwarp.sensing.pointops import farthest_point_sample_reference
 from dualwarp.sensing.scan import Scanner, sample_cloud
 from dualwarp.sim.physics import device_name
+from dualwarp.warp_interop import ensure_warp
 
 
 def bench_meshes() -> list[trimesh.Trimesh]:

@@ -1,7 +1,7 @@
 """Perception benchmark: training throughput (Warp ops vs torch reference), proposal latency, memory.
 
 Run ``python -m dualwarp.bench.train [--device cuda]``. Figures (each printed and appended to
-``benchmarks/results.jsonl`` through :func:`dualwarp.bench.records.append_record`):
+``benchmarks/results.jsonl`` through :func:`dualwarp.records.append_record`):
 
 * ``train_samples_per_s_warp`` / ``train_samples_per_s_torch``: interactions a second through a
   training step of the first stage (C2 + P2: two PointNet++ backbones forward and backward,
@@ -34,12 +34,12 @@ import time
 import torch
 from torch.utils.data import default_collate
 
-from dualwarp.bench.records import append_record
 from dualwarp.models.inference import ProposalConfig, propose
 from dualwarp.models.networks import NetworkConfig, PerceptionNetworks
 from dualwarp.models.pointnet2 import PointNet2Config
 from dualwarp.models.synthetic import SyntheticPairDataset
 from dualwarp.models.training import STAGES, StageLogic, default_stage_config, make_optimizer, train_step
+from dualwarp.records import append_record
 
 NAME = "train"
 

@@ -29,7 +29,7 @@ import torch
 import warp as wp
 
 from dualwarp.baselines.heuristic import heuristic_actions
-from dualwarp.bench.records import append_record
+from dualwarp.records import append_record
 from dualwarp.sim.engine import TrialActions, TrialEngine
 from dualwarp.sim.physics import device_name
 

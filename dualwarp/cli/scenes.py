@@ -220,7 +220,7 @@ def _check(args) -> int:
     import numpy as np
 
     from dualwarp.scenes.catalog import Catalog
-    from dualwarp.scenes.settle import settle_assets
+    from dualwarp.sim.settle import settle_assets
 
     entries = Catalog.load(args.catalog).entries
     start = time.perf_counter()

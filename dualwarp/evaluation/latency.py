@@ -3,7 +3,7 @@
 ``python -m dualwarp.evaluation.latency [--device cuda] [--points 1024,2048,4096,8192]`` times one
 proposal a scan for a batch of random clouds with untrained networks of the paper's sizes (the
 latency does not depend on the weights), prints a table and appends one ``proposal_latency`` record
-per method and size (``dualwarp.bench.records``). M-Where2Act scores every pair of the cloud's
+per method and size (``dualwarp.records``). M-Where2Act scores every pair of the cloud's
 points (``candidates`` = the cloud size), so its cost grows with the square of the points.
 """
 
@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         print(f"| {r['method']} | {r['points']} | {r['latency_ms']:.2f} |")
         if not args.no_records:
-            from dualwarp.bench.records import append_record
+            from dualwarp.records import append_record
 
             append_record(
                 "proposal_latency",

@@ -107,7 +107,7 @@ def write_results(result: EvaluationResult, out_dir: str | os.PathLike, *, recor
         result: the evaluation.
         out_dir: directory (created).
         records: also append one ``sample_success_rate`` record per method and split, and one
-            ``proposal_latency`` record per method (``dualwarp.bench.records.append_record``).
+            ``proposal_latency`` record per method (``dualwarp.records.append_record``).
         records_path: records file (default: the benchmark records file).
 
     Returns:
@@ -123,7 +123,7 @@ def write_results(result: EvaluationResult, out_dir: str | os.PathLike, *, recor
     write_atomic(paths["csv"], _csv(rows).encode())
     _bar_chart(result, paths["png"])
     if records:
-        from dualwarp.bench.records import append_record
+        from dualwarp.records import append_record
 
         for r in rows:
             append_record("sample_success_rate", r["sample_success_rate"], "%", result.device,

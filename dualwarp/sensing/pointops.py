@@ -46,7 +46,7 @@ import math
 import torch
 import warp as wp
 
-from dualwarp.sensing._interop import check_tensor, launch_scope, vec3_array
+from dualwarp.warp_interop import check_tensor, launch_scope, vec3_array
 
 __all__ = [
     "ball_query",

@@ -34,9 +34,9 @@ import numpy as np
 import torch
 import warp as wp
 
-from dualwarp.sensing._interop import check_tensor, ensure_warp, launch_scope, vec3_array
 from dualwarp.sensing.camera import Cameras
 from dualwarp.sensing.pointops import farthest_point_sample, index_points
+from dualwarp.warp_interop import check_tensor, ensure_warp, launch_scope, vec3_array
 
 __all__ = [
     "DEFAULT_NPOINT_CPU",

@@ -163,7 +163,7 @@ def judge_motion(cfg: TaskConfig, task_param: torch.Tensor, displacement: torch.
     def flt(t: torch.Tensor) -> wp.array:
         return wp.from_torch(t.detach().to(dev, torch.float32).contiguous())
 
-    from dualwarp.sensing._interop import launch_scope
+    from dualwarp.warp_interop import launch_scope
 
     with launch_scope(dev):
         wp.launch(

@@ -90,8 +90,8 @@ def settle_assets(
     import newton
     import warp as wp
 
-    from ..sim.physics import PhysicsConfig, Stepper
-    from .usd import load_object_builder, read_collision_parts
+    from dualwarp.scenes.usd import load_object_builder, read_collision_parts
+    from dualwarp.sim.physics import PhysicsConfig, Stepper
 
     if not paths:
         raise ValueError("settle_assets: no assets given")

@@ -1,8 +1,9 @@
-"""Zero-copy hand-off between torch tensors and Warp launches (private helpers).
+"""Zero-copy hand-off between torch tensors and Warp launches (helpers of the Warp ops).
 
-Every Warp op in :mod:`dualwarp.sensing` takes and returns torch tensors. The tensors are wrapped
-with :func:`warp.from_torch` (no copy), kernels run on the tensor's device and, on CUDA, on the
-current torch stream, so they are ordered with the surrounding torch work without a host sync.
+Every Warp op of the kit (sensing, success checks) takes and returns torch tensors. The tensors
+are wrapped with :func:`warp.from_torch` (no copy), kernels run on the tensor's device and, on
+CUDA, on the current torch stream, so they are ordered with the surrounding torch work without a
+host sync.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from dualwarp.scenes.catalog import Catalog
-from dualwarp.scenes.settle import settle_assets
+from dualwarp.sim.settle import settle_assets
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import json
 import sys
 from types import SimpleNamespace
 
-from dualwarp.bench.records import append_record, command_line
+from dualwarp.records import append_record, command_line
 
 
 def test_a_record_has_the_required_fields_and_an_explicit_commit_wins(tmp_path, monkeypatch):
