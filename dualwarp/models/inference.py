@@ -332,8 +332,8 @@ def task_to_camera_base(task: torch.Tensor, task_name: str, camera_yaw: float | 
     """Task parameter from the input frame to camera-base: vectors rotate by -yaw, angles stay."""
     if camera_yaw is None:
         return task
-    rot = yaw_matrix(torch.tensor([float(camera_yaw)])).to(task)
-    return get_task(task_name).turn(task, rot.transpose(1, 2).expand(task.shape[0], 3, 3))
+    rot = yaw_matrix(torch.tensor([float(camera_yaw)])).to(task)[0]  # camera-base -> input
+    return get_task(task_name).turn(task, rot.T)  # task [3] or [S, 3]: l_cb = R^T l
 
 
 __all__ = [

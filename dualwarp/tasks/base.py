@@ -142,7 +142,8 @@ class Task:
         return torch.where(norm > 1e-9, motion / norm.clamp_min(1e-12), fallback)
 
     def turn(self, l: torch.Tensor, rotation: torch.Tensor) -> torch.Tensor:
-        """``l`` [B, param_dim] expressed after the frame change ``rotation`` [B, 3, 3] (l' = R l).
+        """``l`` [B, param_dim] (or [param_dim]) after the frame change ``rotation`` [B, 3, 3] or [3, 3]
+        (l' = R l).
 
         World to camera-base is ``rotation = base.transpose(1, 2)``; camera-base to world is
         ``rotation = base`` (``base``: the camera-base axes as world columns).
