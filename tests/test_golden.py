@@ -250,8 +250,8 @@ def _counts(flags: dict[str, list[bool]]) -> dict[str, int]:
 
 
 def test_collection_round_is_golden(catalog, tmp_path):
-    from dualwarp.data.collect import EngineRoundSource, EngineSourceConfig, collect
     from dualwarp.data.store import InteractionStore
+    from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig, collect
 
     config = EngineSourceConfig(pairs_per_round=32, points=128, image_size=64, task_overrides=FAST)
     source = EngineRoundSource(TASK, config=config, catalog=catalog, device="cpu")

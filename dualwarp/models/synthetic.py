@@ -15,6 +15,8 @@ them succeed. Generation is vectorised torch and seeded, so a dataset is reprodu
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch.utils.data import Dataset
 
@@ -44,7 +46,8 @@ class SyntheticPairDataset(Dataset):
         size: number of records.
         num_clouds: distinct clouds the records share.
         num_points: points a cloud.
-        task: task name (sets the task parameter, drawn by :meth:`dualwarp.tasks.Task.sample`).
+        task: task name (sets the task parameter: a random horizontal unit vector, or an angle
+            [rad] in [-pi/2, pi/2] for a task with an angle parameter).
         positive_fraction: fraction of successful records.
         approach_noise: standard deviation of the noise added to the inward direction (unitless).
         seed: generator seed.
@@ -78,8 +81,12 @@ class SyntheticPairDataset(Dataset):
         self.p1, self.p2 = p1[pick], p2[pick]
         self.rot1, self.rot2 = rotation_to_6d(r1[pick]), rotation_to_6d(r2[pick])
         self.success = ok[pick].float()
-        # The rule ignores the task: its parameter is drawn from the task's own distribution.
-        self.task = get_task(task).sample(size, generator=g)
+        # The rule ignores the task: its parameter is a random horizontal direction, or an angle.
+        if get_task(task).param_dim == 1:
+            self.task = (torch.rand(size, 1, generator=g) - 0.5) * math.pi
+        else:
+            yaw = torch.rand(size, generator=g) * 2 * math.pi
+            self.task = torch.stack([yaw.cos(), yaw.sin(), torch.zeros_like(yaw)], -1)
 
     @staticmethod
     def _orientations(p: torch.Tensor, noise: float, g: torch.Generator) -> torch.Tensor:
