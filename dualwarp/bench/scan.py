@@ -33,6 +33,7 @@ import warp as wp
 
 from dualwarp.bench.fps_variants import ALGORITHMS, farthest_point_sample_variant
 from dualwarp.records import append_record
+from dualwarp.runtime import synchronize
 from dualwarp.sensing.camera import CameraConfig, sample_cameras
 from dualwarp.sensing.pointops import farthest_point_sample_reference
 from dualwarp.sensing.scan import Scanner, sample_cloud
@@ -57,17 +58,12 @@ def _timed(fn, device: torch.device, repeat: int) -> list[float]:
     fn()  # warm-up: compiles kernels
     times = []
     for _ in range(repeat):
-        _sync(device)
+        synchronize(device)
         t0 = time.perf_counter()
         fn()
-        _sync(device)
+        synchronize(device)
         times.append(time.perf_counter() - t0)
     return times
-
-
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
 
 
 def _random_yaw_quat(count: int, gen: torch.Generator) -> torch.Tensor:

@@ -40,13 +40,9 @@ from dualwarp.models.pointnet2 import PointNet2Config
 from dualwarp.models.synthetic import SyntheticPairDataset
 from dualwarp.models.training import STAGES, StageLogic, default_stage_config, make_optimizer, train_step
 from dualwarp.records import append_record
+from dualwarp.runtime import synchronize
 
 NAME = "train"
-
-
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
 
 
 def _batch(batch_size: int, points: int, device: torch.device, seed: int) -> dict:
@@ -64,11 +60,11 @@ def time_stage(nets: PerceptionNetworks, stage: str, batch: dict, *, backend: st
     opt, sched = make_optimizer(logic)
     for _ in range(warmup):
         train_step(logic, opt, sched, batch)
-    _sync(device)
+    synchronize(device)
     t0 = time.perf_counter()
     for _ in range(steps):
         train_step(logic, opt, sched, batch)
-    _sync(device)
+    synchronize(device)
     return (time.perf_counter() - t0) / steps
 
 
@@ -79,11 +75,11 @@ def time_proposal(nets: PerceptionNetworks, pcs: torch.Tensor, task: torch.Tenso
     cfg = ProposalConfig(scans_per_chunk=max(1, pcs.shape[0]))
     for _ in range(warmup):
         propose(nets, pcs, task, config=cfg, generator=gen)
-    _sync(device)
+    synchronize(device)
     t0 = time.perf_counter()
     for _ in range(reps):
         propose(nets, pcs, task, config=cfg, generator=gen)
-    _sync(device)
+    synchronize(device)
     return (time.perf_counter() - t0) / reps
 
 

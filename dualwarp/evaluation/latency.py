@@ -14,12 +14,9 @@ import time
 
 import torch
 
+from dualwarp.runtime import synchronize
+
 __all__ = ["measure_latency", "main"]
-
-
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
 
 
 def measure_latency(
@@ -72,11 +69,11 @@ def measure_latency(
             runs["M-Where2Act"] = (propose_where2act, w2a, Where2ActProposalConfig(candidates=n))
         for name, (fn, model, cfg) in runs.items():
             fn(model, pcs, task_p, config=cfg, generator=g)
-            _sync(dev)
+            synchronize(dev)
             t0 = time.perf_counter()
             for _ in range(repeats):
                 fn(model, pcs, task_p, config=cfg, generator=g)
-            _sync(dev)
+            synchronize(dev)
             rows.append(
                 {
                     "method": name,

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from dualwarp.baselines.common import check_actions
+from dualwarp.runtime import mix_seed, synchronize
 from dualwarp.tasks import get_task
 
 SPLITS = ("test_shapes", "test_categories")
@@ -76,11 +77,6 @@ class Configurations:
     """Task parameter in the world frame, [C, 3] or [C, 1] (rotating)."""
 
 
-def _seed(*parts: int) -> int:
-    state = np.random.SeedSequence([int(p) & (2**63 - 1) for p in parts]).generate_state(2, dtype=np.uint32)
-    return int((int(state[0]) << 31) ^ int(state[1])) & (2**63 - 1)
-
-
 def make_configurations(task: str, asset_count: int, count: int, *, seed: int, split_index: int,
                         camera: Any = None, yaw_range: float = 0.0) -> Configurations:
     """Draw ``count`` configurations (deterministic in ``seed`` and ``split_index``, on the CPU)."""
@@ -89,7 +85,7 @@ def make_configurations(task: str, asset_count: int, count: int, *, seed: int, s
     if asset_count < 1:
         raise ValueError(f"make_configurations: the split has no assets for task {task!r}")
     camera = camera or CameraConfig()
-    g = torch.Generator().manual_seed(_seed(seed, split_index, 0xC0F))
+    g = torch.Generator().manual_seed(mix_seed(seed, split_index, 0xC0F))
     obj = torch.randint(asset_count, (count,), generator=g)
     yaw = (torch.rand(count, generator=g) * 2.0 - 1.0) * yaw_range
     u = torch.rand(2, count, generator=g)
@@ -129,11 +125,6 @@ class EvaluationResult:
     def to_json(self) -> dict:
         return asdict(self)
 
-
-
-def _sync(dev: torch.device) -> None:
-    if dev.type == "cuda":
-        torch.cuda.synchronize(dev)
 
 
 def evaluate(
@@ -218,11 +209,11 @@ def evaluate(
             fresh = True
             for mi, method in enumerate(methods):
                 for t in range(cfg.trials):
-                    g = torch.Generator(device=dev).manual_seed(_seed(cfg.seed, si, c0, t, mi, 0xE7A1))
-                    _sync(dev)
+                    g = torch.Generator(device=dev).manual_seed(mix_seed(cfg.seed, si, c0, t, mi, 0xE7A1))
+                    synchronize(dev)
                     t0 = time.perf_counter()
                     act = method.propose(obs, generator=g)
-                    _sync(dev)
+                    synchronize(dev)
                     latency_sum[method.name] += time.perf_counter() - t0
                     latency_count[method.name] += B
                     check_actions(act, B, where=f"method {method.name!r}")

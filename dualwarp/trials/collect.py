@@ -24,7 +24,6 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Protocol
 
-import numpy as np
 import torch
 from tqdm import tqdm
 
@@ -37,6 +36,7 @@ from dualwarp.data.store import (
     category_stats,
 )
 from dualwarp.rotation import rotation_to_6d
+from dualwarp.runtime import mix_seed
 from dualwarp.tasks import get_task
 
 
@@ -60,9 +60,7 @@ class RoundSource(Protocol):
 def round_seed(seed: int, round_index: int, *, rank: int = 0, world: int = 1) -> int:
     """The seed of round ``round_index`` of a collection seeded with ``seed`` (a 63-bit int);
     for part ``rank`` of a ``world``-rank collection (``world`` > 1) also derived from both."""
-    entropy = [int(seed), int(round_index)] + ([int(world), int(rank)] if world > 1 else [])
-    state = np.random.SeedSequence(entropy).generate_state(2, dtype=np.uint32)
-    return int((int(state[0]) << 31) ^ int(state[1])) & (2**63 - 1)
+    return mix_seed(int(seed), int(round_index), *([int(world), int(rank)] if world > 1 else []))
 
 
 @dataclass
