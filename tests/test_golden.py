@@ -38,12 +38,13 @@ import math
 import os
 import random
 import warnings
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+
+from tests.tiny_catalog import TinyCatalog
 
 GOLDEN = Path(__file__).parent / "golden" / "golden_cpu.json"
 UPDATE = os.environ.get("DUALWARP_UPDATE_GOLDEN", "") not in ("", "0")
@@ -63,41 +64,14 @@ TORCH_SEED = 0
 # --------------------------------------------------------------------------- catalog
 
 
-@dataclass
-class _Entry:
-    name: str
-    category: str
-    path: str
-    split: str
-    extents: tuple
-    mass: float
-
-
-class _GoldenCatalog:
-    """Four procedural objects as USD assets (the catalog's ``assets(task, split)`` interface):
-    two boxes to train on, a box of the test shapes and a display of the test categories."""
-
-    OBJECTS = (("box", 0, "train"), ("box", 1, "train"), ("box", 2, "test_shapes"),
-               ("display", 0, "test_categories"))
-
-    def __init__(self, root: Path):
-        from dualwarp.scenes.categories import generate_object
-        from dualwarp.scenes.usd import write_object
-
-        self.entries = []
-        for category, seed, split in self.OBJECTS:
-            spec = generate_object(category, seed)
-            path = write_object(spec, root / f"{spec.name}.usda")
-            self.entries.append(_Entry(spec.name, spec.category, str(path), split, tuple(spec.extents),
-                                       spec.mass))
-
-    def assets(self, task, split):
-        return [e for e in self.entries if e.split == split]
+GOLDEN_OBJECTS = (("box", 0, "train"), ("box", 1, "train"), ("box", 2, "test_shapes"),
+                  ("display", 0, "test_categories"))
+"""Two boxes to train on, a box of the test shapes and a display of the test categories."""
 
 
 @pytest.fixture(scope="module")
 def catalog(tmp_path_factory):
-    return _GoldenCatalog(tmp_path_factory.mktemp("golden_assets"))
+    return TinyCatalog(tmp_path_factory.mktemp("golden_assets"), GOLDEN_OBJECTS)
 
 
 @pytest.fixture(autouse=True)

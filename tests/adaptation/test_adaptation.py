@@ -13,7 +13,7 @@ from dualwarp.models.networks import NetworkConfig
 from dualwarp.models.pointnet2 import PointNet2Config
 from dualwarp.models.synthetic import SyntheticPairDataset
 from dualwarp.models.training import default_stage_config, train_perception
-from tests.evaluation.conftest import TinyCatalog
+from tests.evaluation.conftest import eval_catalog
 
 torch.set_num_threads(1)
 
@@ -35,7 +35,7 @@ def trained(tmp_path_factory):
     with pytest.warns(UserWarning, match="no validation set"):
         train_perception(root / "train", data, network_config=nc, configs=configs, device="cpu",
                          progress=False)
-    return root, TinyCatalog(root / "assets")
+    return root, eval_catalog(root / "assets")
 
 
 def test_rounds_update_the_networks_and_resume(trained):

@@ -2,41 +2,18 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import pytest
 import torch
 
 from dualwarp.data.dataset import InteractionDataset
 from dualwarp.data.store import InteractionStore
 from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig, collect
+from tests.tiny_catalog import TinyCatalog
 
 
-@dataclass
-class _Entry:
-    name: str
-    category: str
-    path: str
-    split: str
-    extents: tuple
-    mass: float
-
-
-class _TinyCatalog:
-    """Two procedural boxes, written as USD assets (the catalog's ``assets(task, split)`` interface)."""
-
-    def __init__(self, root):
-        from dualwarp.scenes.categories import generate_object
-        from dualwarp.scenes.usd import write_object
-
-        self.entries = []
-        for seed in (0, 1):
-            spec = generate_object("box", seed)
-            path = write_object(spec, root / f"{spec.name}.usda")
-            self.entries.append(_Entry(spec.name, "Box", str(path), "train", tuple(spec.extents), spec.mass))
-
-    def assets(self, task, split):
-        return [e for e in self.entries if e.split == split]
+def _tiny(root):
+    """Two procedural boxes to train on."""
+    return TinyCatalog(root, (("box", 0, "train"), ("box", 1, "train")), title=True)
 
 
 def _rotate_z(v: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
@@ -49,7 +26,7 @@ def _rotate_z(v: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
 @pytest.fixture(scope="module")
 def collected(tmp_path_factory):
     root = tmp_path_factory.mktemp("engine")
-    catalog = _TinyCatalog(root / "assets")
+    catalog = _tiny(root / "assets")
     config = EngineSourceConfig(pairs_per_round=4, points=128, image_size=64)
     source = EngineRoundSource("pushing", config=config, catalog=catalog, device="cpu")
     summary = collect(source, root / "data", positives=1000, seed=0, max_seconds=1e-3, progress=False)
@@ -116,7 +93,7 @@ def test_one_round_is_a_consistent_shard(collected):
 
 
 def test_spawn_retries_redraw_blocked_spawns(tmp_path):
-    catalog = _TinyCatalog(tmp_path)
+    catalog = _tiny(tmp_path)
     blocked = {}
     for retries in (0, 4):
         config = EngineSourceConfig(pairs_per_round=16, points=128, image_size=64, spawn_retries=retries)
@@ -137,7 +114,7 @@ def test_dataset_over_engine_data(collected):
 def test_solo_window_is_checked_and_reaches_the_solo_thresholds(tmp_path):
     import math
 
-    catalog = _TinyCatalog(tmp_path)
+    catalog = _tiny(tmp_path)
     with pytest.raises(ValueError, match="solo_direction_tolerance"):
         EngineRoundSource("pushing", config=EngineSourceConfig(solo_direction_tolerance=-1.0),
                           catalog=catalog, device="cpu")
@@ -152,7 +129,7 @@ def test_solo_window_is_checked_and_reaches_the_solo_thresholds(tmp_path):
 def test_solo_replays_of_pair_successes_only_give_the_same_verdicts(tmp_path):
     from dataclasses import replace
 
-    catalog = _TinyCatalog(tmp_path)
+    catalog = _tiny(tmp_path)
     every = EngineSourceConfig(pairs_per_round=16, points=128, image_size=64)
     a = EngineRoundSource("rotating", config=every, catalog=catalog, device="cpu").run_round(0, 5).trials
     paired = a["success"] & a["valid"]
