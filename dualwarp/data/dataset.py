@@ -143,7 +143,14 @@ class InteractionDataset(Dataset):
         perturb_seed: seed of the perturbed tasks (fixed per dataset, so items are reproducible).
         config: thresholds for the perturbation (default: the task's default config).
         candidates: candidate perturbed tasks (default :func:`default_task_candidates`).
-        verify: shard verification level, as for :class:`dualwarp.data.store.InteractionStore`.
+        verify: shard verification at open, as for :class:`dualwarp.data.store.InteractionStore`:
+            ``"checksum"`` (default) refuses a shard whose SHA-256 differs from the manifest's;
+            ``"size"`` is the explicit opt-out (sizes only). Non-finite clouds and actions are
+            refused either way when read (:class:`dualwarp.data.store.DatasetError` naming the
+            shard file and the row): at construction, or per item for lazily read scans.
+
+    Raises:
+        DatasetError: the directory, a manifest or a shard is missing, corrupt or mismatched.
     """
 
     def __init__(
@@ -156,7 +163,7 @@ class InteractionDataset(Dataset):
         perturb_seed: int = 0,
         config: TaskConfig | None = None,
         candidates: Callable[[str, torch.Tensor, torch.Generator], torch.Tensor] | None = None,
-        verify: str = "size",
+        verify: str = "checksum",
     ):
         self.store = open_dataset(root, task=task, verify=verify)
         """The :class:`InteractionStore` or :class:`dualwarp.data.parts.MultiStore` read."""

@@ -199,7 +199,7 @@ class MultiStore:
             foreign file in ``root``; a bad part's own errors name the part.
     """
 
-    def __init__(self, root: str | os.PathLike, *, task: str | None = None, verify: str = "size"):
+    def __init__(self, root: str | os.PathLike, *, task: str | None = None, verify: str = "checksum"):
         self.root = Path(root)
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: dataset directory does not exist")
@@ -332,9 +332,12 @@ class MultiStore:
 
 
 def open_dataset(root: str | os.PathLike, *, task: str | None = None,
-                 verify: str = "size") -> InteractionStore | MultiStore:
+                 verify: str = "checksum") -> InteractionStore | MultiStore:
     """Open an interaction directory for reading: a :class:`MultiStore` when it holds
-    ``parts.json`` (a rank-sharded collection), else an :class:`InteractionStore`."""
+    ``parts.json`` (a rank-sharded collection), else an :class:`InteractionStore`.
+
+    ``verify`` is the shard check at open, as for :class:`InteractionStore`: every shard's SHA-256
+    by default, ``"size"`` to check sizes only (the explicit opt-out)."""
     if is_sharded(root):
         return MultiStore(root, task=task, verify=verify)
     return InteractionStore(root, task=task, verify=verify)

@@ -45,6 +45,7 @@ import os
 import re
 import warnings
 from collections.abc import Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -130,6 +131,14 @@ TRIAL_FIELDS: dict[str, FieldSpec] = {
     "tilt_direction": FieldSpec(np.float32, (3,)),
     "final_pose": FieldSpec(np.float32, (7,)),
 }
+
+FINITE_FIELDS: dict[str, tuple[str, ...]] = {
+    "scenes": ("points", "normals"),
+    "trials": ("task", "task_world", "p1", "R1", "p2", "R2", "p1_world", "R1_world", "p2_world", "R2_world"),
+}
+"""The clouds and actions (and their tasks) that must hold finite values only: what the networks
+are trained on. A shard holding a NaN or inf in one of them is refused when it is written and
+when it is read."""
 
 _TORCH_DTYPES = {
     np.float32: torch.float32,
@@ -256,6 +265,38 @@ class ShardData:
                 idx = self.trials[key]
                 if int(idx.min()) < 0 or int(idx.max()) >= points:
                     raise DatasetError(f"{where}: trials/{key} out of range [0, {points})")
+        self.check_finite(where=where)
+
+    def check_finite(self, *, where: str = "shard data") -> None:
+        """Refuse a NaN or inf in the clouds and actions (``FINITE_FIELDS``) that this data holds.
+
+        Raises:
+            DatasetError: naming ``where``, the field and the first bad row.
+        """
+        for group, names in FINITE_FIELDS.items():
+            tensors = getattr(self, group)
+            for name in names:
+                if name in tensors:
+                    check_finite(tensors[name], f"{group}/{name}", where=where)
+
+
+def check_finite(values: torch.Tensor, name: str, *, where: str, row: int = 0) -> None:
+    """Refuse a NaN or inf in ``values`` ([rows, ...]; the first is row ``row`` of ``where``).
+
+    Raises:
+        DatasetError: ``"{where}: {name} row {r} holds non-finite values (NaN)"`` for the first
+            bad row ``r``, with the count of the others.
+    """
+    if values.numel() == 0 or bool(torch.isfinite(values.sum())):
+        return  # a NaN or inf makes the sum non-finite (20x faster than isfinite on a GB of clouds)
+    finite = torch.isfinite(values).reshape(values.shape[0], -1).all(dim=1)
+    if bool(finite.all()):
+        return  # the sum overflowed: large but finite values
+    bad = torch.nonzero(~finite, as_tuple=False).flatten()
+    first = int(bad[0])
+    kind = "NaN" if bool(torch.isnan(values[first]).any()) else "inf"
+    more = f"; {bad.numel() - 1} more rows too" if bad.numel() > 1 else ""
+    raise DatasetError(f"{where}: {name} row {row + first} holds non-finite values ({kind}){more}")
 
 
 def category_stats(categories: Sequence[str], trials: dict[str, torch.Tensor]) -> dict[str, dict]:
@@ -380,15 +421,19 @@ class InteractionStore:
     Args:
         root: dataset directory.
         task: when given, the manifest's task must equal it.
-        verify: ``"size"`` (default) checks each listed shard exists with the listed size;
-            ``"checksum"`` also checks its SHA-256; ``"none"`` checks existence only.
+        verify: ``"checksum"`` (default) checks each listed shard exists with the listed size
+            and SHA-256, so a shard damaged in place (same size) is refused before anything is
+            read from it; ``"size"`` checks the size only (the explicit opt-out, for a dataset
+            too large to hash at every open: see DATA.md for the cost); ``"none"`` checks
+            existence only. Whatever the level, clouds and actions holding a NaN or inf
+            (``FINITE_FIELDS``) are refused when read, naming the shard file and the row.
 
     Raises:
         DatasetError: no manifest, unreadable manifest, task mismatch, a missing or corrupt
             shard, or a file in ``root`` that does not belong to a dataset.
     """
 
-    def __init__(self, root: str | os.PathLike, *, task: str | None = None, verify: str = "size"):
+    def __init__(self, root: str | os.PathLike, *, task: str | None = None, verify: str = "checksum"):
         self.root = Path(root)
         self._lock_fd: int | None = None
         self._handles: dict[int, h5py.File] = {}
@@ -412,7 +457,8 @@ class InteractionStore:
             task: a registered task name (:func:`dualwarp.tasks.task_names`).
             config: JSON-serialisable collection settings; must include ``"points"`` (points
                 per scan N). Stored in the manifest and compared on resume.
-            verify: as for the constructor.
+            verify: as for the constructor, but ``"size"`` by default: a writer only appends, and
+                every reader that trains on the data checks the checksums.
             defaults: settings added after older datasets were written, with the value such a
                 dataset was collected under; a manifest without one of these keys resumes as if it
                 held that value (and is rewritten with it).
@@ -529,23 +575,36 @@ class InteractionStore:
                 "after writing them); they are ignored until `dualwarp collect` resumes and adopts them",
                 stacklevel=3,
             )
-        for s in self.shards:
-            self._verify_file(s, verify)
+        self._verify_files(self.shards, verify)
         self._offsets()
 
-    def _verify_file(self, s: ShardInfo, level: str) -> None:
-        path = self.root / s.file
-        if not path.is_file():
-            raise DatasetError(f"{path}: shard listed in {MANIFEST_NAME} is missing")
-        if level in ("size", "checksum"):
-            size = path.stat().st_size
-            if size != s.bytes:
-                raise DatasetError(f"{path}: corrupt shard: {size} bytes, {MANIFEST_NAME} lists {s.bytes}")
-        if level == "checksum":
-            digest = file_sha256(path)
+    def _verify_files(self, shards: Sequence[ShardInfo], level: str) -> None:
+        """Check that ``shards`` exist (and their size, and SHA-256, per ``level``), the first bad
+        one in order raising; the checksums are computed on a few threads (hashlib releases the
+        GIL), so a dataset of many shards hashes at the speed of the cores."""
+        for s in shards:
+            path = self.root / s.file
+            if not path.is_file():
+                raise DatasetError(f"{path}: shard listed in {MANIFEST_NAME} is missing")
+            if level in ("size", "checksum"):
+                size = path.stat().st_size
+                if size != s.bytes:
+                    raise DatasetError(
+                        f"{path}: corrupt shard: {size} bytes, {MANIFEST_NAME} lists {s.bytes}")
+        if level != "checksum" or not shards:
+            return
+        paths = [self.root / s.file for s in shards]
+        workers = min(len(paths), os.cpu_count() or 1, 8)
+        if workers > 1:
+            with ThreadPoolExecutor(workers) as pool:
+                digests = list(pool.map(file_sha256, paths))
+        else:
+            digests = [file_sha256(p) for p in paths]
+        for s, path, digest in zip(shards, paths, digests):
             if digest != s.sha256:
                 raise DatasetError(
-                    f"{path}: corrupt shard: SHA-256 {digest[:12]}…, {MANIFEST_NAME} lists {s.sha256[:12]}…"
+                    f"{path}: corrupt shard: SHA-256 {digest[:12]}…, {MANIFEST_NAME} lists {s.sha256[:12]}… "
+                    "(the file changed after it was written)"
                 )
 
     def _offsets(self) -> None:
@@ -586,7 +645,7 @@ class InteractionStore:
             DatasetError: naming the first bad shard.
         """
         for i, s in enumerate(self.shards):
-            self._verify_file(s, level)
+            self._verify_files([s], level)
             self.read_shard(i)
 
     # ------------------------------------------------------------------ reading
@@ -621,6 +680,8 @@ class InteractionStore:
         data = ShardData(scenes=scene_tensors, trials=trials, assets=assets, categories=categories)
         if scenes:
             data.validate(task=self.task, points=self.points, where=str(path))
+        else:  # the clouds are checked row by row as read_scan reads them
+            data.check_finite(where=str(path))
         return data, stats
 
     def read_shard(self, i: int, *, scenes: bool = True) -> ShardData:
@@ -680,6 +741,8 @@ class InteractionStore:
             nrm = torch.from_numpy(np.asarray(f["scenes"]["normals"][row]))
         except (OSError, KeyError, ValueError) as e:
             raise DatasetError(f"{path}: corrupt or unreadable shard ({type(e).__name__}: {e})") from e
+        for name, values in (("points", pts), ("normals", nrm)):
+            check_finite(values[None], f"scenes/{name}", where=str(path), row=row)
         return pts, nrm
 
     def __getstate__(self) -> dict:

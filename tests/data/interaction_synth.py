@@ -116,6 +116,33 @@ class SyntheticSource:
                          categories=[ASSETS[i][1] for i in pick])
 
 
+def overwrite_row(path: str | os.PathLike, dataset: str, row: int, value: float = math.nan) -> None:
+    """Write ``value`` (float32) over row ``row`` of ``dataset`` of an HDF5 shard, in place: the
+    bytes inside its (uncompressed) chunk change, the file's size does not, as in a disk or copy
+    fault."""
+    import h5py
+    import numpy as np
+
+    with h5py.File(path, "r") as f:
+        ds = f[dataset]
+        assert ds.dtype == np.float32 and ds.compression is None, dataset
+        start = row // ds.chunks[0] * ds.chunks[0]
+        chunk = ds.id.get_chunk_info_by_coord((start,) + (0,) * (ds.ndim - 1))
+        width = int(np.prod(ds.shape[1:], dtype=np.int64))
+        offset = chunk.byte_offset + (row - start) * width * 4
+    with open(path, "r+b") as f:
+        f.seek(offset)
+        f.write(np.full(width, value, dtype=np.float32).tobytes())
+
+
+def snapshot(root: str | os.PathLike) -> dict[str, bytes]:
+    """Every file under ``root`` by relative path, with its bytes (to assert nothing changed)."""
+    from pathlib import Path
+
+    root = Path(root)
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
 def main(argv: list[str]) -> int:
     """``python tests/data/interaction_synth.py OUT POSITIVES [RANK WORLD]``: a collection, or
     rank RANK of a WORLD-rank sharded one (the SIGKILL tests' child)."""

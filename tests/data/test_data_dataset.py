@@ -17,9 +17,10 @@ from dualwarp.data.dataset import (
     InteractionDataset,
     perturbed_tasks,
 )
+from dualwarp.data.store import DatasetError
 from dualwarp.tasks import get_task
 from dualwarp.trials.collect import collect
-from tests.data.interaction_synth import SyntheticSource
+from tests.data.interaction_synth import SyntheticSource, overwrite_row, snapshot
 
 
 def uniform_candidates(task, original, g):
@@ -192,3 +193,28 @@ def test_rotating_dataset(tmp_path):
     assert item["task"].shape == (1,) and item["kind"] == KIND_PERTURBED
     with pytest.raises(Exception, match="dataset task is 'rotating', expected 'pushing'"):
         InteractionDataset(tmp_path, task="pushing")
+
+
+def test_training_data_with_nan_bytes_is_refused(tmp_path):
+    """The issue's case: NaN bytes over ``scenes/points`` and ``trials/p1`` of a shard, same size.
+    Opening for training checks the SHA-256 by default; with the ``verify="size"`` opt-out the
+    NaN rows are still refused when read. The shard and the manifest stay as they were."""
+    collect(SyntheticSource(pairs=16, positive_rate=0.25), tmp_path, positives=4, seed=0, progress=False)
+    shard = tmp_path / "shard-000000.h5"
+    overwrite_row(shard, "scenes/points", 1)
+    before = snapshot(tmp_path)
+    with pytest.raises(DatasetError, match=r"shard-000000\.h5: corrupt shard: SHA-256"):
+        InteractionDataset(tmp_path, candidates=uniform_candidates)
+    with pytest.raises(DatasetError, match=r"shard-000000\.h5: scenes/points row 1 holds non-finite"):
+        InteractionDataset(tmp_path, verify="size", in_memory=True, candidates=uniform_candidates)
+    lazy = InteractionDataset(tmp_path, verify="size", candidates=uniform_candidates)
+    bad = int(torch.nonzero(lazy.trials["scene"][lazy.item_row] == 1)[0])
+    with pytest.raises(DatasetError, match=r"shard-000000\.h5: scenes/points row 1 holds non-finite"):
+        lazy[bad]
+    lazy.store.close()
+    assert snapshot(tmp_path) == before
+    overwrite_row(shard, "trials/p1", 2)
+    before = snapshot(tmp_path)
+    with pytest.raises(DatasetError, match=r"shard-000000\.h5: trials/p1 row 2 holds non-finite"):
+        InteractionDataset(tmp_path, verify="size", candidates=uniform_candidates)
+    assert snapshot(tmp_path) == before

@@ -16,7 +16,7 @@ from dualwarp.data.store import (
     merge_stats,
     shard_name,
 )
-from tests.data.interaction_synth import SyntheticSource
+from tests.data.interaction_synth import SyntheticSource, overwrite_row, snapshot
 
 
 def _write(root, rounds=(0, 1), source=None, task="pushing"):
@@ -106,6 +106,41 @@ def test_overwritten_shard_same_size(tmp_path):
         store.read_shard(1)
     with pytest.raises(DatasetError, match=r"shard-000001\.h5: corrupt shard: SHA-256"):
         InteractionStore(tmp_path, verify="checksum")
+
+
+def test_nan_bytes_in_a_shard_are_refused_naming_the_file_and_row(tmp_path):
+    """NaN bytes over a cloud and an action (same size): the checksum at open refuses the shard,
+    and with ``verify="size"`` every read refuses the non-finite row; nothing on disk changes."""
+    _write(tmp_path)
+    path = tmp_path / shard_name(1)
+    overwrite_row(path, "scenes/points", 3)
+    overwrite_row(path, "trials/p1", 5)
+    before = snapshot(tmp_path)
+    with pytest.raises(DatasetError, match=r"shard-000001\.h5: corrupt shard: SHA-256"):
+        InteractionStore(tmp_path)  # the default
+    store = InteractionStore(tmp_path, verify="size")
+    store.read_shard(0)
+    nan = r"holds non-finite values \(NaN\)"
+    with pytest.raises(DatasetError, match=r"shard-000001\.h5: scenes/points row 3 " + nan):
+        store.read_shard(1)
+    with pytest.raises(DatasetError, match=r"shard-000001\.h5: trials/p1 row 5 " + nan):
+        store.read_all(scenes=False)
+    with pytest.raises(DatasetError, match=r"shard-000001\.h5: scenes/points row 3 holds non-finite"):
+        store.read_scan(store.shards[0].scenes + 3)
+    store.read_scan(store.shards[0].scenes + 2)
+    store.close()
+    assert snapshot(tmp_path) == before
+
+
+def test_non_finite_round_data_is_not_written(tmp_path):
+    source = SyntheticSource()
+    data = source.run_round(0, seed=1)
+    data.trials["R2"][4, 1] = float("inf")
+    with InteractionStore.open_for_writing(tmp_path, task="pushing", config=source.config()) as store:
+        with pytest.raises(DatasetError, match=r"round 0: trials/R2 row 4 holds non-finite values \(inf\)"):
+            store.write_shard(data, round_index=0)
+    assert json.loads((tmp_path / MANIFEST_NAME).read_text())["shards"] == []
+    assert not list(tmp_path.glob("*shard-*"))
 
 
 def test_foreign_file(tmp_path):
