@@ -3,6 +3,13 @@
 ``python -m dualwarp.data.report DIR [DIR ...]`` prints one Markdown table per dataset. The
 counts cover every trial that was run (the manifest's statistics), not only the stored ones,
 so thinning negatives (``--keep-negatives``) does not change them.
+
+The table comes from the manifest, but the shards it describes are checked first: each shard's
+SHA-256 against the manifest's (``--verify checksum``, the default; a few seconds per GB on two
+cores, see DATA.md), or (``--verify size``) its size and its trials (read without the clouds,
+about 1 % of the bytes: a shard overwritten with garbage fails to parse, counts that disagree
+with the manifest fail). A dataset that fails is named with the reason on standard error, the
+others are still reported, and the exit status is 1.
 """
 
 from __future__ import annotations
@@ -12,7 +19,7 @@ import math
 import sys
 
 from dualwarp.data.parts import MultiStore, open_dataset
-from dualwarp.data.store import InteractionStore
+from dualwarp.data.store import DatasetError, InteractionStore
 
 
 def wilson_interval(k: int, n: int, *, z: float = 1.96) -> tuple[float, float]:
@@ -78,18 +85,44 @@ def rates_table(store: InteractionStore | MultiStore) -> str:
     return "\n".join(lines)
 
 
+def check_dataset(store: InteractionStore | MultiStore, *, level: str) -> None:
+    """What the report checks beyond ``open_dataset(root, verify=level)``: with ``"size"``, read
+    every shard's trials and scene metadata (not the clouds) against the manifest.
+
+    Raises:
+        DatasetError: naming the first bad shard.
+    """
+    if level != "size":
+        return  # the checksums already tie every byte to the manifest
+    for part in store.parts if isinstance(store, MultiStore) else [store]:
+        for i in range(len(part.shards)):
+            part.read_shard(i, scenes=False)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m dualwarp.data.report", description=__doc__.splitlines()[0]
     )
     parser.add_argument("datasets", nargs="+", help="interaction directories written by `dualwarp collect`")
+    parser.add_argument("--verify", choices=("checksum", "size"), default="checksum",
+                        help="check each shard's SHA-256 against the manifest (default), or its size and "
+                        "its trials (faster on a large dataset)")
     args = parser.parse_args(argv)
+    failed = 0  # a bad dataset is named on stderr; the others are still reported
     for i, root in enumerate(args.datasets):
-        if i:
+        try:
+            store = open_dataset(root, verify=args.verify)
+            check_dataset(store, level=args.verify)
+            table = rates_table(store)
+        except DatasetError as e:
+            print(f"{parser.prog}: error: {e}", file=sys.stderr)
+            failed += 1
+            continue
+        if i > failed:
             print()
         print(f"{root}:\n")
-        print(rates_table(open_dataset(root)))
-    return 0
+        print(table)
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
