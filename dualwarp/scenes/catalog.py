@@ -173,9 +173,20 @@ class Catalog:
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no catalog file (run `dualwarp scenes build`)")
         try:
-            data = json.loads(path.read_text())
+            text = path.read_bytes().decode("utf-8")
+        except UnicodeDecodeError as exc:
+            bad = exc.object[exc.start]
+            raise ValueError(
+                f"{path}: not a JSON catalog (not UTF-8 text: byte {exc.start} is {bad:#04x}); "
+                "pass the catalog.json that `dualwarp scenes build` writes"
+            ) from None
+        try:
+            data = json.loads(text)
         except json.JSONDecodeError as exc:
-            raise ValueError(f"{path}: not valid JSON: {exc}") from exc
+            raise ValueError(f"{path}: not a JSON catalog (not valid JSON: {exc})") from exc
+        if not isinstance(data, dict):
+            raise ValueError(f"{path}: not a JSON catalog (the top level is a {type(data).__name__}, "
+                             "not an object)")
         if data.get("format") != CATALOG_FORMAT:
             raise ValueError(f"{path}: catalog format {data.get('format')!r}, expected {CATALOG_FORMAT}")
         tasks = data.get("tasks", {})
@@ -254,6 +265,41 @@ class Catalog:
             c = counts.setdefault(e.category, {"train": 0, "test": 0})
             c[e.split] += 1
         return counts
+
+    def unlisted_categories(self) -> dict[str, list[str]]:
+        """Categories of assets that no task lists as train or test: ``{category: [asset names]}``.
+
+        :meth:`assets` never returns these assets, so no task collects, trains or evaluates on them.
+        """
+        listed = {c for splits in self.tasks.values() for names in splits.values() for c in names}
+        out: dict[str, list[str]] = {}
+        for e in self.entries:
+            if e.category not in listed:
+                out.setdefault(e.category, []).append(e.name)
+        return out
+
+    def with_category(self, category: str, task_splits: dict[str, str]) -> Catalog:
+        """A copy whose tasks list ``category``: ``task_splits`` maps a task to ``"train"`` or
+        ``"test"`` (that task's train or test categories).
+
+        Raises:
+            ValueError: an unknown task or split, or a task that lists the category in its other split.
+        """
+        tasks = {t: {"train": list(v["train"]), "test": list(v["test"])} for t, v in self.tasks.items()}
+        for task, split in task_splits.items():
+            if split not in ("train", "test"):
+                raise ValueError(f"task split of {task!r} must be 'train' or 'test', got {split!r}")
+            if task not in tasks:
+                if task not in task_names():
+                    raise ValueError(f"unknown task {task!r}; expected one of {sorted(task_names())}")
+                tasks[task] = self.categories(task)
+            other = "test" if split == "train" else "train"
+            if category in tasks[task][other]:
+                raise ValueError(
+                    f"{self.path}: task {task!r} lists {category!r} as a {other} category already")
+            if category not in tasks[task][split]:
+                tasks[task][split].append(category)
+        return Catalog(self.path, tasks, self.entries)
 
     def with_entry(self, entry: AssetEntry) -> Catalog:
         """A copy with ``entry`` appended; ValueError if its name is taken."""

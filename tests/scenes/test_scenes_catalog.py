@@ -125,3 +125,26 @@ def test_load_errors_name_the_file(tmp_path):
     path.write_text(json.dumps(data))
     with pytest.raises(FileNotFoundError, match="gone.usda"):
         Catalog.load(path)
+
+
+def test_a_binary_file_is_not_a_json_catalog(tmp_path):
+    """A binary file (here the start of a PNG) passed as a catalog names the file, says it is not
+    a JSON catalog, and an import into it changes nothing."""
+    from dualwarp.scenes.importers import import_asset
+
+    path = tmp_path / "gallery.png"
+    raw = b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR" + bytes(range(256))
+    path.write_bytes(raw)
+    not_json = r"gallery\.png: not a JSON catalog"
+    with pytest.raises(ValueError, match=not_json + r" \(not UTF-8 text: byte 0 is 0x89\)"):
+        Catalog.load(path)
+    mesh = tmp_path / "cube.obj"
+    mesh.write_text("v 0 0 0\n")  # never read: the catalog is refused first
+    with pytest.raises(ValueError, match=not_json):
+        import_asset(mesh, catalog=path, size=0.1)
+    assert path.read_bytes() == raw
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cube.obj", "gallery.png"]
+    listed = tmp_path / "list.json"
+    listed.write_text("[1, 2]")
+    with pytest.raises(ValueError, match=r"list\.json: not a JSON catalog \(the top level is a list"):
+        Catalog.load(listed)
