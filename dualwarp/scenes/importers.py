@@ -8,12 +8,15 @@
   of the joint origins from the root link, and its collision (else visual) geometry is placed
   there (mesh files with ``scale``, or ``box``/``cylinder``/``sphere`` primitives).
 
-The geometry is checked (an empty, unreadable, degenerate or non-watertight mesh raises
-:class:`MeshImportError` naming the file), turned z-up (``up="y"`` rotates a y-up mesh; glTF is
-y-up by default), scaled so that its largest extent is ``size`` [m], split into connected
-components, each convex component kept as one hull and each non-convex one decomposed with
-CoACD, re-centred to the object-frame convention (origin at the bottom-face centre of the
-bounding box), and written in the same USD form as the procedural assets, with a catalog entry.
+The geometry is checked (a vertex with a NaN or inf coordinate, an empty, unreadable,
+degenerate or non-watertight mesh raises :class:`MeshImportError` naming the file), turned z-up
+(``up="y"`` rotates a y-up mesh; glTF is y-up by default), scaled so that its largest extent is
+``size`` [m], split into connected components, each convex component kept as one hull and each
+non-convex one decomposed with CoACD, re-centred to the object-frame convention (origin at the
+bottom-face centre of the bounding box), weighed (its volume times a density:
+:data:`TYPICAL_DENSITY`), and written in the same USD form as the procedural assets, with a
+catalog entry (and, with ``task_splits``, its category added to tasks' train or test
+categories: a category that no task lists warns).
 The catalog is rewritten atomically, and only after the asset file is written: a failed import
 leaves the catalog and the asset folder as they were.
 """
@@ -22,16 +25,26 @@ from __future__ import annotations
 
 import os
 import re
+import warnings
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
-from .catalog import PAPER_TASK_SPLITS, SHAPE_SPLITS, AssetEntry, Catalog, asset_path, default_catalog_path
-from .categories import CATEGORIES, MATERIALS, MAX_PARTS
-from .geometry import Part, bounds, hull, rot_x, rot_y, rot_z
+from .catalog import (
+    DEFAULT_COUNT,
+    PAPER_TASK_SPLITS,
+    SHAPE_SPLITS,
+    AssetEntry,
+    Catalog,
+    asset_path,
+    default_catalog_path,
+)
+from .categories import CATEGORIES, MATERIALS, MAX_PARTS, category_slug, generate_object
+from .geometry import Part, bounds, hull, part_mass_properties, rot_x, rot_y, rot_z
 from .usd import build_stage, write_stage
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
@@ -44,6 +57,59 @@ IMPORT_GENERATOR = "import-1"
 
 class MeshImportError(ValueError):
     """A mesh or folder that cannot become an asset; the message names the file and the problem."""
+
+
+# ---------------------------------------------------------------------------------------------
+# mass: volume times a density
+
+TYPICAL_DENSITY: dict[str, float] = {
+    "box": 75.5, "dishwasher": 70.5, "display": 665.0, "bench": 420.0, "keyboard": 507.0,
+    "bucket": 418.0, "bowl": 748.0, "basket": 252.0, "eyeglasses": 847.0, "trash_can": 309.0,
+    "pliers": 2950.0, "kitchen_pot": 929.0, "toaster": 136.0, "scissors": 2870.0, "laptop": 848.0,
+}
+"""Default density [kg/m^3] of an imported mesh of each of the 15 categories: the density of the
+category's procedural instances, i.e. the median over its default instances (seeds 0 to 11) of
+mass / volume of the collision parts, to 3 significant digits (:func:`procedural_density`
+recomputes it; ``tests/scenes/test_scenes_importers.py`` checks that they agree).
+
+Why this and not the handbook density of the category's material (steel 7,850, cardboard ~700):
+the procedural masses are the weights of real objects (a 0.3-4 kg box, an 8-14 kg dishwasher
+shell that a 60 N push can still slide), built from solid parts at least 6 mm thick where the
+real objects have thinner walls or are hollow, and the task protocols (forces, thresholds) are
+tuned to those masses. At the category's own density, a mesh shaped like its procedural instances
+weighs what they weigh, and mass grows with the volume (a mesh twice as large weighs eight times
+as much) instead of being one fixed figure. A mesh that is solid where the real object is hollow
+(a closed outer surface) weighs more at this density than its procedural peers: the import warns
+when the mass falls outside the category's range by more than a factor of 2; pass ``density`` or
+``mass`` then."""
+
+DEFAULT_DENSITY = 507.0
+"""Default density [kg/m^3] of a category of the user's own: the median of :data:`TYPICAL_DENSITY`."""
+
+
+def procedural_density(category: str, seeds: Sequence[int] = range(DEFAULT_COUNT)) -> float:
+    """Median over instances ``seeds`` of a category of mass / volume of its parts [kg/m^3]
+    (overlapping parts counted twice, as the asset's mass properties do). Takes up to ~3 s."""
+    slug = category_slug(category)
+    densities = []
+    for seed in seeds:
+        spec = generate_object(slug, seed)
+        densities.append(spec.mass / sum(part_mass_properties(p)[0] for p in spec.parts))
+    return float(np.median(densities))
+
+
+def typical_density(category: str) -> float:
+    """The default density [kg/m^3] of an import of ``category`` (a slug): :data:`TYPICAL_DENSITY`,
+    else :data:`DEFAULT_DENSITY`."""
+    return TYPICAL_DENSITY.get(category, DEFAULT_DENSITY)
+
+
+def _volume(meshes: Sequence[trimesh.Trimesh], parts: Sequence[Part]) -> float:
+    """Volume [m^3] of the geometry: the closed meshes' own (overlaps between meshes counted
+    twice), or, when a mesh is open (``repair``), that of the convex parts that close it."""
+    if all(m.is_watertight for m in meshes):
+        return float(sum(abs(m.volume) for m in meshes))
+    return float(sum(part_mass_properties(p)[0] for p in parts))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -62,22 +128,30 @@ def load_mesh_file(path: str | os.PathLike, *, repair: bool = False) -> trimesh.
         The mesh (vertices merged, degenerate faces dropped, outward winding).
 
     Raises:
-        MeshImportError: naming the file if it is missing, unreadable, empty, degenerate (no
-            area, or a closed surface with no volume) or, unless ``repair``, not watertight.
+        MeshImportError: naming the file if it is missing, unreadable, has a vertex with a NaN
+            or inf coordinate (checked first), is empty, degenerate (no area, or a closed
+            surface with no volume) or, unless ``repair``, not watertight.
     """
     path = Path(path)
     if not path.is_file():
         raise MeshImportError(f"{path}: no such mesh file")
     try:
-        mesh = trimesh.load(str(path), force="mesh")
+        # process=False: trimesh's processing would drop non-finite vertices and their faces,
+        # turning a NaN coordinate into a hole ("not watertight") instead of naming it
+        mesh = trimesh.load(str(path), force="mesh", process=False)
     except Exception as exc:  # trimesh raises many types for bad files
         raise MeshImportError(f"{path}: cannot read mesh ({type(exc).__name__}: {exc})") from exc
     if not isinstance(mesh, trimesh.Trimesh):
         raise MeshImportError(f"{path}: cannot read mesh (trimesh returned {type(mesh).__name__})")
+    bad = np.flatnonzero(~np.isfinite(np.asarray(mesh.vertices, dtype=np.float64)).all(axis=1))
+    if len(bad):
+        first = np.asarray(mesh.vertices)[bad[0]].tolist()
+        raise MeshImportError(
+            f"{path}: {len(bad)} of {len(mesh.vertices)} vertices have non-finite coordinates (NaN or "
+            f"inf), the first vertex {int(bad[0])} (0-based) at {first}; fix or re-export the file"
+        )
     if len(mesh.faces) == 0 or len(mesh.vertices) == 0:
         raise MeshImportError(f"{path}: mesh is empty (no triangles)")
-    if not np.all(np.isfinite(mesh.vertices)):
-        raise MeshImportError(f"{path}: mesh has non-finite vertex coordinates")
     mesh = trimesh.Trimesh(mesh.vertices, mesh.faces, process=True)
     keep = mesh.nondegenerate_faces()
     if not keep.any():
@@ -316,6 +390,13 @@ class ImportResult:
     """The catalog file rewritten."""
     part_count: int
     """Convex collision parts."""
+    volume: float = 0.0
+    """Volume of the geometry [m^3] that the mass was derived from (see :func:`_volume`)."""
+    density: float = 0.0
+    """Density [kg/m^3]: the one the mass was derived with, or ``mass / volume`` for a given mass."""
+    task_splits: dict[str, str] = field(default_factory=dict)
+    """The tasks whose train or test categories list the asset's category: ``{task: "train"}``;
+    empty when no task uses it (the import warned)."""
 
 
 def import_asset(
@@ -327,11 +408,13 @@ def import_asset(
     size: float | None = None,
     split: str = "train",
     mass: float | None = None,
+    density: float | None = None,
     mu: float | None = None,
     up: str | None = None,
     repair: bool = False,
     max_parts: int = MAX_PARTS,
     threshold: float = 0.05,
+    task_splits: Mapping[str, str] | None = None,
 ) -> ImportResult:
     """Import a mesh file or a PartNet-Mobility style folder into a catalog.
 
@@ -344,20 +427,33 @@ def import_asset(
         size: target largest extent [m]; default: keep the file's units as metres, which must
             then give a largest extent in [0.02, 2] m.
         split: shape split, ``"train"`` or ``"test"``.
-        mass: mass [kg]; default: the geometric mean of the category's mass range, else 1 kg.
+        mass: mass [kg] (not with ``density``); default: ``density`` times the volume of the
+            geometry once scaled (closed meshes: their own volume; a mesh left open by
+            ``repair``: its convex parts').
+        density: density [kg/m^3] for the mass (not with ``mass``); default: the category's
+            typical density (:data:`TYPICAL_DENSITY`, the density of its procedural
+            instances: the choice is explained there), :data:`DEFAULT_DENSITY` for a category
+            of the user's own. A derived mass off the category's mass range by more than a
+            factor of 2 warns.
         mu: friction coefficient; default: the category's first material, else 0.5.
         up: the file's up axis, ``"z"`` or ``"y"``; default ``"y"`` for glTF, else ``"z"``.
         repair: accept non-watertight meshes: simple holes are filled; what stays open is closed
             by CoACD's manifold pre-processing (slow).
         max_parts: most convex parts.
         threshold: CoACD concavity threshold.
+        task_splits: tasks that should use the category: ``{task: "train" | "test"}`` adds it to
+            that task's train or test categories in the catalog (e.g. ``{"pushing": "test"}``).
+            A category that no task lists is never collected, trained or evaluated on: the
+            import warns (``UserWarning``) naming it and the tasks.
 
     Returns:
-        The new entry, the catalog path and the part count.
+        The new entry, the catalog path, the part count, the volume and density behind the mass,
+        and the task splits that use the category.
 
     Raises:
-        MeshImportError: naming the file for bad geometry; ValueError for bad arguments or a
-        name already in the catalog. Nothing is written in either case.
+        MeshImportError: naming the file for bad geometry; ValueError for bad arguments, a name
+        already in the catalog, or a task split that contradicts the catalog's. Nothing is
+        written in either case.
     """
     source = Path(source)
     cat_path = Path(catalog).expanduser().resolve() if catalog is not None else default_catalog_path()
@@ -379,13 +475,17 @@ def import_asset(
         raise ValueError(f"split must be one of {SHAPE_SPLITS}, got {split!r}")
     if size is not None and not size > 0.0:
         raise ValueError(f"size must be > 0 m, got {size}")
-    if mass is not None and not mass > 0.0:
+    if mass is not None and not (mass > 0.0 and np.isfinite(mass)):
         raise ValueError(f"mass must be > 0 kg, got {mass}")
+    if density is not None and not (density > 0.0 and np.isfinite(density)):
+        raise ValueError(f"density must be > 0 kg/m^3, got {density}")
+    if mass is not None and density is not None:
+        raise ValueError(f"pass mass ({mass} kg) or density ({density} kg/m^3), not both")
     if mu is not None and not 0.0 < mu <= 2.0:
         raise ValueError(f"mu must be in (0, 2], got {mu}")
+    if task_splits:
+        cat = cat.with_category(slug, dict(task_splits))
     known = CATEGORIES.get(slug)
-    if mass is None:
-        mass = float(np.sqrt(known.mass_range[0] * known.mass_range[1])) if known else 1.0
     material = MATERIALS[known.materials[0]] if known else None
     if mu is None:
         mu = material.mu if material else 0.5
@@ -424,6 +524,19 @@ def import_asset(
     whole.apply_scale(scale)
 
     parts = decompose(meshes, max_parts=max_parts, threshold=threshold)
+    volume = _volume(meshes, parts)
+    notes = []
+    if mass is None:
+        density = density or typical_density(slug)
+        mass = density * volume
+        if known and not known.mass_range[0] / 2.0 <= mass <= 2.0 * known.mass_range[1]:
+            notes.append(
+                f"{source}: {mass:.3g} kg ({volume:.3g} m^3 at {density:.4g} kg/m^3) is far outside the "
+                f"{known.mass_range[0]:g}-{known.mass_range[1]:g} kg of {slug!r}'s procedural instances "
+                "(a mesh solid where the object is hollow?); pass mass or density if that is wrong"
+            )
+    else:
+        density = mass / volume
     lo, hi = bounds(parts)
     offset = -np.array([(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, lo[2]])
     parts = [p.moved(offset).rounded() for p in parts]
@@ -436,6 +549,8 @@ def import_asset(
         "source": "import",
         "source_file": source.name,
         "mass": float(mass),
+        "density": float(density),
+        "volume": float(volume),
         "extents": [float(v) for v in extents],
         "generator_version": IMPORT_GENERATOR,
         "material": material.name if material else "default",
@@ -455,10 +570,20 @@ def import_asset(
     )
     entry = AssetEntry(name, slug, out_path.resolve(), split, "import", extents, float(mass), float(mu), None)
     new_catalog = cat.with_entry(entry)
+    used = {t: split for t, splits in new_catalog.tasks.items() for split in ("train", "test")
+            if slug in splits[split]}
+    if not used:
+        notes.append(
+            f"{source}: category {slug!r} is in none of the train or test categories of the tasks "
+            f"{', '.join(new_catalog.tasks)} in {cat_path}, so no task collects, trains or evaluates "
+            f"on {name!r}; name a task split for it (task_splits={{'pushing': 'test'}} and the like)"
+        )
     write_stage(stage, out_path)
     try:
         new_catalog.save()
     except BaseException:
         out_path.unlink(missing_ok=True)
         raise
-    return ImportResult(entry, cat_path, len(parts))
+    for note in notes:
+        warnings.warn(note, UserWarning, stacklevel=2)
+    return ImportResult(entry, cat_path, len(parts), volume=volume, density=float(density), task_splits=used)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 import trimesh
@@ -9,7 +11,14 @@ import trimesh
 from dualwarp.scenes import usd
 from dualwarp.scenes.catalog import Catalog, build_default
 from dualwarp.scenes.geometry import bounds
-from dualwarp.scenes.importers import MeshImportError, import_asset, simplify
+from dualwarp.scenes.importers import (
+    DEFAULT_DENSITY,
+    TYPICAL_DENSITY,
+    MeshImportError,
+    import_asset,
+    procedural_density,
+    simplify,
+)
 
 from .helpers import ell_prism, inside_any
 
@@ -53,10 +62,11 @@ def test_import_non_convex_mesh(tmp_path, catalog):
 def test_import_convex_glb_is_one_hull_and_turned_z_up(tmp_path, catalog):
     src = tmp_path / "crate.glb"
     trimesh.creation.box(extents=[0.2, 0.5, 0.1]).export(src)  # glTF is y-up: 0.5 m is the height
-    e = import_asset(src, catalog=catalog).entry
+    with pytest.warns(UserWarning, match="'imported' is in none of the train or test categories"):
+        e = import_asset(src, catalog=catalog).entry
     assert usd.read_asset_info(e.path)["part_count"] == 1
     np.testing.assert_allclose(e.extents, [0.2, 0.1, 0.5], atol=1e-6)
-    assert e.category == "imported" and e.mass == pytest.approx(1.0)
+    assert e.category == "imported" and e.mass == pytest.approx(0.01 * DEFAULT_DENSITY)
 
 
 def _write_partnet(folder):
@@ -176,7 +186,8 @@ def test_repair_fills_simple_holes(tmp_path, catalog):
     mesh.export(tmp_path / "open.obj")
     with pytest.raises(MeshImportError, match="open.obj.*not watertight"):
         import_asset(tmp_path / "open.obj", catalog=catalog)
-    result = import_asset(tmp_path / "open.obj", catalog=catalog, repair=True)
+    result = import_asset(tmp_path / "open.obj", catalog=catalog, repair=True,
+                          task_splits={"pushing": "test"})
     assert result.part_count == 1
     np.testing.assert_allclose(result.entry.extents, [0.2, 0.3, 0.1], atol=1e-6)
 
@@ -186,3 +197,82 @@ def test_simplify_caps_the_render_mesh():
     small = simplify(sphere, 4000)
     assert 100 < len(small.faces) <= 4000
     np.testing.assert_allclose(small.bounds, sphere.bounds, atol=0.01)
+
+
+def _cube(tmp_path, name="cube.obj"):
+    trimesh.creation.box(extents=[1.0, 1.0, 1.0]).export(tmp_path / name)
+    return tmp_path / name
+
+
+def test_mass_is_the_volume_times_a_density(tmp_path, catalog):
+    """Not the category's fixed mass: a cube twice as large weighs eight times as much, at the
+    category's typical density by default or at the one given."""
+    src = _cube(tmp_path)
+    small = import_asset(src, catalog=catalog, category="box", size=0.2, name="small")
+    large = import_asset(src, catalog=catalog, category="box", size=0.4, name="large")
+    assert small.volume == pytest.approx(0.008) and small.density == TYPICAL_DENSITY["box"]
+    assert small.entry.mass == pytest.approx(0.008 * TYPICAL_DENSITY["box"])
+    assert large.entry.mass == pytest.approx(8 * small.entry.mass)
+    assert usd.load_object_builder(large.entry.path).body_mass[0] == pytest.approx(large.entry.mass, rel=1e-5)
+    info = usd.read_asset_info(large.entry.path)
+    assert info["density"] == pytest.approx(TYPICAL_DENSITY["box"]) and info["volume"] == pytest.approx(0.064)
+    pine = import_asset(src, catalog=catalog, category="box", size=0.2, name="pine", density=500.0)
+    assert pine.entry.mass == pytest.approx(4.0)
+    before = _snapshot(catalog)
+    with pytest.raises(ValueError, match="mass .* or density .*, not both"):
+        import_asset(src, catalog=catalog, size=0.2, name="both", mass=1.0, density=500.0)
+    with pytest.raises(ValueError, match="density must be > 0"):
+        import_asset(src, catalog=catalog, size=0.2, name="nan", density=float("nan"))
+    assert _snapshot(catalog) == before
+    far = r"cube\.obj: 79\.6 kg .* far outside the 0\.12-0\.35 kg of 'pliers'"
+    with pytest.warns(UserWarning, match=far):
+        import_asset(src, catalog=catalog, category="pliers", size=0.3, name="anvil")
+
+
+def test_typical_densities_are_the_procedural_ones():
+    for slug in ("box", "toaster", "laptop"):  # the quick generators; the table holds all 15
+        assert TYPICAL_DENSITY[slug] == pytest.approx(procedural_density(slug), rel=5e-3), slug
+    assert DEFAULT_DENSITY == pytest.approx(float(np.median(list(TYPICAL_DENSITY.values()))))
+
+
+def test_a_nan_vertex_is_named_not_called_open(tmp_path, catalog):
+    src = tmp_path / "nan_corner.obj"
+    mesh = trimesh.creation.box(extents=[0.2, 0.2, 0.2])
+    lines = [f"v {x} {y} {z}" for x, y, z in mesh.vertices.tolist()]
+    lines[5] = "v nan 0.1 0.1"
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in mesh.faces.tolist()]
+    src.write_text("\n".join(lines) + "\n")
+    before = _snapshot(catalog)
+    for repair in (False, True):
+        with pytest.raises(MeshImportError, match=r"nan_corner\.obj: 1 of 8 vertices have non-finite "
+                           r"coordinates \(NaN or inf\), the first vertex 5") as info:
+            import_asset(src, catalog=catalog, repair=repair)
+        assert "watertight" not in str(info.value)
+    assert _snapshot(catalog) == before
+
+
+def test_a_category_no_task_lists_warns_and_the_import_can_name_its_split(tmp_path, catalog):
+    src = _cube(tmp_path)
+    with pytest.warns(UserWarning, match=r"cube\.obj: category 'mug' is in none of the train or test "
+                      r"categories of the tasks pushing, rotating, toppling, picking-up in .*catalog\.json"):
+        lost = import_asset(src, catalog=catalog, category="mug", size=0.1, name="mug_a")
+    assert lost.task_splits == {}
+    assert Catalog.load(catalog).unlisted_categories() == {"mug": ["mug_a"]}
+    before = _snapshot(catalog)
+    for category, splits, problem in (
+        ("mug", {"pushing": "train", "toppling": "val"}, "must be 'train' or 'test'"),
+        ("mug", {"lifting": "test"}, "unknown task 'lifting'"),
+        ("box", {"pushing": "test"}, "task 'pushing' lists 'box' as a train category already"),
+    ):
+        with pytest.raises(ValueError, match=problem):
+            import_asset(src, catalog=catalog, category=category, size=0.1, name="mug_b", task_splits=splits)
+    assert _snapshot(catalog) == before
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        used = import_asset(src, catalog=catalog, category="mug", size=0.1, name="mug_b",
+                            task_splits={"pushing": "test", "rotating": "test"})
+    assert used.task_splits == {"pushing": "test", "rotating": "test"}
+    cat = Catalog.load(catalog)
+    assert cat.categories("pushing")["test"][-1] == "mug" and cat.unlisted_categories() == {}
+    mugs = [e.name for e in cat.assets("pushing", "test_categories") if e.category == "mug"]
+    assert mugs == ["mug_a", "mug_b"]
