@@ -5,9 +5,9 @@ counts cover every trial that was run (the manifest's statistics), not only the 
 so thinning negatives (``--keep-negatives``) does not change them.
 
 The table comes from the manifest, but the shards it describes are checked first: each shard's
-SHA-256 against the manifest's (``--verify checksum``, the default; a few seconds per GB on two
+SHA-256 against the manifest's (``--verify checksum``, the default; 1 to 2 s per GB on two
 cores, see DATA.md), or (``--verify size``) its size and its trials (read without the clouds,
-about 1 % of the bytes: a shard overwritten with garbage fails to parse, counts that disagree
+a small part of the bytes: a shard overwritten with garbage fails to parse, counts that disagree
 with the manifest fail). A dataset that fails is named with the reason on standard error, the
 others are still reported, and the exit status is 1.
 """
