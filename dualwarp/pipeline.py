@@ -15,7 +15,10 @@ and ``evaluate`` (every method on the same seeded configurations; ``RUN_DIR/eval
 
 Presets: ``smoke`` (tiny, CPU, minutes; checks the plumbing, its numbers mean nothing) and
 ``full`` (the GPU preset, sized so that every stage finishes within a 10-minute run on one H100).
-``--set stage.field=value`` overrides any field (JSON values), e.g. ``--set data.positives=50``.
+The configuration is one typed :class:`PipelineConfig`: a field per stage holding that stage's own
+dataclass (or a small one that extends it), the presets instances of it. ``--set stage.field=value``
+(or ``--stage.field value``) overrides any field, checked against the dataclasses before any work:
+e.g. ``--set data.positives=50``, ``--set data.rl.ppo_iterations=10``, ``--set data.rl=null``.
 """
 
 from __future__ import annotations
@@ -26,146 +29,244 @@ import json
 import math
 import os
 import time
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
+from dualwarp.adaptation import AdaptationConfig
+from dualwarp.baselines.where2act import Where2ActProposalConfig, Where2ActTrainConfig
+from dualwarp.config import ConfigError, check_at_least, fields_of, merge, project, set_path
+from dualwarp.evaluation.methods import METHOD_NAMES
+from dualwarp.evaluation.protocol import EvaluationConfig
 from dualwarp.io import write_atomic
+from dualwarp.models.inference import ProposalConfig
+from dualwarp.models.networks import NetworkConfig
+from dualwarp.models.pointnet2 import PointNet2Config
+from dualwarp.models.training import (
+    M1AffordanceConfig,
+    M1CriticProposalConfig,
+    M2AffordanceConfig,
+    M2CriticProposalConfig,
+    StageConfig,
+)
+from dualwarp.rl.collect import RLSamplerConfig
+from dualwarp.scenes.catalog import DEFAULT_COUNT
+from dualwarp.scenes.categories import category_slug
 from dualwarp.tasks import get_task
+from dualwarp.trials.collect import EngineSourceConfig
 
 STAGE_ORDER = ("scenes", "data", "train", "where2act", "adapt", "evaluate")
 
-_SMOKE = {
-    "device": "cpu",
-    "scenes": {"count": 4, "categories": None},
-    "data": {
-        "pairs_per_round": 8,
-        "points": 64,
-        "image_size": 48,
-        "positives": 1000,
-        "max_rounds": 2,
-        "accept_incomplete": True,
-        "keep_negatives": 1.0,
-        # "pair_successes": solo replays only for the pairs that succeeded
-        "solo_replays": "all",
-        # picking-up only: RL-augmented sampling (dualwarp.rl), tiny for the smoke run
-        "rl": {
-            "prior_rounds": 1,
-            "prior_critic_epochs": 1,
-            "prior_affordance_epochs": 1,
-            "ppo_iterations": 1,
-        },
-        "task_overrides": {"object_settle_steps": 40, "hold_steps": 20, "approach_speed": 1.5},
-    },
-    "network": {"small": True, "npoints": [32, 16, 8, 4], "hidden_dim": 32},
-    "train": {
-        "max_steps": 2,
-        "batch_size": 4,
-        "a2_proposals": 2,
-        "c1_top_points": 2,
-        "c1_proposals": 2,
-        "a1_proposals": 2,
-        "balanced": False,
-    },
-    "where2act": {"steps": 2, "affordance_steps": 1, "batch_size": 4, "proposals": 2},
-    "adapt": {
-        "rounds": 1,
-        "states_per_round": 4,
-        "points": 64,
-        "image_size": 48,
-        "c2_steps": 2,
-        "distil_steps": 1,
-        "batch_size": 4,
-        "a2_proposals": 2,
-        "c1_top_points": 2,
-        "c1_proposals": 2,
-        "a1_proposals": 2,
-        "proposal": {
-            "first_points": 2,
-            "first_proposals": 3,
-            "first_actions": 2,
-            "second_points": 2,
-            "second_proposals": 3,
-        },
-        "task_overrides": {"object_settle_steps": 40, "hold_steps": 20, "approach_speed": 1.5},
-    },
-    "evaluate": {
-        "configurations": 4,
-        "trials": 1,
-        "batch": 4,
-        "points": 64,
-        "image_size": 48,
-        "methods": ["random", "heuristic", "m-where2act", "ours-no-ca", "ours"],
-        "proposal": {
-            "first_points": 2,
-            "first_proposals": 3,
-            "first_actions": 2,
-            "second_points": 2,
-            "second_proposals": 3,
-        },
-        "where2act_proposal": {"candidates": 16, "pairs": 2, "proposals": 3},
-        "task_overrides": {"object_settle_steps": 40, "hold_steps": 20, "approach_speed": 1.5},
-    },
-    "seed": 0,
-}
 
-_FULL = {
-    "device": None,
-    "scenes": {"count": 8, "categories": None},
-    "data": {
-        "pairs_per_round": 4096,
-        "points": 8192,
-        "image_size": 448,
-        "positives": 10000,
-        "max_rounds": None,
-        "max_seconds": 540,
-        "accept_incomplete": False,
-        # ~1-5 % of random trials are positives: keep about 2 negatives a positive (RAM: scans are in memory)
-        "keep_negatives": 0.05,
-        "solo_replays": "all",
-        # picking-up only: RL-augmented sampling with dualwarp.rl's GPU defaults
-        "rl": {},
-        "task_overrides": {},
-    },
-    "network": {"small": False},
-    "train": {
-        "max_steps": 3000,
-        "batch_size": 32,
-        "a2_proposals": 100,
-        "c1_top_points": 10,
-        "c1_proposals": 100,
-        "a1_proposals": 100,
-        "balanced": True,
-    },
-    "where2act": {"steps": 3000, "affordance_steps": 1500, "batch_size": 32, "proposals": 16},
-    "adapt": {
-        "rounds": 5,
-        "states_per_round": 1024,
-        "points": 8192,
-        "image_size": 448,
-        "c2_steps": 200,
-        "distil_steps": 100,
-        "batch_size": 32,
-        "a2_proposals": 100,
-        "c1_top_points": 10,
-        "c1_proposals": 100,
-        "a1_proposals": 100,
-        "proposal": {},
-        "task_overrides": {},
-    },
-    "evaluate": {
-        "configurations": 500,
-        "trials": 3,
-        "batch": 500,
-        "points": 8192,
-        "image_size": 448,
-        "methods": ["random", "heuristic", "m-where2act", "ours-no-ca", "ours"],
-        "proposal": {},
-        "where2act_proposal": {},
-        "task_overrides": {},
-    },
-    "seed": 0,
-}
-PRESETS = {"smoke": _SMOKE, "full": _FULL}
-"""Stage settings of each preset (``--set`` overrides fields)."""
+@dataclass
+class ScenesStage:
+    """Stage ``scenes``: procedural assets and the catalog (:func:`dualwarp.scenes.catalog.build_default`)."""
+
+    count: int = DEFAULT_COUNT
+    """Procedural instances a category (>= 4: train shapes and test shapes 3:1)."""
+    categories: tuple[str, ...] | None = None
+    """Categories to build, slugs or titles (None: the task's train and test categories of the paper)."""
+
+    def __post_init__(self):
+        check_at_least(self, 4, "count")
+        if self.categories is not None:
+            self.categories = tuple(self.categories)
+            for c in self.categories:
+                category_slug(c)  # a known category, or a ValueError naming them
+
+
+@dataclass
+class DataStage(EngineSourceConfig):
+    """Stage ``data``: the random source's settings (:class:`EngineSourceConfig`) and the collection's."""
+
+    positives: int = 10000
+    """Positives the dataset must hold at the end (exactly)."""
+    max_rounds: int | None = None
+    """Rounds of trials in all at most (None: no limit); short of ``positives`` the stage then
+    stops unfinished unless ``accept_incomplete``."""
+    max_seconds: float | None = None
+    """Stop collecting after this long in one call [s] (None: no limit); run again to go on."""
+    accept_incomplete: bool = False
+    """Mark the stage finished when it stops short of ``positives`` (the smoke preset)."""
+    keep_negatives: float = 1.0
+    """Store each non-positive trial with this probability (every trial is counted)."""
+    rl: RLSamplerConfig | None = field(default_factory=RLSamplerConfig)
+    """Picking-up only: collect with the RL-augmented sampler of dualwarp.rl (null: random actions)."""
+
+    def __post_init__(self):
+        super().__post_init__()
+        check_at_least(self, 1, "positives")
+        check_at_least(self, 0, "max_rounds")
+        if self.max_seconds is not None and not self.max_seconds > 0:
+            raise ValueError(f"DataStage.max_seconds must be positive or None, got {self.max_seconds}")
+        if not 0.0 <= self.keep_negatives <= 1.0:
+            raise ValueError(f"DataStage.keep_negatives must lie in [0, 1], got {self.keep_negatives}")
+
+    def source_config(self) -> EngineSourceConfig:
+        """The random source's settings."""
+        return project(self, EngineSourceConfig)
+
+
+@dataclass
+class NetworkSection:
+    """Network sizes of every trained stage (:class:`dualwarp.models.networks.NetworkConfig`)."""
+
+    small: bool = False
+    """Use the narrow test backbone (PointNet2Config.small) for CPU smoke runs on small clouds."""
+    npoints: tuple[int, ...] | None = None
+    """Centres kept by each SA level of the backbone (None: the backbone's own)."""
+    hidden_dim: int | None = None
+    """Hidden width of every MLP (None: NetworkConfig's)."""
+
+    def __post_init__(self):
+        if self.npoints is not None:
+            self.npoints = tuple(self.npoints)
+        self.network_config("pushing")  # the sizes fit, or a ValueError
+
+    def network_config(self, task: str) -> NetworkConfig:
+        """The networks' sizes for ``task``."""
+        backbone = PointNet2Config.small if self.small else PointNet2Config
+        sizes = {"npoints": self.npoints} if self.npoints is not None else {}
+        hidden = {"hidden_dim": self.hidden_dim} if self.hidden_dim is not None else {}
+        return NetworkConfig(task=task, backbone=backbone(**sizes), **hidden)
+
+
+@dataclass
+class TrainStage(StageConfig):
+    """Stage ``train``: the optimisation settings of the four perception stages
+    (:class:`dualwarp.models.training.StageConfig`) and their sampling sizes."""
+
+    a2_proposals: int = M2AffordanceConfig.proposals
+    """Stage a2: P2 proposals rated per interaction."""
+    c1_top_points: int = M1CriticProposalConfig.top_points
+    """Stage c1p1: A2's top-scored second points used per interaction."""
+    c1_proposals: int = M1CriticProposalConfig.proposals
+    """Stage c1p1: P2 proposals a second point."""
+    a1_proposals: int = M1AffordanceConfig.proposals
+    """Stage a1: P1 proposals rated per interaction."""
+    balanced: bool = False
+    """Draw batches with dualwarp.data's BalancedSampler (the released positive/negative mix); the
+    M-Where2Act stage too."""
+
+    def stage_configs(self) -> dict[str, StageConfig]:
+        """The config of each perception stage."""
+        common = asdict(project(self, StageConfig))
+        return {
+            "c2p2": M2CriticProposalConfig(**common),
+            "a2": M2AffordanceConfig(**common, proposals=self.a2_proposals),
+            "c1p1": M1CriticProposalConfig(**common, top_points=self.c1_top_points,
+                                           proposals=self.c1_proposals),
+            "a1": M1AffordanceConfig(**common, proposals=self.a1_proposals),
+        }
+
+
+@dataclass
+class EvaluateStage(EvaluationConfig):
+    """Stage ``evaluate``: the protocol's sizes (:class:`EvaluationConfig`), the methods and their
+    proposal sizes."""
+
+    methods: tuple[str, ...] = METHOD_NAMES
+    """Methods evaluated, in the table's order (dualwarp.evaluation.methods)."""
+    proposal: dict = field(default_factory=dict, metadata=fields_of(ProposalConfig))
+    """Fields of ProposalConfig for ours and ours-no-ca."""
+    where2act_proposal: dict = field(default_factory=dict, metadata=fields_of(Where2ActProposalConfig))
+    """Fields of Where2ActProposalConfig for m-where2act."""
+
+    def __post_init__(self):
+        super().__post_init__()
+        self.methods = tuple(self.methods)
+        unknown = [m for m in self.methods if m not in METHOD_NAMES]
+        if unknown or not self.methods:
+            raise ValueError(f"EvaluateStage.methods must be names from {METHOD_NAMES}, got {self.methods}")
+
+    def evaluation_config(self) -> EvaluationConfig:
+        """The protocol's settings."""
+        return project(self, EvaluationConfig)
+
+
+_SEEDED = {"follows": ("seed",)}  # the stage's seed is the pipeline's
+
+
+@dataclass
+class PipelineConfig:
+    """The whole configuration of a pipeline run; ``RUN_DIR/config.json`` is its ``asdict``."""
+
+    task: str = field(default="", metadata={"set_by": "--task"})
+    """Task name."""
+    preset: str = field(default="", metadata={"set_by": "--preset"})
+    """Preset the configuration started from."""
+    device: str | None = None
+    """Torch/Warp device of every stage, e.g. cpu or cuda:0 (None: CUDA when available)."""
+    seed: int = 0
+    """Seed of every stage (the stages' own seed fields follow it)."""
+    scenes: ScenesStage = field(default_factory=ScenesStage)
+    data: DataStage = field(default_factory=DataStage)
+    network: NetworkSection = field(default_factory=NetworkSection)
+    train: TrainStage = field(default_factory=TrainStage, metadata=_SEEDED)
+    where2act: Where2ActTrainConfig = field(default_factory=Where2ActTrainConfig, metadata=_SEEDED)
+    adapt: AdaptationConfig = field(default_factory=AdaptationConfig, metadata=_SEEDED)
+    evaluate: EvaluateStage = field(default_factory=EvaluateStage, metadata=_SEEDED)
+
+    def __post_init__(self):
+        for f in fields(self):
+            for name in f.metadata.get("follows", ()):
+                stage = getattr(self, f.name)
+                if getattr(stage, name) != getattr(self, name):
+                    setattr(self, f.name, replace(stage, **{name: getattr(self, name)}))
+        if self.task:
+            spec = get_task(self.task)  # a registered task, or a ValueError naming them
+            spec.collection_protocol(**self.data.task_overrides)
+            spec.collection_protocol(**self.adapt.task_overrides)
+            spec.protocol(**self.evaluate.task_overrides)
+
+
+def _smoke_task() -> dict:
+    return {"object_settle_steps": 40, "hold_steps": 20, "approach_speed": 1.5}
+
+
+def _smoke_proposal() -> dict:
+    return {"first_points": 2, "first_proposals": 3, "first_actions": 2, "second_points": 2,
+            "second_proposals": 3}
+
+
+SMOKE = PipelineConfig(
+    preset="smoke",
+    device="cpu",
+    scenes=ScenesStage(count=4),
+    data=DataStage(
+        pairs_per_round=8, points=64, image_size=48, positives=1000, max_rounds=2, accept_incomplete=True,
+        task_overrides=_smoke_task(),
+        # picking-up only: RL-augmented sampling (dualwarp.rl), tiny for the smoke run
+        rl=RLSamplerConfig(prior_rounds=1, prior_critic_epochs=1, prior_affordance_epochs=1,
+                           ppo_iterations=1),
+    ),
+    network=NetworkSection(small=True, npoints=(32, 16, 8, 4), hidden_dim=32),
+    train=TrainStage(epochs=10**6, max_steps=2, batch_size=4, tensorboard=False, a2_proposals=2,
+                     c1_top_points=2, c1_proposals=2, a1_proposals=2),
+    where2act=Where2ActTrainConfig(steps=2, affordance_steps=1, batch_size=4, proposals=2),
+    adapt=AdaptationConfig(
+        rounds=1, states_per_round=4, points=64, image_size=48, c2_steps=2, distil_steps=1, batch_size=4,
+        a2_proposals=2, c1_top_points=2, c1_proposals=2, a1_proposals=2, proposal=_smoke_proposal(),
+        task_overrides=_smoke_task(),
+    ),
+    evaluate=EvaluateStage(
+        configurations=4, trials=1, batch=4, points=64, image_size=48, proposal=_smoke_proposal(),
+        where2act_proposal={"candidates": 16, "pairs": 2, "proposals": 3}, task_overrides=_smoke_task(),
+    ),
+)
+"""Tiny, CPU, minutes: checks the plumbing (its numbers mean nothing)."""
+
+FULL = PipelineConfig(
+    preset="full",
+    scenes=ScenesStage(count=8),
+    # ~1-5 % of random trials are positives: keep about 2 negatives a positive (RAM: scans are in memory)
+    data=DataStage(pairs_per_round=4096, positives=10000, max_seconds=540.0, keep_negatives=0.05),
+    train=TrainStage(epochs=10**6, max_steps=3000, tensorboard=False, balanced=True),
+    where2act=Where2ActTrainConfig(steps=3000, affordance_steps=1500),
+)
+"""The GPU preset: every stage within a 10-minute run on one H100 (the rest: the stages' defaults)."""
+
+PRESETS: dict[str, PipelineConfig] = {"smoke": SMOKE, "full": FULL}
+"""Each preset's configuration (``--set`` overrides fields)."""
 
 
 class PipelineError(RuntimeError):
@@ -176,21 +277,53 @@ class PipelineIncomplete(PipelineError):
     """A stage stopped at its time budget before finishing; running the command again resumes it."""
 
 
-def preset_config(task: str, preset: str, overrides: dict | None = None) -> dict:
-    """The configuration of ``preset`` for ``task`` with ``overrides`` ({"stage.field": value}) applied."""
+def preset_config(task: str, preset: str, overrides: dict | None = None) -> PipelineConfig:
+    """The configuration of ``preset`` for ``task`` with ``overrides`` ({"stage.field": value}) applied.
+
+    Values may be JSON values or command-line text (converted to each field's type).
+
+    Raises:
+        ConfigError: an override names no field, or its value does not fit the field (a ValueError).
+        ValueError: an unknown preset or task.
+    """
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; expected one of {sorted(PRESETS)}")
-    cfg = copy.deepcopy(PRESETS[preset])
-    cfg["task"], cfg["preset"] = task, preset
+    cfg = replace(copy.deepcopy(PRESETS[preset]), task=task)
     for key, value in (overrides or {}).items():
-        *path, last = key.split(".")
-        node = cfg
-        for p in path:
-            if p not in node or not isinstance(node[p], dict):
-                raise ValueError(f"override {key!r}: no section {p!r} in the {preset} preset")
-            node = node[p]
-        node[last] = value
+        cfg = override(cfg, key, value)
     return cfg
+
+
+def override(cfg: PipelineConfig, key: str, value) -> PipelineConfig:
+    """``cfg`` with the field at dotted ``key`` set to ``value`` (a JSON value or command-line text).
+
+    Raises:
+        ConfigError: an unknown field, a value that does not fit it, or a field set otherwise
+            (``task``, ``preset``; a stage's ``seed``, which is the pipeline's).
+    """
+    top = key.split(".")[0]
+    set_by = next((f.metadata.get("set_by") for f in fields(cfg) if f.name == top), None)
+    if set_by:
+        raise ConfigError(key, value, f"{top} is set by {set_by}")
+    return set_path(cfg, key, value)
+
+
+def load_config(data: dict) -> PipelineConfig:
+    """A ``config.json`` read back; one written before the typed configuration (fewer fields) takes
+    the values of its preset for the fields it lacks, as its run did.
+
+    Raises:
+        ConfigError: a field that the configuration does not have, or a value that does not fit.
+    """
+    base = PRESETS.get(data.get("preset"), PipelineConfig())
+    return merge(copy.deepcopy(base), data)
+
+
+def config_json(cfg: PipelineConfig) -> str:
+    """``config.json``'s text of ``cfg`` (every value as its field's type: ``540`` of a float field
+    reads ``540.0``, so that equal configurations have equal text)."""
+    plain = json.loads(json.dumps(asdict(cfg), default=str))
+    return json.dumps(asdict(merge(PipelineConfig(), plain)), indent=1, sort_keys=True, default=str)
 
 
 def _marker(run_dir: Path, stage: str) -> Path:
@@ -202,10 +335,10 @@ def stage_done(run_dir: str | os.PathLike, stage: str) -> bool:
     return _marker(Path(run_dir), stage).is_file()
 
 
-def _finish(run_dir: Path, stage: str, cfg: dict, seconds: float, **extra) -> None:
+def _finish(run_dir: Path, stage: str, cfg: PipelineConfig, seconds: float, **extra) -> None:
     body = {
         "stage": stage,
-        "config": cfg,
+        "config": asdict(getattr(cfg, stage)),
         "seconds": seconds,
         "finished_at": _dt.datetime.now(_dt.timezone.utc).isoformat(),
         **extra,
@@ -213,25 +346,12 @@ def _finish(run_dir: Path, stage: str, cfg: dict, seconds: float, **extra) -> No
     write_atomic(_marker(run_dir, stage), json.dumps(body, indent=1, default=str))
 
 
-def _network_config(cfg: dict):
-    from dualwarp.models.networks import NetworkConfig
-    from dualwarp.models.pointnet2 import PointNet2Config
-
-    net = cfg["network"]
-    if net.get("small"):
-        backbone = PointNet2Config.small(npoints=tuple(net.get("npoints", (64, 32, 16, 8))))
-        return NetworkConfig(task=cfg["task"], backbone=backbone, hidden_dim=int(net.get("hidden_dim", 64)))
-    return NetworkConfig(task=cfg["task"])
-
-
-def _stage_scenes(run_dir: Path, cfg: dict) -> dict:
+def _stage_scenes(run_dir: Path, cfg: PipelineConfig) -> dict:
     from dualwarp.scenes.catalog import PAPER_TASK_SPLITS, build_default
 
-    s = cfg["scenes"]
-    cats = s.get("categories") or (
-        PAPER_TASK_SPLITS[cfg["task"]]["train"] + PAPER_TASK_SPLITS[cfg["task"]]["test"]
-    )
-    catalog = build_default(run_dir / "scenes" / "catalog.json", count=int(s["count"]), categories=cats)
+    splits = PAPER_TASK_SPLITS[cfg.task]
+    cats = list(cfg.scenes.categories or (splits["train"] + splits["test"]))
+    catalog = build_default(run_dir / "scenes" / "catalog.json", count=cfg.scenes.count, categories=cats)
     return {"assets": len(catalog.entries)}
 
 
@@ -241,41 +361,33 @@ def _catalog(run_dir: Path):
     return Catalog.load(run_dir / "scenes" / "catalog.json")
 
 
-def _stage_data(run_dir: Path, cfg: dict) -> dict:
-    from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig, collect
+def _stage_data(run_dir: Path, cfg: PipelineConfig) -> dict:
+    from dualwarp.trials.collect import EngineRoundSource, collect
 
-    d = cfg["data"]
-    src_cfg = EngineSourceConfig(
-        pairs_per_round=int(d["pairs_per_round"]),
-        points=int(d["points"]),
-        image_size=int(d["image_size"]),
-        solo_replays=str(d.get("solo_replays", "all")),
-        task_overrides=dict(d.get("task_overrides", {})),
-    )
-    source = EngineRoundSource(cfg["task"], config=src_cfg, catalog=_catalog(run_dir), device=cfg["device"])
+    d = cfg.data
+    catalog = _catalog(run_dir)
+    source = EngineRoundSource(cfg.task, config=d.source_config(), catalog=catalog, device=cfg.device)
     extra = {}
-    if get_task(cfg["task"]).grasps and d.get("rl") is not None:
+    if get_task(cfg.task).grasps and d.rl is not None:
         # The paper's RL-augmented sampling for picking-up (random pick-ups almost never succeed).
-        from dualwarp.rl.collect import RLSamplerConfig, prepare_sampler
+        from dualwarp.rl.collect import prepare_sampler
 
         t0 = time.perf_counter()
-        source = prepare_sampler(
-            source, run_dir / "data" / "interactions.rl", config=RLSamplerConfig(**d["rl"])
-        )
+        source = prepare_sampler(source, run_dir / "data" / "interactions.rl", config=d.rl)
         extra["rl_prepare_seconds"] = time.perf_counter() - t0
     summary = collect(
         source,
         run_dir / "data" / "interactions",
-        positives=int(d["positives"]),
-        seed=cfg["seed"],
-        max_rounds=d.get("max_rounds"),
-        keep_negatives=float(d.get("keep_negatives", 1.0)),
-        max_seconds=d.get("max_seconds"),
+        positives=d.positives,
+        seed=cfg.seed,
+        max_rounds=d.max_rounds,
+        keep_negatives=d.keep_negatives,
+        max_seconds=d.max_seconds,
         progress=True,
     )
-    if not summary.complete and not d.get("accept_incomplete", False):
+    if not summary.complete and not d.accept_incomplete:
         raise PipelineIncomplete(
-            f"data: {summary.positives} of {d['positives']} positives after this call's "
+            f"data: {summary.positives} of {d.positives} positives after this call's "
             f"{summary.rounds} rounds; run the same command again to continue collecting"
         )
     return {
@@ -286,29 +398,18 @@ def _stage_data(run_dir: Path, cfg: dict) -> dict:
     }
 
 
-def _stage_train(run_dir: Path, cfg: dict) -> dict:
+def _dataset_and_sampler(run_dir: Path, cfg: PipelineConfig):
     from dualwarp.data.dataset import BalancedSampler, InteractionDataset
-    from dualwarp.models.training import default_stage_config, train_perception
 
-    t = cfg["train"]
-    data = InteractionDataset(run_dir / "data" / "interactions", task=cfg["task"], in_memory=True)
-    balanced = bool(t.get("balanced")) and data.positive_rows.numel() > 0
-    sampler = BalancedSampler(data, seed=cfg["seed"]) if balanced else None
-    common = dict(
-        max_steps=t["max_steps"],
-        batch_size=int(t["batch_size"]),
-        tensorboard=False,
-        seed=cfg["seed"],
-        epochs=10**6,
-    )
-    configs = {
-        "c2p2": default_stage_config("c2p2", **common),
-        "a2": default_stage_config("a2", proposals=int(t["a2_proposals"]), **common),
-        "c1p1": default_stage_config(
-            "c1p1", top_points=int(t["c1_top_points"]), proposals=int(t["c1_proposals"]), **common
-        ),
-        "a1": default_stage_config("a1", proposals=int(t["a1_proposals"]), **common),
-    }
+    data = InteractionDataset(run_dir / "data" / "interactions", task=cfg.task, in_memory=True)
+    balanced = cfg.train.balanced and data.positive_rows.numel() > 0
+    return data, (BalancedSampler(data, seed=cfg.seed) if balanced else None)
+
+
+def _stage_train(run_dir: Path, cfg: PipelineConfig) -> dict:
+    from dualwarp.models.training import train_perception
+
+    data, sampler = _dataset_and_sampler(run_dir, cfg)
     import warnings
 
     with warnings.catch_warnings():
@@ -316,92 +417,68 @@ def _stage_train(run_dir: Path, cfg: dict) -> dict:
         results = train_perception(
             run_dir / "train",
             data,
-            network_config=_network_config(cfg),
-            configs=configs,
-            device=cfg["device"],
+            network_config=cfg.network.network_config(cfg.task),
+            configs=cfg.train.stage_configs(),
+            device=cfg.device,
             sampler=sampler,
             progress=True,
         )
     return {"steps": {s: r.step for s, r in results.items()}, "items": len(data)}
 
 
-def _stage_where2act(run_dir: Path, cfg: dict) -> dict:
-    from dualwarp.baselines.where2act import Where2ActTrainConfig, train_where2act
-    from dualwarp.data.dataset import BalancedSampler, InteractionDataset
+def _stage_where2act(run_dir: Path, cfg: PipelineConfig) -> dict:
+    from dualwarp.baselines.where2act import train_where2act
 
-    w = cfg["where2act"]
-    data = InteractionDataset(run_dir / "data" / "interactions", task=cfg["task"], in_memory=True)
-    balanced = bool(cfg["train"].get("balanced")) and data.positive_rows.numel() > 0
-    sampler = BalancedSampler(data, seed=cfg["seed"]) if balanced else None
-    tc = Where2ActTrainConfig(
-        steps=int(w["steps"]),
-        affordance_steps=int(w["affordance_steps"]),
-        batch_size=int(w["batch_size"]),
-        proposals=int(w["proposals"]),
-        seed=cfg["seed"],
-    )
-    device = cfg["device"] or ("cuda" if _cuda() else "cpu")
+    data, sampler = _dataset_and_sampler(run_dir, cfg)
     train_where2act(
         data,
         run_dir / "where2act" / "last.pt",
-        config=tc,
-        network_config=_network_config(cfg),
-        device=device,
+        config=cfg.where2act,
+        network_config=cfg.network.network_config(cfg.task),
+        device=_device(cfg),
         sampler=sampler,
     )
     return {}
 
 
-def _cuda() -> bool:
+def _device(cfg: PipelineConfig) -> str:
     import torch
 
-    return torch.cuda.is_available()
+    return cfg.device or ("cuda" if torch.cuda.is_available() else "cpu")
 
 
-def _stage_adapt(run_dir: Path, cfg: dict) -> dict:
-    from dualwarp.adaptation import AdaptationConfig, adapt
+def _stage_adapt(run_dir: Path, cfg: PipelineConfig) -> dict:
+    from dualwarp.adaptation import adapt
 
-    a = dict(cfg["adapt"])
-    ac = AdaptationConfig(**a, seed=cfg["seed"])
     s = adapt(
         run_dir / "train",
         run_dir / "adapt",
-        task=cfg["task"],
-        config=ac,
+        task=cfg.task,
+        config=cfg.adapt,
         catalog=_catalog(run_dir),
-        device=cfg["device"],
+        device=cfg.device,
     )
     return {"rounds": s.rounds_done, "proposal_positive_rate": s.proposal_positive_rate}
 
 
-def _stage_evaluate(run_dir: Path, cfg: dict, *, records: bool = False) -> dict:
-    from dualwarp.baselines.where2act import Where2ActProposalConfig
+def _stage_evaluate(run_dir: Path, cfg: PipelineConfig, *, records: bool = False) -> dict:
     from dualwarp.evaluation.methods import build_methods
-    from dualwarp.evaluation.protocol import EvaluationConfig, evaluate
+    from dualwarp.evaluation.protocol import evaluate
     from dualwarp.evaluation.report import markdown_table, write_results
-    from dualwarp.models.inference import ProposalConfig
 
-    e = cfg["evaluate"]
-    device = cfg["device"] or ("cuda" if _cuda() else "cpu")
+    e = cfg.evaluate
+    device = _device(cfg)
     methods = build_methods(
-        list(e["methods"]),
+        list(e.methods),
         where2act=run_dir / "where2act" / "last.pt",
         perception=run_dir / "train",
         adapted=run_dir / "adapt",
         device=device,
-        where2act_config=Where2ActProposalConfig(**e.get("where2act_proposal", {})),
-        proposal_config=ProposalConfig(**e.get("proposal", {})),
+        where2act_config=Where2ActProposalConfig(**e.where2act_proposal),
+        proposal_config=ProposalConfig(**e.proposal),
     )
-    ec = EvaluationConfig(
-        configurations=int(e["configurations"]),
-        trials=int(e["trials"]),
-        batch=int(e["batch"]),
-        points=int(e["points"]),
-        image_size=int(e["image_size"]),
-        seed=cfg["seed"],
-        task_overrides=dict(e.get("task_overrides", {})),
-    )
-    result = evaluate(cfg["task"], methods, catalog=_catalog(run_dir), config=ec, device=device)
+    result = evaluate(cfg.task, methods, catalog=_catalog(run_dir), config=e.evaluation_config(),
+                      device=device)
     write_results(result, run_dir / "evaluate", records=records)
     print(markdown_table(result), flush=True)
     return {"rates": {m: {s: result.rate(m, s) for s in result.success[m]} for m in result.methods}}
@@ -425,6 +502,7 @@ def run_pipeline(
     overrides: dict | None = None,
     stages: tuple[str, ...] | None = None,
     records: bool | None = None,
+    config: PipelineConfig | None = None,
 ) -> dict[str, float]:
     """Run the pipeline's stages in order, skipping finished ones.
 
@@ -438,33 +516,45 @@ def run_pipeline(
             per method, ``pipeline_<task>_<preset>_minutes``) when the evaluation finishes
             (``dualwarp.records``; default: only for the ``full`` preset, since smoke
             numbers mean nothing).
+        config: the whole configuration (instead of ``preset`` and ``overrides``; its task must be
+            ``task``).
 
     Returns:
         Wall time of every finished stage [s] (from its ``stage.json``).
 
     Raises:
         PipelineError: ``run_dir`` holds a run of another configuration.
+        ConfigError: an override does not fit the configuration (a ValueError).
     """
     get_task(task)  # a registered task, or a ValueError naming them
     run_dir = Path(run_dir)
-    cfg = preset_config(task, preset, overrides)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    cfg_path = run_dir / "config.json"
-    text = json.dumps(cfg, indent=1, sort_keys=True)
-    if cfg_path.is_file():
-        if json.loads(cfg_path.read_text()) != json.loads(text):
-            raise PipelineError(
-                f"{cfg_path}: the run directory holds a run of another configuration; use a new "
-                f"--run-dir or the same --preset/--set options"
-            )
-    else:
-        write_atomic(cfg_path, text)
-    if records is None:
-        records = preset == "full"
+    cfg = config if config is not None else preset_config(task, preset, overrides)
+    if cfg.task != task:
+        raise ValueError(f"the configuration is for task {cfg.task!r}, not {task!r}")
     wanted = stages or STAGE_ORDER
     unknown = [s for s in wanted if s not in STAGE_ORDER]
     if unknown:
         raise ValueError(f"unknown stages {unknown}; expected names from {STAGE_ORDER}")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    cfg_path = run_dir / "config.json"
+    text = config_json(cfg)
+    if cfg_path.is_file():
+        old_text = cfg_path.read_text()
+        try:
+            same = config_json(load_config(json.loads(old_text))) == text
+        except (ValueError, TypeError):  # ConfigError, JSONDecodeError: fields of another version
+            same = False
+        if not same:
+            raise PipelineError(
+                f"{cfg_path}: the run directory holds a run of another configuration; use a new "
+                f"--run-dir or the same --preset/--set options"
+            )
+        if old_text != text:  # written before the typed configuration: state every field now
+            write_atomic(cfg_path, text)
+    else:
+        write_atomic(cfg_path, text)
+    if records is None:
+        records = cfg.preset == "full"
     times: dict[str, float] = {}
     for stage in STAGE_ORDER:
         if stage not in wanted:
@@ -483,7 +573,7 @@ def run_pipeline(
         options = {"records": records} if stage == "evaluate" else {}
         extra = _STAGES[stage](run_dir, cfg, **options)
         times[stage] = time.perf_counter() - t0
-        _finish(run_dir, stage, cfg.get(stage, {}), times[stage], **(extra or {}))
+        _finish(run_dir, stage, cfg, times[stage], **(extra or {}))
         print(f"pipeline: {stage} finished in {times[stage]:.1f} s", flush=True)
         if stage == STAGE_ORDER[-1] and records:
             from dualwarp.records import append_record
@@ -491,20 +581,31 @@ def run_pipeline(
 
             total = sum(float(json.loads(_marker(run_dir, s).read_text())["seconds"]) for s in STAGE_ORDER)
             append_record(
-                f"pipeline_{get_task(task).label_name}_{preset}_minutes",
+                f"pipeline_{get_task(task).label_name}_{cfg.preset}_minutes",
                 total / 60.0,
                 "min",
-                device_name(cfg["device"] or ("cuda" if _cuda() else "cpu")),
+                device_name(_device(cfg)),
                 extra={"stages_s": {s: round(times.get(s, math.nan), 1) for s in STAGE_ORDER}},
             )
     return times
 
 
 __all__ = [
+    "FULL",
     "PRESETS",
-    "PipelineIncomplete",
+    "SMOKE",
     "STAGE_ORDER",
+    "DataStage",
+    "EvaluateStage",
+    "NetworkSection",
+    "PipelineConfig",
     "PipelineError",
+    "PipelineIncomplete",
+    "ScenesStage",
+    "TrainStage",
+    "config_json",
+    "load_config",
+    "override",
     "preset_config",
     "run_pipeline",
     "stage_done",

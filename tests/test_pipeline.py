@@ -53,8 +53,8 @@ def test_smoke_pipeline_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
 
 
 def test_preset_overrides_are_checked():
-    assert preset_config("toppling", "full", {"data.positives": 5})["data"]["positives"] == 5
-    with pytest.raises(ValueError, match="no section"):
+    assert preset_config("toppling", "full", {"data.positives": 5}).data.positives == 5
+    with pytest.raises(ValueError, match="has no field 'nosuch'"):
         preset_config("pushing", "smoke", {"nosuch.field": 1})
     with pytest.raises(ValueError, match="unknown preset"):
         preset_config("pushing", "huge")

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from dualwarp.config import fields_of
 from dualwarp.io import write_atomic
 from dualwarp.models.checkpoint import (
     CheckpointError,
@@ -39,8 +40,9 @@ from dualwarp.models.checkpoint import (
     save_checkpoint,
     stage_checkpoint_path,
 )
+from dualwarp.models.inference import ProposalConfig
 from dualwarp.rotation import rotation_to_6d
-from dualwarp.tasks import get_task
+from dualwarp.tasks import TaskConfig, get_task
 
 STATE_NAME = "state.pt"
 ITEM_KEYS = ("pcs", "task", "p1", "p2", "R1", "R2", "success", "p1_index", "p2_index")
@@ -76,9 +78,9 @@ class AdaptationConfig:
     """P2 proposals a point of C1's target."""
     a1_proposals: int = 100
     """P1 proposals A1's target averages C1 over."""
-    proposal: dict = field(default_factory=dict)
+    proposal: dict = field(default_factory=dict, metadata=fields_of(ProposalConfig))
     """Fields of :class:`dualwarp.models.inference.ProposalConfig` for the proposals."""
-    task_overrides: dict = field(default_factory=dict)
+    task_overrides: dict = field(default_factory=dict, metadata=fields_of(TaskConfig))
     """Fields of :class:`dualwarp.tasks.TaskConfig` to override, on top of the task's collection
     protocol (picking-up: the 3 deg steady threshold, as in data collection)."""
     seed: int = 0
@@ -178,7 +180,7 @@ def adapt(
     Raises:
         CheckpointError: a training stage or the adaptation state is missing or unusable.
     """
-    from dualwarp.models.inference import ProposalConfig, load_perception, propose
+    from dualwarp.models.inference import load_perception, propose
     from dualwarp.models.losses import critic_bce_loss
     from dualwarp.models.training import STAGE_NETWORKS, STAGES, StageLogic, default_stage_config
     from dualwarp.sensing.camera import CameraConfig

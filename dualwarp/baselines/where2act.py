@@ -26,6 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from dualwarp.config import check_at_least
 from dualwarp.models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from dualwarp.models.inference import draw_from_top
 from dualwarp.models.losses import critic_bce_loss, l1_loss, proposal_loss
@@ -154,6 +155,12 @@ class Where2ActTrainConfig:
     """Proposals the affordance target averages the critic over."""
     seed: int = 0
     """Seed of the batch order and initialisation."""
+
+    def __post_init__(self):
+        check_at_least(self, 0, "steps", "affordance_steps")
+        check_at_least(self, 1, "batch_size", "proposals")
+        if not self.lr > 0:
+            raise ValueError(f"Where2ActTrainConfig.lr must be positive, got {self.lr}")
 
 
 def train_where2act(

@@ -1,27 +1,30 @@
-"""``dualwarp pipeline``: the command line of :mod:`dualwarp.pipeline`."""
+"""``dualwarp pipeline``: the command line of :mod:`dualwarp.pipeline`.
+
+Every field of :class:`dualwarp.pipeline.PipelineConfig` is an option (``--data.points 64``, the
+same as ``--set data.points=64``), listed by ``--help`` with its docstring and each preset's value.
+The whole configuration is checked before any stage runs: an unknown field or a value that does not
+fit exits with status 2 and one line naming the option, the value and what is allowed.
+"""
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 from dualwarp import pipeline as _pipeline
-from dualwarp.pipeline import PRESETS, STAGE_ORDER, PipelineError, PipelineIncomplete, run_pipeline
+from dualwarp.cli.options import add_config_options, config_overrides
+from dualwarp.config import ConfigError
+from dualwarp.pipeline import (
+    PRESETS,
+    STAGE_ORDER,
+    PipelineConfig,
+    PipelineError,
+    PipelineIncomplete,
+    override,
+    preset_config,
+    run_pipeline,
+)
 from dualwarp.tasks import task_names
-
-
-def _parse_set(items: list[str]) -> dict:
-    out = {}
-    for item in items or []:
-        if "=" not in item:
-            raise ValueError(f"--set {item!r}: expected stage.field=value")
-        key, value = item.split("=", 1)
-        try:
-            out[key] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key] = value
-    return out
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -46,9 +49,9 @@ def register(subparsers) -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="STAGE.FIELD=VALUE",
-        help="override a preset field (JSON value), repeatable",
+        help="override a field of the preset (the fields: below), repeatable; values are read by "
+        "the field's type (JSON objects and lists, comma-separated lists, none)",
     )
-    p.add_argument("--device", default=None, help="override the preset's device (cpu, cuda)")
     p.add_argument(
         "--records",
         action=argparse.BooleanOptionalAction,
@@ -56,18 +59,46 @@ def register(subparsers) -> argparse.ArgumentParser:
         help="append the evaluation and wall-time records to benchmarks/results.jsonl (default: "
         "only for --preset full)",
     )
+    add_config_options(p, PipelineConfig, PRESETS)
     p.set_defaults(func=_run)
     return p
 
 
+def _overrides(args) -> list[tuple[str, str, str]]:
+    """(option as given, dotted key, value text) of every override, the field options first."""
+    out = [(f"--{key} {text}", key, text) for key, text in config_overrides(args).items()]
+    for item in args.set or []:
+        key, eq, text = item.partition("=")
+        if not eq or not key:
+            raise ConfigError(item, item, "expected --set STAGE.FIELD=VALUE")
+        out.append((f"--set {item}", key.strip(), text))
+    return out
+
+
+def configure(args) -> PipelineConfig:
+    """The configuration of parsed ``args``.
+
+    Raises:
+        ConfigError: an override does not fit; its message is the one line the command prints.
+    """
+    cfg = preset_config(args.task, args.preset)
+    for option, key, text in _overrides(args):
+        try:
+            cfg = override(cfg, key, text)
+        except ConfigError as e:
+            raise ConfigError(key, text, f"{option}: {e.reason}") from None
+    return cfg
+
+
 def _run(args) -> int:
     try:
-        overrides = _parse_set(args.set)
-        if args.device is not None:
-            overrides["device"] = args.device
+        cfg = configure(args)
+    except ConfigError as e:
+        print(f"dualwarp pipeline: {e.reason}", file=sys.stderr)
+        return 2
+    try:
         stages = STAGE_ORDER[: STAGE_ORDER.index(args.until) + 1] if args.until else None
-        times = run_pipeline(args.task, args.run_dir, preset=args.preset, overrides=overrides, stages=stages,
-                             records=args.records)
+        times = run_pipeline(args.task, args.run_dir, config=cfg, stages=stages, records=args.records)
     except PipelineIncomplete as e:
         print(f"dualwarp pipeline: {e}", file=sys.stderr)
         return 3

@@ -21,7 +21,8 @@ import numpy as np
 import torch
 
 from dualwarp.baselines.common import check_actions
-from dualwarp.tasks import get_task
+from dualwarp.config import fields_of
+from dualwarp.tasks import TaskConfig, get_task
 
 SPLITS = ("test_shapes", "test_categories")
 """The paper's two evaluation splits: train-category test shapes, and unseen categories."""
@@ -50,7 +51,7 @@ class EvaluationConfig:
     """Seed of the configurations and of the methods' proposal randomness."""
     splits: tuple[str, ...] = SPLITS
     """Catalog splits to evaluate on."""
-    task_overrides: dict = field(default_factory=dict)
+    task_overrides: dict = field(default_factory=dict, metadata=fields_of(TaskConfig))
     """Fields of :class:`dualwarp.tasks.TaskConfig` to override."""
 
     def __post_init__(self):

@@ -25,11 +25,12 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import torch
 
+from dualwarp.config import check_choices, choices
 from dualwarp.data.store import ShardData
 from dualwarp.io import write_atomic
 from dualwarp.models.pointnet2 import PointNet2Config
@@ -58,7 +59,7 @@ __all__ = [
 class RLSamplerConfig:
     """Settings of the RL sampler (stored in the dataset manifest through :meth:`RLRoundSource.config`)."""
 
-    prior: str = "learned"
+    prior: str = field(default="learned", metadata=choices("learned", "geometric"))
     """Contact-point prior: ``"learned"`` (single-gripper Where2Act-style, picking-up only) or
     ``"geometric"`` (point height)."""
     top_fraction: float = 0.1
@@ -80,19 +81,14 @@ class RLSamplerConfig:
     CPU, geometric prior, 3 rounds of 32 pairs): fixed top-down grasps succeed in 12.5 % of valid
     trials, 1.7 % with Gaussian noise of std 0.15 on each 6D component, none at 0.5, so sampling
     throws most of a policy's skill away."""
-    contact_frame: str = "rim"
+    contact_frame: str = field(default="rim", metadata=choices(*CONTACT_FRAMES))
     """Frame the policy's orientations are read in: ``"rim"`` (turned about z so that x lies across
     the rim at each contact) or ``"world"`` (see :mod:`dualwarp.rl.env`)."""
     seed: int = 0
     """Seed of the prior's trials and of PPO's episodes."""
 
     def __post_init__(self):
-        if self.prior not in ("learned", "geometric"):
-            raise ValueError(f"RLSamplerConfig.prior must be 'learned' or 'geometric', got {self.prior!r}")
-        if self.contact_frame not in CONTACT_FRAMES:
-            raise ValueError(
-                f"RLSamplerConfig.contact_frame must be one of {CONTACT_FRAMES}, got {self.contact_frame!r}"
-            )
+        check_choices(self)
         if not 0.0 < self.top_fraction <= 1.0:
             raise ValueError(f"RLSamplerConfig.top_fraction must lie in (0, 1], got {self.top_fraction}")
         if self.min_distance < 0.0 or self.prior_rounds < 1 or self.ppo_iterations < 1:

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from dualwarp.config import check_choices, choices, fields_of
 from dualwarp.data.parts import PARTS_NAME, is_sharded, part_name, part_positives, prepare_sharded
 from dualwarp.data.store import (
     ROUND_STRIDE,
@@ -37,7 +38,7 @@ from dualwarp.data.store import (
     category_stats,
 )
 from dualwarp.rotation import rotation_to_6d
-from dualwarp.tasks import get_task
+from dualwarp.tasks import TaskConfig, get_task
 
 
 class RoundSource(Protocol):
@@ -360,7 +361,7 @@ class EngineSourceConfig:
     object_yaw_range: float = 0.0
     """Objects start with a yaw uniform in [-range, range] [rad] (the released code: 0, canonical
     pose, the camera in the front half)."""
-    task_labels: str = "hindsight"
+    task_labels: str = field(default="hindsight", metadata=choices("hindsight", "drawn"))
     """``"hindsight"`` (the released code): each trial is labelled with the task parameter of the
     motion its pair produced (pushing: the horizontal displacement direction; rotating: the yaw;
     toppling: the tilt direction; picking-up: the displacement direction), and the pair and both
@@ -371,7 +372,7 @@ class EngineSourceConfig:
     times before simulating it (one collision pass each, no stepping); 0 keeps the first draw
     (the trial is then stored invalid, as the released code does). Retried trials are still
     uniform over the clear spawns."""
-    solo_replays: str = "all"
+    solo_replays: str = field(default="all", metadata=choices("all", "pair_successes"))
     """``"all"``: every trial runs with both solo replays (3 B worlds a round). ``"pair_successes"``
     (the released collection's order): the round runs the pairs alone (B worlds), and only the
     trials whose pair succeeded are run again, pair and both solos, in a second engine of
@@ -386,10 +387,27 @@ class EngineSourceConfig:
     within this angle [rad] of the pair's (pushing, toppling, picking-up). None: the task's own
     ``direction_tolerance`` (30 deg; 45 deg for picking-up), which calls more solos successful and
     so keeps fewer, surer collaborative positives. The released collection uses 5 deg."""
-    task_overrides: dict = field(default_factory=dict)
+    task_overrides: dict = field(default_factory=dict, metadata=fields_of(TaskConfig))
     """Fields of :class:`dualwarp.tasks.TaskConfig` to override, on top of the task's collection
     protocol (:meth:`dualwarp.tasks.Task.collection_protocol`: picking-up collects with ``steady_tilt``
     = 3 deg, the released code's collection threshold; 10 deg is for evaluation)."""
+
+    def __post_init__(self):
+        if self.pairs_per_round < 1 or self.points < 2:
+            raise ValueError(f"EngineSourceConfig: need pairs_per_round >= 1 and points >= 2, got "
+                             f"{self.pairs_per_round} and {self.points}")
+        if self.image_size < 1:
+            raise ValueError(f"EngineSourceConfig.image_size must be >= 1, got {self.image_size}")
+        check_choices(self)
+        if self.spawn_retries < 0:
+            raise ValueError(f"EngineSourceConfig.spawn_retries must be >= 0, got {self.spawn_retries}")
+        if self.solo_check_trials is not None and self.solo_check_trials < 1:
+            raise ValueError(f"EngineSourceConfig.solo_check_trials must be >= 1 or None, got "
+                             f"{self.solo_check_trials}")
+        tolerance = self.solo_direction_tolerance
+        if tolerance is not None and not 0.0 < float(tolerance) <= math.pi:
+            raise ValueError(f"EngineSourceConfig.solo_direction_tolerance must lie in (0, pi] rad, "
+                             f"got {tolerance}")
 
 
 ADDED_SOURCE_SETTINGS = {"solo_replays": "all", "solo_check_trials": None, "solo_direction_tolerance": None}
@@ -435,18 +453,6 @@ class EngineRoundSource:
 
         self.task = task
         self.cfg = config or EngineSourceConfig()
-        if self.cfg.pairs_per_round < 1 or self.cfg.points < 2:
-            raise ValueError(f"need pairs_per_round >= 1 and points >= 2, got {self.cfg}")
-        if self.cfg.task_labels not in ("hindsight", "drawn"):
-            raise ValueError(f"task_labels must be 'hindsight' or 'drawn', got {self.cfg.task_labels!r}")
-        if self.cfg.spawn_retries < 0:
-            raise ValueError(f"spawn_retries must be >= 0, got {self.cfg.spawn_retries}")
-        if self.cfg.solo_replays not in ("all", "pair_successes"):
-            raise ValueError(
-                f"solo_replays must be 'all' or 'pair_successes', got {self.cfg.solo_replays!r}"
-            )
-        if self.cfg.solo_check_trials is not None and self.cfg.solo_check_trials < 1:
-            raise ValueError(f"solo_check_trials must be >= 1 or None, got {self.cfg.solo_check_trials}")
         if device is None:
             device = "cuda" if torch.cuda.is_available() else "cpu"
         if catalog is None:
@@ -458,8 +464,6 @@ class EngineRoundSource:
             raise ValueError(f"catalog has no {self.cfg.split!r} assets for task {task!r}")
         self.task_config = get_task(task).collection_protocol(**self.cfg.task_overrides)
         tolerance = self.cfg.solo_direction_tolerance
-        if tolerance is not None and not 0.0 < float(tolerance) <= math.pi:
-            raise ValueError(f"solo_direction_tolerance must lie in (0, pi] rad, got {tolerance}")
         self.solo_task_config = (self.task_config if tolerance is None
                                  else replace(self.task_config, direction_tolerance=float(tolerance)))
         self.physics = physics or PhysicsConfig()

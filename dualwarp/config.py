@@ -1,0 +1,330 @@
+"""Typed settings: each setting is a dataclass field, stated once with its default and its docstring.
+
+The helpers here read those dataclasses for the command line (:mod:`dualwarp.cli.options`) and for
+configuration files (``config.json`` of :mod:`dualwarp.pipeline`):
+
+- :func:`field_docs`: the docstring under each field (units in brackets, ``... [m]``);
+- :func:`convert`: a JSON value or command-line text as a field's type (``int``, ``float | None``,
+  ``tuple[str, ...]``, a nested dataclass, ...), or a :class:`ConfigError` saying what is allowed;
+- :func:`set_path` and :func:`merge`: a copy of a dataclass with one dotted field (``"data.points"``)
+  or a nested dict of fields changed; the changed dataclasses are built anew, so their own
+  ``__post_init__`` checks run, and an unknown field is an error that lists the allowed ones.
+
+Field metadata understood (use :func:`choices` and :func:`fields_of` to make it):
+
+- ``{"choices": (...)}``: the allowed values (checked by :func:`convert` and :func:`check_choices`);
+- ``{"fields_of": Cls}``: a ``dict`` of some of ``Cls``'s fields (overrides of another dataclass,
+  e.g. ``task_overrides``), checked field by field.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import functools
+import inspect
+import json
+import re
+import textwrap
+import types
+import typing
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+__all__ = ["ConfigError", "check_at_least", "check_choices", "choices", "convert", "field_docs", "field_help",
+           "fields_of", "hints", "merge", "plain", "project", "set_path", "type_name", "unwrap_optional"]
+
+
+class ConfigError(ValueError):
+    """A setting that does not fit its dataclass.
+
+    Attributes:
+        key: the dotted field path (``"data.points"``).
+        value: the value given.
+        reason: what is wrong and what is allowed.
+    """
+
+    def __init__(self, key: str, value: Any, reason: str):
+        self.key, self.value, self.reason = key, value, reason
+        shown = value if isinstance(value, str) else json.dumps(value, default=str)
+        super().__init__(f"{key}={shown}: {reason}")
+
+
+def choices(*allowed: Any) -> dict:
+    """Field metadata naming the allowed values: ``field(default="all", metadata=choices("all", "some"))``."""
+    return {"choices": tuple(allowed)}
+
+
+def fields_of(cls: type) -> dict:
+    """Field metadata of a ``dict`` that holds some fields of dataclass ``cls`` (overrides of it)."""
+    return {"fields_of": cls}
+
+
+def check_choices(obj: Any) -> None:
+    """Raise ValueError for a field of dataclass ``obj`` outside its ``choices`` metadata."""
+    for f in dataclasses.fields(obj):
+        allowed = f.metadata.get("choices")
+        if allowed is not None and getattr(obj, f.name) not in allowed:
+            raise ValueError(f"{type(obj).__name__}.{f.name} must be one of {allowed}, "
+                             f"got {getattr(obj, f.name)!r}")
+
+
+def check_at_least(obj: Any, minimum: float, *names: str) -> None:
+    """Raise ValueError for a field ``names`` of dataclass ``obj`` below ``minimum`` (None passes)."""
+    for name in names:
+        value = getattr(obj, name)
+        if value is not None and value < minimum:
+            raise ValueError(f"{type(obj).__name__}.{name} must be >= {minimum}, got {value}")
+
+
+@functools.cache
+def hints(cls: type) -> dict[str, Any]:
+    """The resolved type of each field of dataclass ``cls``."""
+    return typing.get_type_hints(cls)
+
+
+@functools.cache
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstring under each field of dataclass ``cls`` (its bases' included), whitespace folded."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(klass):
+            continue
+        try:
+            tree = ast.parse(textwrap.dedent(inspect.getsource(klass)))
+        except (OSError, TypeError):
+            continue
+        body = tree.body[0].body
+        for node, nxt in zip(body, body[1:]):
+            if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                    and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
+                    and isinstance(nxt.value.value, str)):
+                docs[node.target.id] = " ".join(nxt.value.value.split())
+    return docs
+
+
+_ROLE = re.compile(r":\w+:`~?([^`]+)`")
+
+
+def plain(text: str) -> str:
+    """reST ``text`` as plain text: whitespace folded, roles and literals unwrapped."""
+    return _ROLE.sub(r"\1", " ".join(text.split())).replace("``", "")
+
+
+def field_help(cls: type, name: str) -> str:
+    """Field ``name``'s docstring as plain text."""
+    return plain(field_docs(cls).get(name, ""))
+
+
+def unwrap_optional(hint: Any) -> tuple[Any, bool]:
+    """(the type without ``None``, whether ``None`` is allowed)."""
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if len(args) == 1:
+            return args[0], len(args) < len(typing.get_args(hint))
+    return hint, hint is type(None)
+
+
+def type_name(hint: Any) -> str:
+    """A short name of a field type for messages and metavars (``int``, ``float or null``, ...)."""
+    inner, optional = unwrap_optional(hint)
+    origin = typing.get_origin(inner)
+    if dataclasses.is_dataclass(inner):
+        name = f"JSON object of {inner.__name__} fields"
+    elif origin in (tuple, list):
+        args = [a for a in typing.get_args(inner) if a is not Ellipsis]
+        name = f"list of {type_name(args[0])}" if args else "list"
+    elif inner is dict or origin is dict:
+        name = "JSON object"
+    else:
+        name = getattr(inner, "__name__", str(inner))
+    return f"{name} or null" if optional else name
+
+
+_TRUE, _FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
+
+
+def _json(text: str, key: str, what: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        raise ConfigError(key, text, f"expected {what} (JSON)") from None
+
+
+def convert(value: Any, hint: Any, key: str = "value", field: dataclasses.Field | None = None) -> Any:
+    """``value`` (a JSON value, or command-line text) as type ``hint``.
+
+    Text is read by the type: ``int``/``float``/``bool`` (``true``, ``false``), ``null`` or ``none``
+    where ``None`` is allowed, lists as JSON or comma-separated, dicts and dataclasses as JSON
+    objects (a dataclass from its defaults and the object's fields). ``field``'s ``choices`` and
+    ``fields_of`` metadata are checked too.
+
+    Raises:
+        ConfigError: the value does not fit (the message names the type or the allowed values).
+    """
+    out = _convert(value, hint, key)
+    meta = field.metadata if field is not None else {}
+    if meta.get("choices") is not None and out not in meta["choices"]:
+        raise ConfigError(key, value, "allowed: " + ", ".join(map(str, meta["choices"])))
+    if meta.get("fields_of") is not None and out is not None:
+        out = _partial(meta["fields_of"], out, key)
+    return out
+
+
+def _convert(value: Any, hint: Any, key: str) -> Any:
+    inner, optional = unwrap_optional(hint)
+    text = isinstance(value, str)
+    if value is None or (optional and text and value.strip().lower() in ("none", "null")):
+        if optional or inner is Any:
+            return None
+        raise ConfigError(key, value, f"expected {type_name(hint)}, not null")
+    origin = typing.get_origin(inner)
+    if inner is Any:
+        return value
+    if dataclasses.is_dataclass(inner):
+        if isinstance(value, inner):
+            return value
+        obj = _json(value, key, type_name(inner)) if text else value
+        if not isinstance(obj, Mapping):
+            raise ConfigError(key, value, f"expected a {type_name(inner)}")
+        return merge(inner(), obj, key)
+    if inner is bool:
+        if isinstance(value, bool):
+            return value
+        if text and value.strip().lower() in _TRUE + _FALSE:
+            return value.strip().lower() in _TRUE
+        raise ConfigError(key, value, "expected true or false")
+    if inner is int:
+        if text:
+            try:
+                return int(value.strip())
+            except ValueError:
+                pass
+        elif isinstance(value, int) and not isinstance(value, bool):
+            return value
+        raise ConfigError(key, value, f"expected {type_name(hint)}")
+    if inner is float:
+        if text:
+            try:
+                return float(value.strip())
+            except ValueError:
+                pass
+        elif isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+        raise ConfigError(key, value, f"expected {type_name(hint)}")
+    if inner is str:
+        if text:
+            return value
+        raise ConfigError(key, value, f"expected {type_name(hint)}")
+    if origin in (tuple, list):
+        items = value
+        if text:
+            s = value.strip()
+            items = _json(s, key, type_name(hint)) if s.startswith("[") else [p.strip() for p in s.split(",")
+                                                                               if p.strip()]
+        if not isinstance(items, (list, tuple)):
+            raise ConfigError(key, value, f"expected a {type_name(hint)}")
+        args = [a for a in typing.get_args(inner) if a is not Ellipsis]
+        item = args[0] if args else Any
+        return origin(_convert(v, item, f"{key}[{i}]") for i, v in enumerate(items))
+    if inner is dict or origin is dict:
+        obj = _json(value, key, "a JSON object") if text else value
+        if not isinstance(obj, Mapping):
+            raise ConfigError(key, value, "expected a JSON object")
+        return dict(obj)
+    raise ConfigError(key, value, f"unsupported field type {hint!r}")
+
+
+def _field(cls: type, name: str, where: str, key: str, value: Any) -> dataclasses.Field:
+    for f in dataclasses.fields(cls):
+        if f.name == name:
+            return f
+    names = ", ".join(f.name for f in dataclasses.fields(cls))
+    raise ConfigError(key, value, f"{where or cls.__name__} has no field {name!r}; allowed: {names}")
+
+
+def _partial(cls: type, values: Mapping, key: str) -> dict:
+    """``values`` checked as some fields of ``cls`` (each converted to its type); ``cls`` is built
+    from them too when it has no required field, so that its own checks run."""
+    out = {}
+    for name, v in values.items():
+        f = _field(cls, name, f"{key} ({cls.__name__})", f"{key}.{name}", v)
+        out[name] = convert(v, hints(cls)[name], f"{key}.{name}", f)
+    required = [f for f in dataclasses.fields(cls)
+                if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    if not required:
+        try:
+            cls(**out)
+        except (TypeError, ValueError) as e:
+            raise ConfigError(key, dict(values), str(e)) from None
+    return out
+
+
+def _replace(obj: Any, changes: dict, key: str, value: Any) -> Any:
+    try:
+        return dataclasses.replace(obj, **changes)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as e:
+        raise ConfigError(key, value, str(e)) from None
+
+
+def set_path(obj: Any, key: str | Sequence[str], value: Any, *, where: str = "") -> Any:
+    """A copy of dataclass ``obj`` with the field at dotted ``key`` set to ``value`` (converted).
+
+    A path may go into nested dataclass fields (a ``None`` one starts from its defaults) and one
+    level into a ``dict`` field (``task_overrides.hold_steps``). A field whose parent lists it in
+    the ``follows`` metadata (``{"follows": ("seed",)}``: the child's ``seed`` is the parent's)
+    cannot be set.
+
+    Raises:
+        ConfigError: an unknown field, a value of the wrong type, or one the dataclass refuses.
+    """
+    path = key.split(".") if isinstance(key, str) else list(key)
+    full = ".".join(path) if not where else f"{where}.{'.'.join(path)}"
+    f = _field(type(obj), path[0], where, full, value)
+    here = f"{where}.{f.name}" if where else f.name
+    hint = hints(type(obj))[f.name]
+    inner, _ = unwrap_optional(hint)
+    if len(path) == 1:
+        new = convert(value, hint, full, f)
+    elif path[1] in f.metadata.get("follows", ()):
+        raise ConfigError(full, value, f"{here}.{path[1]} is the top-level {path[1]}; set {path[1]} instead")
+    elif dataclasses.is_dataclass(inner):
+        child = getattr(obj, f.name)
+        new = set_path(child if child is not None else inner(), path[1:], value, where=here)
+    elif (inner is dict or typing.get_origin(inner) is dict) and len(path) == 2:
+        try:
+            new = convert({**(getattr(obj, f.name) or {}), path[1]: value}, hint, here, f)
+        except ConfigError as e:
+            raise ConfigError(full, value, e.reason) from None
+    else:
+        raise ConfigError(full, value, f"{here} is a {type_name(hint)}, with no fields to set")
+    return _replace(obj, {f.name: new}, full, value)
+
+
+def merge(obj: Any, values: Mapping, where: str = "") -> Any:
+    """A copy of dataclass ``obj`` with the fields in nested dict ``values`` set (e.g. a
+    ``config.json`` read back): nested dataclass fields are merged field by field, other fields
+    (``dict`` ones included) replaced.
+
+    Raises:
+        ConfigError: as :func:`set_path`.
+    """
+    changes = {}
+    for name, v in values.items():
+        key = f"{where}.{name}" if where else name
+        f = _field(type(obj), name, where, key, v)
+        hint = hints(type(obj))[name]
+        inner, _ = unwrap_optional(hint)
+        if dataclasses.is_dataclass(inner) and isinstance(v, Mapping):
+            child = getattr(obj, name)
+            changes[name] = merge(child if child is not None else inner(), v, key)
+        else:
+            changes[name] = convert(v, hint, key, f)
+    return _replace(obj, changes, where or type(obj).__name__, dict(values))
+
+
+def project(obj: Any, cls: type) -> Any:
+    """The ``cls`` made of the fields of ``obj`` that ``cls`` has (``obj``: a subclass instance)."""
+    return cls(**{f.name: getattr(obj, f.name) for f in dataclasses.fields(cls) if f.init})

@@ -1,0 +1,91 @@
+"""``dualwarp pipeline``'s options: the typed configuration, presets, --set checked before any work."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import pytest
+
+from dualwarp import pipeline
+from dualwarp.cli import build_parser, main
+from dualwarp.cli.pipeline import configure
+from dualwarp.pipeline import PRESETS, STAGE_ORDER, config_json, load_config, preset_config, run_pipeline
+
+LEGACY = Path(__file__).resolve().parents[1] / "pipeline_config_v0.json"
+TINY = {"scenes.categories": ["box", "toaster"], "data.pairs_per_round": 4, "data.max_rounds": 1,
+        "evaluate.configurations": 1, "evaluate.batch": 1, "adapt.states_per_round": 2}
+
+
+@pytest.mark.parametrize("preset", sorted(PRESETS))
+def test_presets_round_trip_through_config_json(preset):
+    cfg = preset_config("picking-up", preset, {"data.rl.ppo_iterations": 3, "seed": 2})
+    back = load_config(json.loads(config_json(cfg)))
+    assert back == cfg and asdict(back) == asdict(cfg)
+    assert (cfg.train.seed, cfg.adapt.seed, cfg.evaluate.seed, cfg.where2act.seed) == (2, 2, 2, 2)
+
+
+def test_a_run_directory_of_the_untyped_configuration_resumes(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(LEGACY.read_text())  # as written before the typed configuration
+    for stage in STAGE_ORDER:
+        (run / stage).mkdir()
+        (run / stage / "stage.json").write_text(json.dumps({"seconds": 1.0}))
+    times = run_pipeline("pushing", run, preset="smoke", overrides=TINY, records=False)
+    assert times == {s: 1.0 for s in STAGE_ORDER}
+    assert (run / "config.json").read_text() == config_json(preset_config("pushing", "smoke", TINY))
+
+
+def _fail_if_run(*_args, **_kwargs):
+    raise AssertionError("a stage ran")
+
+
+@pytest.mark.parametrize(
+    ("option", "message"),
+    [
+        (["--set", "data.pointz=64"],
+         "--set data.pointz=64: data has no field 'pointz'; allowed: pairs_per_round"),
+        (["--set", "nosuch.x=1"], "PipelineConfig has no field 'nosuch'; allowed: task, preset, device"),
+        (["--data.points", "many"], "--data.points many: expected int"),
+        (["--set", "data.points=1"], "--set data.points=1: EngineSourceConfig: need pairs_per_round >= 1 and "
+                                     "points >= 2"),
+        (["--set", "data.solo_replays=some"], "allowed: all, pair_successes"),
+        (["--set", "evaluate.proposal.first_points=0"], "ProposalConfig.first_points must be >= 1, got 0"),
+        (["--set", "adapt.task_overrides.hold_steps=3"], "TaskConfig.hold_steps must be an even count"),
+        (["--set", "train.seed=3"], "train.seed is the top-level seed; set seed instead"),
+        (["--set", "data.points"], "expected --set STAGE.FIELD=VALUE"),
+    ],
+)
+def test_a_bad_override_exits_2_before_any_stage(tmp_path, monkeypatch, capsys, option, message):
+    monkeypatch.setattr(pipeline, "_STAGES", {s: _fail_if_run for s in STAGE_ORDER})
+    run = tmp_path / "run"
+    assert main(["pipeline", "--task", "pushing", "--run-dir", str(run), *option]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1, err
+    assert not run.exists()
+
+
+def test_help_lists_every_stage_field_with_presets_and_units(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["pipeline", "--help"])
+    assert e.value.code == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert "--data.points INT Points per scan after farthest-point sampling N. (smoke: 64; full: 8192)" in out
+    assert "--data.min-pair-distance FLOAT Smallest distance between the two contact points [m]" in out
+    for flag in ("--data.rl.ppo-iterations", "--train.max-steps", "--where2act.affordance-steps",
+                 "--adapt.c2-steps", "--evaluate.proposal.first-points", "--network.hidden-dim", "--seed"):
+        assert flag in out
+    assert "--train.seed" not in out  # follows --seed
+
+
+def test_options_and_set_land_in_the_dataclasses():
+    argv = ["pipeline", "--task", "picking-up", "--run-dir", "r", "--preset", "full", "--data.points", "96",
+            "--seed", "4", "--set", "data.rl=null", "--set", "evaluate.proposal.first_points=3",
+            "--set", "scenes.categories=box,toaster", "--train.balanced", "false"]
+    cfg = configure(build_parser(argv).parse_args(argv))
+    assert cfg.data.points == 96 and cfg.data.source_config().points == 96 and cfg.data.rl is None
+    assert cfg.evaluate.proposal == {"first_points": 3} and cfg.scenes.categories == ("box", "toaster")
+    assert cfg.adapt.seed == 4 and cfg.train.balanced is False and cfg.preset == "full"
+    assert cfg.train.stage_configs()["c1p1"].seed == 4
