@@ -15,12 +15,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import fields
 
 from dualwarp.adaptation import AdaptationConfig, adapt
+from dualwarp.cli.options import add_options, build
 from dualwarp.tasks import task_names
-
-_SKIP = {"proposal", "task_overrides"}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,16 +27,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--perception", required=True, help="training run directory (all stages finished)")
     p.add_argument("--out", required=True, help="adaptation directory (resumed when it exists)")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
-    defaults = AdaptationConfig()
-    for f in fields(AdaptationConfig):
-        if f.name in _SKIP:
-            continue
-        value = getattr(defaults, f.name)
-        p.add_argument(f"--{f.name.replace('_', '-')}", type=type(value), default=value,
-                       help=f"AdaptationConfig.{f.name} (default {value})")
+    add_options(p.add_argument_group("adaptation (AdaptationConfig)"), AdaptationConfig)
     args = p.parse_args(argv)
-    cfg = AdaptationConfig(**{f.name: getattr(args, f.name) for f in fields(AdaptationConfig)
-                              if f.name not in _SKIP})
+    cfg = build(p, args, AdaptationConfig)
     from dualwarp.models.checkpoint import CheckpointError
 
     try:

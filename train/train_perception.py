@@ -25,20 +25,26 @@ DistributedDataParallel, see :mod:`dualwarp.models.training`: an optimizer step 
 from __future__ import annotations
 
 import argparse
-import ast
-import inspect
 import sys
-import textwrap
-from dataclasses import dataclass, fields
+from dataclasses import asdict, dataclass
 
+from dualwarp.cli.options import add_options, build
 from dualwarp.models.networks import NetworkConfig
 from dualwarp.models.pointnet2 import PointNet2Config
-from dualwarp.models.training import STAGE_CONFIGS, STAGES, default_stage_config, train_perception
+from dualwarp.models.training import (
+    STAGE_CONFIGS,
+    STAGES,
+    StageConfig,
+    default_stage_config,
+    train_perception,
+)
 from dualwarp.tasks import task_names
 
 
 @dataclass
 class Args:
+    """The script's own options (the optimisation's are StageConfig's, the backend PointNet2Config's)."""
+
     out: str = ""
     """Run directory (checkpoints and logs); required."""
     data: str = ""
@@ -51,20 +57,9 @@ class Args:
     """Task of a --synthetic run (a real dataset names its own)."""
     stages: str = ",".join(STAGES)
     """Comma-separated stages to run, in training order."""
-    epochs: int = 0
-    """Passes over the training set a stage (0: the stage default)."""
-    max_steps: int = 0
-    """Cap on optimizer steps a stage (0: none)."""
-    batch_size: int = 32
-    """Interactions a step."""
-    lr: float = 1e-3
-    """Adam learning rate."""
-    seed: int = 0
-    """Seed of batch order, weights and proposal noise."""
     device: str = ""
     """Torch device (empty: cuda if available)."""
-    backend: str = "warp"
-    """Point-op backend of the backbones: warp or torch."""
+    backend: str = PointNet2Config.backend
     small: bool = False
     """Use the narrow test backbone (for CPU smoke runs on small clouds)."""
     balanced: bool = False
@@ -73,39 +68,21 @@ class Args:
     """Also train on every interaction with the two grippers swapped."""
     in_memory: bool = False
     """Read every scan into memory first."""
-    num_workers: int = 0
-    """DataLoader worker processes."""
-    no_amp: bool = False
-    """Train in float32 on CUDA too (default: bf16 autocast of the forward passes; CPU is float32)."""
     no_resume: bool = False
     """Start every stage over instead of resuming its checkpoint."""
     no_progress: bool = False
     """Hide the progress bars."""
-
-
-def _attribute_docs(cls) -> dict[str, str]:
-    """The docstring under each attribute of a dataclass (used as the --help text)."""
-    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
-    body = tree.body[0].body
-    docs = {}
-    for node, nxt in zip(body, body[1:]):
-        documented = isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
-        if isinstance(node, ast.AnnAssign) and documented:
-            docs[node.target.id] = str(nxt.value.value)
-    return docs
+    stage: StageConfig | None = None
+    """The optimisation settings every stage starts from (from the StageConfig options)."""
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    docs = _attribute_docs(Args)
-    for f in fields(Args):
-        flag = "--" + f.name.replace("_", "-")
-        if f.type in ("bool", bool):
-            parser.add_argument(flag, action="store_true", help=docs.get(f.name))
-        else:
-            kind = {"int": int, "float": float}.get(str(f.type), str)
-            parser.add_argument(flag, type=kind, default=f.default, help=docs.get(f.name))
-    args = Args(**vars(parser.parse_args(argv)))
+    add_options(parser, Args, skip=("backend", "stage"))
+    add_options(parser, PointNet2Config, only=("backend",))
+    add_options(parser.add_argument_group("every stage (StageConfig)"), StageConfig)
+    ns = parser.parse_args(argv)
+    args = build(parser, ns, Args, stage=build(parser, ns, StageConfig))
     if not args.out:
         parser.error("--out is required")
     if bool(args.data) == args.synthetic:
@@ -120,17 +97,17 @@ def build_datasets(args: Args):
     if args.synthetic:
         from dualwarp.models.synthetic import SyntheticPairDataset
 
-        points = 256 if args.small else 8192
-        train = SyntheticPairDataset(2048, num_clouds=64, num_points=points, task=args.task, seed=args.seed)
-        val = SyntheticPairDataset(256, num_clouds=16, num_points=points, task=args.task, seed=args.seed + 1)
+        points, seed = (256 if args.small else 8192), args.stage.seed
+        train = SyntheticPairDataset(2048, num_clouds=64, num_points=points, task=args.task, seed=seed)
+        val = SyntheticPairDataset(256, num_clouds=16, num_points=points, task=args.task, seed=seed + 1)
         return train, val, None, None, args.task
     from dualwarp.data.dataset import BalancedSampler, InteractionDataset
 
     train = InteractionDataset(args.data, exchange_grippers=args.exchange_grippers, in_memory=args.in_memory)
     val = (InteractionDataset(args.val_data, task=train.task, in_memory=args.in_memory)
            if args.val_data else None)
-    sampler = BalancedSampler(train, seed=args.seed) if args.balanced else None
-    val_sampler = BalancedSampler(val, seed=args.seed) if (args.balanced and val is not None) else None
+    sampler = BalancedSampler(train, seed=args.stage.seed) if args.balanced else None
+    val_sampler = BalancedSampler(val, seed=args.stage.seed) if (args.balanced and val is not None) else None
     return train, val, sampler, val_sampler, train.task
 
 
@@ -179,13 +156,7 @@ def _train(args: Args, device: str) -> int:
     backbone = PointNet2Config.small if args.small else PointNet2Config
     network_config = NetworkConfig(task=task, backbone=backbone(backend=args.backend))
     stages = tuple(s for s in args.stages.split(",") if s)
-    overrides = {"batch_size": args.batch_size, "lr": args.lr, "seed": args.seed,
-                 "num_workers": args.num_workers, "amp": not args.no_amp}
-    if args.epochs:
-        overrides["epochs"] = args.epochs
-    if args.max_steps:
-        overrides["max_steps"] = args.max_steps
-    configs = {s: default_stage_config(s, **overrides) for s in stages if s in STAGE_CONFIGS}
+    configs = {s: default_stage_config(s, **asdict(args.stage)) for s in stages if s in STAGE_CONFIGS}
     results = train_perception(
         args.out, train, val_dataset=val, network_config=network_config, configs=configs, stages=stages,
         device=device or None, resume=not args.no_resume, progress=not args.no_progress, sampler=sampler,

@@ -12,18 +12,22 @@ import argparse
 import json
 import math
 import os
+import sys
 
+from dualwarp.cli.options import add_options, options_of
 from dualwarp.tasks import task_names
 
-DEFAULTS = {
-    # (pairs per round, points per scan) by device kind
-    "cuda": (1024, 8192),
-    "cpu": (16, 1024),
-}
+CPU_SIZES = {"pairs_per_round": 16, "points": 1024}
+"""Sizes of EngineSourceConfig that a collection on the CPU defaults to (CUDA: the dataclass's)."""
+
+_SOURCE_SKIP = ("min_pair_distance", "solo_direction_tolerance", "task_overrides")
+"""EngineSourceConfig fields without an option of their own (--solo-window sets the tolerance, in degrees)."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add the ``collect`` sub-command to ``subparsers``."""
+    from dualwarp.trials.collect import EngineSourceConfig
+
     p = subparsers.add_parser(
         "collect",
         help="collect random dual-gripper interactions into an HDF5 dataset",
@@ -38,17 +42,11 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "--positives", required=True, type=int, metavar="N", help="positives DIR must hold at the end"
     )
     p.add_argument("--out", required=True, metavar="DIR", help="dataset directory (created or resumed)")
-    p.add_argument(
-        "--pairs-per-round", type=int, metavar="W", help="trials per round (default 1024 on CUDA, 16 on CPU)"
-    )
-    p.add_argument("--points", type=int, help="points per scan after FPS (default 8192 on CUDA, 1024 on CPU)")
     p.add_argument("--device", help="torch/Warp device, e.g. cuda:0 or cpu (default: CUDA when available; "
                    "under torchrun cuda:LOCAL_RANK)")
     p.add_argument(
         "--seed", type=int, default=0, help="collection seed; round r uses a seed derived from (seed, r)"
     )
-    p.add_argument("--split", default="train", help="catalog split of the objects (default train)")
-    p.add_argument("--image-size", type=int, default=448, help="camera resolution in pixels (default 448)")
     p.add_argument(
         "--keep-negatives",
         type=float,
@@ -63,13 +61,6 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="a solo replay did the task alone when its motion lies within DEG degrees of the pair's "
         "(default: the task's own window, 30; the released code: 5)",
     )
-    p.add_argument(
-        "--solo-replays",
-        choices=("all", "pair_successes"),
-        default="all",
-        help="run each trial's two solo replays always, or only when the pair succeeded (a second "
-        "pass, the released collection's order; fewer world-steps where pairs rarely succeed)",
-    )
     p.add_argument("--max-rounds", type=int, help="stop after this many rounds (exit status 1 if short)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
@@ -79,6 +70,10 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="how actions are chosen: random (the paper's sampler) or rl (PPO orientations over a "
         "single-gripper prior's contact points; trains or loads it under --rl-dir)",
     )
+    source = p.add_argument_group("random source (EngineSourceConfig)")
+    add_options(source, EngineSourceConfig, skip=_SOURCE_SKIP, defaults=dict.fromkeys(CPU_SIZES),
+                default_help={k: f"{getattr(EngineSourceConfig, k)}, on the CPU {v}"
+                              for k, v in CPU_SIZES.items()})
     add_rl_arguments(p)
     p.set_defaults(func=run)
     return p
@@ -114,15 +109,18 @@ def run(args: argparse.Namespace) -> int:
 
     rank, world, local = launch_rank()
     device = rank_device(args.device, local, world, cuda=torch.cuda.is_available())
-    pairs, points = DEFAULTS["cpu" if device.startswith("cpu") else "cuda"]
-    config = EngineSourceConfig(
-        pairs_per_round=args.pairs_per_round or pairs,
-        points=args.points or points,
-        split=args.split,
-        image_size=args.image_size,
-        solo_direction_tolerance=None if args.solo_window is None else math.radians(args.solo_window),
-        solo_replays=args.solo_replays,
-    )
+    sizes = options_of(args, EngineSourceConfig, skip=_SOURCE_SKIP)
+    for name, cpu in CPU_SIZES.items():
+        if sizes[name] is None:
+            sizes[name] = cpu if device.startswith("cpu") else getattr(EngineSourceConfig, name)
+    try:
+        config = EngineSourceConfig(
+            **sizes,
+            solo_direction_tolerance=None if args.solo_window is None else math.radians(args.solo_window),
+        )
+    except ValueError as e:
+        print(f"dualwarp collect: {e}", file=sys.stderr)
+        return 2
     if args.sampler == "rl" and world > 1:
         raise SystemExit("dualwarp collect: --sampler rl trains one sampler under --rl-dir and is not "
                          "supported under torchrun yet; collect with one process")
@@ -223,40 +221,23 @@ def _all_parts_started(out: str, world: int) -> bool:
     return all((Path(out) / part_name(r) / MANIFEST_NAME).is_file() for r in range(world))
 
 
+NON_PICKING = {"prior": "geometric", "top_fraction": 1.0}
+"""RLSamplerConfig fields whose default differs for the tasks other than picking-up."""
+
+
 def add_rl_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The RL sampler's options of ``dualwarp collect --sampler rl`` (defaults: :class:`RLSamplerConfig`'s,
-    a test checks that)."""
+    """The RL sampler's options of ``dualwarp collect --sampler rl``, from :class:`RLSamplerConfig`'s
+    fields (``seed``: the command's ``--seed``)."""
+    from dualwarp.rl.collect import RLSamplerConfig
+
     if any(a.dest == "rl_dir" for a in p._actions):
         return p  # already added (e.g. by ``dualwarp collect`` itself)
-    g = p.add_argument_group("RL sampler")
+    g = p.add_argument_group("RL sampler (RLSamplerConfig)")
     g.add_argument("--rl-dir", metavar="DIR", help="prior, policy and rsl-rl logs (default <out>.rl)")
-    g.add_argument(
-        "--prior",
-        choices=("learned", "geometric"),
-        default=None,
-        help="contact-point prior (default learned for picking-up, geometric otherwise)",
-    )
-    g.add_argument(
-        "--top-fraction",
-        type=float,
-        default=None,
-        help="share of the best-scored points the contacts come from (default 0.1 for picking-up, "
-        "1.0 otherwise)",
-    )
-    g.add_argument(
-        "--min-pair-distance",
-        type=float,
-        default=0.25,
-        metavar="M",
-        help="smallest contact-point distance [m] (default 0.25)",
-    )
-    g.add_argument("--prior-rounds", type=int, default=4, help="rounds of single-gripper trials")
-    g.add_argument("--ppo-iterations", type=int, default=100, help="PPO iterations if no policy")
-    g.add_argument("--contact-frame", choices=("rim", "world"), default="rim",
-                   help="frame the policy's orientations are read in: turned about z to lie across the "
-                   "rim at each contact (default), or the world frame (the paper's)")
-    g.add_argument("--stochastic", action="store_true",
-                   help="collect with actions sampled from the policy's Gaussian (default: its mean)")
+    add_options(g, RLSamplerConfig, skip=("seed",), defaults=dict.fromkeys(NON_PICKING),
+                default_help={k: f"{getattr(RLSamplerConfig, k)} for picking-up, {v} otherwise"
+                              for k, v in NON_PICKING.items()},
+                flags={"min_distance": "--min-pair-distance"})
     return p
 
 
@@ -267,16 +248,11 @@ def rl_sampler_config(args: argparse.Namespace, task: str):
     from dualwarp.tasks import get_task
 
     picking = get_task(task).grasps
-    return RLSamplerConfig(
-        prior=args.prior or ("learned" if picking else "geometric"),
-        top_fraction=args.top_fraction if args.top_fraction is not None else (0.1 if picking else 1.0),
-        min_distance=args.min_pair_distance,
-        prior_rounds=args.prior_rounds,
-        ppo_iterations=args.ppo_iterations,
-        stochastic=args.stochastic,
-        contact_frame=args.contact_frame,
-        seed=args.seed,
-    )
+    values = options_of(args, RLSamplerConfig, skip=("seed",))
+    for name, other in NON_PICKING.items():
+        if values[name] is None:
+            values[name] = getattr(RLSamplerConfig, name) if picking else other
+    return RLSamplerConfig(**values, seed=args.seed)
 
 
 def rl_source_from_args(base, args: argparse.Namespace):

@@ -11,8 +11,9 @@ from __future__ import annotations
 import argparse
 import sys
 
+from dualwarp.cli.options import add_options, options_of
 from dualwarp.evaluation.methods import METHOD_NAMES
-from dualwarp.evaluation.protocol import SPLITS
+from dualwarp.evaluation.protocol import EvaluationConfig
 from dualwarp.tasks import task_names
 
 
@@ -27,22 +28,17 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--perception", help="training run directory (for ours-no-ca)")
     p.add_argument("--adapted", help="adapted run directory (for ours)")
     p.add_argument("--out", required=True, help="directory for results.{json,md,csv,png}")
-    p.add_argument("--configurations", type=int, default=500, help="configurations per split (paper: 500)")
-    p.add_argument("--trials", type=int, default=3, help="proposals per configuration (paper: 3)")
-    p.add_argument("--batch", type=int, default=500, help="configurations simulated together")
-    p.add_argument("--points", type=int, default=8192, help="points a scan")
-    p.add_argument("--image-size", type=int, default=448, help="camera image size [pixels]")
-    p.add_argument("--splits", default=",".join(SPLITS), help="comma-separated catalog splits")
-    p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default=None, help="cpu or cuda[:N] (default: cuda when available)")
     p.add_argument("--no-records", action="store_true", help="do not append benchmark records")
+    protocol = p.add_argument_group("protocol (EvaluationConfig)")
+    add_options(protocol, EvaluationConfig, skip=("task_overrides",))
     p.set_defaults(func=run)
     return p
 
 
 def run(args) -> int:
     from dualwarp.evaluation.methods import build_methods
-    from dualwarp.evaluation.protocol import EvaluationConfig, evaluate
+    from dualwarp.evaluation.protocol import evaluate
     from dualwarp.evaluation.report import markdown_table, write_results
     from dualwarp.models.checkpoint import CheckpointError
 
@@ -55,9 +51,7 @@ def run(args) -> int:
         methods = build_methods([m.strip() for m in args.methods.split(",") if m.strip()],
                                 where2act=args.where2act, perception=args.perception, adapted=args.adapted,
                                 device=device)
-        cfg = EvaluationConfig(configurations=args.configurations, trials=args.trials, batch=args.batch,
-                               points=args.points, image_size=args.image_size, seed=args.seed,
-                               splits=tuple(s.strip() for s in args.splits.split(",") if s.strip()))
+        cfg = EvaluationConfig(**options_of(args, EvaluationConfig, skip=("task_overrides",)))
     except (ValueError, CheckpointError) as e:
         print(f"dualwarp evaluate: {e}", file=sys.stderr)
         return 2

@@ -18,7 +18,8 @@ from typing import Any
 
 from dualwarp.config import ConfigError, convert, field_help, hints, plain, type_name, unwrap_optional
 
-__all__ = ["CONFIG_DEST", "add_config_options", "add_options", "config_overrides", "options_of", "show"]
+__all__ = ["CONFIG_DEST", "add_config_options", "add_options", "build", "config_overrides", "options_of",
+           "show"]
 
 CONFIG_DEST = "config:"
 """Prefix of the ``dest`` of the options of :func:`add_config_options` (the rest: the dotted field)."""
@@ -28,6 +29,8 @@ def show(value: Any) -> str:
     """A value as one would type it on the command line."""
     if value is None:
         return "none"
+    if value == "":
+        return '""'
     if isinstance(value, bool):
         return str(value).lower()
     if isinstance(value, (tuple, list)):
@@ -115,7 +118,7 @@ def add_options(
         if hint is bool:
             flag = flags.get(f.name) or _flag(("no_" if default else "") + f.name)
             parser.add_argument(flag, dest=f.name, action="store_false" if default else "store_true",
-                                default=default, help=_help(doc + (" (default: on)" if default else "")))
+                                default=default, help=_help(f"Off: {doc} (default: on)" if default else doc))
             continue
         flag = flags.get(f.name) or _flag(f.name)
         shown = default_help.get(f.name) or show(default)
@@ -127,6 +130,15 @@ def options_of(args: argparse.Namespace, cls: type, *, only: Iterable[str] | Non
                skip: Iterable[str] = ()) -> dict[str, Any]:
     """The values of :func:`add_options`'s options of ``cls`` in ``args``, by field name."""
     return {f.name: getattr(args, f.name) for f in _selected(cls, only, skip) if hasattr(args, f.name)}
+
+
+def build(parser: argparse.ArgumentParser, args: argparse.Namespace, cls: type, **kwargs: Any) -> Any:
+    """The ``cls`` of :func:`add_options`'s options in ``args`` (``kwargs``: other fields), or
+    ``parser.error`` (exit status 2) with the message of its own checks."""
+    try:
+        return cls(**options_of(args, cls, skip=kwargs), **kwargs)
+    except ValueError as e:
+        parser.error(str(e))
 
 
 def _subfields(cls: type) -> bool:

@@ -25,11 +25,12 @@ Defaults follow DualAfford's released backbone: SA npoint 1024/256/64/16, radius
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import torch
 from torch import nn
 
+from dualwarp.config import choices
 from dualwarp.sensing import pointops
 
 BACKENDS = ("warp", "torch")
@@ -53,7 +54,7 @@ class PointNet2Config:
     """Width of the per-point feature the backbone outputs."""
     use_xyz_features: bool = True
     """Feed the coordinates as the input point features too (as the released code does)."""
-    backend: str = "warp"
+    backend: str = field(default="warp", metadata=choices(*BACKENDS))
     """Index operations: ``"warp"`` (Warp kernels) or ``"torch"`` (pure-torch references)."""
 
     def __post_init__(self):

@@ -1,0 +1,74 @@
+"""Options generated from dataclass fields: defaults are the dataclasses', values land in them."""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+from dualwarp.cli import build_parser
+from dualwarp.cli.collect import CPU_SIZES
+from dualwarp.cli.options import add_options, options_of
+from dualwarp.evaluation.protocol import EvaluationConfig
+from dualwarp.models.training import StageConfig
+from dualwarp.trials.collect import EngineSourceConfig
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _script(name: str, monkeypatch):
+    spec = importlib.util.spec_from_file_location(f"train_{name}", ROOT / "train" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, spec.name, module)  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+def _parse(cls, argv, **kwargs):
+    p = argparse.ArgumentParser()
+    add_options(p, cls, **kwargs)
+    return options_of(p.parse_args(argv), cls)
+
+
+def test_defaults_are_the_dataclass_defaults_and_values_land_in_it():
+    assert EvaluationConfig(**_parse(EvaluationConfig, [])) == EvaluationConfig()
+    cfg = EvaluationConfig(**_parse(EvaluationConfig, ["--splits", "test_shapes", "--points", "96",
+                                                       "--task-overrides", '{"hold_steps": 20}']))
+    assert cfg.splits == ("test_shapes",) and cfg.points == 96 and cfg.task_overrides == {"hold_steps": 20}
+    stage = _parse(StageConfig, ["--no-amp", "--max-steps", "none", "--lr", "3e-4"])
+    assert StageConfig(**stage) == StageConfig(amp=False, lr=3e-4)
+
+
+def test_a_bad_value_is_an_argparse_error_naming_what_is_allowed(capsys):
+    for argv, message in ((["--points", "many"], "argument --points: expected int (got 'many')"),
+                          (["--solo-replays", "some"], "allowed: all, pair_successes (got 'some')"),
+                          (["--task-overrides", '{"hold_stepz": 2}'], "has no field 'hold_stepz'")):
+        with pytest.raises(SystemExit) as e:
+            _parse(EngineSourceConfig, argv)
+        assert e.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_collect_and_evaluate_take_their_options_from_the_dataclasses(capsys):
+    argv = ["collect", "--task", "pushing", "--positives", "3", "--out", "d", "--task-labels", "drawn",
+            "--spawn-retries", "0", "--solo-check-trials", "5"]
+    args = build_parser(argv).parse_args(argv)
+    assert (args.task_labels, args.spawn_retries, args.solo_check_trials) == ("drawn", 0, 5)
+    assert all(getattr(args, k) is None for k in CPU_SIZES)  # chosen by device when the run starts
+    with pytest.raises(SystemExit):
+        build_parser(["evaluate"]).parse_args(["evaluate", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "--image-size INT Camera image width = height [pixels]. (default: 448)" in out
+    assert "--splits LIST Catalog splits to evaluate on. (default: test_shapes,test_categories)" in out
+
+
+def test_train_perception_reads_the_stage_options_from_stage_config(monkeypatch):
+    train = _script("train_perception", monkeypatch)
+    args = train.parse_args(["--synthetic", "--out", "runs/x", "--max-steps", "3", "--no-amp", "--seed", "2",
+                             "--backend", "torch"])
+    assert args.stage == StageConfig(max_steps=3, amp=False, seed=2) and args.backend == "torch"
+    assert train.parse_args(["--synthetic", "--out", "runs/x"]).stage == StageConfig()
+    with pytest.raises(SystemExit):
+        train.parse_args(["--synthetic", "--out", "runs/x", "--epochs", "0"])  # StageConfig refuses it
