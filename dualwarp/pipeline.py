@@ -541,12 +541,12 @@ def run_pipeline(
     if cfg_path.is_file():
         old_text = cfg_path.read_text()
         try:
-            same = config_json(load_config(json.loads(old_text))) == text
-        except (ValueError, TypeError):  # ConfigError, JSONDecodeError: fields of another version
-            same = False
-        if not same:
+            why = "" if config_json(load_config(json.loads(old_text))) == text else "differs"
+        except (ValueError, TypeError) as e:  # ConfigError, JSONDecodeError: not a configuration of now
+            why = f"does not load: {e}"
+        if why:
             raise PipelineError(
-                f"{cfg_path}: the run directory holds a run of another configuration; use a new "
+                f"{cfg_path}: the run directory holds a run of another configuration ({why}); use a new "
                 f"--run-dir or the same --preset/--set options"
             )
         if old_text != text:  # written before the typed configuration: state every field now

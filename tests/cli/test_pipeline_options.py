@@ -11,7 +11,15 @@ import pytest
 from dualwarp import pipeline
 from dualwarp.cli import build_parser, main
 from dualwarp.cli.pipeline import configure
-from dualwarp.pipeline import PRESETS, STAGE_ORDER, config_json, load_config, preset_config, run_pipeline
+from dualwarp.pipeline import (
+    PRESETS,
+    STAGE_ORDER,
+    PipelineError,
+    config_json,
+    load_config,
+    preset_config,
+    run_pipeline,
+)
 
 LEGACY = Path(__file__).resolve().parents[1] / "pipeline_config_v0.json"
 TINY = {"scenes.categories": ["box", "toaster"], "data.pairs_per_round": 4, "data.max_rounds": 1,
@@ -36,6 +44,12 @@ def test_a_run_directory_of_the_untyped_configuration_resumes(tmp_path):
     times = run_pipeline("pushing", run, preset="smoke", overrides=TINY, records=False)
     assert times == {s: 1.0 for s in STAGE_ORDER}
     assert (run / "config.json").read_text() == config_json(preset_config("pushing", "smoke", TINY))
+    # A field that the untyped configuration took from --set and ignored does not load.
+    legacy = json.loads(LEGACY.read_text())
+    legacy["data"]["pointz"] = 64
+    (run / "config.json").write_text(json.dumps(legacy))
+    with pytest.raises(PipelineError, match="does not load: data.pointz=64: data has no field 'pointz'"):
+        run_pipeline("pushing", run, preset="smoke", overrides=TINY, records=False)
 
 
 def _fail_if_run(*_args, **_kwargs):
