@@ -21,8 +21,9 @@ import numpy as np
 import torch
 
 from dualwarp.baselines.common import check_actions
+from dualwarp.config import fields_of
 from dualwarp.runtime import mix_seed, synchronize
-from dualwarp.tasks import get_task
+from dualwarp.tasks import TaskConfig, get_task
 
 SPLITS = ("test_shapes", "test_categories")
 """The paper's two evaluation splits: train-category test shapes, and unseen categories."""
@@ -51,7 +52,7 @@ class EvaluationConfig:
     """Seed of the configurations and of the methods' proposal randomness."""
     splits: tuple[str, ...] = SPLITS
     """Catalog splits to evaluate on."""
-    task_overrides: dict = field(default_factory=dict)
+    task_overrides: dict = field(default_factory=dict, metadata=fields_of(TaskConfig))
     """Fields of :class:`dualwarp.tasks.TaskConfig` to override."""
 
     def __post_init__(self):
