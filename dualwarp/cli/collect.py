@@ -169,14 +169,15 @@ def run(args: argparse.Namespace) -> int:
     )
     import warnings
 
+    # The closing table reads the manifests just written: sizes suffice (training opens with checksums).
     if world == 1 or (group and rank == 0):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the table's first line names parts still short
-            print(rates_table(open_dataset(args.out)))
+            print(rates_table(open_dataset(args.out, verify="size")))
     elif not group:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # parts still collecting are named below
-            whole = open_dataset(args.out) if _all_parts_started(args.out, world) else None
+            whole = open_dataset(args.out, verify="size") if _all_parts_started(args.out, world) else None
         if whole is not None and whole.complete:
             print(rates_table(whole))
         else:
