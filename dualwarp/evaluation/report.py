@@ -5,13 +5,16 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 from dualwarp.evaluation.protocol import EvaluationResult
 from dualwarp.io import write_atomic
 
-__all__ = ["PAPER_TABLE", "load_result", "markdown_table", "write_results"]
+__all__ = ["PAPER_TABLE", "SplitSummary", "load_result", "markdown_table", "split_summary", "wilson_interval",
+           "write_results"]
 
 _PAPER_ROWS = {
     "Random": (7.40, 10.40, 6.40, 3.00, 3.20, 9.00, 3.00, 6.00),
@@ -30,35 +33,115 @@ PAPER_TABLE = {
 _SPLIT_TITLE = {"test_shapes": "train categories (test shapes)", "test_categories": "test categories"}
 
 
+CI_HEADER = "95 % Wilson CI [%]"
+"""What the interval columns hold (the Wilson score interval of successes out of all trials)."""
+
+NO_VALID = "no valid trials"
+"""What the table and the chart say in place of a rate whose trials were all invalid."""
+
+
+def wilson_interval(successes: int, trials: int, *, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score interval [%] of a success probability from ``successes`` out of ``trials``.
+
+    ``z`` = 1.96 gives the 95 % interval. Unlike the normal approximation it stays inside
+    [0, 100] and is not empty at 0 or ``trials`` successes (0 of 4 gives [0, 49.0]).
+
+    Raises:
+        ValueError: ``trials`` < 1 or ``successes`` outside [0, trials].
+    """
+    if trials < 1 or not 0 <= successes <= trials:
+        raise ValueError(f"wilson_interval: need 0 <= successes <= trials and trials >= 1, got "
+                         f"{successes} of {trials}")
+    p, n = successes / trials, float(trials)
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2.0 * n)) / denom
+    half = z / denom * math.sqrt(p * (1.0 - p) / n + z * z / (4.0 * n * n))
+    return 100.0 * max(0.0, centre - half), 100.0 * min(1.0, centre + half)
+
+
+@dataclass(frozen=True)
+class SplitSummary:
+    """The counts behind one method's rate on one split."""
+
+    trials: int
+    """Executed trials (configurations x trials a configuration)."""
+    invalid: int
+    """Trials the engine marked invalid (counted as failures)."""
+    successes: int
+    """Successful valid trials."""
+
+    @property
+    def valid(self) -> int:
+        return self.trials - self.invalid
+
+    @property
+    def rate(self) -> float | None:
+        """Sample-success-rate [%] (successes / all trials), None without a valid trial."""
+        return 100.0 * self.successes / self.trials if self.valid > 0 else None
+
+    @property
+    def interval(self) -> tuple[float, float] | None:
+        """95 % Wilson interval [%] of the rate, None without a valid trial."""
+        return wilson_interval(self.successes, self.trials) if self.valid > 0 else None
+
+
+def split_summary(result: EvaluationResult, method: str, split: str) -> SplitSummary:
+    """Trials, invalid trials and successes of ``method`` on ``split``."""
+    cells = result.success[method][split]
+    return SplitSummary(trials=sum(len(c) for c in cells), invalid=int(result.invalid[method][split]),
+                        successes=sum(bool(x) for c in cells for x in c))
+
+
 def _rows(result: EvaluationResult) -> list[dict]:
     rows = []
     for m in result.methods:
         for split in result.success[m]:
-            trials = sum(len(c) for c in result.success[m][split])
-            paper = PAPER_TABLE.get(m, {}).get(result.task, {}).get(split)
+            s = split_summary(result, m, split)
+            ci = s.interval
+            paper = _paper_rate(m, result.task, split)
             rows.append({
                 "task": result.task, "method": m, "split": split,
-                "sample_success_rate": round(result.rate(m, split), 2), "trials": trials,
-                "invalid": result.invalid[m][split], "latency_ms": round(result.latency_ms[m], 3),
+                "sample_success_rate": round(result.rate(m, split), 2), "trials": s.trials,
+                "invalid": s.invalid, "valid": s.valid, "successes": s.successes,
+                "ci95_low": "" if ci is None else round(ci[0], 2),
+                "ci95_high": "" if ci is None else round(ci[1], 2),
+                "latency_ms": round(result.latency_ms[m], 3),
                 "paper": "" if paper is None else paper, "device": result.device,
             })
     return rows
 
 
 def markdown_table(result: EvaluationResult) -> str:
-    """The results as a Markdown table: one row a method, one column pair (ours, paper) a split."""
+    """The results as a Markdown table: one row a method; per split the rate, its 95 % Wilson
+    interval and the valid trials; then the paper's rates and the proposal latency.
+
+    A method whose trials on a split were all invalid reads ``no valid trials`` there, not 0.00.
+    """
     splits = list(next(iter(result.success.values())).keys())
-    head = ["method"] + [f"{_SPLIT_TITLE.get(s, s)} [%]" for s in splits] + \
-        [f"paper, {_SPLIT_TITLE.get(s, s)} [%]" for s in splits] + ["proposal latency [ms/scan]"]
+    head = ["method"]
+    for s in splits:
+        t = _SPLIT_TITLE.get(s, s)
+        head += [f"{t} [%]", f"{t}: {CI_HEADER}", f"{t}: valid / trials"]
+    head += [f"paper, {_SPLIT_TITLE.get(s, s)} [%]" for s in splits] + ["proposal latency [ms/scan]"]
     lines = [f"Sample-success-rate, task **{result.task}**, device {result.device}, "
              f"{result.config['configurations']} configurations x {result.config['trials']} trials, "
-             f"seed {result.config['seed']}.", "",
+             f"seed {result.config['seed']}. The rate is successes / all trials: an invalid trial (a "
+             f"gripper spawned in contact) counts as a failure, so read it with the valid trials; the "
+             f"interval is the 95 % Wilson score interval of successes out of all trials.", "",
              "| " + " | ".join(head) + " |", "| " + " | ".join("---" for _ in head) + " |"]
     for m in result.methods:
-        ours = [f"{result.rate(m, s):.2f}" for s in splits]
-        paper = [f"{PAPER_TABLE[m][result.task][s]:.2f}" if m in PAPER_TABLE and s in
-                 PAPER_TABLE[m][result.task] else "-" for s in splits]
-        lines.append("| " + " | ".join([m, *ours, *paper, f"{result.latency_ms[m]:.2f}"]) + " |")
+        cells = [m]
+        for s in splits:
+            sm = split_summary(result, m, s)
+            if sm.trials == 0:
+                cells += ["-", "-", "0 / 0"]
+            elif sm.rate is None:
+                cells += [NO_VALID, "-", f"0 / {sm.trials}"]
+            else:
+                lo, hi = sm.interval
+                cells += [f"{sm.rate:.2f}", f"{lo:.1f} - {hi:.1f}", f"{sm.valid} / {sm.trials}"]
+        paper = [f"{v:.2f}" if (v := _paper_rate(m, result.task, s)) is not None else "-" for s in splits]
+        lines.append("| " + " | ".join([*cells, *paper, f"{result.latency_ms[m]:.2f}"]) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -70,7 +153,13 @@ def _csv(rows: list[dict]) -> str:
     return buf.getvalue()
 
 
+def _paper_rate(method: str, task: str, split: str) -> float | None:
+    return PAPER_TABLE.get(method, {}).get(task, {}).get(split)
+
+
 def _bar_chart(result: EvaluationResult, path: Path) -> None:
+    """Bars of the rates with their 95 % Wilson intervals, valid / all trials above each bar, the
+    paper's rates as white diamonds, and ``no valid trials`` in place of a bar that has none."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -79,19 +168,42 @@ def _bar_chart(result: EvaluationResult, path: Path) -> None:
 
     splits = list(next(iter(result.success.values())).keys())
     x = np.arange(len(splits))
-    width = 0.8 / max(len(result.methods), 1)
-    fig, ax = plt.subplots(figsize=(2.0 + 2.2 * len(splits), 3.6))
+    n = max(len(result.methods), 1)
+    width = 0.8 / n
+    fig, ax = plt.subplots(figsize=(3.6 + 2.4 * len(splits), 4.2))
+    top, paper_shown = 10.0, False
     for i, m in enumerate(result.methods):
-        vals = [result.rate(m, s) for s in splits]
-        ax.bar(x + (i - (len(result.methods) - 1) / 2) * width, vals, width, label=m)
-        if m in PAPER_TABLE:
-            pv = [PAPER_TABLE[m][result.task].get(s, np.nan) for s in splits]
-            ax.scatter(x + (i - (len(result.methods) - 1) / 2) * width, pv, marker="_", s=200, color="k",
-                       zorder=3)
+        colour = f"C{i % 10}"
+        xs = x + (i - (n - 1) / 2) * width
+        for xi, s in zip(xs, splits):
+            sm = split_summary(result, m, s)
+            if sm.rate is None:  # no bar (0 would be a claim): say so where the bar would be
+                ax.scatter([xi], [0.0], marker="x", s=30, color=colour, zorder=3, clip_on=False)
+                ax.text(xi, 3.0, f"{NO_VALID} (0/{sm.trials})", rotation=90, ha="center", va="bottom",
+                        fontsize=7, color=colour, fontweight="bold", zorder=5,
+                        bbox=dict(boxstyle="round,pad=0.2", fc="white", ec=colour, lw=0.6))
+                top = max(top, 60.0)
+                continue
+            lo, hi = sm.interval
+            ax.bar(xi, sm.rate, width, color=colour)
+            err = [[max(sm.rate - lo, 0.0)], [max(hi - sm.rate, 0.0)]]
+            ax.errorbar(xi, sm.rate, yerr=err, color="k", capsize=2.5, linewidth=0.9)
+            ax.text(xi, hi + 1.5, f"{sm.valid}/{sm.trials}", rotation=90, ha="center", va="bottom",
+                    fontsize=6.5)
+            top = max(top, hi + 14.0)
+        pv = [_paper_rate(m, result.task, s) for s in splits]
+        if any(v is not None for v in pv):
+            ax.scatter(xs, [np.nan if v is None else v for v in pv], marker="D", s=22, facecolor="white",
+                       edgecolor="k", linewidth=1.0, zorder=4, label="paper" if not paper_shown else None)
+            paper_shown = True
+            top = max(top, max(v for v in pv if v is not None) + 5.0)
+        ax.bar(np.nan, 0.0, color=colour, label=m)  # one legend entry a method
+    ax.set_ylim(0.0, min(top, 112.0))
     ax.set_xticks(x, [_SPLIT_TITLE.get(s, s) for s in splits])
     ax.set_ylabel("sample-success-rate [%]")
-    ax.set_title(f"{result.task} ({result.device}); black ticks: paper")
-    ax.legend(fontsize=7, ncol=2)
+    ax.set_title(f"sample-success-rate, {result.task} ({result.device})\nerror bars: 95 % Wilson interval; "
+                 f"numbers: valid / all trials; x: no valid trials", fontsize=9)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120)
@@ -129,7 +241,7 @@ def write_results(result: EvaluationResult, out_dir: str | os.PathLike, *, recor
             append_record("sample_success_rate", r["sample_success_rate"], "%", result.device,
                           path=records_path,
                           extra={"task": r["task"], "method": r["method"], "split": r["split"],
-                                 "trials": r["trials"]})
+                                 "trials": r["trials"], "valid": r["valid"]})
         for m in result.methods:
             append_record("proposal_latency", result.latency_ms[m], "ms/scan", result.device,
                           path=records_path,
