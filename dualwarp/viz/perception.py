@@ -12,8 +12,9 @@ computes, with the six networks of :mod:`dualwarp.models.networks`:
 
 :func:`log_perception_snapshot` logs them under ``<prefix>/<view>`` (each view its own entity
 subtree, with a blueprint of one 3D view each); colours come from :func:`score_colors`, a
-monotone colormap (viridis: luminance increases with the score). Training code can call it
-every few epochs with ``step=epoch``.
+monotone colormap (viridis: luminance increases with the score) over the fixed scale [0, 1], so
+that an untrained network's 0.49-0.51 looks as flat as it is (``<view>/scale`` says the scale and
+the map's actual range). Training code can call it every few epochs with ``step=epoch``.
 """
 
 from __future__ import annotations
@@ -30,8 +31,11 @@ VIEWS = ("a1", "a2", "c1", "c2", "proposal")
 COLORMAP = "viridis"
 
 
-def map_range(scores, *, relative: bool) -> tuple[float, float]:
-    """Colour range of a map: its own [min, max] with ``relative`` (when not constant), else [0, 1]."""
+def map_range(scores, *, relative: bool = False) -> tuple[float, float]:
+    """Colour range of a map: the fixed [0, 1]; with ``relative`` its own [min, max] (when not constant).
+
+    A relative range stretches any spread, however small, over the whole colormap: use it only to
+    look for structure, saying so."""
     if relative:
         lo, hi = float(scores.min()), float(scores.max())
         if hi > lo:
@@ -52,6 +56,14 @@ def score_colors(scores, *, vmin: float = 0.0, vmax: float = 1.0) -> np.ndarray:
     lut = colormaps[COLORMAP].resampled(256)
     x = np.clip((s - vmin) / (vmax - vmin), 0.0, 1.0)
     return (lut(x)[..., :3] * 255.0 + 0.5).astype(np.uint8)
+
+
+def scale_text(scores, vmin: float, vmax: float) -> str:
+    """What a map's colours mean: the colour scale and the map's actual range."""
+    s = np.asarray(scores.detach().cpu() if isinstance(scores, torch.Tensor) else scores, dtype=np.float64)
+    kind = "fixed" if (vmin, vmax) == (0.0, 1.0) else "this map's own min to max"
+    return (f"colours: {COLORMAP} over [{vmin:.3f}, {vmax:.3f}] ({kind}); "
+            f"this map's scores: {s.min():.3f} .. {s.max():.3f}")
 
 
 @dataclass
@@ -182,7 +194,11 @@ def _gripper_arrows(
         ),
         static=static,
     )
-    recording.log(f"{path}/contact", rr.Points3D([p], colors=[color], radii=0.012), static=static)
+    recording.log(
+        f"{path}/contact",
+        rr.Points3D([p], colors=[color], radii=0.02, labels=[path.rsplit("/", 1)[-1]]),
+        static=static,
+    )
 
 
 def log_perception_snapshot(
@@ -200,7 +216,7 @@ def log_perception_snapshot(
     point_radius: float = 0.006,
     generator: torch.Generator | None = None,
     blueprint: bool = True,
-    relative: bool = True,
+    relative: bool = False,
 ) -> PerceptionMaps:
     """Log the A1 / A2 / C1 / C2 heatmaps and the proposal of one cloud side by side.
 
@@ -211,8 +227,8 @@ def log_perception_snapshot(
         step: training step/epoch for the ``train_step`` timeline (None: static, e.g. one scan).
         point_radius: rendered point radius [m].
         blueprint: send a blueprint with one 3D view per map, side by side.
-        relative: colour each map over its own [min, max] (the raw scores are logged too, as
-            ``<view>/scores``); False: over [0, 1].
+        relative: colour each map over its own [min, max] instead of the fixed [0, 1] (the raw
+            scores are logged too, as ``<view>/scores``, and ``<view>/scale`` names the scale).
 
     Returns:
         The :class:`PerceptionMaps` that were logged.
@@ -250,6 +266,7 @@ def log_perception_snapshot(
             static=static,
         )
         recording.log(f"{prefix}/{view}/scores", rr.AnyValues(score=scores.numpy()), static=static)
+        recording.log(f"{prefix}/{view}/scale", rr.TextDocument(scale_text(scores, lo, hi)), static=static)
         if view != "a1":
             _gripper_arrows(rr, recording, f"{prefix}/{view}/u1", p1, R1, (230, 80, 60), 0.1, static)
         if view in ("c1", "c2"):
@@ -312,5 +329,6 @@ __all__ = [
     "log_perception_snapshot",
     "perception_maps",
     "map_range",
+    "scale_text",
     "score_colors",
 ]

@@ -159,60 +159,102 @@ def render_rollout_png(
     return out
 
 
+U_STYLE = {
+    "u1": dict(marker="o", color=tuple(np.asarray(GRIPPER_COLORS[0]) / 255.0), label="u1: gripper 1 contact"),
+    "u2": dict(marker="D", color=tuple(np.asarray(GRIPPER_COLORS[1]) / 255.0), label="u2: gripper 2 contact"),
+}
+"""Marker and colour of the two contacts in the perception PNG (the grippers' rollout colours)."""
+
+
+def _contact(ax, key: str, p: np.ndarray, R: np.ndarray, *, length: float = 0.2) -> None:
+    """A large outlined contact marker at ``p`` and the approach arrow ending there (drawn on top)."""
+    st = U_STYLE[key]
+    ax.quiver(*(p - length * R[:, 0]), *(length * R[:, 0]), color=st["color"], linewidth=3.0,
+              arrow_length_ratio=0.3, zorder=10)
+    ax.scatter(*p, marker=st["marker"], s=110, color=st["color"], edgecolors="k", linewidths=1.6,
+               depthshade=False, zorder=11)
+
+
+def _contact_legend(fig, keys) -> None:
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], linestyle="none", marker=U_STYLE[k]["marker"], markersize=11,
+                      markerfacecolor=U_STYLE[k]["color"], markeredgecolor="k", markeredgewidth=1.4,
+                      label=U_STYLE[k]["label"]) for k in keys]
+    handles.append(Line2D([], [], color="0.3", linewidth=2.5,
+                          label="approach direction (arrow ends at the contact)"))
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=9, frameon=False,
+               bbox_to_anchor=(0.5, 0.06))
+
+
 def render_heatmaps_png(
     maps: PerceptionMaps, path: str | os.PathLike, *, title: str, point_size: float = 4.0
 ) -> Path:
     """Draw the A1, A2 | u1, C1 | R and C2 | R, u1 maps (and the proposal) side by side into a PNG.
 
+    Every map is coloured over the same fixed [0, 1] scale (the colour bar), so that scores of
+    0.49-0.51 look flat as they are; each panel's title gives its map's actual range. u1 (and in
+    the proposal panel u2) are large outlined markers with their approach arrows, drawn on top.
+
     Args:
         maps: the maps of one cloud. path: the PNG (written atomically).
         title: figure title (say whether the networks are trained).
     """
+    import matplotlib.pyplot as plt
+
+    fig = heatmaps_figure(maps, title=title, point_size=point_size)
+    out = _save(fig, path)
+    plt.close(fig)
+    return out
+
+
+def heatmaps_figure(maps: PerceptionMaps, *, title: str, point_size: float = 4.0):
+    """The matplotlib figure of :func:`render_heatmaps_png` (close it when done)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib import cm, colors
 
-    pts = maps.points.numpy()
-    panels = [("a1", "A1 (first contact)"), ("a2", "A2 | u1"), ("c1", "C1 | R"), ("c2", "C2 | R, u1")]
-    n = len(panels) + (maps.proposal is not None)
-    fig = plt.figure(figsize=(3.6 * n, 4.0))
     from dualwarp.rotation import rotation_from_6d
 
+    pts = maps.points.numpy()
+    panels = [("a1", "A1 (first contact)"), ("a2", "A2 | u1"), ("c1", "C1 | R = u1's orientation"),
+              ("c2", "C2 | R, u1")]
+    n = len(panels) + (maps.proposal is not None)
+    fig = plt.figure(figsize=(3.6 * n, 4.4))
     R1 = rotation_from_6d(maps.rot1[None])[0].numpy()
     p1 = maps.p1.numpy()
     lo, hi = pts.min(0), pts.max(0)
     mid, half = 0.5 * (lo + hi), 0.5 * float((hi - lo).max()) + 0.05
     for k, (name, label) in enumerate(panels):
-        ax = fig.add_subplot(1, n, k + 1, projection="3d")
+        ax = fig.add_subplot(1, n, k + 1, projection="3d", computed_zorder=False)
         s = getattr(maps, name).numpy()
-        lo, hi = map_range(s, relative=True)
-        ax.scatter(*pts.T, c=score_colors(s, vmin=lo, vmax=hi) / 255.0, s=point_size, depthshade=False)
+        lo, hi = map_range(s, relative=False)
+        ax.scatter(*pts.T, c=score_colors(s, vmin=lo, vmax=hi) / 255.0, s=point_size, depthshade=False,
+                   zorder=1)
         if name != "a1":
-            ax.quiver(*(p1 - 0.1 * R1[:, 0]), *(0.1 * R1[:, 0]), color=(0.9, 0.3, 0.2), linewidth=2)
-        ax.set_title(f"{label}\nscores {s.min():.3f} .. {s.max():.3f}", fontsize=9)
+            _contact(ax, "u1", p1, R1)
+        ax.set_title(f"{label}\nthis map: {s.min():.3f} .. {s.max():.3f}", fontsize=9)
         _frame(ax, mid, half)
     if maps.proposal is not None:
-        ax = fig.add_subplot(1, n, n, projection="3d")
-        ax.scatter(*pts.T, color=(0.7, 0.7, 0.7), s=point_size, depthshade=False)
-        for key, col in (("1", (0.9, 0.3, 0.2)), ("2", (0.25, 0.45, 0.9))):
-            p, R = maps.proposal["p" + key].numpy(), maps.proposal["R" + key].numpy()
-            ax.quiver(*(p - 0.1 * R[:, 0]), *(0.1 * R[:, 0]), color=col, linewidth=2)
-            ax.scatter(*p, color=col, s=30)
-        ax.set_title(f"P1/P2 proposal\nC2 score {maps.proposal['score']:.2f}", fontsize=9)
+        ax = fig.add_subplot(1, n, n, projection="3d", computed_zorder=False)
+        ax.scatter(*pts.T, color=(0.75, 0.75, 0.75), alpha=0.35, s=0.6 * point_size, depthshade=False,
+                   zorder=1)
+        for key in ("1", "2"):
+            _contact(ax, "u" + key, maps.proposal["p" + key].numpy(), maps.proposal["R" + key].numpy())
+        ax.set_title(f"P1/P2 proposal (u1, u2)\nC2 score {maps.proposal['score']:.2f}", fontsize=9)
         _frame(ax, mid, half)
     fig.colorbar(
         cm.ScalarMappable(norm=colors.Normalize(0, 1), cmap="viridis"),
         ax=fig.axes,
         shrink=0.6,
-        label="score (each map: min to max)",
+        label="score (fixed scale 0 to 1, every map)",
     )
+    _contact_legend(fig, ("u1", "u2") if maps.proposal is not None else ("u1",))
     task = ", ".join(f"{v:+.2f}" for v in maps.task.tolist())
     fig.suptitle(f"{title} (task l = [{task}]; camera-base frame)", fontsize=11)
-    out = _save(fig, path)
-    plt.close(fig)
-    return out
+    return fig
 
 
 def _frame(ax, mid, half) -> None:
@@ -224,4 +266,4 @@ def _frame(ax, mid, half) -> None:
     ax.tick_params(labelsize=6)
 
 
-__all__ = ["render_heatmaps_png", "render_rollout_png"]
+__all__ = ["heatmaps_figure", "render_heatmaps_png", "render_rollout_png"]

@@ -150,9 +150,17 @@ def test_recorder_rejects_bad_settings():
         RolloutRecorder([0], solo=True).attach(engine_stub)
 
 
-def test_heatmap_colours_follow_scores(tmp_path):
+def _lut_entries(batches) -> np.ndarray:
+    """The viridis LUT entry (0..255) of each logged point colour."""
     from matplotlib import colormaps
 
+    lut = (colormaps["viridis"].resampled(256)(np.arange(256))[:, :3] * 255.0).round()
+    logged = np.array(column(batches, "Points3D:colors")[0], dtype=np.uint32)
+    rgb = np.stack([(logged >> 24) & 255, (logged >> 16) & 255, (logged >> 8) & 255], axis=1).astype(float)
+    return np.argmin(((rgb[:, None, :] - lut[None]) ** 2).sum(-1), axis=1)
+
+
+def test_heatmap_colours_follow_scores_on_a_fixed_scale(tmp_path):
     from dualwarp.models.inference import ProposalConfig
     from dualwarp.models.networks import PerceptionNetworks
     from dualwarp.viz.output import close_recording, open_recording
@@ -167,7 +175,11 @@ def test_heatmap_colours_follow_scores(tmp_path):
     cfg = ProposalConfig(
         first_points=2, first_proposals=4, first_actions=2, second_points=2, second_proposals=4
     )
-    maps = log_perception_snapshot(stream, nets, pcs, torch.tensor([1.0, 0.0, 0.0]), proposal_config=cfg)
+    task = torch.tensor([1.0, 0.0, 0.0])
+    maps = log_perception_snapshot(stream, nets, pcs, task, proposal_config=cfg)
+    # The opt-in relative scale, for looking for structure: each map stretched over its own range.
+    rel = log_perception_snapshot(stream, nets, pcs, task, proposals=False, prefix="rel", relative=True,
+                                  blueprint=False)
     close_recording(stream)
     data = read_rrd(path)
     for sub in (
@@ -181,23 +193,77 @@ def test_heatmap_colours_follow_scores(tmp_path):
         "proposal/u2/finger_axis",
     ):
         assert f"/perception/{sub}" in data, sub
-    lut = (colormaps["viridis"].resampled(256)(np.arange(256))[:, :3] * 255.0).round()
+    assert column(data["/perception/proposal/u2/contact"], "Points3D:labels")[0] == ["u2"]
     for view in ("a1", "a2", "c1", "c2"):
         scores = getattr(maps, view).numpy().astype(np.float64)
         assert scores.max() > scores.min()  # an untrained network still varies over the points
-        logged = np.array(column(data[f"/perception/{view}/cloud"], "Points3D:colors")[0], dtype=np.uint32)
-        rgb = np.stack([(logged >> 24) & 255, (logged >> 16) & 255, (logged >> 8) & 255], axis=1).astype(
-            float
-        )
         stored = np.array(column(data[f"/perception/{view}/scores"], "score")[0], dtype=np.float64)
         np.testing.assert_allclose(stored, scores, atol=1e-6)
-        # Invert the colormap: the LUT entry of each colour must rank the points as the scores do.
-        entry = np.argmin(((rgb[:, None, :] - lut[None]) ** 2).sum(-1), axis=1)
+        # Default: the fixed [0, 1] scale, so the LUT entry is the score itself.
+        entry = _lut_entries(data[f"/perception/{view}/cloud"])
+        assert np.abs(entry - np.clip((scores * 255).round(), 0, 255)).max() <= 1
+        scale = column(data[f"/perception/{view}/scale"], "TextDocument:text")[0]
+        scale = scale if isinstance(scale, str) else "".join(scale)
+        assert "[0.000, 1.000] (fixed)" in scale and f"{scores.min():.3f} .. {scores.max():.3f}" in scale
+        # relative=True: the colours rank the points as the scores do, over the whole colormap.
+        scores = getattr(rel, view).numpy().astype(np.float64)
+        entry = _lut_entries(data[f"/rel/{view}/cloud"])
         expected = np.clip(((scores - scores.min()) / (scores.max() - scores.min()) * 255).round(), 0, 255)
         assert np.abs(entry - expected).max() <= 1
         order = np.argsort(scores, kind="stable")
         assert np.all(np.diff(entry[order]) >= 0)
         assert entry[order[-1]] - entry[order[0]] >= 250
+
+
+def _synthetic_maps(proposal: bool = True):
+    from dualwarp.viz.perception import PerceptionMaps
+
+    g = torch.Generator().manual_seed(0)
+    n = 200
+    pts = torch.rand(n, 3, generator=g) * 0.4 - 0.2
+    near_half = {k: 0.49 + 0.02 * torch.rand(n, generator=g) for k in ("a1", "a2", "c1", "c2")}
+    rot6 = torch.tensor([1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+    eye = torch.eye(3)
+    pr = {"p1": pts[0], "R1": eye, "p2": pts[1], "R2": eye, "score": 0.5, "first_score": 0.5}
+    return PerceptionMaps(points=pts, task=torch.tensor([1.0, 0.0, 0.0]), p1=pts[0], rot1=rot6, rot=rot6,
+                          proposal=pr if proposal else None, **near_half)
+
+
+def test_heatmap_png_uses_a_fixed_scale_and_shows_the_contacts(tmp_path):
+    import matplotlib.pyplot as plt
+    from matplotlib import colormaps
+    from matplotlib.collections import PathCollection
+
+    from dualwarp.viz.render import heatmaps_figure, render_heatmaps_png
+
+    maps = _synthetic_maps()
+    fig = heatmaps_figure(maps, title="UNTRAINED")
+    try:
+        axes3d = [ax for ax in fig.axes if ax.name == "3d"]
+        assert len(axes3d) == 5
+        s = maps.a1.numpy()
+        lut = colormaps["viridis"].resampled(256)
+        # the colours given (Path3DCollection.get_facecolor sorts them by depth for drawing)
+        cloud = PathCollection.get_facecolor(axes3d[0].collections[0])[:, :3]
+        # 0.49..0.51 on the fixed scale: all within a few LUT entries of the middle, not stretched
+        np.testing.assert_allclose(cloud, lut(np.clip(s, 0, 1))[:, :3], atol=2.5 / 255)
+        assert np.ptp(cloud, axis=0).max() < 0.05
+        assert f"this map: {s.min():.3f} .. {s.max():.3f}" in axes3d[0].get_title()
+        colorbar = [ax for ax in fig.axes if ax.name != "3d"]
+        assert len(colorbar) == 1 and "fixed scale 0 to 1" in colorbar[0].get_ylabel()
+        assert tuple(colorbar[0].get_ylim()) == (0.0, 1.0)
+        labels = [t.get_text() for t in fig.legends[0].get_texts()]
+        assert labels[:2] == ["u1: gripper 1 contact", "u2: gripper 2 contact"]
+        # the proposal panel: both contacts as large outlined markers drawn above the grey cloud
+        marks = axes3d[4].collections[1:]
+        assert len(marks) >= 2
+        big = [c for c in marks if isinstance(c, PathCollection) and c.get_sizes()[0] >= 100]
+        assert len(big) == 2 and all(c.get_zorder() > axes3d[4].collections[0].get_zorder() for c in big)
+        assert all(np.allclose(c.get_edgecolor()[0][:3], 0.0) for c in big)
+    finally:
+        plt.close(fig)
+    out = render_heatmaps_png(_synthetic_maps(proposal=False), tmp_path / "h.png", title="UNTRAINED")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_output_options_are_checked(tmp_path):
