@@ -330,16 +330,89 @@ def test_periodic_snapshots_go_on_the_train_step_timeline(tmp_path):
         log_perception_snapshot(stream, nets, pcs, torch.tensor([1.0, 0.0, 0.0]), proposals=False)
 
 
+def _box_mesh():
+    return trimesh.creation.box(
+        (0.4, 0.8, 0.4), transform=trimesh.transformations.translation_matrix((0, 0, 0.2))
+    )
+
+
 def test_png_render_of_a_recorded_rollout(recorded, tmp_path):
     from dualwarp.viz.render import render_rollout_png
 
     engine, rec, *_ = recorded
-    box = trimesh.creation.box(
-        (0.4, 0.8, 0.4), transform=trimesh.transformations.translation_matrix((0, 0, 0.2))
-    )
     out = render_rollout_png(
-        rec.rounds[-1], tmp_path / "r.png", meshes=[box], frames=2, gripper=engine.gripper
+        rec.rounds[-1], tmp_path / "r.png", meshes=[_box_mesh()], frames=2, gripper=engine.gripper
     )
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ValueError, match="world 5"):
         render_rollout_png(rec.rounds[-1], tmp_path / "bad.png", world=5)
+
+
+def _texts(fig) -> str:
+    return "\n".join(t.get_text() for ax in fig.axes for t in ax.texts) + "\n" + fig._suptitle.get_text()
+
+
+def test_rollout_picture_shows_the_pair_and_both_solo_replays(recorded):
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import to_rgb
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    from dualwarp.viz.render import rollout_figure, trial_rows
+    from dualwarp.viz.rollout import GRIPPER_COLORS
+
+    engine, rec, *_ = recorded
+    rnd = rec.rounds[-1].to("cpu")
+    assert trial_rows(rnd, 2) == trial_rows(rnd, 0) == [0, 1, 2]  # any world of the trial: its three
+    fig = rollout_figure(rnd, meshes=[_box_mesh()], world=0, frames=2, gripper=engine.gripper)
+    try:
+        axes = fig.axes
+        assert len(axes) == 3 * 3  # rows pair, solo1, solo2; columns 2 frames + the top view
+        text = _texts(fig)
+        for label in ("pair: both grippers", "solo 1: gripper 1 alone", "solo 2: gripper 2 alone"):
+            assert label.replace(" ", "~") in text
+        assert f"gripper 1 alone {bool(rnd.outcome['solo1'][0])}" in text
+        red, blue = (tuple(np.asarray(c) / 255.0) for c in GRIPPER_COLORS)
+        for row, wanted in enumerate(((red, blue), (red,), (blue,))):
+            ax = axes[row * 3 + 1]  # the second frame of the row (3D)
+            polys = [c for c in ax.collections if isinstance(c, Poly3DCollection)]
+            mesh, grippers = polys[0], polys[1:]
+            got = tuple(tuple(np.round(g.get_facecolor()[0][:3], 4)) for g in grippers)
+            assert got == tuple(tuple(np.round(w, 4)) for w in wanted)  # a solo world: its gripper only
+            assert mesh.get_facecolor()[0][3] < 0.5  # translucent object ...
+            assert all(g.get_zorder() > mesh.get_zorder() for g in grippers)  # ... grippers drawn over it
+            top = axes[row * 3 + 2]
+            assert top.name != "3d"
+            path = next(line for line in top.lines if line.get_marker() == ".")  # the object's path
+            xy = np.stack(path.get_data(), axis=1)
+            assert xy.shape[0] == rnd.body_q.shape[0]
+            moved = rnd.body_q[-1, row, 0, :2] - rnd.body_q[0, row, 0, :2]
+            np.testing.assert_allclose(xy[-1] - xy[0], moved.double().numpy(), atol=5e-3)  # bbox centre
+            assert [to_rgb(line.get_color()) for line in top.lines if line.get_linestyle() == ":"] == \
+                [to_rgb(c) for c in wanted]  # the active grippers' paths
+        labels = [t.get_text() for t in fig.legends[0].get_texts()]
+        for want in ("gripper 1", "gripper 2", "object at start", "object path", "contact points", "task"):
+            assert any(lab.startswith(want) for lab in labels), want
+    finally:
+        plt.close(fig)
+
+
+def test_rollout_picture_without_solo_replays_says_so(recorded):
+    import dataclasses
+
+    import matplotlib.pyplot as plt
+
+    from dualwarp.viz.render import rollout_figure
+
+    rnd = recorded[1].rounds[-1].to("cpu")
+    pair = [0]
+    only = dataclasses.replace(
+        rnd, trials=rnd.trials[pair], roles=["pair"], worlds=rnd.worlds[pair], body_q=rnd.body_q[:, pair],
+        variant=rnd.variant[pair], active=rnd.active[pair], point=rnd.point[pair],
+        rotation=rnd.rotation[pair], task_param=rnd.task_param[pair], initial_pose=rnd.initial_pose[pair],
+        final_pose=rnd.final_pose[pair], outcome={k: v[pair] for k, v in rnd.outcome.items()},
+    )
+    fig = rollout_figure(only, meshes=None, world=0, frames=1)
+    try:
+        assert len(fig.axes) == 2 and "solo replays not recorded" in _texts(fig)
+    finally:
+        plt.close(fig)
