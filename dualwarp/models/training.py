@@ -38,19 +38,18 @@ has ``(items // batch_size) // W`` steps. Only rank 0 validates and writes check
 state, so a stage resumes exactly with the same W. Batch-norm running statistics are rank 0's
 (DDP broadcasts them before every forward pass).
 
-**Runs and checkpoints.** A run directory holds ``<stage>/last.pt`` (see
-:mod:`dualwarp.models.checkpoint`), ``<stage>/log.jsonl`` (one JSON object a logged step) and,
-when tensorboard is installed, ``<stage>/tb``. A stage resumes from its checkpoint (same batch
+**Runs and checkpoints.** A stage trains through the shared loop of :mod:`dualwarp.models.loop`
+(this module gives it the stage's networks, losses and epoch batches). A run directory holds
+``<stage>/last.pt`` (kind ``"perception"`` of :mod:`dualwarp.models.checkpoint`),
+``<stage>/log.jsonl`` (one JSON object a logged step) and, when tensorboard is installed,
+``<stage>/tb``. A stage resumes from its checkpoint (same batch
 order, RNG and optimizer state); a finished stage is skipped; later stages load their teachers
 from earlier stages' checkpoints, which must be finished.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import datetime as _dt
-import json
 import os
 import warnings
 from dataclasses import dataclass
@@ -59,11 +58,15 @@ from pathlib import Path
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from dualwarp.models.checkpoint import (
-    CheckpointError,
-    load_checkpoint,
-    save_checkpoint,
-    stage_checkpoint_path,
+from dualwarp.models.checkpoint import CheckpointError, load_checkpoint, stage_checkpoint_path
+from dualwarp.models.loop import (
+    CheckpointSpec,
+    RunLog,
+    TrainLoop,
+    autocast,
+    optimizer_step,
+    process_group,
+    read_run_log,
 )
 from dualwarp.models.losses import a1_targets, a2_targets, c1_targets, critic_bce_loss, l1_loss, proposal_loss
 from dualwarp.models.networks import NetworkConfig, PerceptionNetworks
@@ -331,10 +334,7 @@ class StageLogic:
     def autocast(self, device: torch.device | str):
         """The mixed-precision context of this stage on ``device``: bf16 autocast when
         ``config.amp`` is set and the device is CUDA, else a no-op context."""
-        device = torch.device(device)
-        if getattr(self.config, "amp", False) and device.type == "cuda":
-            return torch.autocast("cuda", dtype=torch.bfloat16)
-        return contextlib.nullcontext()
+        return autocast(device, getattr(self.config, "amp", False))
 
     def losses(self, b: dict) -> dict[str, torch.Tensor]:
         """Loss terms of the batch; ``"total"`` is what the optimizer minimises.
@@ -393,15 +393,10 @@ def train_step(logic: StageLogic, opt: torch.optim.Optimizer, sched, batch: dict
     """One optimizer step on a device batch; returns the detached loss terms (no host sync).
 
     The forward pass and losses run under :meth:`StageLogic.autocast` (bf16 on CUDA with
-    ``config.amp``); the backward pass and the step outside it."""
-    with logic.autocast(batch["pcs"].device):
-        losses = logic.losses(batch)
-    opt.zero_grad(set_to_none=True)
-    losses["total"].backward()
-    opt.step()
-    if sched is not None:
-        sched.step()
-    return {k: v.detach() for k, v in losses.items()}
+    ``config.amp``); the backward pass and the step outside it: the step of :func:`train_stage`'s
+    loop (:func:`dualwarp.models.loop.optimizer_step`)."""
+    context = logic.autocast(batch["pcs"].device)
+    return optimizer_step(opt, sched, lambda: logic.losses(batch), context=context)
 
 
 @torch.no_grad()
@@ -440,46 +435,9 @@ def evaluate(logic: StageLogic, dataset: Dataset, *, device: torch.device, max_b
 
 
 # --------------------------------------------------------------------------------------- logging
-class RunLog:
-    """Scalars of one stage to ``log.jsonl`` and, when installed and wanted, tensorboard."""
-
-    def __init__(self, directory: Path, *, tensorboard: bool, fresh: bool = False):
-        directory.mkdir(parents=True, exist_ok=True)
-        self.path = directory / "log.jsonl"
-        if fresh:
-            self.path.write_text("", encoding="utf-8")
-        self.writer = None
-        if tensorboard:
-            try:
-                from torch.utils.tensorboard import SummaryWriter
-            except ImportError:  # tensorboard is optional; log.jsonl always exists
-                SummaryWriter = None
-            if SummaryWriter is not None:
-                self.writer = SummaryWriter(str(directory / "tb"))
-
-    def scalars(self, split: str, step: int, values: dict[str, float]) -> None:
-        """Log ``values`` of ``split`` ("train" or "val") at ``step``."""
-        now = _dt.datetime.now(_dt.timezone.utc).isoformat()
-        rec = {"split": split, "step": int(step), "time": now, **values}
-        with open(self.path, "a", encoding="utf-8") as f:
-            f.write(json.dumps(rec) + "\n")
-        if self.writer is not None:
-            for k, v in values.items():
-                self.writer.add_scalar(f"{split}/{k}", v, step)
-            self.writer.flush()
-
-    def close(self) -> None:
-        if self.writer is not None:
-            self.writer.close()
-
-
 def read_log(run_dir: str | os.PathLike, stage: str) -> list[dict]:
-    """The records of a stage's ``log.jsonl`` (empty when none)."""
-    path = Path(run_dir) / stage / "log.jsonl"
-    if not path.is_file():
-        return []
-    with open(path, encoding="utf-8") as f:
-        return [json.loads(line) for line in f if line.strip()]
+    """The records of a stage's ``log.jsonl`` (empty when none; :class:`RunLog` writes them)."""
+    return read_run_log(Path(run_dir) / stage)
 
 
 # --------------------------------------------------------------------------------------- runner
@@ -499,38 +457,6 @@ class StageResult:
     """Mean training loss terms of the last logged window."""
     val: dict
     """Last validation figures (empty without a validation set)."""
-
-
-def _rng_state(device: torch.device) -> dict:
-    state = {"cpu": torch.random.get_rng_state()}
-    if device.type == "cuda":
-        state["cuda"] = torch.cuda.get_rng_state(device)
-    return state
-
-
-def _set_rng_state(state: dict, device: torch.device) -> None:
-    torch.random.set_rng_state(state["cpu"].cpu())
-    if device.type == "cuda" and "cuda" in state:
-        torch.cuda.set_rng_state(state["cuda"].cpu(), device)
-
-
-def _rank_world() -> tuple[int, int]:
-    """(rank, world size) of the default ``torch.distributed`` process group, (0, 1) without one."""
-    import torch.distributed as dist
-
-    if dist.is_available() and dist.is_initialized():
-        return dist.get_rank(), dist.get_world_size()
-    return 0, 1
-
-
-class _NoLog:
-    """What ranks other than 0 log to: nothing."""
-
-    def scalars(self, split: str, step: int, values: dict[str, float]) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
 
 
 def _config_to_dict(config: StageConfig) -> dict:
@@ -651,7 +577,7 @@ def train_stage(
     else:
         cfg = config or cfg_cls()
 
-    rank, world = _rank_world()
+    rank, world = process_group()
     main = rank == 0
     torch.manual_seed(cfg.seed)
     nets = PerceptionNetworks(net_cfg)
@@ -668,85 +594,40 @@ def train_stage(
     if spe == 0:
         raise ValueError(f"training set of {size} items is smaller than one batch ({cfg.batch_size})"
                          + (f" for each of {world} ranks" if world > 1 else ""))
-    step = 0
     val: dict = {}
+    loop = TrainLoop(
+        {n: nets.network(n) for n in STAGE_NETWORKS[stage]}, opt, sched, device=device, amp=cfg.amp,
+        checkpoint=CheckpointSpec(
+            ckpt_path, kind="perception", stage=stage, config=_config_to_dict(cfg),
+            network_config=net_cfg.to_dict(), every=cfg.checkpoint_every,
+            extra=lambda: {"steps_per_epoch": spe, "dataset_size": size, "val": val},
+        ),
+    )
     if ckpt is not None:
-        if ckpt.get("world_size", 1) != world:
-            raise ValueError(f"{ckpt_path}: checkpoint was trained by {ckpt.get('world_size', 1)} "
-                             f"process(es), this run has {world}; resume with the same number or pass "
-                             f"resume=False")
+        loop.check_world(ckpt)
         if ckpt.get("dataset_size") != size or ckpt.get("steps_per_epoch") != spe:
             raise ValueError(f"{ckpt_path}: checkpoint was trained on {ckpt.get('dataset_size')} items an "
                              f"epoch, this training set gives {size}; pass resume=False to start over")
-        for name in STAGE_NETWORKS[stage]:
-            nets.network(name).load_state_dict(ckpt["networks"][name])
-        opt.load_state_dict(ckpt["optimizer"])
-        if sched is not None and ckpt.get("scheduler") is not None:
-            sched.load_state_dict(ckpt["scheduler"])
-        step, val = int(ckpt["step"]), dict(ckpt.get("val") or {})
-        _set_rng_state(ckpt["rng_ranks"][rank] if world > 1 else ckpt["rng"], device)
+        loop.resume(ckpt)
+        val = dict(ckpt.get("val") or {})
     total = cfg.epochs * spe if cfg.max_steps is None else min(cfg.max_steps, cfg.epochs * spe)
-    if world > 1:
-        from torch.nn.parallel import DistributedDataParallel
-
-        ids = [device.index] if device.type == "cuda" and device.index is not None else None
-        logic.wrapped = {n: DistributedDataParallel(nets.network(n), device_ids=ids)
-                         for n in STAGE_NETWORKS[stage]}  # broadcasts rank 0's weights
-        # 1x1 convolutions' weight gradients [C', C, 1, 1] get strides that differ from the bucket
-        # views' in the size-1 dimensions only: the reducer copies them, nothing is wrong
-        warnings.filterwarnings("ignore", message="Grad strides do not match bucket view strides")
-
-    def save(done: bool) -> None:
-        """Every rank calls it (a multi-process run gathers the RNG states); rank 0 writes."""
-        rng = _rng_state(device)
-        rng_ranks = None
-        if world > 1:
-            rng_ranks = [None] * world
-            torch.distributed.all_gather_object(rng_ranks, rng)
-        if not main:
-            return
-        save_checkpoint(ckpt_path, {
-            "stage": stage, "config": _config_to_dict(cfg), "network_config": net_cfg.to_dict(),
-            "networks": {n: nets.network(n).state_dict() for n in STAGE_NETWORKS[stage]},
-            "optimizer": opt.state_dict(), "scheduler": sched.state_dict() if sched is not None else None,
-            "step": step, "steps_per_epoch": spe, "dataset_size": size, "done": done, "val": val,
-            "rng": rng, "saved_at": _dt.datetime.now(_dt.timezone.utc).isoformat(),
-            **({"world_size": world, "rng_ranks": rng_ranks} if world > 1 else {}),
-        })
-
-    if ckpt is not None and ckpt.get("done") and step >= total:
-        return StageResult(stage, step, True, ckpt_path, {}, val)
-
-    log = RunLog(ckpt_path.parent, tensorboard=cfg.tensorboard, fresh=ckpt is None) if main else _NoLog()
+    if loop.finished(total):
+        return StageResult(stage, loop.step, True, ckpt_path, {}, val)
+    logic.wrapped = loop.wrap()  # the DDP wrappers of a multi-process run
     if val_dataset is None and main:
         warnings.warn(f"stage {stage!r}: no validation set given; training without validation", stacklevel=2)
 
-    validated_at = -1
-
-    def validate() -> dict:
-        nonlocal validated_at
-        validated_at = step
-        if val_dataset is None or not main:
-            return {}
-        v = evaluate(StageLogic(stage, nets, cfg), val_dataset, device=device, max_batches=cfg.val_batches,
-                     batch_size=cfg.batch_size, num_workers=cfg.num_workers, sampler=val_sampler,
-                     seed=cfg.seed)
-        log.scalars("val", step, v)
-        return v
-
-    logic.set_mode(True)
-    sums: dict[str, torch.Tensor] = {}
-    window = 0
-    last_train: dict = {}
     checked = False
-    bar = tqdm(total=total, initial=step, desc=f"train {stage}", disable=not (progress and main),
-               dynamic_ncols=True)
-    try:
-        while step < total:
-            epoch, start = divmod(step, spe)
-            batches = EpochBatchSampler(size, cfg.batch_size, seed=cfg.seed, epoch=epoch, start=start,
-                                        base=sampler, rank=rank, world=world)
-            loader = DataLoader(train_dataset, batch_sampler=batches, num_workers=cfg.num_workers,
+
+    def batches(start: int):
+        """The device batches of steps ``start``, ``start + 1``, ...: each epoch's shard from its batch on."""
+        nonlocal checked
+        step = start
+        while True:
+            epoch, first = divmod(step, spe)
+            order = EpochBatchSampler(size, cfg.batch_size, seed=cfg.seed, epoch=epoch, start=first,
+                                      base=sampler, rank=rank, world=world)
+            loader = DataLoader(train_dataset, batch_sampler=order, num_workers=cfg.num_workers,
                                 pin_memory=device.type == "cuda",
                                 generator=torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch))
             for batch in loader:
@@ -754,41 +635,40 @@ def train_stage(
                 if not checked:
                     check_batch(batch, net_cfg.task_dim)
                     checked = True
-                for k, v in train_step(logic, opt, sched, batch).items():
-                    sums[k] = sums[k] + v if k in sums else v
-                window += 1
-                step += 1
-                bar.update(1)
-                if step % cfg.log_every == 0 or step == total:
-                    if world > 1:  # means over the ranks
-                        keys = sorted(sums)
-                        stacked = torch.stack([sums[k].float() for k in keys])
-                        torch.distributed.all_reduce(stacked)
-                        sums = dict(zip(keys, stacked / world))
-                    last_train = {k: float(v) / window for k, v in sums.items()}
-                    last_train["lr"] = opt.param_groups[0]["lr"]
-                    log.scalars("train", step, last_train)
-                    shown = {k: f"{v:.4g}" for k, v in last_train.items() if k != "lr"}
-                    bar.set_postfix(shown, refresh=False)
-                    sums, window = {}, 0
-                epoch_end = step % spe == 0
-                if (cfg.val_every and step % cfg.val_every == 0) or (cfg.val_every is None and epoch_end):
-                    val = validate()
-                if step % cfg.checkpoint_every == 0 or epoch_end:
-                    save(done=False)
-                if step >= total:
-                    break
-        if validated_at != step:
-            val = validate()
-        save(done=True)
-        if world > 1:
-            torch.distributed.barrier()  # the checkpoint exists before any rank moves on (next stage)
-    finally:
-        bar.close()
-        log.close()
+                yield batch
+            step = (epoch + 1) * spe
+
+    validated_at = -1
+
+    def validate(lp: TrainLoop) -> None:
+        nonlocal validated_at, val
+        validated_at = lp.step
+        val = {}
+        if val_dataset is None or not main:
+            return
+        val = evaluate(StageLogic(stage, nets, cfg), val_dataset, device=device, max_batches=cfg.val_batches,
+                       batch_size=cfg.batch_size, num_workers=cfg.num_workers, sampler=val_sampler,
+                       seed=cfg.seed)
+        lp.log.scalars("val", lp.step, val)
+
+    def after_step(lp: TrainLoop) -> None:
+        epoch_end = lp.step % spe == 0
+        if (cfg.val_every and lp.step % cfg.val_every == 0) or (cfg.val_every is None and epoch_end):
+            validate(lp)
+
+    def finish(lp: TrainLoop) -> None:
+        if validated_at != lp.step:
+            validate(lp)
+
+    logic.set_mode(True)
+    result = loop.run(
+        lambda batch, _step: logic.losses(batch), batches, total, log_dir=ckpt_path.parent,
+        tensorboard=cfg.tensorboard, log_every=cfg.log_every, progress=progress, desc=f"train {stage}",
+        save_at=lambda step: step % spe == 0, after_step=after_step, finish=finish,
+    )
     if progress and main and val:
         tqdm.write(f"{stage}: validation " + ", ".join(f"{k}={v:.4g}" for k, v in val.items()))
-    return StageResult(stage, step, True, ckpt_path, last_train, val)
+    return StageResult(stage, result.step, True, ckpt_path, result.train, val)
 
 
 def train_perception(

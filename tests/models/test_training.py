@@ -83,8 +83,8 @@ def test_checkpoints_carry_config_and_round_trip(trained_run, tmp_path):
                 assert torch.equal(loaded[k], v), (stage, name, k)
     # a payload survives save -> load unchanged, and no temporary file is left behind
     path = tmp_path / "x" / "last.pt"
-    payload = {"stage": "a1", "config": {"lr": 0.1}, "network_config": {}, "networks": {"w": torch.arange(3)},
-               "step": 7}
+    payload = {"kind": "perception", "stage": "a1", "config": {"lr": 0.1}, "network_config": {},
+               "networks": {"w": torch.arange(3)}, "step": 7}
     save_checkpoint(path, payload)
     back = load_checkpoint(path)
     assert back["step"] == 7 and torch.equal(back["networks"]["w"], torch.arange(3))
@@ -148,7 +148,7 @@ def test_corrupt_truncated_foreign_checkpoints_error(trained_run, tmp_path):
     with pytest.raises(CheckpointError, match="not a readable checkpoint"):
         load_checkpoint(path)
     torch.save({"state_dict": {"w": torch.zeros(2)}}, path)  # foreign torch file
-    with pytest.raises(CheckpointError, match="not a dualwarp perception checkpoint"):
+    with pytest.raises(CheckpointError, match="not a dualwarp checkpoint"):
         load_checkpoint(path)
     good = load_checkpoint(src)
     torch.save({**good, "format_version": FORMAT_VERSION + 1}, path)  # newer format
@@ -336,6 +336,7 @@ def _ddp_worker(rank: int, world: int, init_file: str, root: str) -> None:
 
     import torch.distributed as dist
 
+    import dualwarp.models.loop as lp
     import dualwarp.models.training as tr
 
     torch.set_num_threads(1)
@@ -343,7 +344,7 @@ def _ddp_worker(rank: int, world: int, init_file: str, root: str) -> None:
     dist.init_process_group("gloo", init_method=f"file://{init_file}", rank=rank, world_size=world)
     try:
         saves, created = [], []
-        real_save = tr.save_checkpoint
+        real_save = lp.save_checkpoint  # the training loop writes every checkpoint
 
         def counted_save(path, payload):
             saves.append([Path(path).parent.parent.name, int(payload["step"])])
@@ -354,7 +355,7 @@ def _ddp_worker(rank: int, world: int, init_file: str, root: str) -> None:
                 super().__init__(*a, **k)
                 created.append(self)
 
-        tr.save_checkpoint, tr.PerceptionNetworks = counted_save, Recorded
+        lp.save_checkpoint, tr.PerceptionNetworks = counted_save, Recorded
         root = Path(root)
         data = _tiny()
         cfg = M2CriticProposalConfig(epochs=2, batch_size=8, log_every=2, checkpoint_every=3,
