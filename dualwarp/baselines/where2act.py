@@ -17,8 +17,8 @@ one backbone serves the three heads (the paper does not give M-Where2Act's backb
 from __future__ import annotations
 
 import copy
-import datetime as _dt
 import os
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -27,19 +27,20 @@ import torch.nn.functional as F
 from torch import nn
 
 from dualwarp.config import check_at_least
-from dualwarp.models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from dualwarp.models.checkpoint import CheckpointError, load_checkpoint
 from dualwarp.models.inference import draw_from_top
+from dualwarp.models.loop import CheckpointSpec, TrainLoop
 from dualwarp.models.losses import critic_bce_loss, l1_loss, proposal_loss
 from dualwarp.models.networks import NetworkConfig, SplitLinear
 from dualwarp.models.pointnet2 import PointNet2SSG, gather_points
-from dualwarp.models.training import batch_to_device
+from dualwarp.models.training import device_batches
 from dualwarp.rotation import normalize_6d
 
 STAGE = "m-where2act"
 """Checkpoint stage name of the baseline."""
 
-__all__ = ["STAGE", "MWhere2Act", "Where2ActProposalConfig", "Where2ActTrainConfig", "load_where2act",
-           "propose_where2act", "train_where2act"]
+__all__ = ["STAGE", "MWhere2Act", "Where2ActBatches", "Where2ActProposalConfig", "Where2ActTrainConfig",
+           "load_where2act", "propose_where2act", "train_where2act"]
 
 
 class MWhere2Act(nn.Module):
@@ -155,12 +156,73 @@ class Where2ActTrainConfig:
     """Proposals the affordance target averages the critic over."""
     seed: int = 0
     """Seed of the batch order and initialisation."""
+    log_every: int = 50
+    """Log the mean losses every this many steps (to ``log.jsonl`` beside the checkpoint)."""
+    checkpoint_every: int = 500
+    """Write the (unfinished) checkpoint every this many steps, so that a killed run resumes."""
+    tensorboard: bool = False
+    """Also log to tensorboard (``tb`` beside the checkpoint) when it is installed."""
 
     def __post_init__(self):
         check_at_least(self, 0, "steps", "affordance_steps")
-        check_at_least(self, 1, "batch_size", "proposals")
+        check_at_least(self, 1, "batch_size", "proposals", "log_every", "checkpoint_every")
         if not self.lr > 0:
             raise ValueError(f"Where2ActTrainConfig.lr must be positive, got {self.lr}")
+
+
+# Settings a resumed training may change (the rest must equal the checkpoint's).
+RESUMABLE_FIELDS = ("log_every", "checkpoint_every", "tensorboard")
+
+
+class Where2ActBatches:
+    """M-Where2Act's batch order from any step on (a :class:`dualwarp.models.loop.TrainLoop` source).
+
+    Epochs of a shuffle drawn from one generator seeded with ``seed`` (or, with ``sampler``, of its
+    order, the same every epoch: it is not told the epoch), ``batch_size`` items a batch, the last
+    partial batch dropped when the set holds a full one.
+
+    The generator gives exactly what the ``DataLoader(shuffle=True, generator=g)`` this replaces drew
+    from it: per epoch an int64 (the loader's worker seed), the permutation, and after the last batch
+    one more permutation (``RandomSampler``'s remainder); with a sampler that loader had no
+    generator and drew its int64 from the global one, and so does this, so that runs train as
+    before. Asked for the batches from step ``start``, it replays the draws of the epochs before
+    (reading no data) and starts within the epoch at ``start``'s batch.
+    """
+
+    def __init__(self, dataset: torch.utils.data.Dataset, batch_size: int, *, seed: int,
+                 device: torch.device, sampler: torch.utils.data.Sampler | None = None):
+        self.dataset, self.batch_size, self.seed, self.device = dataset, batch_size, seed, device
+        self.sampler = sampler
+        self.size = len(sampler) if sampler is not None else len(dataset)
+        drop_last = len(dataset) >= batch_size
+        self.per_epoch = self.size // batch_size if drop_last else -(-self.size // batch_size)
+        if self.per_epoch == 0:
+            raise ValueError(f"train_where2act: {self.size} sampled items give no batch of {batch_size}")
+
+    def __call__(self, start: int):
+        g = torch.Generator().manual_seed(self.seed)
+        epoch, skip = divmod(start, self.per_epoch)
+        if self.sampler is None:
+            for _ in range(epoch):  # the generator's draws of the epochs before
+                self._shuffle(g)
+                torch.randperm(self.size, generator=g)
+        bs = self.batch_size
+        while True:
+            if self.sampler is None:
+                order = self._shuffle(g)
+            else:
+                if skip == 0:  # (a run resumed within an epoch made this draw before its checkpoint)
+                    torch.empty((), dtype=torch.int64).random_()
+                order = torch.as_tensor(list(self.sampler), dtype=torch.int64)
+            lists = [order[i * bs:(i + 1) * bs].tolist() for i in range(skip, self.per_epoch)]
+            yield from device_batches(self.dataset, lists, device=self.device, seed=self.seed)
+            skip = 0
+            if self.sampler is None:
+                torch.randperm(self.size, generator=g)  # RandomSampler's remainder
+
+    def _shuffle(self, g: torch.Generator) -> torch.Tensor:
+        torch.empty((), dtype=torch.int64).random_(generator=g)  # the loader's worker seed
+        return torch.randperm(self.size, generator=g)
 
 
 def train_where2act(
@@ -171,63 +233,75 @@ def train_where2act(
     network_config: NetworkConfig | None = None,
     device: str | torch.device = "cpu",
     sampler: torch.utils.data.Sampler | None = None,
+    progress: bool = False,
 ) -> Path:
-    """Train M-Where2Act on an interaction dataset and write its checkpoint atomically.
+    """Train M-Where2Act on an interaction dataset, writing its checkpoint atomically as it goes.
+
+    The training runs on :class:`dualwarp.models.loop.TrainLoop`: an unfinished checkpoint (a killed
+    run) resumes where it stopped, the mean losses go to ``log.jsonl`` beside the checkpoint.
 
     Args:
         dataset: items in the training batch contract (e.g.
             :class:`dualwarp.data.dataset.InteractionDataset`).
-        out: checkpoint file to write (``save_checkpoint`` format, stage :data:`STAGE`); an existing
-            finished checkpoint is kept and returned.
+        out: checkpoint file to write (kind ``"where2act"``, stage :data:`STAGE`); an existing
+            finished checkpoint is kept and returned, an unfinished one resumed (or started over,
+            with a warning, when its settings, network sizes or item count differ).
         config: training settings.
         network_config: sizes (default :class:`NetworkConfig` of the dataset's task).
         device: torch device.
         sampler: optional index sampler (e.g. :class:`dualwarp.data.dataset.BalancedSampler`).
+        progress: show a tqdm bar.
 
     Returns:
         The checkpoint path.
     """
     out = Path(out)
     cfg = config or Where2ActTrainConfig()
-    if out.is_file():
-        ckpt = load_checkpoint(out, stage=STAGE)
-        if ckpt.get("done"):
-            return out
+    ckpt = load_checkpoint(out, kind="where2act", stage=STAGE) if out.is_file() else None
+    if ckpt is not None and ckpt["done"]:
+        return out
     torch.manual_seed(cfg.seed)
     device = torch.device(device)
     nc = network_config or NetworkConfig(task=getattr(dataset, "task", "pushing"))
     model = MWhere2Act(nc).to(device).train()
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    g = torch.Generator().manual_seed(cfg.seed)
-    loader = torch.utils.data.DataLoader(
-        dataset, batch_size=cfg.batch_size, drop_last=len(dataset) >= cfg.batch_size,
-        sampler=sampler, shuffle=sampler is None, generator=g if sampler is None else None,
-        pin_memory=device.type == "cuda")
-    step, total = 0, cfg.steps + cfg.affordance_steps
-    last: dict[str, float] = {}
-    while step < total:
-        for batch in loader:
-            batch = batch_to_device(batch, device)
-            losses = model.losses(batch, proposals=cfg.proposals, affordance=step >= cfg.steps)
-            opt.zero_grad(set_to_none=True)
-            losses["total"].backward()
-            opt.step()
-            step += 1
-            if step >= total:
-                last = {k: float(v.detach()) for k, v in losses.items()}
-                break
-    save_checkpoint(out, {
-        "stage": STAGE, "config": asdict(cfg), "network_config": nc.to_dict(),
-        "networks": {STAGE: model.state_dict()}, "step": step, "done": True, "last_losses": last,
-        "saved_at": _dt.datetime.now(_dt.timezone.utc).isoformat(),
-    })
+    batches = Where2ActBatches(dataset, cfg.batch_size, seed=cfg.seed, device=device, sampler=sampler)
+    loop = TrainLoop({STAGE: model}, opt, device=device, distributed=False, checkpoint=CheckpointSpec(
+        out, kind="where2act", stage=STAGE, config=asdict(cfg), network_config=nc.to_dict(),
+        every=cfg.checkpoint_every, extra=lambda: {"dataset_size": batches.size}))
+    if ckpt is not None:
+        why = _cannot_resume(ckpt, cfg, nc, batches.size)
+        if why:
+            warnings.warn(f"{out}: {why}; training M-Where2Act from the start", stacklevel=2)
+        else:
+            loop.resume(ckpt)
+
+    def loss(batch: dict, step: int) -> dict[str, torch.Tensor]:
+        return model.losses(batch, proposals=cfg.proposals, affordance=step >= cfg.steps)
+
+    loop.run(loss, batches, cfg.steps + cfg.affordance_steps, log_dir=out.parent, tensorboard=cfg.tensorboard,
+             log_every=cfg.log_every, progress=progress, desc="train m-where2act")
     return out
+
+
+def _cannot_resume(ckpt: dict, cfg: Where2ActTrainConfig, nc: NetworkConfig, size: int) -> str | None:
+    """Why an unfinished checkpoint cannot continue with these settings (None: it can)."""
+    saved, given = ckpt["config"], asdict(cfg)
+    changed = sorted(k for k in set(saved) | set(given)
+                     if k not in RESUMABLE_FIELDS and saved.get(k) != given.get(k))
+    if changed:
+        return f"the checkpoint's settings differ in {changed}"
+    if NetworkConfig.from_dict(ckpt["network_config"]).architecture() != nc.architecture():
+        return "the checkpoint's network config differs"
+    if ckpt.get("dataset_size") != size:
+        return f"the checkpoint was trained on {ckpt.get('dataset_size')} items an epoch, not {size}"
+    return None
 
 
 def load_where2act(path: str | os.PathLike, *, device: str | torch.device = "cpu") -> MWhere2Act:
     """The trained baseline from its checkpoint (raises :class:`CheckpointError` if unusable)."""
-    ckpt = load_checkpoint(path, stage=STAGE)
-    if not ckpt.get("done"):
+    ckpt = load_checkpoint(path, kind="where2act", stage=STAGE)
+    if not ckpt["done"]:
         raise CheckpointError(f"{path}: M-Where2Act training has not finished")
     model = MWhere2Act(NetworkConfig.from_dict(ckpt["network_config"]))
     try:

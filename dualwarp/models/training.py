@@ -237,6 +237,17 @@ def batch_to_device(batch: dict, device: torch.device) -> dict:
     return out
 
 
+def device_batches(dataset: Dataset, batch_sampler, *, device: torch.device, num_workers: int = 0,
+                   seed: int = 0):
+    """The batches of ``batch_sampler``'s index lists: collated by a DataLoader (``num_workers``
+    processes, pinned memory on CUDA; its worker seed from a generator seeded with ``seed``, not
+    the global one) and moved to ``device`` (:func:`batch_to_device`)."""
+    loader = DataLoader(dataset, batch_sampler=batch_sampler, num_workers=num_workers,
+                        pin_memory=device.type == "cuda", generator=torch.Generator().manual_seed(seed))
+    for batch in loader:
+        yield batch_to_device(batch, device)
+
+
 class EpochBatchSampler(Sampler):
     """Full batches of one epoch's item order, starting at batch ``start``.
 
@@ -627,11 +638,8 @@ def train_stage(
             epoch, first = divmod(step, spe)
             order = EpochBatchSampler(size, cfg.batch_size, seed=cfg.seed, epoch=epoch, start=first,
                                       base=sampler, rank=rank, world=world)
-            loader = DataLoader(train_dataset, batch_sampler=order, num_workers=cfg.num_workers,
-                                pin_memory=device.type == "cuda",
-                                generator=torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch))
-            for batch in loader:
-                batch = batch_to_device(batch, device)
+            for batch in device_batches(train_dataset, order, device=device, num_workers=cfg.num_workers,
+                                        seed=cfg.seed * 1_000_003 + epoch):
                 if not checked:
                     check_batch(batch, net_cfg.task_dim)
                     checked = True
@@ -718,6 +726,6 @@ __all__ = [
     "STAGE_CONFIGS", "STAGE_NETWORKS", "STAGE_TEACHERS",
     "EpochBatchSampler", "M1AffordanceConfig", "M1CriticProposalConfig", "M2AffordanceConfig",
     "M2CriticProposalConfig", "RunLog", "StageConfig", "StageLogic", "StageResult", "check_batch",
-    "default_stage_config", "estimate_total_steps", "evaluate", "load_stage_networks", "make_optimizer",
-    "read_log", "train_perception", "train_stage", "train_step",
+    "default_stage_config", "device_batches", "estimate_total_steps", "evaluate", "load_stage_networks",
+    "make_optimizer", "read_log", "train_perception", "train_stage", "train_step",
 ]
