@@ -27,7 +27,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from dualwarp.io import atomic_file
+from dualwarp.models.checkpoint import CheckpointError, checkpoint_payload, load_checkpoint, save_checkpoint
+from dualwarp.models.loop import TrainLoop
 from dualwarp.models.pointnet2 import PointNet2Config, PointNet2SSG
 from dualwarp.rotation import rotation_to_6d
 from dualwarp.tasks import get_task
@@ -47,7 +48,6 @@ __all__ = [
     "train_prior",
 ]
 
-PRIOR_FORMAT = "dualwarp.rl.prior"
 PARK_HEIGHT = 2.0
 """Height [m] above the object's origin where the idle second gripper of a single-gripper trial waits."""
 
@@ -347,86 +347,82 @@ def train_prior(
     gd = torch.Generator(device=dev).manual_seed(cfg.seed)
     positives = int(data.label.sum())
     pos_weight = torch.tensor(max(1.0, (data.count - positives) / max(positives, 1)), device=dev)
-    prior.train()
-    opt = torch.optim.Adam(prior.critic_backbone.parameters(), lr=cfg.lr)
-    opt.add_param_group({"params": prior.critic_head.parameters()})
-    critic_loss = affordance_loss = float("nan")
-    for _ in range(cfg.critic_epochs):
-        for batch in torch.randperm(data.count, generator=g).split(cfg.batch_size):
-            if batch.numel() < 2:
-                continue  # BatchNorm needs two samples
-            pts = data.points[batch].to(dev)
-            logit = prior.critic_logits(
-                pts, data.index[batch].to(dev)[:, None], data.rot6d[batch].to(dev)[:, None]
-            )
-            loss = F.binary_cross_entropy_with_logits(
-                logit[:, 0], data.label[batch].to(dev).float(), pos_weight=pos_weight
-            )
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            critic_loss = loss.detach()
-    opt = torch.optim.Adam(prior.affordance_backbone.parameters(), lr=cfg.lr)
-    opt.add_param_group({"params": prior.affordance_head.parameters()})
+    # an epoch: the trials shuffled by g, in batches; BatchNorm needs two samples, so a last batch
+    # of one is left out
+    usable = sum(len(b) >= 2 for b in torch.arange(data.count).split(cfg.batch_size))
+
+    def batches(epochs: int):
+        for _ in range(epochs):
+            for batch in torch.randperm(data.count, generator=g).split(cfg.batch_size):
+                if batch.numel() >= 2:
+                    yield batch
+
+    def critic_loss(batch: torch.Tensor, _step: int) -> dict[str, torch.Tensor]:
+        pts, index, rot = data.points[batch].to(dev), data.index[batch].to(dev), data.rot6d[batch].to(dev)
+        logit = prior.critic_logits(pts, index[:, None], rot[:, None])
+        label = data.label[batch].to(dev).float()
+        return {"total": F.binary_cross_entropy_with_logits(logit[:, 0], label, pos_weight=pos_weight)}
+
     K, n = cfg.affordance_points, cfg.affordance_orientations
     best = max(1, n // 4)
-    for _ in range(cfg.affordance_epochs):
-        for batch in torch.randperm(data.count, generator=g).split(cfg.batch_size):
-            if batch.numel() < 2:
-                continue
-            pts, nrm = data.points[batch].to(dev), data.normals[batch].to(dev)
-            Bb, N = pts.shape[:2]
-            idx = torch.randint(N, (Bb, K), generator=gd, device=dev)
-            rows = torch.arange(Bb, device=dev)[:, None]
-            normals = nrm[rows, idx].reshape(-1, 3).repeat_interleave(n, dim=0)
-            rot = rotation_to_6d(sample_orientations(normals, generator=gd)).reshape(Bb, K * n, 6)
-            with torch.no_grad():
-                prior.critic_backbone.eval()
-                prior.critic_head.eval()
-                c = torch.sigmoid(prior.critic_logits(pts, idx.repeat_interleave(n, dim=1), rot))
-                target = c.reshape(Bb, K, n).topk(best, dim=-1).values.mean(-1)
-            prior.affordance_backbone.train()
-            pred = torch.sigmoid(prior.affordance_logits(pts))[rows, idx]
-            loss = (pred - target).abs().mean()
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            affordance_loss = loss.detach()
+
+    def affordance_loss(batch: torch.Tensor, _step: int) -> dict[str, torch.Tensor]:
+        pts, nrm = data.points[batch].to(dev), data.normals[batch].to(dev)
+        Bb, N = pts.shape[:2]
+        idx = torch.randint(N, (Bb, K), generator=gd, device=dev)
+        rows = torch.arange(Bb, device=dev)[:, None]
+        normals = nrm[rows, idx].reshape(-1, 3).repeat_interleave(n, dim=0)
+        rot = rotation_to_6d(sample_orientations(normals, generator=gd)).reshape(Bb, K * n, 6)
+        with torch.no_grad():
+            prior.critic_backbone.eval()
+            prior.critic_head.eval()
+            c = torch.sigmoid(prior.critic_logits(pts, idx.repeat_interleave(n, dim=1), rot))
+            target = c.reshape(Bb, K, n).topk(best, dim=-1).values.mean(-1)
+        prior.affordance_backbone.train()
+        pred = torch.sigmoid(prior.affordance_logits(pts))[rows, idx]
+        return {"total": (pred - target).abs().mean()}
+
+    prior.train()
+    last = {}
+    for name, loss, epochs in (("critic", critic_loss, cfg.critic_epochs),
+                               ("affordance", affordance_loss, cfg.affordance_epochs)):
+        backbone, head = getattr(prior, f"{name}_backbone"), getattr(prior, f"{name}_head")
+        opt = torch.optim.Adam(backbone.parameters(), lr=cfg.lr)
+        opt.add_param_group({"params": head.parameters()})
+        loop = TrainLoop({f"{name}_backbone": backbone, f"{name}_head": head}, opt, device=dev,
+                         distributed=False)
+        last[name] = loop.run(loss, batches(epochs), epochs * usable, desc=f"prior {name}").last
     prior.eval()
     return {
-        "critic_loss": float(critic_loss),
-        "affordance_loss": float(affordance_loss),
+        "critic_loss": last["critic"].get("total", float("nan")),
+        "affordance_loss": last["affordance"].get("total", float("nan")),
         "positive_rate": positives / data.count,
     }
 
 
 # ----------------------------------------------------------------------------- checkpoints
 def save_prior(path: str | os.PathLike, prior: SingleGripperPrior, *, info: dict | None = None) -> Path:
-    """Write the prior's weights and sizes to ``path`` atomically."""
-    path = Path(path)
-    payload = {
-        "format": PRIOR_FORMAT,
-        "version": 1,
-        **prior.describe(),
-        "state_dict": {k: v.detach().cpu() for k, v in prior.state_dict().items()},
-        "info": dict(info or {}),
-    }
-    with atomic_file(path, "wb") as f:
-        torch.save(payload, f)
-    return path
+    """Write the prior's weights and sizes to ``path`` atomically: a checkpoint of kind ``"prior"``
+    (:mod:`dualwarp.models.checkpoint`), ``info`` stored with it."""
+    return save_checkpoint(path, checkpoint_payload(
+        kind="prior", stage="prior", config={},
+        network_config={"backbone": prior.backbone_config.to_dict(), "hidden_dim": prior.hidden_dim},
+        networks={"prior": {k: v.detach().cpu() for k, v in prior.state_dict().items()}},
+        step=0, done=True, info=dict(info or {}),
+    ))
 
 
 def load_prior(path: str | os.PathLike, *, device: str | torch.device = "cpu") -> SingleGripperPrior:
-    """Read a prior written by :func:`save_prior` (``weights_only``; clear errors on anything else)."""
+    """Read a prior written by :func:`save_prior` (or by its older format, ``"dualwarp.rl.prior"``
+    version 1); ``weights_only``, clear errors on anything else."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no prior checkpoint (write one with save_prior)")
     try:
-        d = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001 - any unreadable file is reported the same way
-        raise ValueError(f"{path}: not a readable prior checkpoint ({e})") from e
-    if not isinstance(d, dict) or d.get("format") != PRIOR_FORMAT or d.get("version") != 1:
-        raise ValueError(f"{path}: not a {PRIOR_FORMAT} version 1 checkpoint")
-    prior = SingleGripperPrior(PointNet2Config.from_dict(d["backbone"]), hidden_dim=d["hidden_dim"])
-    prior.load_state_dict(d["state_dict"])
+        d = load_checkpoint(path, kind="prior")
+    except CheckpointError as e:
+        raise ValueError(f"not a readable prior checkpoint: {e}") from e
+    sizes = d["network_config"]
+    prior = SingleGripperPrior(PointNet2Config.from_dict(sizes["backbone"]), hidden_dim=sizes["hidden_dim"])
+    prior.load_state_dict(d["networks"]["prior"])
     return prior.to(device).eval()
