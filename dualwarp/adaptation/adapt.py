@@ -9,20 +9,21 @@ One round:
    the collection's (positive: the pair succeeded and neither gripper alone did);
 4. C2 is fine-tuned with BCE on all proposals executed so far (every round's buffer), then A2,
    C1 and A1 are re-distilled from the updated C2 (the training stages' own losses,
-   :class:`dualwarp.models.training.StageLogic`) on the same states.
+   :class:`dualwarp.models.training.StageLogic`) on the same states; each of the four is a run
+   of the shared training loop (:class:`dualwarp.models.loop.TrainLoop`).
 
-Outputs (``out_dir``): ``state.pt`` (all six networks plus the round count, written atomically
-after each round: a round is done exactly when it is in there, so a killed run repeats at most
-the round it was in), ``rounds/round_XXXX.pt`` (the executed proposals of each round, the
-replay buffer), ``<stage>/last.pt`` for every training stage (so the adapted networks load with
-:func:`dualwarp.models.inference.load_perception` and evaluate as "Ours"), and ``log.jsonl``.
+Outputs (``out_dir``): ``state.pt`` (a checkpoint of kind ``"adaptation"``: all six networks, the
+round count as ``step``, written atomically after each round: a round is done exactly when it is
+in there, so a killed run repeats at most the round it was in), ``rounds/round_XXXX.pt`` (the
+executed proposals of each round, the replay buffer), ``<stage>/last.pt`` for every training stage
+(so the adapted networks load with :func:`dualwarp.models.inference.load_perception` and evaluate
+as "Ours"), and ``log.jsonl`` (a record a round, split ``"round"``, through
+:class:`dualwarp.models.loop.RunLog`).
 """
 
 from __future__ import annotations
 
-import datetime as _dt
 import io
-import json
 import os
 import time
 from dataclasses import asdict, dataclass, field
@@ -36,11 +37,13 @@ from dualwarp.config import fields_of
 from dualwarp.io import write_atomic
 from dualwarp.models.checkpoint import (
     CheckpointError,
+    checkpoint_payload,
     load_checkpoint,
     save_checkpoint,
     stage_checkpoint_path,
 )
 from dualwarp.models.inference import ProposalConfig
+from dualwarp.models.loop import RunLog, TrainLoop, rng_state, set_rng_state
 from dualwarp.rotation import rotation_to_6d
 from dualwarp.tasks import TaskConfig, get_task
 
@@ -123,9 +126,7 @@ def adaptation_rounds_done(out_dir: str | os.PathLike) -> int:
     path = Path(out_dir) / STATE_NAME
     if not path.is_file():
         return 0
-    return int(load_checkpoint(path, stage="adaptation")["step"])
-
-
+    return int(load_checkpoint(path, kind="adaptation", stage="adaptation")["step"])
 
 
 class _Buffer(torch.utils.data.Dataset):
@@ -149,6 +150,20 @@ def _batches(dataset: _Buffer, steps: int, batch_size: int, seed: int, device: t
     for _ in range(steps):
         idx = torch.randint(n, (bs,), generator=g)
         yield {k: v[idx].to(device) for k, v in dataset.data.items()}
+
+
+def _finetune_loss(logic, net: torch.nn.Module, term: str | None):
+    """The loss of one fine-tuning run: C2's BCE on the executed proposals (``term`` None), else
+    ``term`` of the stage's losses (a distillation from the updated teachers)."""
+    from dualwarp.models.losses import critic_bce_loss
+
+    def loss(b: dict, _step: int) -> dict[str, torch.Tensor]:
+        if term is None:
+            logits = net(b["pcs"], b["task"], b["p2_index"], b["p2"], b["R2"], b["p1"], b["R1"])
+            return {"total": critic_bce_loss(logits, b["success"])}
+        return {"total": logic.losses(b)[term]}
+
+    return loss
 
 
 def adapt(
@@ -181,7 +196,6 @@ def adapt(
         CheckpointError: a training stage or the adaptation state is missing or unusable.
     """
     from dualwarp.models.inference import load_perception, propose
-    from dualwarp.models.losses import critic_bce_loss
     from dualwarp.models.training import STAGE_NETWORKS, STAGES, StageLogic, default_stage_config
     from dualwarp.sensing.camera import CameraConfig
     from dualwarp.sim.engine import TrialActions
@@ -198,12 +212,14 @@ def adapt(
     done = 0
     history: list[float] = []
     if state_path.is_file():
-        state = load_checkpoint(state_path, stage="adaptation", map_location=device)
+        state = load_checkpoint(state_path, kind="adaptation", stage="adaptation", map_location=device)
         saved = AdaptationConfig(**state["config"])
         cfg = AdaptationConfig(**{**asdict(saved), "rounds": cfg.rounds})
         nets.load_state_dict(state["networks"]["all"])
         done = int(state["step"])
         history = list(state.get("proposal_positive_rate", []))
+        if state["rng"] is not None:  # the proposal noise of the distillations goes on as in one call
+            set_rng_state(state["rng"], torch.device(device))
     if catalog is None:
         from dualwarp.scenes.catalog import Catalog
 
@@ -219,6 +235,7 @@ def adapt(
     camera = CameraConfig(width=cfg.image_size, height=cfg.image_size)
     pcfg = ProposalConfig(**cfg.proposal)
     (out_dir / "rounds").mkdir(parents=True, exist_ok=True)
+    log = RunLog(out_dir, tensorboard=False)
     while done < cfg.rounds:
         t0 = time.perf_counter()
         if scenes is None:
@@ -273,34 +290,26 @@ def adapt(
                 logic = StageLogic(stage, nets, stage_cfg.get(stage, default_stage_config(stage)))
                 logic.set_mode(True)
                 net = nets.network(net_name)
-                opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-                last = None
-                for b in _batches(data, steps, cfg.batch_size, _seed(cfg.seed, done, k), dev):
-                    if term is None:
-                        logits = net(b["pcs"], b["task"], b["p2_index"], b["p2"], b["R2"], b["p1"], b["R1"])
-                        loss = critic_bce_loss(logits, b["success"])
-                    else:
-                        loss = logic.losses(b)[term]
-                    opt.zero_grad(set_to_none=True)
-                    loss.backward()
-                    opt.step()
-                    last = loss.detach()
-                losses[f"{net_name}_loss"] = float(last) if last is not None else float("nan")
+                loop = TrainLoop({net_name: net}, torch.optim.Adam(net.parameters(), lr=cfg.lr), device=dev,
+                                 distributed=False)
+                batches = _batches(data, steps, cfg.batch_size, _seed(cfg.seed, done, k), dev)
+                result = loop.run(_finetune_loss(logic, net, term), batches, steps, desc=f"adapt {net_name}")
+                losses[f"{net_name}_loss"] = result.last["total"]
         nets.eval()
         done += 1
         rounds_run += 1
-        save_checkpoint(state_path, {
-            "stage": "adaptation", "config": asdict(cfg), "network_config": nets.config.to_dict(),
-            "networks": {"all": nets.state_dict()}, "step": done, "proposal_positive_rate": history,
-            "saved_at": _dt.datetime.now(_dt.timezone.utc).isoformat(),
-        })
+        save_checkpoint(state_path, checkpoint_payload(
+            kind="adaptation", stage="adaptation", config=asdict(cfg), network_config=nets.config.to_dict(),
+            networks={"all": nets.state_dict()}, step=done, done=done >= cfg.rounds, rng=rng_state(dev),
+            proposal_positive_rate=history,
+        ))
         line = {"round": done - 1, "states": int(part["success"].numel()), "proposal_positive_rate": rate,
                 "buffer": len(data), "seconds": time.perf_counter() - t0, **losses}
-        with open(out_dir / "log.jsonl", "a", encoding="utf-8") as f:
-            f.write(json.dumps(line) + "\n")
+        log.scalars("round", done, line)
         if progress:
             print(f"adapt {task} round {done}/{cfg.rounds}: positives {rate:.3f} of {line['states']} "
                   f"proposals, {line['seconds']:.1f} s", flush=True)
+    log.close()
     _export_stages(nets, perception_dir, out_dir, done, STAGES, STAGE_NETWORKS)
     return AdaptationSummary(done, rounds_run, history, time.perf_counter() - start, out_dir)
 
@@ -311,10 +320,9 @@ def _export_stages(nets, perception_dir, out_dir: Path, rounds: int, stages, sta
         src = load_checkpoint(stage_checkpoint_path(perception_dir, stage), stage=stage)
         path = stage_checkpoint_path(out_dir, stage)
         path.parent.mkdir(parents=True, exist_ok=True)
-        save_checkpoint(path, {
-            "stage": stage, "config": src["config"], "network_config": nets.config.to_dict(),
-            "networks": {n: nets.network(n).state_dict() for n in stage_networks[stage]},
-            "step": int(src["step"]), "done": True, "adaptation_rounds": rounds,
-            "source": str(Path(perception_dir).resolve()),
-            "saved_at": _dt.datetime.now(_dt.timezone.utc).isoformat(),
-        })
+        save_checkpoint(path, checkpoint_payload(
+            kind="perception", stage=stage, config=src["config"], network_config=nets.config.to_dict(),
+            networks={n: nets.network(n).state_dict() for n in stage_networks[stage]},
+            step=int(src["step"]), done=True, adaptation_rounds=rounds,
+            source=str(Path(perception_dir).resolve()),
+        ))
