@@ -14,6 +14,7 @@ from dualwarp.models.pointnet2 import PointNet2Config
 from dualwarp.models.synthetic import SyntheticPairDataset
 from dualwarp.models.training import default_stage_config, train_perception
 from tests.evaluation.conftest import eval_catalog
+from tests.models.test_loop import check_common_checkpoint
 
 torch.set_num_threads(1)
 
@@ -46,6 +47,11 @@ def test_rounds_update_the_networks_and_resume(trained):
     out = root / "adapt"
     s1 = adapt(root / "train", out, task="pushing", config=cfg, catalog=catalog, device="cpu", progress=False)
     assert s1.rounds_done == 1 and s1.rounds_run == 1 and adaptation_rounds_done(out) == 1
+    # the adaptation state and the exported stages are checkpoints of the one format
+    state = check_common_checkpoint(out / "state.pt", "adaptation")
+    assert state["step"] == 1 and state["done"] and set(state["networks"]) == {"all"}
+    assert state["rng"] is not None
+    assert check_common_checkpoint(out / "a1" / "last.pt", "perception")["adaptation_rounds"] == 1
     before = load_perception(root / "train")
     after = load_perception(out)  # loads as a training run ("Ours")
     for name in ("c2", "a2", "c1", "a1"):

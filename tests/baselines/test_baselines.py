@@ -190,3 +190,61 @@ def test_where2act_trains_checkpoints_and_proposes_valid_pairs(tmp_path):
     batch = torch.utils.data.default_collate([data[i] for i in range(8)])
     losses = model.losses(batch, proposals=3)
     assert torch.isfinite(losses["total"]) and "affordance_l1" in losses
+
+
+def _killed_where2act(tmp_path, monkeypatch, cfg, *, kill: int, sampler=None):
+    """Train M-Where2Act into ``tmp_path / 'last.pt'``, killed during step ``kill + 1``."""
+    real, calls = MWhere2Act.losses, []
+
+    def dying(self, *args, **kwargs):
+        if len(calls) == kill:
+            raise KeyboardInterrupt("killed")
+        calls.append(1)
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(MWhere2Act, "losses", dying)
+    with pytest.raises(KeyboardInterrupt):
+        train_where2act(_w2a_data(), tmp_path / "last.pt", config=cfg, network_config=_small_config(),
+                        sampler=sampler)
+    monkeypatch.setattr(MWhere2Act, "losses", real)
+    return tmp_path / "last.pt"
+
+
+def _w2a_data():
+    return SyntheticPairDataset(40, num_clouds=4, num_points=64, seed=3)  # 2 batches of 16 an epoch
+
+
+@pytest.mark.parametrize("use_sampler", [False, True])
+@pytest.mark.parametrize(("every", "kill"), [(3, 4), (2, 5)])  # resumed within an epoch / at its start
+def test_where2act_killed_run_resumes_bit_exactly(tmp_path, monkeypatch, use_sampler, every, kill):
+    from dualwarp.models.checkpoint import load_checkpoint
+
+    sampler = None
+    if use_sampler:  # 36 of the 40 items, the same order every epoch
+        sampler = [int(i) for i in torch.randperm(36, generator=torch.Generator().manual_seed(5))]
+    cfg = Where2ActTrainConfig(steps=4, affordance_steps=3, batch_size=16, proposals=3,
+                               checkpoint_every=every)
+    straight = train_where2act(_w2a_data(), tmp_path / "a" / "last.pt", config=cfg,
+                               network_config=_small_config(), sampler=sampler)
+    path = _killed_where2act(tmp_path / "b", monkeypatch, cfg, kill=kill, sampler=sampler)
+    part = load_checkpoint(path, kind="where2act")
+    assert not part["done"] and part["step"] == kill // every * every
+    torch.rand(5)  # the resuming process's global RNG is another
+    train_where2act(_w2a_data(), path, config=cfg, network_config=_small_config(), sampler=sampler)
+    a, b = load_checkpoint(straight), load_checkpoint(path)
+    assert a["done"] and b["done"] and a["step"] == b["step"] == 7 and a["last_losses"] == b["last_losses"]
+    for k, v in a["networks"]["m-where2act"].items():
+        assert torch.equal(v, b["networks"]["m-where2act"][k]), k
+
+
+def test_where2act_unfinished_run_with_other_settings_starts_over(tmp_path, monkeypatch):
+    from dualwarp.models.checkpoint import load_checkpoint
+
+    cfg = Where2ActTrainConfig(steps=3, affordance_steps=1, batch_size=16, proposals=2, checkpoint_every=2)
+    path = _killed_where2act(tmp_path, monkeypatch, cfg, kill=3)
+    other = Where2ActTrainConfig(steps=3, affordance_steps=1, batch_size=16, proposals=2, checkpoint_every=2,
+                                 lr=1e-2)
+    with pytest.warns(UserWarning, match=r"differ in \['lr'\]; training M-Where2Act from the start"):
+        train_where2act(_w2a_data(), path, config=other, network_config=_small_config())
+    ckpt = load_checkpoint(path)
+    assert ckpt["done"] and ckpt["step"] == 4 and ckpt["config"]["lr"] == 1e-2
