@@ -334,7 +334,7 @@ def test_adaptation_round_is_golden(catalog, tmp_path):
         "positive": labels.tolist(),
         "positive_count": int(labels.sum()),
         "executed": {k: fingerprint(v) for k, v in sorted(executed.items())},
-        "log": {k: v for k, v in log[0].items() if k not in ("seconds",) and not k.endswith("_loss")},
+        "log": {k: v for k, v in log[0].items() if k not in ("seconds", "time") and not k.endswith("_loss")},
     })
     # The update's losses: pinned too, more loosely (optimiser numerics, not the rollout).
     check_golden("adaptation_losses", {k: v for k, v in log[0].items() if k.endswith("_loss")}, tol=1e-3)
