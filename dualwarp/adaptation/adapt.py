@@ -30,7 +30,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from dualwarp.config import fields_of
@@ -45,6 +44,7 @@ from dualwarp.models.checkpoint import (
 from dualwarp.models.inference import ProposalConfig
 from dualwarp.models.loop import RunLog, TrainLoop, rng_state, set_rng_state
 from dualwarp.rotation import rotation_to_6d
+from dualwarp.runtime import mix_seed
 from dualwarp.tasks import TaskConfig, get_task
 
 STATE_NAME = "state.pt"
@@ -114,11 +114,6 @@ class AdaptationSummary:
     """Wall time of this call [s]."""
     out_dir: Path
     """The adapted run directory."""
-
-
-def _seed(*parts: int) -> int:
-    s = np.random.SeedSequence([int(p) & (2**63 - 1) for p in parts]).generate_state(2, dtype=np.uint32)
-    return int((int(s[0]) << 31) ^ int(s[1])) & (2**63 - 1)
 
 
 def adaptation_rounds_done(out_dir: str | os.PathLike) -> int:
@@ -242,7 +237,7 @@ def adapt(
             scenes = SceneBatch(entries, task, B, config=task_cfg, physics=physics, solo=True, camera=camera,
                                 points=cfg.points, device=device)
             engine, dev = scenes.engine, scenes.device
-        g = torch.Generator(device=dev).manual_seed(_seed(cfg.seed, done, 0xADA))
+        g = torch.Generator(device=dev).manual_seed(mix_seed(cfg.seed, done, 0xADA))
         # 1. training states (the objects start unturned)
         obj = torch.randint(len(entries), (B,), generator=g, device=dev)
         pose = scenes.settle(obj)
@@ -292,7 +287,7 @@ def adapt(
                 net = nets.network(net_name)
                 loop = TrainLoop({net_name: net}, torch.optim.Adam(net.parameters(), lr=cfg.lr), device=dev,
                                  distributed=False)
-                batches = _batches(data, steps, cfg.batch_size, _seed(cfg.seed, done, k), dev)
+                batches = _batches(data, steps, cfg.batch_size, mix_seed(cfg.seed, done, k), dev)
                 result = loop.run(_finetune_loss(logic, net, term), batches, steps, desc=f"adapt {net_name}")
                 losses[f"{net_name}_loss"] = result.last["total"]
         nets.eval()
