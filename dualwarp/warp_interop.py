@@ -4,17 +4,39 @@ Every Warp op of the kit (sensing, success checks) takes and returns torch tenso
 are wrapped with :func:`warp.from_torch` (no copy), kernels run on the tensor's device and, on
 CUDA, on the current torch stream, so they are ordered with the surrounding torch work without a
 host sync.
+
+Warp's own output: :func:`quiet_warp` keeps its banner, its per-module load lines and the CUDA
+driver's warning on a machine without one off the terminal (every ``dualwarp`` command calls it;
+``-v`` or ``DUALWARP_VERBOSE=1`` keeps them), and :func:`note_kernel_compile` says once that the
+kernels are being compiled when Warp's kernel cache is cold.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
+import sys
+import tempfile
 
 import torch
 import warp as wp
 
 _INITIALISED = False
 _STREAMS: dict[tuple[int, int], wp.Stream] = {}
+
+VERBOSE_ENV = "DUALWARP_VERBOSE"
+"""Environment variable: set (not ``0``), Warp's output is left as Warp prints it (``dualwarp -v``
+sets it for the processes a command starts)."""
+
+CUDA_DRIVER_WARNING = "Could not find or load the NVIDIA CUDA driver"
+"""What Warp's native library prints to stderr at initialisation on a machine without a CUDA driver."""
+
+COMPILE_MINUTES = {"cpu": 1, "cuda": 2}
+"""About how long the kernels of a first run take to compile [min], by device kind: on the CPU,
+the smoke pipeline takes 94 s with a cold kernel cache and 32 s warm on 2 cores (README); on a fresh
+H100 machine compilation is most of the engine benchmark's first 111 s (BENCHMARKS.md)."""
+
+_NOTED: set[str] = set()
 
 
 def ensure_warp() -> None:
@@ -23,6 +45,123 @@ def ensure_warp() -> None:
     if not _INITIALISED:
         wp.init()
         _INITIALISED = True
+
+
+def verbose_requested() -> bool:
+    """Whether :data:`VERBOSE_ENV` asks for Warp's own output."""
+    return os.environ.get(VERBOSE_ENV, "") not in ("", "0")
+
+
+def quiet_warp(verbose: bool | None = None) -> bool:
+    """Keep Warp's routine output off the terminal, unless ``verbose``.
+
+    Quiet: ``warp.config.log_level`` is raised to ``LOG_WARNING`` (no banner, no ``Module ... load
+    on device ... took ... ms`` lines; warnings and errors still show) and, when Warp is not
+    initialised yet, it is initialised here with the native library's stderr filtered: the line
+    :data:`CUDA_DRIVER_WARNING` (a CPU machine) is dropped, anything else it prints is kept.
+    Call it before anything initialises Warp (the ``dualwarp`` commands and the ``python -m``
+    entry points do, first thing).
+
+    Args:
+        verbose: leave Warp's output as it is (None: :func:`verbose_requested`).
+
+    Returns:
+        Whether Warp was made quiet.
+    """
+    global _INITIALISED
+    if verbose is None:
+        verbose = verbose_requested()
+    if verbose:
+        return False
+    wp.config.log_level = max(int(wp.config.log_level), wp.LOG_WARNING)
+    if not _INITIALISED:
+        _init_filtering_stderr(CUDA_DRIVER_WARNING)
+        _INITIALISED = True
+    return True
+
+
+def _init_filtering_stderr(dropped: str) -> None:
+    """``wp.init()`` with file descriptor 2 captured; its lines other than those holding ``dropped``
+    are written back to stderr afterwards."""
+    sys.stderr.flush()
+    try:
+        saved = os.dup(2)
+    except OSError:  # no stderr to redirect
+        wp.init()
+        return
+    with tempfile.TemporaryFile() as captured:
+        os.dup2(captured.fileno(), 2)
+        try:
+            wp.init()
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+        captured.seek(0)
+        text = captured.read().decode("utf-8", errors="replace")
+    kept = "".join(line for line in text.splitlines(keepends=True) if dropped not in line)
+    if kept:
+        sys.stderr.write(kept)
+        sys.stderr.flush()
+
+
+def _warp_device_of(device) -> wp.Device:
+    return device if isinstance(device, wp.Device) else wp.get_device(str(torch.device(device)))
+
+
+def kernel_cache_cold(device: wp.Device | torch.device | str) -> bool:
+    """Whether Warp's kernel cache (``warp.config.kernel_cache_dir``) looks cold for ``device``'s
+    kind: :func:`cache_holds_compiled` finds nothing there (False when Warp caches no kernels)."""
+    ensure_warp()
+    if not wp.config.cache_kernels:
+        return False  # nothing is kept: every run compiles, no "first run" to announce
+    kind = "cuda" if _warp_device_of(device).is_cuda else "cpu"
+    return not cache_holds_compiled(wp.config.kernel_cache_dir, kind)
+
+
+def cache_holds_compiled(root: str | os.PathLike | None, kind: str) -> bool:
+    """Whether kernel cache directory ``root`` holds a compiled module of newton for device kind
+    ``kind`` (``"cpu"``: an ``.o``; ``"cuda"``: a ``.cubin`` or ``.ptx``).
+
+    newton's solver modules (with mujoco_warp's) are most of a first run's compilation, so this is
+    a cheap proxy (a directory listing, then one module directory at a time), not a check of every
+    module's hash: after an upgrade of newton its modules compile again although the cache holds
+    older ones, and a kernel of the kit edited compiles again in seconds.
+    """
+    suffixes = (".cubin", ".ptx") if kind == "cuda" else (".o",)
+    try:
+        names = os.listdir(root)
+    except (OSError, TypeError):
+        return False
+    for name in names:
+        if not name.startswith("wp_newton."):
+            continue
+        try:
+            if any(f.endswith(suffixes) for f in os.listdir(os.path.join(root, name))):
+                return True
+        except OSError:
+            continue
+    return False
+
+
+def note_kernel_compile(device: wp.Device | torch.device | str) -> bool:
+    """Say once a process and device kind, on stderr, that the kernels are being compiled when
+    :func:`kernel_cache_cold` (in quiet mode, the only sign of life for the first minute or two).
+
+    Returns:
+        Whether the note was printed.
+    """
+    ensure_warp()
+    device = _warp_device_of(device)
+    kind = "cuda" if device.is_cuda else "cpu"
+    if kind in _NOTED:
+        return False
+    _NOTED.add(kind)
+    if not kernel_cache_cold(device):
+        return False
+    print(f"compiling kernels (first run only, ~{COMPILE_MINUTES[kind]} min on this machine; "
+          f"Warp's kernel cache: {wp.config.kernel_cache_dir})", file=sys.stderr, flush=True)
+    return True
 
 
 def warp_device(device: torch.device | str) -> wp.context.Device:

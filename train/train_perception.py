@@ -171,4 +171,7 @@ def _train(args: Args, device: str) -> int:
 
 
 if __name__ == "__main__":
+    from dualwarp.warp_interop import quiet_warp
+
+    quiet_warp()  # DUALWARP_VERBOSE=1 keeps Warp's banner and module lines
     sys.exit(main())

@@ -160,4 +160,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    from dualwarp.warp_interop import quiet_warp
+
+    quiet_warp()  # DUALWARP_VERBOSE=1 keeps Warp's banner and module lines
     sys.exit(main())

@@ -267,4 +267,7 @@ def bench_fps(args, device: torch.device, fps_clouds: int, record) -> None:
         record("fps_torch_reference_ms", 1e3 * statistics.median(times), "ms", common)
 
 if __name__ == "__main__":
+    from dualwarp.warp_interop import quiet_warp
+
+    quiet_warp()  # DUALWARP_VERBOSE=1 keeps Warp's banner and module lines
     raise SystemExit(main())

@@ -4,12 +4,18 @@ Every command has a module in this package (library packages hold no command-lin
 module exposes ``register(subparsers)``, which adds an ``argparse`` sub-parser whose ``func``
 default runs the command. Modules are imported only when their command runs, so ``dualwarp --help``
 stays fast.
+
+Every command is quiet about Warp (:func:`dualwarp.warp_interop.quiet_warp`: no banner, no
+per-module load lines, no CUDA-driver warning on a CPU machine); ``-v``/``--verbose``, before or
+after the command's name, keeps Warp's output (and sets ``DUALWARP_VERBOSE=1`` for the processes
+the command starts).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 # command name -> (module that registers it, one-line help)
@@ -30,14 +36,34 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="dualwarp", description="dualwarp: dual-gripper affordance at GPU scale"
     )
+    parser.add_argument("-v", "--verbose", action="store_true", help=VERBOSE_HELP)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    wanted = argv[0] if argv and argv[0] in COMMANDS else None
+    wanted = next((a for a in argv if not a.startswith("-")), None)
+    wanted = wanted if wanted in COMMANDS else None
     for name, (module, help_text) in COMMANDS.items():
         if name == wanted:
             importlib.import_module(module).register(sub)
+            _add_verbose(sub.choices[name])
         else:
             sub.add_parser(name, help=help_text, add_help=False)
     return parser
+
+
+VERBOSE_HELP = ("show Warp's output: its banner, a line per kernel module loaded, the CUDA-driver "
+                "warning of a CPU machine (default: quiet)")
+
+
+def _add_verbose(parser: argparse.ArgumentParser) -> None:
+    """Add ``-v``/``--verbose`` to a command's parser and its sub-commands' (where they have no
+    option of that name); given there, it sets the top-level flag (``dest`` verbose)."""
+    taken = {s for a in parser._actions for s in a.option_strings}
+    if not taken & {"-v", "--verbose"}:
+        parser.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
+                            help=VERBOSE_HELP)
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in set(action.choices.values()):
+                _add_verbose(child)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -47,6 +73,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
+    from dualwarp.warp_interop import VERBOSE_ENV, quiet_warp
+
+    if args.verbose:
+        os.environ[VERBOSE_ENV] = "1"  # the processes the command starts (torchrun ranks) too
+    quiet_warp(verbose=args.verbose or None)
     return int(args.func(args) or 0)
 
 

@@ -38,6 +38,7 @@ from dualwarp.sim.gripper import GripperSpec, add_gripper
 from dualwarp.sim.physics import PhysicsConfig, Stepper
 from dualwarp.sim.success import judge_motion, measure_motion_kernel, success_kernel
 from dualwarp.tasks import TaskConfig, get_task, thresholds_from_config
+from dualwarp.warp_interop import note_kernel_compile
 
 PARK_POSITIONS = ((-1.5, 0.0, 3.0), (1.5, 0.0, 3.0))
 """Where an idle gripper waits [m]: far above its world's object."""
@@ -184,6 +185,7 @@ class TrialEngine:
         if not assets:
             raise ValueError("TrialEngine needs at least one asset")
         self.device = wp.get_device(device)
+        note_kernel_compile(self.device)  # a cold kernel cache: say so before the first minute of compiling
         self.torch_device = wp.device_to_torch(self.device)
         self.config = config or get_task(task).protocol()
         if self.config.task != task:

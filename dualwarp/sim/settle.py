@@ -92,6 +92,7 @@ def settle_assets(
 
     from dualwarp.scenes.usd import load_object_builder, read_collision_parts
     from dualwarp.sim.physics import PhysicsConfig, Stepper
+    from dualwarp.warp_interop import note_kernel_compile
 
     if not paths:
         raise ValueError("settle_assets: no assets given")
@@ -103,6 +104,7 @@ def settle_assets(
     scene = newton.ModelBuilder()
     scene.replicate(env, len(paths))
     scene.add_ground_plane()
+    note_kernel_compile(wp.get_device(device))
     model = scene.finalize(device=device)
     stepper = Stepper(model, config)  # the solver must exist before worlds select different variants
     stepper.select_variants(wp.array(np.arange(len(paths)), dtype=wp.int32, device=model.device))
