@@ -107,7 +107,7 @@ def test_sigkill_mid_shard_then_resume(tmp_path):
     shard readable, and the same trials as an uninterrupted run."""
     out = tmp_path / "killed"
     positives = 60  # ~5 rounds of 256 trials at 5 %
-    cmd = [sys.executable, str(HERE / "interaction_synth.py"), str(out), str(positives)]
+    cmd = [sys.executable, str(HERE.parent / "data" / "interaction_synth.py"), str(out), str(positives)]
     kills = 0
     for min_round in (0, 2):
         env = {**os.environ, "DUALWARP_TEST_STOP_ROUND": str(min_round)}
