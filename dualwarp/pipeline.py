@@ -394,6 +394,7 @@ def _stage_data(run_dir: Path, cfg: PipelineConfig) -> dict:
         "positives": summary.positives,
         "trials": summary.trials_stored,
         "complete": summary.complete,
+        "stopped_by": summary.stopped_by,
         **extra,
     }
 

@@ -164,6 +164,7 @@ def run(args: argparse.Namespace) -> int:
                 "trials_this_run": summary.trials_run,
                 "seconds": round(summary.seconds, 2),
                 "trials_per_s": round(rate, 2),
+                "stopped_by": summary.stopped_by,
             }
         )
     )

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import time
 from collections import defaultdict
 from collections.abc import Sequence
@@ -82,6 +83,108 @@ class CollectSummary:
     """Part of ``seconds`` spent writing shards (HDF5, fsync, checksum, manifest) [s]."""
     complete: bool
     """The dataset holds the requested positives (False: stopped by ``max_rounds`` / ``max_seconds``)."""
+    stopped_by: str = "positives"
+    """What ended this call: ``"positives"`` (the dataset holds them), ``"max_rounds"`` or
+    ``"max_seconds"`` (see :data:`STOP_REASONS`)."""
+
+
+STOP_REASONS = {"positives": "positives reached", "max_rounds": "max rounds", "max_seconds": "max seconds"}
+"""What each ``CollectSummary.stopped_by`` means, as the collection's closing line says it."""
+
+
+class CollectProgress:
+    """The collection's progress bar: it counts toward the bound expected to end the call first.
+
+    The bounds: the positives still missing, ``max_rounds`` rounds, ``max_seconds`` seconds. Before
+    the first round the bar counts rounds when ``max_rounds`` is given, else seconds when
+    ``max_seconds`` is, else positives; after each round it projects when each bound would be met
+    (positives at this call's rate so far, rounds at its seconds a round) and counts toward the
+    earliest, so its total and ETA are those of what will stop the work. The postfix keeps the
+    positives (``a/b``) whenever the bar counts something else.
+
+    Args:
+        desc: the bar's label.
+        positives: positives the dataset must hold.
+        have: positives it held at the start.
+        max_rounds, max_seconds: as for :func:`collect` (None: no such bound).
+        disable: no bar (and no closing line).
+    """
+
+    UNITS = {"positives": "pos", "max_rounds": "round", "max_seconds": "s"}
+
+    def __init__(self, desc: str, *, positives: int, have: int, max_rounds: int | None,
+                 max_seconds: float | None, disable: bool = False):
+        self.desc, self.positives, self.have = desc, positives, have
+        self.max_rounds, self.max_seconds = max_rounds, max_seconds
+        self.disable = disable
+        self.bound = ("max_rounds" if max_rounds is not None else
+                      "max_seconds" if max_seconds is not None else "positives")
+        self.bar = tqdm(total=self._total(), initial=self._count(have, 0, 0.0),
+                        unit=self.UNITS[self.bound], desc=desc, disable=disable, dynamic_ncols=True,
+                        smoothing=0)
+
+    def _whole_seconds(self) -> bool:
+        return self.max_seconds is None or float(self.max_seconds).is_integer()
+
+    def _total(self) -> float:
+        seconds = self.max_seconds
+        if seconds is not None and self._whole_seconds():
+            seconds = int(seconds)
+        totals = {"positives": self.positives, "max_rounds": self.max_rounds, "max_seconds": seconds}
+        return totals[self.bound]
+
+    def _count(self, positives: int, rounds: int, elapsed: float) -> float:
+        if self.max_seconds is not None:  # the last round ends past the bound: show it full
+            elapsed = min(elapsed, float(self.max_seconds))
+        seconds = int(elapsed) if self._whole_seconds() else round(elapsed, 2)
+        return {"positives": positives, "max_rounds": rounds, "max_seconds": seconds}[self.bound]
+
+    def projected_bound(self, positives: int, rounds: int, elapsed: float) -> str:
+        """The bound expected to end the call first, after ``rounds`` rounds in ``elapsed`` seconds
+        with ``positives`` in the dataset (ties: positives, then rounds, then seconds)."""
+        if rounds == 0:
+            return self.bound
+        per_second = (positives - self.have) / elapsed
+        ahead = {
+            "positives": ((self.positives - positives) / per_second if per_second > 0 else math.inf),
+            "max_rounds": (math.inf if self.max_rounds is None
+                           else (self.max_rounds - rounds) * elapsed / rounds),
+            "max_seconds": math.inf if self.max_seconds is None else max(self.max_seconds - elapsed, 0.0),
+        }
+        return min(ahead, key=lambda k: (ahead[k], list(ahead).index(k)))
+
+    def update(self, *, positives: int, rounds: int, elapsed: float, trials: int, round_index: int) -> None:
+        """Show the state after a round."""
+        bound = self.projected_bound(positives, rounds, elapsed)
+        if bound != self.bound:
+            self.bound = bound
+            self.bar.unit = self.UNITS[bound]
+            self.bar.total = self._total()
+            self.bar.initial = self.have if bound == "positives" else 0
+        self.bar.n = self._count(positives, rounds, elapsed)
+        extra = {} if bound == "positives" else {"positives": f"{positives}/{self.positives}"}
+        self.bar.set_postfix(**extra, trials=trials, trials_per_s=f"{trials / max(elapsed, 1e-9):.1f}",
+                             round=round_index, refresh=False)
+        self.bar.refresh()
+
+    def close(self, summary: CollectSummary | None = None) -> None:
+        """Close the bar; with ``summary``, print on stderr why the call stopped."""
+        self.bar.close()
+        if summary is not None and not self.disable:
+            print(f"{self.desc}: {stop_line(summary, self.positives, self.max_rounds, self.max_seconds)}",
+                  file=sys.stderr, flush=True)
+
+
+def stop_line(summary: CollectSummary, positives: int, max_rounds: int | None = None,
+              max_seconds: float | None = None) -> str:
+    """Why a collection stopped, in words: ``"positives reached: 1000 of 1000 positives (12 rounds,
+    64.0 s)"``, ``"stopped at max rounds (2): 3 of 1000 positives (2 rounds, 20.1 s)"``."""
+    bound = {"max_rounds": f" ({max_rounds})" if max_rounds is not None else "",
+             "max_seconds": f" ({max_seconds:g} s)" if max_seconds is not None else ""}
+    reason = STOP_REASONS[summary.stopped_by]
+    head = reason if summary.stopped_by == "positives" else f"stopped at {reason}{bound[summary.stopped_by]}"
+    return (f"{head}: {summary.positives} of {positives} positives ({summary.rounds} rounds, "
+            f"{summary.seconds:.1f} s)")
 
 
 def select_round_trials(
@@ -177,11 +280,14 @@ def collect(
                 f"{store.root}: already holds {have} positives, more than the {positives} requested"
             )
         desc = f"collect {source.task}" + (f" rank {rank}/{world}" if world > 1 else "")
-        bar = tqdm(total=positives, initial=have, unit="pos", desc=desc,
-                   disable=not progress, dynamic_ncols=True)
+        bar = CollectProgress(desc, positives=positives, have=have, max_rounds=max_rounds,
+                              max_seconds=max_seconds, disable=not progress)
+        stopped_by = "positives"
+        summary = None
         try:
             while store.positive_count < positives:
                 if max_rounds is not None and rounds >= max_rounds:
+                    stopped_by = "max_rounds"
                     break
                 r = store.next_round
                 rs = round_seed(seed, r, rank=rank, world=world)
@@ -204,18 +310,20 @@ def collect(
                 rounds += 1
                 trials_run += accounted
                 elapsed = max(time.perf_counter() - start, 1e-9)
-                bar.update(kept.positive_count)
-                bar.set_postfix(trials=trials_run, trials_per_s=f"{trials_run / elapsed:.1f}", round=r,
-                                refresh=False)
-                if max_seconds is not None and elapsed > max_seconds:
+                bar.update(positives=store.positive_count, rounds=rounds, elapsed=elapsed, trials=trials_run,
+                           round_index=r)
+                if max_seconds is not None and elapsed > max_seconds and store.positive_count < positives:
+                    stopped_by = "max_seconds"
                     break
+            summary = CollectSummary(
+                rounds=rounds, trials_run=trials_run, positives=store.positive_count,
+                trials_stored=store.trial_count, seconds=time.perf_counter() - start,
+                write_seconds=write_seconds, complete=store.positive_count == positives,
+                stopped_by=stopped_by,
+            )
         finally:
-            bar.close()
-        return CollectSummary(
-            rounds=rounds, trials_run=trials_run, positives=store.positive_count,
-            trials_stored=store.trial_count, seconds=time.perf_counter() - start,
-            write_seconds=write_seconds, complete=store.positive_count == positives,
-        )
+            bar.close(summary)
+        return summary
 
 
 def _config_defaults(source) -> dict | None:
