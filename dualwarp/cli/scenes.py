@@ -40,7 +40,10 @@ def register(subparsers) -> None:
         "--category", action="append", default=None, help="rebuild only this category (repeatable)"
     )
 
-    add("list", "print the 15 categories with their per-task split and shape counts", _list)
+    p = add("list", "print the 15 categories with their per-task split and shape counts", _list)
+    p.add_argument("--assets", action="store_true",
+                   help="list every asset instead: its name, category, shape split and, per task, the "
+                        "split it is in (train, test_shapes, test_categories or -)")
 
     p = add(
         "import", "import a mesh file (OBJ/STL/PLY/GLB) or a PartNet-Mobility folder as an asset", _import
@@ -126,13 +129,41 @@ def format_list(catalog) -> str:
     lines.append("-" * len(header))
     lines.append(f"{len(catalog.entries)} assets in {catalog.path}")
     lines.append("train = train category (its shapes split train/test 3:1), test = unseen test category")
+    lines.append("`dualwarp scenes list --assets` lists every asset by name")
+    return "\n".join(lines)
+
+
+def asset_task_split(catalog, entry, task: str) -> str:
+    """The evaluation split (``catalog.SPLITS``) that ``task`` draws ``entry`` from, or "-"."""
+    split = catalog.categories(task)
+    if entry.category in split["train"]:
+        return "train" if entry.split == "train" else "test_shapes"
+    return "test_categories" if entry.category in split["test"] else "-"
+
+
+def format_assets(catalog) -> str:
+    """The table printed by ``dualwarp scenes list --assets``: one asset a line."""
+    from dualwarp.tasks import TASKS
+
+    width = max([len("name"), *(len(e.name) for e in catalog.entries)]) + 2
+    cat_width = max([len("category"), *(len(e.category) for e in catalog.entries)]) + 2
+    header = f"{'name':<{width}}{'category':<{cat_width}}{'shape':<7}" + "".join(f"{t:<17}" for t in TASKS)
+    lines = [header.rstrip(), "-" * len(header.rstrip())]
+    for e in catalog.entries:
+        cells = "".join(f"{asset_task_split(catalog, e, t):<17}" for t in TASKS)
+        lines.append(f"{e.name:<{width}}{e.category:<{cat_width}}{e.split:<7}{cells}".rstrip())
+    lines.append("-" * len(header.rstrip()))
+    lines.append(f"{len(catalog.entries)} assets in {catalog.path}")
+    lines.append("shape: the asset's shape split; per task: the split that draws it: train; test_shapes,")
+    lines.append("held-out shapes of a train category; test_categories, an unseen category; -, unused")
     return "\n".join(lines)
 
 
 def _list(args) -> int:
     from dualwarp.scenes.catalog import Catalog
 
-    print(format_list(Catalog.load(args.catalog)))
+    catalog = Catalog.load(args.catalog)
+    print(format_assets(catalog) if args.assets else format_list(catalog))
     return 0
 
 
@@ -205,7 +236,8 @@ def _show(args) -> int:
     try:
         entry = catalog.entry(args.name)
     except KeyError as exc:
-        print(f"dualwarp scenes show: error: {exc.args[0]}", file=sys.stderr)
+        print(f"dualwarp scenes show: error: {exc.args[0]} (`dualwarp scenes list --assets` lists the names)",
+              file=sys.stderr)
         return 2
     if args.png:
         out = args.out or Path(f"{entry.name}.png")

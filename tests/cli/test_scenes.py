@@ -80,3 +80,29 @@ def test_gallery_renders_one_instance_per_category(tmp_path):
         for c in range(cols):
             tile = img[r * h + h // 8 : (r + 1) * h, c * w : (c + 1) * w, :3]
             assert (tile.min(axis=-1) < 0.8).mean() > 0.01, (r, c)
+
+
+def test_list_assets_prints_every_name_category_and_split_per_task(capsys):
+    assert main(["scenes", "list", "--assets"]) == 0
+    out = capsys.readouterr().out
+    catalog = Catalog.load()
+    rows = {line.split()[0]: line.split() for line in out.splitlines()[2:-4]}
+    assert set(rows) == {e.name for e in catalog.entries}
+    header = out.splitlines()[0].split()
+    assert header == ["name", "category", "shape", "pushing", "rotating", "toppling", "picking-up"]
+    box = next(e for e in catalog.entries if e.category == "box" and e.split == "test")
+    # a held-out shape of a train category of pushing; an unseen category of picking-up
+    assert rows[box.name] == [box.name, "box", "test", "test_shapes", "test_shapes", "test_shapes",
+                              "test_categories"]
+    glasses = next(e for e in catalog.entries if e.category == "eyeglasses" and e.split == "train")
+    assert rows[glasses.name][3:] == ["-", "-", "-", "train"]
+    assert f"{len(catalog.entries)} assets in" in out
+
+
+def test_show_of_an_unknown_name_points_at_the_listing(capsys):
+    assert main(["scenes", "show", "box_0"]) == 2
+    err = capsys.readouterr().err
+    assert "no asset named 'box_0'; did you mean" in err and "box_000" in err
+    assert "`dualwarp scenes list --assets` lists the names" in err
+    assert main(["scenes", "list"]) == 0
+    assert "`dualwarp scenes list --assets` lists every asset" in capsys.readouterr().out
