@@ -117,9 +117,9 @@ def bench_task(task: str, args: argparse.Namespace) -> dict:
     return figures
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench.collect") -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m dualwarp.bench.collect", description=__doc__.splitlines()[0]
+        prog=prog, description=__doc__.splitlines()[0]
     )
     parser.add_argument("--task", default="pushing", choices=[*TASKS, "all"], help="task, or all four")
     parser.add_argument("--device", help="torch/Warp device (default: CUDA when available)")

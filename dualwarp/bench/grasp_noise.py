@@ -30,7 +30,8 @@ import torch
 from dualwarp.records import append_record
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *,
+         prog: str = "python -m dualwarp.bench.grasp_noise") -> int:
     from dualwarp.rl.env import DualGripperEnv
     from dualwarp.rl.policy import DOWNWARD_GRASPS
     from dualwarp.rl.prior import GeometricPrior, load_prior
@@ -38,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig
 
     p = argparse.ArgumentParser(
-        prog="python -m dualwarp.bench.grasp_noise", description=__doc__.split("\n\n")[0]
+        prog=prog, description=__doc__.split("\n\n")[0]
     )
     p.add_argument("--device", help="torch/Warp device (default: CUDA when available)")
     p.add_argument("--pairs-per-round", type=int, help="trials per round (default 1024 on CUDA, 32 on CPU)")

@@ -61,7 +61,8 @@ def _load_state(path: Path) -> dict:
     return json.loads(path.read_text()) if path.exists() else {}
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *,
+         prog: str = "python -m dualwarp.bench.pickup_rl") -> int:
     import torch
 
     from dualwarp.io import write_atomic
@@ -71,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig, collect
 
     p = argparse.ArgumentParser(
-        prog="python -m dualwarp.bench.pickup_rl", description=__doc__.split("\n\n")[0]
+        prog=prog, description=__doc__.split("\n\n")[0]
     )
     p.add_argument("--device", help="torch/Warp device (default: CUDA when available)")
     p.add_argument("--out", required=True, help="directory for the sampler, the dataset and the bench state")

@@ -107,9 +107,9 @@ def make_clouds(kind: str, clouds: int, points: int, seed: int, device: torch.de
     return (torch.bmm(base[which], rot.transpose(1, 2)) * scale + shift).to(device)
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench.scan") -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m dualwarp.bench.scan", description=__doc__.splitlines()[0]
+        prog=prog, description=__doc__.splitlines()[0]
     )
     parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda, cuda:0 ...")
     parser.add_argument("--worlds", type=int, default=None, help="scanned worlds (default 1024 CUDA, 4 CPU)")

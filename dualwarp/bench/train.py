@@ -83,8 +83,8 @@ def time_proposal(nets: PerceptionNetworks, pcs: torch.Tensor, task: torch.Tenso
     return (time.perf_counter() - t0) / reps
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dualwarp.bench.train",
+def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench.train") -> int:
+    parser = argparse.ArgumentParser(prog=prog,
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
     parser.add_argument("--points", type=int, default=None, help="points a cloud (default 8192 / CPU 1024)")

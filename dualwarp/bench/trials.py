@@ -150,8 +150,8 @@ def bench_one(assets, extents, trial_count: int, device: str, rounds: int, seed:
     }
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench.trials") -> int:
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
     parser.add_argument("--device", default=None, help="warp device (default: cuda:0 if present, else cpu)")
     parser.add_argument(
         "--trials",

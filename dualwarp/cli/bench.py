@@ -29,4 +29,5 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 
 def main(args: argparse.Namespace) -> int:
-    return int(importlib.import_module(f"dualwarp.bench.{args.name}").main(args.args) or 0)
+    bench = importlib.import_module(f"dualwarp.bench.{args.name}")
+    return int(bench.main(args.args, prog=f"dualwarp bench {args.name}") or 0)

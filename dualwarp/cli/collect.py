@@ -72,8 +72,10 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     source = p.add_argument_group("random source (EngineSourceConfig)")
     add_options(source, EngineSourceConfig, skip=_SOURCE_SKIP, defaults=dict.fromkeys(CPU_SIZES),
-                default_help={k: f"{getattr(EngineSourceConfig, k)}, on the CPU {v}"
-                              for k, v in CPU_SIZES.items()})
+                default_help={**{k: f"{getattr(EngineSourceConfig, k)}, on the CPU {v}"
+                                 for k, v in CPU_SIZES.items()},
+                              "image_size": f"{EngineSourceConfig.image_size} on every device, the CPU "
+                                            "too, where dualwarp trials takes 96"})
     add_rl_arguments(p)
     p.set_defaults(func=run)
     return p

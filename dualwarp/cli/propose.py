@@ -63,6 +63,43 @@ def parse_task(text: str, task_dim: int, task_name: str) -> list[float]:
     return values
 
 
+PROPOSAL_ROWS = (("p1", "p1_index"), ("R1",), ("p2", "p2_index"), ("R2",), ("score", "first_score"))
+"""How :func:`format_result` lays out a proposal: the keys of each row."""
+
+
+def short_floats(value):
+    """``value`` (a float or nested lists of them, computed in float32) with each float written as
+    the shortest decimal that reads back as the same float32 (``0.12345679``, not
+    ``0.12345679104328156``): nothing of the result is lost, and the rows stay short."""
+    import numpy as np
+
+    if isinstance(value, list):
+        return [short_floats(v) for v in value]
+    return float(str(np.float32(value)))
+
+
+def format_result(result: dict) -> str:
+    """``result`` as JSON text in compact rows: a line per top-level key, a proposal in the rows of
+    :data:`PROPOSAL_ROWS` (its point and contact index, its rotation matrix, ...), not a number a line."""
+
+    def pair(key, value) -> str:
+        return f"{json.dumps(key)}: {json.dumps(value)}"
+
+    def block(proposal: dict) -> str:
+        rows = [row for row in PROPOSAL_ROWS if all(k in proposal for k in row)]
+        listed = {k for row in rows for k in row}
+        rows += [(k,) for k in proposal if k not in listed]
+        return "    {" + ",\n     ".join(", ".join(pair(k, proposal[k]) for k in row) for row in rows) + "}"
+
+    entries = []
+    for key, value in result.items():
+        if key == "proposals" and value:
+            entries.append(f"  {json.dumps(key)}: [\n" + ",\n".join(map(block, value)) + "\n  ]")
+        else:
+            entries.append(f"  {pair(key, value)}")
+    return "{\n" + ",\n".join(entries) + "\n}"
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``dualwarp propose``; prints the result as JSON. Returns the exit code."""
     import torch
@@ -116,14 +153,17 @@ def run(args: argparse.Namespace) -> int:
         "frame": "world (camera yaw given)" if args.camera_yaw is not None else "camera-base (as given)",
         "proposals": [
             {
-                "p1": p1[i].tolist(), "R1": r1[i].tolist(), "p1_index": int(src1[i]),
-                "p2": p2[i].tolist(), "R2": r2[i].tolist(), "p2_index": int(src2[i]),
-                "score": float(out.score[i]), "first_score": float(out.first_score[i]),
+                "p1": short_floats(p1[i].tolist()), "p1_index": int(src1[i]),
+                "R1": short_floats(r1[i].tolist()),
+                "p2": short_floats(p2[i].tolist()), "p2_index": int(src2[i]),
+                "R2": short_floats(r2[i].tolist()),
+                "score": short_floats(float(out.score[i])),
+                "first_score": short_floats(float(out.first_score[i])),
             }
             for i in range(p1.shape[0])
         ],
     }
-    text = json.dumps(result, indent=2)
+    text = format_result(result)
     print(text)
     if args.out:
         write_atomic(args.out, text + "\n")

@@ -168,6 +168,21 @@ def record_heuristic_round(
     return entries, engine, rec
 
 
+def trial_line(trial: int, outcome: dict, reason_text) -> str:
+    """The summary line of one recorded trial: its verdicts when valid; "invalid" and why otherwise
+    (an invalid trial's success flags are no verdict).
+
+    Args:
+        trial: the trial's index.
+        outcome: its ``success``, ``solo1``, ``solo2``, ``positive``, ``valid``, ``invalid_reason``.
+        reason_text: names the flags of ``invalid_reason`` (``dualwarp.viz.rollout.invalid_reason_text``).
+    """
+    if not bool(outcome["valid"]):
+        return f"trial {trial}: invalid: {reason_text(int(outcome['invalid_reason']))}"
+    return (f"trial {trial}: success {bool(outcome['success'])}, solo1 {bool(outcome['solo1'])}, "
+            f"solo2 {bool(outcome['solo2'])}, positive {bool(outcome['positive'])}")
+
+
 def run_rollout(args: argparse.Namespace) -> int:
     """``dualwarp viz rollout``."""
     if args.trials < 1 or args.stride < 1 or (args.record is not None and args.record < 1):
@@ -225,10 +240,7 @@ def run_rollout(args: argparse.Namespace) -> int:
     )
     for i in (i for i, role in enumerate(rnd.roles) if role == "pair"):
         o = {k: v[i].item() for k, v in rnd.outcome.items() if v[i].dim() == 0}
-        print(
-            f"  trial {int(rnd.trials[i])}: success {bool(o['success'])}, solo1 {bool(o['solo1'])}, "
-            f"solo2 {bool(o['solo2'])}, invalid: {invalid_reason_text(int(o['invalid_reason']))}"
-        )
+        print("  " + trial_line(int(rnd.trials[i]), o, invalid_reason_text))
     if args.out and not (args.spawn or args.serve_web or args.connect):
         print(f"wrote {args.out}")
     if args.save_scan and data is not None:
