@@ -55,8 +55,21 @@ def register(subparsers) -> None:
     )
     p.add_argument("--name", default=None, help="asset name (default: from the file name)")
     p.add_argument("--split", default="train", choices=["train", "test"], help="shape split (default train)")
+    weight = p.add_mutually_exclusive_group()
+    weight.add_argument(
+        "--mass", type=float, default=None,
+        help="mass [kg] (default: the density times the volume of the scaled geometry)",
+    )
+    weight.add_argument(
+        "--density", type=float, default=None, metavar="KG_PER_M3",
+        help="density [kg/m^3] the mass is derived with (default: the category's typical density, "
+             "that of its procedural instances; their median for a category of your own)",
+    )
     p.add_argument(
-        "--mass", type=float, default=None, help="mass [kg] (default: the category's typical mass)"
+        "--task-split", action="append", type=task_split, default=[], dest="task_splits",
+        metavar="TASK=train|test",
+        help="add the category to TASK's train or test categories in the catalog (repeatable); a "
+             "category no task lists is never collected, trained or evaluated on",
     )
     p.add_argument("--mu", type=float, default=None, help="friction coefficient (default: the category's)")
     p.add_argument(
@@ -167,31 +180,69 @@ def _list(args) -> int:
     return 0
 
 
+def task_split(text: str) -> tuple[str, str]:
+    """``--task-split TASK=train|test`` as ``(task, split)``."""
+    from dualwarp.tasks import task_names
+
+    task, eq, split = text.partition("=")
+    task, split = task.strip(), split.strip()
+    if not eq or split not in ("train", "test"):
+        raise argparse.ArgumentTypeError(f"expected TASK=train or TASK=test, got {text!r}")
+    if task not in task_names():
+        raise argparse.ArgumentTypeError(f"unknown task {task!r} in {text!r}; expected one of {task_names()}")
+    return task, split
+
+
+def task_splits_of(pairs: list[tuple[str, str]]) -> dict[str, str]:
+    """The ``task_splits`` of repeated ``--task-split`` options; ValueError for a task given twice
+    with different splits."""
+    out: dict[str, str] = {}
+    for task, split in pairs:
+        if out.setdefault(task, split) != split:
+            raise ValueError(f"--task-split gives task {task!r} both {out[task]!r} and {split!r}")
+    return out
+
+
+def import_line(result) -> str:
+    """The line ``dualwarp scenes import`` prints for an :class:`~dualwarp.scenes.importers.ImportResult`."""
+    e = result.entry
+    tasks = (", ".join(f"{t} {s}" for t, s in result.task_splits.items()) if result.task_splits
+             else "none (--task-split TASK=train|test adds the category to one)")
+    return (
+        f"imported {e.name} ({e.category}, {result.part_count} convex parts, extents "
+        f"{' x '.join(f'{v:.3f}' for v in e.extents)} m, {e.mass:.3g} kg: volume {result.volume:.4g} m^3 "
+        f"at {result.density:.4g} kg/m^3; tasks {tasks}) -> {e.path}; catalog {result.catalog}"
+    )
+
+
 def _import(args) -> int:
+    import warnings
+
     from dualwarp.scenes.importers import MeshImportError, import_asset
 
     try:
-        result = import_asset(
-            args.path,
-            catalog=args.catalog,
-            category=args.category,
-            name=args.name,
-            size=args.size,
-            split=args.split,
-            mass=args.mass,
-            mu=args.mu,
-            up=args.up,
-            repair=args.repair,
-        )
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", UserWarning)
+            result = import_asset(
+                args.path,
+                catalog=args.catalog,
+                category=args.category,
+                name=args.name,
+                size=args.size,
+                split=args.split,
+                mass=args.mass,
+                density=args.density,
+                mu=args.mu,
+                up=args.up,
+                repair=args.repair,
+                task_splits=task_splits_of(args.task_splits),
+            )
     except (MeshImportError, ValueError, FileNotFoundError) as exc:
         print(f"dualwarp scenes import: error: {exc}", file=sys.stderr)
         return 2
-    e = result.entry
-    print(
-        f"imported {e.name} ({e.category}, {result.part_count} convex parts, extents "
-        f"{' x '.join(f'{v:.3f}' for v in e.extents)} m, {e.mass:.3g} kg) -> {e.path}; "
-        f"catalog {result.catalog}"
-    )
+    for w in caught:
+        print(f"dualwarp scenes import: warning: {w.message}", file=sys.stderr)
+    print(import_line(result))
     return 0
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import trimesh
 
 from dualwarp.cli import main
@@ -106,3 +107,58 @@ def test_show_of_an_unknown_name_points_at_the_listing(capsys):
     assert "`dualwarp scenes list --assets` lists the names" in err
     assert main(["scenes", "list"]) == 0
     assert "`dualwarp scenes list --assets` lists every asset" in capsys.readouterr().out
+
+
+def _box_mesh(tmp_path, name="slab.stl"):
+    src = tmp_path / name
+    trimesh.creation.box(extents=[0.2, 0.1, 0.05]).export(src)  # 0.001 m^3
+    return src
+
+
+def test_import_takes_a_density_and_task_splits(tmp_path, capsys):
+    catalog = tmp_path / "catalog.json"
+    src = _box_mesh(tmp_path)
+    args = ["scenes", "import", str(src), "--catalog", str(catalog), "--category", "slab", "--density", "500",
+            "--task-split", "pushing=test", "--task-split", "toppling=train"]
+    assert main(args) == 0
+    captured = capsys.readouterr()
+    line = captured.out.strip()
+    assert line.startswith("imported slab (slab, 1 convex parts, extents 0.200 x 0.100 x 0.050 m, 0.5 kg: "
+                           "volume 0.001 m^3 at 500 kg/m^3; tasks pushing test, toppling train) -> "), line
+    assert captured.err == ""  # the category is used: no warning
+    cat = Catalog.load(catalog)
+    assert abs(cat.entry("slab").mass - 0.5) < 1e-6
+    assert "slab" in cat.categories("pushing")["test"] and "slab" in cat.categories("toppling")["train"]
+    assert "slab" not in cat.categories("rotating")["train"] + cat.categories("rotating")["test"]
+
+
+def test_import_of_a_category_no_task_lists_says_so(tmp_path, capsys):
+    catalog = tmp_path / "catalog.json"
+    src = _box_mesh(tmp_path)
+    argv = ["scenes", "import", str(src), "--catalog", str(catalog), "--category", "slab", "--mass", "2"]
+    assert main(argv) == 0
+    captured = capsys.readouterr()
+    assert "2 kg: volume 0.001 m^3 at 2000 kg/m^3; tasks none (--task-split TASK=train|test" in captured.out
+    assert "dualwarp scenes import: warning:" in captured.err and "'slab'" in captured.err
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--mass", "1", "--density", "500"], "not allowed with argument --mass"),
+        (["--task-split", "pushing=val"], "expected TASK=train or TASK=test, got 'pushing=val'"),
+        (["--task-split", "shoving=test"], "unknown task 'shoving'"),
+        (["--task-split", "pushing=test", "--task-split", "pushing=train"], "both 'test' and 'train'"),
+        (["--density", "-3"], "density must be > 0"),
+    ],
+)
+def test_import_refuses_bad_weight_and_split_options(tmp_path, capsys, extra, message):
+    catalog = tmp_path / "catalog.json"
+    argv = ["scenes", "import", str(_box_mesh(tmp_path)), "--catalog", str(catalog), *extra]
+    try:
+        code = main(argv)
+    except SystemExit as stop:  # argparse's own errors
+        code = stop.code
+    assert code == 2
+    assert message in capsys.readouterr().err
+    assert not catalog.exists()  # nothing written
