@@ -34,7 +34,16 @@ from pathlib import Path
 
 from dualwarp.adaptation import AdaptationConfig
 from dualwarp.baselines.where2act import Where2ActProposalConfig, Where2ActTrainConfig
-from dualwarp.config import ConfigError, check_at_least, fields_of, merge, project, set_path
+from dualwarp.config import (
+    ConfigError,
+    check_at_least,
+    check_choices,
+    choices,
+    fields_of,
+    merge,
+    project,
+    set_path,
+)
 from dualwarp.evaluation.methods import METHOD_NAMES
 from dualwarp.evaluation.protocol import EvaluationConfig
 from dualwarp.io import write_atomic
@@ -146,6 +155,14 @@ class TrainStage(StageConfig):
     balanced: bool = False
     """Draw batches with dualwarp.data's BalancedSampler (the released positive/negative mix); the
     M-Where2Act stage too."""
+    verify: str = field(default="checksum", metadata=choices("checksum", "size"))
+    """How the dataset's shards are checked when this stage and M-Where2Act's open it: "checksum"
+    (each shard's SHA-256 against the manifest's, about 1-2 s a GB on 2 cores) or "size" (sizes
+    only, the explicit opt-out for a dataset just written on this machine)."""
+
+    def __post_init__(self):
+        super().__post_init__()
+        check_choices(self)
 
     def stage_configs(self) -> dict[str, StageConfig]:
         """The config of each perception stage."""
@@ -402,7 +419,8 @@ def _stage_data(run_dir: Path, cfg: PipelineConfig) -> dict:
 def _dataset_and_sampler(run_dir: Path, cfg: PipelineConfig):
     from dualwarp.data.dataset import BalancedSampler, InteractionDataset
 
-    data = InteractionDataset(run_dir / "data" / "interactions", task=cfg.task, in_memory=True)
+    data = InteractionDataset(run_dir / "data" / "interactions", task=cfg.task, in_memory=True,
+                              verify=cfg.train.verify)
     balanced = cfg.train.balanced and data.positive_rows.numel() > 0
     return data, (BalancedSampler(data, seed=cfg.seed) if balanced else None)
 

@@ -26,9 +26,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 from dualwarp.cli.options import add_options, build
+from dualwarp.config import choices
 from dualwarp.models.networks import NetworkConfig
 from dualwarp.models.pointnet2 import PointNet2Config
 from dualwarp.models.training import (
@@ -68,6 +69,9 @@ class Args:
     """Also train on every interaction with the two grippers swapped."""
     in_memory: bool = False
     """Read every scan into memory first."""
+    verify: str = field(default="checksum", metadata=choices("checksum", "size"))
+    """How the shards of --data and --val-data are checked when opened: "checksum" (each shard's
+    SHA-256 against the manifest's) or "size" (sizes only, the explicit opt-out)."""
     no_resume: bool = False
     """Start every stage over instead of resuming its checkpoint."""
     no_progress: bool = False
@@ -103,8 +107,9 @@ def build_datasets(args: Args):
         return train, val, None, None, args.task
     from dualwarp.data.dataset import BalancedSampler, InteractionDataset
 
-    train = InteractionDataset(args.data, exchange_grippers=args.exchange_grippers, in_memory=args.in_memory)
-    val = (InteractionDataset(args.val_data, task=train.task, in_memory=args.in_memory)
+    train = InteractionDataset(args.data, exchange_grippers=args.exchange_grippers, in_memory=args.in_memory,
+                               verify=args.verify)
+    val = (InteractionDataset(args.val_data, task=train.task, in_memory=args.in_memory, verify=args.verify)
            if args.val_data else None)
     sampler = BalancedSampler(train, seed=args.stage.seed) if args.balanced else None
     val_sampler = BalancedSampler(val, seed=args.stage.seed) if (args.balanced and val is not None) else None

@@ -72,3 +72,58 @@ def test_train_perception_reads_the_stage_options_from_stage_config(monkeypatch)
     assert train.parse_args(["--synthetic", "--out", "runs/x"]).stage == StageConfig()
     with pytest.raises(SystemExit):
         train.parse_args(["--synthetic", "--out", "runs/x", "--epochs", "0"])  # StageConfig refuses it
+
+
+def _dataset_with_a_stale_checksum(root: Path) -> Path:
+    """A small synthetic dataset whose manifest lists a wrong SHA-256 for its first shard (its sizes
+    are right): opened with verify="checksum" it is refused, with verify="size" it opens."""
+    import json
+
+    from dualwarp.trials.collect import collect
+    from tests.data.interaction_synth import SyntheticSource
+
+    collect(SyntheticSource(pairs=8, positive_rate=0.5), root, positives=2, progress=False)
+    manifest = root / "manifest.json"
+    body = json.loads(manifest.read_text())
+    body["shards"][0]["sha256"] = "0" * 64
+    manifest.write_text(json.dumps(body))
+    return root
+
+
+def test_train_perception_takes_the_shard_check(tmp_path, monkeypatch, capsys):
+    from dualwarp.data.store import DatasetError
+
+    train = _script("train_perception", monkeypatch)
+    data = str(_dataset_with_a_stale_checksum(tmp_path / "data"))
+    assert train.parse_args(["--data", data, "--out", "runs/x"]).verify == "checksum"
+    args = train.parse_args(["--data", data, "--val-data", data, "--out", "runs/x", "--verify", "size"])
+    assert args.verify == "size"
+    dataset, val, *_ = train.build_datasets(args)
+    assert len(dataset) > 0 and val is not None  # both opened with sizes only
+    with pytest.raises(DatasetError, match="corrupt shard: SHA-256"):
+        train.build_datasets(train.parse_args(["--data", data, "--out", "runs/x"]))
+    with pytest.raises(SystemExit) as stop:
+        train.parse_args(["--data", data, "--out", "runs/x", "--verify", "none"])
+    assert stop.value.code == 2 and "allowed: checksum, size (got 'none')" in capsys.readouterr().err
+
+
+def test_the_pipeline_takes_the_shard_check_as_train_verify(tmp_path, capsys):
+    from dualwarp import pipeline
+    from dualwarp.cli import main
+    from dualwarp.cli.pipeline import configure
+    from dualwarp.data.store import DatasetError
+
+    argv = ["pipeline", "--task", "pushing", "--run-dir", str(tmp_path / "run"), "--train.verify", "size"]
+    cfg = configure(build_parser(argv).parse_args(argv))
+    assert cfg.train.verify == "size" and pipeline.SMOKE.train.verify == "checksum"
+    assert configure(build_parser(argv[:-2]).parse_args(argv[:-2])).train.verify == "checksum"
+    _dataset_with_a_stale_checksum(tmp_path / "run" / "data" / "interactions")
+    data, _ = pipeline._dataset_and_sampler(tmp_path / "run", cfg)
+    assert len(data) > 0
+    with pytest.raises(DatasetError, match="corrupt shard: SHA-256"):
+        pipeline._dataset_and_sampler(tmp_path / "run", pipeline.preset_config("pushing", "smoke"))
+    assert main([*argv[:-1], "none"]) == 2
+    assert "--train.verify none: " in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        build_parser(["pipeline"]).parse_args(["pipeline", "--help"])
+    assert "--train.verify {checksum,size}" in capsys.readouterr().out
