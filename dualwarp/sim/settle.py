@@ -96,6 +96,7 @@ def settle_assets(
 
     if not paths:
         raise ValueError("settle_assets: no assets given")
+    note_kernel_compile(wp.get_device(device))  # before the builders, which launch kernels too
     names = list(names) if names is not None else [os.path.splitext(os.path.basename(p))[0] for p in paths]
     config = config or PhysicsConfig()
     env = newton.ModelBuilder()
@@ -104,7 +105,6 @@ def settle_assets(
     scene = newton.ModelBuilder()
     scene.replicate(env, len(paths))
     scene.add_ground_plane()
-    note_kernel_compile(wp.get_device(device))
     model = scene.finalize(device=device)
     stepper = Stepper(model, config)  # the solver must exist before worlds select different variants
     stepper.select_variants(wp.array(np.arange(len(paths)), dtype=wp.int32, device=model.device))
