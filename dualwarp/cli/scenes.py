@@ -40,7 +40,10 @@ def register(subparsers) -> None:
         "--category", action="append", default=None, help="rebuild only this category (repeatable)"
     )
 
-    add("list", "print the 15 categories with their per-task split and shape counts", _list)
+    p = add("list", "print the 15 categories with their per-task split and shape counts", _list)
+    p.add_argument("--assets", action="store_true",
+                   help="list every asset instead: its name, category, shape split and, per task, the "
+                        "split it is in (train, test_shapes, test_categories or -)")
 
     p = add(
         "import", "import a mesh file (OBJ/STL/PLY/GLB) or a PartNet-Mobility folder as an asset", _import
@@ -52,8 +55,21 @@ def register(subparsers) -> None:
     )
     p.add_argument("--name", default=None, help="asset name (default: from the file name)")
     p.add_argument("--split", default="train", choices=["train", "test"], help="shape split (default train)")
+    weight = p.add_mutually_exclusive_group()
+    weight.add_argument(
+        "--mass", type=float, default=None,
+        help="mass [kg] (default: the density times the volume of the scaled geometry)",
+    )
+    weight.add_argument(
+        "--density", type=float, default=None, metavar="KG_PER_M3",
+        help="density [kg/m^3] the mass is derived with (default: the category's typical density, "
+             "that of its procedural instances; their median for a category of your own)",
+    )
     p.add_argument(
-        "--mass", type=float, default=None, help="mass [kg] (default: the category's typical mass)"
+        "--task-split", action="append", type=task_split, default=[], dest="task_splits",
+        metavar="TASK=train|test",
+        help="add the category to TASK's train or test categories in the catalog (repeatable); a "
+             "category no task lists is never collected, trained or evaluated on",
     )
     p.add_argument("--mu", type=float, default=None, help="friction coefficient (default: the category's)")
     p.add_argument(
@@ -126,41 +142,107 @@ def format_list(catalog) -> str:
     lines.append("-" * len(header))
     lines.append(f"{len(catalog.entries)} assets in {catalog.path}")
     lines.append("train = train category (its shapes split train/test 3:1), test = unseen test category")
+    lines.append("`dualwarp scenes list --assets` lists every asset by name")
+    return "\n".join(lines)
+
+
+def asset_task_split(catalog, entry, task: str) -> str:
+    """The evaluation split (``catalog.SPLITS``) that ``task`` draws ``entry`` from, or "-"."""
+    split = catalog.categories(task)
+    if entry.category in split["train"]:
+        return "train" if entry.split == "train" else "test_shapes"
+    return "test_categories" if entry.category in split["test"] else "-"
+
+
+def format_assets(catalog) -> str:
+    """The table printed by ``dualwarp scenes list --assets``: one asset a line."""
+    from dualwarp.tasks import TASKS
+
+    width = max([len("name"), *(len(e.name) for e in catalog.entries)]) + 2
+    cat_width = max([len("category"), *(len(e.category) for e in catalog.entries)]) + 2
+    header = f"{'name':<{width}}{'category':<{cat_width}}{'shape':<7}" + "".join(f"{t:<17}" for t in TASKS)
+    lines = [header.rstrip(), "-" * len(header.rstrip())]
+    for e in catalog.entries:
+        cells = "".join(f"{asset_task_split(catalog, e, t):<17}" for t in TASKS)
+        lines.append(f"{e.name:<{width}}{e.category:<{cat_width}}{e.split:<7}{cells}".rstrip())
+    lines.append("-" * len(header.rstrip()))
+    lines.append(f"{len(catalog.entries)} assets in {catalog.path}")
+    lines.append("shape: the asset's shape split; per task: the split that draws it: train; test_shapes,")
+    lines.append("held-out shapes of a train category; test_categories, an unseen category; -, unused")
     return "\n".join(lines)
 
 
 def _list(args) -> int:
     from dualwarp.scenes.catalog import Catalog
 
-    print(format_list(Catalog.load(args.catalog)))
+    catalog = Catalog.load(args.catalog)
+    print(format_assets(catalog) if args.assets else format_list(catalog))
     return 0
 
 
+def task_split(text: str) -> tuple[str, str]:
+    """``--task-split TASK=train|test`` as ``(task, split)``."""
+    from dualwarp.tasks import task_names
+
+    task, eq, split = text.partition("=")
+    task, split = task.strip(), split.strip()
+    if not eq or split not in ("train", "test"):
+        raise argparse.ArgumentTypeError(f"expected TASK=train or TASK=test, got {text!r}")
+    if task not in task_names():
+        raise argparse.ArgumentTypeError(f"unknown task {task!r} in {text!r}; expected one of {task_names()}")
+    return task, split
+
+
+def task_splits_of(pairs: list[tuple[str, str]]) -> dict[str, str]:
+    """The ``task_splits`` of repeated ``--task-split`` options; ValueError for a task given twice
+    with different splits."""
+    out: dict[str, str] = {}
+    for task, split in pairs:
+        if out.setdefault(task, split) != split:
+            raise ValueError(f"--task-split gives task {task!r} both {out[task]!r} and {split!r}")
+    return out
+
+
+def import_line(result) -> str:
+    """The line ``dualwarp scenes import`` prints for an :class:`~dualwarp.scenes.importers.ImportResult`."""
+    e = result.entry
+    tasks = (", ".join(f"{t} {s}" for t, s in result.task_splits.items()) if result.task_splits
+             else "none (--task-split TASK=train|test adds the category to one)")
+    return (
+        f"imported {e.name} ({e.category}, {result.part_count} convex parts, extents "
+        f"{' x '.join(f'{v:.3f}' for v in e.extents)} m, {e.mass:.3g} kg: volume {result.volume:.4g} m^3 "
+        f"at {result.density:.4g} kg/m^3; tasks {tasks}) -> {e.path}; catalog {result.catalog}"
+    )
+
+
 def _import(args) -> int:
+    import warnings
+
     from dualwarp.scenes.importers import MeshImportError, import_asset
 
     try:
-        result = import_asset(
-            args.path,
-            catalog=args.catalog,
-            category=args.category,
-            name=args.name,
-            size=args.size,
-            split=args.split,
-            mass=args.mass,
-            mu=args.mu,
-            up=args.up,
-            repair=args.repair,
-        )
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", UserWarning)
+            result = import_asset(
+                args.path,
+                catalog=args.catalog,
+                category=args.category,
+                name=args.name,
+                size=args.size,
+                split=args.split,
+                mass=args.mass,
+                density=args.density,
+                mu=args.mu,
+                up=args.up,
+                repair=args.repair,
+                task_splits=task_splits_of(args.task_splits),
+            )
     except (MeshImportError, ValueError, FileNotFoundError) as exc:
         print(f"dualwarp scenes import: error: {exc}", file=sys.stderr)
         return 2
-    e = result.entry
-    print(
-        f"imported {e.name} ({e.category}, {result.part_count} convex parts, extents "
-        f"{' x '.join(f'{v:.3f}' for v in e.extents)} m, {e.mass:.3g} kg) -> {e.path}; "
-        f"catalog {result.catalog}"
-    )
+    for w in caught:
+        print(f"dualwarp scenes import: warning: {w.message}", file=sys.stderr)
+    print(import_line(result))
     return 0
 
 
@@ -205,7 +287,8 @@ def _show(args) -> int:
     try:
         entry = catalog.entry(args.name)
     except KeyError as exc:
-        print(f"dualwarp scenes show: error: {exc.args[0]}", file=sys.stderr)
+        print(f"dualwarp scenes show: error: {exc.args[0]} (`dualwarp scenes list --assets` lists the names)",
+              file=sys.stderr)
         return 2
     if args.png:
         out = args.out or Path(f"{entry.name}.png")
@@ -281,4 +364,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    from dualwarp.warp_interop import quiet_warp
+
+    quiet_warp()  # DUALWARP_VERBOSE=1 keeps Warp's banner and module lines
     sys.exit(main())

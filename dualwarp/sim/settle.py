@@ -92,9 +92,11 @@ def settle_assets(
 
     from dualwarp.scenes.usd import load_object_builder, read_collision_parts
     from dualwarp.sim.physics import PhysicsConfig, Stepper
+    from dualwarp.warp_interop import note_kernel_compile
 
     if not paths:
         raise ValueError("settle_assets: no assets given")
+    note_kernel_compile(wp.get_device(device))  # before the builders, which launch kernels too
     names = list(names) if names is not None else [os.path.splitext(os.path.basename(p))[0] for p in paths]
     config = config or PhysicsConfig()
     env = newton.ModelBuilder()
