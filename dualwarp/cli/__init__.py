@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import sys
 
 # command name -> (module that registers it, one-line help)
@@ -30,6 +31,13 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "viz": ("dualwarp.cli.viz", "write rerun recordings of rollouts, scans and affordance heatmaps"),
     "bench": ("dualwarp.cli.bench", "run a benchmark and append to benchmarks/results.jsonl"),
 }
+
+
+def plain(doc: str | None) -> str:
+    """A module docstring as ``--help`` text: reStructuredText roles and literals as plain words
+    (``x`` -> x, :class:`~a.b.C` -> C)."""
+    text = re.sub(r":\w+:`~?(?:[\w.]*\.)?([^`]+)`", r"\1", doc or "")
+    return re.sub(r"``([^`]+)``", r"\1", text)
 
 
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import importlib
 
+from dualwarp.cli import plain
+
 BENCHMARKS = {
     "trials": "complete dual-gripper trials per second and the ratio to bare stepping",
     "scan": "ray-cast scan throughput and farthest-point sampling",
@@ -19,7 +21,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "bench",
         help="run a benchmark",
-        description=__doc__,
+        description=plain(__doc__),
         epilog="benchmarks: " + "; ".join(f"{k}: {v}" for k, v in BENCHMARKS.items()),
     )
     parser.add_argument("name", choices=sorted(BENCHMARKS))

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from dualwarp.cli import plain
 from dualwarp.cli.options import add_options, options_of
 from dualwarp.evaluation.methods import METHOD_NAMES
 from dualwarp.evaluation.protocol import EvaluationConfig
@@ -20,7 +21,8 @@ from dualwarp.tasks import task_names
 def register(subparsers) -> argparse.ArgumentParser:
     """Add the ``evaluate`` sub-parser."""
     p = subparsers.add_parser("evaluate", help="sample-success-rate of methods on seeded configurations",
-                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                              description=plain(__doc__),
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", required=True, choices=task_names())
     p.add_argument("--methods", default="random,heuristic",
                    help=f"comma-separated, from {','.join(METHOD_NAMES)} (default: random,heuristic)")

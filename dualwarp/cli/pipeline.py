@@ -12,6 +12,7 @@ import argparse
 import sys
 
 from dualwarp import pipeline as _pipeline
+from dualwarp.cli import plain
 from dualwarp.cli.options import add_config_options, config_overrides
 from dualwarp.config import ConfigError
 from dualwarp.pipeline import (
@@ -32,7 +33,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "pipeline",
         help="scenes -> data -> training -> adaptation -> evaluation, resumable",
-        description=_pipeline.__doc__,
+        description=plain(_pipeline.__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--task", required=True, choices=task_names())

@@ -20,13 +20,14 @@ import json
 import os
 import sys
 
+from dualwarp.cli import plain
 from dualwarp.io import write_atomic
 
 
 def register(subparsers) -> argparse.ArgumentParser:
     """Add the ``propose`` sub-command."""
     p = subparsers.add_parser("propose", help="propose a dual-gripper action pair for a point-cloud file",
-                              description=__doc__.split("\n\n")[0])
+                              description=plain(__doc__.split("\n\n")[0]))
     p.add_argument("--checkpoint", required=True, help="training run directory (holds <stage>/last.pt)")
     p.add_argument("--scan", required=True, help="point cloud: .npy [N, 3] or [S, N, 3], or .ply")
     p.add_argument("--task", required=True,

@@ -1,11 +1,7 @@
-"""``dualwarp quickstart``: the main job on a small default (CPU is fine).
+"""``dualwarp quickstart``: the shortest look at the kit (a minute on the CPU).
 
-1. Regenerates the default procedural scene set and the catalog (deterministic: it reproduces the
-   committed files under ``scenes/``).
-2. Runs one parallel batch of random, collaboration-checked pushing trials on it and prints the
-   per-category outcome.
-
-The full pipeline (data, training, adaptation, evaluation) will replace step 2.
+It regenerates the default scenes and runs one parallel batch of random trials; the main job, the
+whole pipeline at its smoke size, is ``dualwarp pipeline --task pushing --preset smoke``.
 """
 
 from __future__ import annotations
@@ -15,10 +11,25 @@ import time
 
 from dualwarp.cli.trials import add_batch_arguments, print_summary, run_batch
 
+DESCRIPTION = """\
+The shortest look at the kit (about a minute on the CPU once kernels are compiled):
+
+  1. regenerates the default procedural scene set and the catalog (deterministic: it
+     reproduces the committed files under scenes/);
+  2. runs one parallel batch of random, collaboration-checked pushing trials on it and
+     prints the per-category outcome.
+
+The main job, the whole pipeline at its smoke size (data, the six networks, M-Where2Act,
+adaptation and the evaluation table), is:
+
+  dualwarp pipeline --task pushing --preset smoke --run-dir runs/smoke
+"""
+
 
 def register(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
-        "quickstart", help="build the scenes and run one trial batch", description=__doc__
+        "quickstart", help="build the scenes and run one trial batch", description=DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_batch_arguments(parser)
     parser.set_defaults(func=main)

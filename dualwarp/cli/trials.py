@@ -11,6 +11,7 @@ import argparse
 import time
 from collections import Counter
 
+from dualwarp.cli import plain
 from dualwarp.sim.kernels import INVALID_REASONS
 from dualwarp.tasks import task_names
 
@@ -33,7 +34,7 @@ def add_batch_arguments(parser: argparse.ArgumentParser) -> None:
 
 def register(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
-        "trials", help="run one batch of random dual-gripper trials", description=__doc__
+        "trials", help="run one batch of random dual-gripper trials", description=plain(__doc__)
     )
     add_batch_arguments(parser)
     parser.set_defaults(func=main)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from dualwarp.cli import plain
 from dualwarp.tasks import task_names
 from dualwarp.viz.output import RerunMissing, add_output_arguments
 
@@ -25,7 +26,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "viz",
         help="write rerun recordings of rollouts, scans and affordance heatmaps",
-        description=__doc__.split("\n\n")[0],
+        description=plain(__doc__.split("\n\n")[0]),
     )
     sub = p.add_subparsers(dest="viz_command", metavar="VIEW", required=True)
 

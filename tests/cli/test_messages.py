@@ -70,3 +70,14 @@ def test_collect_help_states_the_image_size_it_uses_on_the_cpu(capsys):
     text = " ".join(capsys.readouterr().out.split())
     assert "(default: 448 on every device, the CPU too, where dualwarp trials takes 96)" in text
     assert "(default: 1024, on the CPU 16)" in text  # the sizes that do depend on the device
+
+
+def test_help_texts_show_no_restructuredtext_markup():
+    from dualwarp.cli import COMMANDS, build_parser, plain
+
+    doc = "``dualwarp collect`` uses :class:`~dualwarp.trials.SceneBatch`"
+    assert plain(doc) == "dualwarp collect uses SceneBatch"
+    for name in ("quickstart", "trials", "pipeline", "evaluate", "propose", "bench"):
+        assert name in COMMANDS
+        text = build_parser([name])._subparsers._group_actions[0].choices[name].format_help()
+        assert "``" not in text and ":class:" not in text and ":func:" not in text, name
