@@ -9,38 +9,43 @@ One round:
    the collection's (positive: the pair succeeded and neither gripper alone did);
 4. C2 is fine-tuned with BCE on all proposals executed so far (every round's buffer), then A2,
    C1 and A1 are re-distilled from the updated C2 (the training stages' own losses,
-   :class:`dualwarp.models.training.StageLogic`) on the same states.
+   :class:`dualwarp.models.training.StageLogic`) on the same states; each of the four is a run
+   of the shared training loop (:class:`dualwarp.models.loop.TrainLoop`).
 
-Outputs (``out_dir``): ``state.pt`` (all six networks plus the round count, written atomically
-after each round: a round is done exactly when it is in there, so a killed run repeats at most
-the round it was in), ``rounds/round_XXXX.pt`` (the executed proposals of each round, the
-replay buffer), ``<stage>/last.pt`` for every training stage (so the adapted networks load with
-:func:`dualwarp.models.inference.load_perception` and evaluate as "Ours"), and ``log.jsonl``.
+Outputs (``out_dir``): ``state.pt`` (a checkpoint of kind ``"adaptation"``: all six networks, the
+round count as ``step``, written atomically after each round: a round is done exactly when it is
+in there, so a killed run repeats at most the round it was in), ``rounds/round_XXXX.pt`` (the
+executed proposals of each round, the replay buffer), ``<stage>/last.pt`` for every training stage
+(so the adapted networks load with :func:`dualwarp.models.inference.load_perception` and evaluate
+as "Ours"), and ``log.jsonl`` (a record a round, split ``"round"``, through
+:class:`dualwarp.models.loop.RunLog`).
 """
 
 from __future__ import annotations
 
-import datetime as _dt
 import io
-import json
-import math
 import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
+from dualwarp.config import fields_of
 from dualwarp.io import write_atomic
 from dualwarp.models.checkpoint import (
     CheckpointError,
+    checkpoint_payload,
     load_checkpoint,
     save_checkpoint,
     stage_checkpoint_path,
 )
-from dualwarp.models.rotation import rotation_to_6d
+from dualwarp.models.inference import ProposalConfig
+from dualwarp.models.loop import RunLog, TrainLoop, rng_state, set_rng_state
+from dualwarp.rotation import rotation_to_6d
+from dualwarp.runtime import mix_seed
+from dualwarp.tasks import TaskConfig, get_task
 
 STATE_NAME = "state.pt"
 ITEM_KEYS = ("pcs", "task", "p1", "p2", "R1", "R2", "success", "p1_index", "p2_index")
@@ -76,11 +81,11 @@ class AdaptationConfig:
     """P2 proposals a point of C1's target."""
     a1_proposals: int = 100
     """P1 proposals A1's target averages C1 over."""
-    proposal: dict = field(default_factory=dict)
+    proposal: dict = field(default_factory=dict, metadata=fields_of(ProposalConfig))
     """Fields of :class:`dualwarp.models.inference.ProposalConfig` for the proposals."""
-    task_overrides: dict = field(default_factory=dict)
-    """Fields of :class:`dualwarp.sim.tasks.TaskConfig` to override (picking-up defaults to the
-    collection's 3 deg steady threshold, as in data collection)."""
+    task_overrides: dict = field(default_factory=dict, metadata=fields_of(TaskConfig))
+    """Fields of :class:`dualwarp.tasks.TaskConfig` to override, on top of the task's collection
+    protocol (picking-up: the 3 deg steady threshold, as in data collection)."""
     seed: int = 0
     """Seed of the states, proposals and batch orders."""
 
@@ -111,19 +116,12 @@ class AdaptationSummary:
     """The adapted run directory."""
 
 
-def _seed(*parts: int) -> int:
-    s = np.random.SeedSequence([int(p) & (2**63 - 1) for p in parts]).generate_state(2, dtype=np.uint32)
-    return int((int(s[0]) << 31) ^ int(s[1])) & (2**63 - 1)
-
-
 def adaptation_rounds_done(out_dir: str | os.PathLike) -> int:
     """Rounds finished in ``out_dir`` (0 when it holds no adaptation state)."""
     path = Path(out_dir) / STATE_NAME
     if not path.is_file():
         return 0
-    return int(load_checkpoint(path, stage="adaptation")["step"])
-
-
+    return int(load_checkpoint(path, kind="adaptation", stage="adaptation")["step"])
 
 
 class _Buffer(torch.utils.data.Dataset):
@@ -147,6 +145,20 @@ def _batches(dataset: _Buffer, steps: int, batch_size: int, seed: int, device: t
     for _ in range(steps):
         idx = torch.randint(n, (bs,), generator=g)
         yield {k: v[idx].to(device) for k, v in dataset.data.items()}
+
+
+def _finetune_loss(logic, net: torch.nn.Module, term: str | None):
+    """The loss of one fine-tuning run: C2's BCE on the executed proposals (``term`` None), else
+    ``term`` of the stage's losses (a distillation from the updated teachers)."""
+    from dualwarp.models.losses import critic_bce_loss
+
+    def loss(b: dict, _step: int) -> dict[str, torch.Tensor]:
+        if term is None:
+            logits = net(b["pcs"], b["task"], b["p2_index"], b["p2"], b["R2"], b["p1"], b["R1"])
+            return {"total": critic_bce_loss(logits, b["success"])}
+        return {"total": logic.losses(b)[term]}
+
+    return loss
 
 
 def adapt(
@@ -178,14 +190,11 @@ def adapt(
     Raises:
         CheckpointError: a training stage or the adaptation state is missing or unusable.
     """
-    from dualwarp.models.inference import ProposalConfig, load_perception, propose
-    from dualwarp.models.losses import critic_bce_loss
+    from dualwarp.models.inference import load_perception, propose
     from dualwarp.models.training import STAGE_NETWORKS, STAGES, StageLogic, default_stage_config
-    from dualwarp.scenes.usd import read_render_mesh
-    from dualwarp.sensing.camera import CameraConfig, object_centres, sample_cameras
-    from dualwarp.sensing.scan import Scanner, sample_cloud
-    from dualwarp.sim.engine import TrialActions, TrialEngine
-    from dualwarp.sim.physics import PhysicsConfig
+    from dualwarp.sensing.camera import CameraConfig
+    from dualwarp.sim.engine import TrialActions
+    from dualwarp.trials import SceneBatch
 
     start = time.perf_counter()
     out_dir = Path(out_dir)
@@ -198,12 +207,14 @@ def adapt(
     done = 0
     history: list[float] = []
     if state_path.is_file():
-        state = load_checkpoint(state_path, stage="adaptation", map_location=device)
+        state = load_checkpoint(state_path, kind="adaptation", stage="adaptation", map_location=device)
         saved = AdaptationConfig(**state["config"])
         cfg = AdaptationConfig(**{**asdict(saved), "rounds": cfg.rounds})
         nets.load_state_dict(state["networks"]["all"])
         done = int(state["step"])
         history = list(state.get("proposal_positive_rate", []))
+        if state["rng"] is not None:  # the proposal noise of the distillations goes on as in one call
+            set_rng_state(state["rng"], torch.device(device))
     if catalog is None:
         from dualwarp.scenes.catalog import Catalog
 
@@ -211,37 +222,29 @@ def adapt(
     entries = list(catalog.assets(task, cfg.split))
     if not entries:
         raise ValueError(f"adapt: the catalog has no {cfg.split!r} assets for task {task!r}")
-    overrides = {"steady_tilt": math.radians(3.0)} if task == "picking-up" else {}
-    overrides.update(cfg.task_overrides)
-    from dualwarp.sim.tasks import default_task_config
-
-    task_cfg = default_task_config(task, **overrides)
+    spec = get_task(task)
+    task_cfg = spec.collection_protocol(**cfg.task_overrides)
     B = cfg.states_per_round
     rounds_run = 0
-    engine = scanner = None
+    scenes = None
     camera = CameraConfig(width=cfg.image_size, height=cfg.image_size)
     pcfg = ProposalConfig(**cfg.proposal)
     (out_dir / "rounds").mkdir(parents=True, exist_ok=True)
+    log = RunLog(out_dir, tensorboard=False)
     while done < cfg.rounds:
         t0 = time.perf_counter()
-        if engine is None:
-            engine = TrialEngine([e.path for e in entries], task=task, trial_count=B, device=device,
-                                 config=task_cfg, physics=physics or PhysicsConfig(), solo=True)
-            dev = torch.device(engine.torch_device)
-            scanner = Scanner([read_render_mesh(e.path) for e in entries], device=dev)
-            heights = torch.tensor([float(e.extents[2]) for e in entries], device=dev)
-        g = torch.Generator(device=dev).manual_seed(_seed(cfg.seed, done, 0xADA))
-        # 1. training states
+        if scenes is None:
+            scenes = SceneBatch(entries, task, B, config=task_cfg, physics=physics, solo=True, camera=camera,
+                                points=cfg.points, device=device)
+            engine, dev = scenes.engine, scenes.device
+        g = torch.Generator(device=dev).manual_seed(mix_seed(cfg.seed, done, 0xADA))
+        # 1. training states (the objects start unturned)
         obj = torch.randint(len(entries), (B,), generator=g, device=dev)
-        pose = engine.reset(obj)
-        cams = sample_cameras(B, target=object_centres(pose, heights[obj]), config=camera,
-                              generator=g, device=dev)
-        cloud = sample_cloud(scanner.scan(obj, pose, cams), cfg.points)
-        from dualwarp.data.sampling import sample_task
-
-        task_cb = sample_task(task, B, generator=g, device=dev)
+        pose = scenes.settle(obj)
+        cloud = scenes.observe(obj, pose, scenes.random_cameras(obj, pose, g)).cloud
+        task_cb = spec.sample(B, generator=g, device=dev)
         base = cloud.base_rotation
-        task_world = task_cb if task == "rotating" else (base @ task_cb[..., None])[..., 0]
+        task_world = spec.turn(task_cb, base)
         # 2. proposals of M1 + M2 (camera-base frame)
         prop = propose(nets, cloud.points, task_cb, config=pcfg, generator=g)
         rows = torch.arange(B, device=dev)
@@ -282,34 +285,26 @@ def adapt(
                 logic = StageLogic(stage, nets, stage_cfg.get(stage, default_stage_config(stage)))
                 logic.set_mode(True)
                 net = nets.network(net_name)
-                opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-                last = None
-                for b in _batches(data, steps, cfg.batch_size, _seed(cfg.seed, done, k), dev):
-                    if term is None:
-                        logits = net(b["pcs"], b["task"], b["p2_index"], b["p2"], b["R2"], b["p1"], b["R1"])
-                        loss = critic_bce_loss(logits, b["success"])
-                    else:
-                        loss = logic.losses(b)[term]
-                    opt.zero_grad(set_to_none=True)
-                    loss.backward()
-                    opt.step()
-                    last = loss.detach()
-                losses[f"{net_name}_loss"] = float(last) if last is not None else float("nan")
+                loop = TrainLoop({net_name: net}, torch.optim.Adam(net.parameters(), lr=cfg.lr), device=dev,
+                                 distributed=False)
+                batches = _batches(data, steps, cfg.batch_size, mix_seed(cfg.seed, done, k), dev)
+                result = loop.run(_finetune_loss(logic, net, term), batches, steps, desc=f"adapt {net_name}")
+                losses[f"{net_name}_loss"] = result.last["total"]
         nets.eval()
         done += 1
         rounds_run += 1
-        save_checkpoint(state_path, {
-            "stage": "adaptation", "config": asdict(cfg), "network_config": nets.config.to_dict(),
-            "networks": {"all": nets.state_dict()}, "step": done, "proposal_positive_rate": history,
-            "saved_at": _dt.datetime.now(_dt.timezone.utc).isoformat(),
-        })
+        save_checkpoint(state_path, checkpoint_payload(
+            kind="adaptation", stage="adaptation", config=asdict(cfg), network_config=nets.config.to_dict(),
+            networks={"all": nets.state_dict()}, step=done, done=done >= cfg.rounds, rng=rng_state(dev),
+            proposal_positive_rate=history,
+        ))
         line = {"round": done - 1, "states": int(part["success"].numel()), "proposal_positive_rate": rate,
                 "buffer": len(data), "seconds": time.perf_counter() - t0, **losses}
-        with open(out_dir / "log.jsonl", "a", encoding="utf-8") as f:
-            f.write(json.dumps(line) + "\n")
+        log.scalars("round", done, line)
         if progress:
             print(f"adapt {task} round {done}/{cfg.rounds}: positives {rate:.3f} of {line['states']} "
                   f"proposals, {line['seconds']:.1f} s", flush=True)
+    log.close()
     _export_stages(nets, perception_dir, out_dir, done, STAGES, STAGE_NETWORKS)
     return AdaptationSummary(done, rounds_run, history, time.perf_counter() - start, out_dir)
 
@@ -320,10 +315,9 @@ def _export_stages(nets, perception_dir, out_dir: Path, rounds: int, stages, sta
         src = load_checkpoint(stage_checkpoint_path(perception_dir, stage), stage=stage)
         path = stage_checkpoint_path(out_dir, stage)
         path.parent.mkdir(parents=True, exist_ok=True)
-        save_checkpoint(path, {
-            "stage": stage, "config": src["config"], "network_config": nets.config.to_dict(),
-            "networks": {n: nets.network(n).state_dict() for n in stage_networks[stage]},
-            "step": int(src["step"]), "done": True, "adaptation_rounds": rounds,
-            "source": str(Path(perception_dir).resolve()),
-            "saved_at": _dt.datetime.now(_dt.timezone.utc).isoformat(),
-        })
+        save_checkpoint(path, checkpoint_payload(
+            kind="perception", stage=stage, config=src["config"], network_config=nets.config.to_dict(),
+            networks={n: nets.network(n).state_dict() for n in stage_networks[stage]},
+            step=int(src["step"]), done=True, adaptation_rounds=rounds,
+            source=str(Path(perception_dir).resolve()),
+        ))

@@ -4,7 +4,7 @@
 
 Builds the engine and scanner on the catalog's train split, runs one warm-up round (kernel
 compilation and CUDA graph capture, not counted), then collects ``--positives`` positives into a
-fresh dataset directory with :func:`dualwarp.data.collect.collect` (every cost counted: settle,
+fresh dataset directory with :func:`dualwarp.trials.collect.collect` (every cost counted: settle,
 scan, FPS, sampling, the trial with its two solo replays, and writing the shards) and prints
 positives per minute, trials per second and the time per stage. ``--max-seconds`` stops early
 and reports the rate reached. Appends ``<task>_positives_per_min`` (``push``, ``rotate``,
@@ -20,8 +20,8 @@ import sys
 import tempfile
 import time
 
-from dualwarp.bench.records import append_record
-from dualwarp.data.store import TASKS
+from dualwarp.records import append_record
+from dualwarp.tasks import TASKS
 
 SHORT = {"pushing": "push", "rotating": "rotate", "toppling": "topple", "picking-up": "pickup"}
 
@@ -30,8 +30,8 @@ def bench_task(task: str, args: argparse.Namespace) -> dict:
     """Run the benchmark for one task and return its figures."""
     import torch
 
-    from dualwarp.data.collect import EngineRoundSource, EngineSourceConfig, collect
     from dualwarp.sim.physics import device_name
+    from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig, collect
 
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
     cpu = device.startswith("cpu")
@@ -117,9 +117,9 @@ def bench_task(task: str, args: argparse.Namespace) -> dict:
     return figures
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench.collect") -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m dualwarp.bench.collect", description=__doc__.splitlines()[0]
+        prog=prog, description=__doc__.splitlines()[0]
     )
     parser.add_argument("--task", default="pushing", choices=[*TASKS, "all"], help="task, or all four")
     parser.add_argument("--device", help="torch/Warp device (default: CUDA when available)")
@@ -160,4 +160,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    from dualwarp.warp_interop import quiet_warp
+
+    quiet_warp()  # DUALWARP_VERBOSE=1 keeps Warp's banner and module lines
     sys.exit(main())

@@ -12,7 +12,7 @@
    recorded training times; ``--shared-policy``: the train split's for every split), then
    ``--rl-rounds`` RL rounds per split, the same statistics.
 4. Collects ``--positives`` (default 10,000) RL positives on the train split into ``<out>/data``
-   with :func:`dualwarp.data.collect.collect`; the wall time from no policy to that count is prior
+   with :func:`dualwarp.trials.collect.collect`; the wall time from no policy to that count is prior
    + PPO training + collection. ``--max-seconds`` bounds one call's collection; a later call with
    the same ``--out`` resumes it and adds up the time (kept in ``<out>/bench_state.json``, with the
    random rates, so a call cut off during PPO does not run them again).
@@ -34,7 +34,7 @@ from collections import defaultdict
 from dataclasses import replace
 from pathlib import Path
 
-from dualwarp.bench.records import append_record
+from dualwarp.records import append_record
 
 
 def _tally(data, counts: dict) -> None:
@@ -61,17 +61,18 @@ def _load_state(path: Path) -> dict:
     return json.loads(path.read_text()) if path.exists() else {}
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *,
+         prog: str = "python -m dualwarp.bench.pickup_rl") -> int:
     import torch
 
-    from dualwarp.data.collect import EngineRoundSource, EngineSourceConfig, collect
     from dualwarp.io import write_atomic
     from dualwarp.rl.collect import RLRoundSource, RLSamplerConfig, prepare_sampler
     from dualwarp.rl.policy import make_runner
     from dualwarp.sim.physics import device_name
+    from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig, collect
 
     p = argparse.ArgumentParser(
-        prog="python -m dualwarp.bench.pickup_rl", description=__doc__.split("\n\n")[0]
+        prog=prog, description=__doc__.split("\n\n")[0]
     )
     p.add_argument("--device", help="torch/Warp device (default: CUDA when available)")
     p.add_argument("--out", required=True, help="directory for the sampler, the dataset and the bench state")
@@ -260,4 +261,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    from dualwarp.warp_interop import quiet_warp
+
+    quiet_warp()  # DUALWARP_VERBOSE=1 keeps Warp's banner and module lines
     sys.exit(main())

@@ -6,11 +6,12 @@ Figures (each printed and appended to ``benchmarks/results.jsonl``):
   per second), W worlds of mixed meshes (box, cylinder, sphere, capsule) at random yaw, one
   paper camera each;
 - ``scan_sample_cloud_ms``: :func:`sample_cloud` on that scan (compaction + FPS to ``npoint``);
-- ``fps_8192_of_30000_x1024_ms``: :func:`farthest_point_sample` of ``--fps-clouds`` clouds of
-  ``--fps-points`` points to ``--fps-npoint`` (defaults 1,024 x 30,000 -> 8,192 on CUDA; fewer
-  clouds on CPU: the sizes go in the record), Morton sort included. Clouds: surface samples of
-  the same meshes at random rotation, scale and offset (``--cloud surface``), or uniform in a
-  cube (``--cloud cube``);
+- ``fps_8192_of_30000_x1024_ms``: :func:`farthest_point_sample_variant` (the production kernels
+  of :func:`~dualwarp.sensing.pointops.farthest_point_sample` unless ``--algorithm`` or ``--sweep``
+  pick a variant) of ``--fps-clouds`` clouds of ``--fps-points`` points to ``--fps-npoint``
+  (defaults 1,024 x 30,000 -> 8,192 on CUDA; fewer clouds on CPU: the sizes go in the record),
+  Morton sort included. Clouds: surface samples of the same meshes at random rotation, scale and
+  offset (``--cloud surface``), or uniform in a cube (``--cloud cube``);
 - ``fps_torch_reference_ms`` (with ``--reference``): the torch reference on the same clouds.
 
 Times are medians over ``--repeat`` runs after a warm-up run (kernel compilation excluded).
@@ -30,12 +31,14 @@ import torch
 import trimesh
 import warp as wp
 
-from dualwarp.bench.records import append_record
-from dualwarp.sensing._interop import ensure_warp
+from dualwarp.bench.fps_variants import ALGORITHMS, farthest_point_sample_variant
+from dualwarp.records import append_record
+from dualwarp.runtime import synchronize
 from dualwarp.sensing.camera import CameraConfig, sample_cameras
-from dualwarp.sensing.pointops import farthest_point_sample, farthest_point_sample_reference
+from dualwarp.sensing.pointops import farthest_point_sample_reference
 from dualwarp.sensing.scan import Scanner, sample_cloud
 from dualwarp.sim.physics import device_name
+from dualwarp.warp_interop import ensure_warp
 
 
 def bench_meshes() -> list[trimesh.Trimesh]:
@@ -55,17 +58,12 @@ def _timed(fn, device: torch.device, repeat: int) -> list[float]:
     fn()  # warm-up: compiles kernels
     times = []
     for _ in range(repeat):
-        _sync(device)
+        synchronize(device)
         t0 = time.perf_counter()
         fn()
-        _sync(device)
+        synchronize(device)
         times.append(time.perf_counter() - t0)
     return times
-
-
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
 
 
 def _random_yaw_quat(count: int, gen: torch.Generator) -> torch.Tensor:
@@ -109,9 +107,9 @@ def make_clouds(kind: str, clouds: int, points: int, seed: int, device: torch.de
     return (torch.bmm(base[which], rot.transpose(1, 2)) * scale + shift).to(device)
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench.scan") -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m dualwarp.bench.scan", description=__doc__.splitlines()[0]
+        prog=prog, description=__doc__.splitlines()[0]
     )
     parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda, cuda:0 ...")
     parser.add_argument("--worlds", type=int, default=None, help="scanned worlds (default 1024 CUDA, 4 CPU)")
@@ -122,8 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fps-points", type=int, default=30000, help="points per FPS cloud")
     parser.add_argument("--fps-npoint", type=int, default=8192, help="FPS samples per cloud")
     parser.add_argument("--cloud", choices=("surface", "cube"), default="surface", help="FPS cloud shape")
-    parser.add_argument("--algorithm", choices=("auto", "warp", "chunk", "strided", "bucket"), default="auto",
-                        help="FPS kernel")
+    parser.add_argument("--algorithm", choices=ALGORITHMS, default="auto", help="FPS kernel")
     parser.add_argument("--bucket-size", type=int, default=None, help="FPS kernels: points of one lane per "
                         "bucket (default 8 strided, 32 bucket; chunk: block_dim)")
     parser.add_argument("--group-size", type=int, default=8, help="FPS kernels: buckets per group")
@@ -244,7 +241,7 @@ def bench_fps(args, device: torch.device, fps_clouds: int, record) -> None:
     results = []
     for setting in settings:
         def run(setting=setting):
-            return farthest_point_sample(xyz, args.fps_npoint, **setting)
+            return farthest_point_sample_variant(xyz, args.fps_npoint, **setting)
 
         times = _timed(run, device, args.repeat)
         row = {**setting, "ms": 1e3 * statistics.median(times)}
@@ -270,4 +267,7 @@ def bench_fps(args, device: torch.device, fps_clouds: int, record) -> None:
         record("fps_torch_reference_ms", 1e3 * statistics.median(times), "ms", common)
 
 if __name__ == "__main__":
+    from dualwarp.warp_interop import quiet_warp
+
+    quiet_warp()  # DUALWARP_VERBOSE=1 keeps Warp's banner and module lines
     raise SystemExit(main())

@@ -1,7 +1,7 @@
 """Perception benchmark: training throughput (Warp ops vs torch reference), proposal latency, memory.
 
 Run ``python -m dualwarp.bench.train [--device cuda]``. Figures (each printed and appended to
-``benchmarks/results.jsonl`` through :func:`dualwarp.bench.records.append_record`):
+``benchmarks/results.jsonl`` through :func:`dualwarp.records.append_record`):
 
 * ``train_samples_per_s_warp`` / ``train_samples_per_s_torch``: interactions a second through a
   training step of the first stage (C2 + P2: two PointNet++ backbones forward and backward,
@@ -34,19 +34,15 @@ import time
 import torch
 from torch.utils.data import default_collate
 
-from dualwarp.bench.records import append_record
 from dualwarp.models.inference import ProposalConfig, propose
 from dualwarp.models.networks import NetworkConfig, PerceptionNetworks
 from dualwarp.models.pointnet2 import PointNet2Config
 from dualwarp.models.synthetic import SyntheticPairDataset
 from dualwarp.models.training import STAGES, StageLogic, default_stage_config, make_optimizer, train_step
+from dualwarp.records import append_record
+from dualwarp.runtime import synchronize
 
 NAME = "train"
-
-
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
 
 
 def _batch(batch_size: int, points: int, device: torch.device, seed: int) -> dict:
@@ -64,11 +60,11 @@ def time_stage(nets: PerceptionNetworks, stage: str, batch: dict, *, backend: st
     opt, sched = make_optimizer(logic)
     for _ in range(warmup):
         train_step(logic, opt, sched, batch)
-    _sync(device)
+    synchronize(device)
     t0 = time.perf_counter()
     for _ in range(steps):
         train_step(logic, opt, sched, batch)
-    _sync(device)
+    synchronize(device)
     return (time.perf_counter() - t0) / steps
 
 
@@ -79,16 +75,16 @@ def time_proposal(nets: PerceptionNetworks, pcs: torch.Tensor, task: torch.Tenso
     cfg = ProposalConfig(scans_per_chunk=max(1, pcs.shape[0]))
     for _ in range(warmup):
         propose(nets, pcs, task, config=cfg, generator=gen)
-    _sync(device)
+    synchronize(device)
     t0 = time.perf_counter()
     for _ in range(reps):
         propose(nets, pcs, task, config=cfg, generator=gen)
-    _sync(device)
+    synchronize(device)
     return (time.perf_counter() - t0) / reps
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dualwarp.bench.train",
+def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench.train") -> int:
+    parser = argparse.ArgumentParser(prog=prog,
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
     parser.add_argument("--points", type=int, default=None, help="points a cloud (default 8192 / CPU 1024)")
@@ -181,4 +177,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    from dualwarp.warp_interop import quiet_warp
+
+    quiet_warp()  # DUALWARP_VERBOSE=1 keeps Warp's banner and module lines
     raise SystemExit(main())

@@ -28,8 +28,8 @@ import time
 import torch
 import warp as wp
 
-from dualwarp.baselines.heuristic import heuristic_pushing
-from dualwarp.bench.records import append_record
+from dualwarp.baselines.heuristic import heuristic_actions
+from dualwarp.records import append_record
 from dualwarp.sim.engine import TrialActions, TrialEngine
 from dualwarp.sim.physics import device_name
 
@@ -79,7 +79,7 @@ def bench_one(assets, extents, trial_count: int, device: str, rounds: int, seed:
         yaw = (torch.rand(trial_count, generator=gen) * 2.0 * math.pi).to(dev)
         pose = engine.reset(index, yaw=yaw)
         direction = random_directions(trial_count, gen, dev)
-        p1, R1, p2, R2 = heuristic_pushing(pose, extents[index], direction)
+        p1, R1, p2, R2 = heuristic_actions("pushing", pose, extents[index], direction)
         return engine.run(TrialActions(direction, p1, R1, p2, R2))
 
     t_warm = time.perf_counter()
@@ -150,8 +150,8 @@ def bench_one(assets, extents, trial_count: int, device: str, rounds: int, seed:
     }
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench.trials") -> int:
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
     parser.add_argument("--device", default=None, help="warp device (default: cuda:0 if present, else cpu)")
     parser.add_argument(
         "--trials",
@@ -247,4 +247,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    from dualwarp.warp_interop import quiet_warp
+
+    quiet_warp()  # DUALWARP_VERBOSE=1 keeps Warp's banner and module lines
     raise SystemExit(main())

@@ -1,7 +1,7 @@
 """Rank-sharded interaction datasets: several stores collected side by side, read as one.
 
 ``torchrun --nproc-per-node W -m dualwarp collect ... --out DIR`` collects with W processes
-(see :func:`dualwarp.data.collect.collect_sharded`). Each rank ``r`` writes an ordinary store
+(see :func:`dualwarp.trials.collect.collect_sharded`). Each rank ``r`` writes an ordinary store
 (:mod:`dualwarp.data.store`) of its own, so every part is crash-safe and resumes on its own::
 
     DIR/parts.json     format, task, world size W, part names, the common collection config and
@@ -35,7 +35,6 @@ import torch
 from dualwarp.data.store import (
     FORMAT,
     MANIFEST_NAME,
-    TASKS,
     TRIAL_FIELDS,
     DatasetError,
     InteractionStore,
@@ -44,6 +43,7 @@ from dualwarp.data.store import (
     merge_stats,
 )
 from dualwarp.io import write_atomic
+from dualwarp.tasks import task_names
 
 PARTS_NAME = "parts.json"
 PARTS_FORMAT = FORMAT + "-parts"
@@ -101,7 +101,7 @@ def _read_index(root: Path) -> dict:
         raise DatasetError(f"{path}: not a {PARTS_FORMAT} index")
     if index.get("version") != PARTS_VERSION:
         raise DatasetError(f"{path}: index version {index.get('version')!r}, expected {PARTS_VERSION}")
-    if index.get("task") not in TASKS:
+    if index.get("task") not in task_names():
         raise DatasetError(f"{path}: unknown task {index.get('task')!r}")
     world = index.get("world_size")
     if not isinstance(world, int) or world < 2:
@@ -129,7 +129,7 @@ def prepare_sharded(root: str | os.PathLike, *, task: str, config: dict, world: 
 
     Args:
         root: the sharded dataset directory (created if absent).
-        task: one of ``TASKS``.
+        task: a registered task name.
         config: the common collection config (JSON-serialisable; no rank keys).
         world: number of ranks W (>= 2).
         positives: positives the whole dataset must hold at the end.
@@ -199,7 +199,7 @@ class MultiStore:
             foreign file in ``root``; a bad part's own errors name the part.
     """
 
-    def __init__(self, root: str | os.PathLike, *, task: str | None = None, verify: str = "size"):
+    def __init__(self, root: str | os.PathLike, *, task: str | None = None, verify: str = "checksum"):
         self.root = Path(root)
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: dataset directory does not exist")
@@ -332,9 +332,12 @@ class MultiStore:
 
 
 def open_dataset(root: str | os.PathLike, *, task: str | None = None,
-                 verify: str = "size") -> InteractionStore | MultiStore:
+                 verify: str = "checksum") -> InteractionStore | MultiStore:
     """Open an interaction directory for reading: a :class:`MultiStore` when it holds
-    ``parts.json`` (a rank-sharded collection), else an :class:`InteractionStore`."""
+    ``parts.json`` (a rank-sharded collection), else an :class:`InteractionStore`.
+
+    ``verify`` is the shard check at open, as for :class:`InteractionStore`: every shard's SHA-256
+    by default, ``"size"`` to check sizes only (the explicit opt-out)."""
     if is_sharded(root):
         return MultiStore(root, task=task, verify=verify)
     return InteractionStore(root, task=task, verify=verify)

@@ -3,7 +3,7 @@
 ``python -m dualwarp.evaluation.latency [--device cuda] [--points 1024,2048,4096,8192]`` times one
 proposal a scan for a batch of random clouds with untrained networks of the paper's sizes (the
 latency does not depend on the weights), prints a table and appends one ``proposal_latency`` record
-per method and size (``dualwarp.bench.records``). M-Where2Act scores every pair of the cloud's
+per method and size (``dualwarp.records``). M-Where2Act scores every pair of the cloud's
 points (``candidates`` = the cloud size), so its cost grows with the square of the points.
 """
 
@@ -14,12 +14,9 @@ import time
 
 import torch
 
+from dualwarp.runtime import synchronize
+
 __all__ = ["measure_latency", "main"]
-
-
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
 
 
 def measure_latency(
@@ -72,11 +69,11 @@ def measure_latency(
             runs["M-Where2Act"] = (propose_where2act, w2a, Where2ActProposalConfig(candidates=n))
         for name, (fn, model, cfg) in runs.items():
             fn(model, pcs, task_p, config=cfg, generator=g)
-            _sync(dev)
+            synchronize(dev)
             t0 = time.perf_counter()
             for _ in range(repeats):
                 fn(model, pcs, task_p, config=cfg, generator=g)
-            _sync(dev)
+            synchronize(dev)
             rows.append(
                 {
                     "method": name,
@@ -115,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         print(f"| {r['method']} | {r['points']} | {r['latency_ms']:.2f} |")
         if not args.no_records:
-            from dualwarp.bench.records import append_record
+            from dualwarp.records import append_record
 
             append_record(
                 "proposal_latency",
@@ -128,4 +125,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    from dualwarp.warp_interop import quiet_warp
+
+    quiet_warp()  # DUALWARP_VERBOSE=1 keeps Warp's banner and module lines
     raise SystemExit(main())

@@ -1,6 +1,6 @@
 """Action proposers behind one interface: ``method.propose(obs, *, generator) -> PairActions``.
 
-Each method gets the same :class:`~dualwarp.baselines.common.Observation` (scans in the camera-base
+Each method gets the same :class:`~dualwarp.trials.Observation` (scans in the camera-base
 frame, and the ground truth only the Heuristic reads) and returns world-frame actions.
 """
 
@@ -12,9 +12,10 @@ from typing import Protocol
 
 import torch
 
-from dualwarp.baselines.common import Observation, PairActions, snap_to_scan
+from dualwarp.baselines.common import PairActions, snap_to_scan
 from dualwarp.baselines.heuristic import heuristic_actions
 from dualwarp.baselines.random import random_actions
+from dualwarp.trials import Observation
 
 __all__ = ["METHOD_NAMES", "DualAffordMethod", "HeuristicMethod", "Method", "RandomMethod", "Where2ActMethod",
            "build_methods"]
@@ -88,7 +89,7 @@ class Where2ActMethod:
 
     def propose(self, obs: Observation, *, generator: torch.Generator) -> PairActions:
         from dualwarp.baselines.where2act import propose_where2act
-        from dualwarp.models.rotation import rotation_from_6d
+        from dualwarp.rotation import rotation_from_6d
 
         out = propose_where2act(self.model, obs.points, obs.task_param, valid=obs.valid, config=self.config,
                                 generator=generator)

@@ -20,7 +20,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from dualwarp.baselines.common import Observation, check_actions
+from dualwarp.baselines.common import check_actions
+from dualwarp.config import fields_of
+from dualwarp.runtime import mix_seed, synchronize
+from dualwarp.tasks import TaskConfig, get_task
 
 SPLITS = ("test_shapes", "test_categories")
 """The paper's two evaluation splits: train-category test shapes, and unseen categories."""
@@ -49,8 +52,8 @@ class EvaluationConfig:
     """Seed of the configurations and of the methods' proposal randomness."""
     splits: tuple[str, ...] = SPLITS
     """Catalog splits to evaluate on."""
-    task_overrides: dict = field(default_factory=dict)
-    """Fields of :class:`dualwarp.sim.tasks.TaskConfig` to override."""
+    task_overrides: dict = field(default_factory=dict, metadata=fields_of(TaskConfig))
+    """Fields of :class:`dualwarp.tasks.TaskConfig` to override."""
 
     def __post_init__(self):
         for name in ("configurations", "trials", "batch", "points", "image_size"):
@@ -75,28 +78,22 @@ class Configurations:
     """Task parameter in the world frame, [C, 3] or [C, 1] (rotating)."""
 
 
-def _seed(*parts: int) -> int:
-    state = np.random.SeedSequence([int(p) & (2**63 - 1) for p in parts]).generate_state(2, dtype=np.uint32)
-    return int((int(state[0]) << 31) ^ int(state[1])) & (2**63 - 1)
-
-
 def make_configurations(task: str, asset_count: int, count: int, *, seed: int, split_index: int,
                         camera: Any = None, yaw_range: float = 0.0) -> Configurations:
     """Draw ``count`` configurations (deterministic in ``seed`` and ``split_index``, on the CPU)."""
-    from dualwarp.data.sampling import sample_task
     from dualwarp.sensing.camera import CameraConfig
 
     if asset_count < 1:
         raise ValueError(f"make_configurations: the split has no assets for task {task!r}")
     camera = camera or CameraConfig()
-    g = torch.Generator().manual_seed(_seed(seed, split_index, 0xC0F))
+    g = torch.Generator().manual_seed(mix_seed(seed, split_index, 0xC0F))
     obj = torch.randint(asset_count, (count,), generator=g)
     yaw = (torch.rand(count, generator=g) * 2.0 - 1.0) * yaw_range
     u = torch.rand(2, count, generator=g)
     a0, a1 = camera.azimuth_range
     e0, e1 = camera.elevation_range
     return Configurations(obj, yaw, a0 + (a1 - a0) * u[0], e0 + (e1 - e0) * u[1],
-                          sample_task(task, count, generator=g))
+                          get_task(task).sample(count, generator=g))
 
 
 @dataclass
@@ -131,11 +128,6 @@ class EvaluationResult:
 
 
 
-def _sync(dev: torch.device) -> None:
-    if dev.type == "cuda":
-        torch.cuda.synchronize(dev)
-
-
 def evaluate(
     task: str,
     methods: list,
@@ -163,12 +155,10 @@ def evaluate(
     """
     from tqdm import tqdm
 
-    from dualwarp.scenes.usd import read_render_mesh
-    from dualwarp.sensing.camera import CameraConfig, cameras_from_angles, object_centres
-    from dualwarp.sensing.scan import Scanner, sample_cloud
-    from dualwarp.sim.engine import TrialActions, TrialEngine
+    from dualwarp.sensing.camera import CameraConfig
+    from dualwarp.sim.engine import TrialActions
     from dualwarp.sim.physics import PhysicsConfig, device_name
-    from dualwarp.sim.tasks import default_task_config
+    from dualwarp.trials import SceneBatch
 
     cfg = config or EvaluationConfig()
     if not methods:
@@ -184,7 +174,7 @@ def evaluate(
         catalog = Catalog.load()
     physics = physics or PhysicsConfig()
     camera = CameraConfig(width=cfg.image_size, height=cfg.image_size)
-    task_cfg = default_task_config(task, **cfg.task_overrides)
+    task_cfg = get_task(task).protocol(**cfg.task_overrides)
     success = {n: {} for n in names}
     invalid = {n: {} for n in names}
     latency_sum = dict.fromkeys(names, 0.0)
@@ -200,13 +190,10 @@ def evaluate(
                                     camera=camera, yaw_range=cfg.object_yaw_range)
         categories[split] = [entries[i].category for i in confs.object_index.tolist()]
         B = min(cfg.batch, cfg.configurations)
-        engine = TrialEngine([e.path for e in entries], task=task, trial_count=B, device=device,
-                             config=task_cfg, physics=physics, solo=False)
-        dev = torch.device(engine.torch_device)
+        scenes = SceneBatch(entries, task, B, config=task_cfg, physics=physics, solo=False, camera=camera,
+                            points=cfg.points, device=device)
+        engine, dev = scenes.engine, scenes.device
         dev_name = device_name(engine.device)
-        scanner = Scanner([read_render_mesh(e.path) for e in entries], device=dev)
-        heights = torch.tensor([float(e.extents[2]) for e in entries], device=dev)
-        extents_all = torch.tensor([list(map(float, e.extents)) for e in entries], device=dev)
         outcomes = {n: torch.zeros(cfg.configurations, cfg.trials, dtype=torch.bool) for n in names}
         bad = dict.fromkeys(names, 0)
         chunks = range(0, cfg.configurations, B)
@@ -215,27 +202,19 @@ def evaluate(
             sel = torch.arange(c0, c0 + B) % cfg.configurations if take < B else torch.arange(c0, c0 + B)
             obj = confs.object_index[sel].to(dev)
             yaw = confs.yaw[sel].to(dev)
-            pose = engine.reset(obj, yaw=yaw)
-            cams = cameras_from_angles(confs.azimuth[sel].to(dev), confs.elevation[sel].to(dev), count=B,
-                                       target=object_centres(pose, heights[obj]), config=camera, device=dev)
-            cloud = sample_cloud(scanner.scan(obj, pose, cams), cfg.points)
+            pose = scenes.settle(obj, yaw)
+            cams = scenes.cameras_at(obj, pose, confs.azimuth[sel], confs.elevation[sel])
             task_world = confs.task_world[sel].to(dev)
-            base = cloud.base_rotation
-            task_cb = (task_world if task == "rotating"
-                       else (base.transpose(1, 2) @ task_world[..., None])[..., 0])
-            seen = cloud.distinct()
-            obs = Observation(task=task, points=cloud.points, normals=cloud.normals,
-                              points_world=cloud.points_world,
-                              base_rotation=base, task_param=task_cb, task_world=task_world, pose=pose,
-                              extents=extents_all[obj], valid=seen, centre=cloud.center)
+            obs = scenes.observe(obj, pose, cams, yaw=yaw).with_task(task, task_world=task_world)
+            cloud = obs.cloud
             fresh = True
             for mi, method in enumerate(methods):
                 for t in range(cfg.trials):
-                    g = torch.Generator(device=dev).manual_seed(_seed(cfg.seed, si, c0, t, mi, 0xE7A1))
-                    _sync(dev)
+                    g = torch.Generator(device=dev).manual_seed(mix_seed(cfg.seed, si, c0, t, mi, 0xE7A1))
+                    synchronize(dev)
                     t0 = time.perf_counter()
                     act = method.propose(obs, generator=g)
-                    _sync(dev)
+                    synchronize(dev)
                     latency_sum[method.name] += time.perf_counter() - t0
                     latency_count[method.name] += B
                     check_actions(act, B, where=f"method {method.name!r}")

@@ -20,8 +20,8 @@ import math
 import torch
 from torch.utils.data import Dataset
 
-from dualwarp.models.networks import task_dim
-from dualwarp.models.rotation import rotation_to_6d
+from dualwarp.rotation import rotation_to_6d
+from dualwarp.tasks import get_task
 
 
 def box_surface_points(count: int, points: int, *, generator: torch.Generator) -> torch.Tensor:
@@ -47,7 +47,7 @@ class SyntheticPairDataset(Dataset):
         num_clouds: distinct clouds the records share.
         num_points: points a cloud.
         task: task name (sets the task parameter: a random horizontal unit vector, or an angle
-            [rad] in [-pi/2, pi/2] for rotating).
+            [rad] in [-pi/2, pi/2] for a task with an angle parameter).
         positive_fraction: fraction of successful records.
         approach_noise: standard deviation of the noise added to the inward direction (unitless).
         seed: generator seed.
@@ -81,10 +81,10 @@ class SyntheticPairDataset(Dataset):
         self.p1, self.p2 = p1[pick], p2[pick]
         self.rot1, self.rot2 = rotation_to_6d(r1[pick]), rotation_to_6d(r2[pick])
         self.success = ok[pick].float()
-        if task == "rotating":
+        # The rule ignores the task: its parameter is a random horizontal direction, or an angle.
+        if get_task(task).param_dim == 1:
             self.task = (torch.rand(size, 1, generator=g) - 0.5) * math.pi
         else:
-            task_dim(task)
             yaw = torch.rand(size, generator=g) * 2 * math.pi
             self.task = torch.stack([yaw.cos(), yaw.sin(), torch.zeros_like(yaw)], -1)
 

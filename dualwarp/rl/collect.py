@@ -1,7 +1,7 @@
 """RL-augmented collection: a round source whose orientations come from a PPO policy.
 
-:class:`RLRoundSource` wraps a :class:`dualwarp.data.collect.EngineRoundSource` (same engine,
-scanner, catalog, cameras and collaboration check) and plugs into :func:`dualwarp.data.collect.collect`
+:class:`RLRoundSource` wraps a :class:`dualwarp.trials.collect.EngineRoundSource` (same engine,
+scanner, catalog, cameras and collaboration check) and plugs into :func:`dualwarp.trials.collect.collect`
 unchanged, so RL data has the dataset format, resumption and exact positive counts of random data.
 Per round: objects settle and are scanned, the prior's top points give the two contact points,
 the policy gives the two orientations, and the engine runs the pair with both solo replays (with the
@@ -17,27 +17,24 @@ directory itself may only hold the store's files)::
     <out>.rl/ppo/            rsl-rl's TensorBoard logs and model_<it>.pt checkpoints
     <out>.rl/sampler.json    what was trained, how long it took
 
-Command line: ``python -m dualwarp.rl.collect --task picking-up --positives N --out DIR``.
+Command line: ``dualwarp collect --task picking-up --sampler rl --positives N --out DIR``.
 """
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
-import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import torch
 
-from dualwarp.data.collect import round_shard
+from dualwarp.config import check_choices, choices
 from dualwarp.data.store import ShardData
 from dualwarp.io import write_atomic
 from dualwarp.models.pointnet2 import PointNet2Config
 from dualwarp.rl.env import CONTACT_FRAMES, DualGripperEnv
-from dualwarp.rl.options import add_rl_arguments
 from dualwarp.rl.policy import load_policy, make_runner, policy_actions, ppo_config, save_policy, train_policy
 from dualwarp.rl.prior import (
     GeometricPrior,
@@ -48,14 +45,13 @@ from dualwarp.rl.prior import (
     save_prior,
     train_prior,
 )
+from dualwarp.tasks import get_task
+from dualwarp.trials.collect import round_shard
 
 __all__ = [
     "RLRoundSource",
     "RLSamplerConfig",
-    "add_rl_arguments",
-    "main",
     "prepare_sampler",
-    "rl_source_from_args",
 ]
 
 
@@ -63,7 +59,7 @@ __all__ = [
 class RLSamplerConfig:
     """Settings of the RL sampler (stored in the dataset manifest through :meth:`RLRoundSource.config`)."""
 
-    prior: str = "learned"
+    prior: str = field(default="learned", metadata=choices("learned", "geometric"))
     """Contact-point prior: ``"learned"`` (single-gripper Where2Act-style, picking-up only) or
     ``"geometric"`` (point height)."""
     top_fraction: float = 0.1
@@ -85,19 +81,14 @@ class RLSamplerConfig:
     CPU, geometric prior, 3 rounds of 32 pairs): fixed top-down grasps succeed in 12.5 % of valid
     trials, 1.7 % with Gaussian noise of std 0.15 on each 6D component, none at 0.5, so sampling
     throws most of a policy's skill away."""
-    contact_frame: str = "rim"
+    contact_frame: str = field(default="rim", metadata=choices(*CONTACT_FRAMES))
     """Frame the policy's orientations are read in: ``"rim"`` (turned about z so that x lies across
     the rim at each contact) or ``"world"`` (see :mod:`dualwarp.rl.env`)."""
     seed: int = 0
     """Seed of the prior's trials and of PPO's episodes."""
 
     def __post_init__(self):
-        if self.prior not in ("learned", "geometric"):
-            raise ValueError(f"RLSamplerConfig.prior must be 'learned' or 'geometric', got {self.prior!r}")
-        if self.contact_frame not in CONTACT_FRAMES:
-            raise ValueError(
-                f"RLSamplerConfig.contact_frame must be one of {CONTACT_FRAMES}, got {self.contact_frame!r}"
-            )
+        check_choices(self)
         if not 0.0 < self.top_fraction <= 1.0:
             raise ValueError(f"RLSamplerConfig.top_fraction must lie in (0, 1], got {self.top_fraction}")
         if self.min_distance < 0.0 or self.prior_rounds < 1 or self.ppo_iterations < 1:
@@ -116,7 +107,7 @@ def _sha256(path: Path) -> str:
 
 
 class RLRoundSource:
-    """Rounds of policy-chosen trials for :func:`dualwarp.data.collect.collect`.
+    """Rounds of policy-chosen trials for :func:`dualwarp.trials.collect.collect`.
 
     Args:
         base: the random source whose engine, scanner and catalog are used.
@@ -197,7 +188,7 @@ def prepare_sampler(
     """Load the prior and policy from ``rl_dir``, training and saving whichever is missing.
 
     Args:
-        base: a :class:`dualwarp.data.collect.EngineRoundSource`.
+        base: a :class:`dualwarp.trials.collect.EngineRoundSource`.
         rl_dir: the sampler's directory (created).
         config: sampler settings.
         log: where progress lines go.
@@ -217,7 +208,7 @@ def prepare_sampler(
         prior = load_prior(prior_path, device=base.device)
         log(f"prior: loaded {prior_path}")
     else:
-        if base.task != "picking-up":
+        if not get_task(base.task).grasps:
             raise ValueError(
                 f"the learned prior is a grasp primitive for picking-up; use --prior geometric "
                 f"for task {base.task!r}"
@@ -301,42 +292,3 @@ def _update_sampler_record(rl_dir: Path, cfg: RLSamplerConfig, task: str, times:
     previous = json.loads(path.read_text()) if path.exists() else {}
     record = {**previous, "config": asdict(cfg), "task": task, **times}
     write_atomic(path, json.dumps(record, indent=2) + "\n")
-
-
-# ----------------------------------------------------------------------------- command line
-def rl_sampler_config(args: argparse.Namespace, task: str) -> RLSamplerConfig:
-    """The :class:`RLSamplerConfig` of parsed arguments (task-dependent defaults filled in)."""
-    picking = task == "picking-up"
-    return RLSamplerConfig(
-        prior=args.prior or ("learned" if picking else "geometric"),
-        top_fraction=args.top_fraction if args.top_fraction is not None else (0.1 if picking else 1.0),
-        min_distance=args.min_pair_distance,
-        prior_rounds=args.prior_rounds,
-        ppo_iterations=args.ppo_iterations,
-        stochastic=args.stochastic,
-        contact_frame=args.contact_frame,
-        seed=args.seed,
-    )
-
-
-def rl_source_from_args(base, args: argparse.Namespace) -> RLRoundSource:
-    """Wrap ``base`` (an EngineRoundSource built from ``args``) as the RL source of ``args``."""
-    rl_dir = Path(args.rl_dir) if getattr(args, "rl_dir", None) else default_rl_dir(args.out)
-    return prepare_sampler(
-        base, rl_dir, config=rl_sampler_config(args, base.task), log=lambda s: print(s, file=sys.stderr)
-    )
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m dualwarp.rl.collect``: ``dualwarp collect --sampler rl`` with the same options."""
-    from dualwarp.data import cli as data_cli
-
-    root = argparse.ArgumentParser(prog="python -m dualwarp.rl.collect")
-    data_cli.register(root.add_subparsers(dest="command"))
-    args = root.parse_args(["collect", *(sys.argv[1:] if argv is None else argv)])
-    args.sampler = "rl"
-    return data_cli.run(args)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

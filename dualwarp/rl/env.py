@@ -30,7 +30,8 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from dualwarp.models.rotation import rotation_from_6d
+from dualwarp.rotation import rotation_from_6d
+from dualwarp.tasks import get_task
 
 __all__ = [
     "OBS_DIM",
@@ -53,10 +54,9 @@ p2 (3). The other tasks append their task parameter: see :func:`observation_dim`
 
 def observation_dim(task: str) -> int:
     """Observation width for ``task``: :data:`OBS_DIM`, plus the world-frame task parameter
-    (3, rotating 1) for every task but picking-up."""
-    from dualwarp.sim.tasks import TASK_PARAM_DIM
-
-    return OBS_DIM if task == "picking-up" else OBS_DIM + TASK_PARAM_DIM[task]
+    (3, rotating 1) for every task that does not grasp (picking-up's lift is "mostly up")."""
+    spec = get_task(task)
+    return OBS_DIM if spec.grasps else OBS_DIM + spec.param_dim
 ACTION_DIM = 12
 """Action width: two 6D orientations."""
 
@@ -176,7 +176,7 @@ class DualGripperEnv(VecEnv):
     """One-step episodes of dual-gripper trials (``num_envs`` = the source's trials per round).
 
     Args:
-        source: a :class:`dualwarp.data.collect.EngineRoundSource` (engine, scanner, catalog).
+        source: a :class:`dualwarp.trials.collect.EngineRoundSource` (engine, scanner, catalog).
         prior: contact-point prior with ``scores(points, normals) -> [B, N]``
             (:class:`~dualwarp.rl.prior.SingleGripperPrior` or :class:`~dualwarp.rl.prior.GeometricPrior`).
         top_fraction: share of a scan's points the contact points are drawn from (best scores).
@@ -247,30 +247,29 @@ class DualGripperEnv(VecEnv):
             generator: torch generator on the device (default: seeded from ``seed`` and the round).
 
         Returns:
-            ``episode`` dict: ``observation`` (:class:`dualwarp.rl.observe.Observation`),
+            ``episode`` dict: ``observation`` (:class:`dualwarp.trials.Observation`),
             ``index1``, ``index2`` [B], ``usable`` [B] bool, ``far`` [B] bool, ``p1``, ``p2`` (world) [B, 3].
         """
-        from dualwarp.data.sampling import sample_task
-        from dualwarp.rl.observe import observe_round
         from dualwarp.rl.prior import sample_prior_pairs
 
         if generator is None:
             generator = torch.Generator(device=self.device).manual_seed(self.seed + self.rounds)
-        obs = observe_round(self.source, generator)
+        obs = self.source.scenes.random_round(generator, yaw_range=self.source.cfg.object_yaw_range)
         cloud = obs.cloud
         scores = self.scores(cloud.points, cloud.normals)
         i1, i2, ok, far = sample_prior_pairs(
             scores,
             cloud.points,
-            obs.seen,
+            obs.valid,
             top_fraction=self.top_fraction,
             min_distance=self.min_distance,
             generator=generator,
         )
         rows = torch.arange(self.num_envs, device=self.device)
-        task = sample_task(self.source.task, self.num_envs, generator=generator, device=self.device)
+        spec = get_task(self.source.task)
+        task = spec.sample(self.num_envs, generator=generator, device=self.device)
         base = cloud.base_rotation
-        task_world = task if self.source.task == "rotating" else (base @ task[:, :, None])[:, :, 0]
+        task_world = spec.turn(task, base)
         self.episode = {
             "observation": obs,
             "index1": i1,
@@ -331,7 +330,7 @@ class DualGripperEnv(VecEnv):
         e = self.episode
         R1, R2 = rotation_from_6d(actions[:, :6]), rotation_from_6d(actions[:, 6:])
         if self.contact_frame == "rim":
-            cloud, seen = e["observation"].cloud, e["observation"].seen
+            cloud, seen = e["observation"].cloud, e["observation"].valid
             R1 = yaw_frame(rim_finger_axes(cloud.points_world, seen, e["p1"])) @ R1
             R2 = yaw_frame(rim_finger_axes(cloud.points_world, seen, e["p2"])) @ R2
         usable = e["usable"]

@@ -2,7 +2,7 @@
 
 It produces structurally valid rounds (random scans, unit 6D rotations, outcomes with a set
 positive rate) so the crash-safety and balancing logic can be tested without physics. It is
-test infrastructure only; real data comes from :class:`dualwarp.data.collect.EngineRoundSource`.
+test infrastructure only; real data comes from :class:`dualwarp.trials.collect.EngineRoundSource`.
 """
 
 from __future__ import annotations
@@ -15,7 +15,8 @@ import time
 
 import torch
 
-from dualwarp.data.store import ShardData, task_dim
+from dualwarp.data.store import ShardData
+from dualwarp.tasks import get_task
 
 ASSETS = [("box_000", "Box"), ("box_001", "Box"), ("bench_000", "Bench"), ("display_000", "Display")]
 
@@ -53,7 +54,7 @@ class SyntheticSource:
         if self.delay:
             time.sleep(self.delay)
         g = torch.Generator().manual_seed(seed)
-        T, N, D = self.pairs, self.points, task_dim(self.task)
+        T, N, D = self.pairs, self.points, get_task(self.task).param_dim
         S = T // self.trials_per_scene
         pts = torch.rand(S, N, 3, generator=g) - 0.5
         yaw = torch.rand(S, generator=g) * 2 * math.pi - math.pi
@@ -115,12 +116,39 @@ class SyntheticSource:
                          categories=[ASSETS[i][1] for i in pick])
 
 
+def overwrite_row(path: str | os.PathLike, dataset: str, row: int, value: float = math.nan) -> None:
+    """Write ``value`` (float32) over row ``row`` of ``dataset`` of an HDF5 shard, in place: the
+    bytes inside its (uncompressed) chunk change, the file's size does not, as in a disk or copy
+    fault."""
+    import h5py
+    import numpy as np
+
+    with h5py.File(path, "r") as f:
+        ds = f[dataset]
+        assert ds.dtype == np.float32 and ds.compression is None, dataset
+        start = row // ds.chunks[0] * ds.chunks[0]
+        chunk = ds.id.get_chunk_info_by_coord((start,) + (0,) * (ds.ndim - 1))
+        width = int(np.prod(ds.shape[1:], dtype=np.int64))
+        offset = chunk.byte_offset + (row - start) * width * 4
+    with open(path, "r+b") as f:
+        f.seek(offset)
+        f.write(np.full(width, value, dtype=np.float32).tobytes())
+
+
+def snapshot(root: str | os.PathLike) -> dict[str, bytes]:
+    """Every file under ``root`` by relative path, with its bytes (to assert nothing changed)."""
+    from pathlib import Path
+
+    root = Path(root)
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
 def main(argv: list[str]) -> int:
     """``python tests/data/interaction_synth.py OUT POSITIVES [RANK WORLD]``: a collection, or
     rank RANK of a WORLD-rank sharded one (the SIGKILL tests' child)."""
     import h5py
 
-    from dualwarp.data.collect import collect, collect_sharded
+    from dualwarp.trials.collect import collect, collect_sharded
 
     # With DUALWARP_TEST_STOP_ROUND=r, the writer stops itself (SIGSTOP) right after writing the
     # first dataset of round r's shard, so the parent's SIGKILL lands mid-shard deterministically,

@@ -8,7 +8,6 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from dualwarp.data.collect import collect
 from dualwarp.data.dataset import (
     KIND_FAILURE,
     KIND_INVALID,
@@ -18,8 +17,10 @@ from dualwarp.data.dataset import (
     InteractionDataset,
     perturbed_tasks,
 )
-from dualwarp.sim.tasks import default_task_config
-from tests.data.interaction_synth import SyntheticSource
+from dualwarp.data.store import DatasetError
+from dualwarp.tasks import get_task
+from dualwarp.trials.collect import collect
+from tests.data.interaction_synth import SyntheticSource, overwrite_row, snapshot
 
 
 def uniform_candidates(task, original, g):
@@ -73,7 +74,7 @@ def test_items_follow_the_batch_contract(pushing_dir):
 @pytest.mark.parametrize("candidates", [None, uniform_candidates], ids=["released-rule", "uniform"])
 def test_perturbed_tasks_fail_the_recorded_motion(pushing_dir, candidates):
     ds = InteractionDataset(pushing_dir, candidates=candidates, perturb_seed=3)
-    tol = default_task_config("pushing").direction_tolerance
+    tol = get_task("pushing").protocol().direction_tolerance
     cambase_yaw = ds.store.read_all(scenes=False).scenes["cambase_yaw"]
     for j, row in enumerate(ds.positive_rows.tolist()):
         item = ds[ds.trial_count + j]
@@ -96,7 +97,7 @@ def test_perturbed_tasks_fail_the_recorded_motion(pushing_dir, candidates):
 
 
 def test_perturbed_rotation_fails():
-    cfg = default_task_config("rotating")
+    cfg = get_task("rotating").protocol()
     yaw = torch.tensor([[0.3], [-0.5], [0.6]])
     original = torch.tensor([[0.35], [-0.4], [0.7]])
     out = perturbed_tasks("rotating", original, yaw, config=cfg, generator=torch.Generator().manual_seed(0),
@@ -192,3 +193,28 @@ def test_rotating_dataset(tmp_path):
     assert item["task"].shape == (1,) and item["kind"] == KIND_PERTURBED
     with pytest.raises(Exception, match="dataset task is 'rotating', expected 'pushing'"):
         InteractionDataset(tmp_path, task="pushing")
+
+
+def test_training_data_with_nan_bytes_is_refused(tmp_path):
+    """The issue's case: NaN bytes over ``scenes/points`` and ``trials/p1`` of a shard, same size.
+    Opening for training checks the SHA-256 by default; with the ``verify="size"`` opt-out the
+    NaN rows are still refused when read. The shard and the manifest stay as they were."""
+    collect(SyntheticSource(pairs=16, positive_rate=0.25), tmp_path, positives=4, seed=0, progress=False)
+    shard = tmp_path / "shard-000000.h5"
+    overwrite_row(shard, "scenes/points", 1)
+    before = snapshot(tmp_path)
+    with pytest.raises(DatasetError, match=r"shard-000000\.h5: corrupt shard: SHA-256"):
+        InteractionDataset(tmp_path, candidates=uniform_candidates)
+    with pytest.raises(DatasetError, match=r"shard-000000\.h5: scenes/points row 1 holds non-finite"):
+        InteractionDataset(tmp_path, verify="size", in_memory=True, candidates=uniform_candidates)
+    lazy = InteractionDataset(tmp_path, verify="size", candidates=uniform_candidates)
+    bad = int(torch.nonzero(lazy.trials["scene"][lazy.item_row] == 1)[0])
+    with pytest.raises(DatasetError, match=r"shard-000000\.h5: scenes/points row 1 holds non-finite"):
+        lazy[bad]
+    lazy.store.close()
+    assert snapshot(tmp_path) == before
+    overwrite_row(shard, "trials/p1", 2)
+    before = snapshot(tmp_path)
+    with pytest.raises(DatasetError, match=r"shard-000000\.h5: trials/p1 row 2 holds non-finite"):
+        InteractionDataset(tmp_path, verify="size", candidates=uniform_candidates)
+    assert snapshot(tmp_path) == before

@@ -8,9 +8,7 @@ from types import SimpleNamespace
 import pytest
 import torch
 
-from dualwarp.data.collect import collect
 from dualwarp.data.store import InteractionStore
-from dualwarp.models.rotation import rotation_to_6d
 from dualwarp.rl.collect import RLRoundSource, RLSamplerConfig
 from dualwarp.rl.env import (
     ACTION_DIM,
@@ -31,7 +29,9 @@ from dualwarp.rl.policy import (
     train_policy,
 )
 from dualwarp.rl.prior import GeometricPrior
-from dualwarp.sim.tasks import default_task_config
+from dualwarp.rotation import rotation_to_6d
+from dualwarp.tasks import get_task
+from dualwarp.trials.collect import collect
 
 DOWN = torch.tensor([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])  # approach -z, finger +x
 UP = torch.tensor([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])  # approach +z, finger +x
@@ -52,7 +52,7 @@ def _outcome(rise, tilt, success, valid, closed, lifted):
 
 
 def test_reward_terms():
-    cfg = default_task_config("picking-up", steady_tilt=math.radians(3.0))
+    cfg = get_task("picking-up").protocol(steady_tilt=math.radians(3.0))
     out = _outcome(
         rise=[0.10, 0.02, 0.10, 0.02, 0.10, -0.01],
         tilt=[0.01, 0.01, 0.5, 0.5, 0.01, 0.0],
@@ -67,7 +67,7 @@ def test_reward_terms():
     r2 = trial_reward(out, cfg, config=RewardConfig(grasp_closed=0.0, grasp_lifted=0.0))
     torch.testing.assert_close(r2, torch.tensor([1.0, 0.4, 0.15, 0.0, 0.0, 0.0]))
     # Other tasks earn the success term only.
-    push = trial_reward(out, default_task_config("pushing"))
+    push = trial_reward(out, get_task("pushing").protocol())
     torch.testing.assert_close(push, torch.tensor([1.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
 
 
@@ -213,7 +213,7 @@ def test_rl_rounds_with_solo_replays_of_pair_successes_give_the_same_verdicts(so
     from dataclasses import replace
 
     import dualwarp.rl.collect as rc
-    from dualwarp.data.collect import EngineRoundSource
+    from dualwarp.trials.collect import EngineRoundSource
 
     down, up = rotation_to_6d(DOWN), rotation_to_6d(UP)
     scripted = torch.stack([torch.cat([down, down]), torch.cat([up, up])])

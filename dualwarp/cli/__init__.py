@@ -1,0 +1,93 @@
+"""The ``dualwarp`` command line.
+
+Every command has a module in this package (library packages hold no command-line code); each
+module exposes ``register(subparsers)``, which adds an ``argparse`` sub-parser whose ``func``
+default runs the command. Modules are imported only when their command runs, so ``dualwarp --help``
+stays fast.
+
+Every command is quiet about Warp (:func:`dualwarp.warp_interop.quiet_warp`: no banner, no
+per-module load lines, no CUDA-driver warning on a CPU machine); ``-v``/``--verbose``, before or
+after the command's name, keeps Warp's output (and sets ``DUALWARP_VERBOSE=1`` for the processes
+the command starts).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import re
+import sys
+
+# command name -> (module that registers it, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "quickstart": ("dualwarp.cli.quickstart", "build the default scenes and run one parallel trial batch"),
+    "scenes": ("dualwarp.cli.scenes", "build, list, import and show object assets"),
+    "trials": ("dualwarp.cli.trials", "run a batch of dual-gripper trials"),
+    "collect": ("dualwarp.cli.collect", "collect interaction data into an HDF5 dataset (resumable)"),
+    "propose": ("dualwarp.cli.propose", "propose dual-gripper actions for a point-cloud scan"),
+    "evaluate": ("dualwarp.cli.evaluate", "sample-success-rate of methods on seeded configurations"),
+    "pipeline": ("dualwarp.cli.pipeline", "scenes, data, training, adaptation, evaluation (resumable)"),
+    "viz": ("dualwarp.cli.viz", "write rerun recordings of rollouts, scans and affordance heatmaps"),
+    "bench": ("dualwarp.cli.bench", "run a benchmark and append to benchmarks/results.jsonl"),
+}
+
+
+def plain(doc: str | None) -> str:
+    """A module docstring as ``--help`` text: reStructuredText roles and literals as plain words
+    (``x`` -> x, :class:`~a.b.C` -> C)."""
+    text = re.sub(r":\w+:`~?(?:[\w.]*\.)?([^`]+)`", r"\1", doc or "")
+    return re.sub(r"``([^`]+)``", r"\1", text)
+
+
+def build_parser(argv: list[str]) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dualwarp", description="dualwarp: dual-gripper affordance at GPU scale"
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help=VERBOSE_HELP)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    wanted = next((a for a in argv if not a.startswith("-")), None)
+    wanted = wanted if wanted in COMMANDS else None
+    for name, (module, help_text) in COMMANDS.items():
+        if name == wanted:
+            importlib.import_module(module).register(sub)
+            _add_verbose(sub.choices[name])
+        else:
+            sub.add_parser(name, help=help_text, add_help=False)
+    return parser
+
+
+VERBOSE_HELP = ("show Warp's output: its banner, a line per kernel module loaded, the CUDA-driver "
+                "warning of a CPU machine (default: quiet)")
+
+
+def _add_verbose(parser: argparse.ArgumentParser) -> None:
+    """Add ``-v``/``--verbose`` to a command's parser and its sub-commands' (where they have no
+    option of that name); given there, it sets the top-level flag (``dest`` verbose)."""
+    taken = {s for a in parser._actions for s in a.option_strings}
+    if not taken & {"-v", "--verbose"}:
+        parser.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
+                            help=VERBOSE_HELP)
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in set(action.choices.values()):
+                _add_verbose(child)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv)
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 0
+    from dualwarp.warp_interop import VERBOSE_ENV, quiet_warp
+
+    if args.verbose:
+        os.environ[VERBOSE_ENV] = "1"  # the processes the command starts (torchrun ranks) too
+    quiet_warp(verbose=args.verbose or None)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

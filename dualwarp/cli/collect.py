@@ -1,0 +1,273 @@
+"""``dualwarp collect``: random interaction data for one task, resumable, with exact positive counts.
+
+Under ``torchrun --nproc-per-node W -m dualwarp collect ...`` (``WORLD_SIZE`` > 1 in the
+environment) each rank collects its share of the positives into ``DIR/rank-<r>`` on its own
+device (``cuda:LOCAL_RANK`` when CUDA is available, else the CPU), see :mod:`dualwarp.data.parts`;
+every reader takes DIR as one dataset.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+
+from dualwarp.cli.options import add_options, options_of
+from dualwarp.tasks import task_names
+
+CPU_SIZES = {"pairs_per_round": 16, "points": 1024}
+"""Sizes of EngineSourceConfig that a collection on the CPU defaults to (CUDA: the dataclass's)."""
+
+_SOURCE_SKIP = ("min_pair_distance", "solo_direction_tolerance", "task_overrides")
+"""EngineSourceConfig fields without an option of their own (--solo-window sets the tolerance, in degrees)."""
+
+
+def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add the ``collect`` sub-command to ``subparsers``."""
+    from dualwarp.trials.collect import EngineSourceConfig
+
+    p = subparsers.add_parser(
+        "collect",
+        help="collect random dual-gripper interactions into an HDF5 dataset",
+        description=(
+            "Run rounds of random dual-gripper trials (each checked with both solo replays) on the "
+            "catalog's objects and append them to DIR until it holds exactly N positives. Killed at "
+            "any moment and started again with the same arguments, it resumes where it stopped."
+        ),
+    )
+    p.add_argument("--task", required=True, choices=task_names(), help="task to collect")
+    p.add_argument(
+        "--positives", required=True, type=int, metavar="N", help="positives DIR must hold at the end"
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="dataset directory (created or resumed)")
+    p.add_argument("--device", help="torch/Warp device, e.g. cuda:0 or cpu (default: CUDA when available; "
+                   "under torchrun cuda:LOCAL_RANK)")
+    p.add_argument(
+        "--seed", type=int, default=0, help="collection seed; round r uses a seed derived from (seed, r)"
+    )
+    p.add_argument(
+        "--keep-negatives",
+        type=float,
+        default=1.0,
+        metavar="P",
+        help="store each non-positive trial with probability P (all are counted; default 1)",
+    )
+    p.add_argument(
+        "--solo-window",
+        type=float,
+        metavar="DEG",
+        help="a solo replay did the task alone when its motion lies within DEG degrees of the pair's "
+        "(default: the task's own window, 30; the released code: 5)",
+    )
+    p.add_argument("--max-rounds", type=int, help="stop after this many rounds (exit status 1 if short)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--sampler",
+        choices=("random", "rl"),
+        default="random",
+        help="how actions are chosen: random (the paper's sampler) or rl (PPO orientations over a "
+        "single-gripper prior's contact points; trains or loads it under --rl-dir)",
+    )
+    source = p.add_argument_group("random source (EngineSourceConfig)")
+    add_options(source, EngineSourceConfig, skip=_SOURCE_SKIP, defaults=dict.fromkeys(CPU_SIZES),
+                default_help={**{k: f"{getattr(EngineSourceConfig, k)}, on the CPU {v}"
+                                 for k, v in CPU_SIZES.items()},
+                              "image_size": f"{EngineSourceConfig.image_size} on every device, the CPU "
+                                            "too, where dualwarp trials takes 96"})
+    add_rl_arguments(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def rank_device(device: str | None, local_rank: int, world: int, *, cuda: bool) -> str:
+    """The device a collecting rank uses.
+
+    Args:
+        device: ``--device`` (None: the default).
+        local_rank: the rank on this host (``LOCAL_RANK``).
+        world: number of ranks.
+        cuda: CUDA is available.
+
+    Returns:
+        ``device`` when it names one device (``cpu``, ``cuda:K``); for None or a bare ``cuda``,
+        ``cuda:LOCAL_RANK`` with several ranks (``cuda`` with one) when CUDA is available, else ``cpu``.
+    """
+    if device is None:
+        device = "cuda" if cuda else "cpu"
+    if device == "cuda" and world > 1:
+        return f"cuda:{local_rank}"
+    return device
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``dualwarp collect`` with parsed ``args`` (one rank of it under ``torchrun``)."""
+    import torch
+
+    from dualwarp.data.parts import launch_rank, open_dataset, part_positives
+    from dualwarp.data.report import rates_table
+    from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig, collect_sharded
+
+    rank, world, local = launch_rank()
+    device = rank_device(args.device, local, world, cuda=torch.cuda.is_available())
+    sizes = options_of(args, EngineSourceConfig, skip=_SOURCE_SKIP)
+    for name, cpu in CPU_SIZES.items():
+        if sizes[name] is None:
+            sizes[name] = cpu if device.startswith("cpu") else getattr(EngineSourceConfig, name)
+    try:
+        config = EngineSourceConfig(
+            **sizes,
+            solo_direction_tolerance=None if args.solo_window is None else math.radians(args.solo_window),
+        )
+    except ValueError as e:
+        print(f"dualwarp collect: {e}", file=sys.stderr)
+        return 2
+    if args.sampler == "rl" and world > 1:
+        raise SystemExit("dualwarp collect: --sampler rl trains one sampler under --rl-dir and is not "
+                         "supported under torchrun yet; collect with one process")
+    source = EngineRoundSource(args.task, config=config, device=device)
+    if args.sampler == "rl":
+        source = rl_source_from_args(source, args)
+    group = _join_launcher_group(world)
+    try:
+        summary = collect_sharded(
+            source,
+            args.out,
+            positives=args.positives,
+            rank=rank,
+            world=world,
+            seed=args.seed,
+            keep_negatives=args.keep_negatives,
+            max_rounds=args.max_rounds,
+            progress=not args.no_progress,
+        )
+        complete = summary.complete
+        if group:  # wait for every rank, so that torchrun stops none early; one exit status for all
+            import torch.distributed as dist
+
+            flag = torch.tensor([int(complete)])
+            dist.all_reduce(flag, op=dist.ReduceOp.MIN)
+            complete = bool(flag.item())
+    finally:
+        if group:
+            import torch.distributed as dist
+
+            dist.destroy_process_group()
+    rate = summary.trials_run / summary.seconds if summary.seconds > 0 else 0.0
+    print(
+        json.dumps(
+            {
+                "out": str(args.out),
+                **({"rank": rank, "world_size": world, "device": device} if world > 1 else {}),
+                "positives": summary.positives,
+                "trials_stored": summary.trials_stored,
+                "rounds_this_run": summary.rounds,
+                "trials_this_run": summary.trials_run,
+                "seconds": round(summary.seconds, 2),
+                "trials_per_s": round(rate, 2),
+                "stopped_by": summary.stopped_by,
+            }
+        )
+    )
+    import warnings
+
+    # The closing table reads the manifests just written: sizes suffice (training opens with checksums).
+    if world == 1 or (group and rank == 0):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the table's first line names parts still short
+            print(rates_table(open_dataset(args.out, verify="size")))
+    elif not group:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # parts still collecting are named below
+            whole = open_dataset(args.out, verify="size") if _all_parts_started(args.out, world) else None
+        if whole is not None and whole.complete:
+            print(rates_table(whole))
+        else:
+            print(f"rank {rank}: {summary.positives} positives in its part; other parts still collecting; "
+                  f"`python -m dualwarp.data.report {args.out}` reports all parts")
+    if not complete:
+        print(f"rank {rank}: stopped by --max-rounds with {summary.positives} of its "
+              f"{part_positives(args.positives, rank, world)} positives" if world > 1 else
+              f"stopped by --max-rounds with {summary.positives} of {args.positives} positives")
+        print("run the same command again to continue")
+        return 1
+    return 0
+
+
+def _join_launcher_group(world: int) -> bool:
+    """Join a gloo process group when a launcher (``torchrun``: ``MASTER_ADDR``) started W > 1 ranks.
+
+    The group is used once, after collecting, so that every rank waits for the slowest (torchrun
+    stops all ranks as soon as one exits with an error); its timeout is 30 days. Without
+    ``MASTER_ADDR`` (ranks started by hand) each rank runs and exits on its own.
+
+    Returns:
+        Whether a group was started here.
+    """
+    import datetime
+
+    import torch.distributed as dist
+
+    if world <= 1 or "MASTER_ADDR" not in os.environ or not dist.is_available() or dist.is_initialized():
+        return False
+    dist.init_process_group(backend="gloo", timeout=datetime.timedelta(days=30))
+    return True
+
+
+def _all_parts_started(out: str, world: int) -> bool:
+    """Every rank's part of ``out`` has its manifest (a reader can open the whole dataset)."""
+    from pathlib import Path
+
+    from dualwarp.data.parts import part_name
+    from dualwarp.data.store import MANIFEST_NAME
+
+    return all((Path(out) / part_name(r) / MANIFEST_NAME).is_file() for r in range(world))
+
+
+NON_PICKING = {"prior": "geometric", "top_fraction": 1.0}
+"""RLSamplerConfig fields whose default differs for the tasks other than picking-up."""
+
+
+def add_rl_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The RL sampler's options of ``dualwarp collect --sampler rl``, from :class:`RLSamplerConfig`'s
+    fields (``seed``: the command's ``--seed``)."""
+    from dualwarp.rl.collect import RLSamplerConfig
+
+    if any(a.dest == "rl_dir" for a in p._actions):
+        return p  # already added (e.g. by ``dualwarp collect`` itself)
+    g = p.add_argument_group("RL sampler (RLSamplerConfig)")
+    g.add_argument("--rl-dir", metavar="DIR", help="prior, policy and rsl-rl logs (default <out>.rl)")
+    add_options(g, RLSamplerConfig, skip=("seed",), defaults=dict.fromkeys(NON_PICKING),
+                default_help={k: f"{getattr(RLSamplerConfig, k)} for picking-up, {v} otherwise"
+                              for k, v in NON_PICKING.items()},
+                flags={"min_distance": "--min-pair-distance"})
+    return p
+
+
+def rl_sampler_config(args: argparse.Namespace, task: str):
+    """The :class:`dualwarp.rl.collect.RLSamplerConfig` of parsed arguments (task-dependent defaults
+    filled in)."""
+    from dualwarp.rl.collect import RLSamplerConfig
+    from dualwarp.tasks import get_task
+
+    picking = get_task(task).grasps
+    values = options_of(args, RLSamplerConfig, skip=("seed",))
+    for name, other in NON_PICKING.items():
+        if values[name] is None:
+            values[name] = getattr(RLSamplerConfig, name) if picking else other
+    return RLSamplerConfig(**values, seed=args.seed)
+
+
+def rl_source_from_args(base, args: argparse.Namespace):
+    """Wrap ``base`` (an EngineRoundSource built from ``args``) as the RL source
+    (:class:`dualwarp.rl.collect.RLRoundSource`) of ``args``."""
+    import sys
+    from pathlib import Path
+
+    from dualwarp.rl.collect import default_rl_dir, prepare_sampler
+
+    rl_dir = Path(args.rl_dir) if getattr(args, "rl_dir", None) else default_rl_dir(args.out)
+    return prepare_sampler(
+        base, rl_dir, config=rl_sampler_config(args, base.task), log=lambda s: print(s, file=sys.stderr)
+    )

@@ -1,0 +1,736 @@
+"""Collection of interaction data: rounds of batched trials appended to a shard store.
+
+The loop (:func:`collect`) is independent of where trials come from: a *round source* runs one
+round of trials (``run_round(round_index, seed) -> ShardData``); the loop seeds each round from
+``(seed, round_index)``, cuts the last round so the dataset ends with exactly the requested
+number of positives, optionally thins the negatives, and writes the round as one shard.
+
+Resuming: a restarted collection opens the same directory, which names the next round (one past
+the last complete shard); a round killed before its shard was listed is simply run again with the
+same seed, so no trial is stored twice and none is lost.
+
+Several processes (:func:`collect_sharded`, what ``dualwarp collect`` runs under ``torchrun``):
+each rank collects its share of the positives into its own part, an ordinary store, see
+:mod:`dualwarp.data.parts`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any, Protocol
+
+import torch
+from tqdm import tqdm
+
+from dualwarp.config import check_choices, choices, fields_of
+from dualwarp.data.parts import PARTS_NAME, is_sharded, part_name, part_positives, prepare_sharded
+from dualwarp.data.store import (
+    ROUND_STRIDE,
+    DatasetError,
+    InteractionStore,
+    ShardData,
+    category_stats,
+)
+from dualwarp.rotation import rotation_to_6d
+from dualwarp.runtime import mix_seed
+from dualwarp.tasks import TaskConfig, get_task
+
+
+class RoundSource(Protocol):
+    """Runs rounds of trials for :func:`collect`."""
+
+    task: str
+    """Task of every trial."""
+
+    def config(self) -> dict:
+        """JSON-serialisable settings that determine the trials (stored in the manifest,
+        compared on resume); must hold ``"points"``, the points per scan."""
+        ...
+
+    def run_round(self, round_index: int, seed: int) -> ShardData:
+        """Run one round of trials, deterministic given ``seed``; ``trial_id`` is overwritten.
+        The data may stay on the source's device (only the trials kept are moved to the host)."""
+        ...
+
+
+def round_seed(seed: int, round_index: int, *, rank: int = 0, world: int = 1) -> int:
+    """The seed of round ``round_index`` of a collection seeded with ``seed`` (a 63-bit int);
+    for part ``rank`` of a ``world``-rank collection (``world`` > 1) also derived from both."""
+    return mix_seed(int(seed), int(round_index), *([int(world), int(rank)] if world > 1 else []))
+
+
+@dataclass
+class CollectSummary:
+    """What a call of :func:`collect` did and where the dataset stands."""
+
+    rounds: int
+    """Rounds run by this call."""
+    trials_run: int
+    """Trials simulated by this call (stored or not)."""
+    positives: int
+    """Positives in the dataset now."""
+    trials_stored: int
+    """Trials in the dataset now."""
+    seconds: float
+    """Wall time of this call [s]."""
+    write_seconds: float
+    """Part of ``seconds`` spent writing shards (HDF5, fsync, checksum, manifest) [s]."""
+    complete: bool
+    """The dataset holds the requested positives (False: stopped by ``max_rounds`` / ``max_seconds``)."""
+    stopped_by: str = "positives"
+    """What ended this call: ``"positives"`` (the dataset holds them), ``"max_rounds"`` or
+    ``"max_seconds"`` (see :data:`STOP_REASONS`)."""
+
+
+STOP_REASONS = {"positives": "positives reached", "max_rounds": "max rounds", "max_seconds": "max seconds"}
+"""What each ``CollectSummary.stopped_by`` means, as the collection's closing line says it."""
+
+
+class CollectProgress:
+    """The collection's progress bar: it counts toward the bound expected to end the call first.
+
+    The bounds: the positives still missing, ``max_rounds`` rounds, ``max_seconds`` seconds. Before
+    the first round the bar counts rounds when ``max_rounds`` is given, else seconds when
+    ``max_seconds`` is, else positives; after each round it projects when each bound would be met
+    (positives at this call's rate so far, rounds at its seconds a round) and counts toward the
+    earliest, so its total and ETA are those of what will stop the work. The postfix keeps the
+    positives (``a/b``) whenever the bar counts something else.
+
+    Args:
+        desc: the bar's label.
+        positives: positives the dataset must hold.
+        have: positives it held at the start.
+        max_rounds, max_seconds: as for :func:`collect` (None: no such bound).
+        disable: no bar (and no closing line).
+    """
+
+    UNITS = {"positives": "pos", "max_rounds": "round", "max_seconds": "s"}
+
+    def __init__(self, desc: str, *, positives: int, have: int, max_rounds: int | None,
+                 max_seconds: float | None, disable: bool = False):
+        self.desc, self.positives, self.have = desc, positives, have
+        self.max_rounds, self.max_seconds = max_rounds, max_seconds
+        self.disable = disable
+        self.bound = ("max_rounds" if max_rounds is not None else
+                      "max_seconds" if max_seconds is not None else "positives")
+        self.bar = tqdm(total=self._total(), initial=self._count(have, 0, 0.0),
+                        unit=self.UNITS[self.bound], desc=desc, disable=disable, dynamic_ncols=True,
+                        smoothing=0)
+
+    def _whole_seconds(self) -> bool:
+        return self.max_seconds is None or float(self.max_seconds).is_integer()
+
+    def _total(self) -> float:
+        seconds = self.max_seconds
+        if seconds is not None and self._whole_seconds():
+            seconds = int(seconds)
+        totals = {"positives": self.positives, "max_rounds": self.max_rounds, "max_seconds": seconds}
+        return totals[self.bound]
+
+    def _count(self, positives: int, rounds: int, elapsed: float) -> float:
+        if self.max_seconds is not None:  # the last round ends past the bound: show it full
+            elapsed = min(elapsed, float(self.max_seconds))
+        seconds = int(elapsed) if self._whole_seconds() else round(elapsed, 2)
+        return {"positives": positives, "max_rounds": rounds, "max_seconds": seconds}[self.bound]
+
+    def projected_bound(self, positives: int, rounds: int, elapsed: float) -> str:
+        """The bound expected to end the call first, after ``rounds`` rounds in ``elapsed`` seconds
+        with ``positives`` in the dataset (ties: positives, then rounds, then seconds)."""
+        if rounds == 0:
+            return self.bound
+        per_second = (positives - self.have) / elapsed
+        ahead = {
+            "positives": ((self.positives - positives) / per_second if per_second > 0 else math.inf),
+            "max_rounds": (math.inf if self.max_rounds is None
+                           else (self.max_rounds - rounds) * elapsed / rounds),
+            "max_seconds": math.inf if self.max_seconds is None else max(self.max_seconds - elapsed, 0.0),
+        }
+        return min(ahead, key=lambda k: (ahead[k], list(ahead).index(k)))
+
+    def update(self, *, positives: int, rounds: int, elapsed: float, trials: int, round_index: int) -> None:
+        """Show the state after a round."""
+        bound = self.projected_bound(positives, rounds, elapsed)
+        if bound != self.bound:
+            self.bound = bound
+            self.bar.unit = self.UNITS[bound]
+            self.bar.total = self._total()
+            self.bar.initial = self.have if bound == "positives" else 0
+        self.bar.n = self._count(positives, rounds, elapsed)
+        extra = {} if bound == "positives" else {"positives": f"{positives}/{self.positives}"}
+        self.bar.set_postfix(**extra, trials=trials, trials_per_s=f"{trials / max(elapsed, 1e-9):.1f}",
+                             round=round_index, refresh=False)
+        self.bar.refresh()
+
+    def close(self, summary: CollectSummary | None = None) -> None:
+        """Close the bar; with ``summary``, print on stderr why the call stopped."""
+        self.bar.close()
+        if summary is not None and not self.disable:
+            print(f"{self.desc}: {stop_line(summary, self.positives, self.max_rounds, self.max_seconds)}",
+                  file=sys.stderr, flush=True)
+
+
+def stop_line(summary: CollectSummary, positives: int, max_rounds: int | None = None,
+              max_seconds: float | None = None) -> str:
+    """Why a collection stopped, in words: ``"positives reached: 1000 of 1000 positives (12 rounds,
+    64.0 s)"``, ``"stopped at max rounds (2): 3 of 1000 positives (2 rounds, 20.1 s)"``."""
+    bound = {"max_rounds": f" ({max_rounds})" if max_rounds is not None else "",
+             "max_seconds": f" ({max_seconds:g} s)" if max_seconds is not None else ""}
+    reason = STOP_REASONS[summary.stopped_by]
+    head = reason if summary.stopped_by == "positives" else f"stopped at {reason}{bound[summary.stopped_by]}"
+    return (f"{head}: {summary.positives} of {positives} positives ({summary.rounds} rounds, "
+            f"{summary.seconds:.1f} s)")
+
+
+def select_round_trials(
+    data: ShardData, *, needed: int, keep_negatives: float, generator: torch.Generator
+) -> tuple[ShardData, int]:
+    """Cut a round at its ``needed``-th positive and thin its negatives.
+
+    Args:
+        data: all trials of the round, in the order they were sampled.
+        needed: positives still missing from the dataset (> 0).
+        keep_negatives: probability of storing each non-positive trial, in [0, 1].
+        generator: torch generator (CPU) for the thinning.
+
+    Returns:
+        ``(kept, accounted)``: the trials to store, and how many of the round's trials count as
+        run (those before the cut), which the statistics cover.
+    """
+    positive = data.trials["positive"].cpu()
+    accounted = data.trial_count
+    if int(positive.sum()) > needed:
+        cut = int(torch.nonzero(positive, as_tuple=False).flatten()[needed - 1]) + 1
+        accounted = cut
+    keep = torch.zeros(data.trial_count, dtype=torch.bool)
+    keep[:accounted] = True
+    if keep_negatives < 1.0:
+        draw = torch.rand(data.trial_count, generator=generator) < keep_negatives
+        keep &= positive | draw
+    return data.select_trials(keep), accounted
+
+
+def collect(
+    source: RoundSource,
+    out: str | os.PathLike,
+    *,
+    positives: int,
+    seed: int = 0,
+    keep_negatives: float = 1.0,
+    max_rounds: int | None = None,
+    max_seconds: float | None = None,
+    progress: bool = True,
+    rank: int = 0,
+    world: int = 1,
+) -> CollectSummary:
+    """Run rounds of ``source`` until ``out`` holds exactly ``positives`` positive trials.
+
+    Args:
+        source: produces the trials of one round.
+        out: dataset directory; created, or resumed when it holds a dataset of the same task and
+            config (``source.config()`` plus ``seed`` and ``keep_negatives``).
+        positives: positives the dataset must hold at the end.
+        seed: collection seed; round ``r`` runs with ``round_seed(seed, r)``.
+        keep_negatives: probability of storing each non-positive trial (all are counted in the
+            manifest's statistics).
+        max_rounds: stop after this many rounds of this call (``complete`` is then False unless
+            the count was reached); a later call resumes.
+        max_seconds: stop after the first round that ends later than this many seconds after the
+            start (at least one round runs); a later call resumes.
+        progress: show a tqdm bar (positives so far, trials/s).
+        rank, world: with ``world`` > 1, ``out`` is part ``rank`` of a sharded collection (use
+            :func:`collect_sharded`): the config also records ``rank`` and ``world_size``, round
+            ``r`` runs with ``round_seed(seed, r, rank=rank, world=world)`` and its trial ids are
+            ``(r * world + rank) * 2**32 + index``, unique over all parts.
+
+    Returns:
+        A :class:`CollectSummary`.
+
+    Raises:
+        DatasetError: ``out`` holds something else, or already more than ``positives`` positives.
+    """
+    if not isinstance(positives, int) or positives <= 0:
+        raise ValueError(f"positives must be a positive int, got {positives!r}")
+    if not 0.0 <= keep_negatives <= 1.0:
+        raise ValueError(f"keep_negatives must be in [0, 1], got {keep_negatives!r}")
+    if world < 1 or not 0 <= rank < world:
+        raise ValueError(f"need 0 <= rank < world, got rank {rank}, world {world}")
+    if world == 1 and is_sharded(out):
+        raise DatasetError(
+            f"{out}: holds a dataset collected by several ranks ({PARTS_NAME}); resume it under torchrun "
+            "with the same --nproc-per-node"
+        )
+    config = dict(source.config())
+    config.update(seed=int(seed), keep_negatives=float(keep_negatives))
+    if world > 1:
+        config.update(rank=int(rank), world_size=int(world))
+    start = time.perf_counter()
+    rounds = trials_run = 0
+    write_seconds = 0.0
+    with InteractionStore.open_for_writing(out, task=source.task, config=config,
+                                           defaults=_config_defaults(source)) as store:
+        have = store.positive_count
+        if have > positives:
+            raise DatasetError(
+                f"{store.root}: already holds {have} positives, more than the {positives} requested"
+            )
+        desc = f"collect {source.task}" + (f" rank {rank}/{world}" if world > 1 else "")
+        bar = CollectProgress(desc, positives=positives, have=have, max_rounds=max_rounds,
+                              max_seconds=max_seconds, disable=not progress)
+        stopped_by = "positives"
+        summary = None
+        try:
+            while store.positive_count < positives:
+                if max_rounds is not None and rounds >= max_rounds:
+                    stopped_by = "max_rounds"
+                    break
+                r = store.next_round
+                rs = round_seed(seed, r, rank=rank, world=world)
+                data = source.run_round(r, rs)
+                first = (r * world + rank) * ROUND_STRIDE
+                data.trials["trial_id"] = first + torch.arange(
+                    data.trial_count, dtype=torch.int64, device=data.trials["scene"].device
+                )
+                generator = torch.Generator().manual_seed(rs ^ 0x5DEECE66D)
+                kept, accounted = select_round_trials(
+                    data, needed=positives - store.positive_count, keep_negatives=keep_negatives,
+                    generator=generator,
+                )
+                scene = data.trials["scene"][:accounted].cpu()
+                cats = [data.categories[i] for i in scene.tolist()]
+                stats = category_stats(cats, {k: v[:accounted] for k, v in data.trials.items()})
+                t_write = time.perf_counter()
+                store.write_shard(kept, round_index=r, stats=stats)
+                write_seconds += time.perf_counter() - t_write
+                rounds += 1
+                trials_run += accounted
+                elapsed = max(time.perf_counter() - start, 1e-9)
+                bar.update(positives=store.positive_count, rounds=rounds, elapsed=elapsed, trials=trials_run,
+                           round_index=r)
+                if max_seconds is not None and elapsed > max_seconds and store.positive_count < positives:
+                    stopped_by = "max_seconds"
+                    break
+            summary = CollectSummary(
+                rounds=rounds, trials_run=trials_run, positives=store.positive_count,
+                trials_stored=store.trial_count, seconds=time.perf_counter() - start,
+                write_seconds=write_seconds, complete=store.positive_count == positives,
+                stopped_by=stopped_by,
+            )
+        finally:
+            bar.close(summary)
+        return summary
+
+
+def _config_defaults(source) -> dict | None:
+    """The source's settings that older manifests may lack (``source.config_defaults()``, optional)."""
+    method = getattr(source, "config_defaults", None)
+    return method() if method is not None else None
+
+
+def collect_sharded(
+    source: RoundSource,
+    out: str | os.PathLike,
+    *,
+    positives: int,
+    rank: int,
+    world: int,
+    seed: int = 0,
+    keep_negatives: float = 1.0,
+    max_rounds: int | None = None,
+    max_seconds: float | None = None,
+    progress: bool = True,
+) -> CollectSummary:
+    """Collect rank ``rank``'s share of ``positives`` into ``out/rank-<rank>`` (one of ``world`` processes).
+
+    With ``world == 1`` this is :func:`collect` into ``out`` itself (the single-process layout).
+    Otherwise it writes (or checks) ``out/parts.json`` and runs :func:`collect` on the part with
+    ``part_positives(positives, rank, world)`` positives; the ranks share nothing but the index,
+    so each resumes on its own (kill one and start all again: the others find their part done).
+    Every rank must get the same ``source`` settings, ``seed``, ``keep_negatives`` and ``positives``.
+
+    Args:
+        source: this rank's round source (on this rank's device).
+        out: the dataset directory of all ranks.
+        positives: positives of the whole dataset at the end.
+        rank, world: this process's rank and the number of processes.
+        seed, keep_negatives, max_rounds, max_seconds, progress: as for :func:`collect`.
+
+    Returns:
+        This rank's :class:`CollectSummary` (counts of its part).
+
+    Raises:
+        DatasetError: as for :func:`collect` and :func:`dualwarp.data.parts.prepare_sharded`
+            (another task, config or world size; a single-process dataset in ``out``).
+    """
+    if not isinstance(positives, int) or positives < world:
+        raise ValueError(f"positives must be an int >= the world size {world}, got {positives!r}")
+    if world == 1:
+        return collect(source, out, positives=positives, seed=seed, keep_negatives=keep_negatives,
+                       max_rounds=max_rounds, max_seconds=max_seconds, progress=progress)
+    get_task(source.task)
+    config = dict(source.config())
+    config.update(seed=int(seed), keep_negatives=float(keep_negatives))
+    root = prepare_sharded(out, task=source.task, config=config, world=world, positives=positives,
+                           defaults=_config_defaults(source))
+    share = part_positives(positives, rank, world)
+    return collect(source, root / part_name(rank), positives=share, seed=seed, keep_negatives=keep_negatives,
+                   max_rounds=max_rounds, max_seconds=max_seconds,
+                   progress=progress, rank=rank, world=world)
+
+
+
+# --------------------------------------------------------------------------- the real source
+
+
+def round_shard(
+    entries: Sequence, object_index: torch.Tensor, cloud: Any, cameras: Any, pose: torch.Tensor, *,
+    task: torch.Tensor, task_world: torch.Tensor, index1: torch.Tensor, index2: torch.Tensor,
+    R1_world: torch.Tensor, R2_world: torch.Tensor, outcome: Any, usable: torch.Tensor | None = None,
+) -> ShardData:
+    """One round's scenes and trials as a :class:`ShardData` (on the round's device), one scene a trial.
+
+    Args:
+        entries: catalog entries the objects come from (``name``, ``category``).
+        object_index: entry index per trial, [B].
+        cloud: the scans (:class:`dualwarp.sensing.scan.Cloud`, camera-base frame, with world points).
+        cameras: the cameras (``azimuth``, ``elevation``, ``distance`` [B]).
+        pose: settled object poses [B, 7].
+        task: task parameter in the camera-base frame, [B, 3] ([B, 1] rotating); task_world: world frame.
+        index1, index2: contact point indices into the cloud, [B].
+        R1_world, R2_world: the executed gripper rotations (world frame), [B, 3, 3].
+        outcome: the engine's :class:`dualwarp.sim.engine.TrialOutcome`.
+        usable: trials to keep, [B] bool (default all).
+
+    The camera-base contact points and rotations are derived from the indices and the world
+    rotations, so the two frames of a stored trial always agree.
+    """
+    B = object_index.shape[0]
+    dev = pose.device
+    base = cloud.base_rotation
+    rows = torch.arange(B, device=dev)
+    to_base = base.transpose(1, 2)
+    out = outcome
+    scenes = {
+        "points": cloud.points,
+        "normals": cloud.normals,
+        "camera": torch.stack([cameras.azimuth, cameras.elevation, cameras.distance], dim=-1),
+        "cambase_yaw": torch.atan2(base[:, 1, 0], base[:, 0, 0]),
+        "cambase_origin": cloud.center,
+        "object_pose": pose,
+    }
+    trials = {
+        "scene": rows,
+        "trial_id": torch.zeros(B, dtype=torch.int64, device=dev),
+        "task": task,
+        "task_world": task_world,
+        "p1": cloud.points[rows, index1], "R1": rotation_to_6d(to_base @ R1_world),
+        "p2": cloud.points[rows, index2], "R2": rotation_to_6d(to_base @ R2_world),
+        "p1_world": cloud.points_world[rows, index1], "R1_world": rotation_to_6d(R1_world),
+        "p2_world": cloud.points_world[rows, index2], "R2_world": rotation_to_6d(R2_world),
+        "p1_index": index1, "p2_index": index2,
+        "success": out.success, "solo1": out.solo1, "solo2": out.solo2, "positive": out.positive,
+        "valid": out.valid, "invalid_reason": out.invalid_reason.to(torch.int32),
+        "displacement": out.displacement, "yaw": out.yaw, "tilt": out.tilt,
+        "tilt_direction": out.tilt_direction, "final_pose": out.final_pose,
+    }
+    names = object_index.cpu().tolist()
+    data = ShardData(
+        scenes={k: v.detach().float() for k, v in scenes.items()},
+        trials={k: v.detach() for k, v in trials.items()},
+        assets=[entries[i].name for i in names],
+        categories=[entries[i].category for i in names],
+    )
+    if usable is not None and not bool(usable.all()):
+        data = data.select_trials(usable)
+    return data
+
+
+@dataclass
+class EngineSourceConfig:
+    """Settings of :class:`EngineRoundSource` (everything that decides which trials are run)."""
+
+    pairs_per_round: int = 1024
+    """Trials per round B (the engine simulates 3 B worlds: the pair and the two solo replays)."""
+    points: int = 8192
+    """Points per scan after farthest-point sampling N."""
+    split: str = "train"
+    """Catalog split the objects come from."""
+    image_size: int = 448
+    """Camera image width = height [pixels] (the released code: 448)."""
+    min_pair_distance: float = 0.0
+    """Smallest distance between the two contact points [m] (the released code: distinct points)."""
+    object_yaw_range: float = 0.0
+    """Objects start with a yaw uniform in [-range, range] [rad] (the released code: 0, canonical
+    pose, the camera in the front half)."""
+    task_labels: str = field(default="hindsight", metadata=choices("hindsight", "drawn"))
+    """``"hindsight"`` (the released code): each trial is labelled with the task parameter of the
+    motion its pair produced (pushing: the horizontal displacement direction; rotating: the yaw;
+    toppling: the tilt direction; picking-up: the displacement direction), and the pair and both
+    solo replays are judged against that label. ``"drawn"``: the parameter drawn before the trial
+    is kept (the trial must then achieve it)."""
+    spawn_retries: int = 4
+    """Redraw the interaction of a trial whose grippers would spawn in contact up to this many
+    times before simulating it (one collision pass each, no stepping); 0 keeps the first draw
+    (the trial is then stored invalid, as the released code does). Retried trials are still
+    uniform over the clear spawns."""
+    solo_replays: str = field(default="all", metadata=choices("all", "pair_successes"))
+    """``"all"``: every trial runs with both solo replays (3 B worlds a round). ``"pair_successes"``
+    (the released collection's order): the round runs the pairs alone (B worlds), and only the
+    trials whose pair succeeded are run again, pair and both solos, in a second engine of
+    ``solo_check_trials`` trials; their outcome replaces the first. Failed pairs then carry no solo
+    verdict (solo1 = solo2 = False), which is all a negative needs. Far fewer world-steps a
+    positive where pairs rarely succeed (pushing: about 4 % of pairs)."""
+    solo_check_trials: int | None = None
+    """Trials of the second engine with ``solo_replays="pair_successes"`` (None: B / 8, at least
+    1); more successful pairs than that are checked in several batches."""
+    solo_direction_tolerance: float | None = None
+    """With hindsight labels: a solo replay counts as doing the task alone when its motion lies
+    within this angle [rad] of the pair's (pushing, toppling, picking-up). None: the task's own
+    ``direction_tolerance`` (30 deg; 45 deg for picking-up), which calls more solos successful and
+    so keeps fewer, surer collaborative positives. The released collection uses 5 deg."""
+    task_overrides: dict = field(default_factory=dict, metadata=fields_of(TaskConfig))
+    """Fields of :class:`dualwarp.tasks.TaskConfig` to override, on top of the task's collection
+    protocol (:meth:`dualwarp.tasks.Task.collection_protocol`: picking-up collects with ``steady_tilt``
+    = 3 deg, the released code's collection threshold; 10 deg is for evaluation)."""
+
+    def __post_init__(self):
+        if self.pairs_per_round < 1 or self.points < 2:
+            raise ValueError(f"EngineSourceConfig: need pairs_per_round >= 1 and points >= 2, got "
+                             f"{self.pairs_per_round} and {self.points}")
+        if self.image_size < 1:
+            raise ValueError(f"EngineSourceConfig.image_size must be >= 1, got {self.image_size}")
+        check_choices(self)
+        if self.spawn_retries < 0:
+            raise ValueError(f"EngineSourceConfig.spawn_retries must be >= 0, got {self.spawn_retries}")
+        if self.solo_check_trials is not None and self.solo_check_trials < 1:
+            raise ValueError(f"EngineSourceConfig.solo_check_trials must be >= 1 or None, got "
+                             f"{self.solo_check_trials}")
+        tolerance = self.solo_direction_tolerance
+        if tolerance is not None and not 0.0 < float(tolerance) <= math.pi:
+            raise ValueError(f"EngineSourceConfig.solo_direction_tolerance must lie in (0, pi] rad, "
+                             f"got {tolerance}")
+
+
+ADDED_SOURCE_SETTINGS = {"solo_replays": "all", "solo_check_trials": None, "solo_direction_tolerance": None}
+"""Fields of :class:`EngineSourceConfig` that datasets written before them lack, with the behaviour
+those datasets were collected under. A new field goes here too."""
+
+
+class EngineRoundSource:
+    """Random dual-gripper trials on catalog objects, run by :class:`dualwarp.sim.engine.TrialEngine`.
+
+    One round: draw B objects from the catalog's split, settle them (``engine.reset``), place a
+    random camera per world (the paper's), ray-cast the partial scan and farthest-point sample
+    N points (camera-base frame), draw a random interaction (two distinct visible contact points,
+    orientations in the hemisphere above the tangent planes, a task parameter), run it with the
+    two solo replays (``engine.run``) and return scans, actions (camera-base and world frame)
+    and outcomes as one :class:`ShardData`. A trial whose scan shows fewer than two points is
+    dropped (it is no interaction).
+
+    Args:
+        task: task name.
+        config: the source settings.
+        catalog: a :class:`dualwarp.scenes.catalog.Catalog` (default ``Catalog.load()``).
+        device: torch/Warp device (default: CUDA when available).
+        physics: engine solver settings (default :class:`dualwarp.sim.physics.PhysicsConfig`).
+        timing: record per-stage wall times in :attr:`timings` (synchronises the device after
+            each stage; for benchmarks).
+    """
+
+    def __init__(
+        self,
+        task: str,
+        *,
+        config: EngineSourceConfig | None = None,
+        catalog: Any = None,
+        device: str | None = None,
+        physics: Any = None,
+        timing: bool = False,
+    ):
+        from dualwarp.sensing.camera import CameraConfig
+        from dualwarp.sim.engine import TrialEngine
+        from dualwarp.sim.physics import PhysicsConfig
+        from dualwarp.trials import SceneBatch
+
+        self.task = task
+        self.cfg = config or EngineSourceConfig()
+        if device is None:
+            device = "cuda" if torch.cuda.is_available() else "cpu"
+        if catalog is None:
+            from dualwarp.scenes.catalog import Catalog
+
+            catalog = Catalog.load()
+        self.entries: Sequence = list(catalog.assets(task, self.cfg.split))
+        if not self.entries:
+            raise ValueError(f"catalog has no {self.cfg.split!r} assets for task {task!r}")
+        self.task_config = get_task(task).collection_protocol(**self.cfg.task_overrides)
+        tolerance = self.cfg.solo_direction_tolerance
+        self.solo_task_config = (self.task_config if tolerance is None
+                                 else replace(self.task_config, direction_tolerance=float(tolerance)))
+        self.physics = physics or PhysicsConfig()
+        self.camera = CameraConfig(width=self.cfg.image_size, height=self.cfg.image_size)
+        two_pass = self.cfg.solo_replays == "pair_successes"
+        self.scenes = SceneBatch(self.entries, task, self.cfg.pairs_per_round, config=self.task_config,
+                                 physics=self.physics, solo=not two_pass, camera=self.camera,
+                                 points=self.cfg.points, device=device)
+        """The engine, scanner and asset table of the rounds."""
+        self.engine = self.scenes.engine
+        self.check_engine = None
+        """With ``solo_replays="pair_successes"``: the engine that re-runs successful pairs with solos."""
+        if two_pass:
+            checks = self.cfg.solo_check_trials or max(1, self.cfg.pairs_per_round // 8)
+            self.check_engine = TrialEngine(
+                [e.path for e in self.entries], task=task, trial_count=checks, device=device,
+                config=self.task_config, physics=self.physics,
+            )
+        self.device = self.scenes.device
+        self.timing = timing
+        self.timings: dict[str, float] = defaultdict(float)
+        """Accumulated wall time per stage [s] (with ``timing``)."""
+
+    def config(self) -> dict:
+        """The settings stored in the manifest (and compared on resume)."""
+        return {
+            "source": "engine",
+            **asdict(self.cfg),
+            "assets": [e.name for e in self.entries],
+            "task_config": asdict(self.task_config),
+            "physics": asdict(self.physics),
+            "camera": asdict(self.camera),
+        }
+
+    @staticmethod
+    def config_defaults() -> dict:
+        """The settings of :class:`EngineSourceConfig` added after datasets were first written, with
+        the value an older manifest (one without the key) was collected under, so such datasets
+        resume (:data:`ADDED_SOURCE_SETTINGS`)."""
+        return dict(ADDED_SOURCE_SETTINGS)
+
+    def _lap(self, name: str, since: float) -> float:
+        if not self.timing:
+            return since
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        now = time.perf_counter()
+        self.timings[name] += now - since
+        return now
+
+    def run_round(self, round_index: int, seed: int) -> ShardData:
+        """Run one round of B random trials (deterministic in ``seed`` up to the physics' own).
+
+        Returns:
+            The round's scenes and trials, on the source's device (``.cpu()`` for the host).
+        """
+        from dualwarp.trials.sampling import sample_interactions
+
+        g = torch.Generator(device=self.device).manual_seed(int(seed))
+        clock = [time.perf_counter()]
+
+        def lap(name: str) -> None:
+            clock[0] = self._lap(name, clock[0])
+
+        scene = self.scenes.random_round(g, yaw_range=self.cfg.object_yaw_range, lap=lap)
+        obj, yaw, pose = scene.object_index, scene.yaw, scene.pose
+        cams, cloud, seen = scene.cameras, scene.cloud, scene.valid
+        t = clock[0]
+        base = cloud.base_rotation  # camera-base axes as world columns [B, 3, 3]
+
+        def draw():
+            return sample_interactions(cloud.points, cloud.normals, self.task, valid=seen,
+                                       min_distance=self.cfg.min_pair_distance, generator=g)
+
+        inter = draw()
+        actions = self._world_actions(cloud, inter)
+        t = self._lap("sample", t)
+        for _ in range(self.cfg.spawn_retries):
+            blocked = ~self.engine.spawn_clear(actions) & inter.valid
+            # A full batch is drawn every time, so the draws stay a function of the seed alone.
+            inter = inter.where(blocked, draw())
+            actions = self._world_actions(cloud, inter)
+        t = self._lap("spawn_check", t)
+        out = self.engine.run(actions)
+        t = self._lap("trial", t)
+        out, task_local, task_world = self.label(out, inter.task, actions.task_param, base)
+        if self.check_engine is not None:
+            out = self.check_pair_successes(out, obj, yaw, actions, task_world)
+            t = self._lap("solo_check", t)
+        data = round_shard(
+            self.entries, obj, cloud, cams, pose, task=task_local, task_world=task_world,
+            index1=inter.index1, index2=inter.index2, R1_world=actions.R1, R2_world=actions.R2, outcome=out,
+            usable=inter.valid,
+        )
+        self._lap("gather", t)
+        return data
+
+    def check_pair_successes(self, out: Any, obj: torch.Tensor, yaw: torch.Tensor, actions: Any,
+                              task_world: torch.Tensor) -> Any:
+        """Re-run the trials whose pair succeeded, with both solo replays, on :attr:`check_engine`
+        (same object, yaw and actions; the object settles again), and put their outcomes in ``out``.
+
+        Args:
+            out: the pair-only outcome of the round (already labelled).
+            obj, yaw: the round's object indices [B] and yaws [B] [rad].
+            actions: the round's world-frame actions.
+            task_world: the task parameter each trial is judged against (world frame).
+        """
+        from dualwarp.sim.engine import rejudge
+
+        check = self.check_engine
+        K = check.trial_count
+        candidates = torch.nonzero(out.valid & out.success, as_tuple=False).flatten()
+        for start in range(0, int(candidates.numel()), K):
+            index = candidates[start:start + K]
+            n = int(index.numel())
+            padded = torch.cat([index, index[:1].expand(K - n)]) if n < K else index
+            check.reset(obj[padded], yaw=yaw[padded])
+            verdict = check.run(actions.take(padded))
+            if self.cfg.task_labels == "hindsight":
+                verdict = rejudge(verdict, self.task_config, task_world[padded],
+                                  solo_config=self.solo_task_config)
+            out = out.put(index, verdict.take(torch.arange(n, device=index.device)))
+        return out
+
+    def label(self, outcome: Any, task: torch.Tensor, task_world: torch.Tensor, base: torch.Tensor):
+        """Apply ``task_labels``: with ``"hindsight"``, the task parameter of the motion the pair
+        produced, and the outcome judged against it; with ``"drawn"``, everything unchanged.
+
+        Args:
+            outcome: the engine's outcome of the round.
+            task, task_world: the drawn task parameter, camera-base and world frame.
+            base: camera-base axes as world columns, [B, 3, 3].
+
+        Returns:
+            ``(outcome, task, task_world)``.
+        """
+        from dualwarp.sim.engine import rejudge
+
+        if self.cfg.task_labels == "drawn":
+            return outcome, task, task_world
+        spec = get_task(self.task)
+        task_world = spec.hindsight(outcome.displacement, outcome.yaw, outcome.tilt_direction,
+                                    fallback=task_world)
+        outcome = rejudge(outcome, self.task_config, task_world, solo=self.engine.solo,
+                          solo_config=self.solo_task_config)
+        return outcome, spec.turn(task_world, base.transpose(1, 2)), task_world
+
+    def _world_actions(self, cloud: Any, inter: Any) -> Any:
+        """World-frame engine actions of camera-base ``inter`` on ``cloud`` (identity rotations
+        where the cloud had no two usable points, so that the engine's checks see finite input)."""
+        from dualwarp.sim.engine import TrialActions
+
+        B = inter.p1.shape[0]
+        base = cloud.base_rotation
+        rows = torch.arange(B, device=base.device)
+        usable = inter.valid[:, None, None]
+        eye = torch.eye(3, device=base.device).expand(B, 3, 3)
+        task_world = get_task(self.task).turn(inter.task, base)
+        return TrialActions(
+            task_param=task_world,
+            p1=cloud.points_world[rows, inter.index1], R1=torch.where(usable, base @ inter.R1, eye),
+            p2=cloud.points_world[rows, inter.index2], R2=torch.where(usable, base @ inter.R2, eye),
+        )

@@ -1,0 +1,160 @@
+"""End to end on the real engine and scanner (CPU, tiny): one collection round, then the dataset."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from dualwarp.data.dataset import InteractionDataset
+from dualwarp.data.store import InteractionStore
+from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig, collect
+from tests.tiny_catalog import TinyCatalog
+
+
+def _tiny(root):
+    """Two procedural boxes to train on."""
+    return TinyCatalog(root, (("box", 0, "train"), ("box", 1, "train")), title=True)
+
+
+def _rotate_z(v: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    c, s = torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]
+    return torch.stack(
+        [c[:, 0] * v[:, 0] - s[:, 0] * v[:, 1], s[:, 0] * v[:, 0] + c[:, 0] * v[:, 1], v[:, 2]], -1
+    )
+
+
+@pytest.fixture(scope="module")
+def collected(tmp_path_factory):
+    root = tmp_path_factory.mktemp("engine")
+    catalog = _tiny(root / "assets")
+    config = EngineSourceConfig(pairs_per_round=4, points=128, image_size=64)
+    source = EngineRoundSource("pushing", config=config, catalog=catalog, device="cpu")
+    summary = collect(source, root / "data", positives=1000, seed=0, max_seconds=1e-3, progress=False)
+    return root / "data", summary, catalog
+
+
+def test_one_round_is_a_consistent_shard(collected):
+    out, summary, catalog = collected
+    assert summary.rounds == 1 and not summary.complete
+    store = InteractionStore(out, task="pushing", verify="checksum")
+    store.verify()
+    data = store.read_all()
+    tr, sc = data.trials, data.scenes
+    T = data.trial_count
+    assert T == 4 and data.scene_count == 4  # one scan per trial (every camera sees its object)
+    assert set(data.assets) <= {e.name for e in catalog.entries} and set(data.categories) == {"Box"}
+    # Contact points are cloud points, in both frames.
+    rows = torch.arange(T)
+    pts = sc["points"][tr["scene"]]
+    assert torch.equal(pts[rows, tr["p1_index"]], tr["p1"]) and torch.equal(
+        pts[rows, tr["p2_index"]], tr["p2"]
+    )
+    assert (tr["p1_index"] != tr["p2_index"]).all()
+    yaw, origin = sc["cambase_yaw"][tr["scene"]], sc["cambase_origin"][tr["scene"]]
+    for k in ("p1", "p2"):
+        torch.testing.assert_close(_rotate_z(tr[k], yaw) + origin, tr[k + "_world"], atol=1e-5, rtol=0)
+    for k in ("R1", "R2"):
+        for half in (slice(0, 3), slice(3, 6)):
+            torch.testing.assert_close(
+                _rotate_z(tr[k][:, half], yaw), tr[k + "_world"][:, half], atol=1e-5, rtol=0
+            )
+        a, f = tr[k][:, :3], tr[k][:, 3:]
+        torch.testing.assert_close(a.norm(dim=-1), torch.ones(T))
+        torch.testing.assert_close((a * f).sum(-1), torch.zeros(T), atol=1e-5, rtol=0)
+    torch.testing.assert_close(_rotate_z(tr["task"], yaw), tr["task_world"], atol=1e-5, rtol=0)
+    # The approach points into the surface at each contact point (hemisphere above the tangent plane).
+    nrm = sc["normals"][tr["scene"]]
+    assert ((tr["R1"][:, :3] * nrm[rows, tr["p1_index"]]).sum(-1) < 0).all()
+    # Every scan point lies on the object: in the world, above the ground, inside its resting box.
+    world = _rotate_z(pts.reshape(-1, 3), yaw.repeat_interleave(128)) + origin.repeat_interleave(128, 0)
+    assert float(world[:, 2].min()) > -2e-3
+    pose = sc["object_pose"][tr["scene"]].repeat_interleave(128, 0)
+    q, w = -pose[:, 3:6], pose[:, 6:7]  # inverse rotation
+    v = world - pose[:, :3]
+    t = 2.0 * torch.linalg.cross(q, v, dim=-1)
+    local = v + w * t + torch.linalg.cross(q, t, dim=-1)
+    extents = {e.name: torch.tensor(e.extents, dtype=torch.float32) for e in catalog.entries}
+    ext = torch.stack([extents[data.assets[i]] for i in tr["scene"].tolist()]).repeat_interleave(128, 0)
+    lo = torch.cat([-ext[:, :2] / 2, torch.zeros(len(ext), 1)], dim=1) - 2e-3
+    hi = torch.cat([ext[:, :2] / 2, ext[:, 2:]], dim=1) + 2e-3
+    assert ((local >= lo) & (local <= hi)).all()
+    # Outcomes are consistent.
+    pos = tr["positive"]
+    assert torch.equal(pos, tr["valid"] & tr["success"] & ~tr["solo1"] & ~tr["solo2"])
+    assert torch.equal(tr["valid"], tr["invalid_reason"] == 0)
+    stats = store.stats()
+    assert stats["Box"]["trials"] == 4 and stats["Box"]["positive"] == int(pos.sum())
+    # Hindsight labels (the default): the task is the horizontal direction the pair moved the object.
+    flat = tr["displacement"] * torch.tensor([1.0, 1.0, 0.0])
+    moved = flat.norm(dim=1) > 1e-6
+    assert moved.any()
+    torch.testing.assert_close(tr["task_world"][moved], torch.nn.functional.normalize(flat[moved], dim=1),
+                               atol=1e-5, rtol=0)
+
+
+def test_spawn_retries_redraw_blocked_spawns(tmp_path):
+    catalog = _tiny(tmp_path)
+    blocked = {}
+    for retries in (0, 4):
+        config = EngineSourceConfig(pairs_per_round=16, points=128, image_size=64, spawn_retries=retries)
+        source = EngineRoundSource("pushing", config=config, catalog=catalog, device="cpu")
+        data = source.run_round(0, 7).cpu()
+        blocked[retries] = int(((data.trials["invalid_reason"] & 1) > 0).sum())
+    assert blocked[0] >= 3 and blocked[4] == 0, blocked
+
+
+def test_dataset_over_engine_data(collected):
+    out, _, _ = collected
+    ds = InteractionDataset(out, task="pushing")
+    item = ds[0]
+    assert item["pcs"].shape == (128, 3) and item["task"].shape == (3,)
+    assert torch.equal(item["pcs"][item["p1_index"]], item["p1"])
+
+
+def test_solo_window_is_checked_and_reaches_the_solo_thresholds(tmp_path):
+    import math
+
+    catalog = _tiny(tmp_path)
+    with pytest.raises(ValueError, match="solo_direction_tolerance"):
+        EngineRoundSource("pushing", config=EngineSourceConfig(solo_direction_tolerance=-1.0),
+                          catalog=catalog, device="cpu")
+    config = EngineSourceConfig(pairs_per_round=2, points=64, image_size=32,
+                                solo_direction_tolerance=math.radians(5.0))
+    source = EngineRoundSource("pushing", config=config, catalog=catalog, device="cpu")
+    assert source.solo_task_config.direction_tolerance == pytest.approx(math.radians(5.0))
+    assert source.task_config.direction_tolerance == pytest.approx(math.radians(30.0))
+    assert source.config()["solo_direction_tolerance"] == pytest.approx(math.radians(5.0))
+
+
+def test_solo_replays_of_pair_successes_only_give_the_same_verdicts(tmp_path):
+    from dataclasses import replace
+
+    catalog = _tiny(tmp_path)
+    every = EngineSourceConfig(pairs_per_round=16, points=128, image_size=64)
+    a = EngineRoundSource("rotating", config=every, catalog=catalog, device="cpu").run_round(0, 5).trials
+    paired = a["success"] & a["valid"]
+    assert int(paired.sum()) == 2 and int(a["positive"].sum()) == 1  # seed 5: one of two pairs positive
+    for checks in (1, 3):  # two batches of one; one batch padded to three
+        two_pass = replace(every, solo_replays="pair_successes", solo_check_trials=checks)
+        source = EngineRoundSource("rotating", config=two_pass, catalog=catalog, device="cpu")
+        assert not source.engine.solo and source.check_engine.solo
+        assert source.check_engine.trial_count == checks
+        b = source.run_round(0, 5).trials
+        for name in ("success", "valid", "positive"):
+            assert torch.equal(a[name], b[name]), name
+        for name in ("solo1", "solo2"):
+            assert torch.equal(a[name][paired], b[name][paired]), name
+            assert not b[name][~paired].any(), name  # no replay ran for a failed pair
+        torch.testing.assert_close(a["final_pose"][paired], b["final_pose"][paired], atol=1e-5, rtol=0)
+    with pytest.raises(ValueError, match="solo_replays"):
+        EngineRoundSource("rotating", config=replace(every, solo_replays="some"), catalog=catalog,
+                          device="cpu")
+
+
+def test_added_source_settings_are_fields_of_the_source_config():
+    from dataclasses import fields
+
+    from dualwarp.trials.collect import ADDED_SOURCE_SETTINGS
+
+    assert set(ADDED_SOURCE_SETTINGS) <= {f.name for f in fields(EngineSourceConfig)}
+    assert EngineRoundSource.config_defaults() == ADDED_SOURCE_SETTINGS
