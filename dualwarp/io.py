@@ -13,10 +13,14 @@ from typing import IO
 @contextmanager
 def atomic_file(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
     """Open a temporary file beside ``path`` for writing; on success fsync it and ``os.replace`` it
-    onto ``path`` (then fsync the folder), on any error remove it and leave ``path`` untouched."""
+    onto ``path`` (then fsync the folder), on any error remove it and leave ``path`` untouched.
+
+    The file gets the mode a plain ``open`` would give it (0666 less the umask), not the 0600 of
+    the temporary file, so written figures and data are as readable as every other output."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.fchmod(fd, 0o666 & ~_umask())
     try:
         with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as f:
             yield f
@@ -37,6 +41,12 @@ def atomic_file(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
         pass
     finally:
         os.close(dir_fd)
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def write_atomic(path: str | os.PathLike, data: bytes | str) -> None:
