@@ -31,10 +31,11 @@ sets it for the processes a command starts)."""
 CUDA_DRIVER_WARNING = "Could not find or load the NVIDIA CUDA driver"
 """What Warp's native library prints to stderr at initialisation on a machine without a CUDA driver."""
 
-COMPILE_MINUTES = {"cpu": 1, "cuda": 2}
-"""About how long the kernels of a first run take to compile [min], by device kind: on the CPU,
-the smoke pipeline takes 94 s with a cold kernel cache and 32 s warm on 2 cores (README); on a fresh
-H100 machine compilation is most of the engine benchmark's first 111 s (BENCHMARKS.md)."""
+COMPILE_MINUTES = {"cpu": 3, "cuda": 2}
+"""About how long the kernels of a first run take to compile [min], by device kind: on the CPU the
+smoke pipeline took 220 s with an empty kernel cache and 73 s warm on 2 cores (fresh clone of
+``eb304f3``, README), its data stage 160 s against 18 s; on a fresh H100 the first engine
+benchmark spent most of its first 111 s compiling (BENCHMARKS.md)."""
 
 _NOTED: set[str] = set()
 

@@ -111,7 +111,7 @@ def test_the_compile_note_is_printed_once_and_only_for_a_cold_cache(tmp_path, mo
     assert warp_interop.note_kernel_compile("cpu")
     assert not warp_interop.note_kernel_compile("cpu")  # once a process
     err = capsys.readouterr().err
-    assert err.count("compiling kernels (first run only, ~1 min on this machine") == 1
+    assert err.count("compiling kernels (first run only, ~3 min on this machine") == 1
     assert str(tmp_path) in err
 
     monkeypatch.setattr(warp_interop, "_NOTED", set())
