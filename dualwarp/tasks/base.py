@@ -95,6 +95,10 @@ class Task:
         """:attr:`short_name`, or :attr:`name` where none is set."""
         return self.short_name or self.name
 
+    def _missing(self, method: str) -> NotImplementedError:
+        # The interface methods a task module implements; a registered task without one says so.
+        return NotImplementedError(f"task {self.name!r} ({type(self).__name__}) does not define {method}()")
+
     # ------------------------------------------------------------------ protocol
     def protocol(self, **overrides) -> TaskConfig:
         """This task's trial protocol and thresholds, with field ``overrides``."""
@@ -109,11 +113,11 @@ class Task:
     def sample(self, count: int, *, generator: torch.Generator | None = None,
                device: torch.device | str | None = None) -> torch.Tensor:
         """Random task parameters, shape [count, param_dim], in any z-up frame."""
-        raise NotImplementedError
+        raise self._missing("sample")
 
     def perturb(self, l: torch.Tensor, *, generator: torch.Generator | None = None) -> torch.Tensor:
         """Random tasks at least :attr:`perturb_gap` away from ``l`` [B, param_dim] (negatives' tasks)."""
-        raise NotImplementedError
+        raise self._missing("perturb")
 
     def check_param(self, l: torch.Tensor, what: str = "l") -> None:
         """ValueError unless ``l`` has shape [B, param_dim]."""
@@ -128,7 +132,7 @@ class Task:
         Args:
             displacement: object displacement [m], [B, 3]. yaw: [B] [rad]. tilt_direction: [B, 3].
         """
-        raise NotImplementedError
+        raise self._missing("label")
 
     def hindsight(self, displacement: torch.Tensor, yaw: torch.Tensor, tilt_direction: torch.Tensor,
                   fallback: torch.Tensor) -> torch.Tensor:
@@ -174,7 +178,7 @@ class Task:
     def heuristic(self, pose: torch.Tensor, extents: torch.Tensor, task_world: torch.Tensor) -> Actions:
         """The paper's heuristic pair from ground-truth pose [B, 7] and extents [B, 3] [m] for
         world-frame parameters ``task_world`` [B, param_dim]."""
-        raise NotImplementedError
+        raise self._missing("heuristic")
 
 
 __all__ = [

@@ -80,3 +80,9 @@ def test_registering_checks_the_task():
         register_task(Sliding(name="twisting", param_dim=2))
     with pytest.raises(ValueError, match="built-in"):
         unregister_task("pushing")
+
+
+def test_a_task_without_a_rule_names_what_it_lacks(sliding):
+    lacks = r"task 'sliding' \(Sliding\) does not define heuristic\(\)"
+    with pytest.raises(NotImplementedError, match=lacks):
+        sliding.heuristic(torch.zeros(1, 7), torch.ones(1, 3), torch.zeros(1, 3))
