@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # The GPU benchmarks in stages that each fit one 10-minute device run (see BENCHMARKS.md).
-#   bash benchmarks/gpu_stages.sh smoke|engine|fps|collect|train|pickup|pipeline|cache-out|cache-in [OUTDIR]
+#   bash benchmarks/gpu_stages.sh smoke|measure|engine|fps|collect|train|pickup|pipeline|cache-out|cache-in [OUTDIR]
 # Records go to $DUALWARP_RESULTS (default benchmarks/results.jsonl); logs and reports to OUTDIR.
 set -euo pipefail
-stage=${1:?usage: gpu_stages.sh smoke|engine|fps|collect|train|pickup|pipeline|cache-out|cache-in [OUTDIR]}
+stage=${1:?usage: gpu_stages.sh smoke|measure|engine|fps|collect|train|pickup|pipeline|cache-out|cache-in [OUTDIR]}
 out=${2:-${OUT:-/tmp/dualwarp-gpu}}
 mkdir -p "$out"
 export DUALWARP_COMMIT=${DUALWARP_COMMIT:-$(git rev-parse HEAD 2>/dev/null || echo unknown)}
@@ -14,6 +14,12 @@ case "$stage" in
     rm -rf /tmp/dualwarp-smoke
     python -m dualwarp pipeline --task "${TASK:-pushing}" --preset smoke --device cuda --run-dir /tmp/dualwarp-smoke \
       2>&1 | grep -v "^Module" | tee "$out/smoke.log"
+    ;;
+  measure)
+    # The figures a first call after the smoke stage can take (a few minutes): the production FPS
+    # kernel (no sweep) and the perception training/proposal benchmark.
+    python -m dualwarp.bench.scan --device cuda:0 --only fps 2>&1 | grep -v "^Module" | tee "$out/fps.log"
+    python -m dualwarp.bench.train --device cuda 2>&1 | grep -v "^Module" | tee "$out/train.log"
     ;;
   pipeline)
     # The full preset, resumable: repeat the call (on the same warm machine) until it prints its times.
@@ -73,5 +79,5 @@ case "$stage" in
     cat .gpucache/warpcache.txz.* | xz -d | tar -C "$HOME/.cache" -x
     du -sh "$HOME/.cache/warp"
     ;;
-  *) echo "unknown stage $stage (smoke, engine, fps, collect, train, pickup, pipeline, cache-out, cache-in)" >&2; exit 2 ;;
+  *) echo "unknown stage $stage (smoke, measure, engine, fps, collect, train, pickup, pipeline, cache-out, cache-in)" >&2; exit 2 ;;
 esac

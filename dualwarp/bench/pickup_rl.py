@@ -2,8 +2,8 @@
 
 ``python -m dualwarp.bench.pickup_rl --device cuda --out /tmp/pickup_rl``
 
-1. Builds the random pick-up source on each split (train, test_categories) and runs one warm-up round each
-   (kernel compilation, graph capture; timed apart).
+1. Builds the random pick-up source on each split (train, test_categories) and, on CUDA, runs one warm-up
+   round each (kernel compilation, graph capture; timed apart).
 2. Random: ``--random-rounds`` rounds of the released random sampler per split; per category, the
    share of valid trials that are positives (pair succeeds, neither solo replay does).
 3. RL: from no policy, trains the single-gripper prior and the PPO policy on each split, as
@@ -135,7 +135,8 @@ def main(argv: list[str] | None = None, *,
         sources[split] = EngineRoundSource(
             "picking-up", config=EngineSourceConfig(split=split, **base_cfg), device=device
         )
-        sources[split].run_round(0, seed=987654 + len(split))  # warm-up
+        if not cpu:  # compiles and captures the CUDA graphs, so the rates below time steady rounds
+            sources[split].run_round(0, seed=987654 + len(split))
         warmups[split] = time.perf_counter() - t
     print(
         f"device {dev_name}; build + warm-up [s]: {json.dumps({k: round(v, 1) for k, v in warmups.items()})}"

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import fcntl
+import os
+import pickle
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,6 +45,22 @@ class TrainedRun:
 @pytest.fixture(scope="session")
 def trained_run(tmp_path_factory) -> TrainedRun:
     """All four stages trained once on the synthetic rule (shared by the training and inference tests)."""
+    # pytest-xdist runs the training and the inference tests in different processes: the first to
+    # get here trains into the base directory they share, the others wait for it and load the run.
+    shared = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        shared = shared.parent
+    with open(shared / "perception_run.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        done = shared / "perception_run.pkl"
+        if done.exists():
+            return pickle.loads(done.read_bytes())
+        run = _train_run(shared / "perception_run")
+        done.write_bytes(pickle.dumps(run))
+        return run
+
+
+def _train_run(run_dir: Path) -> TrainedRun:
     from dualwarp.models.training import (
         M1AffordanceConfig,
         M1CriticProposalConfig,
@@ -50,8 +69,6 @@ def trained_run(tmp_path_factory) -> TrainedRun:
         train_perception,
     )
 
-    torch.manual_seed(0)
-    run_dir = tmp_path_factory.mktemp("perception_run")
     train = SyntheticPairDataset(1536, num_clouds=16, num_points=POINTS, seed=1)
     val = SyntheticPairDataset(256, num_clouds=8, num_points=POINTS, seed=2)  # held-out clouds
     nc = small_network_config()
@@ -62,6 +79,8 @@ def trained_run(tmp_path_factory) -> TrainedRun:
         "c1p1": M1CriticProposalConfig(epochs=2, val_every=48, top_points=4, proposals=8, **common),
         "a1": M1AffordanceConfig(epochs=1, val_every=24, proposals=16, **common),
     }
+    torch.manual_seed(0)
+    run_dir.mkdir(parents=True, exist_ok=True)
     results = train_perception(run_dir, train, val_dataset=val, network_config=nc, configs=configs,
                                device="cpu", progress=False)
     return TrainedRun(run_dir, train, val, nc, results)

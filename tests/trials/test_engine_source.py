@@ -92,7 +92,7 @@ def test_one_round_is_a_consistent_shard(collected):
                                atol=1e-5, rtol=0)
 
 
-def test_spawn_retries_redraw_blocked_spawns(tmp_path):
+def test_spawn_retries_redraw_blocked_spawns(tmp_path, short_protocols):
     catalog = _tiny(tmp_path)
     blocked = {}
     for retries in (0, 4):
@@ -126,26 +126,26 @@ def test_solo_window_is_checked_and_reaches_the_solo_thresholds(tmp_path):
     assert source.config()["solo_direction_tolerance"] == pytest.approx(math.radians(5.0))
 
 
-def test_solo_replays_of_pair_successes_only_give_the_same_verdicts(tmp_path):
+def test_solo_replays_of_pair_successes_only_give_the_same_verdicts(tmp_path, short_protocols):
     from dataclasses import replace
 
     catalog = _tiny(tmp_path)
-    every = EngineSourceConfig(pairs_per_round=16, points=128, image_size=64)
-    a = EngineRoundSource("rotating", config=every, catalog=catalog, device="cpu").run_round(0, 5).trials
+    every = EngineSourceConfig(pairs_per_round=24, points=128, image_size=64)
+    a = EngineRoundSource("rotating", config=every, catalog=catalog, device="cpu").run_round(0, 7).trials
     paired = a["success"] & a["valid"]
-    assert int(paired.sum()) == 2 and int(a["positive"].sum()) == 1  # seed 5: one of two pairs positive
-    for checks in (1, 3):  # two batches of one; one batch padded to three
-        two_pass = replace(every, solo_replays="pair_successes", solo_check_trials=checks)
-        source = EngineRoundSource("rotating", config=two_pass, catalog=catalog, device="cpu")
-        assert not source.engine.solo and source.check_engine.solo
-        assert source.check_engine.trial_count == checks
-        b = source.run_round(0, 5).trials
-        for name in ("success", "valid", "positive"):
-            assert torch.equal(a[name], b[name]), name
-        for name in ("solo1", "solo2"):
-            assert torch.equal(a[name][paired], b[name][paired]), name
-            assert not b[name][~paired].any(), name  # no replay ran for a failed pair
-        torch.testing.assert_close(a["final_pose"][paired], b["final_pose"][paired], atol=1e-5, rtol=0)
+    assert int(paired.sum()) == 5 and int(a["positive"].sum()) == 2  # seed 7: two of five pairs positive
+    # Replays in batches of three: one full batch, then one of two padded to three.
+    two_pass = replace(every, solo_replays="pair_successes", solo_check_trials=3)
+    source = EngineRoundSource("rotating", config=two_pass, catalog=catalog, device="cpu")
+    assert not source.engine.solo and source.check_engine.solo
+    assert source.check_engine.trial_count == 3
+    b = source.run_round(0, 7).trials
+    for name in ("success", "valid", "positive"):
+        assert torch.equal(a[name], b[name]), name
+    for name in ("solo1", "solo2"):
+        assert torch.equal(a[name][paired], b[name][paired]), name
+        assert not b[name][~paired].any(), name  # no replay ran for a failed pair
+    torch.testing.assert_close(a["final_pose"][paired], b["final_pose"][paired], atol=1e-5, rtol=0)
     with pytest.raises(ValueError, match="solo_replays"):
         EngineRoundSource("rotating", config=replace(every, solo_replays="some"), catalog=catalog,
                           device="cpu")
