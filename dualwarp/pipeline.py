@@ -152,6 +152,17 @@ class TrainStage(StageConfig):
     """Stage c1p1: P2 proposals a second point."""
     a1_proposals: int = M1AffordanceConfig.proposals
     """Stage a1: P1 proposals rated per interaction."""
+    c2p2_epochs: int | None = None
+    """Stage c2p2's epochs at most (None: ``epochs``; the released code trains C2 ~20, P2 ~80)."""
+    a2_epochs: int | None = None
+    """Stage a2's epochs at most (None: ``epochs``; released ~40)."""
+    c1p1_epochs: int | None = None
+    """Stage c1p1's epochs at most (None: ``epochs``; released C1 ~40, P1 ~80)."""
+    a1_epochs: int | None = None
+    """Stage a1's epochs at most (None: ``epochs``; released ~40)."""
+    exchange_grippers: bool = False
+    """Train on every interaction twice, the second time with grippers 1 and 2 swapped (the
+    released ``--exchange_ctpts``; a pair's outcome does not depend on which gripper is which)."""
     balanced: bool = False
     """Draw batches with dualwarp.data's BalancedSampler (the released positive/negative mix); the
     M-Where2Act stage too."""
@@ -163,16 +174,24 @@ class TrainStage(StageConfig):
     def __post_init__(self):
         super().__post_init__()
         check_choices(self)
+        for stage in ("c2p2", "a2", "c1p1", "a1"):
+            if getattr(self, f"{stage}_epochs") is not None:
+                check_at_least(self, 1, f"{stage}_epochs")
 
     def stage_configs(self) -> dict[str, StageConfig]:
         """The config of each perception stage."""
         common = asdict(project(self, StageConfig))
+
+        def of(stage: str) -> dict:
+            epochs = getattr(self, f"{stage}_epochs")
+            return {**common, "epochs": self.epochs if epochs is None else epochs}
+
         return {
-            "c2p2": M2CriticProposalConfig(**common),
-            "a2": M2AffordanceConfig(**common, proposals=self.a2_proposals),
-            "c1p1": M1CriticProposalConfig(**common, top_points=self.c1_top_points,
+            "c2p2": M2CriticProposalConfig(**of("c2p2")),
+            "a2": M2AffordanceConfig(**of("a2"), proposals=self.a2_proposals),
+            "c1p1": M1CriticProposalConfig(**of("c1p1"), top_points=self.c1_top_points,
                                            proposals=self.c1_proposals),
-            "a1": M1AffordanceConfig(**common, proposals=self.a1_proposals),
+            "a1": M1AffordanceConfig(**of("a1"), proposals=self.a1_proposals),
         }
 
 
@@ -420,7 +439,7 @@ def _dataset_and_sampler(run_dir: Path, cfg: PipelineConfig):
     from dualwarp.data.dataset import BalancedSampler, InteractionDataset
 
     data = InteractionDataset(run_dir / "data" / "interactions", task=cfg.task, in_memory=True,
-                              verify=cfg.train.verify)
+                              verify=cfg.train.verify, exchange_grippers=cfg.train.exchange_grippers)
     balanced = cfg.train.balanced and data.positive_rows.numel() > 0
     return data, (BalancedSampler(data, seed=cfg.seed) if balanced else None)
 
@@ -442,7 +461,10 @@ def _stage_train(run_dir: Path, cfg: PipelineConfig) -> dict:
             sampler=sampler,
             progress=True,
         )
-    return {"steps": {s: r.step for s, r in results.items()}, "items": len(data)}
+    return {"steps": {s: r.step for s, r in results.items()}, "items": len(data),
+            "epochs": {s: round(r.epochs, 3) for s, r in results.items()},
+            "best_step": {s: r.best_step for s, r in results.items()},
+            "stopped_early": {s: r.stopped_early for s, r in results.items()}}
 
 
 def _stage_where2act(run_dir: Path, cfg: PipelineConfig) -> dict:

@@ -52,6 +52,15 @@ def test_smoke_pipeline_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
         run_pipeline("pushing", run, preset="smoke", overrides={**TINY, "seed": 1})
 
 
+def test_each_perception_stage_takes_its_own_epoch_cap():
+    cfg = preset_config("pushing", "smoke", {"train.epochs": 7, "train.a2_epochs": 3, "train.patience": 2})
+    stages = cfg.train.stage_configs()
+    assert {s: c.epochs for s, c in stages.items()} == {"c2p2": 7, "a2": 3, "c1p1": 7, "a1": 7}
+    assert all(c.patience == 2 for c in stages.values())
+    with pytest.raises(ValueError, match="a1_epochs"):
+        preset_config("pushing", "smoke", {"train.a1_epochs": 0})
+
+
 def test_preset_overrides_are_checked():
     assert preset_config("toppling", "full", {"data.positives": 5}).data.positives == 5
     with pytest.raises(ValueError, match="has no field 'nosuch'"):

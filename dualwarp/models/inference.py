@@ -9,9 +9,9 @@ The paper's (and released code's) sampling, batched over scans on the device:
 3. For each u1, A2 scores every point as the second contact point; ``second_points`` points p2
    are drawn from its top ``affordance_top_fraction``.
 4. P2 proposes ``second_proposals`` orientations R2 at each; C2 rates every (u1, u2) pair and the
-   result is drawn from the top ``critic_top_fraction`` of all pairs of the scan.
+   result is drawn from the top ``pair_top_fraction`` of all pairs of the scan.
 
-With the released defaults (10 points, 100 proposals, 10 first actions, top 10 % / 1 %) a scan
+With the released defaults (10 points, 100 proposals, 10 first actions, top 10 % / 1 % / 0.1 %) a scan
 gives 1,000 first-gripper and 10,000 pair candidates. Everything is in the frame of the clouds
 given (the camera-base frame the networks were trained in: z up, x the camera's horizontal
 forward axis, centred); :func:`prepare_scans` brings raw scans there. The six backbones share
@@ -54,7 +54,11 @@ class ProposalConfig:
     affordance_top_fraction: float = 0.1
     """Fraction of the points, ranked by an affordance network, that contact points are drawn from."""
     critic_top_fraction: float = 0.01
-    """Fraction of the candidates, ranked by a critic, that actions are drawn from (at least one)."""
+    """Fraction of the first-gripper candidates, ranked by C1, that the u1 are drawn from (at least
+    one; the released ``--critic_topk1``)."""
+    pair_top_fraction: float = 0.001
+    """Fraction of all pairs of a scan, ranked by C2, that the proposed pair is drawn from (at least
+    one; the released evaluation scripts' ``--critic_topk 0.001``: 10 of 10 x 10 x 100)."""
     scans_per_chunk: int = 16
     """Scans processed together (bounds memory: A2 scores first_actions x N points a scan)."""
 
@@ -63,7 +67,7 @@ class ProposalConfig:
                      "scans_per_chunk"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"ProposalConfig.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("affordance_top_fraction", "critic_top_fraction"):
+        for name in ("affordance_top_fraction", "critic_top_fraction", "pair_top_fraction"):
             if not 0.0 < getattr(self, name) <= 1.0:
                 raise ValueError(f"ProposalConfig.{name} must be in (0, 1], got {getattr(self, name)}")
 
@@ -181,7 +185,7 @@ def _propose_chunk(n: PerceptionNetworks, pcs, task, cfg: ProposalConfig, gen) -
     f_c2 = gather_points(n.c2.features(pcs, geo), idx2)[..., None, :]
     c2 = torch.sigmoid(n.c2.head(f_c2, task[:, None, None, None], p2[..., None, :], r2,
                                  u1_p[:, :, None, None], u1_r[:, :, None, None])).flatten(1)  # [S, A*K2*R]
-    best = draw_from_top(c2, cfg.critic_top_fraction, 1, gen)[:, 0]  # [S]
+    best = draw_from_top(c2, cfg.pair_top_fraction, 1, gen)[:, 0]  # [S]
     r = cfg.second_proposals
     ai, ki = best // (k2 * r), (best // r) % k2
     return Proposals(

@@ -32,6 +32,10 @@ and the loop owns the rest:
   at its last step does nothing;
 * **progress and logs**: a tqdm bar, and the mean terms of every ``log_every`` steps (plus the
   learning rate) through :class:`RunLog` (``log.jsonl`` and, when installed, tensorboard);
+* **early stopping**: an ``after_step`` callback that sets ``stop_requested`` ends the run after
+  that step with a finished checkpoint marked ``stopped_early`` (which a later call treats as
+  finished); :class:`EarlyStopping` keeps the counters of the usual rule (stop after ``patience``
+  validations without a new lowest value) and goes into checkpoints;
 * **checkpoints**: one payload of the common schema (:func:`dualwarp.models.checkpoint.checkpoint_payload`),
   written atomically every ``CheckpointSpec.every`` steps (or when ``save_at`` says), and at the
   end with ``done`` set.
@@ -45,6 +49,7 @@ from __future__ import annotations
 import contextlib
 import datetime as _dt
 import json
+import math
 import os
 import warnings
 from collections.abc import Callable, Iterable, Mapping
@@ -168,6 +173,57 @@ def read_run_log(directory: str | os.PathLike) -> list[dict]:
 
 # --------------------------------------------------------------------------------------- the loop
 @dataclass
+class EarlyStopping:
+    """Model selection on a validation figure: the lowest value seen, where it came, and whether the
+    run should stop because ``patience`` validations in a row brought no improvement.
+
+    Its :meth:`state` goes into checkpoints, so a resumed run keeps counting where it stopped.
+    """
+
+    patience: int | None = None
+    """Validations without a new lowest value before :attr:`stop` turns True (None: never)."""
+    min_delta: float = 0.0
+    """An improvement must lower the best value by more than this."""
+    best: float = math.inf
+    """Lowest value seen."""
+    best_step: int = -1
+    """The step of :attr:`best` (-1: none yet)."""
+    since_best: int = 0
+    """Validations since :attr:`best`."""
+
+    def __post_init__(self):
+        if self.patience is not None and int(self.patience) < 1:
+            raise ValueError(f"EarlyStopping.patience must be >= 1 or None, got {self.patience}")
+        if not self.min_delta >= 0.0:
+            raise ValueError(f"EarlyStopping.min_delta must be >= 0, got {self.min_delta}")
+
+    def update(self, value: float, step: int) -> bool:
+        """Count one validation of ``value`` at ``step``; True when it is the new best (a
+        non-finite value never is)."""
+        if math.isfinite(value) and value < self.best - self.min_delta:
+            self.best, self.best_step, self.since_best = float(value), int(step), 0
+            return True
+        self.since_best += 1
+        return False
+
+    @property
+    def stop(self) -> bool:
+        """Whether ``patience`` validations in a row brought no new best."""
+        return self.patience is not None and self.since_best >= self.patience
+
+    def state(self) -> dict:
+        """The counters, for a checkpoint."""
+        return {"best": self.best, "best_step": self.best_step, "since_best": self.since_best}
+
+    def load_state(self, state: Mapping | None) -> None:
+        """Restore :meth:`state` (None: keep the fresh counters)."""
+        if state:
+            self.best = float(state["best"])
+            self.best_step = int(state["best_step"])
+            self.since_best = int(state["since_best"])
+
+
+@dataclass
 class CheckpointSpec:
     """Where and what a :class:`TrainLoop` writes (the common schema of
     :mod:`dualwarp.models.checkpoint`)."""
@@ -231,6 +287,9 @@ class TrainLoop:
         self.log: RunLog | NoLog = NoLog()
         self.last: dict[str, torch.Tensor] = {}
         self._wrapped: dict[str, nn.Module] | None = None
+        self.stop_requested = False
+        """Set by an ``after_step`` callback (e.g. early stopping) to end :meth:`run` after this step:
+        the finished checkpoint is written with ``stopped_early``."""
 
     def resume(self, ckpt: Mapping) -> None:
         """Continue from a checkpoint :meth:`save` wrote: module, optimizer and scheduler states,
@@ -257,9 +316,11 @@ class TrainLoop:
                              f"{self.world}; resume with the same number or pass resume=False")
 
     def finished(self, total: int) -> bool:
-        """Whether the loop resumed from a finished checkpoint with ``total`` steps done (:meth:`run`
-        then does nothing)."""
-        return self.resumed is not None and bool(self.resumed.get("done")) and self.step >= total
+        """Whether the loop resumed from a finished checkpoint with ``total`` steps done, or one that
+        stopped early (:meth:`run` then does nothing)."""
+        if self.resumed is None or not self.resumed.get("done"):
+            return False
+        return self.step >= total or bool(self.resumed.get("stopped_early"))
 
     def wrap(self) -> dict[str, nn.Module]:
         """The modules' forward passes to train through: their DistributedDataParallel wrappers in a
@@ -304,7 +365,7 @@ class TrainLoop:
             networks={n: m.state_dict() for n, m in self.modules.items()},
             optimizer=self.optimizer.state_dict(),
             scheduler=self.scheduler.state_dict() if self.scheduler is not None else None,
-            step=self.step, done=done, rng=rng, last_losses=last,
+            step=self.step, done=done, rng=rng, last_losses=last, stopped_early=done and self.stop_requested,
             **(spec.extra() if spec.extra is not None else {}),
             **({"world_size": self.world, "rng_ranks": rng_ranks} if self.world > 1 else {}),
         ))
@@ -339,7 +400,8 @@ class TrainLoop:
             save_at: ``save_at(step)``: also write the checkpoint after this step (besides every
                 ``checkpoint.every`` steps).
             after_step: called after every step (after logging, before writing), e.g. to validate
-                (the loop's ``step`` and ``log`` are there to use).
+                (the loop's ``step`` and ``log`` are there to use); setting the loop's
+                ``stop_requested`` ends the run after this step (every rank must set it alike).
             finish: called once after the last step, before the finished checkpoint is written.
 
         Returns:
@@ -386,6 +448,8 @@ class TrainLoop:
                         sums, window = {}, 0
                 if after_step is not None:
                     after_step(self)
+                if self.stop_requested:
+                    break
                 if (every and self.step % every == 0) or (save_at is not None and save_at(self.step)):
                     self.save(done=False)
             if finish is not None:
@@ -416,6 +480,6 @@ class TrainLoop:
 _END = object()
 
 __all__ = [
-    "BatchSource", "CheckpointSpec", "LossFn", "LoopResult", "NoLog", "RunLog", "TrainLoop", "autocast",
-    "optimizer_step", "process_group", "read_run_log", "rng_state", "set_rng_state",
+    "BatchSource", "CheckpointSpec", "EarlyStopping", "LossFn", "LoopResult", "NoLog", "RunLog", "TrainLoop",
+    "autocast", "optimizer_step", "process_group", "read_run_log", "rng_state", "set_rng_state",
 ]

@@ -45,6 +45,13 @@ state, so a stage resumes exactly with the same W. Batch-norm running statistics
 ``<stage>/tb``. A stage resumes from its checkpoint (same batch
 order, RNG and optimizer state); a finished stage is skipped; later stages load their teachers
 from earlier stages' checkpoints, which must be finished.
+
+**Model selection.** With a validation set, each validation's ``total`` loss is tracked: the
+weights of the lowest are kept in the checkpoint (``best_networks``, besides the last weights that
+resuming needs) and are what teachers and :func:`dualwarp.models.inference.load_perception` load
+(:attr:`StageConfig.keep_best`); with :attr:`StageConfig.patience` the stage ends once that many
+validations in a row brought no new lowest (early stopping, capped by ``epochs``).
+:class:`StageResult` reports the epochs used, the best step and whether the stage stopped early.
 """
 
 from __future__ import annotations
@@ -61,6 +68,7 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 from dualwarp.models.checkpoint import CheckpointError, load_checkpoint, stage_checkpoint_path
 from dualwarp.models.loop import (
     CheckpointSpec,
+    EarlyStopping,
     RunLog,
     TrainLoop,
     autocast,
@@ -114,8 +122,16 @@ class StageConfig:
     """Mixed precision on CUDA: bf16 autocast around the networks' forward passes in training and
     validation (losses and target probabilities stay float32, weights and optimizer state float32).
     Ignored on other devices. Checkpoints written before this field existed resume with it off."""
+    patience: int | None = None
+    """Early stopping: end the stage after this many validations in a row without a lower
+    validation ``total`` loss (None: train every epoch; needs a validation set)."""
+    keep_best: bool = True
+    """Keep the weights of the lowest validation ``total`` (``best_networks`` in the checkpoint):
+    later stages' teachers and inference use them. Without a validation set the last weights."""
 
     def __post_init__(self):
+        if self.patience is not None and int(self.patience) < 1:
+            raise ValueError(f"{type(self).__name__}.patience must be >= 1 or None, got {self.patience}")
         for name in ("epochs", "batch_size", "log_every", "val_batches", "checkpoint_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{type(self).__name__}.{name} must be >= 1, got {getattr(self, name)}")
@@ -129,11 +145,11 @@ class StageConfig:
 
 # Fields a resumed stage may change (the rest must equal the checkpoint's).
 RESUMABLE_FIELDS = ("epochs", "max_steps", "log_every", "val_every", "val_batches", "checkpoint_every",
-                    "num_workers", "tensorboard", "amp")
+                    "num_workers", "tensorboard", "amp", "patience", "keep_best")
 
 # Values of fields added after the first checkpoints were written, for checkpoints that lack them
 # (what those runs did): old runs trained in float32.
-LEGACY_FIELD_DEFAULTS = {"amp": False}
+LEGACY_FIELD_DEFAULTS = {"amp": False, "patience": None, "keep_best": False}
 
 
 @dataclass
@@ -468,6 +484,14 @@ class StageResult:
     """Mean training loss terms of the last logged window."""
     val: dict
     """Last validation figures (empty without a validation set)."""
+    epochs: float = 0.0
+    """Passes over the training set done (steps / steps an epoch)."""
+    best_step: int = -1
+    """Step of the lowest validation ``total`` (-1: no validation ran)."""
+    best_val: float = float("nan")
+    """That lowest validation ``total``."""
+    stopped_early: bool = False
+    """The stage ended by early stopping (:attr:`StageConfig.patience`) before its last epoch."""
 
 
 def _config_to_dict(config: StageConfig) -> dict:
@@ -497,8 +521,13 @@ def _run_network_config(run_dir: Path, stage: str, given: NetworkConfig | None) 
 
 
 def load_stage_networks(run_dir: str | os.PathLike, stage: str, networks: PerceptionNetworks, *,
-                        require_done: bool = True) -> dict:
-    """Load the networks a stage trained from its checkpoint into ``networks``; returns the checkpoint."""
+                        require_done: bool = True, weights: str = "best") -> dict:
+    """Load the networks a stage trained from its checkpoint into ``networks``; returns the checkpoint.
+
+    ``weights``: ``"best"``, those of the lowest validation loss when the stage kept them
+    (:attr:`StageConfig.keep_best`), else the last; ``"last"``, the last step's."""
+    if weights not in ("best", "last"):
+        raise ValueError(f"load_stage_networks: weights must be 'best' or 'last', got {weights!r}")
     path = stage_checkpoint_path(run_dir, stage)
     ckpt = load_checkpoint(path, stage=stage)
     if require_done and not ckpt.get("done", False):
@@ -508,11 +537,14 @@ def load_stage_networks(run_dir: str | os.PathLike, stage: str, networks: Percep
     if NetworkConfig.from_dict(ckpt["network_config"]).architecture() != networks.config.architecture():
         raise CheckpointError(f"{path}: network config {ckpt['network_config']} differs from the run's "
                               f"{networks.config.to_dict()}")
+    saved = ckpt["networks"]
+    if weights == "best" and ckpt.get("best_networks"):
+        saved = ckpt["best_networks"]
     for name in STAGE_NETWORKS[stage]:
-        if name not in ckpt["networks"]:
+        if name not in saved:
             raise CheckpointError(f"{path}: checkpoint lacks network {name!r}")
         try:
-            networks.network(name).load_state_dict(ckpt["networks"][name])
+            networks.network(name).load_state_dict(saved[name])
         except RuntimeError as e:
             raise CheckpointError(f"{path}: weights of {name!r} do not fit the network: {e}") from e
     return ckpt
@@ -606,12 +638,15 @@ def train_stage(
         raise ValueError(f"training set of {size} items is smaller than one batch ({cfg.batch_size})"
                          + (f" for each of {world} ranks" if world > 1 else ""))
     val: dict = {}
+    stopper = EarlyStopping(cfg.patience)
+    best_networks: dict | None = None
     loop = TrainLoop(
         {n: nets.network(n) for n in STAGE_NETWORKS[stage]}, opt, sched, device=device, amp=cfg.amp,
         checkpoint=CheckpointSpec(
             ckpt_path, kind="perception", stage=stage, config=_config_to_dict(cfg),
             network_config=net_cfg.to_dict(), every=cfg.checkpoint_every,
-            extra=lambda: {"steps_per_epoch": spe, "dataset_size": size, "val": val},
+            extra=lambda: {"steps_per_epoch": spe, "dataset_size": size, "val": val,
+                           "early_stopping": stopper.state(), "best_networks": best_networks},
         ),
     )
     if ckpt is not None:
@@ -621,9 +656,17 @@ def train_stage(
                              f"epoch, this training set gives {size}; pass resume=False to start over")
         loop.resume(ckpt)
         val = dict(ckpt.get("val") or {})
+        stopper.load_state(ckpt.get("early_stopping"))
+        best_networks = ckpt.get("best_networks")
     total = cfg.epochs * spe if cfg.max_steps is None else min(cfg.max_steps, cfg.epochs * spe)
+
+    def result(step: int, train: dict) -> StageResult:
+        stopped = bool(loop.stop_requested or (loop.resumed or {}).get("stopped_early"))
+        return StageResult(stage, step, True, ckpt_path, train, val, epochs=step / spe,
+                           best_step=stopper.best_step, best_val=stopper.best, stopped_early=stopped)
+
     if loop.finished(total):
-        return StageResult(stage, loop.step, True, ckpt_path, {}, val)
+        return result(loop.step, {})
     logic.wrapped = loop.wrap()  # the DDP wrappers of a multi-process run
     if val_dataset is None and main:
         warnings.warn(f"stage {stage!r}: no validation set given; training without validation", stacklevel=2)
@@ -649,15 +692,26 @@ def train_stage(
     validated_at = -1
 
     def validate(lp: TrainLoop) -> None:
-        nonlocal validated_at, val
+        nonlocal validated_at, val, best_networks
         validated_at = lp.step
         val = {}
-        if val_dataset is None or not main:
+        if val_dataset is None:
             return
-        val = evaluate(StageLogic(stage, nets, cfg), val_dataset, device=device, max_batches=cfg.val_batches,
-                       batch_size=cfg.batch_size, num_workers=cfg.num_workers, sampler=val_sampler,
-                       seed=cfg.seed)
-        lp.log.scalars("val", lp.step, val)
+        stop = False
+        if main:
+            val = evaluate(StageLogic(stage, nets, cfg), val_dataset, device=device,
+                           max_batches=cfg.val_batches, batch_size=cfg.batch_size,
+                           num_workers=cfg.num_workers, sampler=val_sampler, seed=cfg.seed)
+            lp.log.scalars("val", lp.step, val)
+            if stopper.update(val.get("total", float("nan")), lp.step) and cfg.keep_best:
+                best_networks = {n: {k: v.detach().clone() for k, v in nets.network(n).state_dict().items()}
+                                 for n in STAGE_NETWORKS[stage]}
+            stop = stopper.stop and lp.step < total
+        if world > 1:  # rank 0 decides; every rank must leave the loop at the same step
+            flag = torch.tensor([int(stop)], device=device)
+            torch.distributed.broadcast(flag, 0)
+            stop = bool(flag.item())
+        lp.stop_requested = stop
 
     def after_step(lp: TrainLoop) -> None:
         epoch_end = lp.step % spe == 0
@@ -669,14 +723,17 @@ def train_stage(
             validate(lp)
 
     logic.set_mode(True)
-    result = loop.run(
+    run = loop.run(
         lambda batch, _step: logic.losses(batch), batches, total, log_dir=ckpt_path.parent,
         tensorboard=cfg.tensorboard, log_every=cfg.log_every, progress=progress, desc=f"train {stage}",
         save_at=lambda step: step % spe == 0, after_step=after_step, finish=finish,
     )
+    done = result(run.step, run.train)
     if progress and main and val:
-        tqdm.write(f"{stage}: validation " + ", ".join(f"{k}={v:.4g}" for k, v in val.items()))
-    return StageResult(stage, result.step, True, ckpt_path, result.train, val)
+        tqdm.write(f"{stage}: validation " + ", ".join(f"{k}={v:.4g}" for k, v in val.items())
+                   + f"; best total {done.best_val:.4g} at step {done.best_step}, {done.epochs:.1f} epochs"
+                   + (" (stopped early)" if done.stopped_early else ""))
+    return done
 
 
 def train_perception(

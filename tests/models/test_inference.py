@@ -55,6 +55,23 @@ def test_proposals_shapes_indices_and_scores(nets):
     assert torch.equal(again.p1_index, out.p1_index) and torch.equal(again.rot2, out.rot2)
 
 
+def test_the_pair_is_drawn_from_the_top_tenth_of_a_percent(nets, monkeypatch):
+    """Released evaluation: u1 from C1's top 1 %, the pair from C2's top 0.1 % (10 of 10,000)."""
+    import dualwarp.models.inference as inference
+
+    assert (ProposalConfig.critic_top_fraction, ProposalConfig.pair_top_fraction) == (0.01, 0.001)
+    drawn = []
+    real = inference.draw_from_top
+    monkeypatch.setattr(inference, "draw_from_top",
+                        lambda scores, fraction, count, g: drawn.append((scores.shape[-1], fraction))
+                        or real(scores, fraction, count, g))
+    propose(nets, _clouds(1), torch.tensor([0.0, 1.0, 0.0]), generator=torch.Generator().manual_seed(0),
+            config=ProposalConfig(pair_top_fraction=0.005))
+    assert drawn[1] == (1000, 0.01) and drawn[-1] == (10_000, 0.005)
+    with pytest.raises(ValueError, match="pair_top_fraction"):
+        ProposalConfig(pair_top_fraction=0.0)
+
+
 @pytest.mark.parametrize("backend", ["warp", "torch"])
 def test_proposals_share_one_geometry_and_match_per_network_path(nets, backend, monkeypatch):
     nets.set_backend(backend)

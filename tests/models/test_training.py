@@ -370,8 +370,16 @@ def _ddp_worker(rank: int, world: int, init_file: str, root: str) -> None:
                        network_config=nc, device="cpu", progress=False)
         tr.train_stage("c2p2", root / "b", data, config=dataclasses.replace(cfg, max_steps=7), device="cpu",
                        progress=False)
+        # early stopping: rank 0 validates (totals 1, 2, ...: no new best after the first) and
+        # decides; patience 1 ends the stage at step 2 on every rank
+        totals = iter(range(1, 100))
+        tr.evaluate = lambda *a, **k: {"total": float(next(totals))}
+        stopped = tr.train_stage("c2p2", root / "c", data, val_dataset=data,
+                                 config=dataclasses.replace(cfg, val_every=1, patience=1), network_config=nc,
+                                 device="cpu", progress=False)
         torch.save(final, root / f"rank{rank}.pt")
         (root / f"rank{rank}_saves.json").write_text(json.dumps(saves))
+        (root / f"rank{rank}_stopped.json").write_text(json.dumps([stopped.step, stopped.stopped_early]))
     finally:
         dist.destroy_process_group()
 
@@ -392,7 +400,9 @@ def test_ddp_ranks_agree_and_only_rank_0_writes(tmp_path):
     assert saves[1] == []  # only rank 0 writes checkpoints
     # run a: every 3 steps, the epoch end (4) and the end; run b: 3 (and done at 3), then resumed
     assert saves[0] == [["a", 3], ["a", 4], ["a", 6], ["a", 7],
-                        ["b", 3], ["b", 3], ["b", 4], ["b", 6], ["b", 7]]
+                        ["b", 3], ["b", 3], ["b", 4], ["b", 6], ["b", 7], ["c", 2]]
+    for r in range(world):  # rank 0's early stop reached rank 1 (else it would wait for ever)
+        assert json.loads((tmp_path / f"rank{r}_stopped.json").read_text()) == [2, True]
     ckpt = load_checkpoint(stage_checkpoint_path(tmp_path / "a", "c2p2"))
     assert ckpt["step"] == 7 and ckpt["steps_per_epoch"] == 4 and ckpt["world_size"] == 2 and ckpt["done"]
     assert len(ckpt["rng_ranks"]) == 2
@@ -412,3 +422,58 @@ def test_ddp_ranks_agree_and_only_rank_0_writes(tmp_path):
         train_stage("c2p2", tmp_path / "b", _tiny(), config=M2CriticProposalConfig(
             epochs=2, batch_size=8, log_every=2, checkpoint_every=3, tensorboard=False, max_steps=8),
             device="cpu", progress=False)
+
+
+def test_early_stopping_counts_validations_since_the_best():
+    from dualwarp.models.loop import EarlyStopping
+
+    s = EarlyStopping(patience=2)
+    assert [s.update(v, step) for step, v in enumerate([3.0, 2.0, float("nan"), 2.5], start=1)] == [
+        True, True, False, False]
+    assert s.stop and s.best == 2.0 and s.best_step == 2
+    again = EarlyStopping(patience=2)
+    again.load_state(s.state())
+    assert again.state() == s.state() and again.stop
+    assert not EarlyStopping(patience=None, since_best=100).stop
+    with pytest.raises(ValueError, match="patience"):
+        EarlyStopping(patience=0)
+
+
+def test_the_best_validation_weights_are_kept_and_a_stalled_stage_stops(tmp_path, monkeypatch):
+    """Scripted validation totals 3, 1, 2, 4, 5 with patience 3: the stage stops at the fifth
+    validation (step 10 of 16) and keeps the weights of the second (step 4), which teachers and
+    inference load; the last weights stay in ``networks`` for resuming."""
+    import dualwarp.models.training as training
+
+    totals = iter([3.0, 1.0, 2.0, 4.0, 5.0, 6.0])
+    seen = {}
+
+    def scripted(logic, dataset, **kwargs):
+        c2 = logic.nets.network("c2")
+        seen[len(seen) + 1] = {k: v.clone() for k, v in c2.state_dict().items()}
+        return {"total": next(totals)}
+
+    monkeypatch.setattr(training, "evaluate", scripted)
+    data = _tiny()
+    cfg = M2CriticProposalConfig(epochs=2, batch_size=4, val_every=2, log_every=2, tensorboard=False,
+                                 patience=3)
+    r = train_stage("c2p2", tmp_path, data, val_dataset=_tiny(seed=2), config=cfg,
+                    network_config=small_network_config(), device="cpu", progress=False)
+    assert r.stopped_early and r.step == 10 and r.epochs == pytest.approx(10 / 16)
+    assert r.best_step == 4 and r.best_val == 1.0 and len(seen) == 5
+    ckpt = load_checkpoint(r.checkpoint)
+    assert ckpt["done"] and ckpt["stopped_early"] and ckpt["early_stopping"]["best_step"] == 4
+    for k, v in seen[2].items():
+        assert torch.equal(ckpt["best_networks"]["c2"][k], v), k
+    assert any(not torch.equal(ckpt["networks"]["c2"][k], v) for k, v in seen[2].items())
+    nets = PerceptionNetworks(small_network_config())
+    training.load_stage_networks(tmp_path, "c2p2", nets)
+    for k, v in seen[2].items():
+        assert torch.equal(nets.c2.state_dict()[k], v), k
+    training.load_stage_networks(tmp_path, "c2p2", nets, weights="last")
+    for k, v in ckpt["networks"]["c2"].items():
+        assert torch.equal(nets.c2.state_dict()[k], v), k
+    # a stage that stopped early is finished: calling it again trains nothing and validates nothing
+    again = train_stage("c2p2", tmp_path, data, val_dataset=_tiny(seed=2), config=cfg, device="cpu",
+                        progress=False)
+    assert again.stopped_early and again.step == 10 and again.best_step == 4 and len(seen) == 5
