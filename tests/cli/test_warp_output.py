@@ -84,6 +84,20 @@ def test_a_command_that_loads_warp_modules_prints_none_of_their_lines(tmp_path):
     assert "Warp 1." not in text and warp_interop.CUDA_DRIVER_WARNING not in text
 
 
+def test_the_main_job_prints_no_warp_lines(tmp_path):
+    """``dualwarp pipeline --preset smoke`` up to its data stage (one round): the README's main job
+    shows its own lines only."""
+    cmd = [sys.executable, "-m", "dualwarp", "pipeline", "--task", "pushing", "--preset", "smoke",
+           "--run-dir", str(tmp_path / "run"), "--until", "data", "--set", "data.max_rounds=1",
+           "--set", "scenes.count=4", "--set", "scenes.categories=[\"Box\"]"]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=_env(), timeout=600)
+    assert out.returncode == 0, out.stdout + out.stderr
+    text = out.stdout + out.stderr
+    assert "pipeline: data finished" in text
+    assert "Module " not in text and "load on device" not in text
+    assert "Warp 1." not in text and warp_interop.CUDA_DRIVER_WARNING not in text
+
+
 def test_cache_holds_compiled_looks_for_newton_modules_of_the_device_kind(tmp_path):
     assert not warp_interop.cache_holds_compiled(tmp_path / "missing", "cpu")
     assert not warp_interop.cache_holds_compiled(tmp_path, "cpu")  # empty
