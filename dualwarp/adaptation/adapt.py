@@ -193,7 +193,6 @@ def adapt(
     from dualwarp.models.inference import load_perception, propose
     from dualwarp.models.training import STAGE_NETWORKS, STAGES, StageLogic, default_stage_config
     from dualwarp.sensing.camera import CameraConfig
-    from dualwarp.sim.engine import TrialActions
     from dualwarp.trials import SceneBatch
 
     start = time.perf_counter()
@@ -246,18 +245,14 @@ def adapt(
         base = cloud.base_rotation
         task_world = spec.turn(task_cb, base)
         # 2. proposals of M1 + M2 (camera-base frame)
-        prop = propose(nets, cloud.points, task_cb, config=pcfg, generator=g)
-        rows = torch.arange(B, device=dev)
-        i1, i2 = prop.p1_index.to(dev), prop.p2_index.to(dev)
-        R1, R2 = prop.R1.to(dev), prop.R2.to(dev)
+        pair = propose(nets, cloud.points, task_cb, config=pcfg, generator=g).pair.to(dev)
         # 3. execute in parallel (with the solo replays)
-        out = engine.run(TrialActions(task_param=task_world, p1=cloud.points_world[rows, i1], R1=base @ R1,
-                                      p2=cloud.points_world[rows, i2], R2=base @ R2))
+        out = engine.run(pair.on_scan(base, cloud.points_world), task_world)
         seen = (cloud.counts >= 2).cpu()
         part = {
-            "pcs": cloud.points, "task": task_cb, "p1": cloud.points[rows, i1], "p2": cloud.points[rows, i2],
-            "R1": rotation_to_6d(R1), "R2": rotation_to_6d(R2), "success": out.positive.float(),
-            "p1_index": i1, "p2_index": i2,
+            "pcs": cloud.points, "task": task_cb, "p1": pair.p1, "p2": pair.p2,
+            "R1": rotation_to_6d(pair.R1), "R2": rotation_to_6d(pair.R2), "success": out.positive.float(),
+            "p1_index": pair.index1, "p2_index": pair.index2,
         }
         part = {k: v.detach().cpu()[seen] for k, v in part.items()}
         buf = io.BytesIO()

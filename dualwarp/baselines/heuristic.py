@@ -24,13 +24,14 @@ from __future__ import annotations
 
 import torch
 
+from dualwarp.actions import ActionPair
 from dualwarp.tasks import get_task
 
 
-def heuristic_actions(
-    task: str, pose: torch.Tensor, extents: torch.Tensor, task_world: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The paper's heuristic for ``task``: (p1, R1, p2, R2) in the world frame.
+def heuristic_actions(task: str, pose: torch.Tensor, extents: torch.Tensor,
+                      task_world: torch.Tensor) -> ActionPair:
+    """The paper's heuristic for ``task``: an :class:`~dualwarp.actions.ActionPair` in the world
+    frame (bounding-box points, no scan indices).
 
     Args:
         task: one of ``"pushing"``, ``"rotating"``, ``"toppling"``, ``"picking-up"``.
@@ -42,4 +43,4 @@ def heuristic_actions(
     if pose.dim() != 2 or pose.shape[1] != 7 or tuple(extents.shape) != (pose.shape[0], 3):
         raise ValueError(f"heuristic_actions: pose must be [B, 7] and extents [B, 3], got "
                          f"{tuple(pose.shape)} and {tuple(extents.shape)}")
-    return spec.heuristic(pose, extents, task_world)
+    return ActionPair(*spec.heuristic(pose, extents, task_world))

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import torch
 
-from dualwarp.baselines.common import PairActions
+from dualwarp.actions import ActionPair
 from dualwarp.trials import Observation
 from dualwarp.trials.sampling import OrientationConfig, sample_interactions
 
@@ -19,7 +19,7 @@ def random_actions(
     min_distance: float = 0.0,
     orientation: OrientationConfig | None = None,
     generator: torch.Generator | None = None,
-) -> PairActions:
+) -> ActionPair:
     """One random action pair a state.
 
     Args:
@@ -29,10 +29,8 @@ def random_actions(
         generator: torch generator on the scans' device.
 
     Returns:
-        :class:`PairActions` in the world frame, with the scan indices of the contact points.
+        An :class:`~dualwarp.actions.ActionPair` in the world frame: scan points, with their indices.
     """
     inter = sample_interactions(obs.points, obs.normals, obs.task, valid=obs.valid, min_distance=min_distance,
                                 orientation=orientation, generator=generator)
-    p1, R1 = obs.to_world(inter.p1, inter.R1)
-    p2, R2 = obs.to_world(inter.p2, inter.R2)
-    return PairActions(p1, R1, p2, R2, inter.index1, inter.index2)
+    return inter.pair.on_scan(obs.base_rotation, obs.points_world)

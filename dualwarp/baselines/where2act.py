@@ -26,15 +26,16 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from dualwarp.actions import ActionPair
 from dualwarp.config import check_at_least
 from dualwarp.models.checkpoint import CheckpointError, load_checkpoint
-from dualwarp.models.inference import draw_from_top
+from dualwarp.models.inference import Proposals, draw_from_top
 from dualwarp.models.loop import CheckpointSpec, TrainLoop
 from dualwarp.models.losses import critic_bce_loss, l1_loss, proposal_loss
 from dualwarp.models.networks import NetworkConfig, SplitLinear
 from dualwarp.models.pointnet2 import PointNet2SSG, gather_points
 from dualwarp.models.training import device_batches
-from dualwarp.rotation import normalize_6d
+from dualwarp.rotation import normalize_6d, rotation_from_6d
 
 STAGE = "m-where2act"
 """Checkpoint stage name of the baseline."""
@@ -347,7 +348,7 @@ def propose_where2act(
     valid: torch.Tensor | None = None,
     config: Where2ActProposalConfig | None = None,
     generator: torch.Generator | None = None,
-) -> dict[str, torch.Tensor]:
+) -> Proposals:
     """One proposed pair a scan: affordance over all n x n candidate pairs, then proposals and critic.
 
     Args:
@@ -359,8 +360,9 @@ def propose_where2act(
         generator: torch generator on the model's device.
 
     Returns:
-        ``{"p1_index", "p2_index"}`` int64 [S], ``{"rot1", "rot2"}`` 6D [S, 6], ``"score"`` [S]
-        (the critic's probability of the chosen pair).
+        :class:`~dualwarp.models.inference.Proposals` in the frame of ``pcs``: the pairs (cloud
+        points and their indices) and ``score`` [S], the critic's probability of the chosen pair
+        (no ``first_score``: the baseline rates pairs only).
     """
     cfg = config or Where2ActProposalConfig()
     model.eval()
@@ -375,10 +377,10 @@ def propose_where2act(
     step = cfg.scans_per_chunk
     parts = [_propose_chunk(model, pcs[i:i + step], task[i:i + step], valid[i:i + step], cfg, generator)
              for i in range(0, S, step)]
-    return {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
+    return Proposals.cat(parts)
 
 
-def _propose_chunk(model: MWhere2Act, pcs, task, valid, cfg: Where2ActProposalConfig, generator) -> dict:
+def _propose_chunk(model: MWhere2Act, pcs, task, valid, cfg: Where2ActProposalConfig, generator) -> Proposals:
     S, N, _ = pcs.shape
     dev = pcs.device
     n = min(cfg.candidates, N)
@@ -403,7 +405,7 @@ def _propose_chunk(model: MWhere2Act, pcs, task, valid, cfg: Where2ActProposalCo
     rows = torch.arange(S, device=dev)
     k = best // cfg.proposals
     rot = rots.flatten(1, 2)[rows, best]
-    return {
-        "p1_index": torch.gather(cand, 1, i1)[rows, k], "p2_index": torch.gather(cand, 1, i2)[rows, k],
-        "rot1": rot[:, :6], "rot2": rot[:, 6:], "score": score[rows, best],
-    }
+    index1, index2 = torch.gather(cand, 1, i1)[rows, k], torch.gather(cand, 1, i2)[rows, k]
+    pair = ActionPair(p1=pcs[rows, index1], R1=rotation_from_6d(rot[:, :6]), p2=pcs[rows, index2],
+                      R2=rotation_from_6d(rot[:, 6:]), index1=index1, index2=index2)
+    return Proposals(pair, score=score[rows, best])

@@ -30,7 +30,7 @@ import warp as wp
 
 from dualwarp.baselines.heuristic import heuristic_actions
 from dualwarp.records import append_record
-from dualwarp.sim.engine import TrialActions, TrialEngine
+from dualwarp.sim.engine import TrialEngine
 from dualwarp.sim.physics import device_name
 
 
@@ -79,8 +79,7 @@ def bench_one(assets, extents, trial_count: int, device: str, rounds: int, seed:
         yaw = (torch.rand(trial_count, generator=gen) * 2.0 * math.pi).to(dev)
         pose = engine.reset(index, yaw=yaw)
         direction = random_directions(trial_count, gen, dev)
-        p1, R1, p2, R2 = heuristic_actions("pushing", pose, extents[index], direction)
-        return engine.run(TrialActions(direction, p1, R1, p2, R2))
+        return engine.run(heuristic_actions("pushing", pose, extents[index], direction), direction)
 
     t_warm = time.perf_counter()
     one_round()  # compiles kernels and captures the graphs

@@ -118,7 +118,6 @@ def run(args: argparse.Namespace) -> int:
         propose,
         task_to_camera_base,
     )
-    from dualwarp.rotation import rotation_from_6d
 
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     try:
@@ -141,11 +140,7 @@ def run(args: argparse.Namespace) -> int:
     gen = torch.Generator(device=device).manual_seed(args.seed)
     cfg = ProposalConfig(first_proposals=args.first_proposals, second_proposals=args.second_proposals)
     out = propose(nets, prep.pcs, l_cb, config=cfg, generator=gen)
-    p1, p2 = prep.points_to_input(out.p1), prep.points_to_input(out.p2)
-    r1 = prep.rotations_to_input(rotation_from_6d(out.rot1))
-    r2 = prep.rotations_to_input(rotation_from_6d(out.rot2))
-    src1 = torch.gather(prep.source_index, 1, out.p1_index[:, None])[:, 0]
-    src2 = torch.gather(prep.source_index, 1, out.p2_index[:, None])[:, 0]
+    pair = prep.pair_to_input(out.pair)
     result = {
         "task_name": nets.config.task,
         "task": task,
@@ -154,14 +149,14 @@ def run(args: argparse.Namespace) -> int:
         "frame": "world (camera yaw given)" if args.camera_yaw is not None else "camera-base (as given)",
         "proposals": [
             {
-                "p1": short_floats(p1[i].tolist()), "p1_index": int(src1[i]),
-                "R1": short_floats(r1[i].tolist()),
-                "p2": short_floats(p2[i].tolist()), "p2_index": int(src2[i]),
-                "R2": short_floats(r2[i].tolist()),
+                "p1": short_floats(pair.p1[i].tolist()), "p1_index": int(pair.index1[i]),
+                "R1": short_floats(pair.R1[i].tolist()),
+                "p2": short_floats(pair.p2[i].tolist()), "p2_index": int(pair.index2[i]),
+                "R2": short_floats(pair.R2[i].tolist()),
                 "score": short_floats(float(out.score[i])),
                 "first_score": short_floats(float(out.first_score[i])),
             }
-            for i in range(p1.shape[0])
+            for i in range(pair.count)
         ],
     }
     text = format_result(result)

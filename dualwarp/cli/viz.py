@@ -147,7 +147,7 @@ def record_heuristic_round(
 
     from dualwarp.baselines.heuristic import heuristic_actions
     from dualwarp.scenes.catalog import Catalog
-    from dualwarp.sim.engine import TrialActions, TrialEngine
+    from dualwarp.sim.engine import TrialEngine
     from dualwarp.tasks import get_task
     from dualwarp.viz.recorder import RolloutRecorder
 
@@ -164,8 +164,7 @@ def record_heuristic_round(
     task_world = get_task(task).sample(trials, generator=g).to(dev)
     extents = torch.tensor([list(e.extents) for e in entries], dtype=torch.float32, device=dev)
     pose = engine.reset(index.to(dev))
-    p1, R1, p2, R2 = heuristic_actions(task, pose, extents[index.to(dev)], task_world)
-    engine.run(TrialActions(task_world, p1, R1, p2, R2))
+    engine.run(heuristic_actions(task, pose, extents[index.to(dev)], task_world), task_world)
     return entries, engine, rec
 
 

@@ -1,4 +1,4 @@
-"""Action proposers behind one interface: ``method.propose(obs, *, generator) -> PairActions``.
+"""Action proposers behind one interface: ``method.propose(obs, *, generator) -> ActionPair``.
 
 Each method gets the same :class:`~dualwarp.trials.Observation` (scans in the camera-base
 frame, and the ground truth only the Heuristic reads) and returns world-frame actions.
@@ -12,7 +12,8 @@ from typing import Protocol
 
 import torch
 
-from dualwarp.baselines.common import PairActions, snap_to_scan
+from dualwarp.actions import ActionPair
+from dualwarp.baselines.common import snap_to_scan
 from dualwarp.baselines.heuristic import heuristic_actions
 from dualwarp.baselines.random import random_actions
 from dualwarp.trials import Observation
@@ -30,13 +31,9 @@ class Method(Protocol):
     name: str
     """Row name in the results table."""
 
-    def propose(self, obs: Observation, *, generator: torch.Generator) -> PairActions:
+    def propose(self, obs: Observation, *, generator: torch.Generator) -> ActionPair:
         """One world-frame action pair for each state of ``obs``."""
         ...
-
-
-def _rows(obs: Observation) -> torch.Tensor:
-    return torch.arange(obs.count, device=obs.points.device)
 
 
 @dataclass
@@ -45,7 +42,7 @@ class RandomMethod:
 
     name: str = "Random"
 
-    def propose(self, obs: Observation, *, generator: torch.Generator) -> PairActions:
+    def propose(self, obs: Observation, *, generator: torch.Generator) -> ActionPair:
         return random_actions(obs, generator=generator)
 
 
@@ -60,13 +57,13 @@ class HeuristicMethod:
     name: str = "Heuristic"
     snap: bool = True
 
-    def propose(self, obs: Observation, *, generator: torch.Generator) -> PairActions:
-        p1, R1, p2, R2 = heuristic_actions(obs.task, obs.pose, obs.extents, obs.task_world)
-        i1 = i2 = None
-        if self.snap:
-            p1, i1 = snap_to_scan(obs.points_world, obs.valid, p1)
-            p2, i2 = snap_to_scan(obs.points_world, obs.valid, p2)
-        return PairActions(p1, R1, p2, R2, i1, i2)
+    def propose(self, obs: Observation, *, generator: torch.Generator) -> ActionPair:
+        pair = heuristic_actions(obs.task, obs.pose, obs.extents, obs.task_world)
+        if not self.snap:
+            return pair
+        p1, i1 = snap_to_scan(obs.points_world, obs.valid, pair.p1)
+        p2, i2 = snap_to_scan(obs.points_world, obs.valid, pair.p2)
+        return ActionPair(p1, pair.R1, p2, pair.R2, i1, i2)
 
 
 class Where2ActMethod:
@@ -87,17 +84,12 @@ class Where2ActMethod:
         self.model = load_where2act(checkpoint, device=device)
         self.config = config
 
-    def propose(self, obs: Observation, *, generator: torch.Generator) -> PairActions:
+    def propose(self, obs: Observation, *, generator: torch.Generator) -> ActionPair:
         from dualwarp.baselines.where2act import propose_where2act
-        from dualwarp.rotation import rotation_from_6d
 
         out = propose_where2act(self.model, obs.points, obs.task_param, valid=obs.valid, config=self.config,
                                 generator=generator)
-        rows = _rows(obs)
-        i1, i2 = out["p1_index"].to(obs.points.device), out["p2_index"].to(obs.points.device)
-        R1 = obs.base_rotation @ rotation_from_6d(out["rot1"].to(obs.points.device))
-        R2 = obs.base_rotation @ rotation_from_6d(out["rot2"].to(obs.points.device))
-        return PairActions(obs.points_world[rows, i1], R1, obs.points_world[rows, i2], R2, i1, i2)
+        return out.pair.on_scan(obs.base_rotation, obs.points_world)
 
 
 class DualAffordMethod:
@@ -118,16 +110,11 @@ class DualAffordMethod:
         self.networks = load_perception(run_dir, device=device)
         self.config = config
 
-    def propose(self, obs: Observation, *, generator: torch.Generator) -> PairActions:
+    def propose(self, obs: Observation, *, generator: torch.Generator) -> ActionPair:
         from dualwarp.models.inference import propose
 
         out = propose(self.networks, obs.points, obs.task_param, config=self.config, generator=generator)
-        rows = _rows(obs)
-        dev = obs.points.device
-        i1, i2 = out.p1_index.to(dev), out.p2_index.to(dev)
-        R1 = obs.base_rotation @ out.R1.to(dev)
-        R2 = obs.base_rotation @ out.R2.to(dev)
-        return PairActions(obs.points_world[rows, i1], R1, obs.points_world[rows, i2], R2, i1, i2)
+        return out.pair.on_scan(obs.base_rotation, obs.points_world)
 
 
 def build_methods(

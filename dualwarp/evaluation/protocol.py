@@ -20,7 +20,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from dualwarp.baselines.common import check_actions
 from dualwarp.config import fields_of
 from dualwarp.runtime import mix_seed, synchronize
 from dualwarp.tasks import TaskConfig, get_task
@@ -142,7 +141,7 @@ def evaluate(
 
     Args:
         task: task name.
-        methods: objects with ``name`` and ``propose(obs, *, generator) -> PairActions``
+        methods: objects with ``name`` and ``propose(obs, *, generator) -> ActionPair``
             (see :mod:`dualwarp.evaluation.methods`).
         catalog: a :class:`dualwarp.scenes.catalog.Catalog` (default ``Catalog.load()``).
         config: sizes and seed.
@@ -156,7 +155,6 @@ def evaluate(
     from tqdm import tqdm
 
     from dualwarp.sensing.camera import CameraConfig
-    from dualwarp.sim.engine import TrialActions
     from dualwarp.sim.physics import PhysicsConfig, device_name
     from dualwarp.trials import SceneBatch
 
@@ -217,12 +215,11 @@ def evaluate(
                     synchronize(dev)
                     latency_sum[method.name] += time.perf_counter() - t0
                     latency_count[method.name] += B
-                    check_actions(act, B, where=f"method {method.name!r}")
+                    act.check(B, where=f"method {method.name!r}")
                     if not fresh:
                         engine.restore()  # the same settled objects, without settling again
                     fresh = False
-                    out = engine.run(TrialActions(task_param=task_world, p1=act.p1, R1=act.R1, p2=act.p2,
-                                                  R2=act.R2))
+                    out = engine.run(act, task_world)
                     ok = (out.success & out.valid & (cloud.counts >= 2)).cpu()[:take]
                     outcomes[method.name][c0:c0 + take, t] = ok
                     bad[method.name] += int((~out.valid).cpu()[:take].sum())

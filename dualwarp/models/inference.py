@@ -21,12 +21,14 @@ one index structure of each chunk's clouds (:meth:`PerceptionNetworks.geometry`)
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from dualwarp.actions import ActionPair
 from dualwarp.models.checkpoint import CheckpointError, load_checkpoint, stage_checkpoint_path
 from dualwarp.models.networks import NetworkConfig, PerceptionNetworks
 from dualwarp.models.pointnet2 import gather_points
@@ -70,34 +72,22 @@ class ProposalConfig:
 
 @dataclass
 class Proposals:
-    """One proposed action pair a scan; all in the frame of the input clouds."""
+    """One proposed action pair a scan, with its ratings; all in the frame of the input clouds."""
 
-    p1: torch.Tensor
-    """First contact points [m], shape [S, 3]."""
-    rot1: torch.Tensor
-    """First orientations (6D: approach, finger), shape [S, 6]."""
-    p2: torch.Tensor
-    """Second contact points [m], shape [S, 3]."""
-    rot2: torch.Tensor
-    """Second orientations (6D), shape [S, 6]."""
-    p1_index: torch.Tensor
-    """Index of p1 in its cloud, int64, shape [S]."""
-    p2_index: torch.Tensor
-    """Index of p2 in its cloud, int64, shape [S]."""
+    pair: ActionPair
+    """The pairs: contact points [m] [S, 3] (cloud points), rotations [S, 3, 3] and the points'
+    indices in their clouds, int64 [S]."""
     score: torch.Tensor
-    """C2's success probability of the pair, shape [S]."""
-    first_score: torch.Tensor
-    """C1's rating of u1, shape [S]."""
+    """The pair critic's success probability of the pair (C2's; M-Where2Act's critic), shape [S]."""
+    first_score: torch.Tensor | None = None
+    """C1's rating of u1, shape [S] (None for a proposer without a first-gripper critic)."""
 
-    @property
-    def R1(self) -> torch.Tensor:
-        """First rotation matrices (columns approach, finger, approach x finger), shape [S, 3, 3]."""
-        return rotation_from_6d(self.rot1)
-
-    @property
-    def R2(self) -> torch.Tensor:
-        """Second rotation matrices, shape [S, 3, 3]."""
-        return rotation_from_6d(self.rot2)
+    @staticmethod
+    def cat(parts: Sequence[Proposals]) -> Proposals:
+        """The proposals of ``parts`` one after the other (chunks of scans)."""
+        firsts = [p.first_score for p in parts]
+        first = None if any(f is None for f in firsts) else torch.cat(firsts)
+        return Proposals(ActionPair.cat([p.pair for p in parts]), torch.cat([p.score for p in parts]), first)
 
 
 def draw_from_top(scores: torch.Tensor, fraction: float, count: int, generator) -> torch.Tensor:
@@ -147,7 +137,7 @@ def propose(
         _propose_chunk(networks, pcs[i:i + step], task[i:i + step], cfg, generator)
         for i in range(0, pcs.shape[0], step)
     ]
-    return Proposals(*(torch.cat([getattr(c, f) for c in chunks]) for f in Proposals.__dataclass_fields__))
+    return Proposals.cat(chunks)
 
 
 def _propose_chunk(n: PerceptionNetworks, pcs, task, cfg: ProposalConfig, gen) -> Proposals:
@@ -184,10 +174,10 @@ def _propose_chunk(n: PerceptionNetworks, pcs, task, cfg: ProposalConfig, gen) -
     best = draw_from_top(c2, cfg.critic_top_fraction, 1, gen)[:, 0]  # [S]
     r = cfg.second_proposals
     ai, ki = best // (k2 * r), (best // r) % k2
-    return Proposals(
-        p1=u1_p[ar, ai], rot1=u1_r[ar, ai], p2=p2[ar, ai, ki], rot2=r2.flatten(1, 3)[ar, best],
-        p1_index=u1_idx[ar, ai], p2_index=idx2[ar, ai, ki], score=c2[ar, best], first_score=u1_score[ar, ai],
-    )
+    pair = ActionPair(p1=u1_p[ar, ai], R1=rotation_from_6d(u1_r[ar, ai]), p2=p2[ar, ai, ki],
+                      R2=rotation_from_6d(r2.flatten(1, 3)[ar, best]), index1=u1_idx[ar, ai],
+                      index2=idx2[ar, ai, ki])
+    return Proposals(pair, score=c2[ar, best], first_score=u1_score[ar, ai])
 
 
 # --------------------------------------------------------------------------------------- loading
@@ -296,6 +286,16 @@ class PreparedScans:
     def rotations_to_input(self, rot: torch.Tensor) -> torch.Tensor:
         """Rotation matrices [S, 3, 3] of the prepared frame back to the input frame."""
         return self.to_input @ rot
+
+    def pair_to_input(self, pair: ActionPair) -> ActionPair:
+        """Action pairs [S] of the prepared frame back to the input frame: points and rotations
+        turned, indices into the input clouds (each prepared point's source point)."""
+        def source(index: torch.Tensor) -> torch.Tensor:
+            return torch.gather(self.source_index, 1, index[:, None])[:, 0]
+
+        return ActionPair(self.points_to_input(pair.p1), self.rotations_to_input(pair.R1),
+                          self.points_to_input(pair.p2), self.rotations_to_input(pair.R2),
+                          source(pair.index1), source(pair.index2))
 
 
 def prepare_scans(points: torch.Tensor, *, num_points: int = 8192,

@@ -167,12 +167,11 @@ class RLRoundSource:
         out, task, task_world = self.base.label(out, e["task"], e["task_world"], ob.cloud.base_rotation)
         if self.base.check_engine is not None:  # solo_replays="pair_successes": replay the pair successes
             out = self.base.check_pair_successes(
-                out, ob.object_index, ob.yaw, last["trial_actions"], task_world
+                out, ob.object_index, ob.yaw, last["pair"], task_world
             )
         return round_shard(
             self.base.entries, ob.object_index, ob.cloud, ob.cameras, ob.pose, task=task,
-            task_world=task_world, index1=e["index1"], index2=e["index2"], R1_world=last["R1"],
-            R2_world=last["R2"], outcome=out, usable=last["usable"],
+            task_world=task_world, actions=last["pair"], outcome=out, usable=last["usable"],
         )
 
 

@@ -30,6 +30,7 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
+from dualwarp.actions import ActionPair
 from dualwarp.rotation import rotation_from_6d
 from dualwarp.tasks import get_task
 
@@ -226,8 +227,7 @@ class DualGripperEnv(VecEnv):
         self.rounds = 0
         """Episode rounds drawn so far."""
         self.last: dict | None = None
-        """The last step: ``actions``, ``R1``, ``R2``, ``trial_actions``, ``outcome``, ``reward``, ``usable``
-        and the episode."""
+        """The last step: ``actions``, ``pair``, ``outcome``, ``reward``, ``usable`` and the episode."""
         self.new_episodes()
 
     # -- episodes ------------------------------------------------------------------------------
@@ -317,12 +317,10 @@ class DualGripperEnv(VecEnv):
         """Run the current episodes' trials with orientations ``actions`` [B, 12] (no new episodes).
 
         Returns:
-            The step record (also kept as :attr:`last`): ``actions``, ``R1``, ``R2`` (world
-            rotations [B, 3, 3]), ``trial_actions`` (what the engine ran), ``outcome``, ``reward`` [B],
-            ``usable`` [B] and ``episode``.
+            The step record (also kept as :attr:`last`): ``actions``, ``pair`` (the world-frame
+            :class:`~dualwarp.actions.ActionPair` the engine ran, with the episodes' scan indices),
+            ``outcome``, ``reward`` [B], ``usable`` [B] and ``episode``.
         """
-        from dualwarp.sim.engine import TrialActions
-
         B = self.num_envs
         if actions.shape != (B, ACTION_DIM):
             raise ValueError(f"actions must have shape ({B}, {ACTION_DIM}), got {tuple(actions.shape)}")
@@ -334,18 +332,13 @@ class DualGripperEnv(VecEnv):
             R1 = yaw_frame(rim_finger_axes(cloud.points_world, seen, e["p1"])) @ R1
             R2 = yaw_frame(rim_finger_axes(cloud.points_world, seen, e["p2"])) @ R2
         usable = e["usable"]
-        eye = torch.eye(3, device=self.device).expand(B, 3, 3)
-        R1 = torch.where(usable[:, None, None], R1, eye)
-        R2 = torch.where(usable[:, None, None], R2, eye)
-        trial_actions = TrialActions(task_param=e["task_world"], p1=e["p1"], R1=R1, p2=e["p2"], R2=R2)
-        outcome = self.source.engine.run(trial_actions)
+        pair = ActionPair(e["p1"], R1, e["p2"], R2, e["index1"], e["index2"]).with_identity_where(~usable)
+        outcome = self.source.engine.run(pair, e["task_world"])
         reward = trial_reward(outcome, self.source.task_config, config=self.reward_config)
         reward = torch.where(usable, reward, torch.zeros_like(reward))
         self.last = {
             "actions": actions,
-            "R1": R1,
-            "R2": R2,
-            "trial_actions": trial_actions,
+            "pair": pair,
             "outcome": outcome,
             "reward": reward,
             "usable": usable,

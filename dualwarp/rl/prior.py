@@ -27,6 +27,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from dualwarp.actions import ActionPair
 from dualwarp.models.checkpoint import CheckpointError, checkpoint_payload, load_checkpoint, save_checkpoint
 from dualwarp.models.loop import TrainLoop
 from dualwarp.models.pointnet2 import PointNet2Config, PointNet2SSG
@@ -266,8 +267,6 @@ def run_single_gripper_trials(source, *, rounds: int, seed: int = 0) -> SingleGr
     Returns:
         The valid trials as :class:`SingleGripperData`.
     """
-    from dualwarp.sim.engine import TrialActions
-
     if not get_task(source.task).grasps:
         raise ValueError(f"single-gripper grasp trials need a grasping task's source (picking-up), "
                          f"got task {source.task!r}")
@@ -287,9 +286,7 @@ def run_single_gripper_trials(source, *, rounds: int, seed: int = 0) -> SingleGr
         p2, R2 = park_pose(obs.pose[:, :3])
         up = torch.zeros(B, 3, device=source.device)
         up[:, 2] = 1.0
-        res = source.engine.run(
-            TrialActions(task_param=up, p1=cloud.points_world[rows, i1], R1=Rw, p2=p2, R2=R2)
-        )
+        res = source.engine.run(ActionPair(p1=cloud.points_world[rows, i1], R1=Rw, p2=p2, R2=R2), up)
         keep = (ok & res.valid).cpu()
         label = (res.grasp_closed[:, 0] & res.grasp_lifted[:, 0]).cpu()
         part = SingleGripperData(

@@ -10,7 +10,7 @@ Use::
 
     engine = TrialEngine(asset_paths, task="pushing", trial_count=B, device="cuda:0")
     pose0 = engine.reset(object_index)            # objects settle; poses [B, 7] (x, y, z, qx, qy, qz, qw)
-    outcome = engine.run(TrialActions(task_param, p1, R1, p2, R2))
+    outcome = engine.run(ActionPair(p1, R1, p2, R2), task_param)
 
 All inputs and outputs are torch tensors on the engine's device (shared with Warp, zero-copy).
 The model is built once; ``reset`` and ``run`` reuse it for every round of trials.
@@ -33,6 +33,7 @@ import numpy as np
 import torch
 import warp as wp
 
+from dualwarp.actions import ActionPair
 from dualwarp.sim import kernels as K
 from dualwarp.sim.gripper import GripperSpec, add_gripper
 from dualwarp.sim.physics import PhysicsConfig, Stepper
@@ -45,28 +46,6 @@ PARK_POSITIONS = ((-1.5, 0.0, 3.0), (1.5, 0.0, 3.0))
 
 DROP_HEIGHT = 0.005
 """Height [m] above the ground from which each object settles at ``reset``."""
-
-
-@dataclass
-class TrialActions:
-    """One batch of dual-gripper actions in the world frame (torch tensors on one device).
-
-    Attributes:
-        task_param: task parameter l, shape [B, 3] (unit vector), or [B, 1] / [B] for rotating
-            (signed angle [rad], > 0 anticlockwise about world z).
-        p1, p2: contact points [m], shape [B, 3].
-        R1, R2: gripper rotations, shape [B, 3, 3]; column 0 approach, column 1 finger axis.
-    """
-
-    task_param: torch.Tensor
-    p1: torch.Tensor
-    R1: torch.Tensor
-    p2: torch.Tensor
-    R2: torch.Tensor
-
-    def take(self, index: torch.Tensor) -> TrialActions:
-        """The actions of trials ``index`` (int64 [K]), in that order."""
-        return TrialActions(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
 
 
 @dataclass
@@ -506,19 +485,26 @@ class TrialEngine:
             newton.eval_fk(self.model, st.joint_q, st.joint_qd, st)
             self._snapshot_safe_state()
 
-    def _load_actions(self, actions: TrialActions) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Validate ``actions`` and copy them into the engine's buffers; returns (p, R, param)."""
+    def _load_actions(self, actions: ActionPair) -> tuple[torch.Tensor, torch.Tensor]:
+        """Validate the world-frame ``actions`` and copy them into the engine's buffers; returns
+        (p [B, 2, 3], R [B, 2, 3, 3])."""
         B = self.trial_count
         dev = self.torch_device
         p = torch.stack([_as(actions.p1, (B, 3), "p1", dev), _as(actions.p2, (B, 3), "p2", dev)], dim=1)
         R = torch.stack([_as(actions.R1, (B, 3, 3), "R1", dev), _as(actions.R2, (B, 3, 3), "R2", dev)], dim=1)
-        param = torch.as_tensor(actions.task_param, dtype=torch.float32, device=dev)
-        param = _as(get_task(self.task).as_vec3(param), (B, 3), "task_param", dev)
-        reps = self.world_count // B
         wp.to_torch(self._point).copy_(p)
         wp.to_torch(self._rotation).copy_(R)
-        wp.to_torch(self._task_param).copy_(param.repeat(reps, 1))
-        return p, R, param
+        return p, R
+
+    def _load_task_param(self, task_param: torch.Tensor) -> torch.Tensor:
+        """Validate the world-frame ``task_param`` and copy it into every world's buffer; returns
+        it as vectors [B, 3]."""
+        B = self.trial_count
+        dev = self.torch_device
+        param = torch.as_tensor(task_param, dtype=torch.float32, device=dev)
+        param = _as(get_task(self.task).as_vec3(param), (B, 3), "task_param", dev)
+        wp.to_torch(self._task_param).copy_(param.repeat(self.world_count // B, 1))
+        return param
 
     def _place_grippers(self) -> None:
         """Put each world's active grippers at their spawn poses (idle ones parked), from the
@@ -542,8 +528,8 @@ class TrialEngine:
         )
         newton.eval_fk(self.model, st.joint_q, st.joint_qd, st)
 
-    def spawn_clear(self, actions: TrialActions) -> torch.Tensor:
-        """Which trials of ``actions`` would spawn clear of everything (no simulation step).
+    def spawn_clear(self, actions: ActionPair) -> torch.Tensor:
+        """Which trials of the world-frame ``actions`` would spawn clear of everything (no simulation step).
 
         Places the grippers as :meth:`run` would, runs one collision pass and applies the spawn
         contact check of :meth:`run`; the objects placed by the last :meth:`reset` are untouched,
@@ -562,12 +548,21 @@ class TrialEngine:
             hit = wp.to_torch(self._spawn_flags).view(-1, B)
         return (hit == 0).all(dim=0)
 
-    def run(self, actions: TrialActions) -> TrialOutcome:
-        """Execute one batch of actions on the objects placed by the last :meth:`reset`."""
+    def run(self, actions: ActionPair, task_param: torch.Tensor) -> TrialOutcome:
+        """Execute one batch of actions on the objects placed by the last :meth:`reset`.
+
+        Args:
+            actions: the pairs, world frame (p1, p2 [B, 3] [m]; R1, R2 [B, 3, 3], column 0 the
+                approach, column 1 the finger axis; indices unused).
+            task_param: task parameter l the success rule judges against, world frame: [B, 3]
+                (unit vector), or [B, 1] / [B] for rotating (signed angle [rad], > 0 anticlockwise
+                about world z).
+        """
         cfg = self.config
         L = self.layout
         with wp.ScopedDevice(self.device):
-            p, R, param = self._load_actions(actions)
+            p, R = self._load_actions(actions)
+            param = self._load_task_param(task_param)
             self._place_grippers()
             st = self.stepper.state
             self._snapshot_safe_state()

@@ -28,6 +28,7 @@ from typing import Any, Protocol
 import torch
 from tqdm import tqdm
 
+from dualwarp.actions import ActionPair
 from dualwarp.config import check_choices, choices, fields_of
 from dualwarp.data.parts import PARTS_NAME, is_sharded, part_name, part_positives, prepare_sharded
 from dualwarp.data.store import (
@@ -389,8 +390,8 @@ def collect_sharded(
 
 def round_shard(
     entries: Sequence, object_index: torch.Tensor, cloud: Any, cameras: Any, pose: torch.Tensor, *,
-    task: torch.Tensor, task_world: torch.Tensor, index1: torch.Tensor, index2: torch.Tensor,
-    R1_world: torch.Tensor, R2_world: torch.Tensor, outcome: Any, usable: torch.Tensor | None = None,
+    task: torch.Tensor, task_world: torch.Tensor, actions: ActionPair, outcome: Any,
+    usable: torch.Tensor | None = None,
 ) -> ShardData:
     """One round's scenes and trials as a :class:`ShardData` (on the round's device), one scene a trial.
 
@@ -401,8 +402,8 @@ def round_shard(
         cameras: the cameras (``azimuth``, ``elevation``, ``distance`` [B]).
         pose: settled object poses [B, 7].
         task: task parameter in the camera-base frame, [B, 3] ([B, 1] rotating); task_world: world frame.
-        index1, index2: contact point indices into the cloud, [B].
-        R1_world, R2_world: the executed gripper rotations (world frame), [B, 3, 3].
+        actions: the executed pairs, world frame, with their contact points' indices into the
+            cloud (index1, index2 [B]; the rotations R1, R2 [B, 3, 3] are stored).
         outcome: the engine's :class:`dualwarp.sim.engine.TrialOutcome`.
         usable: trials to keep, [B] bool (default all).
 
@@ -411,6 +412,7 @@ def round_shard(
     """
     B = object_index.shape[0]
     dev = pose.device
+    index1, index2, R1_world, R2_world = actions.index1, actions.index2, actions.R1, actions.R2
     base = cloud.base_rotation
     rows = torch.arange(B, device=dev)
     to_base = base.transpose(1, 2)
@@ -644,30 +646,34 @@ class EngineRoundSource:
             return sample_interactions(cloud.points, cloud.normals, self.task, valid=seen,
                                        min_distance=self.cfg.min_pair_distance, generator=g)
 
+        def world(inter):
+            # identity rotations where the cloud had no two usable points (finite engine input)
+            return inter.pair.on_scan(base, cloud.points_world).with_identity_where(~inter.valid)
+
         inter = draw()
-        actions = self._world_actions(cloud, inter)
+        actions = world(inter)
         t = self._lap("sample", t)
         for _ in range(self.cfg.spawn_retries):
             blocked = ~self.engine.spawn_clear(actions) & inter.valid
             # A full batch is drawn every time, so the draws stay a function of the seed alone.
             inter = inter.where(blocked, draw())
-            actions = self._world_actions(cloud, inter)
+            actions = world(inter)
         t = self._lap("spawn_check", t)
-        out = self.engine.run(actions)
+        drawn_world = get_task(self.task).turn(inter.task, base)
+        out = self.engine.run(actions, drawn_world)
         t = self._lap("trial", t)
-        out, task_local, task_world = self.label(out, inter.task, actions.task_param, base)
+        out, task_local, task_world = self.label(out, inter.task, drawn_world, base)
         if self.check_engine is not None:
             out = self.check_pair_successes(out, obj, yaw, actions, task_world)
             t = self._lap("solo_check", t)
         data = round_shard(
-            self.entries, obj, cloud, cams, pose, task=task_local, task_world=task_world,
-            index1=inter.index1, index2=inter.index2, R1_world=actions.R1, R2_world=actions.R2, outcome=out,
-            usable=inter.valid,
+            self.entries, obj, cloud, cams, pose, task=task_local, task_world=task_world, actions=actions,
+            outcome=out, usable=inter.valid,
         )
         self._lap("gather", t)
         return data
 
-    def check_pair_successes(self, out: Any, obj: torch.Tensor, yaw: torch.Tensor, actions: Any,
+    def check_pair_successes(self, out: Any, obj: torch.Tensor, yaw: torch.Tensor, actions: ActionPair,
                               task_world: torch.Tensor) -> Any:
         """Re-run the trials whose pair succeeded, with both solo replays, on :attr:`check_engine`
         (same object, yaw and actions; the object settles again), and put their outcomes in ``out``.
@@ -676,7 +682,8 @@ class EngineRoundSource:
             out: the pair-only outcome of the round (already labelled).
             obj, yaw: the round's object indices [B] and yaws [B] [rad].
             actions: the round's world-frame actions.
-            task_world: the task parameter each trial is judged against (world frame).
+            task_world: the task parameter each trial is judged against (world frame; the check
+                engine runs with it, so its verdicts need no re-judging with ``"drawn"`` labels).
         """
         from dualwarp.sim.engine import rejudge
 
@@ -688,7 +695,7 @@ class EngineRoundSource:
             n = int(index.numel())
             padded = torch.cat([index, index[:1].expand(K - n)]) if n < K else index
             check.reset(obj[padded], yaw=yaw[padded])
-            verdict = check.run(actions.take(padded))
+            verdict = check.run(actions.take(padded), task_world[padded])
             if self.cfg.task_labels == "hindsight":
                 verdict = rejudge(verdict, self.task_config, task_world[padded],
                                   solo_config=self.solo_task_config)
@@ -717,20 +724,3 @@ class EngineRoundSource:
         outcome = rejudge(outcome, self.task_config, task_world, solo=self.engine.solo,
                           solo_config=self.solo_task_config)
         return outcome, spec.turn(task_world, base.transpose(1, 2)), task_world
-
-    def _world_actions(self, cloud: Any, inter: Any) -> Any:
-        """World-frame engine actions of camera-base ``inter`` on ``cloud`` (identity rotations
-        where the cloud had no two usable points, so that the engine's checks see finite input)."""
-        from dualwarp.sim.engine import TrialActions
-
-        B = inter.p1.shape[0]
-        base = cloud.base_rotation
-        rows = torch.arange(B, device=base.device)
-        usable = inter.valid[:, None, None]
-        eye = torch.eye(3, device=base.device).expand(B, 3, 3)
-        task_world = get_task(self.task).turn(inter.task, base)
-        return TrialActions(
-            task_param=task_world,
-            p1=cloud.points_world[rows, inter.index1], R1=torch.where(usable, base @ inter.R1, eye),
-            p2=cloud.points_world[rows, inter.index2], R2=torch.where(usable, base @ inter.R2, eye),
-        )

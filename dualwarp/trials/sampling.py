@@ -19,10 +19,11 @@ front and the drawn one serves only as the fallback of the hindsight label.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import torch
 
+from dualwarp.actions import ActionPair
 from dualwarp.rotation import orthonormal_basis
 from dualwarp.tasks import get_task
 from dualwarp.tasks.base import unit
@@ -56,20 +57,10 @@ class OrientationConfig:
 
 @dataclass
 class Interactions:
-    """A batch of random two-gripper actions (frame: that of the input points)."""
+    """A batch of random two-gripper interactions (frame: that of the input points)."""
 
-    p1: torch.Tensor
-    """First contact point [m], shape [B, 3]."""
-    R1: torch.Tensor
-    """First gripper rotation (columns approach, finger, approach x finger), shape [B, 3, 3]."""
-    p2: torch.Tensor
-    """Second contact point [m], shape [B, 3]."""
-    R2: torch.Tensor
-    """Second gripper rotation, shape [B, 3, 3]."""
-    index1: torch.Tensor
-    """Index of p1 in the cloud, shape [B], int64."""
-    index2: torch.Tensor
-    """Index of p2 in the cloud, shape [B], int64."""
+    pair: ActionPair
+    """The action pairs: contact points [m] [B, 3], rotations [B, 3, 3] and their scan indices int64 [B]."""
     task: torch.Tensor
     """Task parameter, shape [B, 3] (unit vector) or [B, 1] (rotating: angle [rad])."""
     valid: torch.Tensor
@@ -77,11 +68,9 @@ class Interactions:
 
     def where(self, take: torch.Tensor, other: Interactions) -> Interactions:
         """Rows of ``other`` where ``take`` ([B] bool) is True, rows of ``self`` elsewhere."""
-        def pick(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-            return torch.where(take.reshape(-1, *([1] * (a.dim() - 1))), b, a)
-
-        return Interactions(**{f.name: pick(getattr(self, f.name), getattr(other, f.name))
-                               for f in fields(self)})
+        return Interactions(self.pair.where(take, other.pair),
+                            torch.where(take[:, None], other.task, self.task),
+                            torch.where(take, other.valid, self.valid))
 
 
 def sample_orientations(
@@ -205,13 +194,5 @@ def sample_interactions(
     both = torch.cat([normals[rows, i1], normals[rows, i2]], dim=0)
     R = sample_orientations(both, config=orientation, generator=generator)
     l = task_spec.sample(B, generator=generator, device=points.device).to(points.dtype)
-    return Interactions(
-        p1=points[rows, i1],
-        R1=R[:B],
-        p2=points[rows, i2],
-        R2=R[B:],
-        index1=i1,
-        index2=i2,
-        task=l,
-        valid=ok,
-    )
+    pair = ActionPair(p1=points[rows, i1], R1=R[:B], p2=points[rows, i2], R2=R[B:], index1=i1, index2=i2)
+    return Interactions(pair=pair, task=l, valid=ok)

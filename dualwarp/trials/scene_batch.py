@@ -79,10 +79,6 @@ class Observation:
         """World position of the camera-base origin (the cloud centre) [m], shape [B, 3]."""
         return self.cloud.center
 
-    def to_world(self, p: torch.Tensor, R: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Camera-base points [B, 3] and rotations [B, 3, 3] to the world frame: ``(p_w, R_w)``."""
-        return (self.base_rotation @ p[..., None])[..., 0] + self.centre, self.base_rotation @ R
-
     def with_task(self, task: str, *, task_param: torch.Tensor | None = None,
                   task_world: torch.Tensor | None = None) -> Observation:
         """A copy with ``task`` set from its parameter in one frame (the other is turned from it)."""

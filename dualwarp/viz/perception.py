@@ -158,10 +158,10 @@ def perception_maps(
         cfg = proposal_config or ProposalConfig()
         pr = propose(nets, pcs, task, config=cfg, generator=generator)
         proposal = {
-            "p1": pr.p1[0].cpu(),
-            "R1": pr.R1[0].cpu(),
-            "p2": pr.p2[0].cpu(),
-            "R2": pr.R2[0].cpu(),
+            "p1": pr.pair.p1[0].cpu(),
+            "R1": pr.pair.R1[0].cpu(),
+            "p2": pr.pair.p2[0].cpu(),
+            "R2": pr.pair.R2[0].cpu(),
             "score": float(pr.score[0]),
             "first_score": float(pr.first_score[0]),
         }

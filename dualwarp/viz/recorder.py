@@ -92,7 +92,7 @@ class RolloutRecorder:
 
         rec = RolloutRecorder([0, 1], stride=10, solo=True)
         engine = TrialEngine(assets, task="pushing", trial_count=B, recorder=rec)
-        engine.reset(index); outcome = engine.run(actions)
+        engine.reset(index); outcome = engine.run(actions, task_param)
         rec.rounds[-1]            # a RolloutRound
     """
 

@@ -21,7 +21,6 @@ from dualwarp.baselines.where2act import (
 from dualwarp.models.networks import NetworkConfig
 from dualwarp.models.pointnet2 import PointNet2Config
 from dualwarp.models.synthetic import SyntheticPairDataset, box_surface_points
-from dualwarp.rotation import rotation_from_6d
 from dualwarp.sensing.scan import Cloud
 from dualwarp.tasks import get_task
 from dualwarp.trials import Observation
@@ -50,13 +49,20 @@ def _orthonormal(R):
 EXT = torch.tensor([[0.4, 0.6, 0.3]])  # box 0.4 (x) x 0.6 (y) x 0.3 (z) m
 
 
+def _heuristic(*args):
+    """``heuristic_actions`` as (p1, R1, p2, R2)."""
+    a = heuristic_actions(*args)
+    assert a.index1 is None and a.index2 is None  # bounding-box points, not scan points
+    return a.p1, a.R1, a.p2, a.R2
+
+
 @pytest.mark.parametrize("yaw", [0.0, 0.7])
 def test_heuristic_pushing_and_toppling_on_a_box(yaw):
     pose = _pose(1.0, -2.0, yaw)
     c, s = math.cos(yaw), math.sin(yaw)
     l_world = torch.tensor([[c, s, 0.0]])  # push along the object's +x
     for task, height in (("pushing", 0.15), ("toppling", 0.06)):
-        p1, R1, p2, R2 = heuristic_actions(task, pose, EXT, l_world)
+        p1, R1, p2, R2 = _heuristic(task, pose, EXT, l_world)
         q1, q2 = _to_obj(p1, pose, yaw), _to_obj(p2, pose, yaw)
         # On the -x face (facing against l), at height, at the left/right fifths of the 0.6 m width.
         for q in (q1, q2):
@@ -71,7 +77,7 @@ def test_heuristic_pushing_and_toppling_on_a_box(yaw):
 def test_heuristic_rotating_on_a_box(theta):
     yaw = 0.3
     pose = _pose(0.0, 0.0, yaw)
-    p1, R1, p2, R2 = heuristic_actions("rotating", pose, EXT, torch.tensor([[theta]]))
+    p1, R1, p2, R2 = _heuristic("rotating", pose, EXT, torch.tensor([[theta]]))
     f, q = _to_obj(p1, pose, yaw)[0], _to_obj(p2, pose, yaw)[0]
     # Fulcrum on the top face within the side tenth on the side of the rotation, pointing down.
     assert f[2] == pytest.approx(0.3, abs=1e-5) and math.copysign(1, f[1]) == math.copysign(1, theta)
@@ -86,14 +92,14 @@ def test_heuristic_rotating_on_a_box(theta):
     _orthonormal(R1)
     _orthonormal(R2)
     # Larger |theta|: the push moves closer to the fulcrum.
-    _, _, p_small, _ = heuristic_actions("rotating", pose, EXT, torch.tensor([[math.copysign(0.2, theta)]]))
-    _, _, p_large, _ = heuristic_actions("rotating", pose, EXT, torch.tensor([[math.copysign(0.8, theta)]]))
+    _, _, p_small, _ = _heuristic("rotating", pose, EXT, torch.tensor([[math.copysign(0.2, theta)]]))
+    _, _, p_large, _ = _heuristic("rotating", pose, EXT, torch.tensor([[math.copysign(0.8, theta)]]))
     assert (p_large - p1).norm() < (p_small - p1).norm()
 
 
 def test_heuristic_picking_up_on_a_box():
     pose = _pose(0.5, 0.5, 0.0)
-    p1, R1, p2, R2 = heuristic_actions("picking-up", pose, EXT, torch.tensor([[0.0, 0.0, 1.0]]))
+    p1, R1, p2, R2 = _heuristic("picking-up", pose, EXT, torch.tensor([[0.0, 0.0, 1.0]]))
     q1, q2 = _to_obj(p1, pose, 0.0)[0], _to_obj(p2, pose, 0.0)[0]
     # The left and right top edges, approaching down, fingers across the edge.
     assert q1.tolist() == pytest.approx([0.0, 0.3, 0.3], abs=1e-5)
@@ -178,14 +184,16 @@ def test_where2act_trains_checkpoints_and_proposes_valid_pairs(tmp_path):
     out = propose_where2act(model, pcs, torch.ones(3, 3) / math.sqrt(3), valid=valid,
                             config=Where2ActProposalConfig(candidates=16, pairs=3, proposals=5),
                             generator=torch.Generator().manual_seed(0))
-    assert (out["p1_index"] >= 32).all() and (out["p2_index"] >= 32).all()
-    assert (out["p1_index"] != out["p2_index"]).all()
-    for k in ("rot1", "rot2"):
-        _orthonormal(rotation_from_6d(out[k]))
-    assert ((out["score"] >= 0) & (out["score"] <= 1)).all()
+    pair, rows = out.pair, torch.arange(3)
+    assert (pair.index1 >= 32).all() and (pair.index2 >= 32).all()
+    assert (pair.index1 != pair.index2).all()
+    assert torch.equal(pair.p1, pcs[rows, pair.index1]) and torch.equal(pair.p2, pcs[rows, pair.index2])
+    _orthonormal(pair.R1)
+    _orthonormal(pair.R2)
+    assert ((out.score >= 0) & (out.score <= 1)).all() and out.first_score is None
     small = Where2ActProposalConfig(candidates=16, pairs=3, proposals=5, scans_per_chunk=2)
     chunked = propose_where2act(model, pcs, torch.ones(3, 3) / math.sqrt(3), valid=valid, config=small)
-    assert all(v.shape[0] == 3 for v in chunked.values()) and (chunked["p1_index"] >= 32).all()
+    assert chunked.pair.count == chunked.score.shape[0] == 3 and (chunked.pair.index1 >= 32).all()
     # Losses are finite and the affordance term appears when asked for.
     batch = torch.utils.data.default_collate([data[i] for i in range(8)])
     losses = model.losses(batch, proposals=3)

@@ -39,20 +39,20 @@ def test_proposals_shapes_indices_and_scores(nets):
     pcs = _clouds(5)
     out = propose(nets, pcs, torch.tensor([0.0, 1.0, 0.0]), generator=torch.Generator().manual_seed(0),
                   config=ProposalConfig(first_proposals=20, second_proposals=20, scans_per_chunk=2))
-    for name in ("p1", "p2"):
-        assert getattr(out, name).shape == (5, 3)
-    assert out.rot1.shape == out.rot2.shape == (5, 6)
-    assert out.R1.shape == (5, 3, 3)
+    pair = out.pair
+    assert pair.p1.shape == pair.p2.shape == (5, 3)
+    assert pair.R1.shape == pair.R2.shape == (5, 3, 3)
     ar = torch.arange(5)
-    assert torch.equal(out.p1, pcs[ar, out.p1_index]) and torch.equal(out.p2, pcs[ar, out.p2_index])
+    assert torch.equal(pair.p1, pcs[ar, pair.index1]) and torch.equal(pair.p2, pcs[ar, pair.index2])
     for score in (out.score, out.first_score):
         assert ((score >= 0) & (score <= 1)).all()
     eye = torch.eye(3).expand(5, 3, 3)
-    assert torch.allclose(out.R2.transpose(1, 2) @ out.R2, eye, atol=1e-5)
+    for R in (pair.R1, pair.R2):
+        assert torch.allclose(R.transpose(1, 2) @ R, eye, atol=1e-5)
     # same generator seed -> same proposals
     again = propose(nets, pcs, torch.tensor([0.0, 1.0, 0.0]), generator=torch.Generator().manual_seed(0),
                     config=ProposalConfig(first_proposals=20, second_proposals=20, scans_per_chunk=2))
-    assert torch.equal(again.p1_index, out.p1_index) and torch.equal(again.rot2, out.rot2)
+    assert torch.equal(again.pair.index1, pair.index1) and torch.equal(again.pair.R2, pair.R2)
 
 
 @pytest.mark.parametrize("backend", ["warp", "torch"])
@@ -74,8 +74,9 @@ def test_proposals_share_one_geometry_and_match_per_network_path(nets, backend, 
         calls.clear()
         own = propose(nets, pcs, task, config=cfg, generator=torch.Generator().manual_seed(3))
         assert len(calls) == 2 * 6 * levels
-        for f in shared.__dataclass_fields__:
-            assert torch.equal(getattr(shared, f), getattr(own, f)), f
+        for f in ("p1", "R1", "p2", "R2", "index1", "index2"):
+            assert torch.equal(getattr(shared.pair, f), getattr(own.pair, f)), f
+        assert torch.equal(shared.score, own.score) and torch.equal(shared.first_score, own.first_score)
     finally:
         nets.set_backend("warp")
 
@@ -84,7 +85,8 @@ def test_proposals_follow_the_learnt_rule(nets):
     """The trained pipeline picks pairs that satisfy the synthetic success rule far above chance."""
     pcs = _clouds(16).repeat(3, 1, 1)
     out = propose(nets, pcs, torch.tensor([1.0, 0.0, 0.0]), generator=torch.Generator().manual_seed(1))
-    hit = success_rule(out.p1, out.p2, out.R1[:, :, 0], out.R2[:, :, 0]).float().mean()
+    pair = out.pair
+    hit = success_rule(pair.p1, pair.p2, pair.R1[:, :, 0], pair.R2[:, :, 0]).float().mean()
     g = torch.Generator().manual_seed(2)
     i1, i2 = torch.randint(0, POINTS, (2, 48), generator=g)
     ar = torch.arange(48)

@@ -7,23 +7,22 @@ import pytest
 import torch
 import warp as wp
 
+from dualwarp.actions import ActionPair
 from dualwarp.sim import kernels as K
-from dualwarp.sim.engine import TrialActions, rejudge
+from dualwarp.sim.engine import rejudge
 
 from .conftest import frame
 
 PUSH_X = frame((1.0, 0.0, 0.0), (0.0, 0.0, 1.0))
 
 
+PUSH_L = torch.tensor([[1.0, 0.0, 0.0]] * 2)
+"""The task parameter of the two-trial batches: push along world +x."""
+
+
 def push_actions(p1, p2, R=PUSH_X):
     B = len(p1)
-    return TrialActions(
-        task_param=torch.tensor([[1.0, 0.0, 0.0]] * B),
-        p1=torch.tensor(p1),
-        R1=R.expand(B, 3, 3),
-        p2=torch.tensor(p2),
-        R2=R.expand(B, 3, 3),
-    )
+    return ActionPair(p1=torch.tensor(p1), R1=R.expand(B, 3, 3), p2=torch.tensor(p2), R2=R.expand(B, 3, 3))
 
 
 # Trial 0: both grippers on the box's back face at its left and right fifths, halfway up.
@@ -32,9 +31,9 @@ GOOD = ([-0.2, 0.24, 0.15], [-0.2, -0.24, 0.15])
 INSIDE = ([0.19, 0.0, 0.15], [-0.2, 0.0, 0.15])
 
 
-def run_batch(engine, actions):
+def run_batch(engine, actions, task_param=PUSH_L):
     engine.reset(torch.zeros(2, dtype=torch.int64))
-    return engine.run(actions)
+    return engine.run(actions, task_param)
 
 
 def test_pair_push_moves_box_and_spawn_inside_is_invalid(box_engine):
@@ -52,22 +51,21 @@ def test_spawn_clear_predicts_the_spawn_check_and_changes_nothing(box_engine):
     box_engine.reset(torch.zeros(2, dtype=torch.int64))
     assert box_engine.spawn_clear(actions).tolist() == [True, False]
     assert box_engine.spawn_clear(push_actions([GOOD[0]] * 2, [GOOD[1]] * 2)).tolist() == [True, True]
-    checked = box_engine.run(actions)  # the objects were not disturbed by the checks
+    checked = box_engine.run(actions, PUSH_L)  # the objects were not disturbed by the checks
     for name in ("success", "valid", "invalid_reason", "final_pose", "displacement"):
         assert torch.equal(getattr(plain, name), getattr(checked, name)), name
 
 
 def test_rejudge_against_the_motion_the_pair_made(box_engine):
-    sideways = push_actions([GOOD[0], GOOD[0]], [GOOD[1], GOOD[1]])
-    sideways.task_param = torch.tensor([[0.0, 1.0, 0.0]] * 2)  # asked for +y, pushed along +x
-    out = run_batch(box_engine, sideways)
+    sideways = torch.tensor([[0.0, 1.0, 0.0]] * 2)  # asked for +y, pushed along +x
+    out = run_batch(box_engine, push_actions([GOOD[0], GOOD[0]], [GOOD[1], GOOD[1]]), sideways)
     assert not out.success.any()
     moved = torch.nn.functional.normalize(out.displacement * torch.tensor([1.0, 1.0, 0.0]), dim=1)
     again = rejudge(out, box_engine.config, moved)
     assert again.success.all() and torch.equal(again.valid, out.valid)
     assert torch.equal(again.positive, again.valid & again.success & ~again.solo1 & ~again.solo2)
     # Same verdicts as the engine's own check when judged against the parameter it ran with.
-    same = rejudge(out, box_engine.config, sideways.task_param)
+    same = rejudge(out, box_engine.config, sideways)
     for name in ("success", "solo1", "solo2", "positive"):
         assert torch.equal(getattr(same, name), getattr(out, name)), name
 
@@ -93,7 +91,7 @@ def test_restore_replays_the_settled_state(box_engine):
     actions = push_actions([GOOD[0], [-0.2, 0.3, 0.1]], [GOOD[1], [-0.2, 0.1, 0.3]])
     first = run_batch(box_engine, actions)
     box_engine.restore()
-    again = box_engine.run(actions)
+    again = box_engine.run(actions, PUSH_L)
     for name in ("success", "solo1", "solo2", "valid", "invalid_reason"):
         assert torch.equal(getattr(first, name), getattr(again, name)), name
     torch.testing.assert_close(again.initial_pose, first.initial_pose, atol=0, rtol=0)
@@ -144,10 +142,12 @@ def test_bad_inputs_are_rejected(box_engine):
     bad = push_actions([GOOD[0], GOOD[0]], [GOOD[1], GOOD[1]])
     bad.p1 = torch.tensor([[float("nan"), 0.0, 0.0], GOOD[0]])
     with pytest.raises(ValueError, match="p1 holds non-finite"):
-        box_engine.run(bad)
+        box_engine.run(bad, PUSH_L)
     bad.p1 = torch.zeros(3, 3)
     with pytest.raises(ValueError, match=r"p1 must have shape \(2, 3\)"):
-        box_engine.run(bad)
+        box_engine.run(bad, PUSH_L)
+    with pytest.raises(ValueError, match=r"task_param must have shape \(2, 3\)"):
+        box_engine.run(push_actions([GOOD[0]] * 2, [GOOD[1]] * 2), torch.ones(3, 3))
 
 
 @pytest.mark.skipif(not wp.is_cuda_available(), reason="CUDA graph capture needs a GPU")
@@ -198,13 +198,9 @@ def test_a_grasp_holds_only_when_both_fingers_squeeze_the_object():
 
     engine._check_grasp = judge
     out = engine.run(
-        TrialActions(
-            task_param=torch.tensor([[0.0, 0.0, 1.0]] * 2),
-            p1=torch.tensor([[0.12, 0.0, 0.1]] * 2),
-            R1=R,
-            p2=torch.tensor([[-0.12, 0.0, 0.1]] * 2),
-            R2=R,
-        )
+        ActionPair(p1=torch.tensor([[0.12, 0.0, 0.1]] * 2), R1=R, p2=torch.tensor([[-0.12, 0.0, 0.1]] * 2),
+                   R2=R),
+        torch.tensor([[0.0, 0.0, 1.0]] * 2),
     )
     assert out.valid.all()
     assert out.grasp_closed[0].all() and out.grasp_lifted[0].all()

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 import torch
 
+from dualwarp.actions import ActionPair
 from dualwarp.scenes.catalog import Catalog
 from dualwarp.scenes.usd import read_asset_info, read_collision_parts, read_render_mesh
-from dualwarp.sim.engine import TrialActions, TrialEngine
+from dualwarp.sim.engine import TrialEngine
 
 from .conftest import frame
 
@@ -24,15 +25,8 @@ def catalog():
 def one_trial(entry, task, task_param, p1, R1, p2, R2):
     engine = TrialEngine([entry.path], task=task, trial_count=1, device="cpu")
     engine.reset(torch.zeros(1, dtype=torch.int64))
-    return engine.run(
-        TrialActions(
-            torch.tensor([task_param], dtype=torch.float32),
-            torch.tensor([p1], dtype=torch.float32),
-            R1[None],
-            torch.tensor([p2], dtype=torch.float32),
-            R2[None],
-        )
-    )
+    p1, p2, task_param = (torch.tensor([v], dtype=torch.float32) for v in (p1, p2, task_param))
+    return engine.run(ActionPair(p1, R1[None], p2, R2[None]), task_param)
 
 
 def test_pushing_a_bench_needs_both_ends(catalog):
@@ -68,11 +62,8 @@ def test_rotating_about_a_held_fulcrum(catalog):
     # The same motion does not accomplish a clockwise request.
     engine = TrialEngine([bench.path], task="rotating", trial_count=1, device="cpu")
     engine.reset(torch.zeros(1, dtype=torch.int64))
-    out = engine.run(
-        TrialActions(
-            torch.tensor([[-0.5]]), torch.tensor([fulcrum]), DOWN[None], torch.tensor([push]), ALONG_X[None]
-        )
-    )
+    out = engine.run(ActionPair(torch.tensor([fulcrum]), DOWN[None], torch.tensor([push]), ALONG_X[None]),
+                     torch.tensor([[-0.5]]))
     assert out.yaw.item() > math.radians(10.0) and not out.success.item()
 
 

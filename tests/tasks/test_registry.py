@@ -52,24 +52,25 @@ def sliding():
 
 
 def test_a_registered_task_runs_an_engine_batch(sliding):
+    from dualwarp.actions import ActionPair
     from dualwarp.models.networks import NetworkConfig
-    from dualwarp.sim.engine import TrialActions, TrialEngine
+    from dualwarp.sim.engine import TrialEngine
 
     assert get_task("sliding") is sliding and "sliding" in task_names()
     assert NetworkConfig(task="sliding").task_dim == 3
     engine = TrialEngine([box_variant(0.2, 0.4, 0.2)], task="sliding", trial_count=2, device="cpu")
     push = frame((1.0, 0.0, 0.0), (0.0, 0.0, 1.0))
     # Trial 0 pushes the box along +x from its back face; trial 1 leaves both grippers in the air.
-    actions = TrialActions(
-        task_param=sliding.sample(2, generator=torch.Generator().manual_seed(0)),
+    task_param = sliding.sample(2, generator=torch.Generator().manual_seed(0))
+    actions = ActionPair(
         p1=torch.tensor([[-0.2, 0.24, 0.15], [-0.2, 0.24, 1.5]]), R1=push.expand(2, 3, 3),
         p2=torch.tensor([[-0.2, -0.24, 0.15], [-0.2, -0.24, 1.5]]), R2=push.expand(2, 3, 3),
     )
     engine.reset(torch.zeros(2, dtype=torch.int64))
-    out = engine.run(actions)
+    out = engine.run(actions, task_param)
     assert out.valid.tolist() == [True, True]
     assert out.success.tolist() == [True, False]  # its own rule: any direction counts
-    label = sliding.hindsight(out.displacement, out.yaw, out.tilt_direction, fallback=actions.task_param)
+    label = sliding.hindsight(out.displacement, out.yaw, out.tilt_direction, fallback=task_param)
     assert float(label[0, 0]) > 0.95
 
 

@@ -97,14 +97,18 @@ def test_interactions_from_a_cloud_and_seeding():
     a = sample_interactions(pts, normals, "pushing", valid=valid, generator=_gen(12))
     b = sample_interactions(pts, normals, "pushing", valid=valid, generator=_gen(12))
     c = sample_interactions(pts, normals, "pushing", valid=valid, generator=_gen(13))
-    for name in ("p1", "R1", "p2", "R2", "task", "index1", "index2"):
-        assert torch.equal(getattr(a, name), getattr(b, name))
-    assert not torch.equal(a.R1, c.R1) and not torch.equal(a.index1, c.index1)
+    for name in ("p1", "R1", "p2", "R2", "index1", "index2"):
+        assert torch.equal(getattr(a.pair, name), getattr(b.pair, name))
+    assert torch.equal(a.task, b.task)
+    assert not torch.equal(a.pair.R1, c.pair.R1) and not torch.equal(a.pair.index1, c.pair.index1)
+    assert a.valid.all()
+    task = a.task
+    a = a.pair
     rows = torch.arange(B)
-    assert a.valid.all() and (a.index1 != a.index2).all()
+    assert (a.index1 != a.index2).all()
     assert valid[rows, a.index1].all() and valid[rows, a.index2].all()
     assert torch.equal(a.p1, pts[rows, a.index1]) and torch.equal(a.p2, pts[rows, a.index2])
     assert ((a.R1[:, :, 0] * normals[rows, a.index1]).sum(-1) < 0).all()
     assert ((a.R2[:, :, 0] * normals[rows, a.index2]).sum(-1) < 0).all()
-    assert a.task.shape == (B, 3)
+    assert task.shape == (B, 3)
     assert sample_interactions(pts, normals, "rotating", generator=_gen(1)).task.shape == (B, 1)

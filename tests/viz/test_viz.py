@@ -10,13 +10,16 @@ import pytest
 import torch
 import trimesh
 
-from dualwarp.sim.engine import TrialActions, TrialEngine
+from dualwarp.actions import ActionPair
+from dualwarp.sim.engine import TrialEngine
 from dualwarp.viz.recorder import RolloutRecorder
 from tests.sim.conftest import box_variant, frame
 
 rr = pytest.importorskip("rerun")
 
 PUSH_X = frame((1.0, 0.0, 0.0), (0.0, 0.0, 1.0))[None]
+PUSH_L = torch.tensor([[1.0, 0.0, 0.0]])
+"""Push along world +x."""
 STRIDE = 50
 
 
@@ -43,15 +46,14 @@ def recorded():
     engine = TrialEngine(
         [box_variant(0.2, 0.4, 0.2)], task="pushing", trial_count=1, device="cpu", recorder=rec
     )
-    actions = TrialActions(
-        torch.tensor([[1.0, 0.0, 0.0]]),
+    actions = ActionPair(
         torch.tensor([[-0.2, 0.24, 0.15]]),
         PUSH_X,
         torch.tensor([[-0.2, -0.24, 0.15]]),
         PUSH_X,
     )
     engine.reset(torch.zeros(1, dtype=torch.int64))
-    out = engine.run(actions)
+    out = engine.run(actions, PUSH_L)
     from dualwarp.viz.rollout import world_body_poses
 
     final = world_body_poses(engine, rec.world_index).clone()
@@ -81,7 +83,7 @@ def test_recording_does_not_change_the_outcome(recorded):
     engine.set_recorder(None)
     try:
         engine.reset(torch.zeros(1, dtype=torch.int64))
-        plain = engine.run(actions)
+        plain = engine.run(actions, PUSH_L)
     finally:
         engine.set_recorder(rec)
     for name in ("success", "solo1", "solo2", "valid", "final_pose", "displacement"):
