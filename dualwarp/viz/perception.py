@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from dualwarp.rotation import rotation_from_6d
+from dualwarp.rotation import rotation_from_6d, rotation_to_6d
 from dualwarp.viz.output import require_rerun
 
 VIEWS = ("a1", "a2", "c1", "c2", "proposal")
@@ -84,10 +84,10 @@ class PerceptionMaps:
     """C2 success probabilities with orientation ``rot`` given u1, shape [N]."""
     p1: torch.Tensor
     """u1's contact point [m], shape [3]."""
-    rot1: torch.Tensor
-    """u1's orientation (6D), shape [6]."""
-    rot: torch.Tensor
-    """The orientation (6D) the critic maps are evaluated with, shape [6]."""
+    R1: torch.Tensor
+    """u1's rotation (columns approach, finger, approach x finger), shape [3, 3]."""
+    R: torch.Tensor
+    """The rotation the critic maps are evaluated with, shape [3, 3]."""
     proposal: dict | None
     """One proposed pair (p1, R1, p2, R2, score) from ``propose``, or None."""
 
@@ -99,7 +99,7 @@ def perception_maps(
     task,
     *,
     u1: tuple | None = None,
-    rot=None,
+    R=None,
     proposals: bool = True,
     proposal_config=None,
     generator: torch.Generator | None = None,
@@ -110,9 +110,9 @@ def perception_maps(
         nets: :class:`dualwarp.models.networks.PerceptionNetworks` (their device is used).
         pcs: cloud [m], camera-base frame, centred, shape [N, 3] or [1, N, 3].
         task: task parameter, shape [T].
-        u1: the first action (p1 [3] [m], rot1 [6]); default: A1's best point with P1's first
+        u1: the first action (p1 [3] [m], R1 [3, 3]); default: A1's best point with P1's first
             proposal there (the chain the paper visualises).
-        rot: orientation (6D, [6]) for the critic maps; default u1's orientation.
+        R: rotation [3, 3] for the critic maps; default u1's rotation.
         proposals: also run :func:`dualwarp.models.inference.propose` for one pair.
         proposal_config: its :class:`~dualwarp.models.inference.ProposalConfig`.
         generator: torch generator on the networks' device.
@@ -143,8 +143,9 @@ def perception_maps(
         p1 = p1[0]
     else:
         p1 = torch.as_tensor(u1[0], dtype=torch.float32, device=device).reshape(3)
-        rot1 = torch.as_tensor(u1[1], dtype=torch.float32, device=device).reshape(6)
-    rot = rot1 if rot is None else torch.as_tensor(rot, dtype=torch.float32, device=device).reshape(6)
+        rot1 = rotation_to_6d(torch.as_tensor(u1[1], dtype=torch.float32, device=device).reshape(3, 3))
+    rot = rot1 if R is None else rotation_to_6d(torch.as_tensor(R, dtype=torch.float32,
+                                                                device=device).reshape(3, 3))
     a2 = nets.a2.score_all(pcs, tb, p1[None], rot1[None])[0]
     n = pcs.shape[1]
     f_c1 = nets.c1.features(pcs)[0]
@@ -173,8 +174,8 @@ def perception_maps(
         c1=c1.cpu(),
         c2=c2.cpu(),
         p1=p1.cpu(),
-        rot1=rot1.cpu(),
-        rot=rot.cpu(),
+        R1=rotation_from_6d(rot1).cpu(),
+        R=rotation_from_6d(rot).cpu(),
         proposal=proposal,
     )
 
@@ -208,7 +209,7 @@ def log_perception_snapshot(
     task,
     *,
     u1: tuple | None = None,
-    rot=None,
+    R=None,
     proposals: bool = True,
     proposal_config=None,
     prefix: str = "perception",
@@ -222,7 +223,7 @@ def log_perception_snapshot(
 
     Args:
         recording: an ``rr.RecordingStream``.
-        nets, pcs, task, u1, rot, proposals, proposal_config, generator: as :func:`perception_maps`.
+        nets, pcs, task, u1, R, proposals, proposal_config, generator: as :func:`perception_maps`.
         prefix: root entity; each view is logged under ``<prefix>/<view>``.
         step: training step/epoch for the ``train_step`` timeline (None: static, e.g. one scan).
         point_radius: rendered point radius [m].
@@ -239,7 +240,7 @@ def log_perception_snapshot(
         pcs,
         task,
         u1=u1,
-        rot=rot,
+        R=R,
         proposals=proposals,
         proposal_config=proposal_config,
         generator=generator,
@@ -249,8 +250,8 @@ def log_perception_snapshot(
         recording.set_time("train_step", sequence=int(step))
     pts = maps.points.numpy()
     p1 = maps.p1.numpy()
-    R1 = rotation_from_6d(maps.rot1[None])[0].numpy()
-    R = rotation_from_6d(maps.rot[None])[0].numpy()
+    R1 = maps.R1.numpy()
+    R = maps.R.numpy()
     captions = {
         "a1": "A1: first contact actionability",
         "a2": "A2: second contact given u1",

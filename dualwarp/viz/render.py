@@ -378,14 +378,12 @@ def heatmaps_figure(maps: PerceptionMaps, *, title: str, point_size: float = 4.0
     import matplotlib.pyplot as plt
     from matplotlib import cm, colors
 
-    from dualwarp.rotation import rotation_from_6d
-
     pts = maps.points.numpy()
     panels = [("a1", "A1 (first contact)"), ("a2", "A2 | u1"), ("c1", "C1 | R = u1's orientation"),
               ("c2", "C2 | R, u1")]
     n = len(panels) + (maps.proposal is not None)
     fig = plt.figure(figsize=(3.6 * n, 4.4))
-    R1 = rotation_from_6d(maps.rot1[None])[0].numpy()
+    R1 = maps.R1.numpy()
     p1 = maps.p1.numpy()
     lo, hi = pts.min(0), pts.max(0)
     mid, half = 0.5 * (lo + hi), 0.5 * float((hi - lo).max()) + 0.05

@@ -224,10 +224,9 @@ def _synthetic_maps(proposal: bool = True):
     n = 200
     pts = torch.rand(n, 3, generator=g) * 0.4 - 0.2
     near_half = {k: 0.49 + 0.02 * torch.rand(n, generator=g) for k in ("a1", "a2", "c1", "c2")}
-    rot6 = torch.tensor([1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
     eye = torch.eye(3)
     pr = {"p1": pts[0], "R1": eye, "p2": pts[1], "R2": eye, "score": 0.5, "first_score": 0.5}
-    return PerceptionMaps(points=pts, task=torch.tensor([1.0, 0.0, 0.0]), p1=pts[0], rot1=rot6, rot=rot6,
+    return PerceptionMaps(points=pts, task=torch.tensor([1.0, 0.0, 0.0]), p1=pts[0], R1=eye, R=eye,
                           proposal=pr if proposal else None, **near_half)
 
 
