@@ -302,8 +302,10 @@ def test_adaptation_round_is_golden(catalog, tmp_path):
     from dualwarp.models.synthetic import SyntheticPairDataset
     from dualwarp.models.training import default_stage_config, train_perception
 
-    # Tiny, nearly untrained networks: one step a stage on synthetic pairs (the torch seed is fixed).
-    nc = NetworkConfig(task=TASK, backbone=PointNet2Config.small(npoints=(32, 16, 8, 4)), hidden_dim=32)
+    # Tiny, nearly untrained networks: one step a stage on synthetic pairs (the torch seed is fixed);
+    # the networks as they were when the outcomes were pinned (M2 without the feature at p1).
+    nc = NetworkConfig(task=TASK, backbone=PointNet2Config.small(npoints=(32, 16, 8, 4)), hidden_dim=32,
+                       first_point_feature=False)
     synthetic = SyntheticPairDataset(64, num_clouds=4, num_points=64, seed=1)
     common = dict(max_steps=1, batch_size=16, tensorboard=False)
     stages = {"c2p2": default_stage_config("c2p2", **common),

@@ -154,7 +154,8 @@ def _finetune_loss(logic, net: torch.nn.Module, term: str | None):
 
     def loss(b: dict, _step: int) -> dict[str, torch.Tensor]:
         if term is None:
-            logits = net(b["pcs"], b["task"], b["p2_index"], b["p2"], b["R2"], b["p1"], b["R1"])
+            logits = net(b["pcs"], b["task"], b["p2_index"], b["p2"], b["R2"], b["p1"], b["R1"],
+                         p1_index=b["p1_index"])
             return {"total": critic_bce_loss(logits, b["success"])}
         return {"total": logic.losses(b)[term]}
 

@@ -164,17 +164,20 @@ def _propose_chunk(n: PerceptionNetworks, pcs, task, cfg: ProposalConfig, gen) -
     u1_r = gather_points(r1.flatten(1, 2), sel1)  # [S, A, 6]
     u1_score = torch.gather(c1, 1, sel1)  # [S, A]
     # 3. A2 given each u1 -> second points [S, A, K2]
-    a2 = n.a2.score_all(pcs, task, u1_p, u1_r, geometry=geo)  # [S, A, N]
+    a2 = n.a2.score_all(pcs, task, u1_p, u1_r, p1_index=u1_idx, geometry=geo)  # [S, A, N]
     idx2 = draw_from_top(a2, cfg.affordance_top_fraction, cfg.second_points, gen)
     a, k2 = idx2.shape[1:]
     p2 = gather_points(pcs, idx2)  # [S, A, K2, 3]
     # 4. P2 proposals [S, A, K2, R, 6], rated by C2
-    f_p2 = gather_points(n.p2.features(pcs, geo), idx2)
-    r2 = n.p2.sample(f_p2, task[:, None, None], p2, cfg.second_proposals, u1_p[:, :, None], u1_r[:, :, None],
+    feats_p2, feats_c2 = n.p2.features(pcs, geo), n.c2.features(pcs, geo)
+    f1p, f1c = n.p2.first_feature(feats_p2, u1_idx), n.c2.first_feature(feats_c2, u1_idx)  # [S, A, F]
+    r2 = n.p2.sample(gather_points(feats_p2, idx2), task[:, None, None], p2, cfg.second_proposals,
+                     u1_p[:, :, None], u1_r[:, :, None], f1=None if f1p is None else f1p[:, :, None],
                      generator=gen)
-    f_c2 = gather_points(n.c2.features(pcs, geo), idx2)[..., None, :]
+    f_c2 = gather_points(feats_c2, idx2)[..., None, :]
     c2 = torch.sigmoid(n.c2.head(f_c2, task[:, None, None, None], p2[..., None, :], r2,
-                                 u1_p[:, :, None, None], u1_r[:, :, None, None])).flatten(1)  # [S, A*K2*R]
+                                 u1_p[:, :, None, None], u1_r[:, :, None, None],
+                                 None if f1c is None else f1c[:, :, None, None])).flatten(1)  # [S, A*K2*R]
     best = draw_from_top(c2, cfg.pair_top_fraction, 1, gen)[:, 0]  # [S]
     r = cfg.second_proposals
     ai, ki = best // (k2 * r), (best // r) % k2

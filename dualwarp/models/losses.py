@@ -96,31 +96,35 @@ def _probability(logits: torch.Tensor) -> torch.Tensor:
 
 @torch.no_grad()
 def a2_targets(p2: Proposal, c2: Critic, pcs, task, p2_index, p2_pos, p1_pos, rot1, *, proposals: int,
-               feats_p2: torch.Tensor | None = None, feats_c2: torch.Tensor | None = None,
-               generator: torch.Generator | None = None, geometry: Geometry = None) -> torch.Tensor:
+               p1_index: torch.Tensor | None = None, feats_p2: torch.Tensor | None = None,
+               feats_c2: torch.Tensor | None = None, generator: torch.Generator | None = None,
+               geometry: Geometry = None) -> torch.Tensor:
     """A2's target: mean C2 probability over ``proposals`` P2 orientations at the second point.
 
     Args:
         p2, c2: trained M2 proposal and critic (eval mode).
         pcs: clouds [m], shape [B, N, 3]; task [B, T]; p2_index [B]; p2_pos, p1_pos [B, 3] [m]; rot1 [B, 6].
         proposals: P2 samples per row.
+        p1_index: index of p1 in each cloud, int64 [B] (networks with ``first_point_feature``).
         feats_p2, feats_c2: the two backbones' features of ``pcs`` if already computed, [B, N, F].
         geometry: shared index structure of ``pcs`` (see the module docstring), or None.
 
     Returns:
         Targets in [0, 1], shape [B].
     """
-    fp = p2.gather(p2.features(pcs, geometry) if feats_p2 is None else feats_p2, p2_index)
-    fc = c2.gather(c2.features(pcs, geometry) if feats_c2 is None else feats_c2, p2_index)
-    rot2 = p2.sample(fp, task, p2_pos, proposals, p1_pos, rot1, generator=generator)  # [B, n, 6]
-    u = lambda x: x[:, None]  # noqa: E731
-    prob = _probability(c2.head(u(fc), u(task), u(p2_pos), rot2, u(p1_pos), u(rot1)))  # [B, n]
+    feats_p2 = p2.features(pcs, geometry) if feats_p2 is None else feats_p2
+    feats_c2 = c2.features(pcs, geometry) if feats_c2 is None else feats_c2
+    fp, fc = p2.gather(feats_p2, p2_index), c2.gather(feats_c2, p2_index)
+    f1p, f1c = p2.first_feature(feats_p2, p1_index), c2.first_feature(feats_c2, p1_index)
+    rot2 = p2.sample(fp, task, p2_pos, proposals, p1_pos, rot1, f1=f1p, generator=generator)  # [B, n, 6]
+    u = lambda x: None if x is None else x[:, None]  # noqa: E731
+    prob = _probability(c2.head(u(fc), u(task), u(p2_pos), rot2, u(p1_pos), u(rot1), u(f1c)))  # [B, n]
     return prob.mean(-1)
 
 
 @torch.no_grad()
 def c1_targets(a2: Affordance, p2: Proposal, c2: Critic, pcs, task, p1_pos, rot1, *, top_points: int,
-               proposals: int, generator: torch.Generator | None = None,
+               proposals: int, p1_index: torch.Tensor | None = None, generator: torch.Generator | None = None,
                geometry: Geometry = None) -> torch.Tensor:
     """C1's target: mean C2 probability over A2's ``top_points`` best second points x ``proposals`` P2
     orientations at each, given u1 = (p1, R1).
@@ -130,22 +134,26 @@ def c1_targets(a2: Affordance, p2: Proposal, c2: Critic, pcs, task, p1_pos, rot1
         pcs: clouds [m], shape [B, N, 3]; task [B, T]; p1_pos [B, 3] [m]; rot1 [B, 6].
         top_points: second points kept from A2's ranking.
         proposals: P2 samples per second point.
+        p1_index: index of p1 in each cloud, int64 [B] (networks with ``first_point_feature``).
         geometry: shared index structure of ``pcs`` (see the module docstring), or None.
 
     Returns:
         Targets in [0, 1], shape [B].
     """
-    scores = a2.score_all(pcs, task, p1_pos, rot1, geometry=geometry)  # [B, N]
+    scores = a2.score_all(pcs, task, p1_pos, rot1, p1_index=p1_index, geometry=geometry)  # [B, N]
     k = min(int(top_points), pcs.shape[1])
     idx = scores.topk(k, dim=1).indices  # [B, k]
     pos = p2.gather(pcs, idx)  # [B, k, 3]
-    fp = p2.gather(p2.features(pcs, geometry), idx)
-    fc = c2.gather(c2.features(pcs, geometry), idx)
-    u = lambda x: x[:, None]  # noqa: E731
-    rot2 = p2.sample(fp, u(task), pos, proposals, u(p1_pos), u(rot1), generator=generator)  # [B, k, n, 6]
-    uu = lambda x: x[:, :, None]  # noqa: E731
+    feats_p2, feats_c2 = p2.features(pcs, geometry), c2.features(pcs, geometry)
+    fp, fc = p2.gather(feats_p2, idx), c2.gather(feats_c2, idx)
+    f1p, f1c = p2.first_feature(feats_p2, p1_index), c2.first_feature(feats_c2, p1_index)  # [B, F] or None
+    u = lambda x: None if x is None else x[:, None]  # noqa: E731
+    rot2 = p2.sample(fp, u(task), pos, proposals, u(p1_pos), u(rot1), f1=u(f1p),
+                     generator=generator)  # [B, k, n, 6]
+    uu = lambda x: None if x is None else x[:, :, None]  # noqa: E731
     prob = _probability(
-        c2.head(uu(fc), task[:, None, None], uu(pos), rot2, p1_pos[:, None, None], rot1[:, None, None])
+        c2.head(uu(fc), task[:, None, None], uu(pos), rot2, p1_pos[:, None, None], rot1[:, None, None],
+                uu(u(f1c)))
     )  # [B, k, n]
     return prob.flatten(1).mean(-1)
 

@@ -74,6 +74,9 @@ class NetworkConfig:
     """Hidden width of every MLP."""
     z_dim: int = 32
     """cVAE latent width of the proposal networks."""
+    first_point_feature: bool = True
+    """M2's networks (A2, P2, C2) also take their backbone's feature at p1 besides (p1, R1), as the
+    released M2 modules do (checkpoints written before this field load with it off)."""
 
     def __post_init__(self):
         if isinstance(self.backbone, dict):
@@ -98,12 +101,13 @@ class NetworkConfig:
             "rot_feat_dim": self.rot_feat_dim,
             "hidden_dim": self.hidden_dim,
             "z_dim": self.z_dim,
+            "first_point_feature": self.first_point_feature,
         }
 
     @classmethod
     def from_dict(cls, d: dict) -> NetworkConfig:
-        """Inverse of :meth:`to_dict`."""
-        return cls(**d)
+        """Inverse of :meth:`to_dict` (a dict from before ``first_point_feature`` existed: off)."""
+        return cls(**{"first_point_feature": False, **d})
 
     def architecture(self) -> dict:
         """:meth:`to_dict` without the index-op backend (which does not change the weights)."""
@@ -168,13 +172,21 @@ class _PerceptionNet(nn.Module):
     def feat_dim(self) -> int:
         return self.config.backbone.feat_dim
 
+    @property
+    def takes_first_feature(self) -> bool:
+        """An M2 network that also takes its backbone feature at p1 (``f1``)."""
+        return self.second and self.config.first_point_feature
+
     def _cond_dims(self) -> list[int]:
         c = self.config
-        return [c.point_feat_dim, c.rot_feat_dim] if self.second else []
-
-    def _cond(self, p1: torch.Tensor | None, rot1: torch.Tensor | None) -> list[torch.Tensor]:
         if not self.second:
-            if p1 is not None or rot1 is not None:
+            return []
+        return [c.point_feat_dim, c.rot_feat_dim] + ([self.feat_dim] if self.takes_first_feature else [])
+
+    def _cond(self, p1: torch.Tensor | None, rot1: torch.Tensor | None,
+              f1: torch.Tensor | None = None) -> list[torch.Tensor]:
+        if not self.second:
+            if p1 is not None or rot1 is not None or f1 is not None:
                 raise ValueError(f"{type(self).__name__} of M1 takes no first-gripper condition (p1, rot1)")
             return []
         if p1 is None or rot1 is None:
@@ -183,7 +195,23 @@ class _PerceptionNet(nn.Module):
             )
         _check(p1, 3, "p1")
         _check(rot1, 6, "rot1")
-        return [self.point_enc(p1), self.rot_enc(rot1)]
+        pieces = [self.point_enc(p1), self.rot_enc(rot1)]
+        if self.takes_first_feature:
+            if f1 is None:
+                raise ValueError(f"{type(self).__name__} of M2 needs its backbone feature at p1: f1 [..., "
+                                 f"{self.feat_dim}] (or p1_index, to gather it)")
+            _check(f1, self.feat_dim, "f1")
+            pieces.append(f1)
+        return pieces
+
+    def first_feature(self, feats: torch.Tensor, p1_index: torch.Tensor | None) -> torch.Tensor | None:
+        """This network's feature at p1 (``f1``): feats [B, N, F], p1_index [B] or [B, K] int64 ->
+        [B, F] or [B, K, F]; None for a network that takes none."""
+        if not self.takes_first_feature:
+            return None
+        if p1_index is None:
+            raise ValueError(f"{type(self).__name__} of M2 needs p1_index (the index of p1 in the cloud)")
+        return self.gather(feats, p1_index)
 
     def _base(self, f_p: torch.Tensor, task: torch.Tensor, p: torch.Tensor) -> list[torch.Tensor]:
         _check(f_p, self.feat_dim, "f_p")
@@ -221,7 +249,7 @@ class Critic(_PerceptionNet):
         self.fc1 = SplitLinear(dims, c.hidden_dim)
         self.fc2 = nn.Linear(c.hidden_dim, 1)
 
-    def head(self, f_p, task, p, rot, p1=None, rot1=None) -> torch.Tensor:
+    def head(self, f_p, task, p, rot, p1=None, rot1=None, f1=None) -> torch.Tensor:
         """Success logits from features at the contact point.
 
         Args:
@@ -231,20 +259,22 @@ class Critic(_PerceptionNet):
             rot: orientation (6D) of this gripper, shape [..., 6].
             p1: M2 only, first gripper's contact point [m], shape [..., 3].
             rot1: M2 only, first gripper's orientation (6D), shape [..., 6].
+            f1: M2 with ``first_point_feature``, backbone feature at p1, shape [..., feat_dim].
 
         Returns:
             Logits (sigmoid gives the success probability), the broadcast leading shape [...].
         """
         _check(rot, 6, "rot")
-        x = self.fc1([*self._base(f_p, task, p), self.rot_enc(rot), *self._cond(p1, rot1)])
+        x = self.fc1([*self._base(f_p, task, p), self.rot_enc(rot), *self._cond(p1, rot1, f1)])
         return self.fc2(F.leaky_relu(x)).squeeze(-1)
 
-    def forward(self, pcs, task, p_index, p, rot, p1=None, rot1=None, *,
+    def forward(self, pcs, task, p_index, p, rot, p1=None, rot1=None, *, p1_index=None,
                 geometry: Geometry = None) -> torch.Tensor:
         """Logits for one action a cloud: pcs [B, N, 3], task [B, T], p_index [B], p [B, 3], rot [B, 6]
-        (M2: p1 [B, 3], rot1 [B, 6]) -> [B]. ``geometry`` as in :meth:`features`."""
-        f_p = self.gather(self.features(pcs, geometry), p_index)
-        return self.head(f_p, task, p, rot, p1, rot1)
+        (M2: p1 [B, 3], rot1 [B, 6], p1_index [B]) -> [B]. ``geometry`` as in :meth:`features`."""
+        feats = self.features(pcs, geometry)
+        f1 = self.first_feature(feats, p1_index) if p1 is not None else None
+        return self.head(self.gather(feats, p_index), task, p, rot, p1, rot1, f1)
 
 
 class Affordance(_PerceptionNet):
@@ -262,20 +292,21 @@ class Affordance(_PerceptionNet):
         self.fc1 = SplitLinear(dims, c.hidden_dim)
         self.fc2 = nn.Linear(c.hidden_dim, 1)
 
-    def head(self, f_p, task, p, p1=None, rot1=None) -> torch.Tensor:
+    def head(self, f_p, task, p, p1=None, rot1=None, f1=None) -> torch.Tensor:
         """Scores in (0, 1) from features: f_p [..., F], task [..., T], p [..., 3] (M2: p1 [..., 3],
-        rot1 [..., 6]) -> the broadcast leading shape [...]."""
-        x = self.fc1([*self._base(f_p, task, p), *self._cond(p1, rot1)])
+        rot1 [..., 6], with ``first_point_feature`` f1 [..., F]) -> the broadcast leading shape [...]."""
+        x = self.fc1([*self._base(f_p, task, p), *self._cond(p1, rot1, f1)])
         return torch.sigmoid(self.fc2(F.leaky_relu(x)).squeeze(-1))
 
-    def forward(self, pcs, task, p_index, p, p1=None, rot1=None, *,
+    def forward(self, pcs, task, p_index, p, p1=None, rot1=None, *, p1_index=None,
                 geometry: Geometry = None) -> torch.Tensor:
-        """Scores at one point a cloud: pcs [B, N, 3], task [B, T], p_index [B], p [B, 3] -> [B].
-        ``geometry`` as in :meth:`features`."""
-        f_p = self.gather(self.features(pcs, geometry), p_index)
-        return self.head(f_p, task, p, p1, rot1)
+        """Scores at one point a cloud: pcs [B, N, 3], task [B, T], p_index [B], p [B, 3] (M2: p1 [B, 3],
+        rot1 [B, 6], p1_index [B]) -> [B]. ``geometry`` as in :meth:`features`."""
+        feats = self.features(pcs, geometry)
+        f1 = self.first_feature(feats, p1_index) if p1 is not None else None
+        return self.head(self.gather(feats, p_index), task, p, p1, rot1, f1)
 
-    def score_all(self, pcs, task, p1=None, rot1=None, *, feats: torch.Tensor | None = None,
+    def score_all(self, pcs, task, p1=None, rot1=None, *, p1_index=None, feats: torch.Tensor | None = None,
                   geometry: Geometry = None) -> torch.Tensor:
         """Scores of every point of each cloud.
 
@@ -284,6 +315,7 @@ class Affordance(_PerceptionNet):
             task: task parameters, shape [B, T].
             p1: M2 only, first contact points [m], shape [B, 3] or [B, K, 3] (K conditions a cloud).
             rot1: M2 only, first orientations (6D), shape [B, 6] or [B, K, 6].
+            p1_index: M2 only, index of each p1 in its cloud, int64 [B] or [B, K].
             feats: backbone features of ``pcs`` if already computed, shape [B, N, F].
             geometry: index structure of ``pcs`` for the backbone, as in :meth:`features`.
 
@@ -291,13 +323,16 @@ class Affordance(_PerceptionNet):
             Scores in (0, 1), shape [B, N], or [B, K, N] with K conditions.
         """
         feats = self.features(pcs, geometry) if feats is None else feats
+        f1 = self.first_feature(feats, p1_index) if p1 is not None else None
         if p1 is not None and p1.dim() == 3:
             return self.head(
-                feats[:, None], task[:, None, None], pcs[:, None], p1[:, :, None], rot1[:, :, None]
+                feats[:, None], task[:, None, None], pcs[:, None], p1[:, :, None], rot1[:, :, None],
+                None if f1 is None else f1[:, :, None],
             )
         if p1 is not None:
             p1, rot1 = p1[:, None], rot1[:, None]
-        return self.head(feats, task[:, None], pcs, p1, rot1)
+            f1 = None if f1 is None else f1[:, None]
+        return self.head(feats, task[:, None], pcs, p1, rot1, f1)
 
 
 class Proposal(_PerceptionNet):
@@ -319,37 +354,42 @@ class Proposal(_PerceptionNet):
         self.dec1 = SplitLinear([*base, *self._cond_dims(), c.z_dim], c.hidden_dim)
         self.dec2 = nn.Linear(c.hidden_dim, 6)
 
-    def encode(self, f_p, task, p, rot, p1=None, rot1=None) -> tuple[torch.Tensor, torch.Tensor]:
+    def encode(self, f_p, task, p, rot, p1=None, rot1=None, f1=None) -> tuple[torch.Tensor, torch.Tensor]:
         """Latent mean and log-variance, each [..., z_dim], of orientation ``rot`` [..., 6]."""
         _check(rot, 6, "rot")
-        h = F.leaky_relu(self.enc1([*self._base(f_p, task, p), self.rot_enc(rot), *self._cond(p1, rot1)]))
+        h = F.leaky_relu(self.enc1([*self._base(f_p, task, p), self.rot_enc(rot), *self._cond(p1, rot1, f1)]))
         h = self.enc3(F.leaky_relu(self.enc2(h)))
         return self.enc_mu(h), self.enc_logvar(h).clamp(-20.0, 20.0)
 
-    def decode(self, f_p, task, p, z, p1=None, rot1=None) -> torch.Tensor:
+    def decode(self, f_p, task, p, z, p1=None, rot1=None, f1=None) -> torch.Tensor:
         """Raw 6D orientation [..., 6] (Gram-Schmidt gives R) from inputs and latent z [..., z_dim]."""
         _check(z, self.config.z_dim, "z")
-        h = F.leaky_relu(self.dec1([*self._base(f_p, task, p), *self._cond(p1, rot1), z]))
+        h = F.leaky_relu(self.dec1([*self._base(f_p, task, p), *self._cond(p1, rot1, f1), z]))
         return self.dec2(h)
 
-    def head(self, f_p, task, p, rot, p1=None, rot1=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def head(self, f_p, task, p, rot, p1=None, rot1=None,
+             f1=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Reconstruction pass (training): returns (raw 6D [..., 6], mu [..., z], logvar [..., z])."""
-        mu, logvar = self.encode(f_p, task, p, rot, p1, rot1)
+        mu, logvar = self.encode(f_p, task, p, rot, p1, rot1, f1)
         z = mu + torch.exp(0.5 * logvar) * torch.randn_like(mu)
-        return self.decode(f_p, task, p, z, p1, rot1), mu, logvar
+        return self.decode(f_p, task, p, z, p1, rot1, f1), mu, logvar
 
-    def forward(self, pcs, task, p_index, p, rot, p1=None, rot1=None, *, geometry: Geometry = None):
+    def forward(self, pcs, task, p_index, p, rot, p1=None, rot1=None, *, p1_index=None,
+                geometry: Geometry = None):
         """Reconstruction pass from clouds: pcs [B, N, 3], task [B, T], p_index [B], p [B, 3], rot [B, 6]
-        (M2: p1 [B, 3], rot1 [B, 6]); ``geometry`` as in :meth:`features`."""
-        f_p = self.gather(self.features(pcs, geometry), p_index)
-        return self.head(f_p, task, p, rot, p1, rot1)
+        (M2: p1 [B, 3], rot1 [B, 6], p1_index [B]); ``geometry`` as in :meth:`features`."""
+        feats = self.features(pcs, geometry)
+        f1 = self.first_feature(feats, p1_index) if p1 is not None else None
+        return self.head(self.gather(feats, p_index), task, p, rot, p1, rot1, f1)
 
-    def sample(self, f_p, task, p, count: int, p1=None, rot1=None, *, generator=None) -> torch.Tensor:
+    def sample(self, f_p, task, p, count: int, p1=None, rot1=None, *, f1=None,
+               generator=None) -> torch.Tensor:
         """Propose ``count`` orientations for each input.
 
         Args:
             f_p: features at the contact points, shape [..., F]; ``task`` [..., T], ``p`` [..., 3] and
-                (M2) ``p1`` [..., 3], ``rot1`` [..., 6] broadcast against it.
+                (M2) ``p1`` [..., 3], ``rot1`` [..., 6], ``f1`` [..., F] (the feature at p1, with
+                ``first_point_feature``) broadcast against it.
             count: proposals per input.
             generator: torch generator for z (on the tensors' device), or None for the global one.
 
@@ -358,14 +398,14 @@ class Proposal(_PerceptionNet):
         """
         if count < 1:
             raise ValueError(f"Proposal.sample: count must be >= 1, got {count}")
-        pieces = [f_p, task, p] + ([p1, rot1] if p1 is not None else [])
+        cond = [p1, rot1, f1] if p1 is not None else []
+        pieces = [f_p, task, p] + [x for x in cond if x is not None]
         lead = torch.broadcast_shapes(*(x.shape[:-1] for x in pieces))
         z = torch.randn(
             *lead, count, self.config.z_dim, device=f_p.device, dtype=f_p.dtype, generator=generator
         )
-        ex = [x.unsqueeze(-2) for x in pieces]
-        cond = ex[3:] if p1 is not None else [None, None]
-        return normalize_6d(self.decode(ex[0], ex[1], ex[2], z, *cond))
+        ex = [None if x is None else x.unsqueeze(-2) for x in [f_p, task, p, *cond]]
+        return normalize_6d(self.decode(ex[0], ex[1], ex[2], z, *ex[3:]))
 
 
 class PerceptionNetworks(nn.Module):

@@ -374,10 +374,10 @@ class StageLogic:
         geo = n.geometry(pcs)
         if self.stage == "c2p2":
             logits = self._trainee("c2")(pcs, task, b["p2_index"], b["p2"], b["R2"], b["p1"], b["R1"],
-                                         geometry=geo)
+                                         p1_index=b["p1_index"], geometry=geo)
             bce = critic_bce_loss(logits, b["success"])
             pred, mu, logvar = self._trainee("p2")(pcs, task, b["p2_index"], b["p2"], b["R2"], b["p1"],
-                                                   b["R1"], geometry=geo)
+                                                   b["R1"], p1_index=b["p1_index"], geometry=geo)
             p = proposal_loss(pred, b["R2"], mu, logvar, mask=pos, geodesic_weight=c.geodesic_weight,
                               kl_weight=c.kl_weight)
             acc = ((logits.detach().float() > 0) == pos).float().mean()
@@ -385,13 +385,14 @@ class StageLogic:
                     "p2_geodesic": p["geodesic"], "p2_kl": p["kl"]}
         if self.stage == "a2":
             target = a2_targets(n.p2, n.c2, pcs, task, b["p2_index"], b["p2"], b["p1"], b["R1"],
-                                proposals=c.proposals, geometry=geo)
-            pred = self._trainee("a2")(pcs, task, b["p2_index"], b["p2"], b["p1"], b["R1"], geometry=geo)
+                                p1_index=b["p1_index"], proposals=c.proposals, geometry=geo)
+            pred = self._trainee("a2")(pcs, task, b["p2_index"], b["p2"], b["p1"], b["R1"],
+                                       p1_index=b["p1_index"], geometry=geo)
             loss = l1_loss(pred, target)
             return {"total": loss, "a2_l1": loss, "a2_target_mean": target.mean()}
         if self.stage == "c1p1":
-            target = c1_targets(n.a2, n.p2, n.c2, pcs, task, b["p1"], b["R1"], top_points=c.top_points,
-                                proposals=c.proposals, geometry=geo)
+            target = c1_targets(n.a2, n.p2, n.c2, pcs, task, b["p1"], b["R1"], p1_index=b["p1_index"],
+                                top_points=c.top_points, proposals=c.proposals, geometry=geo)
             logits = self._trainee("c1")(pcs, task, b["p1_index"], b["p1"], b["R1"], geometry=geo)
             score = torch.sigmoid(logits.float())
             l1 = l1_loss(score, target)

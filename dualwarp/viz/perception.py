@@ -144,15 +144,18 @@ def perception_maps(
     else:
         p1 = torch.as_tensor(u1[0], dtype=torch.float32, device=device).reshape(3)
         rot1 = rotation_to_6d(torch.as_tensor(u1[1], dtype=torch.float32, device=device).reshape(3, 3))
+        i1 = (pcs[0] - p1).square().sum(-1).argmin()[None]  # M2 reads the feature of the nearest point
     rot = rot1 if R is None else rotation_to_6d(torch.as_tensor(R, dtype=torch.float32,
                                                                 device=device).reshape(3, 3))
-    a2 = nets.a2.score_all(pcs, tb, p1[None], rot1[None])[0]
+    a2 = nets.a2.score_all(pcs, tb, p1[None], rot1[None], p1_index=i1)[0]
     n = pcs.shape[1]
     f_c1 = nets.c1.features(pcs)[0]
     c1 = torch.sigmoid(nets.c1.head(f_c1, tb.expand(n, -1), pcs[0], rot.expand(n, 6)))
-    f_c2 = nets.c2.features(pcs)[0]
+    f_c2 = nets.c2.features(pcs)
+    f1 = nets.c2.first_feature(f_c2, i1)
     c2 = torch.sigmoid(
-        nets.c2.head(f_c2, tb.expand(n, -1), pcs[0], rot.expand(n, 6), p1.expand(n, 3), rot1.expand(n, 6))
+        nets.c2.head(f_c2[0], tb.expand(n, -1), pcs[0], rot.expand(n, 6), p1.expand(n, 3), rot1.expand(n, 6),
+                     None if f1 is None else f1.expand(n, -1))
     )
     proposal = None
     if proposals:

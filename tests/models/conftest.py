@@ -76,7 +76,7 @@ def _train_run(run_dir: Path) -> TrainedRun:
     configs = {
         "c2p2": M2CriticProposalConfig(epochs=4, val_every=64, **common),
         "a2": M2AffordanceConfig(epochs=2, val_every=48, proposals=16, **common),
-        "c1p1": M1CriticProposalConfig(epochs=2, val_every=48, top_points=4, proposals=8, **common),
+        "c1p1": M1CriticProposalConfig(epochs=3, val_every=48, top_points=4, proposals=8, **common),
         "a1": M1AffordanceConfig(epochs=1, val_every=24, proposals=16, **common),
     }
     torch.manual_seed(0)

@@ -77,9 +77,11 @@ def test_checkpoints_carry_config_and_round_trip(trained_run, tmp_path):
         assert ckpt["done"] and ckpt["step"] == trained_run.results[stage].step
         assert ckpt["network_config"] == trained_run.network_config.to_dict()
         assert ckpt["config"]["lr"] == 3e-3
+        # inference loads the weights of the lowest validation loss (kept beside the last ones)
+        assert ckpt["best_networks"] is not None and ckpt["early_stopping"]["best_step"] > 0
         for name in STAGE_NETWORKS[stage]:
             loaded = nets.network(name).state_dict()
-            for k, v in ckpt["networks"][name].items():
+            for k, v in ckpt["best_networks"][name].items():
                 assert torch.equal(loaded[k], v), (stage, name, k)
     # a payload survives save -> load unchanged, and no temporary file is left behind
     path = tmp_path / "x" / "last.pt"
