@@ -14,16 +14,25 @@ Field metadata understood (use :func:`choices` and :func:`fields_of` to make it)
 
 - ``{"choices": (...)}``: the allowed values (checked by :func:`convert` and :func:`check_choices`);
 - ``{"fields_of": Cls}``: a ``dict`` of some of ``Cls``'s fields (overrides of another dataclass,
-  e.g. ``task_overrides``), checked field by field.
+  e.g. ``task_overrides``), checked field by field;
+- ``{"ge": x}``, ``{"gt": x}``, ``{"le": x}``, ``{"lt": x}`` (make them with :func:`bounds`): the
+  range a number must lie in, checked by :func:`convert` (so the command line refuses a value
+  before any work) and by :func:`check_bounds` (a dataclass's ``__post_init__``);
+- ``{"cpu": value}`` (:func:`on_cpu`): the default on the CPU, where the field's own default is
+  the CUDA one (:func:`device_defaults` fills it in).
+
+A ``float`` field never takes NaN or an infinity (a bound or ``None`` says "unbounded").
 """
 
 from __future__ import annotations
 
+import argparse
 import ast
 import dataclasses
 import functools
 import inspect
 import json
+import math
 import re
 import textwrap
 import types
@@ -31,8 +40,10 @@ import typing
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-__all__ = ["ConfigError", "check_at_least", "check_choices", "choices", "convert", "field_docs", "field_help",
-           "fields_of", "hints", "merge", "plain", "project", "set_path", "type_name", "unwrap_optional"]
+__all__ = ["CommandParser", "ConfigError", "allowed_text", "argument_type", "bounds", "check_at_least",
+           "check_bounds", "check_choices", "choices", "convert", "device_defaults", "device_type",
+           "field_docs", "field_help", "field_type", "fields_of", "hints", "merge", "on_cpu", "plain",
+           "project", "set_path", "type_name", "unwrap_optional"]
 
 
 class ConfigError(ValueError):
@@ -58,6 +69,67 @@ def choices(*allowed: Any) -> dict:
 def fields_of(cls: type) -> dict:
     """Field metadata of a ``dict`` that holds some fields of dataclass ``cls`` (overrides of it)."""
     return {"fields_of": cls}
+
+
+_BOUNDS = (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<"))
+
+
+def bounds(*, ge: float | None = None, gt: float | None = None, le: float | None = None,
+           lt: float | None = None) -> dict:
+    """Field metadata of the range a number must lie in: ``field(default=1, metadata=bounds(ge=1))``
+    (``ge``: >=, ``gt``: >, ``le``: <=, ``lt``: <). Join it with other metadata by ``|``."""
+    given = {"ge": ge, "gt": gt, "le": le, "lt": lt}
+    return {k: v for k, v in given.items() if v is not None}
+
+
+def on_cpu(value: Any) -> dict:
+    """Field metadata of the value a field defaults to on the CPU (its own default is the CUDA one)."""
+    return {"cpu": value}
+
+
+def device_defaults(cls: type, values: Mapping[str, Any], device: str) -> dict[str, Any]:
+    """``values`` (keyword arguments of dataclass ``cls``) with each field of ``on_cpu`` metadata
+    that is None or missing set for ``device``: the CPU value on a CPU device, else the field's default."""
+    out = dict(values)
+    cpu = str(device).startswith("cpu")
+    for f in dataclasses.fields(cls):
+        if "cpu" in f.metadata and out.get(f.name) is None:
+            out[f.name] = f.metadata["cpu"] if cpu else f.default
+    return out
+
+
+def _range_text(meta: Mapping) -> str:
+    """The range of bounds metadata as words: ">= 1", "> 0 and <= 1", "" when unbounded."""
+    return " and ".join(f"{sign} {meta[k]:g}" for k, sign in _BOUNDS if k in meta)
+
+
+def _out_of_range(value: Any, meta: Mapping) -> bool:
+    return any(k in meta and not {"ge": value >= meta[k], "gt": value > meta[k], "le": value <= meta[k],
+                                  "lt": value < meta[k]}[k] for k, _ in _BOUNDS)
+
+
+def allowed_text(hint: Any, meta: Mapping | None = None) -> str:
+    """What a field of type ``hint`` and metadata ``meta`` allows, for messages: "an int >= 1",
+    "a finite float > 0 and <= 1", "one of: all, some"."""
+    meta = meta or {}
+    if meta.get("choices") is not None:
+        return "one of: " + ", ".join(map(str, meta["choices"]))
+    inner, optional = unwrap_optional(hint)
+    name = {int: "an int", float: "a finite float"}.get(inner, type_name(inner))
+    rng = _range_text(meta)
+    return f"{name}{' ' + rng if rng else ''}{' or none' if optional else ''}"
+
+
+def check_bounds(obj: Any) -> None:
+    """Raise ValueError for a field of dataclass ``obj`` outside its :func:`bounds` metadata (None
+    passes), or a float field that is NaN or infinite."""
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if value is None or isinstance(value, bool) or not isinstance(value, (int, float)):
+            continue
+        if (isinstance(value, float) and not math.isfinite(value)) or _out_of_range(value, f.metadata):
+            raise ValueError(f"{type(obj).__name__}.{f.name} must be "
+                             f"{allowed_text(hints(type(obj))[f.name], f.metadata)}, got {value}")
 
 
 def check_choices(obj: Any) -> None:
@@ -162,10 +234,26 @@ def convert(value: Any, hint: Any, key: str = "value", field: dataclasses.Field 
     Raises:
         ConfigError: the value does not fit (the message names the type or the allowed values).
     """
-    out = _convert(value, hint, key)
     meta = field.metadata if field is not None else {}
+    return _checked(_typed(value, hint, key, meta), value, hint, key, meta)
+
+
+def _typed(value: Any, hint: Any, key: str, meta: Mapping) -> Any:
+    """:func:`_convert`, whose message for a number that is no number names the range too."""
+    try:
+        return _convert(value, hint, key)
+    except ConfigError:
+        if unwrap_optional(hint)[0] in (int, float) and _range_text(meta):
+            raise ConfigError(key, value, f"expected {allowed_text(hint, meta)}") from None
+        raise
+
+
+def _checked(out: Any, value: Any, hint: Any, key: str, meta: Mapping) -> Any:
+    """``out`` (``value`` converted to ``hint``) checked against metadata ``meta``."""
     if meta.get("choices") is not None and out not in meta["choices"]:
         raise ConfigError(key, value, "allowed: " + ", ".join(map(str, meta["choices"])))
+    if isinstance(out, (int, float)) and not isinstance(out, bool) and _out_of_range(out, meta):
+        raise ConfigError(key, value, f"expected {allowed_text(hint, meta)}")
     if meta.get("fields_of") is not None and out is not None:
         out = _partial(meta["fields_of"], out, key)
     return out
@@ -204,14 +292,17 @@ def _convert(value: Any, hint: Any, key: str) -> Any:
             return value
         raise ConfigError(key, value, f"expected {type_name(hint)}")
     if inner is float:
+        number = None
         if text:
             try:
-                return float(value.strip())
+                number = float(value.strip())
             except ValueError:
                 pass
         elif isinstance(value, (int, float)) and not isinstance(value, bool):
-            return float(value)
-        raise ConfigError(key, value, f"expected {type_name(hint)}")
+            number = float(value)
+        if number is not None and math.isfinite(number):
+            return number
+        raise ConfigError(key, value, f"expected {allowed_text(hint)}")
     if inner is str:
         if text:
             return value
@@ -328,3 +419,53 @@ def merge(obj: Any, values: Mapping, where: str = "") -> Any:
 def project(obj: Any, cls: type) -> Any:
     """The ``cls`` made of the fields of ``obj`` that ``cls`` has (``obj``: a subclass instance)."""
     return cls(**{f.name: getattr(obj, f.name) for f in dataclasses.fields(cls) if f.init})
+
+
+def argument_type(hint: Any, meta: Mapping | None = None, *, field: dataclasses.Field | None = None,
+                  check: Any = None):
+    """An ``argparse`` ``type`` reading an option's text as ``hint`` (:func:`convert`), checked against
+    ``meta`` (or ``field``'s metadata: choices, bounds) and by ``check`` (a function of the value
+    that raises ValueError); a value that does not fit is an argparse error saying what is allowed
+    and what was given."""
+    meta = dict(field.metadata if field is not None else (meta or {}))
+
+    def read(text: str) -> Any:
+        try:
+            value = _checked(_typed(text, hint, "value", meta), text, hint, "value", meta)
+            return check(value) if check is not None and value is not None else value
+        except ConfigError as e:
+            raise argparse.ArgumentTypeError(f"{e.reason} (got {text!r})") from None
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(f"{e} (got {text!r})") from None
+
+    read.__name__ = type_name(hint)
+    return read
+
+
+class CommandParser(argparse.ArgumentParser):
+    """An ``argparse`` parser whose errors are one line on stderr, ``PROG: error: MESSAGE``, and exit
+    status 2 (argparse's own prints the usage first); its sub-parsers are of this class too."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (--help lists the options)\n")
+
+
+def field_type(cls: type, name: str):
+    """The ``argparse`` ``type`` of field ``name`` of dataclass ``cls`` (:func:`argument_type` with its
+    type and metadata): an option that sets one field of a settings dataclass under a name of its own."""
+    f = next((f for f in dataclasses.fields(cls) if f.name == name), None)
+    if f is None:
+        raise ValueError(f"{cls.__name__} has no field {name!r}")
+    return argument_type(hints(cls)[name], field=f)
+
+
+def device_type():
+    """The ``argparse`` ``type`` of a ``--device`` option: a device this machine has
+    (:func:`dualwarp.runtime.check_device`; torch is imported only when the option is given)."""
+
+    def check(text: str) -> str:
+        from dualwarp.runtime import check_device
+
+        return check_device(text)
+
+    return argument_type(str, check=check)

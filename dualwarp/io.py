@@ -53,3 +53,31 @@ def write_atomic(path: str | os.PathLike, data: bytes | str) -> None:
     """Write ``data`` (bytes, or text as UTF-8) to ``path`` atomically."""
     with atomic_file(path, "wb") as f:
         f.write(data.encode("utf-8") if isinstance(data, str) else data)
+
+
+def check_output(path: str | os.PathLike, *, directory: bool) -> Path:
+    """``path`` as an output this process can write: a directory (``directory``) or a file, existing
+    or not; for a new one, its nearest existing parent must be a writable directory. Nothing is
+    created.
+
+    Raises:
+        ValueError: it exists as the other kind, or its parent is a file or not writable (the
+            message says which).
+    """
+    path = Path(path).expanduser()
+    if path.exists():
+        if directory and not path.is_dir():
+            raise ValueError("is a file, expected a directory (new or existing)")
+        if not directory and path.is_dir():
+            raise ValueError("is a directory, expected a file name")
+        if not os.access(path, os.W_OK):
+            raise ValueError("is not writable")
+        return path
+    parent = path.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f"cannot be created: {parent} is a file, not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"cannot be created: {parent} is not writable")
+    return path

@@ -36,6 +36,7 @@ from dualwarp.adaptation import AdaptationConfig
 from dualwarp.baselines.where2act import Where2ActProposalConfig, Where2ActTrainConfig
 from dualwarp.config import (
     ConfigError,
+    bounds,
     check_at_least,
     check_choices,
     choices,
@@ -213,7 +214,7 @@ class PipelineConfig:
     """Preset the configuration started from."""
     device: str | None = None
     """Torch/Warp device of every stage, e.g. cpu or cuda:0 (None: CUDA when available)."""
-    seed: int = 0
+    seed: int = field(default=0, metadata=bounds(ge=0))
     """Seed of every stage (the stages' own seed fields follow it)."""
     scenes: ScenesStage = field(default_factory=ScenesStage)
     data: DataStage = field(default_factory=DataStage)

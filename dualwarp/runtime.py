@@ -1,11 +1,14 @@
-"""Run-time helpers every layer shares: seed mixing and device synchronisation."""
+"""Run-time helpers every layer shares: seed mixing, devices and their synchronisation."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-__all__ = ["mix_seed", "synchronize"]
+__all__ = ["DEVICES", "check_device", "default_device", "mix_seed", "synchronize"]
+
+DEVICES = "cpu, cuda or cuda:N"
+"""The devices a command takes, in words."""
 
 
 def mix_seed(*parts: int) -> int:
@@ -20,3 +23,29 @@ def synchronize(device: torch.device | str) -> None:
     device = torch.device(device)
     if device.type == "cuda":
         torch.cuda.synchronize(device)
+
+
+def default_device() -> str:
+    """``"cuda"`` when torch sees a CUDA device, else ``"cpu"``."""
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+def check_device(text: str) -> str:
+    """``text`` as a device this machine has (``cpu``, ``cuda``, ``cuda:N``), stripped.
+
+    Raises:
+        ValueError: not a device name, or a CUDA device this machine lacks (the message says which
+            devices there are).
+    """
+    name = text.strip().lower()
+    kind, _, index = name.partition(":")
+    if kind not in ("cpu", "cuda") or (index and not index.isdigit()) or (kind == "cpu" and index):
+        raise ValueError(f"expected {DEVICES}")
+    if kind == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise ValueError("this machine has no CUDA device (torch.cuda.is_available() is False); "
+                             "allowed: cpu")
+        if index and int(index) >= count:
+            raise ValueError(f"this machine has {count} CUDA device(s), cuda:0 to cuda:{count - 1}")
+    return name

@@ -17,19 +17,20 @@ import argparse
 import sys
 
 from dualwarp.adaptation import AdaptationConfig, adapt
-from dualwarp.cli.options import add_options, build
+from dualwarp.cli.options import add_device, add_options, build
+from dualwarp.config import CommandParser
 from dualwarp.tasks import task_names
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = CommandParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", required=True, choices=task_names())
     p.add_argument("--perception", required=True, help="training run directory (all stages finished)")
     p.add_argument("--out", required=True, help="adaptation directory (resumed when it exists)")
-    p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
+    add_device(p, "torch device")
     add_options(p.add_argument_group("adaptation (AdaptationConfig)"), AdaptationConfig)
     args = p.parse_args(argv)
-    cfg = build(p, args, AdaptationConfig)
+    cfg = build(args, AdaptationConfig, parser=p)
     from dualwarp.models.checkpoint import CheckpointError
 
     try:

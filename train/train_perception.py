@@ -24,12 +24,11 @@ DistributedDataParallel, see :mod:`dualwarp.models.training`: an optimizer step 
 
 from __future__ import annotations
 
-import argparse
 import sys
 from dataclasses import asdict, dataclass, field
 
 from dualwarp.cli.options import add_options, build
-from dualwarp.config import choices
+from dualwarp.config import CommandParser, choices
 from dualwarp.models.networks import NetworkConfig
 from dualwarp.models.pointnet2 import PointNet2Config
 from dualwarp.models.training import (
@@ -81,12 +80,12 @@ class Args:
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = CommandParser(description=__doc__.split("\n\n")[0])
     add_options(parser, Args, skip=("backend", "stage"))
     add_options(parser, PointNet2Config, only=("backend",))
     add_options(parser.add_argument_group("every stage (StageConfig)"), StageConfig)
     ns = parser.parse_args(argv)
-    args = build(parser, ns, Args, stage=build(parser, ns, StageConfig))
+    args = build(ns, Args, parser=parser, stage=build(ns, StageConfig, parser=parser))
     if not args.out:
         parser.error("--out is required")
     if bool(args.data) == args.synthetic:

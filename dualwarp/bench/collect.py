@@ -20,7 +20,10 @@ import sys
 import tempfile
 import time
 
+from dualwarp.config import CommandParser, argument_type, bounds, device_type
 from dualwarp.records import append_record
+from dualwarp.runtime import default_device
+from dualwarp.sensing.scan import CPU_SCAN_POINTS, SCAN_POINTS
 from dualwarp.tasks import TASKS
 
 SHORT = {"pushing": "push", "rotating": "rotate", "toppling": "topple", "picking-up": "pickup"}
@@ -28,20 +31,19 @@ SHORT = {"pushing": "push", "rotating": "rotate", "toppling": "topple", "picking
 
 def bench_task(task: str, args: argparse.Namespace) -> dict:
     """Run the benchmark for one task and return its figures."""
-    import torch
 
     from dualwarp.sim.physics import device_name
     from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig, collect
 
-    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    device = args.device or default_device()
     cpu = device.startswith("cpu")
     config = EngineSourceConfig(
-        pairs_per_round=args.pairs_per_round or (16 if cpu else 1024),
-        points=args.points or (1024 if cpu else 8192),
+        pairs_per_round=(args.pairs_per_round if args.pairs_per_round is not None else (16 if cpu else 1024)),
+        points=(args.points if args.points is not None else (CPU_SCAN_POINTS if cpu else SCAN_POINTS)),
         image_size=args.image_size,
         solo_replays=args.solo_replays,
     )
-    positives = args.positives or (5 if cpu else 10_000)
+    positives = (args.positives if args.positives is not None else (5 if cpu else 10_000))
     t0 = time.perf_counter()
     source = EngineRoundSource(task, config=config, device=device, timing=True)
     build = time.perf_counter() - t0
@@ -118,28 +120,33 @@ def bench_task(task: str, args: argparse.Namespace) -> dict:
 
 
 def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench.collect") -> int:
-    parser = argparse.ArgumentParser(
+    parser = CommandParser(
         prog=prog, description=__doc__.splitlines()[0]
     )
     parser.add_argument("--task", default="pushing", choices=[*TASKS, "all"], help="task, or all four")
-    parser.add_argument("--device", help="torch/Warp device (default: CUDA when available)")
+    parser.add_argument("--device", type=device_type(),
+                        help="torch/Warp device (default: CUDA when available)")
     parser.add_argument(
-        "--positives", type=int, help="positives to collect (default 10000 on CUDA, 5 on CPU)"
+        "--positives", type=argument_type(int, bounds(ge=1)),
+        help="positives to collect (default 10000 on CUDA, 5 on CPU)"
     )
     parser.add_argument(
-        "--pairs-per-round", type=int, help="trials per round (default 1024 on CUDA, 16 on CPU)"
+        "--pairs-per-round", type=argument_type(int, bounds(ge=1)),
+        help="trials per round (default 1024 on CUDA, 16 on CPU)"
     )
-    parser.add_argument("--points", type=int, help="points per scan (default 8192 on CUDA, 1024 on CPU)")
-    parser.add_argument("--image-size", type=int, default=448, help="camera resolution [pixels]")
+    parser.add_argument("--points", type=argument_type(int, bounds(ge=1)),
+                        help=f"points per scan (default {SCAN_POINTS} on CUDA, {CPU_SCAN_POINTS} on the CPU)")
+    parser.add_argument("--image-size", type=argument_type(int, bounds(ge=1)), default=448,
+                        help="camera resolution [pixels]")
     parser.add_argument(
         "--keep-negatives",
-        type=float,
+        type=argument_type(float, bounds(ge=0, le=1)),
         default=0.05,
         help="fraction of negatives stored (default 0.05, to bound the disk use)",
     )
     parser.add_argument(
         "--max-seconds",
-        type=float,
+        type=argument_type(float, bounds(gt=0)),
         default=480.0,
         help="stop after the round that passes this time and report the rate reached",
     )
@@ -149,7 +156,7 @@ def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench
         default="all",
         help="run the solo replays for every trial, or only for the pairs that succeeded (two passes)",
     )
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=argument_type(int, bounds(ge=0)), default=0)
     parser.add_argument("--out", help="keep the datasets under OUT/<task> (default: temporary, removed)")
     parser.add_argument("--no-progress", action="store_true")
     parser.add_argument("--no-record", action="store_true", help="print only (a warm-up call that compiles)")

@@ -20,14 +20,17 @@ and how much of that noise of a given size destroys.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from collections import defaultdict
 
 import torch
 
+from dualwarp.config import CommandParser, argument_type, bounds, device_type
 from dualwarp.records import append_record
+from dualwarp.runtime import default_device
+from dualwarp.scenes.catalog import SPLITS
+from dualwarp.sensing.scan import CPU_SCAN_POINTS, SCAN_POINTS
 
 
 def main(argv: list[str] | None = None, *,
@@ -38,34 +41,37 @@ def main(argv: list[str] | None = None, *,
     from dualwarp.sim.physics import device_name
     from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig
 
-    p = argparse.ArgumentParser(
+    p = CommandParser(
         prog=prog, description=__doc__.split("\n\n")[0]
     )
-    p.add_argument("--device", help="torch/Warp device (default: CUDA when available)")
-    p.add_argument("--pairs-per-round", type=int, help="trials per round (default 1024 on CUDA, 32 on CPU)")
-    p.add_argument("--rounds", type=int, default=3, help="rounds (each run once per noise level)")
-    p.add_argument("--points", type=int, help="points per scan (default 8192 on CUDA, 512 on CPU)")
-    p.add_argument("--image-size", type=int,
+    p.add_argument("--device", type=device_type(), help="torch/Warp device (default: CUDA when available)")
+    p.add_argument("--pairs-per-round", type=argument_type(int, bounds(ge=1)),
+                   help="trials per round (default 1024 on CUDA, 32 on CPU)")
+    p.add_argument("--rounds", type=argument_type(int, bounds(ge=1)), default=3,
+                   help="rounds (each run once per noise level)")
+    p.add_argument("--points", type=argument_type(int, bounds(ge=1)),
+                   help=f"points per scan (default {SCAN_POINTS} on CUDA, {CPU_SCAN_POINTS} on the CPU)")
+    p.add_argument("--image-size", type=argument_type(int, bounds(ge=1)),
                    help="camera resolution [pixels] (default 448 on CUDA, 128 on CPU)")
-    p.add_argument("--split", default="train", help="catalog split")
-    p.add_argument("--stds", type=float, nargs="+", default=[0.0, 0.03, 0.06, 0.1, 0.15, 0.5],
+    p.add_argument("--split", default="train", choices=SPLITS, help="catalog split")
+    p.add_argument("--stds", type=argument_type(float, bounds(ge=0)), nargs="+",
+                   default=[0.0, 0.03, 0.06, 0.1, 0.15, 0.5],
                    help="noise standard deviations of the 6D components")
     p.add_argument("--prior", default="geometric",
                    help="'geometric' (point height) or the path of a trained prior.pt")
     p.add_argument("--contact-frame", choices=("rim", "world"), default="rim",
                    help="frame of the grasps: fingers across the rim at each contact, or along world x")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=argument_type(int, bounds(ge=0)), default=0)
     p.add_argument("--no-record", action="store_true", help="print only")
     args = p.parse_args(argv)
-    if any(s < 0 for s in args.stds):
-        raise SystemExit(f"--stds must be >= 0, got {args.stds}")
-
-    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    device = args.device or default_device()
     cpu = device.startswith("cpu")
-    B = args.pairs_per_round or (32 if cpu else 1024)
+    B = (args.pairs_per_round if args.pairs_per_round is not None else (32 if cpu else 1024))
     config = EngineSourceConfig(
-        pairs_per_round=B, points=args.points or (512 if cpu else 8192),
-        image_size=args.image_size or (128 if cpu else 448), split=args.split,
+        pairs_per_round=B,
+        points=(args.points if args.points is not None else (CPU_SCAN_POINTS if cpu else SCAN_POINTS)),
+        image_size=(args.image_size if args.image_size is not None else (128 if cpu else 448)),
+        split=args.split,
         solo_replays="pair_successes",
     )
     source = EngineRoundSource("picking-up", config=config, device=device)

@@ -26,7 +26,6 @@ positive counts its random rate as 1 / its valid trials, so the ratio is a lower
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -34,7 +33,10 @@ from collections import defaultdict
 from dataclasses import replace
 from pathlib import Path
 
+from dualwarp.config import CommandParser, argument_type, bounds, device_type
 from dualwarp.records import append_record
+from dualwarp.runtime import default_device
+from dualwarp.sensing.scan import CPU_SCAN_POINTS, SCAN_POINTS
 
 
 def _tally(data, counts: dict) -> None:
@@ -63,7 +65,6 @@ def _load_state(path: Path) -> dict:
 
 def main(argv: list[str] | None = None, *,
          prog: str = "python -m dualwarp.bench.pickup_rl") -> int:
-    import torch
 
     from dualwarp.io import write_atomic
     from dualwarp.rl.collect import RLRoundSource, RLSamplerConfig, prepare_sampler
@@ -71,22 +72,32 @@ def main(argv: list[str] | None = None, *,
     from dualwarp.sim.physics import device_name
     from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig, collect
 
-    p = argparse.ArgumentParser(
+    p = CommandParser(
         prog=prog, description=__doc__.split("\n\n")[0]
     )
-    p.add_argument("--device", help="torch/Warp device (default: CUDA when available)")
+    p.add_argument("--device", type=device_type(), help="torch/Warp device (default: CUDA when available)")
     p.add_argument("--out", required=True, help="directory for the sampler, the dataset and the bench state")
-    p.add_argument("--pairs-per-round", type=int, help="trials per round (default 1024 on CUDA, 4 on CPU)")
-    p.add_argument("--points", type=int, help="points per scan (default 8192 on CUDA, 512 on CPU)")
-    p.add_argument("--image-size", type=int, default=448, help="camera resolution [pixels]")
-    p.add_argument("--random-rounds", type=int, default=20, help="random rounds per split")
-    p.add_argument("--rl-rounds", type=int, default=5, help="RL rounds per split")
+    p.add_argument("--pairs-per-round", type=argument_type(int, bounds(ge=1)),
+                   help="trials per round (default 1024 on CUDA, 4 on CPU)")
+    p.add_argument("--points", type=argument_type(int, bounds(ge=1)),
+                   help=f"points per scan (default {SCAN_POINTS} on CUDA, {CPU_SCAN_POINTS} on the CPU)")
+    p.add_argument("--image-size", type=argument_type(int, bounds(ge=1)), default=448,
+                   help="camera resolution [pixels]")
+    p.add_argument("--random-rounds", type=argument_type(int, bounds(ge=1)), default=20,
+                   help="random rounds per split")
+    p.add_argument("--rl-rounds", type=argument_type(int, bounds(ge=1)), default=5,
+                   help="RL rounds per split")
     p.add_argument("--prior", choices=("learned", "geometric"), default="learned", help="contact-point prior")
-    p.add_argument("--prior-rounds", type=int, default=4, help="single-gripper rounds for the prior")
-    p.add_argument("--prior-epochs", type=int, default=5, help="critic and affordance epochs of the prior")
-    p.add_argument("--ppo-iterations", type=int, default=100, help="PPO iterations when no policy is found")
-    p.add_argument("--positives", type=int, default=10_000, help="RL positives to collect (0: skip)")
-    p.add_argument("--max-seconds", type=float, help="bound on this call's collection [s] (resumable)")
+    p.add_argument("--prior-rounds", type=argument_type(int, bounds(ge=1)), default=4,
+                   help="single-gripper rounds for the prior")
+    p.add_argument("--prior-epochs", type=argument_type(int, bounds(ge=1)), default=5,
+                   help="critic and affordance epochs of the prior")
+    p.add_argument("--ppo-iterations", type=argument_type(int, bounds(ge=1)), default=100,
+                   help="PPO iterations when no policy is found")
+    p.add_argument("--positives", type=argument_type(int, bounds(ge=0)), default=10_000,
+                   help="RL positives to collect (0: skip)")
+    p.add_argument("--max-seconds", type=argument_type(float, bounds(gt=0)),
+                   help="bound on this call's collection [s] (resumable)")
     p.add_argument(
         "--splits",
         nargs="+",
@@ -106,7 +117,7 @@ def main(argv: list[str] | None = None, *,
         help="score every split with the train split's prior and policy (default: each split trains "
         "its own, as `dualwarp collect --sampler rl` does for each dataset)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed")
+    p.add_argument("--seed", type=argument_type(int, bounds(ge=0)), default=0, help="seed")
     p.add_argument(
         "--skip-table",
         action="store_true",
@@ -114,7 +125,7 @@ def main(argv: list[str] | None = None, *,
     )
     args = p.parse_args(argv)
 
-    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    device = args.device or default_device()
     cpu = device.startswith("cpu")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -122,8 +133,8 @@ def main(argv: list[str] | None = None, *,
     state = _load_state(state_path)
     dev_name = device_name(device)
     base_cfg = dict(
-        pairs_per_round=args.pairs_per_round or (4 if cpu else 1024),
-        points=args.points or (512 if cpu else 8192),
+        pairs_per_round=(args.pairs_per_round if args.pairs_per_round is not None else (4 if cpu else 1024)),
+        points=(args.points if args.points is not None else (CPU_SCAN_POINTS if cpu else SCAN_POINTS)),
         image_size=args.image_size,
         solo_replays=args.solo_replays,
     )

@@ -21,7 +21,6 @@ Run on the GPU: ``python -m dualwarp.bench.scan --device cuda:0``.
 
 from __future__ import annotations
 
-import argparse
 import math
 import statistics
 import time
@@ -32,11 +31,12 @@ import trimesh
 import warp as wp
 
 from dualwarp.bench.fps_variants import ALGORITHMS, farthest_point_sample_variant
+from dualwarp.config import CommandParser, argument_type, bounds, device_type
 from dualwarp.records import append_record
 from dualwarp.runtime import synchronize
 from dualwarp.sensing.camera import CameraConfig, sample_cameras
 from dualwarp.sensing.pointops import farthest_point_sample_reference
-from dualwarp.sensing.scan import Scanner, sample_cloud
+from dualwarp.sensing.scan import CPU_SCAN_POINTS, SCAN_POINTS, Scanner, sample_cloud
 from dualwarp.sim.physics import device_name
 from dualwarp.warp_interop import ensure_warp
 
@@ -108,23 +108,35 @@ def make_clouds(kind: str, clouds: int, points: int, seed: int, device: torch.de
 
 
 def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench.scan") -> int:
-    parser = argparse.ArgumentParser(
+    parser = CommandParser(
         prog=prog, description=__doc__.splitlines()[0]
     )
-    parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda, cuda:0 ...")
-    parser.add_argument("--worlds", type=int, default=None, help="scanned worlds (default 1024 CUDA, 4 CPU)")
-    parser.add_argument("--width", type=int, default=448, help="image width [pixels]")
-    parser.add_argument("--height", type=int, default=448, help="image height [pixels]")
-    parser.add_argument("--npoint", type=int, default=None, help="sample_cloud points (8192 CUDA, 2048 CPU)")
-    parser.add_argument("--fps-clouds", type=int, default=None, help="FPS clouds (default 1024 CUDA, 4 CPU)")
-    parser.add_argument("--fps-points", type=int, default=30000, help="points per FPS cloud")
-    parser.add_argument("--fps-npoint", type=int, default=8192, help="FPS samples per cloud")
+    parser.add_argument("--device", type=device_type(), default="cpu",
+                        help="torch device: cpu, cuda, cuda:0 ...")
+    parser.add_argument("--worlds", type=argument_type(int, bounds(ge=1)), default=None,
+                        help="scanned worlds (default 1024 CUDA, 4 CPU)")
+    parser.add_argument("--width", type=argument_type(int, bounds(ge=1)), default=448,
+                        help="image width [pixels]")
+    parser.add_argument("--height", type=argument_type(int, bounds(ge=1)), default=448,
+                        help="image height [pixels]")
+    parser.add_argument("--points", "--npoint", dest="points", type=argument_type(int, bounds(ge=1)),
+                        default=None,
+                        help=f"sample_cloud points (default {SCAN_POINTS} CUDA, {CPU_SCAN_POINTS} CPU)")
+    parser.add_argument("--fps-clouds", type=argument_type(int, bounds(ge=1)), default=None,
+                        help="FPS clouds (default 1024 CUDA, 4 CPU)")
+    parser.add_argument("--fps-points", type=argument_type(int, bounds(ge=1)), default=30000,
+                        help="points per FPS cloud")
+    parser.add_argument("--fps-npoint", type=argument_type(int, bounds(ge=1)), default=8192,
+                        help="FPS samples per cloud")
     parser.add_argument("--cloud", choices=("surface", "cube"), default="surface", help="FPS cloud shape")
     parser.add_argument("--algorithm", choices=ALGORITHMS, default="auto", help="FPS kernel")
-    parser.add_argument("--bucket-size", type=int, default=None, help="FPS kernels: points of one lane per "
+    parser.add_argument("--bucket-size", type=argument_type(int, bounds(ge=1)), default=None,
+                        help="FPS kernels: points of one lane per "
                         "bucket (default 8 strided, 32 bucket; chunk: block_dim)")
-    parser.add_argument("--group-size", type=int, default=8, help="FPS kernels: buckets per group")
-    parser.add_argument("--block-dim", type=int, default=None, help="FPS threads per cloud (CUDA; default "
+    parser.add_argument("--group-size", type=argument_type(int, bounds(ge=1)), default=8,
+                        help="FPS kernels: buckets per group")
+    parser.add_argument("--block-dim", type=argument_type(int, bounds(ge=1)), default=None,
+                        help="FPS threads per cloud (CUDA; default "
                         "128 chunk and bucket, 64 strided)")
     parser.add_argument("--parallel-groups", action="store_true", help="chunk kernel: test the group "
                         "boxes side by side across the lanes")
@@ -132,10 +144,11 @@ def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench
                         "take touched groups and chunks one at a time, not two at once")
     parser.add_argument("--sweep", action="store_true", help="time several FPS kernel settings, check each "
                         "against the torch reference on two clouds, record the fastest")
-    parser.add_argument("--repeat", type=int, default=3, help="timed runs per figure (median reported)")
+    parser.add_argument("--repeat", type=argument_type(int, bounds(ge=1)), default=3,
+                        help="timed runs per figure (median reported)")
     parser.add_argument("--reference", action="store_true", help="also time the torch FPS reference")
     parser.add_argument("--only", choices=("all", "scan", "fps"), default="all", help="which figures to run")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=argument_type(int, bounds(ge=0)), default=0)
     parser.add_argument("--no-record", action="store_true", help="print only, do not append records")
     args = parser.parse_args(argv)
 
@@ -145,9 +158,9 @@ def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench
         device = torch.device("cuda", torch.cuda.current_device())
     cuda = device.type == "cuda"
     card = device_name(wp.device_from_torch(device))
-    worlds = args.worlds or (1024 if cuda else 4)
-    npoint = args.npoint or (8192 if cuda else 2048)
-    fps_clouds = args.fps_clouds or (1024 if cuda else 4)
+    worlds = (args.worlds if args.worlds is not None else (1024 if cuda else 4))
+    npoint = (args.points if args.points is not None else (SCAN_POINTS if cuda else CPU_SCAN_POINTS))
+    fps_clouds = (args.fps_clouds if args.fps_clouds is not None else (1024 if cuda else 4))
 
     def record(name, value, unit, extra):
         print(f"{name}: {value:.4g} {unit}  ({', '.join(f'{k}={v}' for k, v in extra.items())})")

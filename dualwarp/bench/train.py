@@ -27,20 +27,21 @@ sizes); on CPU a smoke-sized 1,024 points and batch 4.
 
 from __future__ import annotations
 
-import argparse
 import math
 import time
 
 import torch
 from torch.utils.data import default_collate
 
+from dualwarp.config import CommandParser, argument_type, bounds, device_type
 from dualwarp.models.inference import ProposalConfig, propose
 from dualwarp.models.networks import NetworkConfig, PerceptionNetworks
 from dualwarp.models.pointnet2 import PointNet2Config
 from dualwarp.models.synthetic import SyntheticPairDataset
 from dualwarp.models.training import STAGES, StageLogic, default_stage_config, make_optimizer, train_step
 from dualwarp.records import append_record
-from dualwarp.runtime import synchronize
+from dualwarp.runtime import default_device, synchronize
+from dualwarp.sensing.scan import CPU_SCAN_POINTS, SCAN_POINTS
 
 NAME = "train"
 
@@ -84,17 +85,26 @@ def time_proposal(nets: PerceptionNetworks, pcs: torch.Tensor, task: torch.Tenso
 
 
 def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench.train") -> int:
-    parser = argparse.ArgumentParser(prog=prog,
+    parser = CommandParser(prog=prog,
                                      description=__doc__.splitlines()[0])
-    parser.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
-    parser.add_argument("--points", type=int, default=None, help="points a cloud (default 8192 / CPU 1024)")
-    parser.add_argument("--batch", type=int, default=None, help="batch size (default 32 CUDA, 4 CPU)")
-    parser.add_argument("--steps", type=int, default=None, help="timed steps a measurement (default 20 / 3)")
-    parser.add_argument("--warmup", type=int, default=3, help="untimed steps first (kernel compiles, caches)")
-    parser.add_argument("--scans", type=int, default=None, help="scans of the batched latency (16 / 2)")
-    parser.add_argument("--interactions", type=int, default=100_000, help="dataset size of the extrapolation")
-    parser.add_argument("--epochs", type=int, default=1, help="passes over the interactions a stage")
-    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+    parser.add_argument("--device", type=device_type(), default=None,
+                        help="torch device (default: cuda if available, else cpu)")
+    parser.add_argument("--points", type=argument_type(int, bounds(ge=1)), default=None,
+                        help=f"points a cloud (default {SCAN_POINTS} on CUDA, {CPU_SCAN_POINTS} on the CPU)")
+    parser.add_argument("--batch", type=argument_type(int, bounds(ge=1)), default=None,
+                        help="batch size (default 32 CUDA, 4 CPU)")
+    parser.add_argument("--steps", type=argument_type(int, bounds(ge=1)), default=None,
+                        help="timed steps a measurement (default 20 / 3)")
+    parser.add_argument("--warmup", type=argument_type(int, bounds(ge=0)), default=3,
+                        help="untimed steps first (kernel compiles, caches)")
+    parser.add_argument("--scans", type=argument_type(int, bounds(ge=1)), default=None,
+                        help="scans of the batched latency (16 / 2)")
+    parser.add_argument("--interactions", type=argument_type(int, bounds(ge=1)), default=100_000,
+                        help="dataset size of the extrapolation")
+    parser.add_argument("--epochs", type=argument_type(int, bounds(ge=1)), default=1,
+                        help="passes over the interactions a stage")
+    parser.add_argument("--threads", type=argument_type(int, bounds(ge=1)), default=None,
+                        help="torch CPU threads (default: torch's)")
     parser.add_argument("--no-amp", action="store_true",
                         help="train in float32 on CUDA too (default: bf16 autocast, as training does)")
     parser.add_argument("--no-record", action="store_true", help="print only; do not append records")
@@ -102,16 +112,16 @@ def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench
 
     from dualwarp.sim.physics import device_name
 
-    device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    device = torch.device(args.device or default_device())
     if device.type == "cuda" and device.index is None:
         device = torch.device("cuda", torch.cuda.current_device())
     if args.threads:
         torch.set_num_threads(args.threads)
     gpu = device.type == "cuda"
-    points = args.points or (8192 if gpu else 1024)
-    batch_size = args.batch or (32 if gpu else 4)
-    steps = args.steps or (20 if gpu else 3)
-    scans = args.scans or (16 if gpu else 2)
+    points = (args.points if args.points is not None else (SCAN_POINTS if gpu else CPU_SCAN_POINTS))
+    batch_size = (args.batch if args.batch is not None else (32 if gpu else 4))
+    steps = (args.steps if args.steps is not None else (20 if gpu else 3))
+    scans = (args.scans if args.scans is not None else (16 if gpu else 2))
     card = device_name("cpu" if not gpu else f"cuda:{device.index}")
     amp = not args.no_amp and gpu  # autocast is CUDA-only
     sizes = {"points": points, "batch_size": batch_size, "timed_steps": steps, "warmup_steps": args.warmup}

@@ -21,7 +21,6 @@ Run: ``python -m dualwarp.bench.trials --device cuda:0 --trials 1024 4096 8192``
 
 from __future__ import annotations
 
-import argparse
 import math
 import time
 
@@ -29,6 +28,7 @@ import torch
 import warp as wp
 
 from dualwarp.baselines.heuristic import heuristic_actions
+from dualwarp.config import CommandParser, argument_type, bounds, device_type
 from dualwarp.records import append_record
 from dualwarp.sim.engine import TrialActions, TrialEngine
 from dualwarp.sim.physics import device_name
@@ -151,33 +151,37 @@ def bench_one(assets, extents, trial_count: int, device: str, rounds: int, seed:
 
 
 def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench.trials") -> int:
-    parser = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
-    parser.add_argument("--device", default=None, help="warp device (default: cuda:0 if present, else cpu)")
+    parser = CommandParser(prog=prog, description=__doc__.splitlines()[0])
+    parser.add_argument("--device", type=device_type(), default=None,
+                        help="warp device (default: cuda:0 if present, else cpu)")
     parser.add_argument(
         "--trials",
-        type=int,
+        type=argument_type(int, bounds(ge=1)),
         nargs="+",
         default=None,
         help="trial counts B (default: 1024 4096 8192 on CUDA, 4 on CPU)",
     )
     parser.add_argument(
-        "--rounds", type=int, default=None, help="timed rounds per count (default 3 CUDA, 1 CPU)"
+        "--rounds", type=argument_type(int, bounds(ge=1)), default=None,
+        help="timed rounds per count (default 3 CUDA, 1 CPU)"
     )
     parser.add_argument(
-        "--assets", type=int, default=16, help="how many training assets the batch draws from"
+        "--assets", type=argument_type(int, bounds(ge=1)), default=16,
+        help="how many training assets the batch draws from"
     )
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=argument_type(int, bounds(ge=0)), default=0)
     parser.add_argument(
-        "--record-worlds", type=int, default=0,
+        "--record-worlds", type=argument_type(int, bounds(ge=0)), default=0,
         help="also measure trials/s while recording the pair worlds of this many trials (e.g. 16)",
     )
-    parser.add_argument("--record-stride", type=int, default=10, help="recording stride [steps]")
+    parser.add_argument("--record-stride", type=argument_type(int, bounds(ge=1)), default=10,
+                        help="recording stride [steps]")
     parser.add_argument("--no-record", action="store_true", help="print only; do not append to results.jsonl")
     args = parser.parse_args(argv)
 
     device = wp.get_device(args.device or ("cuda:0" if wp.is_cuda_available() else "cpu"))
-    trial_counts = args.trials or ([1024, 4096, 8192] if device.is_cuda else [4])
-    rounds = args.rounds or (3 if device.is_cuda else 1)
+    trial_counts = args.trials if args.trials is not None else ([1024, 4096, 8192] if device.is_cuda else [4])
+    rounds = (args.rounds if args.rounds is not None else (3 if device.is_cuda else 1))
 
     from dualwarp.scenes.catalog import Catalog
 

@@ -5,6 +5,13 @@ module exposes ``register(subparsers)``, which adds an ``argparse`` sub-parser w
 default runs the command. Modules are imported only when their command runs, so ``dualwarp --help``
 stays fast.
 
+A value the command refuses, whether while parsing (a type, a bound, a choice: every numeric option
+is read by its settings field's type and bounds, :mod:`dualwarp.cli.options`) or in the command's
+checks before any work (a device this machine lacks, an output path that cannot be written, a
+catalog without the task's assets: :class:`dualwarp.cli.options.UsageError`), is one line on
+stderr, ``dualwarp COMMAND: error: ...`` naming the option, the value and what is allowed, and exit
+status 2; ``-v`` adds the traceback of a refusal in the command's checks.
+
 Every command is quiet about Warp (:func:`dualwarp.warp_interop.quiet_warp`: no banner, no
 per-module load lines, no CUDA-driver warning on a CPU machine); ``-v``/``--verbose``, before or
 after the command's name, keeps Warp's output (and sets ``DUALWARP_VERBOSE=1`` for the processes
@@ -18,6 +25,7 @@ import importlib
 import os
 import re
 import sys
+import traceback
 
 # command name -> (module that registers it, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -41,7 +49,9 @@ def plain(doc: str | None) -> str:
 
 
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    from dualwarp.config import CommandParser
+
+    parser = CommandParser(
         prog="dualwarp", description="dualwarp: dual-gripper affordance at GPU scale"
     )
     parser.add_argument("-v", "--verbose", action="store_true", help=VERBOSE_HELP)
@@ -86,7 +96,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.verbose:
         os.environ[VERBOSE_ENV] = "1"  # the processes the command starts (torchrun ranks) too
     quiet_warp(verbose=args.verbose or None)
-    return int(args.func(args) or 0)
+    from dualwarp.cli.options import UsageError
+
+    try:
+        return int(args.func(args) or 0)
+    except UsageError as e:
+        if args.verbose:
+            traceback.print_exc()
+        print(f"dualwarp {args.command}: error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -14,14 +14,22 @@ import math
 import os
 import sys
 
-from dualwarp.cli.options import add_options, options_of
+from dualwarp.cli.options import (
+    UsageError,
+    add_device,
+    add_options,
+    add_seed,
+    build,
+    check_assets,
+    options_of,
+    output_type,
+)
+from dualwarp.cli.trials import SOURCE_SKIP
+from dualwarp.config import argument_type, bounds
 from dualwarp.tasks import task_names
 
-CPU_SIZES = {"pairs_per_round": 16, "points": 1024}
-"""Sizes of EngineSourceConfig that a collection on the CPU defaults to (CUDA: the dataclass's)."""
-
-_SOURCE_SKIP = ("min_pair_distance", "solo_direction_tolerance", "task_overrides")
-"""EngineSourceConfig fields without an option of their own (--solo-window sets the tolerance, in degrees)."""
+SOLO_WINDOW_BOUNDS = bounds(gt=0, le=180)
+"""``--solo-window`` [deg]: EngineSourceConfig.solo_direction_tolerance's bounds, in degrees."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -38,30 +46,20 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         ),
     )
     p.add_argument("--task", required=True, choices=task_names(), help="task to collect")
-    p.add_argument(
-        "--positives", required=True, type=int, metavar="N", help="positives DIR must hold at the end"
-    )
-    p.add_argument("--out", required=True, metavar="DIR", help="dataset directory (created or resumed)")
-    p.add_argument("--device", help="torch/Warp device, e.g. cuda:0 or cpu (default: CUDA when available; "
-                   "under torchrun cuda:LOCAL_RANK)")
-    p.add_argument(
-        "--seed", type=int, default=0, help="collection seed; round r uses a seed derived from (seed, r)"
-    )
-    p.add_argument(
-        "--keep-negatives",
-        type=float,
-        default=1.0,
-        metavar="P",
-        help="store each non-positive trial with probability P (all are counted; default 1)",
-    )
-    p.add_argument(
-        "--solo-window",
-        type=float,
-        metavar="DEG",
-        help="a solo replay did the task alone when its motion lies within DEG degrees of the pair's "
-        "(default: the task's own window, 30; the released code: 5)",
-    )
-    p.add_argument("--max-rounds", type=int, help="stop after this many rounds (exit status 1 if short)")
+    p.add_argument("--positives", required=True, type=argument_type(int, bounds(ge=1)), metavar="N",
+                   help="positives DIR must hold at the end (an int >= 1)")
+    p.add_argument("--out", required=True, type=output_type(directory=True), metavar="DIR",
+                   help="dataset directory (created or resumed)")
+    add_device(p, "torch/Warp device (under torchrun a bare cuda is cuda:LOCAL_RANK)")
+    add_seed(p, "collection seed; round r uses a seed derived from (seed, r)")
+    p.add_argument("--keep-negatives", type=argument_type(float, bounds(ge=0, le=1)), default=1.0,
+                   metavar="P", help="store each non-positive trial with probability P in [0, 1] (all are "
+                                     "counted; default 1)")
+    p.add_argument("--solo-window", type=argument_type(float, SOLO_WINDOW_BOUNDS), metavar="DEG",
+                   help="a solo replay did the task alone when its motion lies within DEG degrees of the "
+                        "pair's, in (0, 180] (default: the task's own window, 30; the released code: 5)")
+    p.add_argument("--max-rounds", type=argument_type(int, bounds(ge=1)),
+                   help="stop after this many rounds, an int >= 1 (exit status 1 if short)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
         "--sampler",
@@ -70,12 +68,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="how actions are chosen: random (the paper's sampler) or rl (PPO orientations over a "
         "single-gripper prior's contact points; trains or loads it under --rl-dir)",
     )
-    source = p.add_argument_group("random source (EngineSourceConfig)")
-    add_options(source, EngineSourceConfig, skip=_SOURCE_SKIP, defaults=dict.fromkeys(CPU_SIZES),
-                default_help={**{k: f"{getattr(EngineSourceConfig, k)}, on the CPU {v}"
-                                 for k, v in CPU_SIZES.items()},
-                              "image_size": f"{EngineSourceConfig.image_size} on every device, the CPU "
-                                            "too, where dualwarp trials takes 96"})
+    add_options(p.add_argument_group("random source (EngineSourceConfig)"), EngineSourceConfig,
+                skip=SOURCE_SKIP)
     add_rl_arguments(p)
     p.set_defaults(func=run)
     return p
@@ -111,24 +105,16 @@ def run(args: argparse.Namespace) -> int:
 
     rank, world, local = launch_rank()
     device = rank_device(args.device, local, world, cuda=torch.cuda.is_available())
-    sizes = options_of(args, EngineSourceConfig, skip=_SOURCE_SKIP)
-    for name, cpu in CPU_SIZES.items():
-        if sizes[name] is None:
-            sizes[name] = cpu if device.startswith("cpu") else getattr(EngineSourceConfig, name)
-    try:
-        config = EngineSourceConfig(
-            **sizes,
-            solo_direction_tolerance=None if args.solo_window is None else math.radians(args.solo_window),
-        )
-    except ValueError as e:
-        print(f"dualwarp collect: {e}", file=sys.stderr)
-        return 2
+    config = build(args, EngineSourceConfig, device=device, solo_direction_tolerance=(
+        None if args.solo_window is None else math.radians(args.solo_window)))
     if args.sampler == "rl" and world > 1:
-        raise SystemExit("dualwarp collect: --sampler rl trains one sampler under --rl-dir and is not "
-                         "supported under torchrun yet; collect with one process")
-    source = EngineRoundSource(args.task, config=config, device=device)
-    if args.sampler == "rl":
-        source = rl_source_from_args(source, args)
+        raise UsageError("--sampler rl trains one sampler under --rl-dir and is not supported under "
+                         "torchrun yet; collect with one process")
+    rl_config = rl_sampler_config(args, args.task) if args.sampler == "rl" else None
+    catalog = check_assets(args.task, config.split)
+    source = EngineRoundSource(args.task, config=config, catalog=catalog, device=device)
+    if rl_config is not None:
+        source = rl_source_from_args(source, args, rl_config)
     group = _join_launcher_group(world)
     try:
         summary = collect_sharded(
@@ -237,7 +223,8 @@ def add_rl_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     if any(a.dest == "rl_dir" for a in p._actions):
         return p  # already added (e.g. by ``dualwarp collect`` itself)
     g = p.add_argument_group("RL sampler (RLSamplerConfig)")
-    g.add_argument("--rl-dir", metavar="DIR", help="prior, policy and rsl-rl logs (default <out>.rl)")
+    g.add_argument("--rl-dir", metavar="DIR", type=output_type(directory=True),
+                   help="prior, policy and rsl-rl logs (default <out>.rl)")
     add_options(g, RLSamplerConfig, skip=("seed",), defaults=dict.fromkeys(NON_PICKING),
                 default_help={k: f"{getattr(RLSamplerConfig, k)} for picking-up, {v} otherwise"
                               for k, v in NON_PICKING.items()},
@@ -256,18 +243,22 @@ def rl_sampler_config(args: argparse.Namespace, task: str):
     for name, other in NON_PICKING.items():
         if values[name] is None:
             values[name] = getattr(RLSamplerConfig, name) if picking else other
-    return RLSamplerConfig(**values, seed=args.seed)
+    try:
+        return RLSamplerConfig(**values, seed=args.seed)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
 
 
-def rl_source_from_args(base, args: argparse.Namespace):
+def rl_source_from_args(base, args: argparse.Namespace, config=None):
     """Wrap ``base`` (an EngineRoundSource built from ``args``) as the RL source
-    (:class:`dualwarp.rl.collect.RLRoundSource`) of ``args``."""
-    import sys
+    (:class:`dualwarp.rl.collect.RLRoundSource`) of ``args`` (``config``: its
+    :func:`rl_sampler_config`, checked before any work)."""
     from pathlib import Path
 
     from dualwarp.rl.collect import default_rl_dir, prepare_sampler
 
     rl_dir = Path(args.rl_dir) if getattr(args, "rl_dir", None) else default_rl_dir(args.out)
     return prepare_sampler(
-        base, rl_dir, config=rl_sampler_config(args, base.task), log=lambda s: print(s, file=sys.stderr)
+        base, rl_dir, config=config or rl_sampler_config(args, base.task),
+        log=lambda s: print(s, file=sys.stderr)
     )

@@ -9,10 +9,9 @@ Example (the paper's protocol on the GPU)::
 from __future__ import annotations
 
 import argparse
-import sys
 
 from dualwarp.cli import plain
-from dualwarp.cli.options import add_options, options_of
+from dualwarp.cli.options import UsageError, add_device, add_options, build, check_assets, output_type
 from dualwarp.evaluation.methods import METHOD_NAMES
 from dualwarp.evaluation.protocol import EvaluationConfig
 from dualwarp.tasks import task_names
@@ -29,8 +28,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--where2act", help="M-Where2Act checkpoint file (for m-where2act)")
     p.add_argument("--perception", help="training run directory (for ours-no-ca)")
     p.add_argument("--adapted", help="adapted run directory (for ours)")
-    p.add_argument("--out", required=True, help="directory for results.{json,md,csv,png}")
-    p.add_argument("--device", default=None, help="cpu or cuda[:N] (default: cuda when available)")
+    p.add_argument("--out", required=True, type=output_type(directory=True),
+                   help="directory for results.{json,md,csv,png}")
+    add_device(p)
     p.add_argument("--no-records", action="store_true", help="do not append benchmark records")
     protocol = p.add_argument_group("protocol (EvaluationConfig)")
     add_options(protocol, EvaluationConfig, skip=("task_overrides",))
@@ -43,20 +43,17 @@ def run(args) -> int:
     from dualwarp.evaluation.protocol import evaluate
     from dualwarp.evaluation.report import markdown_table, write_results
     from dualwarp.models.checkpoint import CheckpointError
+    from dualwarp.runtime import default_device
 
-    device = args.device
-    if device is None:
-        import torch
-
-        device = "cuda" if torch.cuda.is_available() else "cpu"
+    device = args.device or default_device()
+    cfg = build(args, EvaluationConfig, device=device)
+    check_assets(args.task, cfg.splits, option="--splits")
     try:
         methods = build_methods([m.strip() for m in args.methods.split(",") if m.strip()],
                                 where2act=args.where2act, perception=args.perception, adapted=args.adapted,
                                 device=device)
-        cfg = EvaluationConfig(**options_of(args, EvaluationConfig, skip=("task_overrides",)))
     except (ValueError, CheckpointError) as e:
-        print(f"dualwarp evaluate: {e}", file=sys.stderr)
-        return 2
+        raise UsageError(str(e)) from None
     result = evaluate(args.task, methods, config=cfg, device=device)
     paths = write_results(result, args.out, records=not args.no_records)
     print(markdown_table(result))

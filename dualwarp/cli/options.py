@@ -1,11 +1,19 @@
 """Command-line options generated from dataclass fields, so that each default is stated once.
 
 :func:`add_options` adds ``--field-name`` for the fields of a settings dataclass: the field's type
-reads the text (:func:`dualwarp.config.convert`: ints, floats, ``none`` where None is allowed,
-comma-separated lists, JSON objects), its default is the field's and its help text the field's
-docstring, units included (``... [m]``), and the default. :func:`options_of` reads the
+reads the text (:func:`dualwarp.config.convert`: ints, finite floats, ``none`` where None is
+allowed, comma-separated lists, JSON objects) and its metadata bounds it (``bounds(ge=1)``: a value
+below is refused while parsing, before any work), its default is the field's (a field with
+``on_cpu`` metadata: chosen by device when the command runs, :func:`build`) and its help text the
+field's docstring, units included (``... [m]``), and the default. :func:`options_of` reads the
 values back as the dataclass's keyword arguments. :func:`add_config_options` lists every field of
 a nested configuration (``dualwarp pipeline``) as ``--stage.field VALUE`` with each preset's value.
+
+The options that no settings dataclass holds (paths, devices) come from here too:
+:func:`add_device` (checked against the devices this machine has), :func:`output_type` (a file or
+directory that can be written). A value that only the command can judge (a catalog without the
+assets the task needs, a task parameter) raises :class:`UsageError`, which ``dualwarp`` prints as
+one line with exit status 2 (the traceback behind ``-v``).
 """
 
 from __future__ import annotations
@@ -16,10 +24,79 @@ import json
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-from dualwarp.config import ConfigError, convert, field_help, hints, plain, type_name, unwrap_optional
+from dualwarp.config import (
+    argument_type,
+    bounds,
+    device_defaults,
+    device_type,
+    field_help,
+    hints,
+    plain,
+    type_name,
+    unwrap_optional,
+)
 
-__all__ = ["CONFIG_DEST", "add_config_options", "add_options", "build", "config_overrides", "options_of",
-           "show"]
+__all__ = ["CONFIG_DEST", "UsageError", "add_config_options", "add_device", "add_options", "add_seed",
+           "build", "check_assets", "config_overrides", "load_catalog", "options_of", "output_type", "show"]
+
+
+class UsageError(ValueError):
+    """A command-line value that the command refuses before any work: ``dualwarp`` prints the
+    message as one line, ``dualwarp COMMAND: error: MESSAGE``, and exits with status 2."""
+
+
+def add_device(parser, help_text: str = "torch/Warp device") -> None:
+    """Add ``--device`` (default None: CUDA when available, else the CPU), checked while parsing
+    against the devices this machine has (:func:`dualwarp.config.device_type`)."""
+    parser.add_argument("--device", type=device_type(), default=None, metavar="DEVICE",
+                        help=f"{help_text}: cpu, cuda or cuda:N (default: cuda when available, else cpu)")
+
+
+SEED_BOUNDS = bounds(ge=0)
+"""A seed is an int >= 0 (the seed mixer, :func:`dualwarp.runtime.mix_seed`, takes 63 bits)."""
+
+
+def add_seed(parser, help_text: str = "seed") -> None:
+    """Add ``--seed N`` (default 0, an int >= 0)."""
+    parser.add_argument("--seed", type=argument_type(int, SEED_BOUNDS), default=0, metavar="INT",
+                        help=f"{help_text} (default: 0)")
+
+
+def output_type(*, directory: bool):
+    """An ``argparse`` ``type`` of an output path (:func:`dualwarp.io.check_output`): a directory
+    (``directory``) or a file that exists as that kind or can be created; nothing is created."""
+    from dualwarp.io import check_output
+
+    def check(text: str) -> str:
+        check_output(text, directory=directory)
+        return text  # the path as given
+
+    return argument_type(str, check=check)
+
+
+def load_catalog(path=None):
+    """:meth:`dualwarp.scenes.catalog.Catalog.load` of ``--catalog`` (None: the default catalog);
+    :class:`UsageError` naming the file for a missing or malformed one."""
+    from dualwarp.scenes.catalog import Catalog
+
+    try:
+        return Catalog.load(path)
+    except (OSError, ValueError) as e:
+        raise UsageError(f"--catalog: {e}") from None
+
+
+def check_assets(task: str, splits, *, catalog=None, option: str = "--split"):
+    """The catalog (``catalog``: a path, None for the default) after checking that it has assets of
+    ``task`` in each of ``splits``; :class:`UsageError` naming the split and the catalog otherwise."""
+    cat = load_catalog(catalog)
+    for split in [splits] if isinstance(splits, str) else splits:
+        if not cat.assets(task, split):
+            cats = cat.categories(task)
+            wanted = cats["test"] if split == "test_categories" else cats["train"]
+            raise UsageError(f"{option} {split}: the catalog {cat.path} has no {split!r} assets for task "
+                             f"{task!r} (its categories there: {', '.join(wanted) or 'none'}); build them "
+                             "with `dualwarp scenes build`, or choose another split")
+    return cat
 
 CONFIG_DEST = "config:"
 """Prefix of the ``dest`` of the options of :func:`add_config_options` (the rest: the dotted field)."""
@@ -52,17 +129,6 @@ def _default(f: dataclasses.Field) -> Any:
 
 def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
-
-
-def _reader(hint: Any, f: dataclasses.Field, option: str):
-    def read(text: str) -> Any:
-        try:
-            return convert(text, hint, option, f)
-        except ConfigError as e:
-            raise argparse.ArgumentTypeError(f"{e.reason} (got {text!r})") from None
-
-    read.__name__ = type_name(hint)
-    return read
 
 
 def _metavar(hint: Any, f: dataclasses.Field) -> str:
@@ -99,7 +165,8 @@ def add_options(
     """Add an option for each field of dataclass ``cls`` (``dest``: the field name).
 
     A ``bool`` field is a switch: ``--name`` when it defaults to False, ``--no-name`` when it
-    defaults to True.
+    defaults to True. A field of ``on_cpu`` metadata defaults to None (its help: "DEFAULT; on the
+    CPU VALUE"), which :func:`build` replaces by the device's value.
 
     Args:
         parser: a parser or an argument group.
@@ -108,21 +175,26 @@ def add_options(
         skip: fields left out (set by the command in another way).
         defaults: values replacing fields' defaults (e.g. None where the command chooses by device).
         default_help: what such a default means, for the help text (instead of the value).
-        flags: option names other than ``--field-name`` (existing flags).
+        flags: option names other than ``--field-name`` (a name, or a tuple of names: the first
+            one shown, the others kept for old command lines).
     """
     defaults, default_help, flags = dict(defaults or {}), dict(default_help or {}), dict(flags or {})
     for f in _selected(cls, only, skip):
         hint = hints(cls)[f.name]
         default = defaults.get(f.name, _default(f))
         doc = field_help(cls, f.name)
+        names = flags.get(f.name)
+        names = (names,) if isinstance(names, str) else tuple(names or ())
         if hint is bool:
-            flag = flags.get(f.name) or _flag(("no_" if default else "") + f.name)
-            parser.add_argument(flag, dest=f.name, action="store_false" if default else "store_true",
+            names = names or (_flag(("no_" if default else "") + f.name),)
+            parser.add_argument(*names, dest=f.name, action="store_false" if default else "store_true",
                                 default=default, help=_help(f"Off: {doc} (default: on)" if default else doc))
             continue
-        flag = flags.get(f.name) or _flag(f.name)
+        names = names or (_flag(f.name),)
         shown = default_help.get(f.name) or show(default)
-        parser.add_argument(flag, dest=f.name, type=_reader(hint, f, flag), default=default,
+        if "cpu" in f.metadata and f.name not in defaults:
+            default, shown = None, f"{show(f.default)}; on the CPU {show(f.metadata['cpu'])}"
+        parser.add_argument(*names, dest=f.name, type=argument_type(hint, field=f), default=default,
                             metavar=_metavar(hint, f), help=_help(f"{doc} (default: {shown})"))
 
 
@@ -132,13 +204,27 @@ def options_of(args: argparse.Namespace, cls: type, *, only: Iterable[str] | Non
     return {f.name: getattr(args, f.name) for f in _selected(cls, only, skip) if hasattr(args, f.name)}
 
 
-def build(parser: argparse.ArgumentParser, args: argparse.Namespace, cls: type, **kwargs: Any) -> Any:
-    """The ``cls`` of :func:`add_options`'s options in ``args`` (``kwargs``: other fields), or
-    ``parser.error`` (exit status 2) with the message of its own checks."""
+def build(args: argparse.Namespace, cls: type, *, device: str | None = None,
+          parser: argparse.ArgumentParser | None = None, **kwargs: Any) -> Any:
+    """The ``cls`` of :func:`add_options`'s options in ``args`` (``kwargs``: other fields; ``device``:
+    the device that chooses the fields of ``on_cpu`` metadata left at None).
+
+    Raises:
+        UsageError: ``cls`` refuses the values (its own checks, e.g. of two fields together); with
+            ``parser``, ``parser.error`` with that message instead (exit status 2).
+    """
+    values = options_of(args, cls, skip=kwargs)
+    if device is not None:
+        values = device_defaults(cls, values, device)
     try:
-        return cls(**options_of(args, cls, skip=kwargs), **kwargs)
+        return cls(**values, **kwargs)
     except ValueError as e:
-        parser.error(str(e))
+        message = str(e)
+        for f in dataclasses.fields(cls):  # "EngineSourceConfig.points must ..." -> "--points must ..."
+            message = message.replace(f"{cls.__name__}.{f.name} ", f"{_flag(f.name)} ")
+        if parser is not None:
+            parser.error(message)
+        raise UsageError(message) from None
 
 
 def _subfields(cls: type) -> bool:

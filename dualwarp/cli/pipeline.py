@@ -67,7 +67,7 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 def _overrides(args) -> list[tuple[str, str, str]]:
     """(option as given, dotted key, value text) of every override, the field options first."""
-    out = [(f"--{key} {text}", key, text) for key, text in config_overrides(args).items()]
+    out = [(f"--{key.replace('_', '-')} {text}", key, text) for key, text in config_overrides(args).items()]
     for item in args.set or []:
         key, eq, text = item.partition("=")
         if not eq or not key:
@@ -88,14 +88,37 @@ def configure(args) -> PipelineConfig:
             cfg = override(cfg, key, text)
         except ConfigError as e:
             raise ConfigError(key, text, f"{option}: {e.reason}") from None
+    _check_train_categories(cfg)
+    if cfg.device is not None:
+        from dualwarp.runtime import check_device
+
+        try:
+            check_device(cfg.device)
+        except ValueError as e:
+            raise ConfigError("device", cfg.device, f"--device {cfg.device}: {e}") from None
     return cfg
+
+
+def _check_train_categories(cfg: PipelineConfig) -> None:
+    """ConfigError when ``scenes.categories`` names none of the task's train categories (the data
+    stage would find no train assets after the scenes stage has run)."""
+    from dualwarp.scenes.catalog import PAPER_TASK_SPLITS
+    from dualwarp.scenes.categories import category_slug
+
+    if cfg.scenes.categories is None:
+        return
+    train = PAPER_TASK_SPLITS[cfg.task]["train"]
+    if not any(category_slug(c) in train for c in cfg.scenes.categories):
+        shown = ",".join(cfg.scenes.categories)
+        raise ConfigError("scenes.categories", shown, f"scenes.categories {shown}: none is a train category "
+                          f"of {cfg.task} ({', '.join(train)}), so the data stage would find no train assets")
 
 
 def _run(args) -> int:
     try:
         cfg = configure(args)
     except ConfigError as e:
-        print(f"dualwarp pipeline: {e.reason}", file=sys.stderr)
+        print(f"dualwarp pipeline: error: {e.reason}", file=sys.stderr)
         return 2
     try:
         stages = STAGE_ORDER[: STAGE_ORDER.index(args.until) + 1] if args.until else None

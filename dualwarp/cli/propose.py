@@ -17,51 +17,105 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
+import warnings
+from dataclasses import dataclass, field
 
 from dualwarp.cli import plain
+from dualwarp.cli.options import UsageError, add_device, add_options, add_seed, build, output_type
+from dualwarp.config import bounds, on_cpu
 from dualwarp.io import write_atomic
+from dualwarp.sensing.scan import CPU_SCAN_POINTS, SCAN_POINTS
+
+
+@dataclass
+class ScanInput:
+    """How a scan file is brought to the networks (``dualwarp propose``, ``dualwarp viz affordance``)."""
+
+    points: int = field(default=SCAN_POINTS, metadata=bounds(ge=2) | on_cpu(CPU_SCAN_POINTS))
+    """Points the scan is farthest-point resampled to (at least the backbone's first level)."""
+    camera_yaw: float | None = None
+    """Yaw of the camera's horizontal forward axis about world z [rad] when the scan is in a z-up
+    world frame; none: the scan is in the camera-base orientation already."""
+
+
+def task_numbers(text: str) -> list[float]:
+    """``--task`` text as finite numbers (an ``argparse`` ``type``: refused while parsing)."""
+    try:
+        values = [float(v) for v in text.replace(" ", "").split(",") if v != ""]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers (got {text!r})") from None
+    if not values or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected finite comma-separated numbers, not NaN or inf "
+                                         f"(got {text!r})")
+    return values
+
+
+def add_scan_arguments(p: argparse.ArgumentParser) -> None:
+    """``--scan``, ``--task`` and :class:`ScanInput`'s options."""
+    p.add_argument("--scan", required=True, help="point cloud: .npy [N, 3] or [S, N, 3], or .ply")
+    p.add_argument("--task", required=True, type=task_numbers, metavar="L",
+                   help="task parameter l: comma-separated unit vector (pushing, toppling, picking-up) "
+                        "or an angle [rad] (rotating), in the scan's frame; finite numbers")
+    add_options(p, ScanInput)
 
 
 def register(subparsers) -> argparse.ArgumentParser:
     """Add the ``propose`` sub-command."""
+    from dualwarp.models.inference import ProposalConfig
+
     p = subparsers.add_parser("propose", help="propose a dual-gripper action pair for a point-cloud file",
                               description=plain(__doc__.split("\n\n")[0]))
     p.add_argument("--checkpoint", required=True, help="training run directory (holds <stage>/last.pt)")
-    p.add_argument("--scan", required=True, help="point cloud: .npy [N, 3] or [S, N, 3], or .ply")
-    p.add_argument("--task", required=True,
-                   help="task parameter l: comma-separated unit vector (pushing, toppling, picking-up) "
-                        "or an angle [rad] (rotating), in the scan's frame")
-    p.add_argument("--camera-yaw", type=float, default=None,
-                   help="yaw [rad] of the camera's horizontal forward axis when the scan is in a world frame")
-    p.add_argument("--points", type=int, default=8192, help="points after resampling (default 8192)")
-    p.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
+    add_scan_arguments(p)
+    add_device(p, "torch device")
     p.add_argument("--backend", choices=("warp", "torch"), default=None, help="point-op backend override")
-    p.add_argument("--seed", type=int, default=0, help="sampling seed")
-    p.add_argument("--first-proposals", type=int, default=100, help="P1 proposals a first point")
-    p.add_argument("--second-proposals", type=int, default=100, help="P2 proposals a second point")
-    p.add_argument("--out", default=None, help="also write the result as JSON to this file")
+    add_seed(p, "sampling seed")
+    add_options(p.add_argument_group("sampling (ProposalConfig)"), ProposalConfig)
+    p.add_argument("--out", type=output_type(directory=False), default=None,
+                   help="also write the result as JSON to this file")
     p.set_defaults(func=run)
     return p
 
 
-def parse_task(text: str, task_dim: int, task_name: str) -> list[float]:
-    """Parse ``--task`` into ``task_dim`` numbers (unit-normalised for vector tasks)."""
-    try:
-        values = [float(v) for v in text.replace(" ", "").split(",") if v != ""]
-    except ValueError:
-        raise ValueError(f"--task {text!r}: expected comma-separated numbers") from None
+def parse_task(values: list[float], task_dim: int, task_name: str) -> list[float]:
+    """``--task``'s numbers (:func:`task_numbers`) as ``task_dim`` numbers of the checkpoint's task
+    (unit-normalised for vector tasks); :class:`UsageError` naming what the task takes otherwise."""
+    shown = ",".join(f"{v:g}" for v in values)
     if len(values) != task_dim:
         kind = "an angle [rad]" if task_dim == 1 else f"a {task_dim}-vector"
-        raise ValueError(f"--task {text!r}: the checkpoint is for {task_name!r}, which takes {kind}, "
+        raise UsageError(f"--task {shown}: the checkpoint is for {task_name!r}, which takes {kind}, "
                          f"got {len(values)} number(s)")
     if task_dim == 3:
         norm = sum(v * v for v in values) ** 0.5
         if norm < 1e-9:
-            raise ValueError(f"--task {text!r}: a direction must be non-zero")
+            raise UsageError(f"--task {shown}: a direction must be non-zero")
         values = [v / norm for v in values]
     return values
+
+
+def load_inputs(args: argparse.Namespace, nets):
+    """(scan [S, N, 3], task numbers, ScanInput) of ``args`` for networks ``nets``, checked:
+    :class:`UsageError` for a bad scan file, task parameter or point count."""
+    from dualwarp.models.inference import ScanError, load_scan
+
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", UserWarning)
+            scan = load_scan(args.scan)
+    except ScanError as e:
+        raise UsageError(f"--scan: {e}") from None
+    for w in caught:
+        print(f"dualwarp {args.command}: warning: {w.message}", file=sys.stderr)
+    task = parse_task(args.task, nets.config.task_dim, nets.config.task)
+    scan_input = build(args, ScanInput, device=str(next(nets.parameters()).device))
+    first = nets.config.backbone.npoints[0]
+    if scan_input.points < first:
+        raise UsageError(f"--points {scan_input.points}: the backbone's first level takes {first} points; "
+                         f"allowed: {first} or more")
+    return scan, task, scan_input
 
 
 PROPOSAL_ROWS = (("p1", "p1_index"), ("R1",), ("p2", "p2_index"), ("R2",), ("score", "first_score"))
@@ -111,35 +165,29 @@ def run(args: argparse.Namespace) -> int:
     from dualwarp.models.checkpoint import CheckpointError
     from dualwarp.models.inference import (
         ProposalConfig,
-        ScanError,
         load_perception,
-        load_scan,
         prepare_scans,
         propose,
         task_to_camera_base,
     )
     from dualwarp.rotation import rotation_from_6d
+    from dualwarp.runtime import default_device
 
-    device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    device = torch.device(args.device or default_device())
+    cfg = build(args, ProposalConfig)
     try:
         nets = load_perception(args.checkpoint, device=device, backend=args.backend)
-        scan = load_scan(args.scan)
-        task = parse_task(args.task, nets.config.task_dim, nets.config.task)
-        if args.points < nets.config.backbone.npoints[0]:
-            raise ValueError(f"--points {args.points} is below the backbone's first level "
-                             f"({nets.config.backbone.npoints[0]} points)")
-    except (CheckpointError, ScanError, ValueError) as e:
-        print(f"dualwarp propose: error: {e}", file=sys.stderr)
-        return 2
+    except CheckpointError as e:
+        raise UsageError(f"--checkpoint: {e}") from None
+    scan, task, scan_input = load_inputs(args, nets)
     backend = nets.config.backbone.backend
     pts = torch.from_numpy(scan).to(device)
-    if pts.shape[1] < args.points:
-        print(f"dualwarp propose: note: {pts.shape[1]} points a scan, fewer than --points {args.points}; "
-              "points are repeated", file=sys.stderr)
-    prep = prepare_scans(pts, num_points=args.points, camera_yaw=args.camera_yaw, backend=backend)
-    l_cb = task_to_camera_base(torch.tensor(task, device=device), nets.config.task, args.camera_yaw)
+    if pts.shape[1] < scan_input.points:
+        print(f"dualwarp propose: note: {pts.shape[1]} points a scan, fewer than --points "
+              f"{scan_input.points}; points are repeated", file=sys.stderr)
+    prep = prepare_scans(pts, num_points=scan_input.points, camera_yaw=scan_input.camera_yaw, backend=backend)
+    l_cb = task_to_camera_base(torch.tensor(task, device=device), nets.config.task, scan_input.camera_yaw)
     gen = torch.Generator(device=device).manual_seed(args.seed)
-    cfg = ProposalConfig(first_proposals=args.first_proposals, second_proposals=args.second_proposals)
     out = propose(nets, prep.pcs, l_cb, config=cfg, generator=gen)
     p1, p2 = prep.points_to_input(out.p1), prep.points_to_input(out.p2)
     r1 = prep.rotations_to_input(rotation_from_6d(out.rot1))
@@ -151,7 +199,8 @@ def run(args: argparse.Namespace) -> int:
         "task": task,
         "checkpoint": os.fspath(args.checkpoint),
         "scan": os.fspath(args.scan),
-        "frame": "world (camera yaw given)" if args.camera_yaw is not None else "camera-base (as given)",
+        "frame": ("world (camera yaw given)" if scan_input.camera_yaw is not None
+                  else "camera-base (as given)"),
         "proposals": [
             {
                 "p1": short_floats(p1[i].tolist()), "p1_index": int(src1[i]),
@@ -172,16 +221,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Standalone entry (``python -m dualwarp.cli.propose ...``) until the top-level CLI lists it."""
-    parser = argparse.ArgumentParser(prog="dualwarp")
-    sub = parser.add_subparsers(dest="command", required=True)
-    register(sub)
-    args = parser.parse_args(argv)
-    return int(args.func(args) or 0)
+    """``dualwarp propose ARGV`` (``python -m dualwarp.cli.propose ...`` and the thin scripts): the top-level
+    command line's parsing and one-line errors."""
+    from dualwarp.cli import main as dualwarp_main
+
+    return dualwarp_main(["propose", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":
-    from dualwarp.warp_interop import quiet_warp
-
-    quiet_warp()  # DUALWARP_VERBOSE=1 keeps Warp's banner and module lines
     sys.exit(main())

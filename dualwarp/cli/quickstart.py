@@ -40,7 +40,7 @@ def main(args: argparse.Namespace) -> int:
     from dualwarp.scenes.catalog import build_default
 
     t0 = time.perf_counter()
-    catalog = build_default()
+    catalog = build_default(args.catalog)
     print(f"scenes: {len(catalog.entries)} assets rebuilt in {time.perf_counter() - t0:.1f} s")
     shard, seconds, device = run_batch(args)
     print_summary(shard, seconds, args.task, device)

@@ -1,11 +1,60 @@
-"""``dualwarp scenes {build,list,import,show,gallery}``."""
+"""``dualwarp scenes {build,list,import,show,check,gallery}``."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+
+from dualwarp.cli.options import (
+    UsageError,
+    add_device,
+    add_options,
+    add_seed,
+    load_catalog,
+    options_of,
+    output_type,
+)
+from dualwarp.config import argument_type, bounds, choices
+
+
+@dataclass
+class DropTest:
+    """The drop test of ``dualwarp scenes check`` and of an import: each asset falls onto the ground
+    in the trial solver and must come to rest upright."""
+
+    seconds: float = field(default=2.0, metadata=bounds(gt=0, le=60))
+    """Simulated time [s]."""
+    drop: float = field(default=0.03, metadata=bounds(ge=0, le=1))
+    """Drop height [m] of the lowest point above the ground."""
+
+
+@dataclass
+class ImportOptions:
+    """How ``dualwarp scenes import`` makes an asset of a mesh (the keywords of
+    :func:`dualwarp.scenes.importers.import_asset`)."""
+
+    category: str | None = None
+    """Category slug or title (none: imported)."""
+    size: float | None = field(default=None, metadata=bounds(gt=0, le=10))
+    """Target largest extent [m] (none: keep the file's units as metres)."""
+    name: str | None = None
+    """Asset name (none: from the file name)."""
+    split: str = field(default="train", metadata=choices("train", "test"))
+    """Shape split."""
+    mass: float | None = field(default=None, metadata=bounds(gt=0))
+    """Mass [kg] (none: the density times the volume of the scaled geometry; not with --density)."""
+    density: float | None = field(default=None, metadata=bounds(gt=0))
+    """Density [kg/m^3] the mass is derived with (none: the category's typical density, that of its
+    procedural instances; their median for a category of your own; not with --mass)."""
+    mu: float | None = field(default=None, metadata=bounds(ge=0))
+    """Friction coefficient (none: the category's)."""
+    up: str | None = field(default=None, metadata=choices(None, "z", "y"))
+    """The file's up axis (none: y for glTF, else z)."""
+    repair: bool = False
+    """Accept non-watertight meshes (closed by CoACD)."""
 
 COLLISION_COLOURS = [
     (0.90, 0.30, 0.25),
@@ -19,6 +68,8 @@ COLLISION_COLOURS = [
 
 def register(subparsers) -> None:
     """Add the ``scenes`` command and its subcommands."""
+    from dualwarp.scenes.catalog import DEFAULT_COUNT
+
     parser = subparsers.add_parser("scenes", help="build, list, import and show object assets")
     parser.set_defaults(func=lambda args: parser.print_help() or 0)
     sub = parser.add_subparsers(dest="scenes_command", metavar="SUBCOMMAND")
@@ -35,7 +86,8 @@ def register(subparsers) -> None:
         return p
 
     p = add("build", "regenerate the default procedural assets and the catalog (deterministic)", _build)
-    p.add_argument("--count", type=int, default=None, help="instances per category (default 12)")
+    p.add_argument("--count", type=argument_type(int, bounds(ge=1)), default=DEFAULT_COUNT,
+                   help=f"instances per category, an int >= 1 (default {DEFAULT_COUNT})")
     p.add_argument(
         "--category", action="append", default=None, help="rebuild only this category (repeatable)"
     )
@@ -49,62 +101,46 @@ def register(subparsers) -> None:
         "import", "import a mesh file (OBJ/STL/PLY/GLB) or a PartNet-Mobility folder as an asset", _import
     )
     p.add_argument("path", type=Path, help="mesh file, or folder with mobility.urdf")
-    p.add_argument("--category", default=None, help="category slug or title (default: imported)")
-    p.add_argument(
-        "--size", type=float, default=None, help="target largest extent [m] (default: keep units as m)"
-    )
-    p.add_argument("--name", default=None, help="asset name (default: from the file name)")
-    p.add_argument("--split", default="train", choices=["train", "test"], help="shape split (default train)")
-    weight = p.add_mutually_exclusive_group()
-    weight.add_argument(
-        "--mass", type=float, default=None,
-        help="mass [kg] (default: the density times the volume of the scaled geometry)",
-    )
-    weight.add_argument(
-        "--density", type=float, default=None, metavar="KG_PER_M3",
-        help="density [kg/m^3] the mass is derived with (default: the category's typical density, "
-             "that of its procedural instances; their median for a category of your own)",
-    )
+    add_options(p, ImportOptions)
     p.add_argument(
         "--task-split", action="append", type=task_split, default=[], dest="task_splits",
         metavar="TASK=train|test",
         help="add the category to TASK's train or test categories in the catalog (repeatable); a "
              "category no task lists is never collected, trained or evaluated on",
     )
-    p.add_argument("--mu", type=float, default=None, help="friction coefficient (default: the category's)")
-    p.add_argument(
-        "--up", choices=["z", "y"], default=None, help="the file's up axis (default: y for glTF, else z)"
-    )
-    p.add_argument("--repair", action="store_true", help="accept non-watertight meshes (closed by CoACD)")
+    p.add_argument("--no-settle-check", dest="settle_check", action="store_false",
+                   help="skip the drop test of the new asset (default: it is dropped as `dualwarp scenes "
+                        "check` does, and a failure is reported)")
+    add_device(p, "Warp device of the drop test")
 
     p = add("show", "write a rerun recording (.rrd) or a PNG of one asset", _show)
     p.add_argument("name", help="asset name (see `dualwarp scenes list --assets`)")
-    p.add_argument("--out", type=Path, default=None, help="output file (default: NAME.rrd or NAME.png)")
+    p.add_argument("--out", type=output_type(directory=False), default=None,
+                   help="output file (default: NAME.rrd or NAME.png)")
     p.add_argument("--png", action="store_true", help="write a PNG instead of a rerun recording")
 
     p = add(
         "check",
-        "drop every asset onto the ground in the trial solver and report any that do not rest",
+        "drop every asset onto the ground in the trial solver and report any that does not come to rest "
+        "upright, saying what was measured",
         _check,
     )
-    p.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0 (default: Warp's default)")
-    p.add_argument("--seconds", type=float, default=2.0, help="simulated time [s] (default 2)")
-    p.add_argument("--drop", type=float, default=0.03, help="drop height [m] (default 0.03)")
+    add_device(p, "Warp device")
+    add_options(p, DropTest)
 
     p = add("gallery", "render one instance per category into a PNG", _gallery)
-    p.add_argument(
-        "--out", type=Path, default=Path("docs/gallery.png"), help="output PNG (default docs/gallery.png)"
-    )
-    p.add_argument("--seed", type=int, default=0, help="which instance of each category (default 0)")
+    p.add_argument("--out", type=output_type(directory=False), default=Path("docs/gallery.png"),
+                   help="output PNG (default docs/gallery.png)")
+    add_seed(p, "which instance of each category")
 
 
 def _build(args) -> int:
-    from dualwarp.scenes.catalog import DEFAULT_COUNT, build_default
+    from dualwarp.scenes.catalog import build_default
 
     start = time.perf_counter()
     catalog = build_default(
         args.catalog,
-        count=args.count or DEFAULT_COUNT,
+        count=args.count,
         categories=args.category,
         progress=sys.stderr.isatty(),
     )
@@ -173,9 +209,8 @@ def format_assets(catalog) -> str:
 
 
 def _list(args) -> int:
-    from dualwarp.scenes.catalog import Catalog
 
-    catalog = Catalog.load(args.catalog)
+    catalog = load_catalog(args.catalog)
     print(format_assets(catalog) if args.assets else format_list(catalog))
     return 0
 
@@ -220,30 +255,42 @@ def _import(args) -> int:
 
     from dualwarp.scenes.importers import MeshImportError, import_asset
 
+    settings = options_of(args, ImportOptions)
+    if settings["mass"] is not None and settings["density"] is not None:
+        raise UsageError(f"--mass {settings['mass']:g} and --density {settings['density']:g}: give one of "
+                         "them")
     try:
+        splits = task_splits_of(args.task_splits)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", UserWarning)
-            result = import_asset(
-                args.path,
-                catalog=args.catalog,
-                category=args.category,
-                name=args.name,
-                size=args.size,
-                split=args.split,
-                mass=args.mass,
-                density=args.density,
-                mu=args.mu,
-                up=args.up,
-                repair=args.repair,
-                task_splits=task_splits_of(args.task_splits),
-            )
+            result = import_asset(args.path, catalog=args.catalog, task_splits=splits, **settings)
     except (MeshImportError, ValueError, FileNotFoundError) as exc:
-        print(f"dualwarp scenes import: error: {exc}", file=sys.stderr)
-        return 2
+        raise UsageError(str(exc)) from None
     for w in caught:
         print(f"dualwarp scenes import: warning: {w.message}", file=sys.stderr)
     print(import_line(result))
+    if args.settle_check:
+        line = settle_line(result.entry, DropTest(), device=args.device)
+        print(line, file=sys.stdout if line.startswith("drop test: rests") else sys.stderr)
     return 0
+
+
+def settle_line(entry, test: DropTest, *, device: str | None = None) -> str:
+    """The drop test of one catalog ``entry`` (:func:`dualwarp.sim.settle.settle_assets`) as one line:
+    ``drop test: rests upright ...`` or ``dualwarp scenes import: warning: drop test: ...`` saying what
+    was measured."""
+    import numpy as np
+
+    from dualwarp.sim.settle import settle_assets
+
+    report = settle_assets([entry.path], names=[entry.name], drop=test.drop, seconds=test.seconds,
+                           device=device)
+    failures = report.failures()
+    if failures:
+        return (f"dualwarp scenes import: warning: drop test ({test.drop:g} m, {test.seconds:g} s): "
+                f"{failures[0]}; trials start it upright, so its trials may be invalid")
+    return (f"drop test: rests upright after a {test.drop:g} m drop and {test.seconds:g} s (|v| "
+            f"{report.speed[0]:.4f} m/s, tilt {np.degrees(report.tilt[0]):.2f} deg)")
 
 
 def write_rrd(path_usda: Path, out: Path, *, name: str) -> Path:
@@ -280,21 +327,18 @@ def write_rrd(path_usda: Path, out: Path, *, name: str) -> Path:
 
 
 def _show(args) -> int:
-    from dualwarp.scenes.catalog import Catalog
     from dualwarp.scenes.render import render_assets
 
-    catalog = Catalog.load(args.catalog)
+    catalog = load_catalog(args.catalog)
     try:
         entry = catalog.entry(args.name)
     except KeyError as exc:
-        print(f"dualwarp scenes show: error: {exc.args[0]} (`dualwarp scenes list --assets` lists the names)",
-              file=sys.stderr)
-        return 2
+        raise UsageError(f"{exc.args[0]} (`dualwarp scenes list --assets` lists the names)") from None
     if args.png:
-        out = args.out or Path(f"{entry.name}.png")
+        out = Path(args.out or f"{entry.name}.png")
         render_assets([entry.path], out, titles=[f"{entry.name} ({entry.category})"], tile=5.0)
     else:
-        out = write_rrd(entry.path, args.out or Path(f"{entry.name}.rrd"), name=entry.name)
+        out = write_rrd(entry.path, Path(args.out or f"{entry.name}.rrd"), name=entry.name)
     print(f"wrote {out}")
     return 0
 
@@ -302,26 +346,26 @@ def _show(args) -> int:
 def _check(args) -> int:
     import numpy as np
 
-    from dualwarp.scenes.catalog import Catalog
     from dualwarp.sim.settle import settle_assets
 
-    entries = Catalog.load(args.catalog).entries
+    test = DropTest(**options_of(args, DropTest))
+    entries = load_catalog(args.catalog).entries
     start = time.perf_counter()
     report = settle_assets(
         [e.path for e in entries],
         names=[e.name for e in entries],
-        drop=args.drop,
-        seconds=args.seconds,
+        drop=test.drop,
+        seconds=test.seconds,
         device=args.device,
     )
     failures = report.failures()
     print(
-        f"{len(entries)} assets, {args.seconds:g} s simulated in {time.perf_counter() - start:.1f} s: "
+        f"{len(entries)} assets, {test.seconds:g} s simulated in {time.perf_counter() - start:.1f} s: "
         f"max |v| {report.speed.max():.4f} m/s, max |w| {report.spin.max():.4f} rad/s, deepest point "
         f"{report.lowest.min() * 1e3:.2f} mm, max tilt {np.degrees(report.tilt.max()):.2f} deg"
     )
     for line in failures:
-        print("  NOT AT REST:", line)
+        print("  does not rest upright:", line)
     return 1 if failures else 0
 
 
@@ -340,15 +384,13 @@ def gallery_entries(catalog, seed: int = 0) -> list:
 
 
 def _gallery(args) -> int:
-    from dualwarp.scenes.catalog import Catalog
     from dualwarp.scenes.categories import CATEGORIES
     from dualwarp.scenes.render import render_assets
 
-    catalog = Catalog.load(args.catalog)
+    catalog = load_catalog(args.catalog)
     entries = gallery_entries(catalog, args.seed)
     if not entries:
-        print("dualwarp scenes gallery: error: the catalog has no procedural assets", file=sys.stderr)
-        return 2
+        raise UsageError(f"--catalog {catalog.path}: the catalog has no procedural assets")
     titles = [CATEGORIES[e.category].title for e in entries]
     out = render_assets([e.path for e in entries], args.out, titles=titles, columns=5, tile=2.6)
     print(f"wrote {out}")
@@ -356,15 +398,12 @@ def _gallery(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run ``scenes`` directly (``python -m dualwarp.cli.scenes ...``)."""
-    parser = argparse.ArgumentParser(prog="dualwarp")
-    register(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(["scenes", *(sys.argv[1:] if argv is None else argv)])
-    return int(args.func(args) or 0)
+    """``dualwarp scenes ARGV`` (``python -m dualwarp.cli.scenes ...`` and the thin scripts): the top-level
+    command line's parsing and one-line errors."""
+    from dualwarp.cli import main as dualwarp_main
+
+    return dualwarp_main(["scenes", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":
-    from dualwarp.warp_interop import quiet_warp
-
-    quiet_warp()  # DUALWARP_VERBOSE=1 keeps Warp's banner and module lines
     sys.exit(main())

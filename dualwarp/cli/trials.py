@@ -10,26 +10,32 @@ from __future__ import annotations
 import argparse
 import time
 from collections import Counter
+from pathlib import Path
 
 from dualwarp.cli import plain
+from dualwarp.cli.options import add_device, add_options, add_seed, build, check_assets
 from dualwarp.sim.kernels import INVALID_REASONS
 from dualwarp.tasks import task_names
 
+SOURCE_SKIP = ("min_pair_distance", "solo_direction_tolerance", "task_overrides")
+"""EngineSourceConfig fields without an option of their own (``dualwarp collect --solo-window`` sets
+the tolerance, in degrees; the RL sampler's ``--min-pair-distance`` is the contact distance)."""
 
-def add_batch_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--task", default="pushing", choices=task_names())
-    parser.add_argument(
-        "--trials", type=int, default=None, help="trials in the batch (default 8 CPU, 4096 CUDA)"
-    )
-    parser.add_argument(
-        "--points", type=int, default=None, help="scan points after FPS (default 512 CPU, 8192 CUDA)"
-    )
-    parser.add_argument(
-        "--image-size", type=int, default=None, help="camera pixels a side (default 96 CPU, 448 CUDA)"
-    )
-    parser.add_argument("--split", default="train", help="catalog split: train, test_shapes, test_categories")
-    parser.add_argument("--device", default=None, help="torch/Warp device (default: CUDA when available)")
-    parser.add_argument("--seed", type=int, default=0)
+
+def add_batch_arguments(parser: argparse.ArgumentParser, *, trials: int | None = None) -> None:
+    """The options of a batch of random trials: ``--task``, ``--device``, ``--seed``, ``--catalog`` and
+    the fields of :class:`dualwarp.trials.collect.EngineSourceConfig` (its defaults, chosen by
+    device where a field says so; ``--trials`` is ``pairs_per_round``, ``trials`` its default here)."""
+    from dualwarp.trials.collect import EngineSourceConfig
+
+    parser.add_argument("--task", default="pushing", choices=task_names(), help="task (default: pushing)")
+    add_device(parser)
+    add_seed(parser, "seed of the round (objects, cameras, interactions)")
+    parser.add_argument("--catalog", type=Path, default=None,
+                        help="catalog file (default: the repo's scenes/catalog.json)")
+    add_options(parser.add_argument_group("trial batch (EngineSourceConfig)"), EngineSourceConfig,
+                skip=SOURCE_SKIP, flags={"pairs_per_round": ("--trials", "--pairs-per-round")},
+                defaults=None if trials is None else {"pairs_per_round": trials})
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -41,24 +47,24 @@ def register(subparsers) -> argparse.ArgumentParser:
     return parser
 
 
-def run_batch(args: argparse.Namespace):
-    """Run one round of ``args.trials`` random trials; returns (ShardData, seconds, device)."""
-    import torch
-
+def batch_source(args: argparse.Namespace):
+    """The :class:`dualwarp.trials.collect.EngineRoundSource` of :func:`add_batch_arguments`'s options,
+    after checking them (the catalog has the split's assets): :class:`UsageError` otherwise."""
+    from dualwarp.runtime import default_device
     from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig
 
-    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
-    cpu = device.startswith("cpu")
-    config = EngineSourceConfig(
-        pairs_per_round=args.trials or (8 if cpu else 4096),
-        points=args.points or (512 if cpu else 8192),
-        image_size=args.image_size or (96 if cpu else 448),
-        split=args.split,
-    )
+    device = args.device or default_device()
+    catalog = check_assets(args.task, args.split, catalog=args.catalog)
+    config = build(args, EngineSourceConfig, device=device)
+    return EngineRoundSource(args.task, config=config, catalog=catalog, device=device)
+
+
+def run_batch(args: argparse.Namespace):
+    """Run one round of ``args.trials`` random trials; returns (ShardData, seconds, device)."""
     t0 = time.perf_counter()
-    source = EngineRoundSource(args.task, config=config, device=device)
+    source = batch_source(args)
     shard = source.run_round(0, seed=args.seed).cpu()
-    return shard, time.perf_counter() - t0, device
+    return shard, time.perf_counter() - t0, str(source.scenes.device)
 
 
 def print_summary(shard, seconds: float, task: str, device: str) -> None:

@@ -15,14 +15,43 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import dataclass, field
 
 from dualwarp.cli import plain
+from dualwarp.cli.options import UsageError, add_device, add_options, add_seed, build, output_type
+from dualwarp.config import bounds, field_type
 from dualwarp.tasks import task_names
 from dualwarp.viz.output import RerunMissing, add_output_arguments
 
 
+@dataclass
+class Recording:
+    """What ``dualwarp viz rollout`` records of its batch."""
+
+    record: int | None = field(default=None, metadata=bounds(ge=1))
+    """Record only the first N trials (none: every trial of the batch)."""
+    stride: int = field(default=10, metadata=bounds(ge=1))
+    """Record every this many simulation steps."""
+    solo: bool = False
+    """Also record the solo-replay worlds."""
+
+    def recorder(self, trials: int):
+        """A :class:`dualwarp.viz.recorder.RolloutRecorder` of the first trials of a batch of ``trials``."""
+        from dualwarp.viz.recorder import RolloutRecorder
+
+        return RolloutRecorder(range(min(trials, self.record or trials)), stride=self.stride, solo=self.solo)
+
+
+ROLLOUT_TRIALS = 4
+"""Trials of ``dualwarp viz rollout``'s batch (a recording of a few)."""
+
+
 def register(subparsers) -> argparse.ArgumentParser:
     """Add the ``viz`` command with its ``rollout`` and ``affordance`` sub-commands."""
+    from dualwarp.cli.propose import add_scan_arguments
+    from dualwarp.cli.trials import add_batch_arguments
+    from dualwarp.models.inference import ProposalConfig
+
     p = subparsers.add_parser(
         "viz",
         help="write rerun recordings of rollouts, scans and affordance heatmaps",
@@ -31,18 +60,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="viz_command", metavar="VIEW", required=True)
 
     r = sub.add_parser("rollout", help="run a random trial batch and record it")
-    r.add_argument("--task", default="pushing", choices=task_names())
-    r.add_argument(
-        "--trials", type=int, default=4, help="trials B in the batch (all recorded unless --record)"
-    )
-    r.add_argument("--record", type=int, default=None, help="record only the first N trials")
-    r.add_argument("--stride", type=int, default=10, help="record every N simulation steps")
-    r.add_argument("--solo", action="store_true", help="also record the solo-replay worlds")
-    r.add_argument("--device", default=None, help="warp/torch device (default cuda if present, else cpu)")
-    r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--points", type=int, default=2048, help="points a scan")
-    r.add_argument("--image-size", type=int, default=224, help="camera image size [pixels]")
-    r.add_argument("--split", default="train")
+    add_batch_arguments(r, trials=ROLLOUT_TRIALS)
+    add_options(r.add_argument_group("recording"), Recording)
     r.add_argument(
         "--policy",
         choices=("random", "heuristic"),
@@ -50,9 +69,11 @@ def register(subparsers) -> argparse.ArgumentParser:
         help="random: a collection round (random cameras, scans and interactions); heuristic: the "
         "task's heuristic baseline from ground-truth pose and extents (no scan)",
     )
-    r.add_argument("--save-scan", default=None, help="write trial 0's cloud (camera-base, .npy)")
+    r.add_argument("--save-scan", type=output_type(directory=False), default=None,
+                   help="write trial 0's cloud (camera-base, .npy)")
     r.add_argument(
         "--png",
+        type=output_type(directory=False),
         default=None,
         help="also render frames of one pair world (the first successful valid one, else the first "
         "valid one, else trial 0) to this PNG (matplotlib)",
@@ -64,55 +85,31 @@ def register(subparsers) -> argparse.ArgumentParser:
     src = a.add_mutually_exclusive_group(required=True)
     src.add_argument("--checkpoint", help="training run directory (holds <stage>/last.pt)")
     src.add_argument("--untrained", action="store_true", help="randomly initialised networks (labelled so)")
-    a.add_argument("--net-task", default="pushing", help="task of --untrained networks")
-    a.add_argument("--scan", required=True, help="point cloud: .npy [N, 3] (first of [S, N, 3]) or .ply")
-    a.add_argument("--task", required=True, help="task parameter l (comma-separated vector, or angle [rad])")
-    a.add_argument(
-        "--camera-yaw", type=float, default=None, help="camera yaw [rad] if the scan is in a world frame"
-    )
-    a.add_argument("--points", type=int, default=2048, help="points after resampling")
-    a.add_argument("--proposals", type=int, default=20, help="P1 / P2 proposals a point")
-    a.add_argument("--device", default=None)
-    a.add_argument("--seed", type=int, default=0)
-    a.add_argument("--png", default=None, help="also render the maps to this PNG (matplotlib)")
+    a.add_argument("--net-task", default="pushing", choices=task_names(), help="task of --untrained networks")
+    add_scan_arguments(a)
+    a.add_argument("--proposals", type=field_type(ProposalConfig, "first_proposals"), default=20,
+                   help="P1 / P2 proposals a point (an int >= 1; default 20)")
+    add_device(a, "torch device")
+    add_seed(a, "seed of the untrained networks and of the proposals")
+    a.add_argument("--png", type=output_type(directory=False), default=None,
+                   help="also render the maps to this PNG (matplotlib)")
     add_output_arguments(a, default_out="heatmaps.rrd")
     a.set_defaults(func=run_affordance)
     return p
 
 
-def _fail(msg: str) -> int:
-    print(f"dualwarp viz: error: {msg}", file=sys.stderr)
-    return 2
-
-
-def record_random_round(
-    task: str,
-    trials: int,
-    *,
-    record: int | None = None,
-    stride: int = 10,
-    solo: bool = False,
-    device: str | None = None,
-    seed: int = 0,
-    points: int = 2048,
-    image_size: int = 224,
-    split: str = "train",
-):
-    """Run one random collection round with a recorder attached.
+def record_random_round(source, recording: Recording, seed: int = 0):
+    """Run one random collection round of ``source`` (an :class:`EngineRoundSource`) with a recorder
+    attached.
 
     Returns:
-        (source, recorder, data): the :class:`EngineRoundSource`, the :class:`RolloutRecorder`
-        holding the round, and the round's :class:`ShardData`.
+        (recorder, data): the :class:`RolloutRecorder` holding the round, and the round's
+        :class:`ShardData`.
     """
-    from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig
-    from dualwarp.viz.recorder import RolloutRecorder
-
-    cfg = EngineSourceConfig(pairs_per_round=trials, points=points, image_size=image_size, split=split)
-    source = EngineRoundSource(task, config=cfg, device=device)
-    rec = RolloutRecorder(range(min(trials, record or trials)), stride=stride, solo=solo)
+    rec = recording.recorder(source.cfg.pairs_per_round)
     source.engine.set_recorder(rec)
     data = source.run_round(0, seed).cpu()
-    return source, rec, data
+    return rec, data
 
 
 def pick_world(rnd) -> int:
@@ -126,35 +123,21 @@ def pick_world(rnd) -> int:
     return 0
 
 
-def record_heuristic_round(
-    trials: int,
-    *,
-    task: str = "pushing",
-    record: int | None = None,
-    stride: int = 10,
-    solo: bool = False,
-    device: str | None = None,
-    seed: int = 0,
-    split: str = "train",
-):
-    """Run one batch of ``task``'s heuristic baseline (random objects and task parameters), recorded.
+def record_heuristic_round(task: str, entries, trials: int, recording: Recording, *,
+                           device: str | None = None, seed: int = 0):
+    """Run one batch of ``task``'s heuristic baseline on catalog ``entries`` (random objects and task
+    parameters), recorded.
 
     Returns:
-        (entries, engine, recorder): the catalog entries (asset index order), the engine, and the
-        :class:`RolloutRecorder` holding the round.
+        (engine, recorder): the engine and the :class:`RolloutRecorder` holding the round.
     """
     import torch
 
     from dualwarp.baselines.heuristic import heuristic_actions
-    from dualwarp.scenes.catalog import Catalog
     from dualwarp.sim.engine import TrialActions, TrialEngine
     from dualwarp.tasks import get_task
-    from dualwarp.viz.recorder import RolloutRecorder
 
-    entries = list(Catalog.load().assets(task, split))
-    if not entries:
-        raise ValueError(f"catalog has no {split!r} {task} assets: run `dualwarp scenes build` first")
-    rec = RolloutRecorder(range(min(trials, record or trials)), stride=stride, solo=solo)
+    rec = recording.recorder(trials)
     engine = TrialEngine(
         [e.path for e in entries], task=task, trial_count=trials, device=device, recorder=rec
     )
@@ -166,7 +149,7 @@ def record_heuristic_round(
     pose = engine.reset(index.to(dev))
     p1, R1, p2, R2 = heuristic_actions(task, pose, extents[index.to(dev)], task_world)
     engine.run(TrialActions(task_world, p1, R1, p2, R2))
-    return entries, engine, rec
+    return engine, rec
 
 
 def trial_line(trial: int, outcome: dict, reason_text) -> str:
@@ -186,50 +169,30 @@ def trial_line(trial: int, outcome: dict, reason_text) -> str:
 
 def run_rollout(args: argparse.Namespace) -> int:
     """``dualwarp viz rollout``."""
-    if args.trials < 1 or args.stride < 1 or (args.record is not None and args.record < 1):
-        return _fail(
-            f"--trials, --stride and --record must be >= 1, got {args.trials}, {args.stride}, {args.record}"
-        )
+    from dualwarp.cli.options import check_assets
+    from dualwarp.cli.trials import batch_source
+
+    recording = build(args, Recording)
+    if args.policy == "heuristic" and args.save_scan:
+        raise UsageError("--save-scan: --policy heuristic takes no scan")
     try:
         from dualwarp.viz.output import close_recording, recording_from_args
 
         rec_stream = recording_from_args("dualwarp_rollout", args)
     except (RerunMissing, ValueError) as e:
-        return _fail(str(e))
+        raise UsageError(str(e)) from None
     import numpy as np
 
     from dualwarp.viz.rollout import invalid_reason_text, log_rollout, meshes_for_engine, rollout_blueprint
 
     data = None
     if args.policy == "heuristic":
-        if args.save_scan:
-            return _fail("--policy heuristic takes no scan (--save-scan)")
-        try:
-            entries, engine, recorder = record_heuristic_round(
-                args.trials,
-                task=args.task,
-                record=args.record,
-                stride=args.stride,
-                solo=args.solo,
-                device=args.device,
-                seed=args.seed,
-                split=args.split,
-            )
-        except ValueError as e:
-            return _fail(str(e))
+        entries = check_assets(args.task, args.split, catalog=args.catalog).assets(args.task, args.split)
+        engine, recorder = record_heuristic_round(args.task, entries, args.pairs_per_round, recording,
+                                                  device=args.device, seed=args.seed)
     else:
-        source, recorder, data = record_random_round(
-            args.task,
-            args.trials,
-            record=args.record,
-            stride=args.stride,
-            solo=args.solo,
-            device=args.device,
-            seed=args.seed,
-            points=args.points,
-            image_size=args.image_size,
-            split=args.split,
-        )
+        source = batch_source(args)
+        recorder, data = record_random_round(source, recording, args.seed)
         entries, engine = source.entries, source.engine
     rnd = recorder.rounds[-1]
     meshes = meshes_for_engine([e.path for e in entries])
@@ -237,7 +200,8 @@ def run_rollout(args: argparse.Namespace) -> int:
     rec_stream.send_blueprint(rollout_blueprint(paths))
     close_recording(rec_stream)
     print(
-        f"recorded {len(paths)} worlds x {recorder.frame_count} frames (stride {args.stride}) of {args.task}"
+        f"recorded {len(paths)} worlds x {recorder.frame_count} frames (stride {recording.stride}) of "
+        f"{args.task}"
     )
     for i in (i for i, role in enumerate(rnd.roles) if role == "pair"):
         o = {k: v[i].item() for k, v in rnd.outcome.items() if v[i].dim() == 0}
@@ -263,48 +227,45 @@ def run_affordance(args: argparse.Namespace) -> int:
     """``dualwarp viz affordance``."""
     import torch
 
-    from dualwarp.cli.propose import parse_task
+    from dualwarp.cli.propose import load_inputs
     from dualwarp.models.checkpoint import CheckpointError
     from dualwarp.models.inference import (
         ProposalConfig,
-        ScanError,
         load_perception,
-        load_scan,
         prepare_scans,
         task_to_camera_base,
     )
     from dualwarp.models.networks import NetworkConfig, PerceptionNetworks
+    from dualwarp.runtime import default_device
 
-    device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
-    try:
-        if args.checkpoint:
+    device = torch.device(args.device or default_device())
+    if args.checkpoint:
+        try:
             nets = load_perception(args.checkpoint, device=device)
-            label = f"trained networks ({args.checkpoint})"
-        else:
-            torch.manual_seed(args.seed)
-            nets = PerceptionNetworks(NetworkConfig(task=args.net_task)).to(device).eval()
-            label = "UNTRAINED networks (random initialisation)"
-        scan = load_scan(args.scan)[:1]
-        task = parse_task(args.task, nets.config.task_dim, nets.config.task)
-        if args.points < nets.config.backbone.npoints[0]:
-            raise ValueError(
-                f"--points {args.points} is below the backbone's first level "
-                f"({nets.config.backbone.npoints[0]} points)"
-            )
+        except CheckpointError as e:
+            raise UsageError(f"--checkpoint: {e}") from None
+        label = f"trained networks ({args.checkpoint})"
+    else:
+        torch.manual_seed(args.seed)
+        nets = PerceptionNetworks(NetworkConfig(task=args.net_task)).to(device).eval()
+        label = "UNTRAINED networks (random initialisation)"
+    scan, task, scan_input = load_inputs(args, nets)
+    scan = scan[:1]
+    try:
         from dualwarp.viz.output import close_recording, recording_from_args
 
         rec_stream = recording_from_args("dualwarp_affordance", args)
-    except (CheckpointError, ScanError, ValueError, RerunMissing) as e:
-        return _fail(str(e))
+    except (RerunMissing, ValueError) as e:
+        raise UsageError(str(e)) from None
     from dualwarp.viz.perception import log_perception_snapshot
 
     prep = prepare_scans(
         torch.from_numpy(scan).to(device),
-        num_points=args.points,
-        camera_yaw=args.camera_yaw,
+        num_points=scan_input.points,
+        camera_yaw=scan_input.camera_yaw,
         backend=nets.config.backbone.backend,
     )
-    l_cb = task_to_camera_base(torch.tensor(task, device=device), nets.config.task, args.camera_yaw)
+    l_cb = task_to_camera_base(torch.tensor(task, device=device), nets.config.task, scan_input.camera_yaw)
     gen = torch.Generator(device=device).manual_seed(args.seed)
     cfg = ProposalConfig(first_proposals=args.proposals, second_proposals=args.proposals)
     maps = log_perception_snapshot(rec_stream, nets, prep.pcs[0], l_cb, proposal_config=cfg, generator=gen)
@@ -324,11 +285,12 @@ def run_affordance(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the thin scripts under ``viz/``: ``main(["rollout", ...])``."""
-    parser = argparse.ArgumentParser(prog="dualwarp")
-    register(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(["viz", *(sys.argv[1:] if argv is None else argv)])
-    return int(args.func(args) or 0)
+    """``dualwarp viz ARGV`` (``python -m dualwarp.cli.viz ...`` and the thin scripts): the top-level
+    command line's parsing and one-line errors."""
+    from dualwarp.cli import main as dualwarp_main
+
+    return dualwarp_main(["viz", *(sys.argv[1:] if argv is None else argv)])
 
 
-__all__ = ["main", "record_random_round", "register", "run_affordance", "run_rollout"]
+__all__ = ["Recording", "main", "record_heuristic_round", "record_random_round", "register", "run_affordance",
+           "run_rollout"]

@@ -13,6 +13,7 @@ Evaluation uses the task's default (evaluation) thresholds, e.g. picking-up's 10
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -21,8 +22,10 @@ import numpy as np
 import torch
 
 from dualwarp.baselines.common import check_actions
-from dualwarp.config import fields_of
+from dualwarp.config import bounds, check_bounds, fields_of, on_cpu
 from dualwarp.runtime import mix_seed, synchronize
+from dualwarp.scenes.catalog import SPLITS as CATALOG_SPLITS
+from dualwarp.sensing.scan import CPU_SCAN_POINTS, SCAN_POINTS
 from dualwarp.tasks import TaskConfig, get_task
 
 SPLITS = ("test_shapes", "test_categories")
@@ -36,17 +39,17 @@ __all__ = ["SPLITS", "Configurations", "EvaluationConfig", "EvaluationResult", "
 class EvaluationConfig:
     """Sizes of an evaluation (defaults: the paper's protocol)."""
 
-    configurations: int = 500
+    configurations: int = field(default=500, metadata=bounds(ge=1))
     """Seeded configurations per split."""
-    trials: int = 3
+    trials: int = field(default=3, metadata=bounds(ge=1))
     """Proposals executed per configuration and method."""
-    batch: int = 500
+    batch: int = field(default=500, metadata=bounds(ge=1))
     """Configurations simulated together (engine worlds: one per configuration)."""
-    points: int = 8192
+    points: int = field(default=SCAN_POINTS, metadata=bounds(ge=2) | on_cpu(CPU_SCAN_POINTS))
     """Points a scan after farthest-point sampling."""
-    image_size: int = 448
+    image_size: int = field(default=448, metadata=bounds(ge=1))
     """Camera image width = height [pixels]."""
-    object_yaw_range: float = 0.0
+    object_yaw_range: float = field(default=0.0, metadata=bounds(ge=0, le=math.pi))
     """Objects start with a yaw uniform in [-range, range] [rad] (released protocol: 0)."""
     seed: int = 0
     """Seed of the configurations and of the methods' proposal randomness."""
@@ -56,10 +59,12 @@ class EvaluationConfig:
     """Fields of :class:`dualwarp.tasks.TaskConfig` to override."""
 
     def __post_init__(self):
-        for name in ("configurations", "trials", "batch", "points", "image_size"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"EvaluationConfig.{name} must be >= 1, got {getattr(self, name)}")
+        check_bounds(self)
         self.splits = tuple(self.splits)
+        unknown = [s for s in self.splits if s not in CATALOG_SPLITS]
+        if unknown or not self.splits:
+            raise ValueError(f"EvaluationConfig.splits must be some of {', '.join(CATALOG_SPLITS)}, got "
+                             f"{','.join(self.splits) or 'none'}")
 
 
 @dataclass

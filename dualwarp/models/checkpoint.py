@@ -17,7 +17,8 @@ checkpoint is a dict (:func:`checkpoint_payload` builds one) with
   ``done`` (whether the writer finished), ``rng`` (torch generator states, for exact resumption, or
   None), ``saved_at``;
 * any further keys of the kind (e.g. a stage's ``steps_per_epoch``, ``dataset_size`` and ``val``,
-  ``last_losses``, a multi-process run's ``world_size`` and ``rng_ranks``).
+  ``last_losses``, ``log_window``: the terms summed since the last log line and their step count,
+  a multi-process run's ``world_size``, ``rng_ranks`` and ``log_window_ranks``).
 
 Files are written to a temporary file in the same directory, fsynced and moved into place with
 ``os.replace``, so a crash never leaves a half-written checkpoint under the real name. They are
@@ -119,9 +120,12 @@ def load_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device
         data = torch.load(path, map_location=map_location, weights_only=True)
     except (RuntimeError, EOFError, OSError, ValueError, pickle.UnpicklingError, zipfile.BadZipFile,
             AttributeError, ImportError, IndexError, KeyError, UnicodeDecodeError) as e:
+        # torch's own text may advise weights_only=False: wrong here, a checkpoint needs no code to load
+        said = str(e).splitlines()[0] if str(e) else ""
+        said = "" if "weights_only" in str(e) or "Weights only" in said else f": {said}"
         raise CheckpointError(
-            f"{path}: not a readable checkpoint (truncated, corrupt, or not written by torch.save): "
-            f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+            f"{path}: not a dualwarp checkpoint: torch cannot read it as one (truncated, corrupt, or "
+            f"another kind of file; {type(e).__name__}{said})"
         ) from e
     if not isinstance(data, dict) or "format" not in data:
         raise CheckpointError(

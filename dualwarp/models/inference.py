@@ -21,12 +21,14 @@ one index structure of each chunk's clouds (:meth:`PerceptionNetworks.geometry`)
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+import warnings
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from dualwarp.config import bounds, check_bounds
 from dualwarp.models.checkpoint import CheckpointError, load_checkpoint, stage_checkpoint_path
 from dualwarp.models.networks import NetworkConfig, PerceptionNetworks
 from dualwarp.models.pointnet2 import gather_points
@@ -41,31 +43,25 @@ SCAN_SUFFIXES = (".npy", ".ply")
 class ProposalConfig:
     """Sampling sizes of :func:`propose` (defaults: the released evaluation script's)."""
 
-    first_points: int = 10
+    first_points: int = field(default=10, metadata=bounds(ge=1))
     """Contact points p1 drawn from A1's top points."""
-    first_proposals: int = 100
+    first_proposals: int = field(default=100, metadata=bounds(ge=1))
     """P1 orientations proposed at each p1."""
-    first_actions: int = 10
+    first_actions: int = field(default=10, metadata=bounds(ge=1))
     """First-gripper actions u1 kept (drawn from C1's top ratings)."""
-    second_points: int = 10
+    second_points: int = field(default=10, metadata=bounds(ge=1))
     """Contact points p2 drawn from A2's top points, per u1."""
-    second_proposals: int = 100
+    second_proposals: int = field(default=100, metadata=bounds(ge=1))
     """P2 orientations proposed at each p2."""
-    affordance_top_fraction: float = 0.1
+    affordance_top_fraction: float = field(default=0.1, metadata=bounds(gt=0, le=1))
     """Fraction of the points, ranked by an affordance network, that contact points are drawn from."""
-    critic_top_fraction: float = 0.01
+    critic_top_fraction: float = field(default=0.01, metadata=bounds(gt=0, le=1))
     """Fraction of the candidates, ranked by a critic, that actions are drawn from (at least one)."""
-    scans_per_chunk: int = 16
+    scans_per_chunk: int = field(default=16, metadata=bounds(ge=1))
     """Scans processed together (bounds memory: A2 scores first_actions x N points a scan)."""
 
     def __post_init__(self):
-        for name in ("first_points", "first_proposals", "first_actions", "second_points", "second_proposals",
-                     "scans_per_chunk"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"ProposalConfig.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("affordance_top_fraction", "critic_top_fraction"):
-            if not 0.0 < getattr(self, name) <= 1.0:
-                raise ValueError(f"ProposalConfig.{name} must be in (0, 1], got {getattr(self, name)}")
+        check_bounds(self)
 
 
 @dataclass
@@ -273,7 +269,18 @@ def load_scan(path: str | os.PathLike) -> np.ndarray:
         raise ScanError(f"{path}: expected at least 3 points a cloud, got shape {list(pts.shape)}")
     if not np.isfinite(pts).all():
         raise ScanError(f"{path}: the scan holds non-finite coordinates")
+    extent = (pts.max(axis=1) - pts.min(axis=1)).max(axis=1)  # [S]: the largest side of each box [m]
+    flat = np.flatnonzero(extent < DEGENERATE_EXTENT)
+    if flat.size:
+        first = int(flat[0])
+        warnings.warn(f"{path}: scan {first} is degenerate: its points span {float(extent[first]):.3g} m "
+                      f"(all at one place, e.g. all zeros; {flat.size} of {len(extent)} scans so); a "
+                      "proposal on it is meaningless", UserWarning, stacklevel=2)
     return pts.astype(np.float32)
+
+
+DEGENERATE_EXTENT = 1e-4
+"""A scan whose points span less than this [m] on every axis is degenerate (:func:`load_scan` warns)."""
 
 
 @dataclass

@@ -231,6 +231,10 @@ class TrainLoop:
         self.log: RunLog | NoLog = NoLog()
         self.last: dict[str, torch.Tensor] = {}
         self._wrapped: dict[str, nn.Module] | None = None
+        self._sums: dict[str, torch.Tensor] = {}
+        self._window = 0
+        """The terms summed over the steps since the last log line, and how many steps: saved with a
+        checkpoint, so that a resumed run's first log line averages the same steps as a straight run's."""
 
     def resume(self, ckpt: Mapping) -> None:
         """Continue from a checkpoint :meth:`save` wrote: module, optimizer and scheduler states,
@@ -246,6 +250,12 @@ class TrainLoop:
         rng = ckpt["rng_ranks"][self.rank] if self.world > 1 else ckpt.get("rng")
         if rng is not None:
             set_rng_state(rng, self.device)
+        window = (ckpt.get("log_window_ranks") or [None] * self.world)[self.rank] if self.world > 1 \
+            else ckpt.get("log_window")
+        window = window or {"sums": {}, "count": 0}
+        self._sums = {k: torch.tensor(v, dtype=torch.float32, device=self.device)
+                      for k, v in window["sums"].items()}
+        self._window = int(window["count"])
         self.resumed = dict(ckpt)
 
     def check_world(self, ckpt: Mapping) -> None:
@@ -290,10 +300,12 @@ class TrainLoop:
         if spec is None:
             return
         rng = rng_state(self.device)
-        rng_ranks = None
+        window = {"sums": {k: float(v) for k, v in self._sums.items()}, "count": self._window}
+        rng_ranks = window_ranks = None
         if self.world > 1:
-            rng_ranks = [None] * self.world
-            torch.distributed.all_gather_object(rng_ranks, rng)
+            gathered = [None] * self.world
+            torch.distributed.all_gather_object(gathered, (rng, window))
+            rng_ranks, window_ranks = [g[0] for g in gathered], [g[1] for g in gathered]
         if not self.main:
             return
         # the last step's terms (those of the checkpoint resumed from, when this call ran none)
@@ -304,9 +316,10 @@ class TrainLoop:
             networks={n: m.state_dict() for n, m in self.modules.items()},
             optimizer=self.optimizer.state_dict(),
             scheduler=self.scheduler.state_dict() if self.scheduler is not None else None,
-            step=self.step, done=done, rng=rng, last_losses=last,
+            step=self.step, done=done, rng=rng, last_losses=last, log_window=window,
             **(spec.extra() if spec.extra is not None else {}),
-            **({"world_size": self.world, "rng_ranks": rng_ranks} if self.world > 1 else {}),
+            **({"world_size": self.world, "rng_ranks": rng_ranks, "log_window_ranks": window_ranks}
+               if self.world > 1 else {}),
         ))
 
     def run(
@@ -361,8 +374,6 @@ class TrainLoop:
         self.log = (RunLog(Path(log_dir), tensorboard=tensorboard, fresh=self.resumed is None)
                     if log_dir is not None and self.main else NoLog())
         self.wrap()
-        sums: dict[str, torch.Tensor] = {}
-        window = 0
         train: dict[str, float] = {}
         bar = tqdm(total=total, initial=start, desc=desc, disable=not (progress and self.main),
                    dynamic_ncols=True)
@@ -378,12 +389,12 @@ class TrainLoop:
                 bar.update(1)
                 if log_every:
                     for k, v in self.last.items():
-                        sums[k] = sums[k] + v if k in sums else v
-                    window += 1
+                        self._sums[k] = self._sums[k] + v if k in self._sums else v
+                    self._window += 1
                     if self.step % log_every == 0 or self.step == total:
-                        train = self._log_window(sums, window)
+                        train = self._log_window(self._sums, self._window)
                         bar.set_postfix({k: f"{v:.4g}" for k, v in train.items() if k != "lr"}, refresh=False)
-                        sums, window = {}, 0
+                        self._sums, self._window = {}, 0
                 if after_step is not None:
                     after_step(self)
                 if (every and self.step % every == 0) or (save_at is not None and save_at(self.step)):

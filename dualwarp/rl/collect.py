@@ -30,7 +30,7 @@ from pathlib import Path
 
 import torch
 
-from dualwarp.config import check_choices, choices
+from dualwarp.config import bounds, check_bounds, check_choices, choices
 from dualwarp.data.store import ShardData
 from dualwarp.io import write_atomic
 from dualwarp.models.pointnet2 import PointNet2Config
@@ -62,18 +62,18 @@ class RLSamplerConfig:
     prior: str = field(default="learned", metadata=choices("learned", "geometric"))
     """Contact-point prior: ``"learned"`` (single-gripper Where2Act-style, picking-up only) or
     ``"geometric"`` (point height)."""
-    top_fraction: float = 0.1
+    top_fraction: float = field(default=0.1, metadata=bounds(gt=0, le=1))
     """Share of the scan's points (best prior scores) the contact points are drawn from."""
-    min_distance: float = 0.25
+    min_distance: float = field(default=0.25, metadata=bounds(ge=0))
     """Smallest distance between the two contact points [m] (relaxed to the farthest candidate on
     objects smaller than that)."""
-    prior_rounds: int = 4
+    prior_rounds: int = field(default=4, metadata=bounds(ge=1))
     """Rounds of single-gripper trials the learned prior is trained on (B trials each)."""
-    prior_critic_epochs: int = 5
+    prior_critic_epochs: int = field(default=5, metadata=bounds(ge=1))
     """Critic epochs of the learned prior."""
-    prior_affordance_epochs: int = 5
+    prior_affordance_epochs: int = field(default=5, metadata=bounds(ge=1))
     """Affordance epochs of the learned prior."""
-    ppo_iterations: int = 100
+    ppo_iterations: int = field(default=100, metadata=bounds(ge=1))
     """PPO iterations (one batch of B trials each) when no policy is found."""
     stochastic: bool = False
     """Collect with actions sampled from the policy's Gaussian (True) or take its mean (False, the
@@ -89,12 +89,7 @@ class RLSamplerConfig:
 
     def __post_init__(self):
         check_choices(self)
-        if not 0.0 < self.top_fraction <= 1.0:
-            raise ValueError(f"RLSamplerConfig.top_fraction must lie in (0, 1], got {self.top_fraction}")
-        if self.min_distance < 0.0 or self.prior_rounds < 1 or self.ppo_iterations < 1:
-            raise ValueError(
-                f"RLSamplerConfig: need min_distance >= 0, prior_rounds >= 1, ppo_iterations >= 1: {self}"
-            )
+        check_bounds(self)
 
 
 def _sha256(path: Path) -> str:

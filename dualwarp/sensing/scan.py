@@ -38,7 +38,15 @@ from dualwarp.sensing.camera import Cameras
 from dualwarp.sensing.pointops import farthest_point_sample, index_points
 from dualwarp.warp_interop import check_tensor, ensure_warp, launch_scope, vec3_array
 
+SCAN_POINTS = 8192
+"""Points a scan is farthest-point sampled to (the paper's): every command's default on CUDA."""
+CPU_SCAN_POINTS = 1024
+"""Points a scan is farthest-point sampled to on the CPU: every command's default there (the default
+backbone's first level, :class:`dualwarp.models.pointnet2.PointNet2Config`, takes 1024)."""
+
 __all__ = [
+    "CPU_SCAN_POINTS",
+    "SCAN_POINTS",
     "DEFAULT_NPOINT_CPU",
     "DEFAULT_NPOINT_CUDA",
     "Cloud",

@@ -34,29 +34,47 @@ class SettleReport:
     finite: np.ndarray
     """Whether position and velocity are finite, shape [N]."""
 
-    def failures(
+    def problems(
         self,
+        i: int,
         *,
         max_speed: float = 0.01,
         max_spin: float = 0.05,
         max_penetration: float = 0.005,
         max_tilt: float = np.radians(3.0),
     ) -> list[str]:
-        """One line per asset that moves, spins, penetrates, hovers, tips over or went non-finite."""
+        """What is wrong with asset ``i`` at the end of the drop, each with the value measured and the
+        limit: still moving, spinning, sunk into or hovering above the ground, resting tilted (at
+        rest, but not upright: the trials start it upright), non-finite; empty when it rests upright."""
+        if not self.finite[i]:
+            return ["its position or velocity went non-finite (the solver blew up)"]
+        out = []
+        if self.speed[i] >= max_speed:
+            out.append(f"still moving at {self.speed[i]:.4f} m/s (limit {max_speed:g})")
+        if self.spin[i] >= max_spin:
+            out.append(f"still spinning at {self.spin[i]:.4f} rad/s (limit {max_spin:g})")
+        low = self.lowest[i] * 1e3
+        if abs(self.lowest[i]) >= max_penetration:
+            where = "sunk into" if low < 0 else "hovering above"
+            out.append(f"{where} the ground by {abs(low):.2f} mm (limit {max_penetration * 1e3:g})")
+        if self.tilt[i] >= max_tilt:
+            still = not out
+            why = ": it settles on another face" if still else ""
+            out.append(f"{'at rest but ' if still else ''}tilted {np.degrees(self.tilt[i]):.2f} deg from "
+                       f"upright (limit {np.degrees(max_tilt):g}){why}")
+        return out
+
+    def failures(self, **limits: float) -> list[str]:
+        """One line per asset that does not rest upright: its name, what is wrong (:meth:`problems`,
+        ``limits`` its keyword arguments) and every value measured."""
         lines = []
         for i, name in enumerate(self.names):
-            bad = (
-                not self.finite[i]
-                or self.speed[i] >= max_speed
-                or self.spin[i] >= max_spin
-                or abs(self.lowest[i]) >= max_penetration
-                or self.tilt[i] >= max_tilt
-            )
+            bad = self.problems(i, **limits)
             if bad:
                 lines.append(
-                    f"{name}: |v| {self.speed[i]:.4f} m/s, |w| {self.spin[i]:.4f} rad/s, lowest point "
-                    f"{self.lowest[i] * 1e3:.2f} mm, tilt {np.degrees(self.tilt[i]):.2f} deg"
-                    + ("" if self.finite[i] else ", NOT FINITE")
+                    f"{name}: {'; '.join(bad)} (measured |v| {self.speed[i]:.4f} m/s, |w| "
+                    f"{self.spin[i]:.4f} rad/s, lowest point {self.lowest[i] * 1e3:.2f} mm, tilt "
+                    f"{np.degrees(self.tilt[i]):.2f} deg)"
                 )
         return lines
 

@@ -28,7 +28,7 @@ from typing import Any, Protocol
 import torch
 from tqdm import tqdm
 
-from dualwarp.config import check_choices, choices, fields_of
+from dualwarp.config import bounds, check_bounds, check_choices, choices, fields_of, on_cpu
 from dualwarp.data.parts import PARTS_NAME, is_sharded, part_name, part_positives, prepare_sharded
 from dualwarp.data.store import (
     ROUND_STRIDE,
@@ -39,6 +39,8 @@ from dualwarp.data.store import (
 )
 from dualwarp.rotation import rotation_to_6d
 from dualwarp.runtime import mix_seed
+from dualwarp.scenes.catalog import SPLITS
+from dualwarp.sensing.scan import CPU_SCAN_POINTS, SCAN_POINTS
 from dualwarp.tasks import TaskConfig, get_task
 
 
@@ -454,17 +456,17 @@ def round_shard(
 class EngineSourceConfig:
     """Settings of :class:`EngineRoundSource` (everything that decides which trials are run)."""
 
-    pairs_per_round: int = 1024
+    pairs_per_round: int = field(default=1024, metadata=bounds(ge=1) | on_cpu(16))
     """Trials per round B (the engine simulates 3 B worlds: the pair and the two solo replays)."""
-    points: int = 8192
+    points: int = field(default=SCAN_POINTS, metadata=bounds(ge=2) | on_cpu(CPU_SCAN_POINTS))
     """Points per scan after farthest-point sampling N."""
-    split: str = "train"
+    split: str = field(default="train", metadata=choices(*SPLITS))
     """Catalog split the objects come from."""
-    image_size: int = 448
+    image_size: int = field(default=448, metadata=bounds(ge=1))
     """Camera image width = height [pixels] (the released code: 448)."""
-    min_pair_distance: float = 0.0
+    min_pair_distance: float = field(default=0.0, metadata=bounds(ge=0))
     """Smallest distance between the two contact points [m] (the released code: distinct points)."""
-    object_yaw_range: float = 0.0
+    object_yaw_range: float = field(default=0.0, metadata=bounds(ge=0, le=math.pi))
     """Objects start with a yaw uniform in [-range, range] [rad] (the released code: 0, canonical
     pose, the camera in the front half)."""
     task_labels: str = field(default="hindsight", metadata=choices("hindsight", "drawn"))
@@ -473,7 +475,7 @@ class EngineSourceConfig:
     toppling: the tilt direction; picking-up: the displacement direction), and the pair and both
     solo replays are judged against that label. ``"drawn"``: the parameter drawn before the trial
     is kept (the trial must then achieve it)."""
-    spawn_retries: int = 4
+    spawn_retries: int = field(default=4, metadata=bounds(ge=0))
     """Redraw the interaction of a trial whose grippers would spawn in contact up to this many
     times before simulating it (one collision pass each, no stepping); 0 keeps the first draw
     (the trial is then stored invalid, as the released code does). Retried trials are still
@@ -485,10 +487,10 @@ class EngineSourceConfig:
     ``solo_check_trials`` trials; their outcome replaces the first. Failed pairs then carry no solo
     verdict (solo1 = solo2 = False), which is all a negative needs. Far fewer world-steps a
     positive where pairs rarely succeed (pushing: about 4 % of pairs)."""
-    solo_check_trials: int | None = None
+    solo_check_trials: int | None = field(default=None, metadata=bounds(ge=1))
     """Trials of the second engine with ``solo_replays="pair_successes"`` (None: B / 8, at least
     1); more successful pairs than that are checked in several batches."""
-    solo_direction_tolerance: float | None = None
+    solo_direction_tolerance: float | None = field(default=None, metadata=bounds(gt=0, le=math.pi))
     """With hindsight labels: a solo replay counts as doing the task alone when its motion lies
     within this angle [rad] of the pair's (pushing, toppling, picking-up). None: the task's own
     ``direction_tolerance`` (30 deg; 45 deg for picking-up), which calls more solos successful and
@@ -499,21 +501,8 @@ class EngineSourceConfig:
     = 3 deg, the released code's collection threshold; 10 deg is for evaluation)."""
 
     def __post_init__(self):
-        if self.pairs_per_round < 1 or self.points < 2:
-            raise ValueError(f"EngineSourceConfig: need pairs_per_round >= 1 and points >= 2, got "
-                             f"{self.pairs_per_round} and {self.points}")
-        if self.image_size < 1:
-            raise ValueError(f"EngineSourceConfig.image_size must be >= 1, got {self.image_size}")
+        check_bounds(self)
         check_choices(self)
-        if self.spawn_retries < 0:
-            raise ValueError(f"EngineSourceConfig.spawn_retries must be >= 0, got {self.spawn_retries}")
-        if self.solo_check_trials is not None and self.solo_check_trials < 1:
-            raise ValueError(f"EngineSourceConfig.solo_check_trials must be >= 1 or None, got "
-                             f"{self.solo_check_trials}")
-        tolerance = self.solo_direction_tolerance
-        if tolerance is not None and not 0.0 < float(tolerance) <= math.pi:
-            raise ValueError(f"EngineSourceConfig.solo_direction_tolerance must lie in (0, pi] rad, "
-                             f"got {tolerance}")
 
 
 ADDED_SOURCE_SETTINGS = {"solo_replays": "all", "solo_check_trials": None, "solo_direction_tolerance": None}

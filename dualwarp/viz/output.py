@@ -10,6 +10,9 @@ import argparse
 import os
 from pathlib import Path
 
+from dualwarp.config import argument_type
+from dualwarp.io import check_output
+
 
 class RerunMissing(ImportError):
     """rerun-sdk is not installed."""
@@ -38,9 +41,18 @@ def mesh3d(mesh, rgba) -> object:
                      albedo_factor=[int(c) for c in rgba])
 
 
+def rrd_path(text: str) -> str:
+    """``text`` as an .rrd file this process can write (:func:`dualwarp.io.check_output`), or ValueError."""
+    if Path(text).suffix != ".rrd":
+        raise ValueError("recordings are written as .rrd files")
+    check_output(text, directory=False)
+    return text
+
+
 def add_output_arguments(parser: argparse.ArgumentParser, *, default_out: str) -> None:
     """Add ``--out``, ``--spawn``, ``--serve-web`` and ``--connect URL`` to ``parser``."""
-    parser.add_argument("--out", default=default_out, help=f"write an .rrd file (default {default_out})")
+    parser.add_argument("--out", default=default_out, type=argument_type(str, check=rrd_path),
+                        help=f"write an .rrd file (default {default_out})")
     parser.add_argument("--spawn", action="store_true", help="stream to a local viewer it starts instead")
     parser.add_argument("--serve-web", action="store_true", help="serve a web viewer instead of a file")
     parser.add_argument(

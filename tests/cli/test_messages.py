@@ -63,13 +63,14 @@ def test_short_floats_lose_nothing_of_a_float32():
     assert max(len(repr(v)) for v in short_floats(values.tolist())) <= 16
 
 
-def test_collect_help_states_the_image_size_it_uses_on_the_cpu(capsys):
+def test_collect_help_states_the_sizes_it_uses_on_the_cpu(capsys):
     argv = ["collect", "--help"]
     with pytest.raises(SystemExit):
         build_parser(argv).parse_args(argv)
     text = " ".join(capsys.readouterr().out.split())
-    assert "(default: 448 on every device, the CPU too, where dualwarp trials takes 96)" in text
-    assert "(default: 1024, on the CPU 16)" in text  # the sizes that do depend on the device
+    assert "[pixels] (the released code: 448). (default: 448)" in text
+    assert "(default: 1024; on the CPU 16)" in text  # the sizes that do depend on the device
+    assert "(default: 8192; on the CPU 1024)" in text
 
 
 def test_help_texts_show_no_restructuredtext_markup():

@@ -10,10 +10,11 @@ from pathlib import Path
 import pytest
 
 from dualwarp.cli import build_parser
-from dualwarp.cli.collect import CPU_SIZES
 from dualwarp.cli.options import add_options, options_of
+from dualwarp.config import device_defaults
 from dualwarp.evaluation.protocol import EvaluationConfig
 from dualwarp.models.training import StageConfig
+from dualwarp.sensing.scan import CPU_SCAN_POINTS
 from dualwarp.trials.collect import EngineSourceConfig
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -34,7 +35,9 @@ def _parse(cls, argv, **kwargs):
 
 
 def test_defaults_are_the_dataclass_defaults_and_values_land_in_it():
-    assert EvaluationConfig(**_parse(EvaluationConfig, [])) == EvaluationConfig()
+    assert EvaluationConfig(**device_defaults(EvaluationConfig, _parse(EvaluationConfig, []), "cuda")) == \
+        EvaluationConfig()
+    assert device_defaults(EvaluationConfig, _parse(EvaluationConfig, []), "cpu")["points"] == CPU_SCAN_POINTS
     cfg = EvaluationConfig(**_parse(EvaluationConfig, ["--splits", "test_shapes", "--points", "96",
                                                        "--task-overrides", '{"hold_steps": 20}']))
     assert cfg.splits == ("test_shapes",) and cfg.points == 96 and cfg.task_overrides == {"hold_steps": 20}
@@ -43,7 +46,7 @@ def test_defaults_are_the_dataclass_defaults_and_values_land_in_it():
 
 
 def test_a_bad_value_is_an_argparse_error_naming_what_is_allowed(capsys):
-    for argv, message in ((["--points", "many"], "argument --points: expected int (got 'many')"),
+    for argv, message in ((["--points", "many"], "argument --points: expected an int >= 2 (got 'many')"),
                           (["--solo-replays", "some"], "allowed: all, pair_successes (got 'some')"),
                           (["--task-overrides", '{"hold_stepz": 2}'], "has no field 'hold_stepz'")):
         with pytest.raises(SystemExit) as e:
@@ -56,7 +59,8 @@ def test_collect_and_evaluate_take_their_options_from_the_dataclasses(capsys):
             "--spawn-retries", "0", "--solo-check-trials", "5"]
     args = build_parser(argv).parse_args(argv)
     assert (args.task_labels, args.spawn_retries, args.solo_check_trials) == ("drawn", 0, 5)
-    assert all(getattr(args, k) is None for k in CPU_SIZES)  # chosen by device when the run starts
+    assert args.points is None and args.pairs_per_round is None  # chosen by device when the run starts
+    assert args.image_size == 448  # one default on every device
     with pytest.raises(SystemExit):
         build_parser(["evaluate"]).parse_args(["evaluate", "--help"])
     out = " ".join(capsys.readouterr().out.split())

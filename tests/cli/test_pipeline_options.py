@@ -62,11 +62,17 @@ def _fail_if_run(*_args, **_kwargs):
         (["--set", "data.pointz=64"],
          "--set data.pointz=64: data has no field 'pointz'; allowed: pairs_per_round"),
         (["--set", "nosuch.x=1"], "PipelineConfig has no field 'nosuch'; allowed: task, preset, device"),
-        (["--data.points", "many"], "--data.points many: expected int"),
-        (["--set", "data.points=1"], "--set data.points=1: EngineSourceConfig: need pairs_per_round >= 1 and "
-                                     "points >= 2"),
+        (["--data.points", "many"], "--data.points many: expected an int >= 2"),
+        (["--set", "data.points=1"], "--set data.points=1: expected an int >= 2"),
+        (["--data.image-size", "nan"], "--data.image-size nan: expected an int >= 1"),
+        (["--set", "data.min_pair_distance=inf"],
+         "--set data.min_pair_distance=inf: expected a finite float >= 0"),
+        (["--set", "scenes.categories=toaster"],
+         "scenes.categories toaster: none is a train category of pushing"),
+        (["--device", "tpu"], "--device tpu: expected cpu, cuda or cuda:N"),
         (["--set", "data.solo_replays=some"], "allowed: all, pair_successes"),
-        (["--set", "evaluate.proposal.first_points=0"], "ProposalConfig.first_points must be >= 1, got 0"),
+        (["--set", "evaluate.proposal.first_points=0"],
+         "evaluate.proposal.first_points=0: expected an int >= 1"),
         (["--set", "adapt.task_overrides.hold_steps=3"], "TaskConfig.hold_steps must be an even count"),
         (["--set", "train.seed=3"], "train.seed is the top-level seed; set seed instead"),
         (["--set", "data.points"], "expected --set STAGE.FIELD=VALUE"),
@@ -97,9 +103,9 @@ def test_help_lists_every_stage_field_with_presets_and_units(capsys):
 def test_options_and_set_land_in_the_dataclasses():
     argv = ["pipeline", "--task", "picking-up", "--run-dir", "r", "--preset", "full", "--data.points", "96",
             "--seed", "4", "--set", "data.rl=null", "--set", "evaluate.proposal.first_points=3",
-            "--set", "scenes.categories=box,toaster", "--train.balanced", "false"]
+            "--set", "scenes.categories=bucket,toaster", "--train.balanced", "false"]
     cfg = configure(build_parser(argv).parse_args(argv))
     assert cfg.data.points == 96 and cfg.data.source_config().points == 96 and cfg.data.rl is None
-    assert cfg.evaluate.proposal == {"first_points": 3} and cfg.scenes.categories == ("box", "toaster")
+    assert cfg.evaluate.proposal == {"first_points": 3} and cfg.scenes.categories == ("bucket", "toaster")
     assert cfg.adapt.seed == 4 and cfg.train.balanced is False and cfg.preset == "full"
     assert cfg.train.stage_configs()["c1p1"].seed == 4

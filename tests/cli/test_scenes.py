@@ -145,11 +145,11 @@ def test_import_of_a_category_no_task_lists_says_so(tmp_path, capsys):
 @pytest.mark.parametrize(
     "extra, message",
     [
-        (["--mass", "1", "--density", "500"], "not allowed with argument --mass"),
+        (["--mass", "1", "--density", "500"], "--mass 1 and --density 500: give one of them"),
         (["--task-split", "pushing=val"], "expected TASK=train or TASK=test, got 'pushing=val'"),
         (["--task-split", "shoving=test"], "unknown task 'shoving'"),
         (["--task-split", "pushing=test", "--task-split", "pushing=train"], "both 'test' and 'train'"),
-        (["--density", "-3"], "density must be > 0"),
+        (["--density", "-3"], "argument --density: expected a finite float > 0 or none (got '-3')"),
     ],
 )
 def test_import_refuses_bad_weight_and_split_options(tmp_path, capsys, extra, message):

@@ -100,10 +100,10 @@ def test_a_killed_run_resumes_bit_exactly(tmp_path):
         assert all(torch.equal(p[k], q[k]) for k in p)
     assert a["scheduler"] == b["scheduler"] and torch.equal(a["rng"]["cpu"], b["rng"]["cpu"])
     assert a["last_losses"] == b["last_losses"] == straight.last
-    # the log goes on after the resumption (its records before the kill stay); whole windows agree
+    # the log goes on after the resumption (its records before the kill stay); every window agrees
     ra, rb = _train_records(tmp_path / "a"), _train_records(tmp_path / "b")
     assert sorted(ra) == sorted(rb) == [2, 4, 6, 8]
-    assert ra[6] == rb[6] and ra[8] == rb[8] and ra[2] == rb[2]
+    assert ra == rb  # step 4 too: the window of steps 3-4 straddles the checkpoint of step 3
     assert ra[8]["lr"] == pytest.approx(0.05 * 0.5**4)
 
 

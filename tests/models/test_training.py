@@ -145,7 +145,7 @@ def test_corrupt_truncated_foreign_checkpoints_error(trained_run, tmp_path):
     with pytest.raises(CheckpointError, match=str(path)):
         train_stage("c2p2", run, trained_run.train, device="cpu", progress=False)
     path.write_bytes(b"\x00garbage" * 100)  # corrupt
-    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+    with pytest.raises(CheckpointError, match="not a dualwarp checkpoint: torch cannot read it"):
         load_checkpoint(path)
     torch.save({"state_dict": {"w": torch.zeros(2)}}, path)  # foreign torch file
     with pytest.raises(CheckpointError, match="not a dualwarp checkpoint"):
