@@ -7,7 +7,7 @@ import pytest
 import torch
 import trimesh
 
-from dualwarp.cli.propose import main as cli_main
+from dualwarp.cli import main as cli_main
 from dualwarp.cli.propose import parse_task
 from dualwarp.models.checkpoint import CheckpointError
 from dualwarp.models.inference import (
@@ -190,9 +190,9 @@ def test_cli_propose_errors(trained_run, tmp_path, capsys):
     assert "nowhere" in capsys.readouterr().err
     with pytest.raises(CheckpointError, match="missing stage checkpoints"):
         load_perception(tmp_path)
-    assert parse_task("0.25", 1, "rotating") == [0.25]
+    assert parse_task([0.25], 1, "rotating") == [0.25]
     with pytest.raises(ValueError, match="non-zero"):
-        parse_task("0,0,0", 3, "pushing")
+        parse_task([0.0, 0.0, 0.0], 3, "pushing")
     # a 6D input of the wrong size in a rotation helper is rejected, not reshaped
     with pytest.raises(ValueError):
         rotation_to_6d(torch.zeros(3, 2))
