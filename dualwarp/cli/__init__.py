@@ -8,7 +8,8 @@ stays fast.
 A value the command refuses, whether while parsing (a type, a bound, a choice: every numeric option
 is read by its settings field's type and bounds, :mod:`dualwarp.cli.options`) or in the command's
 checks before any work (a device this machine lacks, an output path that cannot be written, a
-catalog without the task's assets: :class:`dualwarp.cli.options.UsageError`), is one line on
+catalog without the task's assets: :class:`dualwarp.cli.options.UsageError`; an ``OSError`` of
+an output that cannot be created or written), is one line on
 stderr, ``dualwarp COMMAND: error: ...`` naming the option, the value and what is allowed, and exit
 status 2; ``-v`` adds the traceback of a refusal in the command's checks.
 
@@ -100,10 +101,11 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         return int(args.func(args) or 0)
-    except UsageError as e:
+    except (UsageError, OSError) as e:  # OSError: an output the command could not create or write
         if args.verbose:
             traceback.print_exc()
-        print(f"dualwarp {args.command}: error: {' '.join(str(e).split())}", file=sys.stderr)
+        words = [args.command, *(v for k, v in vars(args).items() if k.endswith("_command") and v)]
+        print(f"dualwarp {' '.join(words)}: error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
 
 

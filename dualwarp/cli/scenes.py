@@ -110,7 +110,7 @@ def register(subparsers) -> None:
     )
     p.add_argument("--no-settle-check", dest="settle_check", action="store_false",
                    help="skip the drop test of the new asset (default: it is dropped as `dualwarp scenes "
-                        "check` does, and a failure is reported)")
+                        "check` does and what was measured is reported; about 20 s on a CPU)")
     add_device(p, "Warp device of the drop test")
 
     p = add("show", "write a rerun recording (.rrd) or a PNG of one asset", _show)

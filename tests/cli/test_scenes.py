@@ -41,6 +41,7 @@ def test_build_import_and_show(tmp_path, capsys):
         "L",
         "--mass",
         "1.5",
+        "--no-settle-check",
     ]
     assert main(args) == 0
     assert "imported l" in capsys.readouterr().out
@@ -122,7 +123,8 @@ def test_import_takes_a_density_and_task_splits(tmp_path, capsys):
             "--task-split", "pushing=test", "--task-split", "toppling=train"]
     assert main(args) == 0
     captured = capsys.readouterr()
-    line = captured.out.strip()
+    line, drop = captured.out.strip().splitlines()
+    assert drop.startswith("drop test: rests upright after a 0.03 m drop and 2 s (|v| "), drop  # settled
     assert line.startswith("imported slab (slab, 1 convex parts, extents 0.200 x 0.100 x 0.050 m, 0.5 kg: "
                            "volume 0.001 m^3 at 500 kg/m^3; tasks pushing test, toppling train) -> "), line
     assert captured.err == ""  # the category is used: no warning
@@ -135,7 +137,8 @@ def test_import_takes_a_density_and_task_splits(tmp_path, capsys):
 def test_import_of_a_category_no_task_lists_says_so(tmp_path, capsys):
     catalog = tmp_path / "catalog.json"
     src = _box_mesh(tmp_path)
-    argv = ["scenes", "import", str(src), "--catalog", str(catalog), "--category", "slab", "--mass", "2"]
+    argv = ["scenes", "import", str(src), "--catalog", str(catalog), "--category", "slab", "--mass", "2",
+            "--no-settle-check"]
     assert main(argv) == 0
     captured = capsys.readouterr()
     assert "2 kg: volume 0.001 m^3 at 2000 kg/m^3; tasks none (--task-split TASK=train|test" in captured.out

@@ -233,7 +233,7 @@ def test_cli_under_torchrun_env(tmp_path, monkeypatch, capsys):
     source is replaced by the synthetic one; everything else is the command's own code)."""
     made = []
 
-    def fake_source(task, *, config, device):
+    def fake_source(task, *, config, device, catalog=None):
         made.append((task, config.pairs_per_round, config.points, device))
         return SyntheticSource(task=task, pairs=config.pairs_per_round, points=config.points,
                                positive_rate=0.2)
