@@ -121,10 +121,14 @@ def allowed_text(hint: Any, meta: Mapping | None = None) -> str:
 
 
 def check_bounds(obj: Any) -> None:
-    """Raise ValueError for a field of dataclass ``obj`` outside its :func:`bounds` metadata (None
-    passes), or a float field that is NaN or infinite."""
+    """Raise ValueError for a field of dataclass ``obj`` outside its :func:`bounds` metadata, a float
+    field that is NaN or infinite, or None in a number field that does not allow None."""
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
+        hint = hints(type(obj))[f.name]
+        if value is None and hint in (int, float):  # not optional
+            raise ValueError(f"{type(obj).__name__}.{f.name} must be {allowed_text(hint, f.metadata)}, "
+                             "got None")
         if value is None or isinstance(value, bool) or not isinstance(value, (int, float)):
             continue
         if (isinstance(value, float) and not math.isfinite(value)) or _out_of_range(value, f.metadata):
