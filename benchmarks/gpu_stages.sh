@@ -52,15 +52,17 @@ case "$stage" in
     ;;
   pickup)
     # Calls on one warm machine, each cut off at CALL_SECONDS (they share /tmp/dualwarp-pickup and
-    # resume there: PPO in segments, the random rates and the collection kept):
-    #   PHASE=train: the train split's prior + PPO from no policy; PHASE=table: random vs RL rates
-    #   (Table 2), training each split's sampler first where none is there (the test categories'
-    #   one here); PHASE=collect: RL positives until 10,000 (repeat until it prints
-    #   pickup_10k_positives_minutes).
+    # resume there: training in segments, the random rates and the collection kept):
+    #   PHASE=train: the train split's prior + the OPTIMIZER policy (default ppo; ITERATIONS batches,
+    #   default 100) from no policy; PHASE=table: random, untrained, trained and the alternative
+    #   (cem, or ppo, trained here on the same prior and budget) rates (Table 2), training each
+    #   split's samplers first where none is there; PHASE=collect: RL positives until 10,000
+    #   (repeat until it prints pickup_10k_positives_minutes).
+    common=(--optimizer "${OPTIMIZER:-ppo}" --iterations "${ITERATIONS:-100}")
     case "${PHASE:-train}" in
-      train) flags=(--skip-table --positives 0 --ppo-iterations "${PPO_ITERATIONS:-100}") ;;
-      table) flags=(--positives 0 --ppo-iterations "${PPO_ITERATIONS:-100}") ;;
-      collect) flags=(--skip-table --max-seconds "${MAX_SECONDS:-420}" --ppo-iterations "${PPO_ITERATIONS:-100}") ;;
+      train) flags=(--skip-table --positives 0 "${common[@]}") ;;
+      table) flags=(--positives 0 "${common[@]}") ;;
+      collect) flags=(--skip-table --max-seconds "${MAX_SECONDS:-420}" "${common[@]}") ;;
       *) echo "unknown PHASE ${PHASE} (train, table, collect)" >&2; exit 2 ;;
     esac
     timeout "${CALL_SECONDS:-570}" python -m dualwarp.bench.pickup_rl --device cuda --out /tmp/dualwarp-pickup \

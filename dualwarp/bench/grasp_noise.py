@@ -4,8 +4,8 @@
 
 Each round draws B objects of the split, settles and scans them, and picks two contact points
 from the prior's top points (the RL env's episodes, :class:`dualwarp.rl.env.DualGripperEnv`). The
-same episodes then run once per noise level: both grippers at the untrained policy's mean action,
-:data:`dualwarp.rl.policy.DOWNWARD_GRASPS` (straight down, fingers opening along x of the env's
+same episodes then run once per noise level: both grippers at the prior's grasp in the "rot6d" mapping,
+:data:`dualwarp.rl.actions.DOWNWARD_GRASPS` (straight down, fingers opening along x of the env's
 contact frame: across the rim at each contact by default, world x with ``--contact-frame world``), plus
 Gaussian noise of that standard deviation on each of the 12 6D components (what the PPO actor's
 exploration, and a stochastic collection, add). Prints, per level, the share of valid trials
@@ -32,8 +32,8 @@ from dualwarp.records import append_record
 
 def main(argv: list[str] | None = None, *,
          prog: str = "python -m dualwarp.bench.grasp_noise") -> int:
+    from dualwarp.rl.actions import DOWNWARD_GRASPS, ActionMapping
     from dualwarp.rl.env import DualGripperEnv
-    from dualwarp.rl.policy import DOWNWARD_GRASPS
     from dualwarp.rl.prior import GeometricPrior, load_prior
     from dualwarp.sim.physics import device_name
     from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig
@@ -70,7 +70,8 @@ def main(argv: list[str] | None = None, *,
     )
     source = EngineRoundSource("picking-up", config=config, device=device)
     prior = GeometricPrior() if args.prior == "geometric" else load_prior(args.prior, device=source.device)
-    env = DualGripperEnv(source, prior, seed=args.seed, contact_frame=args.contact_frame)
+    env = DualGripperEnv(source, prior, seed=args.seed, contact_frame=args.contact_frame,
+                         actions=ActionMapping(kind="rot6d"))  # noise on the 6D components
     categories = [e.category for e in source.entries]
     mean = torch.tensor(DOWNWARD_GRASPS, device=source.device).expand(B, 12)
     # counts[std][category] = [valid, success, both closed, both lifted]

@@ -1,4 +1,5 @@
-"""Pick-up data success per category, random vs RL (the paper's Table 2), and the time to 10k positives.
+"""Pick-up data success per category: random, untrained, trained and alternative samplers (the paper's
+Table 2, widened), and the time to 10k positives.
 
 ``python -m dualwarp.bench.pickup_rl --device cuda --out /tmp/pickup_rl``
 
@@ -6,21 +7,27 @@
    round each (kernel compilation, graph capture; timed apart).
 2. Random: ``--random-rounds`` rounds of the released random sampler per split; per category, the
    share of valid trials that are positives (pair succeeds, neither solo replay does).
-3. RL: from no policy, trains the single-gripper prior and the PPO policy on each split, as
-   ``dualwarp collect --sampler rl`` trains one per category set (``<out>/sampler-<split>``;
+3. RL: from no policy, trains the single-gripper prior and the ``--optimizer`` policy (default
+   PPO, ``--iterations`` batches of B trials) on each split, as ``dualwarp collect --sampler rl``
+   trains one per category set (``<out>/sampler-<split>``;
    :func:`dualwarp.rl.collect.prepare_sampler`; a ``--out`` holding them reuses them and their
    recorded training times; ``--shared-policy``: the train split's for every split), then
-   ``--rl-rounds`` RL rounds per split, the same statistics.
+   ``--rl-rounds`` RL rounds per split, the same statistics. Each ``--alternatives`` optimizer
+   (default: the others of PPO and CEM) trains on the same prior and the same budget
+   (``<out>/sampler-<split>-<optimizer>``) and runs the same rounds; the table shows the best
+   alternative per category. The untrained policy (PPO's untrained actor: the prior's grasp,
+   the zero residual) runs the same rounds too.
 4. Collects ``--positives`` (default 10,000) RL positives on the train split into ``<out>/data``
    with :func:`dualwarp.trials.collect.collect`; the wall time from no policy to that count is prior
    + PPO training + collection. ``--max-seconds`` bounds one call's collection; a later call with
    the same ``--out`` resumes it and adds up the time (kept in ``<out>/bench_state.json``, with the
    random rates, so a call cut off during PPO does not run them again).
 
-Prints a markdown table (category, split, random %, untrained actor %: the same prior with both
-grippers top-down, PPO's starting point; RL %, RL / random) and appends
-``pickup_rl_over_random_min_ratio`` (the worst category's ratio; a category without a random
-positive counts its random rate as 1 / its valid trials, so the ratio is a lower bound there) and
+Prints a markdown table per category (valid trials and positive % of the four samplers: random,
+untrained policy, trained policy, best alternative; trained / random and trained / untrained) and
+appends ``pickup_rl_over_random_min_ratio`` and ``pickup_rl_over_untrained_min_ratio`` (the worst
+category's ratio of the trained policy; a category without a positive in the denominator counts its
+rate as 1 / its valid trials, so the ratio is a lower bound there, marked ``>=``) and
 ``pickup_10k_positives_minutes`` (only once the collection is complete).
 """
 
@@ -28,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import time
 from collections import defaultdict
@@ -61,13 +69,29 @@ def _load_state(path: Path) -> dict:
     return json.loads(path.read_text()) if path.exists() else {}
 
 
+def _rate(counts: dict, cat: str) -> tuple[int, float]:
+    """(valid trials, positive share) of ``cat`` in ``counts`` (NaN share without valid trials)."""
+    n, k = counts.get(cat, [0, 0])
+    return n, (k / n if n else float("nan"))
+
+
+def _ratio(num: dict, den: dict, cat: str) -> tuple[float, bool]:
+    """Positive share of ``num`` over ``den`` for ``cat``, and whether it is a lower bound (``den``
+    found no positive: its share counted as 1 / its valid trials). NaN without valid trials."""
+    n, share = _rate(num, cat)
+    dn, dk = den.get(cat, [0, 0])
+    if not (n and dn):
+        return float("nan"), False
+    return share / (max(dk, 1) / dn), dk == 0
+
+
 def main(argv: list[str] | None = None, *,
          prog: str = "python -m dualwarp.bench.pickup_rl") -> int:
     import torch
 
     from dualwarp.io import write_atomic
     from dualwarp.rl.collect import RLRoundSource, RLSamplerConfig, prepare_sampler
-    from dualwarp.rl.policy import make_runner
+    from dualwarp.rl.policy import OPTIMIZERS, make_runner
     from dualwarp.sim.physics import device_name
     from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig, collect
 
@@ -84,7 +108,17 @@ def main(argv: list[str] | None = None, *,
     p.add_argument("--prior", choices=("learned", "geometric"), default="learned", help="contact-point prior")
     p.add_argument("--prior-rounds", type=int, default=4, help="single-gripper rounds for the prior")
     p.add_argument("--prior-epochs", type=int, default=5, help="critic and affordance epochs of the prior")
-    p.add_argument("--ppo-iterations", type=int, default=100, help="PPO iterations when no policy is found")
+    p.add_argument("--iterations", type=int, default=100,
+                   help="optimizer iterations (PPO iterations or CEM generations, B trials each) when no "
+                   "policy is found")
+    p.add_argument("--optimizer", choices=OPTIMIZERS, default="ppo",
+                   help="what trains the sampler's policy (the table's trained column and the collection)")
+    p.add_argument("--alternatives", nargs="*", choices=OPTIMIZERS,
+                   help="optimizers compared on the same budget (default: the others; none: no column)")
+    p.add_argument("--actions", choices=("residual", "rot6d"), default="residual",
+                   help="action mapping (dualwarp.rl.actions)")
+    p.add_argument("--curriculum-iterations", type=int, default=0,
+                   help="iterations over which the reward's steadiness threshold narrows from 10 to 3 deg")
     p.add_argument("--positives", type=int, default=10_000, help="RL positives to collect (0: skip)")
     p.add_argument("--max-seconds", type=float, help="bound on this call's collection [s] (resumable)")
     p.add_argument(
@@ -129,6 +163,8 @@ def main(argv: list[str] | None = None, *,
     )
     if "train" not in args.splits:
         raise SystemExit("--splits must include train (the policy trains there)")
+    alternatives = [o for o in OPTIMIZERS if o != args.optimizer] if args.alternatives is None else [
+        o for o in args.alternatives if o != args.optimizer]
     sources, warmups = {}, {}
     for split in ["train"] if args.skip_table else args.splits:
         t = time.perf_counter()
@@ -160,74 +196,111 @@ def main(argv: list[str] | None = None, *,
         prior_rounds=args.prior_rounds,
         prior_critic_epochs=args.prior_epochs,
         prior_affordance_epochs=args.prior_epochs,
-        ppo_iterations=args.ppo_iterations,
+        ppo_iterations=args.iterations,
+        optimizer=args.optimizer,
+        actions=args.actions,
+        curriculum_iterations=args.curriculum_iterations,
         seed=args.seed,
     )
-    rl_sources, train_times = {}, {}
-    for split in sorted(sources, key=lambda name: name != "train"):  # train first
-        src = sources[split]
-        if split != "train" and args.shared_policy:
-            train_rl = rl_sources["train"]
-            rl_sources[split] = RLRoundSource(
-                src, train_rl.prior, train_rl.runner, config=rl_cfg, policy_id=train_rl.policy_id
-            )
-            continue
-        t = time.perf_counter()
-        rl_sources[split] = prepare_sampler(src, out / f"sampler-{split}", config=rl_cfg)
-        record = json.loads((out / f"sampler-{split}" / "sampler.json").read_text())
-        train_times[split] = float(record.get("prior_seconds", 0.0)) + float(record.get("ppo_seconds", 0.0))
-        print(f"{split} sampler ready in {time.perf_counter() - t:.1f} s this call; training recorded "
-              f"{train_times[split]:.1f} s")
+
+    def samplers(cfg, suffix: str) -> tuple[dict, dict]:
+        """Each split's RL source of ``cfg`` (trained or loaded under ``sampler-<split><suffix>``),
+        and the recorded training seconds (prior + policy) per split."""
+        made, seconds = {}, {}
+        for split in sorted(sources, key=lambda name: name != "train"):  # train first
+            src = sources[split]
+            if split != "train" and args.shared_policy:
+                first = made["train"]
+                made[split] = RLRoundSource(src, first.prior, first.runner, config=cfg,
+                                            policy_id=first.policy_id)
+                continue
+            t = time.perf_counter()
+            rl_dir = out / f"sampler-{split}{suffix}"
+            made[split] = prepare_sampler(src, rl_dir, config=cfg)
+            record = json.loads((rl_dir / "sampler.json").read_text())
+            seconds[split] = float(record.get("prior_seconds", 0.0)) + float(record.get("ppo_seconds", 0.0))
+            print(f"{split} {cfg.optimizer} sampler ready in {time.perf_counter() - t:.1f} s this call; "
+                  f"training recorded {seconds[split]:.1f} s")
+        return made, seconds
+
+    rl_sources, train_times = samplers(rl_cfg, "")
     train_rl, train_seconds = rl_sources["train"], train_times["train"]
-    rl_counts, fixed_counts = {}, {}
+    rl_seed = args.seed * 1000 + 500
+    counts: dict = {}  # column -> split -> category -> [valid, positives]
+    alt_counts: dict = {}  # alternative optimizer -> split -> ...
     if not args.skip_table:
-        rl_counts = {s: _rates(src, args.rl_rounds, args.seed * 1000 + 500) for s, src in rl_sources.items()}
-        # The same prior and rounds with an untrained actor at its mean (both grippers top-down): what
-        # PPO started from, so the table shows what training added.
+        counts["random"] = random_counts
+        counts["trained"] = {s: _rates(src, args.rl_rounds, rl_seed) for s, src in rl_sources.items()}
+        # The same prior and rounds with an untrained actor at its mean (the prior's grasps, the zero
+        # residual): what training started from, so the table shows what training added.
         untrained = make_runner(train_rl.env)
-        fixed_counts = {
+        counts["untrained"] = {
             s: _rates(RLRoundSource(src.base, src.prior, untrained, config=replace(rl_cfg, stochastic=False),
-                                    policy_id="untrained"), args.rl_rounds, args.seed * 1000 + 500)
+                                    policy_id="untrained", env=src.env), args.rl_rounds, rl_seed)
             for s, src in rl_sources.items()
         }
+        for opt in alternatives:
+            # The same prior (the trained sampler's prior.pt is copied, not retrained) and budget.
+            alt_cfg = replace(rl_cfg, optimizer=opt)
+            for split in sources:
+                alt_dir = out / f"sampler-{split}-{opt}"
+                prior_pt = out / f"sampler-{split}" / "prior.pt"
+                if prior_pt.is_file() and not (alt_dir / "prior.pt").exists():
+                    alt_dir.mkdir(parents=True, exist_ok=True)
+                    shutil.copyfile(prior_pt, alt_dir / "prior.pt")
+            made, _ = samplers(alt_cfg, f"-{opt}")
+            alt_counts[opt] = {s: _rates(src, args.rl_rounds, rl_seed) for s, src in made.items()}
 
-    rows, ratios = [], []
+    rows, ratios, over_untrained = [], [], []
     for split in random_counts:
-        for cat in sorted(set(random_counts[split]) | set(rl_counts[split])):
-            rn, rp = random_counts[split].get(cat, [0, 0])
-            ln, lp = rl_counts[split].get(cat, [0, 0])
-            fn, fp = fixed_counts[split].get(cat, [0, 0])
-            r_rate = rp / rn if rn else float("nan")
-            l_rate = lp / ln if ln else float("nan")
-            f_rate = fp / fn if fn else float("nan")
-            bound = rp == 0 and rn > 0
-            ratio = l_rate / (max(rp, 1) / rn) if rn and ln else float("nan")
+        cats = set(random_counts[split]) | set(counts["trained"][split])
+        for cat in sorted(cats):
+            rn, r_rate = _rate(counts["random"][split], cat)
+            un, u_rate = _rate(counts["untrained"][split], cat)
+            tn, t_rate = _rate(counts["trained"][split], cat)
+            tried = [(o, *_rate(alt_counts[o][split], cat)) for o in alternatives]
+            alt, an, a_rate = max(tried, key=lambda t: t[2] if t[1] else -1.0, default=("-", 0, float("nan")))
+            ratio, bound = _ratio(counts["trained"][split], counts["random"][split], cat)
+            vs_untrained, u_bound = _ratio(counts["trained"][split], counts["untrained"][split], cat)
             ratios.append(ratio)
+            over_untrained.append(vs_untrained)
             rows.append(
-                f"| {cat} | {split} | {rn} | {100 * r_rate:.3f} | {fn} | {100 * f_rate:.2f} | {ln} | "
-                f"{100 * l_rate:.2f} | {'>= ' if bound else ''}{ratio:.1f} |"
+                f"| {cat} | {split} | {rn} | {100 * r_rate:.3f} | {un} | {100 * u_rate:.2f} | {tn} | "
+                f"{100 * t_rate:.2f} | {alt} | {an} | {100 * a_rate:.2f} | "
+                f"{'>= ' if bound else ''}{ratio:.1f} | {'>= ' if u_bound else ''}{vs_untrained:.1f} |"
             )
     if rows:
         print(
-            "| category | split | random valid trials | random positive % | untrained actor valid trials "
-            "| untrained actor positive % | RL valid trials | RL positive % | RL / random |"
+            f"trained: {args.optimizer}, {args.iterations} iterations of {base_cfg['pairs_per_round']} "
+            f"trials, {args.actions} actions; alternatives on the same budget: "
+            f"{', '.join(alternatives) or 'none'}"
         )
-        print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+        print(
+            "| category | split | random valid trials | random positive % | untrained valid trials "
+            "| untrained positive % | trained valid trials | trained positive % | best alternative "
+            "| alternative valid trials | alternative positive % | trained / random | trained / untrained |"
+        )
+        print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: |")
         print("\n".join(rows))
-    finite = [r for r in ratios if r == r]
     extra = {
         "pairs_per_round": base_cfg["pairs_per_round"],
         "random_rounds": args.random_rounds,
         "rl_rounds": args.rl_rounds,
-        "ppo_iterations": args.ppo_iterations,
+        "iterations": args.iterations,
+        "optimizer": args.optimizer,
+        "alternatives": alternatives,
+        "actions": args.actions,
+        "curriculum_iterations": args.curriculum_iterations,
         "prior": args.prior,
         "solo_replays": args.solo_replays,
         "shared_policy": args.shared_policy,
     }
-    if finite:
-        worst = min(finite)
-        print(f"pickup_rl_over_random_min_ratio = {worst:.2f}")
-        append_record("pickup_rl_over_random_min_ratio", worst, "ratio", dev_name, extra=extra)
+    for name, values in (("pickup_rl_over_random_min_ratio", ratios),
+                         ("pickup_rl_over_untrained_min_ratio", over_untrained)):
+        finite = [r for r in values if r == r]
+        if finite:
+            print(f"{name} = {min(finite):.2f}")
+            append_record(name, min(finite), "ratio", dev_name, extra=extra)
 
     if args.positives > 0:
         summary = collect(

@@ -225,8 +225,9 @@ def _all_parts_started(out: str, world: int) -> bool:
     return all((Path(out) / part_name(r) / MANIFEST_NAME).is_file() for r in range(world))
 
 
-NON_PICKING = {"prior": "geometric", "top_fraction": 1.0}
-"""RLSamplerConfig fields whose default differs for the tasks other than picking-up."""
+NON_PICKING = {"prior": "geometric", "top_fraction": 1.0, "actions": "rot6d"}
+"""RLSamplerConfig fields whose default differs for the tasks other than picking-up (their actions
+are free 6D orientations: the residual is bounded around a top-down grasp, which pushes nothing)."""
 
 
 def add_rl_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:

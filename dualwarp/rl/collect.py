@@ -1,10 +1,11 @@
-"""RL-augmented collection: a round source whose orientations come from a PPO policy.
+"""RL-augmented collection: a round source whose grasps come from a trained policy (PPO or CEM).
 
 :class:`RLRoundSource` wraps a :class:`dualwarp.trials.collect.EngineRoundSource` (same engine,
 scanner, catalog, cameras and collaboration check) and plugs into :func:`dualwarp.trials.collect.collect`
 unchanged, so RL data has the dataset format, resumption and exact positive counts of random data.
 Per round: objects settle and are scanned, the prior's top points give the two contact points,
-the policy gives the two orientations, and the engine runs the pair with both solo replays (with the
+the policy's action turns (and shifts) the prior's grasps (:mod:`dualwarp.rl.actions`), and the
+engine runs the pair with both solo replays (with the
 base source's ``solo_replays="pair_successes"``: the pair alone, then its check engine replays only
 the pairs that succeeded; PPO then steps B worlds, not 3 B, since its reward needs the pair alone).
 
@@ -13,8 +14,9 @@ logs and checkpoints, in an RL directory beside the dataset (``<out>.rl`` by def
 directory itself may only hold the store's files)::
 
     <out>.rl/prior.pt        single-gripper prior (or absent with --prior geometric)
-    <out>.rl/policy.pt       the PPO policy used for collection
-    <out>.rl/ppo/            rsl-rl's TensorBoard logs and model_<it>.pt checkpoints
+    <out>.rl/policy.pt       the policy used for collection (PPO or CEM: ``optimizer``)
+    <out>.rl/ppo/            rsl-rl's TensorBoard logs and model_<it>.pt checkpoints (PPO)
+    <out>.rl/cem/            log.jsonl and TensorBoard logs (CEM)
     <out>.rl/sampler.json    what was trained, how long it took
 
 Command line: ``dualwarp collect --task picking-up --sampler rl --positives N --out DIR``.
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -34,8 +37,18 @@ from dualwarp.config import check_choices, choices
 from dualwarp.data.store import ShardData
 from dualwarp.io import write_atomic
 from dualwarp.models.pointnet2 import PointNet2Config
-from dualwarp.rl.env import CONTACT_FRAMES, DualGripperEnv
-from dualwarp.rl.policy import load_policy, make_runner, policy_actions, ppo_config, save_policy, train_policy
+from dualwarp.rl.actions import ACTION_SPACES, ActionMapping
+from dualwarp.rl.cem import CEMConfig, CEMPolicy, train_cem
+from dualwarp.rl.env import CONTACT_FRAMES, DualGripperEnv, RewardConfig
+from dualwarp.rl.policy import (
+    OPTIMIZERS,
+    load_policy,
+    make_runner,
+    policy_actions,
+    ppo_config,
+    save_policy,
+    train_policy,
+)
 from dualwarp.rl.prior import (
     GeometricPrior,
     PriorTrainConfig,
@@ -74,7 +87,23 @@ class RLSamplerConfig:
     prior_affordance_epochs: int = 5
     """Affordance epochs of the learned prior."""
     ppo_iterations: int = 100
-    """PPO iterations (one batch of B trials each) when no policy is found."""
+    """Iterations of the optimizer when no policy is found: PPO iterations or CEM generations, one
+    batch of B trials each (the same budget for both)."""
+    optimizer: str = field(default="ppo", metadata=choices(*OPTIMIZERS))
+    """What trains the policy: ``"ppo"`` (rsl-rl) or ``"cem"`` (cross-entropy method over the
+    action, state-independent; :mod:`dualwarp.rl.cem`)."""
+    actions: str = field(default="residual", metadata=choices(*ACTION_SPACES))
+    """Action mapping (:mod:`dualwarp.rl.actions`): ``"residual"`` (a bounded turn and contact offset
+    of the prior's top-down grasp, 10 numbers) or ``"rot6d"`` (two 6D orientations, 12)."""
+    max_angle: float = math.radians(30.0)
+    """Bound of the residual's rotation [rad]."""
+    max_offset: float = 0.02
+    """Bound of the residual's contact offset [m]."""
+    curriculum_iterations: int = 0
+    """Iterations over which the reward's steadiness threshold narrows from ``curriculum_start_tilt``
+    to the task's (3 deg); 0: no curriculum."""
+    curriculum_start_tilt: float = math.radians(10.0)
+    """The curriculum's first steadiness threshold [rad]."""
     stochastic: bool = False
     """Collect with actions sampled from the policy's Gaussian (True) or take its mean (False, the
     default). Pick-up grasps are sharp in orientation (``python -m dualwarp.bench.grasp_noise``,
@@ -91,10 +120,25 @@ class RLSamplerConfig:
         check_choices(self)
         if not 0.0 < self.top_fraction <= 1.0:
             raise ValueError(f"RLSamplerConfig.top_fraction must lie in (0, 1], got {self.top_fraction}")
-        if self.min_distance < 0.0 or self.prior_rounds < 1 or self.ppo_iterations < 1:
+        if (self.min_distance < 0.0 or self.prior_rounds < 1 or self.ppo_iterations < 1
+                or self.curriculum_iterations < 0):
             raise ValueError(
-                f"RLSamplerConfig: need min_distance >= 0, prior_rounds >= 1, ppo_iterations >= 1: {self}"
+                f"RLSamplerConfig: need min_distance >= 0, prior_rounds >= 1, ppo_iterations >= 1, "
+                f"curriculum_iterations >= 0: {self}"
             )
+        self.action_mapping()  # checks the bounds
+
+    def action_mapping(self) -> ActionMapping:
+        """The :class:`~dualwarp.rl.actions.ActionMapping` of these settings."""
+        return ActionMapping(kind=self.actions, max_angle=self.max_angle, max_offset=self.max_offset)
+
+    def make_env(self, base, prior) -> DualGripperEnv:
+        """The sampler's env on ``base`` with ``prior`` (contacts, action mapping, reward curriculum)."""
+        start = self.curriculum_start_tilt if self.curriculum_iterations else 0.0
+        reward = RewardConfig(curriculum_start_tilt=start, curriculum_steps=self.curriculum_iterations)
+        return DualGripperEnv(base, prior, top_fraction=self.top_fraction, min_distance=self.min_distance,
+                              seed=self.seed, contact_frame=self.contact_frame, actions=self.action_mapping(),
+                              reward=reward)
 
 
 def _sha256(path: Path) -> str:
@@ -112,30 +156,24 @@ class RLRoundSource:
     Args:
         base: the random source whose engine, scanner and catalog are used.
         prior: contact-point prior (``scores(points, normals)``).
-        runner: rsl-rl runner holding the policy.
+        runner: the policy: an rsl-rl runner or a :class:`~dualwarp.rl.cem.CEMPolicy`.
         config: sampler settings.
         policy_id: identifies the policy in the manifest (e.g. the checkpoint's SHA-256).
+        env: the env to draw episodes with (default: the runner's when it is on ``base``, else a new
+            one of ``config``).
     """
 
-    def __init__(self, base, prior, runner, *, config: RLSamplerConfig | None = None, policy_id: str = ""):
+    def __init__(self, base, prior, runner, *, config: RLSamplerConfig | None = None, policy_id: str = "",
+                 env: DualGripperEnv | None = None):
         self.base = base
         self.task = base.task
         self.cfg = config or RLSamplerConfig()
         self.prior = prior
         self.runner = runner
         self.policy_id = policy_id
-        self.env = (
-            runner.env
-            if isinstance(getattr(runner, "env", None), DualGripperEnv) and runner.env.source is base
-            else DualGripperEnv(
-                base,
-                prior,
-                top_fraction=self.cfg.top_fraction,
-                min_distance=self.cfg.min_distance,
-                seed=self.cfg.seed,
-                contact_frame=self.cfg.contact_frame,
-            )
-        )
+        env = env or getattr(runner, "env", None)
+        own = isinstance(env, DualGripperEnv) and env.source is base
+        self.env = env if own else self.cfg.make_env(base, prior)
 
     def config(self) -> dict:
         """The base source's settings plus the sampler's (compared on resume)."""
@@ -232,57 +270,74 @@ def prepare_sampler(
         _update_sampler_record(rl_dir, cfg, base.task, times)
         log(f"prior: trained on {data.count} single-gripper trials ({stats}) -> {prior_path}")
     t = time.perf_counter()
-    env = DualGripperEnv(
-        base, prior, top_fraction=cfg.top_fraction, min_distance=cfg.min_distance, seed=cfg.seed,
-        contact_frame=cfg.contact_frame,
-    )
+    env = cfg.make_env(base, prior)
     policy_path = rl_dir / "policy.pt"
     if policy_path.exists():
         runner = load_policy(policy_path, env)
+        _check_optimizer(runner, cfg, policy_path)
         log(f"policy: loaded {policy_path}")
     else:
-        runner, seconds = _train_policy_resumably(env, cfg.ppo_iterations, rl_dir, log)
-        save_policy(policy_path, runner, info={"iterations": cfg.ppo_iterations})
+        runner, seconds = _train_policy_resumably(env, cfg, rl_dir, log)
+        save_policy(policy_path, runner, info={"iterations": cfg.ppo_iterations, "optimizer": cfg.optimizer})
         (rl_dir / PARTIAL_POLICY).unlink(missing_ok=True)
         times["ppo_seconds"] = seconds
-        log(f"policy: {cfg.ppo_iterations} PPO iterations -> {policy_path}")
+        log(f"policy: {cfg.ppo_iterations} {cfg.optimizer.upper()} iterations -> {policy_path}")
     _update_sampler_record(rl_dir, cfg, base.task, times)
-    return RLRoundSource(base, prior, runner, config=cfg, policy_id=_sha256(policy_path))
+    return RLRoundSource(base, prior, runner, config=cfg, policy_id=_sha256(policy_path), env=env)
 
 
 PARTIAL_POLICY = "policy.partial.pt"
 """The policy of an unfinished PPO run, saved every :data:`PPO_SEGMENT` iterations."""
 PPO_SEGMENT = 10
-"""PPO iterations between saves of the unfinished policy (what a killed run loses at most)."""
+"""Optimizer iterations between saves of the unfinished policy (what a killed run loses at most)."""
 
 
-def _train_policy_resumably(env, iterations: int, rl_dir: Path, log) -> tuple:
-    """Train ``iterations`` PPO iterations in segments, continuing ``rl_dir/policy.partial.pt``.
+def _train_policy_resumably(env, cfg: RLSamplerConfig, rl_dir: Path, log) -> tuple:
+    """Train ``cfg.ppo_iterations`` iterations of ``cfg.optimizer`` in segments, continuing
+    ``rl_dir/policy.partial.pt``.
 
-    A call cut off (a time limit, a kill) loses at most one segment. The resumed run continues
+    A call cut off (a time limit, a kill) loses at most one segment. A resumed PPO run continues
     the saved networks and optimiser, not the random streams, so it is not bit-identical to an
-    uninterrupted one.
+    uninterrupted one (a CEM run is: its draws are seeded by generation). The reward's curriculum
+    continues from the iterations done.
 
     Returns:
-        ``(runner, seconds)``: the trained runner and the PPO wall time over all calls [s].
+        ``(policy, seconds)``: the trained policy and the training wall time over all calls [s].
     """
+    iterations, cem = cfg.ppo_iterations, cfg.optimizer == "cem"
     partial = rl_dir / PARTIAL_POLICY
+    logs = rl_dir / cfg.optimizer
     if partial.exists():
-        runner = load_policy(partial, env, log_dir=rl_dir / "ppo")
-        done = int(runner.dualwarp_info.get("iterations_done", 0))
-        spent = float(runner.dualwarp_info.get("seconds", 0.0))
-        log(f"policy: resuming {partial} after {done} of {iterations} PPO iterations")
+        policy = load_policy(partial, env, log_dir=logs)
+        _check_optimizer(policy, cfg, partial)
+        done = int(policy.dualwarp_info.get("iterations_done", 0))
+        spent = float(policy.dualwarp_info.get("seconds", 0.0))
+        log(f"policy: resuming {partial} after {done} of {iterations} {cfg.optimizer.upper()} iterations")
+    elif cem:
+        policy, done, spent = None, 0, 0.0
     else:
-        runner, done, spent = make_runner(env, ppo_config(), log_dir=rl_dir / "ppo"), 0, 0.0
+        policy, done, spent = make_runner(env, ppo_config(), log_dir=logs), 0, 0.0
     t = time.perf_counter()
     while done < iterations:
         n = min(PPO_SEGMENT, iterations - done)
-        runner.current_learning_iteration = done
-        train_policy(env, n, runner=runner)
+        env.steps = done
+        if cem:
+            policy = train_cem(env, n, policy=policy, config=CEMConfig(seed=cfg.seed), log_dir=logs)
+        else:
+            policy.current_learning_iteration = done
+            train_policy(env, n, runner=policy)
         done += n
         elapsed = spent + time.perf_counter() - t
-        save_policy(partial, runner, info={"iterations_done": done, "seconds": elapsed})
-    return runner, spent + time.perf_counter() - t
+        save_policy(partial, policy, info={"iterations_done": done, "seconds": elapsed})
+    return policy, spent + time.perf_counter() - t
+
+
+def _check_optimizer(policy, cfg: RLSamplerConfig, path: Path) -> None:
+    """Raise ValueError when the policy at ``path`` was trained by another optimizer than ``cfg``'s."""
+    kind = "cem" if isinstance(policy, CEMPolicy) else "ppo"
+    if kind != cfg.optimizer:
+        raise ValueError(f"{path}: a {kind.upper()} policy, but the sampler's optimizer is {cfg.optimizer!r} "
+                         f"(use another RL directory, or optimizer={kind!r})")
 
 
 def _update_sampler_record(rl_dir: Path, cfg: RLSamplerConfig, task: str, times: dict) -> None:

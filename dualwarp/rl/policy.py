@@ -1,14 +1,21 @@
-"""PPO (rsl-rl 5.5) over :class:`dualwarp.rl.env.DualGripperEnv`: configuration, training, checkpoints.
+"""PPO (rsl-rl 5.5) over :class:`dualwarp.rl.env.DualGripperEnv`: configuration, training, and the
+checkpoints of both optimizers (PPO and :mod:`dualwarp.rl.cem`).
 
 One-step episodes make PPO a contextual bandit: ``num_steps_per_env`` = 1 (each iteration is one
 batch of trials, one transition per env), ``gamma`` irrelevant (every step is terminal). The actor
-outputs the two 6D orientations (a Gaussian over R^12, Gram-Schmidt in the env), the critic the
-expected reward of the state.
+outputs the env's raw action (a Gaussian over R^n, mapped by :mod:`dualwarp.rl.actions`: by
+default the bounded residual around the prior's grasp, n = 10), the critic the expected reward of
+the state.
 
-Checkpoints (:func:`save_policy`) hold rsl-rl's own ``alg.save()`` dict plus the runner config
-they were built with, written atomically; :func:`load_policy` rebuilds a runner on an env and
-loads them. rsl-rl's per-iteration ``model_<it>.pt`` files and its TensorBoard logs go to the
-runner's ``log_dir``.
+Logs: rsl-rl's logger writes tensorboard to the runner's ``log_dir``: the return
+(``Train/mean_reward``, and ``/trial/return`` per iteration), the policy's entropy
+(``Loss/entropy``), ``Policy/mean_std``, and the env's ``/trial/*`` means (success, positives,
+reward terms, the curriculum's threshold); rsl-rl's per-iteration ``model_<it>.pt`` files go there too.
+
+Checkpoints (:func:`save_policy`, written atomically) hold the optimizer (``"ppo"``: rsl-rl's own
+``alg.save()`` dict plus the runner config it was built with; ``"cem"``: the Gaussian), the action
+mapping and the contact frame; :func:`load_policy` rebuilds the policy on an env, refusing one whose
+actions the env would read otherwise. :func:`policy_actions` gives either policy's actions.
 """
 
 from __future__ import annotations
@@ -21,9 +28,11 @@ import torch
 from rsl_rl.runners import OnPolicyRunner
 
 from dualwarp.io import atomic_file
+from dualwarp.rl.actions import ActionMapping
+from dualwarp.rl.cem import CEMPolicy
 
 __all__ = [
-    "DOWNWARD_GRASPS",
+    "OPTIMIZERS",
     "POLICY_FORMAT",
     "load_policy",
     "make_runner",
@@ -34,11 +43,12 @@ __all__ = [
 ]
 
 POLICY_FORMAT = "dualwarp.rl.policy"
+POLICY_VERSION = 2
+"""Version 2 adds the optimizer and the action mapping; version 1 files are PPO policies of the
+``"rot6d"`` mapping."""
 
-DOWNWARD_GRASPS = (0.0, 0.0, -1.0, 1.0, 0.0, 0.0) * 2
-"""Default mean action of an untrained actor: both grippers approach straight down (-z) with the
-finger axis along +x, i.e. top-down grasps at the prior's (mostly top) points, the orientations the
-random sampler draws around the upward normals of rims and top edges."""
+OPTIMIZERS = ("ppo", "cem")
+"""What trains the sampler's policy: rsl-rl's PPO or the cross-entropy method (:mod:`dualwarp.rl.cem`)."""
 
 
 def ppo_config(
@@ -62,18 +72,21 @@ def ppo_config(
             grasps are sharp in orientation (``python -m dualwarp.bench.grasp_noise``, CPU, 3 rounds
             of 32 pairs: the fixed top-down grasps succeed in 12.5 % of valid trials, 4.9 % with
             noise of std 0.1, 1.7 % at 0.15, none at 0.5), so exploring at 0.5 left PPO almost no
-            successes to learn from (H100, 40 iterations: no better than random sampling).
+            successes to learn from (H100, 40 iterations: no better than random sampling; those were
+            6D actions). With the residual mapping (30 deg, 2 cm bounds) a std of 0.1 on each raw
+            component turns a grasp by about 0.1 * sqrt(3) * 30 deg ~ 5 deg and moves its contact by
+            about 2.5 mm at first (``dualwarp.rl.actions``).
         num_learning_epochs: PPO epochs per iteration.
         num_mini_batches: mini-batches per epoch (at most ``num_envs``).
         save_interval: iterations between rsl-rl's own checkpoints in the log directory.
-        initial_action: mean action [12] of the untrained actor (its output layer's bias; weights
-            scaled by 0.01 so that the state barely moves it at first); default
-            :data:`DOWNWARD_GRASPS`; an empty tuple keeps rsl-rl's own initialisation (mean about 0:
-            orientations spread over SO(3), mostly invalid spawns).
+        initial_action: mean action [n] of the untrained actor (its output layer's bias; weights
+            scaled by 0.01 so that the state barely moves it at first); default (None) the env's
+            prior grasp (``env.action_mapping.initial_action``: zeros of the residual mapping); an
+            empty tuple keeps rsl-rl's own initialisation (mean about 0).
     """
-    initial = DOWNWARD_GRASPS if initial_action is None else tuple(initial_action)
+    initial = "env" if initial_action is None else [float(x) for x in initial_action]
     return {
-        "dualwarp": {"initial_action": [float(x) for x in initial] or None},
+        "dualwarp": {"initial_action": initial},
         "num_steps_per_env": 1,
         "save_interval": int(save_interval),
         "obs_groups": {"actor": ["policy"], "critic": ["policy"]},
@@ -128,7 +141,9 @@ def make_runner(
         env, cfg, log_dir=None if log_dir is None else str(log_dir), device=str(env.device)
     )
     initial = ours.get("initial_action")
-    if initial is not None:
+    if initial == "env":
+        initial = list(env.action_mapping.initial_action)
+    if initial:
         last = [m for m in runner.alg.actor.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
         if last.out_features != len(initial):
             raise ValueError(
@@ -169,16 +184,26 @@ def train_policy(
     return runner
 
 
-def save_policy(path: str | os.PathLike, runner: OnPolicyRunner, *, info: dict | None = None) -> Path:
-    """Write the runner's networks, optimiser and config to ``path`` atomically."""
+def save_policy(path: str | os.PathLike, policy, *, info: dict | None = None) -> Path:
+    """Write a policy (an rsl-rl runner or a :class:`~dualwarp.rl.cem.CEMPolicy`) to ``path`` atomically."""
     path = Path(path)
+    if isinstance(policy, CEMPolicy):
+        optimizer, config, iteration, state = "cem", {}, policy.generations, policy.state_dict()
+        frame, mapping = policy.contact_frame, policy.action_mapping
+    else:
+        optimizer = "ppo"
+        config = copy.deepcopy(getattr(policy, "dualwarp_config", policy.cfg))
+        iteration, state = int(policy.current_learning_iteration), policy.alg.save()
+        frame, mapping = policy.env.contact_frame, policy.env.action_mapping
     payload = {
         "format": POLICY_FORMAT,
-        "version": 1,
-        "config": copy.deepcopy(getattr(runner, "dualwarp_config", runner.cfg)),
-        "iteration": int(runner.current_learning_iteration),
-        "contact_frame": getattr(runner.env, "contact_frame", "world"),
-        "state": runner.alg.save(),
+        "version": POLICY_VERSION,
+        "optimizer": optimizer,
+        "config": config,
+        "iteration": int(iteration),
+        "contact_frame": frame,
+        "actions": mapping.describe(),
+        "state": state,
         "info": dict(info or {}),
     }
     with atomic_file(path, "wb") as f:
@@ -186,12 +211,14 @@ def save_policy(path: str | os.PathLike, runner: OnPolicyRunner, *, info: dict |
     return path
 
 
-def load_policy(path: str | os.PathLike, env, *, log_dir: str | os.PathLike | None = None) -> OnPolicyRunner:
-    """A runner on ``env`` with the networks and optimiser of the checkpoint at ``path``.
+def load_policy(path: str | os.PathLike, env, *, log_dir: str | os.PathLike | None = None):
+    """The policy of the checkpoint at ``path`` on ``env``: an rsl-rl runner (networks and optimiser)
+    or a :class:`~dualwarp.rl.cem.CEMPolicy`; ``dualwarp_info`` holds the checkpoint's ``info``.
 
     Raises:
         FileNotFoundError: no file. ValueError: not a dualwarp policy checkpoint, one for other
-        observation / action sizes, or one whose actions are read in another contact frame.
+        observation / action sizes, or one whose actions are read in another contact frame or
+        mapped otherwise.
     """
     path = Path(path)
     if not path.is_file():
@@ -200,14 +227,25 @@ def load_policy(path: str | os.PathLike, env, *, log_dir: str | os.PathLike | No
         d = torch.load(path, map_location=str(env.device), weights_only=True)
     except Exception as e:  # noqa: BLE001 - any unreadable file is reported the same way
         raise ValueError(f"{path}: not a readable policy checkpoint ({e})") from e
-    if not isinstance(d, dict) or d.get("format") != POLICY_FORMAT or d.get("version") != 1:
-        raise ValueError(f"{path}: not a {POLICY_FORMAT} version 1 checkpoint")
+    if not isinstance(d, dict) or d.get("format") != POLICY_FORMAT or d.get("version") not in (1, 2):
+        raise ValueError(f"{path}: not a {POLICY_FORMAT} checkpoint of version 1 or {POLICY_VERSION}")
     frame = d.get("contact_frame", "world")  # checkpoints before contact frames acted in the world frame
-    if frame != getattr(env, "contact_frame", "world"):
+    if frame != env.contact_frame:
         raise ValueError(
             f"{path}: the policy's actions are in the {frame!r} contact frame, the env reads them in "
             f"{env.contact_frame!r} (pass contact_frame={frame!r}, or train a new policy)"
         )
+    mapping = ActionMapping(**d["actions"]) if "actions" in d else ActionMapping(kind="rot6d")
+    if mapping != env.action_mapping:
+        raise ValueError(f"{path}: the policy's actions are mapped by {mapping}, the env maps them by "
+                         f"{env.action_mapping} (build the env with actions={mapping}, or train anew)")
+    if d.get("optimizer", "ppo") == "cem":
+        try:
+            policy = CEMPolicy.from_state(d["state"], mapping, contact_frame=frame, device=env.device)
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"{path}: not a readable CEM policy ({e})") from e
+        policy.dualwarp_info = dict(d.get("info") or {})
+        return policy
     runner = make_runner(env, d["config"], log_dir=log_dir)
     try:
         runner.alg.load(d["state"], None, True)
@@ -219,18 +257,20 @@ def load_policy(path: str | os.PathLike, env, *, log_dir: str | os.PathLike | No
 
 
 @torch.no_grad()
-def policy_actions(runner: OnPolicyRunner, obs, *, stochastic: bool = False) -> torch.Tensor:
-    """Actions [B, 12] of the runner's actor for observations ``obs`` (a TensorDict).
+def policy_actions(policy, obs, *, stochastic: bool = False) -> torch.Tensor:
+    """Raw actions [B, n] of a policy for observations ``obs`` (a TensorDict).
 
     Args:
-        runner: a trained (or loaded) runner.
+        policy: an rsl-rl runner (trained or loaded) or a :class:`~dualwarp.rl.cem.CEMPolicy`.
         obs: ``env.get_observations()``.
         stochastic: sample from the policy's Gaussian (True) or take its mean (False).
     """
-    actor = runner.alg.get_policy()
+    if isinstance(policy, CEMPolicy):
+        return policy.actions(obs.to(policy.device), stochastic=stochastic)
+    actor = policy.alg.get_policy()
     was = actor.training
     actor.eval()
     try:
-        return actor(obs.to(runner.device), stochastic_output=stochastic).detach()
+        return actor(obs.to(policy.device), stochastic_output=stochastic).detach()
     finally:
         actor.train(was)

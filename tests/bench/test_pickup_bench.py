@@ -1,4 +1,5 @@
-"""The pick-up bench at toy size: its table, its kept random rates, and a resumed call reusing both."""
+"""The pick-up bench at toy size: its four-column table, its records, its kept random rates, and a resumed
+call reusing them and both samplers (PPO and the CEM alternative)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import json
 import dualwarp.bench.pickup_rl as bench
 
 TOY = ["--device", "cpu", "--pairs-per-round", "2", "--points", "256", "--image-size", "64",
-       "--random-rounds", "1", "--rl-rounds", "1", "--prior", "geometric", "--ppo-iterations", "1",
+       "--random-rounds", "1", "--rl-rounds", "1", "--prior", "geometric", "--iterations", "1",
        "--positives", "0", "--splits", "train"]
 
 
@@ -17,11 +18,23 @@ def test_a_resumed_call_reuses_the_random_rates_and_the_sampler(tmp_path, monkey
     out = tmp_path / "bench"
     assert bench.main([*TOY, "--out", str(out)]) == 0
     first = capsys.readouterr().out
-    assert "| category | split | random valid trials" in first and "| train |" in first
+    header = next(line for line in first.splitlines() if line.startswith("| category |"))
+    for column in ("random positive %", "untrained positive %", "trained positive %", "best alternative",
+                   "alternative positive %", "trained / random", "trained / untrained"):
+        assert column in header
+    rows = [line for line in first.splitlines() if "| train |" in line]
+    assert rows and all(row.count("|") == header.count("|") and "| cem |" in row for row in rows)
+    results = tmp_path / "results.jsonl"
+    lines = results.read_text().splitlines() if results.exists() else []
+    names = {json.loads(line)["name"] for line in lines}
+    for name in ("pickup_rl_over_random_min_ratio", "pickup_rl_over_untrained_min_ratio"):
+        assert (f"{name} = " in first) == (name in names)
     state = json.loads((out / "bench_state.json").read_text())
     (kept,) = state["random"].values()
     assert set(kept) == {"train"} and all(len(v) == 2 for v in kept["train"].values())
     assert (out / "sampler-train" / "policy.pt").is_file()
+    alternative = out / "sampler-train-cem"
+    assert (alternative / "policy.pt").is_file() and (alternative / "cem" / "log.jsonl").is_file()
 
     calls = []
     real_rates = bench._rates
@@ -31,7 +44,7 @@ def test_a_resumed_call_reuses_the_random_rates_and_the_sampler(tmp_path, monkey
         return real_rates(source, rounds, seed)
 
     monkeypatch.setattr(bench, "_rates", counted)
-    assert bench.main([*TOY, "--out", str(out)]) == 0
+    assert bench.main([*TOY, "--out", str(out), "--alternatives"]) == 0  # no alternative this time
     second = capsys.readouterr().out
-    assert calls == ["RLRoundSource", "RLRoundSource"]  # RL and the untrained actor; random kept
-    assert "policy: loaded" in second
+    assert calls == ["RLRoundSource", "RLRoundSource"]  # trained and untrained policies; random kept
+    assert second.count("policy: loaded") == 1 and "| train |" in second

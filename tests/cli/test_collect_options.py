@@ -25,7 +25,7 @@ def test_defaults_match_the_sampler_config():
     args = _parser().parse_args([])
     assert rl_sampler_config(args, "picking-up") == RLSamplerConfig()
     push = rl_sampler_config(args, "pushing")
-    assert push.prior == "geometric" and push.top_fraction == 1.0
+    assert push.prior == "geometric" and push.top_fraction == 1.0 and push.actions == "rot6d"
     args = _parser().parse_args(
         ["--prior", "geometric", "--top-fraction", "0.2", "--stochastic", "--seed", "4"]
     )

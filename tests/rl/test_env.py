@@ -1,7 +1,8 @@
-"""The RL env: reward terms, observation/action shapes, a scripted rim grasp, PPO and checkpoints."""
+"""The RL env: reward terms, observations, scripted rim grasps, PPO, CEM and policy checkpoints."""
 
 from __future__ import annotations
 
+import json
 import math
 from types import SimpleNamespace
 
@@ -9,31 +10,33 @@ import pytest
 import torch
 
 from dualwarp.data.store import InteractionStore
+from dualwarp.rl.actions import DOWN as DOWN_ROWS
+from dualwarp.rl.actions import RESIDUAL_DIM, ActionMapping
+from dualwarp.rl.cem import CEMPolicy, train_cem
 from dualwarp.rl.collect import RLRoundSource, RLSamplerConfig
 from dualwarp.rl.env import (
-    ACTION_DIM,
     OBS_DIM,
     DualGripperEnv,
     RewardConfig,
     observation_dim,
+    reward_terms,
     rim_finger_axes,
     trial_reward,
     yaw_frame,
 )
 from dualwarp.rl.policy import (
-    DOWNWARD_GRASPS,
     load_policy,
     make_runner,
     policy_actions,
     save_policy,
     train_policy,
 )
-from dualwarp.rl.prior import GeometricPrior
+from dualwarp.rl.prior import GeometricPrior, park_pose
 from dualwarp.rotation import rotation_to_6d
 from dualwarp.tasks import get_task
 from dualwarp.trials.collect import collect
 
-DOWN = torch.tensor([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])  # approach -z, finger +x
+DOWN = torch.tensor(DOWN_ROWS)  # approach -z, finger +x
 UP = torch.tensor([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])  # approach +z, finger +x
 
 
@@ -51,24 +54,57 @@ def _outcome(rise, tilt, success, valid, closed, lifted):
     )
 
 
-def test_reward_terms():
-    cfg = get_task("picking-up").protocol(steady_tilt=math.radians(3.0))
+def test_reward_terms_on_scripted_grasps():
+    """Exact rewards of scripted outcomes: one gripper holds, both hold and lift, both close and drop,
+    a partial lift, invalid, nothing held; the lifted terms are paid above the closed ones."""
+    cfg = get_task("picking-up").collection_protocol()  # steady below 3 deg, success above 0.05 m
+    assert cfg.steady_tilt == pytest.approx(math.radians(3.0)) and cfg.min_distance == pytest.approx(0.05)
+    T, F = True, False
     out = _outcome(
-        rise=[0.10, 0.02, 0.10, 0.02, 0.10, -0.01],
-        tilt=[0.01, 0.01, 0.5, 0.5, 0.01, 0.0],
-        success=[True, False, False, False, True, False],
-        valid=[True, True, True, True, False, True],
-        closed=[[True, True], [True, True], [True, False], [False, False], [True, True], [True, True]],
-        lifted=[[True, True], [True, False], [False, False], [False, False], [True, True], [True, True]],
+        rise=[0.03, 0.10, 0.0, 0.03, 0.10, 0.0, 0.005],
+        tilt=[0.3, 0.01, 0.0, 0.01, 0.01, 0.0, 0.0],
+        success=[F, T, F, F, T, F, F],
+        valid=[T, T, T, T, F, T, T],
+        closed=[[T, F], [T, T], [T, T], [T, T], [T, T], [F, F], [T, T]],
+        lifted=[[T, F], [T, T], [F, F], [T, T], [T, T], [F, F], [F, T]],
     )
-    r = trial_reward(out, cfg)
-    expected = torch.tensor([1.0 + 1.0, 20 * 0.02 + 0.5, 0.15, 0.0, 0.0, 1.0])
-    torch.testing.assert_close(r, expected)
-    r2 = trial_reward(out, cfg, config=RewardConfig(grasp_closed=0.0, grasp_lifted=0.0))
-    torch.testing.assert_close(r2, torch.tensor([1.0, 0.4, 0.15, 0.0, 0.0, 0.0]))
+    terms = reward_terms(out, cfg)
+    #                      one holds, lifted rotated | both hold, success | both close, dropped
+    #                      | steady partial lift of 3 cm | invalid | valid, nothing held | one drops
+    expected = {
+        "closed": [0.2, 0.5, 0.5, 0.5, 0.0, 0.0, 0.5],
+        "lifted": [0.3, 0.75, 0.0, 0.75, 0.0, 0.0, 0.3],
+        "lift": [0.2, 1.0, 0.05, 20 * 0.03, 0.0, 0.05, 0.05],
+    }
+    for name, values in expected.items():
+        torch.testing.assert_close(terms[name], torch.tensor(values), msg=name)
+    total = torch.tensor([0.7, 2.25, 0.55, 1.85, 0.0, 0.05, 0.85])
+    torch.testing.assert_close(terms["total"], total)
+    torch.testing.assert_close(trial_reward(out, cfg), total)
+    r = RewardConfig()
+    assert r.lifted_one > r.closed_one and r.lifted_both > r.closed_both
     # Other tasks earn the success term only.
     push = trial_reward(out, get_task("pushing").protocol())
-    torch.testing.assert_close(push, torch.tensor([1.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    torch.testing.assert_close(push, torch.tensor([0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+
+
+def test_the_steadiness_curriculum_narrows_from_10_to_3_degrees():
+    cfg = get_task("picking-up").collection_protocol()
+    curriculum = RewardConfig(curriculum_start_tilt=math.radians(10.0), curriculum_steps=10)
+    tilts = [math.degrees(curriculum.steady_tilt(k, cfg.steady_tilt)) for k in (0, 5, 10, 50)]
+    assert tilts == pytest.approx([10.0, 6.5, 3.0, 3.0])
+    assert RewardConfig().steady_tilt(0, cfg.steady_tilt) == cfg.steady_tilt
+    # A 10 cm lift along l tilted 5 deg: not a success at 3 deg (rotated: 0.2), one at 10 deg.
+    out = _outcome(rise=[0.10, 0.10], tilt=[math.radians(5.0)] * 2, success=[False, False],
+                   valid=[True, True], closed=[[True, True]] * 2, lifted=[[True, True]] * 2)
+    up = torch.tensor([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])  # env 1's lift direction is 90 deg off
+    narrow = reward_terms(out, cfg)["lift"]
+    first = curriculum.steady_tilt(0, cfg.steady_tilt)
+    wide = reward_terms(out, cfg, steady_tilt=first, task_param=up)["lift"]
+    torch.testing.assert_close(narrow, torch.tensor([0.2, 0.2]))
+    torch.testing.assert_close(wide, torch.tensor([1.0, 0.05]))  # env 1: steady but not along l
+    with pytest.raises(ValueError, match="task_param"):
+        reward_terms(out, cfg, steady_tilt=math.radians(10.0))
 
 
 def test_rim_finger_axes_lie_across_rims_and_walls():
@@ -107,58 +143,97 @@ def env(source):
     return DualGripperEnv(source, GeometricPrior(), seed=3)
 
 
-def test_observations_and_scripted_rim_grasp(env, rims):
+def test_observations_and_scripted_rim_grasps(env, rims):
     obs = env.get_observations()["policy"]
-    assert obs.shape == (2, OBS_DIM) and env.num_actions == ACTION_DIM
-    assert observation_dim(env.source.task) == OBS_DIM == 13
-    assert observation_dim("pushing") == 16 and observation_dim("rotating") == 14
+    assert obs.shape == (2, OBS_DIM) and env.num_actions == RESIDUAL_DIM
+    assert observation_dim(env.source.task) == OBS_DIM == 28
+    assert observation_dim("pushing") == 31 and observation_dim("rotating") == 29
     e = env.episode
-    torch.testing.assert_close(obs[:, :7], e["observation"].pose)
-    torch.testing.assert_close(obs[:, 7:10], e["p1"])
-    torch.testing.assert_close(obs[:, 10:13], e["p2"])
-    # The prior's contacts are scan points of the episode.
+    ob = e["observation"]
+    cloud = ob.cloud
     rows = torch.arange(2)
-    torch.testing.assert_close(e["p1"], e["observation"].cloud.points_world[rows, e["index1"]])
-    # Env 0: both rims gripped from above (a known good pick-up); env 1: the same points, approach
-    # pointing away from the bucket (nothing to close on).
-    p1, p2 = rims
-    env.set_contacts(torch.stack([p1, p1]), torch.stack([p2, p2]), task_world=torch.tensor([[0.0, 0, 1]] * 2))
-    down, up = rotation_to_6d(DOWN), rotation_to_6d(UP)
-    actions = torch.stack([torch.cat([down, down]), torch.cat([up, up])])
+    # The prior's contacts are scan points of the episode.
+    torch.testing.assert_close(e["p1"], cloud.points_world[rows, e["index1"]])
+    torch.testing.assert_close(obs[:, :7], ob.pose)
+    torch.testing.assert_close(obs[:, 7:13], torch.cat([e["p1"], e["p2"]], 1))
+    torch.testing.assert_close(obs[:, 13:16], cloud.normals_world[rows, e["index1"]])
+    torch.testing.assert_close(obs[:, 16:19], cloud.normals_world[rows, e["index2"]])
+    seen = ob.valid
+    torch.testing.assert_close(obs[:, 19:21], rim_finger_axes(cloud.points_world, seen, e["p1"])[:, :2])
+    torch.testing.assert_close(obs[:, 21:23], rim_finger_axes(cloud.points_world, seen, e["p2"])[:, :2])
+    top = torch.where(seen, cloud.points_world[..., 2], torch.tensor(-1e9)).amax(1)
+    torch.testing.assert_close(obs[:, 23], e["p1"][:, 2] - top)
+    assert bool((obs[:, 23:25] <= 0).all())
+    torch.testing.assert_close(obs[:, 25:28], ob.extents)
+    # The zero action is the prior's grasp at the prior's points: top-down, fingers across the rim.
+    pair = env.pair_of(torch.zeros(2, RESIDUAL_DIM))
+    assert torch.equal(pair.index1, e["index1"]) and torch.equal(pair.p2, e["p2"])
+    torch.testing.assert_close(pair.R1, yaw_frame(e["axis1"]) @ DOWN)
+    # Any action moves a contact to a scan point at most 2 max_offset away.
+    big = env.pair_of(torch.randn(2, RESIDUAL_DIM, generator=torch.Generator().manual_seed(0)) * 50)
+    torch.testing.assert_close(big.p1, cloud.points_world[rows, big.index1])
+    assert float((big.p1 - e["p1"]).norm(dim=1).max()) <= 2 * env.action_mapping.max_offset + 1e-6
+    # Env 0: both rims gripped from above by the zero action (a known good pick-up): both hold, lift
+    # and succeed. Env 1: one holds: gripper 1 on the +x rim, gripper 2 closing on nothing 2 m up.
+    p1, p2 = (p.float() for p in rims)
+    park, _ = park_pose(ob.pose[1:2, :3])
+    env.set_contacts(torch.stack([p1, p1]), torch.stack([p2, park[0]]),
+                     task_world=torch.tensor([[0.0, 0, 1]] * 2))
     before = env.rounds
-    next_obs, reward, dones, extras = env.step(actions)
-    out = env.last["outcome"]
-    assert out.valid[0] and out.success[0] and out.grasp_closed[0].all() and out.grasp_lifted[0].all()
-    assert reward[0].item() == pytest.approx(
-        2.0
-    )  # success 1 + grasp held after closing 0.5 + after lifting 0.5
-    assert reward[1].item() == pytest.approx(0.0)
-    assert next_obs["policy"].shape == (2, OBS_DIM) and env.rounds == before + 1
+    next_obs, reward, dones, extras = env.step(torch.zeros(2, RESIDUAL_DIM))
+    out, terms = env.last["outcome"], env.last["terms"]
+    torch.testing.assert_close(env.last["pair"].p1, torch.stack([p1, p1]))  # contacts kept exactly
+    assert out.valid.all() and out.success[0] and out.grasp_closed[0].all() and out.grasp_lifted[0].all()
+    assert out.grasp_closed[1].tolist() == [True, False] and not out.grasp_lifted[1, 1]
+    # Env 0: closed by both 0.5 + lifted by both 0.75 + success 1; env 1: closed by one 0.2.
+    assert reward[0].item() == pytest.approx(2.25)
+    assert terms["closed"][1].item() == pytest.approx(0.2)
+    assert terms["lifted"][1].item() in (0.0, pytest.approx(0.3))
+    torch.testing.assert_close(reward, terms["closed"] + terms["lifted"] + terms["lift"])
+    assert next_obs["policy"].shape == (2, OBS_DIM) and env.rounds == before + 1 and env.steps == 1
     assert dones.shape == (2,) and bool((dones == 1).all())
-    assert set(extras["log"]) >= {"/trial/reward", "/trial/success"}
+    assert set(extras["log"]) >= {"/trial/return", "/trial/success", "/trial/reward_closed"}
+    assert extras["log"]["/trial/return"].item() == pytest.approx(reward.mean().item())
     with pytest.raises(ValueError, match="actions must have shape"):
-        env.step(torch.zeros(2, 6))
+        env.step(torch.zeros(2, 12))
+
+
+def _scalar_tags(log_dir) -> set[str]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    tags = set()
+    for events in log_dir.rglob("events.out.tfevents.*"):
+        acc = EventAccumulator(str(events))
+        acc.Reload()
+        tags |= set(acc.Tags()["scalars"])
+    return tags
 
 
 def test_two_ppo_iterations_and_policy_round_trip(env, tmp_path):
     runner = make_runner(env, log_dir=tmp_path / "ppo")
-    # The untrained actor's mean action: both grippers grasping top-down.
+    # The untrained actor's mean action: the zero residual, the prior's grasps.
     start = policy_actions(runner, env.get_observations())
-    torch.testing.assert_close(start, torch.tensor([DOWNWARD_GRASPS] * 2), atol=0.05, rtol=0.0)
+    torch.testing.assert_close(start, torch.zeros(2, RESIDUAL_DIM), atol=0.05, rtol=0.0)
     runner = train_policy(env, 2, runner=runner)
     assert runner.current_learning_iteration == 1
     assert sorted(p.name for p in (tmp_path / "ppo").glob("model_*.pt")) == ["model_0.pt", "model_1.pt"]
+    # rsl-rl's logger wrote the return, the entropy and the env's success to tensorboard.
+    tags = _scalar_tags(tmp_path / "ppo")
+    assert {"Train/mean_reward", "Loss/entropy", "/trial/return", "/trial/success"} <= tags
     path = save_policy(tmp_path / "policy.pt", runner)
     loaded = load_policy(path, env)
     obs = env.get_observations()
     a, b = policy_actions(runner, obs), policy_actions(loaded, obs)
-    assert a.shape == (2, ACTION_DIM)
-    torch.testing.assert_close(a, b)
+    assert a.shape == (2, RESIDUAL_DIM)
+    torch.testing.assert_close(a, b, atol=0, rtol=0)
     for k, v in runner.alg.actor.state_dict().items():
         torch.testing.assert_close(v, loaded.alg.actor.state_dict()[k])
-    world = DualGripperEnv(env.source, env.prior, seed=3, contact_frame="world")
+    # Envs that would read the actions otherwise refuse the policy (checked before any network is built).
+    other = {"device": env.device, "contact_frame": "rim", "action_mapping": env.action_mapping}
     with pytest.raises(ValueError, match="'rim' contact frame"):
-        load_policy(path, world)
+        load_policy(path, SimpleNamespace(**{**other, "contact_frame": "world"}))
+    with pytest.raises(ValueError, match="mapped by"):
+        load_policy(path, SimpleNamespace(**{**other, "action_mapping": ActionMapping(max_angle=0.2)}))
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="junk.pt"):
         load_policy(tmp_path / "junk.pt", env)
@@ -173,9 +248,60 @@ def test_two_ppo_iterations_and_policy_round_trip(env, tmp_path):
     assert store.trial_count == 2
 
 
-def test_ppo_cut_off_resumes_and_the_record_keeps_every_time(source, tmp_path, monkeypatch):
-    import json
+class QuadraticBandit:
+    """An env stand-in for the optimizers' plumbing without physics: reward ``-|a - target|^2``."""
 
+    def __init__(self, num_envs: int, target: torch.Tensor):
+        self.num_envs, self.target, self.device = num_envs, target, torch.device("cpu")
+        self.action_mapping, self.contact_frame = ActionMapping(), "rim"
+        self.num_actions = self.action_mapping.dim
+        self.steps = 0
+
+    def get_observations(self):
+        from tensordict import TensorDict
+
+        return TensorDict({"policy": torch.zeros(self.num_envs, OBS_DIM)}, batch_size=[self.num_envs])
+
+    def step(self, actions):
+        reward = -(actions - self.target).square().sum(1)
+        self.steps += 1
+        log = {"/trial/return": reward.mean(), "/trial/success": (reward > -0.01).float().mean()}
+        return self.get_observations(), reward, torch.ones(self.num_envs), {"log": log}
+
+
+def test_cem_finds_the_best_residual_and_round_trips(tmp_path):
+    target = torch.linspace(-0.5, 0.5, RESIDUAL_DIM)
+    bandit = QuadraticBandit(64, target)
+    policy = train_cem(bandit, 2, log_dir=tmp_path / "cem")
+    assert policy.generations == 2 and bandit.steps == 2
+    policy = train_cem(bandit, 28, policy=policy, log_dir=tmp_path / "cem")  # continued: 30 in all
+    assert policy.generations == 30
+    assert float((policy.mean - target).abs().max()) < 0.05  # from the zero action to the optimum
+    records = [json.loads(line) for line in (tmp_path / "cem" / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in records] == list(range(1, 31)) and {r["split"] for r in records} == {"cem"}
+    assert records[-1]["return"] > records[0]["return"] and records[-1]["entropy"] < records[0]["entropy"]
+    assert records[-1]["entropy"] == pytest.approx(policy.entropy)
+    assert {"cem/return", "cem/success", "cem/entropy"} <= _scalar_tags(tmp_path / "cem")
+    path = save_policy(tmp_path / "cem.pt", policy, info={"iterations_done": 30})
+    loaded = load_policy(path, bandit)
+    assert isinstance(loaded, CEMPolicy) and loaded.generations == 30
+    assert loaded.dualwarp_info == {"iterations_done": 30}
+    obs = bandit.get_observations()
+    torch.testing.assert_close(policy_actions(loaded, obs), policy_actions(policy, obs), atol=0, rtol=0)
+    torch.testing.assert_close(policy_actions(loaded, obs), policy.mean.expand(64, -1))
+    torch.testing.assert_close(loaded.std, policy.std)
+    # One generation of a single elite: mean and std move halfway (smoothing 0.5) to it.
+    fresh = CEMPolicy(ActionMapping())
+    drawn = fresh.draw(4, torch.Generator().manual_seed(0))
+    fresh.update(drawn, torch.tensor([0.0, 3.0, 1.0, 2.0]))  # elite fraction 0.1 of 4: one trial
+    torch.testing.assert_close(fresh.mean, 0.5 * drawn[1])
+    torch.testing.assert_close(fresh.std, torch.full((RESIDUAL_DIM,), 0.15))
+    with pytest.raises(ValueError, match="mapping"):
+        train_cem(SimpleNamespace(action_mapping=ActionMapping(kind="rot6d"), contact_frame="rim",
+                                  device="cpu"), 1, policy=policy)
+
+
+def test_ppo_cut_off_resumes_and_the_record_keeps_every_time(source, tmp_path, monkeypatch):
     import dualwarp.rl.collect as rc
 
     monkeypatch.setattr(rc, "run_single_gripper_trials", lambda base, rounds, seed: SimpleNamespace(count=2))
@@ -221,9 +347,9 @@ def test_rl_rounds_with_solo_replays_of_pair_successes_give_the_same_verdicts(so
     p1, p2 = rims
 
     def rounds_of(base):
-        rl = RLRoundSource(
-            base, GeometricPrior(), SimpleNamespace(), config=RLSamplerConfig(prior="geometric")
-        )
+        # The 6D mapping: it can point the grippers away from the rims (an invalid trial).
+        cfg = RLSamplerConfig(prior="geometric", actions="rot6d")
+        rl = RLRoundSource(base, GeometricPrior(), SimpleNamespace(), config=cfg)
         draw = rl.env.new_episodes
 
         def rim_episodes(generator=None):
