@@ -7,8 +7,10 @@ resume inside their stage). ``RUN_DIR/config.json`` holds the whole configuratio
 must use the same one.
 
 Stages: ``scenes`` (procedural USD assets and the catalog, ``RUN_DIR/scenes/catalog.json``),
-``data`` (random interactions, :func:`dualwarp.trials.collect.collect`; picking-up uses the
-RL-augmented sampler of :mod:`dualwarp.rl` unless ``data.rl`` is null), ``train`` (the four
+``data`` (random interactions on the train split, :func:`dualwarp.trials.collect.collect`;
+picking-up uses the RL-augmented sampler of :mod:`dualwarp.rl` unless ``data.rl`` is null),
+``heldout`` (positives collected with the random sampler on each evaluation split,
+``RUN_DIR/heldout/<split>``: the evaluation's configurations), ``train`` (the four
 perception stages, :func:`dualwarp.models.training.train_perception`), ``where2act`` (the
 M-Where2Act baseline), ``adapt`` (collaborative adaptation, :func:`dualwarp.adaptation.adapt`)
 and ``evaluate`` (every method on the same seeded configurations; ``RUN_DIR/evaluate/results.md``).
@@ -63,7 +65,7 @@ from dualwarp.scenes.categories import category_slug
 from dualwarp.tasks import get_task
 from dualwarp.trials.collect import EngineSourceConfig
 
-STAGE_ORDER = ("scenes", "data", "train", "where2act", "adapt", "evaluate")
+STAGE_ORDER = ("scenes", "data", "heldout", "train", "where2act", "adapt", "evaluate")
 
 
 @dataclass
@@ -81,6 +83,18 @@ class ScenesStage:
             self.categories = tuple(self.categories)
             for c in self.categories:
                 category_slug(c)  # a known category, or a ValueError naming them
+
+
+def _check_collection(stage) -> None:
+    """Raise ValueError for a collection stage's ``positives``, ``max_rounds``, ``max_seconds`` or
+    ``keep_negatives`` out of range."""
+    name = type(stage).__name__
+    check_at_least(stage, 1, "positives")
+    check_at_least(stage, 0, "max_rounds")
+    if stage.max_seconds is not None and not stage.max_seconds > 0:
+        raise ValueError(f"{name}.max_seconds must be positive or None, got {stage.max_seconds}")
+    if not 0.0 <= stage.keep_negatives <= 1.0:
+        raise ValueError(f"{name}.keep_negatives must lie in [0, 1], got {stage.keep_negatives}")
 
 
 @dataclass
@@ -103,16 +117,37 @@ class DataStage(EngineSourceConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        check_at_least(self, 1, "positives")
-        check_at_least(self, 0, "max_rounds")
-        if self.max_seconds is not None and not self.max_seconds > 0:
-            raise ValueError(f"DataStage.max_seconds must be positive or None, got {self.max_seconds}")
-        if not 0.0 <= self.keep_negatives <= 1.0:
-            raise ValueError(f"DataStage.keep_negatives must lie in [0, 1], got {self.keep_negatives}")
+        _check_collection(self)
 
     def source_config(self) -> EngineSourceConfig:
         """The random source's settings."""
         return project(self, EngineSourceConfig)
+
+
+@dataclass
+class HeldoutStage:
+    """Stage ``heldout``: positives on each evaluation split (``evaluate.splits``), collected with
+    the data stage's random source (its settings with the split replaced; the random sampler for
+    every task, picking-up included) into ``RUN_DIR/heldout/<split>``, seeded apart from the
+    training data. ``evaluate`` draws its configurations from them (``configurations_from=
+    "positives"``); with ``"uniform"`` configurations or an ``evaluate.positives_dir`` of its own
+    the stage collects nothing."""
+
+    positives: int = 500
+    """Positives each split's dataset must hold at the end (the released evaluation: 500)."""
+    max_rounds: int | None = None
+    """Rounds a split in one call at most (None: no limit); short of ``positives`` the stage then
+    stops unfinished unless ``accept_incomplete``."""
+    max_seconds: float | None = None
+    """Stop collecting after this long in one call, all splits together [s] (None: no limit); run
+    again to go on."""
+    accept_incomplete: bool = False
+    """Mark the stage finished when a split stops short of ``positives`` (the smoke preset)."""
+    keep_negatives: float = 0.0
+    """Store each non-positive trial with this probability (only the positives are used)."""
+
+    def __post_init__(self):
+        _check_collection(self)
 
 
 @dataclass
@@ -217,6 +252,7 @@ class PipelineConfig:
     """Seed of every stage (the stages' own seed fields follow it)."""
     scenes: ScenesStage = field(default_factory=ScenesStage)
     data: DataStage = field(default_factory=DataStage)
+    heldout: HeldoutStage = field(default_factory=HeldoutStage)
     network: NetworkSection = field(default_factory=NetworkSection)
     train: TrainStage = field(default_factory=TrainStage, metadata=_SEEDED)
     where2act: Where2ActTrainConfig = field(default_factory=Where2ActTrainConfig, metadata=_SEEDED)
@@ -256,17 +292,21 @@ SMOKE = PipelineConfig(
         rl=RLSamplerConfig(prior_rounds=1, prior_critic_epochs=1, prior_affordance_epochs=1,
                            ppo_iterations=1),
     ),
+    # one round a split: a split that finds no positive is evaluated on uniform configurations
+    heldout=HeldoutStage(positives=4, max_rounds=1, accept_incomplete=True),
     network=NetworkSection(small=True, npoints=(32, 16, 8, 4), hidden_dim=32),
     train=TrainStage(epochs=10**6, max_steps=2, batch_size=4, tensorboard=False, a2_proposals=2,
                      c1_top_points=2, c1_proposals=2, a1_proposals=2),
     where2act=Where2ActTrainConfig(steps=2, affordance_steps=1, batch_size=4, proposals=2),
     adapt=AdaptationConfig(
         rounds=1, states_per_round=4, points=64, image_size=48, c2_steps=2, distil_steps=1, batch_size=4,
+        no_positives="random",  # the smoke data may hold no positive
         a2_proposals=2, c1_top_points=2, c1_proposals=2, a1_proposals=2, proposal=_smoke_proposal(),
         task_overrides=_smoke_task(),
     ),
     evaluate=EvaluateStage(
-        configurations=4, trials=1, batch=4, points=64, image_size=48, proposal=_smoke_proposal(),
+        configurations=4, trials=1, batch=4, points=64, image_size=48, no_positives="uniform",
+        proposal=_smoke_proposal(),
         where2act_proposal={"candidates": 16, "pairs": 2, "proposals": 3}, task_overrides=_smoke_task(),
     ),
 )
@@ -277,10 +317,16 @@ FULL = PipelineConfig(
     scenes=ScenesStage(count=8),
     # ~1-5 % of random trials are positives: keep about 2 negatives a positive (RAM: scans are in memory)
     data=DataStage(pairs_per_round=4096, positives=10000, max_seconds=540.0, keep_negatives=0.05),
+    heldout=HeldoutStage(positives=500, max_seconds=540.0),
     train=TrainStage(epochs=10**6, max_steps=3000, tensorboard=False, balanced=True),
     where2act=Where2ActTrainConfig(steps=3000, affordance_steps=1500),
+    # the released scale: ~96,000 executed proposals (released: 8 epochs over 12,000 positives, A1/A2/C1
+    # one step a batch of 32 states: 3,000 steps each), resumed across 10-minute calls
+    adapt=AdaptationConfig(rounds=24, states_per_round=4000, c2_steps=64, distil_steps=125,
+                           max_seconds=540.0),
 )
-"""The GPU preset: every stage within a 10-minute run on one H100 (the rest: the stages' defaults)."""
+"""The GPU preset: every stage within a 10-minute run on one H100 (the rest: the stages' defaults);
+``data``, ``heldout`` and ``adapt`` stop at 540 s and resume in the next call."""
 
 PRESETS: dict[str, PipelineConfig] = {"smoke": SMOKE, "full": FULL}
 """Each preset's configuration (``--set`` overrides fields)."""
@@ -416,6 +462,44 @@ def _stage_data(run_dir: Path, cfg: PipelineConfig) -> dict:
     }
 
 
+HELDOUT_SEED = 0x4E1D
+"""Mixed into the seed of each split's held-out collection (``mix_seed(seed, HELDOUT_SEED, split
+index)``), so that its rounds draw apart from the training data's."""
+
+
+def _stage_heldout(run_dir: Path, cfg: PipelineConfig) -> dict:
+    from dualwarp.runtime import mix_seed
+    from dualwarp.trials.collect import EngineRoundSource, collect
+
+    h, e = cfg.heldout, cfg.evaluate
+    if e.configurations_from != "positives" or e.positives_dir is not None:
+        why = ("uniform configurations" if e.configurations_from != "positives"
+               else f"evaluate.positives_dir is {e.positives_dir}")
+        return {"skipped": why}
+    catalog = _catalog(run_dir)
+    start = time.perf_counter()
+    out: dict[str, dict] = {}
+    short = []
+    for si, split in enumerate(e.splits):
+        left = None if h.max_seconds is None else h.max_seconds - (time.perf_counter() - start)
+        if left is not None and left <= 0:
+            raise PipelineIncomplete(f"heldout: max_seconds ({h.max_seconds:g} s) spent before split "
+                                     f"{split!r} started; run the same command again to continue collecting")
+        source = EngineRoundSource(cfg.task, config=replace(cfg.data.source_config(), split=split),
+                                   catalog=catalog, device=cfg.device)
+        summary = collect(source, run_dir / "heldout" / split, positives=h.positives,
+                          seed=mix_seed(cfg.seed, HELDOUT_SEED, si), max_rounds=h.max_rounds,
+                          keep_negatives=h.keep_negatives, max_seconds=left, progress=True)
+        out[split] = {"positives": summary.positives, "trials": summary.trials_stored,
+                      "complete": summary.complete, "stopped_by": summary.stopped_by}
+        if not summary.complete:
+            short.append(f"{split}: {summary.positives} of {h.positives} positives")
+    if short and not h.accept_incomplete:
+        raise PipelineIncomplete(f"heldout: {'; '.join(short)} after this call; run the same command "
+                                 f"again to continue collecting")
+    return {"splits": out}
+
+
 def _dataset_and_sampler(run_dir: Path, cfg: PipelineConfig):
     from dualwarp.data.dataset import BalancedSampler, InteractionDataset
 
@@ -474,10 +558,15 @@ def _stage_adapt(run_dir: Path, cfg: PipelineConfig) -> dict:
         run_dir / "adapt",
         task=cfg.task,
         config=cfg.adapt,
+        positives=run_dir / "data" / "interactions",
         catalog=_catalog(run_dir),
         device=cfg.device,
     )
-    return {"rounds": s.rounds_done, "proposal_positive_rate": s.proposal_positive_rate}
+    if not s.complete:
+        raise PipelineIncomplete(f"adapt: {s.rounds_done} of {cfg.adapt.rounds} rounds after this call's "
+                                 f"{s.rounds_run}; run the same command again to continue")
+    return {"rounds": s.rounds_done, "proposal_positive_rate": s.proposal_positive_rate,
+            "states_from": s.states_from}
 
 
 def _stage_evaluate(run_dir: Path, cfg: PipelineConfig, *, records: bool = False) -> dict:
@@ -496,8 +585,10 @@ def _stage_evaluate(run_dir: Path, cfg: PipelineConfig, *, records: bool = False
         where2act_config=Where2ActProposalConfig(**e.where2act_proposal),
         proposal_config=ProposalConfig(**e.proposal),
     )
-    result = evaluate(cfg.task, methods, catalog=_catalog(run_dir), config=e.evaluation_config(),
-                      device=device)
+    protocol = e.evaluation_config()
+    if protocol.positives_dir is None:
+        protocol = replace(protocol, positives_dir=str(run_dir / "heldout"))
+    result = evaluate(cfg.task, methods, catalog=_catalog(run_dir), config=protocol, device=device)
     write_results(result, run_dir / "evaluate", records=records)
     print(markdown_table(result), flush=True)
     return {"rates": {m: {s: result.rate(m, s) for s in result.success[m]} for m in result.methods}}
@@ -506,6 +597,7 @@ def _stage_evaluate(run_dir: Path, cfg: PipelineConfig, *, records: bool = False
 _STAGES = {
     "scenes": _stage_scenes,
     "data": _stage_data,
+    "heldout": _stage_heldout,
     "train": _stage_train,
     "where2act": _stage_where2act,
     "adapt": _stage_adapt,
@@ -616,6 +708,7 @@ __all__ = [
     "STAGE_ORDER",
     "DataStage",
     "EvaluateStage",
+    "HeldoutStage",
     "NetworkSection",
     "PipelineConfig",
     "PipelineError",

@@ -10,11 +10,15 @@ the CPU device (physics, scans and the untrained tiny networks are deterministic
    rotations in both frames, task parameters, motion, outcome flags, ids), the manifest's
    per-category statistics and the loop's summary counts;
 2. **evaluation**: ``evaluate`` of the Random and Heuristic methods on both evaluation splits
-   (the seeded configurations, scans, proposals and executed trials): per-trial success, invalid
-   counts, categories, and the observation and proposal each method saw / made per batch;
-3. **adaptation**: one round of ``adapt`` on a tiny network set trained for one step a stage on
-   synthetic data (fixed torch seed): the executed proposals and their labels (the round's replay
-   buffer), the summary and the round's log line (losses of the update, with a looser tolerance).
+   on uniform configurations (set explicitly since positives became the default): the seeded
+   configurations, scans, proposals and executed trials: per-trial success, invalid counts,
+   categories, and the observation and proposal each method saw / made per batch;
+3. **adaptation**: one round of ``adapt`` under the rules it was pinned with (set explicitly since
+   the released ones became the default: random states, the collaboration-positive label, every
+   proposal into C2's buffer, one learning rate) on a tiny network set trained for one step a
+   stage on synthetic data (fixed torch seed): the executed proposals and their labels (the
+   round's replay buffer), the summary and the round's log line (losses of the update, with a
+   looser tolerance).
 
 Flags, counts, indices, shapes and names must match exactly; floating-point values are stored
 rounded to 1e-6 and compared with ``rtol = atol = 1e-4`` (large arrays, e.g. the scans, as per-row
@@ -278,8 +282,9 @@ def test_evaluation_round_is_golden(catalog):
     from dualwarp.evaluation.protocol import EvaluationConfig, evaluate
 
     methods = [_Recorded(RandomMethod()), _Recorded(HeuristicMethod())]
+    # Uniform configurations: the mode this section was pinned in (positives are a later default).
     config = EvaluationConfig(configurations=8, trials=1, batch=8, points=64, image_size=48, seed=EVAL_SEED,
-                              task_overrides=FAST)
+                              configurations_from="uniform", task_overrides=FAST)
     result = evaluate(TASK, methods, catalog=catalog, config=config, device="cpu", progress=False)
     check_golden("evaluation", {
         "methods": list(result.methods),
@@ -315,10 +320,13 @@ def test_adaptation_round_is_golden(catalog, tmp_path):
         train_perception(tmp_path / "train", synthetic, network_config=nc, configs=stages, device="cpu",
                          progress=False)
     proposal = dict(first_points=2, first_proposals=3, first_actions=2, second_points=2, second_proposals=3)
+    # The rules this section was pinned under (the released ones are a later default): random
+    # states, the collaboration-positive label, every proposal into C2's buffer, one learning rate.
     config = AdaptationConfig(rounds=1, states_per_round=32, points=64, image_size=48, c2_steps=1,
-                              distil_steps=1, batch_size=4, lr=1e-2, a2_proposals=2, c1_top_points=2,
-                              c1_proposals=2, a1_proposals=2, proposal=proposal, task_overrides=FAST,
-                              seed=ADAPT_SEED)
+                              distil_steps=1, batch_size=4, lr=1e-2, c2_lr=1e-2, states_from="random",
+                              label="positive", max_failures_per_success=None, a2_proposals=2,
+                              c1_top_points=2, c1_proposals=2, a1_proposals=2, proposal=proposal,
+                              task_overrides=FAST, seed=ADAPT_SEED)
     out = tmp_path / "adapt"
     summary = adapt(tmp_path / "train", out, task=TASK, config=config, catalog=catalog, device="cpu",
                     progress=False)

@@ -33,6 +33,14 @@ def test_smoke_pipeline_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
         assert f"| {name} |" in md
     for f in ("results.csv", "results.png", "results.json"):
         assert (run / "evaluate" / f).is_file()
+    # the held-out positives of each evaluation split, and the configurations drawn from them (or,
+    # the smoke preset, uniform ones where a split found no positive: labelled so)
+    heldout = json.loads((run / "heldout" / "stage.json").read_text())
+    assert set(heldout["splits"]) == {"test_shapes", "test_categories"}
+    source = json.loads((run / "evaluate" / "results.json").read_text())["configuration_source"]
+    for split, info in heldout["splits"].items():
+        assert (run / "heldout" / split / "manifest.json").is_file()
+        assert source[split]["from"] == ("positives" if info["positives"] else "uniform")
     assert json.loads((run / "config.json").read_text())["preset"] == "smoke"
     recs = [json.loads(x) for x in records.read_text().splitlines()]
     names = [r["name"] for r in recs]

@@ -1,5 +1,11 @@
 """Collaborative adaptation: execute M1 + M2's proposals in simulation, fine-tune on the outcomes."""
 
-from dualwarp.adaptation.adapt import AdaptationConfig, AdaptationSummary, adapt, adaptation_rounds_done
+from dualwarp.adaptation.adapt import (
+    AdaptationConfig,
+    AdaptationSummary,
+    adapt,
+    adaptation_rounds_done,
+    select_for_critic,
+)
 
-__all__ = ["AdaptationConfig", "AdaptationSummary", "adapt", "adaptation_rounds_done"]
+__all__ = ["AdaptationConfig", "AdaptationSummary", "adapt", "adaptation_rounds_done", "select_for_critic"]

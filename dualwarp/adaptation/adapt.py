@@ -2,23 +2,35 @@
 
 One round:
 
-1. draw ``states_per_round`` training states (objects of the training split settled in the
-   engine's worlds, a random camera and task each), scan them;
+1. ``states_per_round`` training states: by default (``states_from="positives"``, the released
+   ``train_collaborative_adaptation.py``) positive trials of the offline training data, each
+   rebuilt as it was collected (object, start yaw, camera, hindsight task;
+   :func:`dualwarp.trials.states.stored_positives`), every positive once an epoch in a seeded
+   order; or (``"random"``) objects of the training split with a random camera and task each.
+   The states are settled and scanned;
 2. the trained M1 + M2 propose one action pair per state (:func:`dualwarp.models.inference.propose`);
-3. the engine executes every pair and its two solo replays in parallel; the label of a pair is
-   the collection's (positive: the pair succeeded and neither gripper alone did);
-4. C2 is fine-tuned with BCE on all proposals executed so far (every round's buffer), then A2,
-   C1 and A1 are re-distilled from the updated C2 (the training stages' own losses,
-   :class:`dualwarp.models.training.StageLogic`) on the same states; each of the four is a run
-   of the shared training loop (:class:`dualwarp.models.loop.TrainLoop`).
+3. the engine executes every pair in parallel; its label is, by default (``label="success"``,
+   released), whether the pair did the task (a valid trial that succeeded), or (``"positive"``)
+   the collection's (the pair succeeded and neither gripper alone did: both solo replays run too);
+4. C2's buffer takes the round's proposals 2:1 (``max_failures_per_success`` = 0.5, released):
+   every success, and a failure only while the failures taken are fewer than half the successes
+   taken, counted over all rounds in execution order (:func:`select_for_critic`);
+5. C2 is fine-tuned with BCE on its buffer (Adam, ``c2_lr``: released 1e-3), then A2, C1 and A1
+   are re-distilled from the updated C2 (the training stages' own losses,
+   :class:`dualwarp.models.training.StageLogic`; Adam, ``lr``: released 1e-4) on every state
+   executed so far; each of the four is a run of the shared training loop
+   (:class:`dualwarp.models.loop.TrainLoop`).
+
+The released adaptation executes about 96,000 proposals (8 epochs over 12,000 positives); the
+pipeline's ``full`` preset runs 24 rounds of 4,000.
 
 Outputs (``out_dir``): ``state.pt`` (a checkpoint of kind ``"adaptation"``: all six networks, the
 round count as ``step``, written atomically after each round: a round is done exactly when it is
 in there, so a killed run repeats at most the round it was in), ``rounds/round_XXXX.pt`` (the
-executed proposals of each round, the replay buffer), ``<stage>/last.pt`` for every training stage
-(so the adapted networks load with :func:`dualwarp.models.inference.load_perception` and evaluate
-as "Ours"), and ``log.jsonl`` (a record a round, split ``"round"``, through
-:class:`dualwarp.models.loop.RunLog`).
+executed proposals of each round and which of them C2's buffer took, the replay buffer),
+``<stage>/last.pt`` for every training stage once every round is done (so the adapted networks
+load with :func:`dualwarp.models.inference.load_perception` and evaluate as "Ours"), and
+``log.jsonl`` (a record a round, split ``"round"``, through :class:`dualwarp.models.loop.RunLog`).
 """
 
 from __future__ import annotations
@@ -26,13 +38,14 @@ from __future__ import annotations
 import io
 import os
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from dualwarp.config import fields_of
+from dualwarp.config import check_choices, choices, fields_of
 from dualwarp.io import write_atomic
 from dualwarp.models.checkpoint import (
     CheckpointError,
@@ -49,11 +62,12 @@ from dualwarp.tasks import TaskConfig, get_task
 
 STATE_NAME = "state.pt"
 ITEM_KEYS = ("pcs", "task", "p1", "p2", "R1", "R2", "success", "p1_index", "p2_index")
+"""The training items of an executed proposal (a round file also holds ``selected``)."""
 
 
 @dataclass
 class AdaptationConfig:
-    """Settings of :func:`adapt`."""
+    """Settings of :func:`adapt` (defaults: the released rules; the scale is the pipeline preset's)."""
 
     rounds: int = 5
     """Adaptation rounds."""
@@ -65,14 +79,30 @@ class AdaptationConfig:
     """Camera image width = height [pixels]."""
     split: str = "train"
     """Catalog split the training states come from."""
+    states_from: str = field(default="positives", metadata=choices("positives", "random"))
+    """``"positives"``: the positive trials of the offline training data (:func:`adapt`'s
+    ``positives``), the released rule; ``"random"``: random objects of ``split``, random cameras
+    and task parameters."""
+    no_positives: str = field(default="error", metadata=choices("error", "random"))
+    """With ``states_from="positives"``, a training dataset that holds no positive: ``"error"``, or
+    ``"random"`` states instead (with a warning, and the summary says so; the smoke preset)."""
+    label: str = field(default="success", metadata=choices("success", "positive"))
+    """A proposal's label: ``"success"``, the pair did the task (released); ``"positive"``, the
+    collection's (the pair succeeded and neither gripper alone did; runs both solo replays)."""
+    max_failures_per_success: float | None = 0.5
+    """C2's buffer takes every success and a failure only while the failures taken are fewer than
+    this times the successes taken (over all rounds, in execution order): 0.5 is the released 2:1
+    selection; None takes every proposal."""
     c2_steps: int = 200
     """C2 BCE steps a round."""
     distil_steps: int = 100
     """Steps a round for each of A2, C1 and A1."""
     batch_size: int = 32
     """Items a step."""
+    c2_lr: float = 1e-3
+    """Adam learning rate of C2's fine-tuning (released: 1e-3)."""
     lr: float = 1e-4
-    """Adam learning rate of the fine-tuning."""
+    """Adam learning rate of the re-distillations of A2, C1 and A1 (released: 1e-4)."""
     a2_proposals: int = 100
     """P2 proposals A2's target averages C2 over (the training stage's)."""
     c1_top_points: int = 10
@@ -86,6 +116,10 @@ class AdaptationConfig:
     task_overrides: dict = field(default_factory=dict, metadata=fields_of(TaskConfig))
     """Fields of :class:`dualwarp.tasks.TaskConfig` to override, on top of the task's collection
     protocol (picking-up: the 3 deg steady threshold, as in data collection)."""
+    max_seconds: float | None = None
+    """Stop after the first round that ends later than this many seconds after the call's start
+    [s] (None: no limit); a later call resumes. Not a setting of the adaptation's outcome: a
+    resumed run takes this call's value."""
     seed: int = 0
     """Seed of the states, proposals and batch orders."""
 
@@ -96,8 +130,83 @@ class AdaptationConfig:
         for name in ("c2_steps", "distil_steps"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"AdaptationConfig.{name} must be >= 0, got {getattr(self, name)}")
-        if not self.lr > 0:
-            raise ValueError(f"AdaptationConfig.lr must be positive, got {self.lr}")
+        for name in ("lr", "c2_lr"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"AdaptationConfig.{name} must be positive, got {getattr(self, name)}")
+        ratio = self.max_failures_per_success
+        if ratio is not None and not ratio >= 0:
+            raise ValueError(f"AdaptationConfig.max_failures_per_success must be >= 0 or None, got {ratio}")
+        if self.max_seconds is not None and not self.max_seconds > 0:
+            raise ValueError(f"AdaptationConfig.max_seconds must be positive or None, got {self.max_seconds}")
+        check_choices(self)
+
+
+ADDED_SETTINGS = {"states_from": "random", "no_positives": "error", "label": "positive",
+                  "max_failures_per_success": None, "max_seconds": None}
+"""Fields of :class:`AdaptationConfig` that adaptation states written before them lack, with the
+rules those adaptations ran under (C2's learning rate was then ``lr``: ``c2_lr`` reads it). A new
+field goes here too."""
+
+CALL_SETTINGS = ("rounds", "max_seconds")
+"""Fields a resumed adaptation takes from the call, not from its saved state."""
+
+
+def saved_config(config: dict) -> AdaptationConfig:
+    """The :class:`AdaptationConfig` of a saved state's ``config`` (older states: the rules they ran
+    under, :data:`ADDED_SETTINGS`)."""
+    return AdaptationConfig(**{**ADDED_SETTINGS, "c2_lr": config.get("lr", AdaptationConfig.lr), **config})
+
+
+def select_for_critic(success: torch.Tensor, *, successes: int, failures: int,
+                      ratio: float | None) -> torch.Tensor:
+    """Which executed proposals C2's buffer takes (the released 2:1 success:failure selection).
+
+    Walks the proposals in order: a success is always taken; a failure is taken only while the
+    failures taken so far are fewer than ``ratio`` times the successes taken so far (released:
+    ``ratio`` = 0.5, so about two successes a failure); ``ratio`` None takes everything.
+
+    Args:
+        success: labels of the proposals in execution order, bool [n].
+        successes, failures: successes and failures taken before these (earlier rounds).
+        ratio: failures allowed per success taken, or None.
+
+    Returns:
+        The proposals taken, bool [n].
+    """
+    success = torch.as_tensor(success, dtype=torch.bool).cpu()
+    if ratio is None:
+        return torch.ones_like(success)
+    taken = torch.zeros_like(success)
+    s, f = int(successes), int(failures)
+    for i, ok in enumerate(success.tolist()):
+        if ok:
+            s += 1
+            taken[i] = True
+        elif f < ratio * s:
+            f += 1
+            taken[i] = True
+    return taken
+
+
+def round_states(positives: Any, round_index: int, count: int, *, seed: int) -> Any:
+    """The ``count`` states of round ``round_index`` drawn from P stored ``positives``
+    (:class:`dualwarp.trials.states.SceneStates`): the rounds run through the positives epoch by
+    epoch, each epoch a seeded permutation, so every positive is used once an epoch.
+
+    Raises:
+        ValueError: P is 0.
+    """
+    P = positives.count
+    if P == 0:
+        raise ValueError("adapt: the offline training data holds no positive trial to start from")
+    flat = torch.arange(round_index * count, (round_index + 1) * count, dtype=torch.int64)
+    epoch, position = flat // P, flat % P
+    index = torch.empty_like(flat)
+    for e in torch.unique(epoch).tolist():
+        order = torch.randperm(P, generator=torch.Generator().manual_seed(mix_seed(seed, e, 0x57A7E)))
+        here = epoch == e
+        index[here] = order[position[here]]
+    return positives.take(index)
 
 
 @dataclass
@@ -109,11 +218,17 @@ class AdaptationSummary:
     rounds_run: int
     """Rounds run by this call."""
     proposal_positive_rate: list[float]
-    """Fraction of each round's executed proposals that were positives (before that round's update)."""
+    """Fraction of each round's executed proposals labelled 1 (``config.label``: pair successes by
+    default, else collaboration positives), before that round's update."""
     seconds: float
     """Wall time of this call [s]."""
     out_dir: Path
     """The adapted run directory."""
+    complete: bool = True
+    """Every round is done (False: stopped by ``max_seconds``; call again to go on)."""
+    states_from: str = "positives"
+    """Where this call's states came from: ``"positives"``, or ``"random"`` (configured so, or no
+    positive in the training data with ``no_positives="random"``)."""
 
 
 def adaptation_rounds_done(out_dir: str | os.PathLike) -> int:
@@ -124,17 +239,45 @@ def adaptation_rounds_done(out_dir: str | os.PathLike) -> int:
     return int(load_checkpoint(path, kind="adaptation", stage="adaptation")["step"])
 
 
-class _Buffer(torch.utils.data.Dataset):
-    """Executed proposals in the training batch contract (dict of stacked tensors)."""
+class _Buffer:
+    """Executed proposals of the rounds, read in the training batch contract (dict of stacked
+    tensors) without copying them into one: item ``i`` is the ``i``-th kept proposal of the rounds
+    in order; with ``selected``, only those C2's buffer took (a round file without ``selected``
+    took all)."""
 
-    def __init__(self, parts: list[dict[str, torch.Tensor]]):
-        self.data = {k: torch.cat([p[k] for p in parts]) for k in ITEM_KEYS}
+    def __init__(self, parts: list[dict[str, torch.Tensor]], *, selected: bool = False):
+        if not parts:
+            raise ValueError("_Buffer needs at least one round")
+        self.parts = parts
+        keep = [_selected(p) if selected else torch.ones_like(_selected(p)) for p in parts]
+        rows = [torch.nonzero(m, as_tuple=False).flatten() for m in keep]
+        self.part = torch.cat([torch.full_like(r, i) for i, r in enumerate(rows)])
+        """Round of each item, int64 [n]."""
+        self.row = torch.cat(rows)
+        """Row of each item in its round, int64 [n]."""
 
     def __len__(self) -> int:
-        return int(self.data["success"].shape[0])
+        return int(self.row.numel())
 
-    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        return {k: v[i] for k, v in self.data.items()}
+    def batch(self, index: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Items ``index`` (int64 [b]) as a dict of tensors with leading size b (CPU)."""
+        part, row = self.part[index], self.row[index]
+        out = {}
+        for k in ITEM_KEYS:
+            first = self.parts[0][k]
+            out[k] = torch.empty((index.numel(), *first.shape[1:]), dtype=first.dtype)
+        for p in torch.unique(part).tolist():
+            here = part == p
+            for k in ITEM_KEYS:
+                out[k][here] = self.parts[p][k][row[here]]
+        return out
+
+
+def _selected(part: dict[str, torch.Tensor]) -> torch.Tensor:
+    """The proposals of a round file that C2's buffer took, bool [n]."""
+    if "selected" in part:
+        return part["selected"].bool()
+    return torch.ones(part["success"].shape[0], dtype=torch.bool)
 
 
 def _batches(dataset: _Buffer, steps: int, batch_size: int, seed: int, device: torch.device):
@@ -144,7 +287,7 @@ def _batches(dataset: _Buffer, steps: int, batch_size: int, seed: int, device: t
     bs = min(batch_size, n)
     for _ in range(steps):
         idx = torch.randint(n, (bs,), generator=g)
-        yield {k: v[idx].to(device) for k, v in dataset.data.items()}
+        yield {k: v.to(device) for k, v in dataset.batch(idx).items()}
 
 
 def _finetune_loss(logic, net: torch.nn.Module, term: str | None):
@@ -167,6 +310,7 @@ def adapt(
     *,
     task: str,
     config: AdaptationConfig | None = None,
+    positives: str | os.PathLike | None = None,
     catalog: Any = None,
     device: str | None = None,
     physics: Any = None,
@@ -178,7 +322,11 @@ def adapt(
         perception_dir: the training run directory (every stage finished).
         out_dir: the adaptation directory (see the module docstring); resumed when it holds a state.
         task: the task (must be the networks').
-        config: settings; on resume the saved settings are used (``rounds`` may grow).
+        config: settings; on resume the saved settings are used (``rounds`` and ``max_seconds``
+            are the call's).
+        positives: with ``states_from="positives"``: the offline training dataset whose positive
+            trials are the states (collected on ``config.split``; the pipeline's
+            ``RUN_DIR/data/interactions``).
         catalog: a :class:`dualwarp.scenes.catalog.Catalog` (default ``Catalog.load()``).
         device: torch/Warp device (default: CUDA when available).
         physics: engine solver settings.
@@ -189,12 +337,17 @@ def adapt(
 
     Raises:
         CheckpointError: a training stage or the adaptation state is missing or unusable.
+        ValueError: ``states_from="positives"`` without ``positives``, or a dataset without positives.
+        DatasetError: ``positives`` is missing, of another task or unreadable.
     """
+    from dataclasses import replace
+
     from dualwarp.models.inference import load_perception, propose
     from dualwarp.models.training import STAGE_NETWORKS, STAGES, StageLogic, default_stage_config
     from dualwarp.sensing.camera import CameraConfig
     from dualwarp.sim.engine import TrialActions
     from dualwarp.trials import SceneBatch
+    from dualwarp.trials.states import observe_states, stored_positives
 
     start = time.perf_counter()
     out_dir = Path(out_dir)
@@ -208,8 +361,7 @@ def adapt(
     history: list[float] = []
     if state_path.is_file():
         state = load_checkpoint(state_path, kind="adaptation", stage="adaptation", map_location=device)
-        saved = AdaptationConfig(**state["config"])
-        cfg = AdaptationConfig(**{**asdict(saved), "rounds": cfg.rounds})
+        cfg = replace(saved_config(state["config"]), **{k: getattr(cfg, k) for k in CALL_SETTINGS})
         nets.load_state_dict(state["networks"]["all"])
         done = int(state["step"])
         history = list(state.get("proposal_positive_rate", []))
@@ -222,6 +374,18 @@ def adapt(
     entries = list(catalog.assets(task, cfg.split))
     if not entries:
         raise ValueError(f"adapt: the catalog has no {cfg.split!r} assets for task {task!r}")
+    stored = None
+    states_from = cfg.states_from
+    if cfg.states_from == "positives" and done < cfg.rounds:
+        if positives is None:
+            raise ValueError("adapt: states_from='positives' needs the offline training dataset (positives=)")
+        stored = stored_positives(positives, entries, task=task)
+        if stored.count == 0:
+            why = f"adapt: {positives} holds no positive trial to start the states from"
+            if cfg.no_positives == "error":
+                raise ValueError(why)
+            warnings.warn(f"{why}; random states instead (no_positives='random')", stacklevel=2)
+            stored, states_from = None, "random"
     spec = get_task(task)
     task_cfg = spec.collection_protocol(**cfg.task_overrides)
     B = cfg.states_per_round
@@ -231,44 +395,61 @@ def adapt(
     pcfg = ProposalConfig(**cfg.proposal)
     (out_dir / "rounds").mkdir(parents=True, exist_ok=True)
     log = RunLog(out_dir, tensorboard=False)
+    earlier: list[dict[str, torch.Tensor]] | None = None
     while done < cfg.rounds:
+        if rounds_run and cfg.max_seconds is not None and time.perf_counter() - start > cfg.max_seconds:
+            break
         t0 = time.perf_counter()
         if scenes is None:
-            scenes = SceneBatch(entries, task, B, config=task_cfg, physics=physics, solo=True, camera=camera,
-                                points=cfg.points, device=device)
+            scenes = SceneBatch(entries, task, B, config=task_cfg, physics=physics,
+                                solo=cfg.label == "positive", camera=camera, points=cfg.points, device=device)
             engine, dev = scenes.engine, scenes.device
         g = torch.Generator(device=dev).manual_seed(mix_seed(cfg.seed, done, 0xADA))
-        # 1. training states (the objects start unturned)
-        obj = torch.randint(len(entries), (B,), generator=g, device=dev)
-        pose = scenes.settle(obj)
-        cloud = scenes.observe(obj, pose, scenes.random_cameras(obj, pose, g)).cloud
-        task_cb = spec.sample(B, generator=g, device=dev)
+        # 1. training states
+        if stored is not None:  # positives of the offline data, as they were collected
+            obs = observe_states(scenes, round_states(stored, done, B, seed=cfg.seed), task)
+            cloud, task_cb, task_world = obs.cloud, obs.task_param, obs.task_world
+        else:  # random objects (unturned), cameras and tasks
+            obj = torch.randint(len(entries), (B,), generator=g, device=dev)
+            pose = scenes.settle(obj)
+            cloud = scenes.observe(obj, pose, scenes.random_cameras(obj, pose, g)).cloud
+            task_cb = spec.sample(B, generator=g, device=dev)
+            task_world = spec.turn(task_cb, cloud.base_rotation)
         base = cloud.base_rotation
-        task_world = spec.turn(task_cb, base)
         # 2. proposals of M1 + M2 (camera-base frame)
         prop = propose(nets, cloud.points, task_cb, config=pcfg, generator=g)
         rows = torch.arange(B, device=dev)
         i1, i2 = prop.p1_index.to(dev), prop.p2_index.to(dev)
         R1, R2 = prop.R1.to(dev), prop.R2.to(dev)
-        # 3. execute in parallel (with the solo replays)
+        # 3. execute in parallel (with the solo replays for the "positive" label)
         out = engine.run(TrialActions(task_param=task_world, p1=cloud.points_world[rows, i1], R1=base @ R1,
                                       p2=cloud.points_world[rows, i2], R2=base @ R2))
+        label = out.positive if cfg.label == "positive" else out.success & out.valid
         seen = (cloud.counts >= 2).cpu()
         part = {
             "pcs": cloud.points, "task": task_cb, "p1": cloud.points[rows, i1], "p2": cloud.points[rows, i2],
-            "R1": rotation_to_6d(R1), "R2": rotation_to_6d(R2), "success": out.positive.float(),
+            "R1": rotation_to_6d(R1), "R2": rotation_to_6d(R2), "success": label.float(),
             "p1_index": i1, "p2_index": i2,
         }
         part = {k: v.detach().cpu()[seen] for k, v in part.items()}
+        # 4. C2's buffer: the 2:1 selection over all rounds so far
+        if earlier is None:  # the rounds of earlier calls, read once a call
+            earlier = [torch.load(out_dir / "rounds" / f"round_{r:04d}.pt", weights_only=True)
+                       for r in range(done)]
+        taken = [(p["success"] > 0.5)[_selected(p)] for p in earlier]
+        successes = sum(int(t.sum()) for t in taken)
+        failures = sum(int((~t).sum()) for t in taken)
+        part["selected"] = select_for_critic(part["success"] > 0.5, successes=successes, failures=failures,
+                                             ratio=cfg.max_failures_per_success)
         buf = io.BytesIO()
         torch.save(part, buf)
         write_atomic(out_dir / "rounds" / f"round_{done:04d}.pt", buf.getvalue())
         rate = float(part["success"].mean()) if part["success"].numel() else 0.0
         history.append(rate)
-        # 4. fine-tune C2 on all rounds so far, re-distil A2, C1, A1
-        parts = [torch.load(out_dir / "rounds" / f"round_{r:04d}.pt", weights_only=True)
-                 for r in range(done + 1)]
-        data = _Buffer(parts)
+        # 5. fine-tune C2 on its buffer, re-distil A2, C1, A1 on every state so far
+        earlier.append(part)
+        data = _Buffer(earlier)
+        critic_data = _Buffer(earlier, selected=True)
         losses: dict[str, float] = {}
         if len(data):
             stage_cfg = {
@@ -277,17 +458,19 @@ def adapt(
                                              proposals=cfg.c1_proposals),
                 "a1": default_stage_config("a1", proposals=cfg.a1_proposals),
             }
-            plan = [("c2", "c2p2", None, cfg.c2_steps), ("a2", "a2", "a2_l1", cfg.distil_steps),
-                    ("c1", "c1p1", "c1_l1", cfg.distil_steps), ("a1", "a1", "a1_l1", cfg.distil_steps)]
-            for k, (net_name, stage, term, steps) in enumerate(plan):
-                if steps == 0:
+            plan = [("c2", "c2p2", None, cfg.c2_steps, cfg.c2_lr, critic_data),
+                    ("a2", "a2", "a2_l1", cfg.distil_steps, cfg.lr, data),
+                    ("c1", "c1p1", "c1_l1", cfg.distil_steps, cfg.lr, data),
+                    ("a1", "a1", "a1_l1", cfg.distil_steps, cfg.lr, data)]
+            for k, (net_name, stage, term, steps, lr, items) in enumerate(plan):
+                if steps == 0 or not len(items):
                     continue
                 logic = StageLogic(stage, nets, stage_cfg.get(stage, default_stage_config(stage)))
                 logic.set_mode(True)
                 net = nets.network(net_name)
-                loop = TrainLoop({net_name: net}, torch.optim.Adam(net.parameters(), lr=cfg.lr), device=dev,
+                loop = TrainLoop({net_name: net}, torch.optim.Adam(net.parameters(), lr=lr), device=dev,
                                  distributed=False)
-                batches = _batches(data, steps, cfg.batch_size, mix_seed(cfg.seed, done, k), dev)
+                batches = _batches(items, steps, cfg.batch_size, mix_seed(cfg.seed, done, k), dev)
                 result = loop.run(_finetune_loss(logic, net, term), batches, steps, desc=f"adapt {net_name}")
                 losses[f"{net_name}_loss"] = result.last["total"]
         nets.eval()
@@ -298,15 +481,22 @@ def adapt(
             networks={"all": nets.state_dict()}, step=done, done=done >= cfg.rounds, rng=rng_state(dev),
             proposal_positive_rate=history,
         ))
+        chosen = part["success"][part["selected"]] > 0.5
         line = {"round": done - 1, "states": int(part["success"].numel()), "proposal_positive_rate": rate,
-                "buffer": len(data), "seconds": time.perf_counter() - t0, **losses}
+                "buffer": len(data), "c2_buffer": len(critic_data),
+                "c2_successes": successes + int(chosen.sum()), "c2_failures": failures + int((~chosen).sum()),
+                "seconds": time.perf_counter() - t0, **losses}
         log.scalars("round", done, line)
         if progress:
-            print(f"adapt {task} round {done}/{cfg.rounds}: positives {rate:.3f} of {line['states']} "
-                  f"proposals, {line['seconds']:.1f} s", flush=True)
+            print(f"adapt {task} round {done}/{cfg.rounds}: label 1 on {rate:.3f} of {line['states']} "
+                  f"proposals, C2 buffer {line['c2_buffer']} ({line['c2_successes']}:{line['c2_failures']}), "
+                  f"{line['seconds']:.1f} s", flush=True)
     log.close()
-    _export_stages(nets, perception_dir, out_dir, done, STAGES, STAGE_NETWORKS)
-    return AdaptationSummary(done, rounds_run, history, time.perf_counter() - start, out_dir)
+    complete = done >= cfg.rounds
+    if complete:
+        _export_stages(nets, perception_dir, out_dir, done, STAGES, STAGE_NETWORKS)
+    return AdaptationSummary(done, rounds_run, history, time.perf_counter() - start, out_dir, complete,
+                             states_from)
 
 
 def _export_stages(nets, perception_dir, out_dir: Path, rounds: int, stages, stage_networks) -> None:

@@ -1,12 +1,27 @@
 """Sample-success-rate on seeded configurations, every method on the same ones.
 
-A *configuration* is (object, initial yaw, camera azimuth and elevation, task parameter), drawn on
-the CPU from ``(seed, split)`` so it does not depend on the device. For a batch of configurations
-the engine settles the objects, the scanner takes the partial scans, and every method proposes
-``trials`` action pairs per configuration (fresh proposal randomness per trial); each proposal is
-executed in its own world (the settled objects restored before each batch). The sample-success-rate
-is successes / executed proposals; a trial the engine marks invalid (a gripper spawned in contact)
-counts as a failure and is reported separately. The paper: 500 configurations x 3 trials a task.
+A *configuration* is (object, initial yaw, camera azimuth and elevation, task parameter): a
+:class:`dualwarp.trials.states.SceneStates` row. Two ways of drawing them
+(``EvaluationConfig.configurations_from``):
+
+* ``"positives"`` (the default; the released ``eval_sampleSucc_main.py``): each configuration is a
+  positive trial of a held-out dataset collected with the random sampler on the evaluation split
+  (``positives_dir/<split>``; the pipeline's ``heldout`` stage): its object, start yaw, camera and
+  hindsight-labelled task (:func:`dualwarp.trials.states.stored_positives`). The task is then one
+  that a pair of grippers can do on that object from that view. With at least as many positives as
+  configurations a seeded subset is taken; with fewer, every positive is used once and the rest are
+  drawn from them with replacement (seeded), which the result records
+  (:attr:`EvaluationResult.configuration_source`) and the report states.
+* ``"uniform"``: object, yaw, camera and task drawn uniformly from ``(seed, split)`` on the CPU
+  (:func:`make_configurations`); about half of the push / topple directions then point back at the
+  camera. Reported as such, apart from the paper's protocol.
+
+For a batch of configurations the engine settles the objects, the scanner takes the partial scans,
+and every method proposes ``trials`` action pairs per configuration (fresh proposal randomness per
+trial); each proposal is executed in its own world (the settled objects restored before each
+batch). The sample-success-rate is successes / executed proposals; a trial the engine marks invalid
+(a gripper spawned in contact) counts as a failure and is reported separately. The paper: 500
+configurations x 3 trials a task.
 
 Evaluation uses the task's default (evaluation) thresholds, e.g. picking-up's 10 deg steady tilt.
 """
@@ -15,21 +30,26 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
 from dualwarp.baselines.common import check_actions
-from dualwarp.config import fields_of
+from dualwarp.config import check_choices, choices, fields_of
 from dualwarp.runtime import mix_seed, synchronize
 from dualwarp.tasks import TaskConfig, get_task
+from dualwarp.trials.states import SceneStates, stored_positives
 
 SPLITS = ("test_shapes", "test_categories")
 """The paper's two evaluation splits: train-category test shapes, and unseen categories."""
 
-__all__ = ["SPLITS", "Configurations", "EvaluationConfig", "EvaluationResult", "evaluate",
-           "make_configurations"]
+__all__ = ["CONFIGURATION_SOURCES", "SPLITS", "EvaluationConfig", "EvaluationResult", "evaluate",
+           "make_configurations", "positive_configurations", "split_configurations"]
+
+CONFIGURATION_SOURCES = ("positives", "uniform")
+"""Values of ``EvaluationConfig.configurations_from``."""
 
 
 @dataclass
@@ -46,8 +66,21 @@ class EvaluationConfig:
     """Points a scan after farthest-point sampling."""
     image_size: int = 448
     """Camera image width = height [pixels]."""
+    configurations_from: str = field(default="positives", metadata=choices(*CONFIGURATION_SOURCES))
+    """``"positives"``: each configuration is a positive trial of the split's held-out dataset
+    (``positives_dir``), the released protocol; ``"uniform"``: object, yaw, camera and task drawn
+    uniformly (reported apart from the paper's protocol)."""
+    positives_dir: str | None = None
+    """With ``configurations_from="positives"``: the directory holding one held-out dataset per
+    split, ``DIR/<split>`` (collected with the random sampler on that split, e.g. ``dualwarp
+    collect --split test_shapes --out DIR/test_shapes``). None: the pipeline's ``heldout`` stage
+    (``RUN_DIR/heldout``); outside the pipeline it must be given."""
+    no_positives: str = field(default="error", metadata=choices("error", "uniform"))
+    """A split whose held-out dataset holds no positive: ``"error"``, or ``"uniform"`` (that split's
+    configurations are drawn uniformly and labelled so in the result; the smoke preset)."""
     object_yaw_range: float = 0.0
-    """Objects start with a yaw uniform in [-range, range] [rad] (released protocol: 0)."""
+    """Uniform configurations: objects start with a yaw uniform in [-range, range] [rad] (released
+    protocol: 0). Configurations from positives start with their positive's yaw."""
     seed: int = 0
     """Seed of the configurations and of the methods' proposal randomness."""
     splits: tuple[str, ...] = SPLITS
@@ -59,28 +92,17 @@ class EvaluationConfig:
         for name in ("configurations", "trials", "batch", "points", "image_size"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"EvaluationConfig.{name} must be >= 1, got {getattr(self, name)}")
+        check_choices(self)
         self.splits = tuple(self.splits)
 
 
-@dataclass
-class Configurations:
-    """Seeded evaluation configurations of one split (CPU tensors, leading size C)."""
-
-    object_index: torch.Tensor
-    """Asset index into the split's entries, int64 [C]."""
-    yaw: torch.Tensor
-    """Initial object yaw [rad], [C]."""
-    azimuth: torch.Tensor
-    """Camera azimuth [rad] (world frame), [C]."""
-    elevation: torch.Tensor
-    """Camera elevation [rad], [C]."""
-    task_world: torch.Tensor
-    """Task parameter in the world frame, [C, 3] or [C, 1] (rotating)."""
-
-
 def make_configurations(task: str, asset_count: int, count: int, *, seed: int, split_index: int,
-                        camera: Any = None, yaw_range: float = 0.0) -> Configurations:
-    """Draw ``count`` configurations (deterministic in ``seed`` and ``split_index``, on the CPU)."""
+                        camera: Any = None, yaw_range: float = 0.0) -> SceneStates:
+    """Draw ``count`` uniform configurations (deterministic in ``seed`` and ``split_index``, on the CPU).
+
+    Objects uniform over ``asset_count`` assets, yaw uniform in [-yaw_range, yaw_range] [rad], the
+    camera uniform in ``camera``'s azimuth and elevation ranges, the task from the task's ``sample``.
+    """
     from dualwarp.sensing.camera import CameraConfig
 
     if asset_count < 1:
@@ -92,8 +114,32 @@ def make_configurations(task: str, asset_count: int, count: int, *, seed: int, s
     u = torch.rand(2, count, generator=g)
     a0, a1 = camera.azimuth_range
     e0, e1 = camera.elevation_range
-    return Configurations(obj, yaw, a0 + (a1 - a0) * u[0], e0 + (e1 - e0) * u[1],
-                          get_task(task).sample(count, generator=g))
+    return SceneStates(obj, yaw, a0 + (a1 - a0) * u[0], e0 + (e1 - e0) * u[1],
+                       get_task(task).sample(count, generator=g))
+
+
+def positive_configurations(positives: SceneStates, count: int, *, seed: int,
+                            split_index: int) -> tuple[SceneStates, bool]:
+    """``count`` configurations from the P states of held-out positives (seeded, on the CPU).
+
+    P >= ``count``: a seeded subset, each positive at most once. P < ``count``: every positive once
+    (in a seeded order), the remaining ``count - P`` drawn from them uniformly with replacement.
+
+    Returns:
+        ``(configurations, with_replacement)``; ``with_replacement`` is True when P < ``count``.
+
+    Raises:
+        ValueError: P is 0.
+    """
+    P = positives.count
+    if P == 0:
+        raise ValueError("positive_configurations: no positives to draw configurations from")
+    g = torch.Generator().manual_seed(mix_seed(seed, split_index, 0x905))
+    order = torch.randperm(P, generator=g)
+    if P >= count:
+        return positives.take(order[:count]), False
+    extra = torch.randint(P, (count - P,), generator=g)
+    return positives.take(torch.cat([order, extra])), True
 
 
 @dataclass
@@ -117,6 +163,15 @@ class EvaluationResult:
     """Wall time of the evaluation [s]."""
     categories: dict[str, list[str]] = field(default_factory=dict)
     """Category of each configuration's object per split."""
+    configuration_source: dict[str, dict] = field(default_factory=dict)
+    """How each split's configurations were drawn: ``{"from": "positives" | "uniform", ...}``;
+    from positives also ``"dataset"`` (its directory), ``"positives"`` (P held there) and
+    ``"with_replacement"`` (P < configurations); ``"reason"`` when a split fell back to uniform.
+    Empty in results written before the positives mode (those were all uniform)."""
+
+    def source(self, split: str) -> dict:
+        """``configuration_source[split]`` (``{"from": "uniform"}`` for older results)."""
+        return self.configuration_source.get(split, {"from": "uniform"})
 
     def rate(self, method: str, split: str) -> float:
         """Sample-success-rate [%] of ``method`` on ``split``."""
@@ -126,6 +181,36 @@ class EvaluationResult:
     def to_json(self) -> dict:
         return asdict(self)
 
+
+def split_configurations(task: str, split: str, split_index: int, entries: list, cfg: EvaluationConfig, *,
+                         camera: Any = None) -> tuple[SceneStates, dict]:
+    """The ``cfg.configurations`` configurations of ``split`` (asset indices into ``entries``) and
+    how they were drawn (an :attr:`EvaluationResult.configuration_source` entry).
+
+    Raises:
+        ValueError, DatasetError: as for :func:`evaluate`.
+    """
+    def uniform(**why) -> tuple[SceneStates, dict]:
+        confs = make_configurations(task, len(entries), cfg.configurations, seed=cfg.seed,
+                                    split_index=split_index, camera=camera, yaw_range=cfg.object_yaw_range)
+        return confs, {"from": "uniform", **why}
+
+    if cfg.configurations_from == "uniform":
+        return uniform()
+    if cfg.positives_dir is None:
+        raise ValueError("evaluate: configurations_from='positives' needs positives_dir, the directory of "
+                         "the held-out positive datasets (DIR/<split>), or configurations_from='uniform'")
+    path = Path(cfg.positives_dir) / split
+    positives = stored_positives(path, entries, task=task)
+    if positives.count == 0:
+        if cfg.no_positives == "uniform":
+            return uniform(dataset=str(path), positives=0, reason="no held-out positives")
+        raise ValueError(f"evaluate: {path} holds no positive trial to draw {split!r} configurations "
+                         "from; collect more (the pipeline's heldout stage) or set no_positives='uniform'")
+    confs, replaced = positive_configurations(positives, cfg.configurations, seed=cfg.seed,
+                                              split_index=split_index)
+    return confs, {"from": "positives", "dataset": str(path), "positives": positives.count,
+                   "with_replacement": replaced}
 
 
 def evaluate(
@@ -145,13 +230,20 @@ def evaluate(
         methods: objects with ``name`` and ``propose(obs, *, generator) -> PairActions``
             (see :mod:`dualwarp.evaluation.methods`).
         catalog: a :class:`dualwarp.scenes.catalog.Catalog` (default ``Catalog.load()``).
-        config: sizes and seed.
+        config: sizes, seed and where the configurations come from (with the default
+            ``configurations_from="positives"``, ``config.positives_dir`` must hold a dataset per split).
         device: torch/Warp device (default: CUDA when available).
         physics: engine solver settings (default :class:`dualwarp.sim.physics.PhysicsConfig`).
         progress: show a tqdm bar over batches.
 
     Returns:
         An :class:`EvaluationResult`.
+
+    Raises:
+        ValueError: no methods, duplicate names, a split without assets, or (positives) no
+            ``positives_dir``, or a split whose held-out dataset holds no positive while
+            ``no_positives="error"``.
+        DatasetError: a split's held-out dataset is missing, of another task or unreadable.
     """
     from tqdm import tqdm
 
@@ -159,6 +251,7 @@ def evaluate(
     from dualwarp.sim.engine import TrialActions
     from dualwarp.sim.physics import PhysicsConfig, device_name
     from dualwarp.trials import SceneBatch
+    from dualwarp.trials.states import observe_states
 
     cfg = config or EvaluationConfig()
     if not methods:
@@ -180,14 +273,14 @@ def evaluate(
     latency_sum = dict.fromkeys(names, 0.0)
     latency_count = dict.fromkeys(names, 0)
     categories: dict[str, list[str]] = {}
+    source: dict[str, dict] = {}
     start = time.perf_counter()
     dev_name = "cpu"
     for si, split in enumerate(cfg.splits):
         entries = list(catalog.assets(task, split))
         if not entries:
             raise ValueError(f"evaluate: the catalog has no {split!r} assets for task {task!r}")
-        confs = make_configurations(task, len(entries), cfg.configurations, seed=cfg.seed, split_index=si,
-                                    camera=camera, yaw_range=cfg.object_yaw_range)
+        confs, source[split] = split_configurations(task, split, si, entries, cfg, camera=camera)
         categories[split] = [entries[i].category for i in confs.object_index.tolist()]
         B = min(cfg.batch, cfg.configurations)
         scenes = SceneBatch(entries, task, B, config=task_cfg, physics=physics, solo=False, camera=camera,
@@ -200,13 +293,8 @@ def evaluate(
         for c0 in tqdm(chunks, desc=f"evaluate {task} {split}", disable=not progress, dynamic_ncols=True):
             take = min(B, cfg.configurations - c0)
             sel = torch.arange(c0, c0 + B) % cfg.configurations if take < B else torch.arange(c0, c0 + B)
-            obj = confs.object_index[sel].to(dev)
-            yaw = confs.yaw[sel].to(dev)
-            pose = scenes.settle(obj, yaw)
-            cams = scenes.cameras_at(obj, pose, confs.azimuth[sel], confs.elevation[sel])
-            task_world = confs.task_world[sel].to(dev)
-            obs = scenes.observe(obj, pose, cams, yaw=yaw).with_task(task, task_world=task_world)
-            cloud = obs.cloud
+            obs = observe_states(scenes, confs.take(sel), task)
+            task_world, cloud = obs.task_world, obs.cloud
             fresh = True
             for mi, method in enumerate(methods):
                 for t in range(cfg.trials):
@@ -232,5 +320,5 @@ def evaluate(
     latency = {n: 1000.0 * latency_sum[n] / max(latency_count[n], 1) for n in names}
     return EvaluationResult(task=task, config=asdict(cfg), device=dev_name, methods=names, success=success,
                             invalid=invalid, latency_ms=latency, seconds=time.perf_counter() - start,
-                            categories=categories)
+                            categories=categories, configuration_source=source)
 

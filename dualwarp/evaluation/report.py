@@ -13,8 +13,8 @@ from pathlib import Path
 from dualwarp.evaluation.protocol import EvaluationResult
 from dualwarp.io import write_atomic
 
-__all__ = ["PAPER_TABLE", "SplitSummary", "load_result", "markdown_table", "split_summary", "wilson_interval",
-           "write_results"]
+__all__ = ["PAPER_TABLE", "SplitSummary", "configurations_label", "configurations_note", "load_result",
+           "markdown_table", "split_summary", "wilson_interval", "write_results"]
 
 _PAPER_ROWS = {
     "Random": (7.40, 10.40, 6.40, 3.00, 3.20, 9.00, 3.00, 6.00),
@@ -31,6 +31,37 @@ PAPER_TABLE = {
 """The paper's Table 1: ``PAPER_TABLE[method][task][split]`` sample-success-rate [%]."""
 
 _SPLIT_TITLE = {"test_shapes": "train categories (test shapes)", "test_categories": "test categories"}
+
+
+def configurations_label(result: EvaluationResult) -> str:
+    """How the configurations were drawn, in one short phrase: ``"positives"`` (every split from
+    held-out positives, without replacement), ``"uniform"``, or ``"mixed"``; a table of another
+    label than ``"positives"`` is not the paper's protocol."""
+    kinds = {result.source(s)["from"] for s in _splits(result)}
+    return kinds.pop() if len(kinds) == 1 else "mixed"
+
+
+def configurations_note(result: EvaluationResult) -> str:
+    """A sentence a split on how its configurations were drawn (the report's header)."""
+    parts = []
+    for split in _splits(result):
+        src = result.source(split)
+        title = _SPLIT_TITLE.get(split, split)
+        if src["from"] == "positives":
+            n = src["positives"]
+            how = (f"{n} positives, fewer than the {result.config['configurations']} configurations, so all "
+                   f"of them once and the rest drawn from them with replacement" if src["with_replacement"]
+                   else f"a seeded subset of its {n} positives")
+            parts.append(f"{title}: drawn from the held-out positives ({how})")
+        else:
+            why = f" ({src['reason']})" if src.get("reason") else ""
+            parts.append(f"{title}: UNIFORM{why}: object, camera and task drawn uniformly, not the paper's "
+                         f"protocol (the paper draws them from held-out positives)")
+    return "Configurations: " + "; ".join(parts) + "."
+
+
+def _splits(result: EvaluationResult) -> list[str]:
+    return list(next(iter(result.success.values())).keys())
 
 
 CI_HEADER = "95 % Wilson CI [%]"
@@ -101,6 +132,7 @@ def _rows(result: EvaluationResult) -> list[dict]:
             paper = _paper_rate(m, result.task, split)
             rows.append({
                 "task": result.task, "method": m, "split": split,
+                "configurations_from": result.source(split)["from"],
                 "sample_success_rate": round(result.rate(m, split), 2), "trials": s.trials,
                 "invalid": s.invalid, "valid": s.valid, "successes": s.successes,
                 "ci95_low": "" if ci is None else round(ci[0], 2),
@@ -117,17 +149,20 @@ def markdown_table(result: EvaluationResult) -> str:
 
     A method whose trials on a split were all invalid reads ``no valid trials`` there, not 0.00.
     """
-    splits = list(next(iter(result.success.values())).keys())
+    splits = _splits(result)
     head = ["method"]
     for s in splits:
         t = _SPLIT_TITLE.get(s, s)
         head += [f"{t} [%]", f"{t}: {CI_HEADER}", f"{t}: valid / trials"]
     head += [f"paper, {_SPLIT_TITLE.get(s, s)} [%]" for s in splits] + ["proposal latency [ms/scan]"]
-    lines = [f"Sample-success-rate, task **{result.task}**, device {result.device}, "
+    label = {"positives": "configurations from held-out positives", "uniform": "UNIFORM configurations",
+             "mixed": "MIXED configurations"}[configurations_label(result)]
+    lines = [f"Sample-success-rate, task **{result.task}**, **{label}**, device {result.device}, "
              f"{result.config['configurations']} configurations x {result.config['trials']} trials, "
              f"seed {result.config['seed']}. The rate is successes / all trials: an invalid trial (a "
              f"gripper spawned in contact) counts as a failure, so read it with the valid trials; the "
              f"interval is the 95 % Wilson score interval of successes out of all trials.", "",
+             configurations_note(result), "",
              "| " + " | ".join(head) + " |", "| " + " | ".join("---" for _ in head) + " |"]
     for m in result.methods:
         cells = [m]
@@ -166,7 +201,7 @@ def _bar_chart(result: EvaluationResult, path: Path) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    splits = list(next(iter(result.success.values())).keys())
+    splits = _splits(result)
     x = np.arange(len(splits))
     n = max(len(result.methods), 1)
     width = 0.8 / n
@@ -201,7 +236,8 @@ def _bar_chart(result: EvaluationResult, path: Path) -> None:
     ax.set_ylim(0.0, min(top, 112.0))
     ax.set_xticks(x, [_SPLIT_TITLE.get(s, s) for s in splits])
     ax.set_ylabel("sample-success-rate [%]")
-    ax.set_title(f"sample-success-rate, {result.task} ({result.device})\nerror bars: 95 % Wilson interval; "
+    ax.set_title(f"sample-success-rate, {result.task} ({result.device}), configurations: "
+                 f"{configurations_label(result)}\nerror bars: 95 % Wilson interval; "
                  f"numbers: valid / all trials; x: no valid trials", fontsize=9)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     fig.tight_layout()
@@ -241,7 +277,8 @@ def write_results(result: EvaluationResult, out_dir: str | os.PathLike, *, recor
             append_record("sample_success_rate", r["sample_success_rate"], "%", result.device,
                           path=records_path,
                           extra={"task": r["task"], "method": r["method"], "split": r["split"],
-                                 "trials": r["trials"], "valid": r["valid"]})
+                                 "trials": r["trials"], "valid": r["valid"],
+                                 "configurations_from": r["configurations_from"]})
         for m in result.methods:
             append_record("proposal_latency", result.latency_ms[m], "ms/scan", result.device,
                           path=records_path,

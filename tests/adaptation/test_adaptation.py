@@ -7,19 +7,24 @@ import json
 import pytest
 import torch
 
-from dualwarp.adaptation import AdaptationConfig, adapt, adaptation_rounds_done
+from dualwarp.adaptation import AdaptationConfig, adapt, adaptation_rounds_done, select_for_critic
+from dualwarp.adaptation.adapt import round_states, saved_config
 from dualwarp.models.inference import load_perception
 from dualwarp.models.networks import NetworkConfig
 from dualwarp.models.pointnet2 import PointNet2Config
 from dualwarp.models.synthetic import SyntheticPairDataset
 from dualwarp.models.training import default_stage_config, train_perception
-from tests.evaluation.conftest import eval_catalog
+from tests.evaluation.conftest import eval_catalog, positives_store
 from tests.models.test_loop import check_common_checkpoint
 
 torch.set_num_threads(1)
 
 FAST = dict(object_settle_steps=40, hold_steps=20, approach_speed=1.5)
 PROPOSAL = dict(first_points=2, first_proposals=3, first_actions=2, second_points=2, second_proposals=3)
+# The rules before the released ones (random states, collaboration positives, every proposal, one rate).
+OLD_RULES = dict(states_from="random", label="positive", max_failures_per_success=None, c2_lr=1e-2)
+TINY = dict(points=64, image_size=48, batch_size=4, a2_proposals=2, c1_top_points=2, c1_proposals=2,
+            a1_proposals=2, proposal=PROPOSAL, task_overrides=FAST)
 
 
 @pytest.fixture(scope="module")
@@ -41,9 +46,8 @@ def trained(tmp_path_factory):
 
 def test_rounds_update_the_networks_and_resume(trained):
     root, catalog = trained
-    cfg = AdaptationConfig(rounds=1, states_per_round=2, points=64, image_size=48, c2_steps=2, distil_steps=1,
-                           batch_size=4, lr=1e-2, a2_proposals=2, c1_top_points=2, c1_proposals=2,
-                           a1_proposals=2, proposal=PROPOSAL, task_overrides=FAST)
+    cfg = AdaptationConfig(rounds=1, states_per_round=2, c2_steps=2, distil_steps=1, lr=1e-2, **OLD_RULES,
+                           **TINY)
     out = root / "adapt"
     s1 = adapt(root / "train", out, task="pushing", config=cfg, catalog=catalog, device="cpu", progress=False)
     assert s1.rounds_done == 1 and s1.rounds_run == 1 and adaptation_rounds_done(out) == 1
@@ -77,3 +81,83 @@ def test_wrong_task_is_refused(trained):
     root, catalog = trained
     with pytest.raises(Exception, match="not 'rotating'"):
         adapt(root / "train", root / "bad", task="rotating", catalog=catalog, device="cpu", progress=False)
+
+
+def _select(outcomes, ratio=0.5, successes=0, failures=0):
+    return select_for_critic(torch.tensor(outcomes, dtype=torch.bool), successes=successes, failures=failures,
+                             ratio=ratio)
+
+
+def test_the_critic_buffer_keeps_two_successes_a_failure():
+    """The released selection: every success, a failure only while fewer than half the successes."""
+    g = torch.Generator().manual_seed(0)
+    outcomes = (torch.rand(3000, generator=g) < 0.2).tolist()  # mostly failures, as proposals are
+    taken = _select(outcomes)
+    ok = torch.tensor(outcomes)
+    s, f = int((taken & ok).sum()), int((taken & ~ok).sum())
+    assert s == int(ok.sum())  # every success is kept
+    assert abs(s / f - 2.0) < 0.01  # 2:1
+    kept_s = torch.cumsum((taken & ok).long(), 0)
+    kept_f = torch.cumsum((taken & ~ok).long(), 0)
+    assert bool((kept_f <= (kept_s + 1) // 2).all())  # and never more failures on the way
+    # rounds carry the counts: two calls take what one call over both takes
+    first = _select(outcomes[:1000])
+    ok1 = torch.tensor(outcomes[:1000])
+    second = _select(outcomes[1000:], successes=int((first & ok1).sum()), failures=int((first & ~ok1).sum()))
+    assert torch.equal(torch.cat([first, second]), taken)
+    assert _select([False, False, True, False, False, False]).tolist() == [
+        False, False, True, True, False, False]
+    assert _select([True, False, False], ratio=None).all()  # no selection: every proposal
+
+
+def test_round_states_use_every_positive_once_an_epoch():
+    from dualwarp.trials.states import SceneStates
+
+    P = 5
+    i = torch.arange(P, dtype=torch.float32)
+    stored = SceneStates(torch.arange(P), i, i, i, i[:, None])
+    drawn = torch.cat([round_states(stored, r, 3, seed=7).object_index for r in range(5)])  # 3 epochs
+    for e in range(3):
+        assert sorted(drawn[e * P:(e + 1) * P].tolist()) == list(range(P))
+    assert not torch.equal(drawn[:P], drawn[P:2 * P])  # a new order every epoch
+    assert torch.equal(round_states(stored, 2, 3, seed=7).object_index, drawn[6:9])  # a round alone: the same
+
+
+def test_the_released_rules_start_from_the_offline_positives(trained, tmp_path):
+    """States from the training data's positives (their hindsight tasks in their own camera frames),
+    label = pair success, C2's buffer 2:1, C2 at its own learning rate; older states resume under
+    the rules they ran with."""
+    root, catalog = trained
+    positive = [True, False, True]
+    data_dir, data = positives_store(tmp_path / "data", catalog, "train", positive, task_overrides=FAST,
+                                     seed=2)
+    cfg = AdaptationConfig(rounds=1, states_per_round=4, c2_steps=1, distil_steps=1, **TINY)
+    assert (cfg.states_from, cfg.label, cfg.max_failures_per_success, cfg.c2_lr, cfg.lr) == (
+        "positives", "success", 0.5, 1e-3, 1e-4)
+    out = tmp_path / "adapt"
+    with pytest.raises(ValueError, match="needs the offline training dataset"):
+        adapt(root / "train", out, task="pushing", config=cfg, catalog=catalog, device="cpu", progress=False)
+    none_dir, _ = positives_store(tmp_path / "none", catalog, "train", [False], task_overrides=FAST)
+    with pytest.raises(ValueError, match="holds no positive"):
+        adapt(root / "train", out, task="pushing", config=cfg, positives=none_dir, catalog=catalog,
+              device="cpu", progress=False)
+    summary = adapt(root / "train", out, task="pushing", config=cfg, positives=data_dir, catalog=catalog,
+                    device="cpu", progress=False)
+    assert summary.complete and summary.rounds_done == 1
+    buf = torch.load(out / "rounds" / "round_0000.pt", weights_only=True)
+    # four states from two positives: each twice (two epochs), with its stored camera-base task
+    assert buf["task"].shape[0] == 4
+    which = [[r for r in (0, 2) if torch.allclose(t, data.trials["task"][r], atol=1e-4)] for t in buf["task"]]
+    assert sorted(sum(which, [])) == [0, 0, 2, 2]
+    ok = buf["success"] > 0.5
+    assert torch.equal(buf["selected"], select_for_critic(ok, successes=0, failures=0, ratio=0.5))
+    log = json.loads((out / "log.jsonl").read_text().splitlines()[0])
+    assert (log["c2_successes"], log["c2_failures"]) == (int((ok & buf["selected"]).sum()),
+                                                         int((~ok & buf["selected"]).sum()))
+    assert log["c2_buffer"] == int(buf["selected"].sum()) and log["buffer"] == 4
+    # a state saved before these settings resumes under the old rules, with C2 at its lr
+    old = {k: v for k, v in cfg.__dict__.items()
+           if k not in ("states_from", "label", "max_failures_per_success", "c2_lr", "max_seconds")}
+    restored = saved_config({**old, "lr": 3e-4})
+    assert (restored.states_from, restored.label, restored.max_failures_per_success, restored.c2_lr) == (
+        "random", "positive", None, 3e-4)

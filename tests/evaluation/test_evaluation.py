@@ -9,12 +9,23 @@ import pytest
 import torch
 
 from dualwarp.evaluation.methods import HeuristicMethod, RandomMethod, build_methods
-from dualwarp.evaluation.protocol import EvaluationConfig, evaluate, make_configurations
-from dualwarp.evaluation.report import PAPER_TABLE, load_result, write_results
+from dualwarp.evaluation.protocol import (
+    EvaluationConfig,
+    evaluate,
+    make_configurations,
+    positive_configurations,
+    split_configurations,
+)
+from dualwarp.evaluation.report import PAPER_TABLE, load_result, markdown_table, write_results
+from dualwarp.trials.states import SceneStates, stored_positives
+from tests.evaluation.conftest import positives_store
+from tests.tiny_catalog import TinyCatalog
 
 # Tiny and fast: a shorter settle, approach and hold than the protocol's (CPU test only).
 FAST = dict(object_settle_steps=40, hold_steps=20, approach_speed=1.5)
-CFG = dict(configurations=2, trials=1, batch=2, points=64, image_size=48, task_overrides=FAST)
+# The plumbing tests draw uniform configurations (no held-out dataset needed).
+CFG = dict(configurations=2, trials=1, batch=2, points=64, image_size=48, configurations_from="uniform",
+           task_overrides=FAST)
 
 
 class _Recorder:
@@ -38,6 +49,111 @@ def test_configurations_are_seeded():
         assert torch.equal(getattr(a, f), getattr(b, f))
     assert not torch.equal(a.azimuth, c.azimuth)
     assert torch.allclose(a.task_world.norm(dim=1), torch.ones(10)) and (a.task_world[:, 2] == 0).all()
+
+
+def _states(P: int) -> SceneStates:
+    """P distinguishable states: row i has object i, yaw i, azimuth i, elevation -i, task (i, 0, 0)."""
+    i = torch.arange(P, dtype=torch.float32)
+    return SceneStates(torch.arange(P), i, i, -i, torch.stack([i, torch.zeros(P), torch.zeros(P)], 1))
+
+
+def test_positive_configurations_are_seeded_subsets_or_cover_every_positive():
+    few, replaced = positive_configurations(_states(3), 8, seed=1, split_index=0)
+    assert replaced and few.count == 8
+    assert set(few.object_index[:3].tolist()) == {0, 1, 2}  # every positive once, then with replacement
+    for name in ("yaw", "azimuth"):  # the rows stay whole: each field comes from the same positive
+        assert torch.equal(getattr(few, name), few.object_index.float())
+    assert torch.equal(few.task_world[:, 0], few.object_index.float())
+    many, replaced = positive_configurations(_states(20), 8, seed=1, split_index=0)
+    assert not replaced and len(set(many.object_index.tolist())) == 8
+    again, _ = positive_configurations(_states(20), 8, seed=1, split_index=0)
+    other, _ = positive_configurations(_states(20), 8, seed=2, split_index=0)
+    assert torch.equal(many.object_index, again.object_index)
+    assert not torch.equal(many.object_index, other.object_index)
+    with pytest.raises(ValueError, match="no positives"):
+        positive_configurations(_states(0), 2, seed=0, split_index=0)
+
+
+class _Seen:
+    """Records every observation a method was shown (and proposes at random)."""
+
+    def __init__(self):
+        self.inner, self.name, self.obs = RandomMethod(), "Random", []
+
+    def propose(self, obs, *, generator):
+        self.obs.append(obs)
+        return self.inner.propose(obs, generator=generator)
+
+
+def test_configurations_from_positives_reproduce_them(tmp_path):
+    """Configurations drawn from a held-out positive set are those positives: the same objects (by
+    asset name), the same start (the settled pose and scan come back), the same cameras and the
+    same hindsight tasks; the non-positive trials are never drawn."""
+    catalog = TinyCatalog(tmp_path / "assets", (("box", 0, "test_shapes"), ("box", 1, "test_shapes"),
+                                                ("box", 2, "test_shapes"), ("box", 3, "train")))
+    positive = [True, False, True, True, False, True]
+    path, data = positives_store(tmp_path / "heldout" / "test_shapes", catalog, "test_shapes", positive,
+                                 yaw_range=0.6, seed=3, task_overrides=FAST)
+    rows = torch.nonzero(torch.tensor(positive)).flatten()
+    method = _Seen()
+    cfg = EvaluationConfig(configurations=4, trials=1, batch=4, points=64, image_size=48,
+                           splits=("test_shapes",), positives_dir=str(tmp_path / "heldout"),
+                           task_overrides=FAST)
+    result = evaluate("pushing", [method], catalog=catalog, config=cfg, device="cpu", progress=False)
+    assert result.configuration_source["test_shapes"] == {
+        "from": "positives", "dataset": str(path), "positives": 4, "with_replacement": False}
+    (obs,) = method.obs
+    names = [e.name for e in catalog.assets("pushing", "test_shapes")]
+    drawn = []
+    for c in range(4):  # match each configuration to its positive by the task
+        match = [int(r) for r in rows if torch.allclose(obs.task_world[c], data.trials["task_world"][r])]
+        assert len(match) == 1, f"configuration {c}: task {obs.task_world[c]} is no single stored positive"
+        r = match[0]
+        drawn.append(r)
+        s = int(data.trials["scene"][r])
+        assert names[int(obs.object_index[c])] == data.assets[s]
+        az, el, dist = data.scenes["camera"][s].tolist()
+        assert obs.cameras.azimuth[c].item() == pytest.approx(az, abs=1e-6)
+        assert obs.cameras.elevation[c].item() == pytest.approx(el, abs=1e-6)
+        assert obs.cameras.distance[c].item() == pytest.approx(dist, abs=1e-6)
+        # the object starts with the positive's heading and settles where it had settled
+        assert torch.allclose(obs.pose[c], data.scenes["object_pose"][s], atol=2e-3)
+        assert torch.allclose(obs.task_param[c], data.trials["task"][r], atol=1e-3)
+        assert (obs.points[c] - data.scenes["points"][s]).abs().max() < 5e-3
+    assert sorted(drawn) == rows.tolist()  # four positives, four configurations: each once
+    md = markdown_table(result)
+    assert "configurations from held-out positives" in md and "UNIFORM" not in md
+
+
+def test_few_positives_are_drawn_with_replacement_and_said_so(tmp_path):
+    catalog = TinyCatalog(tmp_path / "assets", (("box", 0, "test_categories"),))
+    positives_store(tmp_path / "heldout" / "test_categories", catalog, "test_categories", [True, False, True],
+                    task_overrides=FAST)
+    entries = list(catalog.assets("pushing", "test_categories"))
+    stored = stored_positives(tmp_path / "heldout" / "test_categories", entries, task="pushing")
+    assert stored.count == 2 and torch.equal(stored.yaw, torch.zeros(2))  # collected unturned: yaw 0 exactly
+    cfg = EvaluationConfig(configurations=5, positives_dir=str(tmp_path / "heldout"))
+    confs, source = split_configurations("pushing", "test_categories", 1, entries, cfg)
+    assert source["with_replacement"] and source["positives"] == 2 and confs.count == 5
+    stored_tasks = {tuple(t) for t in stored.task_world.tolist()}
+    assert {tuple(t) for t in confs.task_world.tolist()} == stored_tasks  # only, and every, positive's task
+    # a split without positives: an error, or uniform configurations labelled as such
+    positives_store(tmp_path / "none" / "test_categories", catalog, "test_categories", [False, False],
+                    task_overrides=FAST)
+    with pytest.raises(ValueError, match="holds no positive"):
+        split_configurations("pushing", "test_categories", 1, entries,
+                             EvaluationConfig(configurations=5, positives_dir=str(tmp_path / "none")))
+    confs, source = split_configurations("pushing", "test_categories", 1, entries, EvaluationConfig(
+        configurations=5, positives_dir=str(tmp_path / "none"), no_positives="uniform"))
+    assert source == {"from": "uniform", "dataset": str(tmp_path / "none" / "test_categories"),
+                      "positives": 0, "reason": "no held-out positives"}
+    with pytest.raises(ValueError, match="needs positives_dir"):
+        split_configurations("pushing", "test_categories", 1, entries, EvaluationConfig(configurations=5))
+    # uniform mode: exactly make_configurations, whatever positives_dir holds
+    confs, source = split_configurations("pushing", "test_categories", 1, entries, EvaluationConfig(
+        configurations=5, seed=4, configurations_from="uniform", positives_dir=str(tmp_path / "heldout")))
+    uniform = make_configurations("pushing", 1, 5, seed=4, split_index=1, camera=None)
+    assert source == {"from": "uniform"} and torch.equal(confs.task_world, uniform.task_world)
 
 
 @pytest.fixture(scope="module")
@@ -74,6 +190,7 @@ def test_evaluation_is_reproducible_for_a_seed(evaluated, tiny_catalog):
 
 def test_results_are_written(evaluated, tmp_path):
     result, _ = evaluated
+    assert result.configuration_source == {s: {"from": "uniform"} for s in ("test_shapes", "test_categories")}
     records = tmp_path / "records.jsonl"
     paths = write_results(result, tmp_path / "eval", records_path=records)
     md = paths["md"].read_text()
@@ -82,12 +199,14 @@ def test_results_are_written(evaluated, tmp_path):
     rows = list(csv.DictReader(paths["csv"].open()))
     assert {(r["method"], r["split"]) for r in rows} == {
         (m, s) for m in ("Random", "Heuristic") for s in ("test_shapes", "test_categories")}
+    assert "UNIFORM configurations" in md and {r["configurations_from"] for r in rows} == {"uniform"}
     for r in rows:
         rate = result.rate(r["method"], r["split"])
         assert float(r["sample_success_rate"]) == pytest.approx(rate, abs=0.01)
     assert paths["png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     recs = [json.loads(line) for line in records.read_text().splitlines()]
     assert sum(r["name"] == "sample_success_rate" for r in recs) == 4
+    assert all(r["configurations_from"] == "uniform" for r in recs if r["name"] == "sample_success_rate")
     assert load_result(paths["json"]).success == result.success
 
 

@@ -91,3 +91,31 @@ def test_written_report_carries_the_counts(tmp_path):
     assert float(rnd["ci95_low"]) == pytest.approx(15.0, abs=0.05) and rnd["valid"] == "4"
     assert NO_VALID in paths["md"].read_text()
     assert paths["png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_report_says_how_the_configurations_were_drawn(tmp_path):
+    """Uniform configurations are labelled apart from the paper's protocol (results before the
+    positives mode were uniform); configurations from positives say whether they were replaced."""
+    from dataclasses import replace
+
+    from dualwarp.evaluation.report import configurations_label
+
+    old = _result()
+    assert configurations_label(old) == "uniform" and "UNIFORM configurations" in markdown_table(old)
+    positives = replace(old, configuration_source={
+        "test_shapes": {"from": "positives", "dataset": "d/test_shapes", "positives": 900,
+                        "with_replacement": False},
+        "test_categories": {"from": "positives", "dataset": "d/test_categories", "positives": 1,
+                            "with_replacement": True}})
+    md = markdown_table(positives)
+    assert configurations_label(positives) == "positives" and "UNIFORM" not in md
+    assert "configurations from held-out positives" in md and "a seeded subset of its 900 positives" in md
+    assert "1 positives, fewer than the 2 configurations" in md and "with replacement" in md
+    mixed = replace(positives, configuration_source={
+        **positives.configuration_source,
+        "test_categories": {"from": "uniform", "positives": 0, "reason": "no held-out positives"}})
+    md = markdown_table(mixed)
+    assert configurations_label(mixed) == "mixed" and "UNIFORM (no held-out positives)" in md
+    rows = list(csv.DictReader(write_results(mixed, tmp_path, records=False)["csv"].open()))
+    assert {(r["split"], r["configurations_from"]) for r in rows} == {("test_shapes", "positives"),
+                                                                      ("test_categories", "uniform")}
