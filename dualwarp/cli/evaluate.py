@@ -48,6 +48,18 @@ def run(args) -> int:
     device = args.device or default_device()
     cfg = build(args, EvaluationConfig, device=device)
     check_assets(args.task, cfg.splits, option="--splits")
+    if cfg.configurations_from == "positives":
+        from pathlib import Path
+
+        if cfg.positives_dir is None:
+            raise UsageError("--positives-dir: configurations from held-out positives (the default "
+                             "--configurations-from positives) need DIR/<split> datasets, e.g. from "
+                             "`dualwarp collect --split test_shapes --out DIR/test_shapes`; or pass "
+                             "--configurations-from uniform")
+        missing = [s for s in cfg.splits if not (Path(cfg.positives_dir) / s).is_dir()]
+        if missing:
+            raise UsageError(f"--positives-dir {cfg.positives_dir}: no held-out dataset for split(s) "
+                             f"{', '.join(missing)} (expected {cfg.positives_dir}/<split>)")
     try:
         methods = build_methods([m.strip() for m in args.methods.split(",") if m.strip()],
                                 where2act=args.where2act, perception=args.perception, adapted=args.adapted,

@@ -250,6 +250,18 @@ def test_evaluate_names_a_bad_split_option(tmp_path, capsys):
     assert not (tmp_path / "e").exists()
 
 
+def test_evaluate_without_held_out_positives_says_how_to_get_them(tmp_path, capsys):
+    base = ["evaluate", "--task", "pushing", "--out", str(tmp_path / "e"), "--device", "cpu",
+            "--methods", "random"]
+    assert main(base) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--positives-dir" in err and "--configurations-from uniform" in err
+    (tmp_path / "held" / "test_shapes").mkdir(parents=True)
+    assert main([*base, "--positives-dir", str(tmp_path / "held")]) == 2
+    assert "no held-out dataset for split(s) test_categories" in capsys.readouterr().err
+    assert not (tmp_path / "e").exists()
+
+
 def test_a_degenerate_scan_warns(tmp_path):
     from dualwarp.models.inference import load_scan
 
