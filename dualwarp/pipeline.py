@@ -60,7 +60,7 @@ from dualwarp.models.training import (
 from dualwarp.rl.collect import RLSamplerConfig
 from dualwarp.scenes.catalog import DEFAULT_COUNT
 from dualwarp.scenes.categories import category_slug
-from dualwarp.tasks import get_task
+from dualwarp.tasks import DEFAULT_PHYSICS, PHYSICS_PROFILES, get_task
 from dualwarp.trials.collect import EngineSourceConfig
 
 STAGE_ORDER = ("scenes", "data", "train", "where2act", "adapt", "evaluate")
@@ -201,6 +201,8 @@ class EvaluateStage(EvaluationConfig):
 
 
 _SEEDED = {"follows": ("seed",)}  # the stage's seed is the pipeline's
+_SIMULATED = ("data", "adapt", "evaluate")
+"""Stages that run trials: their ``task_overrides["physics"]`` is the pipeline's ``physics``."""
 
 
 @dataclass
@@ -215,6 +217,9 @@ class PipelineConfig:
     """Torch/Warp device of every stage, e.g. cpu or cuda:0 (None: CUDA when available)."""
     seed: int = 0
     """Seed of every stage (the stages' own seed fields follow it)."""
+    physics: str = field(default=DEFAULT_PHYSICS, metadata=choices(*PHYSICS_PROFILES))
+    """The task's physics profile (dualwarp.tasks.PhysicsProfile) of every simulated stage: data,
+    adapt and evaluate (their task_overrides' "physics" follows it)."""
     scenes: ScenesStage = field(default_factory=ScenesStage)
     data: DataStage = field(default_factory=DataStage)
     network: NetworkSection = field(default_factory=NetworkSection)
@@ -229,6 +234,12 @@ class PipelineConfig:
                 stage = getattr(self, f.name)
                 if getattr(stage, name) != getattr(self, name):
                     setattr(self, f.name, replace(stage, **{name: getattr(self, name)}))
+        check_choices(self)
+        for name in _SIMULATED:
+            stage = getattr(self, name)
+            if stage.task_overrides.get("physics") != self.physics:
+                overrides = {**stage.task_overrides, "physics": self.physics}
+                setattr(self, name, replace(stage, task_overrides=overrides))
         if self.task:
             spec = get_task(self.task)  # a registered task, or a ValueError naming them
             spec.collection_protocol(**self.data.task_overrides)
@@ -274,7 +285,7 @@ SMOKE = PipelineConfig(
 
 FULL = PipelineConfig(
     preset="full",
-    scenes=ScenesStage(count=8),
+    scenes=ScenesStage(),  # DEFAULT_COUNT (24) instances a category, 18 train + 6 test shapes
     # ~1-5 % of random trials are positives: keep about 2 negatives a positive (RAM: scans are in memory)
     data=DataStage(pairs_per_round=4096, positives=10000, max_seconds=540.0, keep_negatives=0.05),
     train=TrainStage(epochs=10**6, max_steps=3000, tensorboard=False, balanced=True),
@@ -327,12 +338,15 @@ def override(cfg: PipelineConfig, key: str, value) -> PipelineConfig:
 
 def load_config(data: dict) -> PipelineConfig:
     """A ``config.json`` read back; one written before the typed configuration (fewer fields) takes
-    the values of its preset for the fields it lacks, as its run did.
+    the values of its preset for the fields it lacks, as its run did (and the "realistic" physics
+    profile where it has no "physics": every run before the profiles simulated those settings).
 
     Raises:
         ConfigError: a field that the configuration does not have, or a value that does not fit.
     """
     base = PRESETS.get(data.get("preset"), PipelineConfig())
+    if "physics" not in data:  # written before the physics profiles: every run then simulated these
+        data = {**data, "physics": "realistic"}
     return merge(copy.deepcopy(base), data)
 
 

@@ -52,8 +52,10 @@ TOL = 1e-4
 """Relative and absolute tolerance of floating-point values."""
 DECIMALS = 6
 TASK = "pushing"
-# Shorter settle, approach and hold than the protocol's (as in the other CPU engine tests).
-FAST = dict(object_settle_steps=40, hold_steps=20, approach_speed=1.5)
+# Shorter settle, approach and hold than the protocol's (as in the other CPU engine tests), under
+# the physics profile the fixture was written with (the settings before profiles existed): the
+# default profile changed to "released", this proves the behaviour under "realistic" unchanged.
+FAST = dict(object_settle_steps=40, hold_steps=20, approach_speed=1.5, physics="realistic")
 
 COLLECT_SEED = 6  # a round with an invalid trial, pair successes, both solos and a positive
 EVAL_SEED = 0

@@ -296,7 +296,7 @@ def adapt(
         save_checkpoint(state_path, checkpoint_payload(
             kind="adaptation", stage="adaptation", config=asdict(cfg), network_config=nets.config.to_dict(),
             networks={"all": nets.state_dict()}, step=done, done=done >= cfg.rounds, rng=rng_state(dev),
-            proposal_positive_rate=history,
+            physics_profile=task_cfg.profile.as_dict(), proposal_positive_rate=history,
         ))
         line = {"round": done - 1, "states": int(part["success"].numel()), "proposal_positive_rate": rate,
                 "buffer": len(data), "seconds": time.perf_counter() - t0, **losses}
@@ -305,12 +305,14 @@ def adapt(
             print(f"adapt {task} round {done}/{cfg.rounds}: positives {rate:.3f} of {line['states']} "
                   f"proposals, {line['seconds']:.1f} s", flush=True)
     log.close()
-    _export_stages(nets, perception_dir, out_dir, done, STAGES, STAGE_NETWORKS)
+    _export_stages(nets, perception_dir, out_dir, done, STAGES, STAGE_NETWORKS, task_cfg.profile.as_dict())
     return AdaptationSummary(done, rounds_run, history, time.perf_counter() - start, out_dir)
 
 
-def _export_stages(nets, perception_dir, out_dir: Path, rounds: int, stages, stage_networks) -> None:
-    """Write ``out_dir/<stage>/last.pt`` for every stage (finished), from the adapted networks."""
+def _export_stages(nets, perception_dir, out_dir: Path, rounds: int, stages, stage_networks,
+                   physics_profile: dict) -> None:
+    """Write ``out_dir/<stage>/last.pt`` for every stage (finished), from the adapted networks, which
+    last learnt from trials under ``physics_profile``."""
     for stage in stages:
         src = load_checkpoint(stage_checkpoint_path(perception_dir, stage), stage=stage)
         path = stage_checkpoint_path(out_dir, stage)
@@ -318,6 +320,6 @@ def _export_stages(nets, perception_dir, out_dir: Path, rounds: int, stages, sta
         save_checkpoint(path, checkpoint_payload(
             kind="perception", stage=stage, config=src["config"], network_config=nets.config.to_dict(),
             networks={n: nets.network(n).state_dict() for n in stage_networks[stage]},
-            step=int(src["step"]), done=True, adaptation_rounds=rounds,
+            step=int(src["step"]), done=True, physics_profile=physics_profile, adaptation_rounds=rounds,
             source=str(Path(perception_dir).resolve()),
         ))

@@ -35,7 +35,8 @@ def register(subparsers) -> None:
         return p
 
     p = add("build", "regenerate the default procedural assets and the catalog (deterministic)", _build)
-    p.add_argument("--count", type=int, default=None, help="instances per category (default 12)")
+    p.add_argument("--count", type=int, default=None,
+                   help="instances per category (default: dualwarp.scenes.catalog.DEFAULT_COUNT, 24)")
     p.add_argument(
         "--category", action="append", default=None, help="rebuild only this category (repeatable)"
     )

@@ -224,6 +224,12 @@ class InteractionDataset(Dataset):
             candidates=candidates or default_task_candidates,
         )
 
+    @property
+    def physics_profile(self) -> dict | None:
+        """The physics profile the dataset's trials ran under (the store's, see
+        :func:`dualwarp.data.store.physics_profile_of`)."""
+        return self.store.physics_profile
+
     def __len__(self) -> int:
         return int(self.item_kind.numel())
 

@@ -41,6 +41,7 @@ from dualwarp.data.store import (
     ShardData,
     ShardInfo,
     merge_stats,
+    physics_profile_of,
 )
 from dualwarp.io import write_atomic
 from dualwarp.tasks import task_names
@@ -266,6 +267,11 @@ class MultiStore:
     def shards(self) -> list[ShardInfo]:
         """Every part's shards, in rank then round order (file names relative to the part)."""
         return [s for p in self.parts for s in p.shards]
+
+    @property
+    def physics_profile(self) -> dict | None:
+        """The physics profile the trials ran under (:func:`dualwarp.data.store.physics_profile_of`)."""
+        return physics_profile_of(self.config)
 
     @property
     def scene_count(self) -> int:

@@ -29,6 +29,11 @@ Each shard stores its scans once per scene and the trials that reference them:
     ``displacement`` [T, 3] [m], ``yaw`` [T] [rad], ``tilt`` [T] [rad], ``tilt_direction`` [T, 3]
     (horizontal unit vector, world frame), ``final_pose`` [T, 7].
 
+The manifest's ``config`` is the collection's settings; a simulated collection's hold the physics
+profile its trials ran under as ``physics_profile`` (:class:`dualwarp.tasks.PhysicsProfile`'s
+values, read with :attr:`InteractionStore.physics_profile`; a dataset of before the profiles ran
+under ``realistic``).
+
 Crash safety: a shard is written under a temporary name, flushed, fsynced and renamed only when
 complete; the manifest is rewritten atomically after each rename. A process killed at any
 moment loses at most the shard in progress. A shard renamed but not yet listed (killed between
@@ -55,6 +60,7 @@ import torch
 
 from dualwarp.io import write_atomic
 from dualwarp.tasks import get_task, task_names
+from dualwarp.tasks.protocol import REALISTIC
 
 FORMAT = "dualwarp-interactions"
 """Value of the ``format`` key of the manifest and of each shard's attributes."""
@@ -407,6 +413,15 @@ def _fsync_path(path: Path) -> None:
         os.close(fd)
 
 
+def physics_profile_of(config: dict) -> dict | None:
+    """The physics profile (:class:`dualwarp.tasks.PhysicsProfile` as a dict) a collection with
+    settings ``config`` ran under: its ``physics_profile``; ``realistic`` for a simulated one of
+    before the profiles (it has a ``task_config`` but no profile); None for data no engine made."""
+    if "physics_profile" in config:
+        return config["physics_profile"]
+    return REALISTIC.as_dict() if "task_config" in config else None
+
+
 def _normalise_config(config: dict) -> dict:
     """JSON round trip, so configs compare equal to what the manifest holds."""
     try:
@@ -614,6 +629,11 @@ class InteractionStore:
         """Global index of each shard's first trial, length ``len(shards) + 1``."""
 
     # ------------------------------------------------------------------ summary
+    @property
+    def physics_profile(self) -> dict | None:
+        """The physics profile the trials ran under (:func:`physics_profile_of` of the config)."""
+        return physics_profile_of(self.config)
+
     @property
     def scene_count(self) -> int:
         """Scenes in all listed shards."""

@@ -13,6 +13,9 @@ checkpoint is a dict (:func:`checkpoint_payload` builds one) with
   networks are rebuilt from);
 * ``networks`` (a state dict for each network, by name), ``optimizer`` and ``scheduler`` (state
   dicts, or None);
+* ``physics_profile``: the physics profile (:class:`dualwarp.tasks.PhysicsProfile` as a dict) of
+  the simulated data the networks learnt from or the trials they ran, or None (synthetic data); a
+  file written before the profiles reads as ``realistic``, the settings all of them ran under;
 * ``step`` (optimizer steps done; adaptation: rounds done; 0 where no loop counted them),
   ``done`` (whether the writer finished), ``rng`` (torch generator states, for exact resumption, or
   None), ``saved_at``;
@@ -41,6 +44,7 @@ from pathlib import Path
 import torch
 
 from dualwarp.io import atomic_file
+from dualwarp.tasks.protocol import REALISTIC
 
 FORMAT = "dualwarp.checkpoint"
 FORMAT_VERSION = 2
@@ -49,7 +53,8 @@ KINDS = ("perception", "where2act", "prior", "adaptation")
 """Writers of checkpoints: the perception stages, the M-Where2Act baseline, the RL sampler's
 single-gripper prior, collaborative adaptation."""
 REQUIRED_KEYS = ("kind", "stage", "config", "network_config", "networks", "step")
-OPTIONAL_KEYS = {"done": False, "optimizer": None, "scheduler": None, "rng": None, "saved_at": None}
+OPTIONAL_KEYS = {"done": False, "optimizer": None, "scheduler": None, "rng": None, "saved_at": None,
+                 "physics_profile": REALISTIC.as_dict()}
 """Keys of the schema a reader may find absent (in a hand-made payload or an upgraded old file),
 with the value :func:`load_checkpoint` gives them then."""
 
@@ -70,7 +75,7 @@ def stage_checkpoint_path(run_dir: str | os.PathLike, stage: str) -> Path:
 
 def checkpoint_payload(*, kind: str, stage: str, config: dict, network_config: dict, networks: dict,
                        step: int, done: bool, optimizer: dict | None = None, scheduler: dict | None = None,
-                       rng: dict | None = None, **extra) -> dict:
+                       rng: dict | None = None, physics_profile: dict | None = None, **extra) -> dict:
     """A checkpoint dict of the common schema (module docstring), stamped with the time now (UTC).
 
     ``extra`` holds the kind's own keys."""
@@ -79,7 +84,8 @@ def checkpoint_payload(*, kind: str, stage: str, config: dict, network_config: d
     return {
         "kind": kind, "stage": stage, "config": config, "network_config": network_config,
         "networks": networks, "optimizer": optimizer, "scheduler": scheduler, "step": int(step),
-        "done": bool(done), "rng": rng, "saved_at": _dt.datetime.now(_dt.timezone.utc).isoformat(), **extra,
+        "done": bool(done), "rng": rng, "physics_profile": physics_profile,
+        "saved_at": _dt.datetime.now(_dt.timezone.utc).isoformat(), **extra,
     }
 
 
@@ -146,7 +152,7 @@ def load_checkpoint(path: str | os.PathLike, *, map_location: str | torch.device
     if kind is not None and data["kind"] != kind:
         raise CheckpointError(f"{path}: checkpoint of kind {data['kind']!r}, expected {kind!r}")
     for k, default in OPTIONAL_KEYS.items():
-        data.setdefault(k, default)
+        data.setdefault(k, dict(default) if isinstance(default, dict) else default)
     return data
 
 

@@ -186,6 +186,9 @@ class CheckpointSpec:
     """Write every this many steps (None: only when ``save_at`` says, and at the end)."""
     extra: Callable[[], dict] | None = None
     """The kind's own keys, asked for at every write."""
+    physics_profile: dict | None = None
+    """The physics profile of the simulated data or trials the networks learn from
+    (:class:`dualwarp.tasks.PhysicsProfile` as a dict; None: synthetic data)."""
 
 
 @dataclass
@@ -304,7 +307,7 @@ class TrainLoop:
             networks={n: m.state_dict() for n, m in self.modules.items()},
             optimizer=self.optimizer.state_dict(),
             scheduler=self.scheduler.state_dict() if self.scheduler is not None else None,
-            step=self.step, done=done, rng=rng, last_losses=last,
+            step=self.step, done=done, rng=rng, physics_profile=spec.physics_profile, last_losses=last,
             **(spec.extra() if spec.extra is not None else {}),
             **({"world_size": self.world, "rng_ranks": rng_ranks} if self.world > 1 else {}),
         ))

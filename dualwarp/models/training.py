@@ -612,6 +612,8 @@ def train_stage(
             ckpt_path, kind="perception", stage=stage, config=_config_to_dict(cfg),
             network_config=net_cfg.to_dict(), every=cfg.checkpoint_every,
             extra=lambda: {"steps_per_epoch": spe, "dataset_size": size, "val": val},
+            # a dataset read from a store knows its physics (InteractionDataset); synthetic ones do not
+            physics_profile=getattr(train_dataset, "physics_profile", None),
         ),
     )
     if ckpt is not None:

@@ -18,7 +18,9 @@ seeds always give byte-identical files.
 
 from __future__ import annotations
 
+import concurrent.futures
 import json
+import multiprocessing
 import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -40,8 +42,8 @@ SOURCES = ("procedural", "import")
 """Where an asset came from."""
 CATALOG_FORMAT = 1
 """Version of the catalog file layout."""
-DEFAULT_COUNT = 12
-"""Default instances per category (9 train + 3 test shapes)."""
+DEFAULT_COUNT = 24
+"""Default instances per category (18 train + 6 test shapes, the paper's 3:1)."""
 
 PAPER_TASK_SPLITS: dict[str, dict[str, list[str]]] = {
     name: {"train": list(get_task(name).train_categories), "test": list(get_task(name).test_categories)}
@@ -333,21 +335,38 @@ def write_procedural(
 ) -> list[AssetEntry]:
     """Generate and write instances ``seeds`` of ``categories`` under ``root/assets``.
 
+    The assets are written by as many processes as this process may use cores (each file depends
+    on its category and seed only, so the bytes do not depend on the number).
+
     Returns:
         Their catalog entries, category-major in the given order.
     """
     root = Path(root)
-    jobs = [(category_slug(c), int(s)) for c in categories for s in seeds]
+    jobs = [(root, category_slug(c), int(s)) for c in categories for s in seeds]
+    workers = min(len(jobs), len(os.sched_getaffinity(0)))
+    if workers <= 1:
+        results = map(_write_one, jobs)
+    else:
+        # Each asset is a function of (category, seed) alone, so files are the same bytes whatever
+        # the order; forked workers share the parent's imports (pxr, trimesh) instead of re-importing.
+        pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"))
+        results = pool.map(_write_one, jobs, chunksize=4)
     if progress:
         from tqdm import tqdm
 
-        jobs = tqdm(jobs, desc="scenes", unit="asset")
-    entries = []
-    for slug, seed in jobs:
-        spec = generate_object(slug, seed)
-        path = write_object(spec, asset_path(root, slug, spec.name))
-        entries.append(procedural_entry(spec, path))
-    return entries
+        results = tqdm(results, total=len(jobs), desc="scenes", unit="asset")
+    try:
+        return list(results)
+    finally:
+        if workers > 1:
+            pool.shutdown()
+
+
+def _write_one(job: tuple[Path, str, int]) -> AssetEntry:
+    """Generate and write instance ``seed`` of category ``slug`` under ``root``; its entry."""
+    root, slug, seed = job
+    spec = generate_object(slug, seed)
+    return procedural_entry(spec, write_object(spec, asset_path(root, slug, spec.name)))
 
 
 def build_default(

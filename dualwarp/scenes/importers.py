@@ -63,12 +63,12 @@ class MeshImportError(ValueError):
 # mass: volume times a density
 
 TYPICAL_DENSITY: dict[str, float] = {
-    "box": 75.5, "dishwasher": 70.5, "display": 665.0, "bench": 420.0, "keyboard": 507.0,
-    "bucket": 418.0, "bowl": 748.0, "basket": 252.0, "eyeglasses": 847.0, "trash_can": 309.0,
-    "pliers": 2950.0, "kitchen_pot": 929.0, "toaster": 136.0, "scissors": 2870.0, "laptop": 848.0,
+    "box": 62.6, "dishwasher": 75.5, "display": 609.0, "bench": 450.0, "keyboard": 524.0,
+    "bucket": 390.0, "bowl": 752.0, "basket": 245.0, "eyeglasses": 822.0, "trash_can": 309.0,
+    "pliers": 2800.0, "kitchen_pot": 1000.0, "toaster": 133.0, "scissors": 2700.0, "laptop": 890.0,
 }
 """Default density [kg/m^3] of an imported mesh of each of the 15 categories: the density of the
-category's procedural instances, i.e. the median over its default instances (seeds 0 to 11) of
+category's procedural instances, i.e. the median over its default instances (seeds 0 to 23) of
 mass / volume of the collision parts, to 3 significant digits (:func:`procedural_density`
 recomputes it; ``tests/scenes/test_scenes_importers.py`` checks that they agree).
 
@@ -83,7 +83,7 @@ as much) instead of being one fixed figure. A mesh that is solid where the real 
 when the mass falls outside the category's range by more than a factor of 2; pass ``density`` or
 ``mass`` then."""
 
-DEFAULT_DENSITY = 507.0
+DEFAULT_DENSITY = 524.0
 """Default density [kg/m^3] of a category of the user's own: the median of :data:`TYPICAL_DENSITY`."""
 
 

@@ -23,6 +23,7 @@ worlds into a preallocated device buffer every ``stride`` steps of ``run``, from
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
@@ -148,6 +149,46 @@ def load_variant(path: str | Path) -> newton.ModelBuilder:
     return builder
 
 
+def shape_volume(builder: newton.ModelBuilder, body: int = 0) -> float:
+    """Total volume [m^3] of the collision shapes of ``body`` in ``builder`` (overlaps counted twice,
+    as :func:`dualwarp.scenes.geometry.mass_properties` counts them)."""
+    volume = 0.0
+    for shape, owner in enumerate(builder.shape_body):
+        if owner != body:
+            continue
+        mass, _, _ = newton.geometry.compute_inertia_shape(
+            builder.shape_type[shape], builder.shape_scale[shape], builder.shape_source[shape], 1.0)
+        volume += float(mass)
+    return volume
+
+
+def apply_object_profile(builder: newton.ModelBuilder, profile) -> newton.ModelBuilder:
+    """A copy of the one-body object ``builder`` under physics ``profile``
+    (:class:`dualwarp.tasks.PhysicsProfile`): every shape's friction the profile's object value, and
+    with an ``object_density`` [kg/m^3] the mass ``density * volume`` of its collision shapes,
+    the inertia scaled with it (the centre of mass stays). A profile that keeps the asset's
+    material and mass returns ``builder`` itself."""
+    keep_mu = profile.object_friction is None and profile.friction_combine == "max"
+    if keep_mu and profile.object_density is None:
+        return builder
+    out = copy.deepcopy(builder)
+    if not keep_mu:
+        out.shape_material_mu = [profile.shape_frictions(mu)[1] for mu in out.shape_material_mu]
+    if profile.object_density is not None:
+        mass = float(out.body_mass[0])
+        if not mass > 0.0:
+            raise ValueError("apply_object_profile: the object has no mass to rescale")
+        target = profile.object_density * shape_volume(out, 0)
+        if not target > 0.0:
+            raise ValueError("apply_object_profile: the object's collision shapes have no volume")
+        factor = target / mass
+        out.body_mass[0] = target
+        out.body_inv_mass[0] = 1.0 / target
+        out.body_inertia[0] = out.body_inertia[0] * factor
+        out.body_inv_inertia[0] = out.body_inv_inertia[0] * (1.0 / factor)
+    return out
+
+
 class TrialEngine:
     """Runs batches of dual-gripper trials of one task in parallel worlds.
 
@@ -157,8 +198,11 @@ class TrialEngine:
         task: ``"pushing"``, ``"rotating"``, ``"toppling"`` or ``"picking-up"``.
         trial_count: trials per batch B.
         device: Warp/torch device (``"cpu"``, ``"cuda:0"``).
-        config: the task protocol (default ``get_task(task).protocol()``).
-        physics: solver settings. gripper: gripper dimensions and gains.
+        config: the task protocol (default ``get_task(task).protocol()``); its physics profile
+            (``config.profile``, :class:`dualwarp.tasks.PhysicsProfile`) sets the gripper's scale
+            and friction, the objects' friction and mass and the ground's friction of the model.
+        physics: solver settings. gripper: gripper dimensions and gains before the profile's
+            scale (its friction is the profile's).
         solo: replay each gripper alone in extra worlds (the collaboration check).
         use_graph: capture each phase's step loop as a CUDA graph (CUDA only; default on CUDA).
         recorder: optional rollout recorder (:class:`dualwarp.viz.recorder.RolloutRecorder` or any
@@ -192,7 +236,12 @@ class TrialEngine:
             raise ValueError(f"config is for task {self.config.task!r}, engine task is {task!r}")
         self.task = task
         self.physics = physics or PhysicsConfig()
-        self.gripper = gripper or GripperSpec()
+        self.profile = self.config.profile
+        """The physics profile the model was built with (``config.physics``)."""
+        frictions = self.profile.shape_frictions(0.0)
+        self.gripper = replace((gripper or GripperSpec()).scaled(self.profile.gripper_scale),
+                               friction=frictions[0])
+        """The gripper as built: scaled and with the profile's friction."""
         self.trial_count = trial_count
         self.solo = solo
         self.world_count = trial_count * (3 if solo else 1)
@@ -212,6 +261,7 @@ class TrialEngine:
 
     def _build_model(self, assets) -> newton.Model:
         variants = [a if isinstance(a, newton.ModelBuilder) else load_variant(a) for a in assets]
+        variants = [apply_object_profile(v, self.profile) for v in variants]
         env = newton.ModelBuilder()
         newton.solvers.SolverMuJoCo.register_custom_attributes(env)
         obj = env.add_body(xform=wp.transform((0.0, 0.0, 0.0), wp.quat_identity()), label="object")
@@ -223,7 +273,9 @@ class TrialEngine:
         scene = newton.ModelBuilder()
         newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
         scene.replicate(env, self.world_count)
-        scene.add_ground_plane()
+        ground = scene.default_shape_cfg.copy()
+        ground.mu = self.profile.shape_frictions(0.0)[2]
+        scene.add_ground_plane(cfg=ground)
         model = scene.finalize(device=self.device)
 
         W = self.world_count

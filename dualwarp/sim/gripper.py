@@ -18,7 +18,7 @@ Each finger is a prismatic link on the palm, position-driven with a force limit 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import newton
 import warp as wp
@@ -71,6 +71,21 @@ class GripperSpec:
     def tcp_offset(self) -> float:
         """Flange to fingertip distance along the approach axis [m]."""
         return self.palm_length + self.finger_length
+
+    def scaled(self, factor: float) -> GripperSpec:
+        """This gripper with every length (:data:`SCALED_LENGTHS`) times ``factor``: a physics
+        profile's ``gripper_scale``. Masses, forces and gains stay (the released code's URDF scale
+        scales the geometry), so a larger hand is as strong and as heavy."""
+        if not factor > 0.0:
+            raise ValueError(f"GripperSpec.scaled: factor must be > 0, got {factor}")
+        if factor == 1.0:
+            return self
+        return replace(self, **{name: factor * getattr(self, name) for name in SCALED_LENGTHS})
+
+
+SCALED_LENGTHS = ("palm_length", "palm_width", "palm_thickness", "finger_length", "finger_width",
+                  "finger_thickness", "finger_travel")
+"""The lengths [m] of :class:`GripperSpec` that :meth:`GripperSpec.scaled` multiplies."""
 
 
 @dataclass

@@ -8,7 +8,8 @@ a task up by name::
 
     from dualwarp.tasks import get_task
     task = get_task("pushing")
-    cfg = task.protocol()                    # TaskConfig with the task's defaults
+    cfg = task.protocol()                    # TaskConfig with the task's defaults (physics "released")
+    cfg = task.protocol(physics="realistic") # ... under the other physics profile
     l = task.sample(8)                       # [8, task.param_dim]
 
 Adding a task: write a module with a ``Task`` subclass (see ``docs/architecture.md``) and add it to
@@ -19,7 +20,14 @@ from __future__ import annotations
 
 from dualwarp.tasks import picking_up, pushing, rotating, toppling
 from dualwarp.tasks.base import Task
-from dualwarp.tasks.protocol import SuccessThresholds, TaskConfig, thresholds_from_config
+from dualwarp.tasks.protocol import (
+    DEFAULT_PHYSICS,
+    PHYSICS_PROFILES,
+    PhysicsProfile,
+    SuccessThresholds,
+    TaskConfig,
+    thresholds_from_config,
+)
 
 _BUILTIN = (pushing.TASK, rotating.TASK, toppling.TASK, picking_up.TASK)
 """The paper's four tasks, in its order."""
@@ -36,6 +44,10 @@ def register_task(task: Task, *, replace: bool = False) -> Task:
     if task.param_dim not in (1, 3):
         raise ValueError(f"task {task.name!r}: param_dim must be 1 (an angle) or 3 (a vector), "
                          f"got {task.param_dim}")
+    profiles = task.physics_profiles
+    if set(profiles) != set(PHYSICS_PROFILES) or any(p.name != k for k, p in profiles.items()):
+        raise ValueError(f"task {task.name!r}: physics_profiles must map each of {PHYSICS_PROFILES} to the "
+                         f"PhysicsProfile of that name, got {sorted(profiles)}")
     _REGISTRY[task.name] = task
     return task
 
@@ -67,6 +79,7 @@ TASKS: tuple[str, ...] = tuple(t.name for t in _BUILTIN)
 """The paper's four task names, in its order (``task_names()`` adds any registered later)."""
 
 __all__ = [
-    "TASKS", "SuccessThresholds", "Task", "TaskConfig", "get_task", "register_task", "task_names",
+    "DEFAULT_PHYSICS", "PHYSICS_PROFILES", "TASKS", "PhysicsProfile", "SuccessThresholds", "Task",
+    "TaskConfig", "get_task", "register_task", "task_names",
     "thresholds_from_config", "unregister_task",
 ]

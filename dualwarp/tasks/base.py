@@ -14,13 +14,19 @@ A directional task parameter (a unit vector) turns with the frame; an angle abou
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar
 
 import torch
 import warp as wp
 
-from dualwarp.tasks.protocol import SuccessThresholds, TaskConfig
+from dualwarp.tasks.protocol import (
+    DEFAULT_PHYSICS,
+    REALISTIC,
+    PhysicsProfile,
+    SuccessThresholds,
+    TaskConfig,
+)
 
 Actions = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
 """(p1 [B, 3] [m], R1 [B, 3, 3], p2 [B, 3] [m], R2 [B, 3, 3]), world frame."""
@@ -54,6 +60,39 @@ def horizontal(angle: torch.Tensor) -> torch.Tensor:
     return torch.stack([angle.cos(), angle.sin(), torch.zeros_like(angle)], dim=-1)
 
 
+RELEASED_PUSH = PhysicsProfile(
+    name="released",
+    gripper_scale=2.0,
+    gripper_friction=4.0,
+    object_friction=4.0,
+    ground_friction=0.30,
+    friction_combine="average",
+    object_density=2.0,
+    start_distance=0.45,
+    final_distance=0.10,
+    source="released DualAfford code: gen_cate_setting.py 'pushing' (gripper_scale 2, material "
+           "friction 4.0, scene friction 0.30, density 2.0, start_dist 0.45, final_dist 0.10); "
+           "collect_data.py, which pushing, rotating and toppling share, uses the same gripper "
+           "(robot_scale = 2, material 4/4) and object material (4/4), SAPIEN (PhysX) materials",
+)
+"""The released code's pushing settings, the default ``released`` profile of a task (rotating and
+toppling change the ground friction, picking-up everything)."""
+
+
+RELEASED_LOW_GROUND = replace(
+    RELEASED_PUSH,
+    ground_friction=0.15,
+    source="released DualAfford code: gen_cate_setting.py 'rotating' and 'topple' set the scene "
+           "friction 0.15 and nothing else; the rest as pushing (collect_data.py, shared by the three)",
+)
+"""The released code's rotating and toppling settings: pushing's with ground friction 0.15."""
+
+
+def default_physics_profiles() -> dict[str, PhysicsProfile]:
+    """A task's profiles unless it sets its own: the released pushing settings and ``realistic``."""
+    return {"released": RELEASED_PUSH, "realistic": REALISTIC}
+
+
 @dataclass(frozen=True)
 class Task:
     """One task of the kit. Subclasses set the fields' defaults and implement the rules.
@@ -84,6 +123,9 @@ class Task:
     """The paper's unseen test categories."""
     direction_axes: tuple[float, float, float] = (1.0, 1.0, 0.0)
     """Components of a directional parameter that the success rule compares (horizontal: z dropped)."""
+    physics_profiles: dict[str, PhysicsProfile] = field(default_factory=default_physics_profiles)
+    """The task's physics profiles by name (:data:`dualwarp.tasks.protocol.PHYSICS_PROFILES`):
+    ``released`` (the released code's settings for this task) and ``realistic``."""
 
     success: ClassVar[Any]
     """A ``@wp.func (th: SuccessThresholds, l: vec3, displacement: vec3, yaw: float, tilt: float,
@@ -100,9 +142,23 @@ class Task:
         return NotImplementedError(f"task {self.name!r} ({type(self).__name__}) does not define {method}()")
 
     # ------------------------------------------------------------------ protocol
+    def physics_profile(self, name: str = DEFAULT_PHYSICS) -> PhysicsProfile:
+        """The physics profile called ``name``; a ValueError names this task's profiles otherwise."""
+        profile = self.physics_profiles.get(name) if isinstance(name, str) else None
+        if profile is None:
+            raise ValueError(f"task {self.name!r} has no physics profile {name!r}; expected one of "
+                             f"{sorted(self.physics_profiles)}")
+        return profile
+
     def protocol(self, **overrides) -> TaskConfig:
-        """This task's trial protocol and thresholds, with field ``overrides``."""
-        return TaskConfig(task=self.name, **{**self.protocol_overrides, **overrides})
+        """This task's trial protocol and thresholds, with field ``overrides``.
+
+        The generic defaults, then :attr:`protocol_overrides`, then the distances of the physics
+        profile ``overrides.get("physics")`` (:meth:`PhysicsProfile.protocol_fields`), then
+        ``overrides``."""
+        profile = self.physics_profile(overrides.get("physics", DEFAULT_PHYSICS))
+        distances = profile.protocol_fields(self.grasps)
+        return TaskConfig(task=self.name, **{**self.protocol_overrides, **distances, **overrides})
 
     def collection_protocol(self, **overrides) -> TaskConfig:
         """The protocol data collection (and adaptation) judges with: :meth:`protocol` with
@@ -182,5 +238,6 @@ class Task:
 
 
 __all__ = [
-    "Actions", "SuccessThresholds", "Task", "angle_between", "angle_between_torch", "horizontal", "unit",
+    "RELEASED_LOW_GROUND", "RELEASED_PUSH", "Actions", "SuccessThresholds", "Task", "angle_between",
+    "angle_between_torch", "default_physics_profiles", "horizontal", "unit",
 ]

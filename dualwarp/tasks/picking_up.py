@@ -18,6 +18,23 @@ import warp as wp
 from dualwarp.rotation import orthonormal_basis
 from dualwarp.tasks.base import Actions, SuccessThresholds, Task, angle_between, unit
 from dualwarp.tasks.frames import gripper_frame, unit_axes, vec_to_world, yaw_frame
+from dualwarp.tasks.protocol import REALISTIC, PhysicsProfile
+
+RELEASED_PICKUP = PhysicsProfile(
+    name="released",
+    gripper_scale=1.65,
+    gripper_friction=8.0,
+    object_friction=8.0,
+    ground_friction=0.60,
+    friction_combine="average",
+    object_density=9.0,
+    start_distance=0.40,
+    final_distance=0.10,
+    source="released DualAfford code: gen_cate_setting.py 'pickup' (gripper_scale 1.65, material "
+           "friction 8.0 for the gripper and the object, scene friction 0.60, density 9.0, "
+           "start_dist 0.40, final_dist 0.10), SAPIEN (PhysX) materials",
+)
+"""The released code's picking-up settings."""
 
 
 @wp.func
@@ -44,6 +61,8 @@ class PickingUp(Task):
     # The released code judges steadiness at 3 deg when collecting (10 deg when evaluating).
     collection_overrides: dict[str, Any] = field(default_factory=lambda: {"steady_tilt": math.radians(3.0)})
     perturb_gap: float = math.radians(45.0)
+    physics_profiles: dict[str, PhysicsProfile] = field(
+        default_factory=lambda: {"released": RELEASED_PICKUP, "realistic": REALISTIC})
     train_categories: tuple[str, ...] = ("eyeglasses", "bucket", "trash_can", "pliers", "basket", "display")
     test_categories: tuple[str, ...] = ("box", "kitchen_pot", "scissors", "laptop")
     direction_axes: tuple[float, float, float] = (1.0, 1.0, 1.0)

@@ -10,14 +10,138 @@ Each task module sets the fields where its protocol differs (:attr:`dualwarp.tas
 The paper's released protocol ran SAPIEN at 500 Hz with 3500-4000 steps per approach; dualwarp
 moves faster (``approach_speed``) and settles shorter, keeping every count here so that a user can
 check that success rates do not depend on them.
+
+The physical settings of a trial (gripper size, frictions, object masses) are a named
+:class:`PhysicsProfile` of the task (:attr:`dualwarp.tasks.Task.physics_profiles`), chosen by
+:attr:`TaskConfig.physics`: ``"released"`` (the default, the released code's settings) or
+``"realistic"`` (a 1x Franka hand, the assets' own materials and masses).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import warp as wp
+
+PHYSICS_PROFILES = ("released", "realistic")
+"""The names of every task's physics profiles; the first is the default."""
+DEFAULT_PHYSICS = PHYSICS_PROFILES[0]
+"""The profile a protocol uses unless told otherwise."""
+HAND_TCP_OFFSET = 0.1034
+"""Flange to fingertip centre of the unscaled (Franka) hand along its approach axis [m]
+(:class:`dualwarp.sim.gripper.GripperSpec`'s ``palm_length + finger_length``)."""
+FRICTION_COMBINES = ("max", "average")
+"""How a profile's friction values combine into a contact's friction (see :class:`PhysicsProfile`)."""
+
+
+@dataclass(frozen=True)
+class PhysicsProfile:
+    """The physical settings of one task's trials: gripper size, frictions, object masses and the
+    released code's gripper distances. The engine (:class:`dualwarp.sim.engine.TrialEngine`) applies
+    them to the model it builds; :meth:`dualwarp.tasks.Task.protocol` turns the distances into the
+    protocol's TCP distances.
+
+    Frictions: the solver (MuJoCo) gives a contact the larger friction of its two shapes. The
+    released code ran PhysX, which gives a contact the mean of its two materials. With
+    ``friction_combine="average"`` the values here are PhysX materials and the engine sets each
+    shape's friction so that the contacts get PhysX's pair values: gripper-object
+    ``(gripper + object) / 2``, object-ground ``(object + ground) / 2`` (gripper-ground contacts,
+    which no trial relies on, get the gripper-object value). With ``"max"`` the values are the
+    shapes' own.
+    """
+
+    name: str
+    """The profile's name (one of :data:`PHYSICS_PROFILES`)."""
+    gripper_scale: float = 1.0
+    """Every length of the gripper (palm, fingers, finger travel, TCP offset) times this; masses and
+    drive gains stay."""
+    gripper_friction: float = 1.0
+    """Friction coefficient of the gripper's palm and fingers."""
+    object_friction: float | None = None
+    """Friction coefficient of every object (None: each asset's own material)."""
+    ground_friction: float = 1.0
+    """Friction coefficient of the ground plane (1.0: Newton's default shape material)."""
+    friction_combine: str = "max"
+    """``"max"`` (the values are the shapes' frictions, combined by MuJoCo's larger-of-two rule) or
+    ``"average"`` (the values are PhysX materials, mean of two; class docstring)."""
+    object_density: float | None = None
+    """Object density [kg/m^3]: the mass is this times the volume of the collision parts, inertia
+    scaled with it (None: each asset's own mass)."""
+    start_distance: float | None = None
+    """Flange (hand origin) spawn distance back from the contact point along the approach [m]
+    (None: the protocol's ``spawn_distance``, a TCP distance, as it is)."""
+    final_distance: float | None = None
+    """Flange distance back from the contact point at the end of the approach [m]; the TCP then
+    lies ``gripper_scale * HAND_TCP_OFFSET - final_distance`` past it (the protocol's
+    ``push_depth``, or ``grasp_depth`` of a grasping task; None: the protocol's as it is)."""
+    source: str = ""
+    """Where the values come from."""
+
+    def __post_init__(self):
+        if self.name not in PHYSICS_PROFILES:
+            raise ValueError(f"PhysicsProfile.name must be one of {PHYSICS_PROFILES}, got {self.name!r}")
+        if self.friction_combine not in FRICTION_COMBINES:
+            raise ValueError(f"PhysicsProfile.friction_combine must be one of {FRICTION_COMBINES}, "
+                             f"got {self.friction_combine!r}")
+        for key in ("gripper_scale", "object_density"):
+            value = getattr(self, key)
+            if value is not None and not value > 0.0:
+                raise ValueError(f"PhysicsProfile.{key} must be > 0, got {value}")
+        for key in ("gripper_friction", "object_friction", "ground_friction"):
+            value = getattr(self, key)
+            if value is not None and not value >= 0.0:
+                raise ValueError(f"PhysicsProfile.{key} must be >= 0, got {value}")
+        if self.friction_combine == "average" and self.object_friction is None:
+            raise ValueError("PhysicsProfile: averaged frictions need an object_friction (the gripper's "
+                             "friction against every object is one value)")
+        if (self.start_distance is None) != (self.final_distance is None):
+            raise ValueError("PhysicsProfile: give both start_distance and final_distance, or neither")
+
+    @property
+    def tcp_offset(self) -> float:
+        """Flange to fingertip centre of the scaled hand [m]."""
+        return self.gripper_scale * HAND_TCP_OFFSET
+
+    def protocol_fields(self, grasps: bool) -> dict[str, float]:
+        """The :class:`TaskConfig` distances [m] this profile sets (empty without distances):
+        ``spawn_distance`` and ``grasp_depth`` (``grasps``) or ``push_depth``, at the TCP."""
+        if self.start_distance is None:
+            return {}
+        depth = "grasp_depth" if grasps else "push_depth"
+        return {"spawn_distance": round(self.start_distance - self.tcp_offset, 6),
+                depth: round(self.tcp_offset - self.final_distance, 6)}
+
+    def shape_frictions(self, asset_friction: float) -> tuple[float, float, float]:
+        """The friction coefficients to give the (gripper, object, ground) shapes, for an object
+        whose asset's own material has ``asset_friction``, so that MuJoCo's larger-of-two rule
+        gives each contact the profile's friction (class docstring).
+
+        Raises:
+            ValueError: ``"average"`` values that the larger-of-two rule cannot reproduce (an
+                object or gripper less frictional than the ground).
+        """
+        g, s = self.gripper_friction, self.ground_friction
+        o = asset_friction if self.object_friction is None else self.object_friction
+        if self.friction_combine == "max":
+            return g, o, s
+        if g < s or o < s:
+            raise ValueError(f"physics profile {self.name!r}: averaged frictions need the gripper "
+                             f"({g}) and the object ({o}) at least as frictional as the ground ({s})")
+        return 0.5 * (g + o), 0.5 * (o + s), s
+
+    def as_dict(self) -> dict:
+        """The profile as JSON values (for manifests and checkpoints)."""
+        return asdict(self)
+
+
+REALISTIC = PhysicsProfile(
+    name="realistic",
+    source="dualwarp's own settings before the profiles: a 1x Franka hand with friction 1.0, the "
+           "assets' own materials and masses (dualwarp.scenes.categories), Newton's default ground "
+           "material 1.0; every contact friction then resolves to 1.0 under MuJoCo's larger-of-two rule",
+)
+"""Every task's ``realistic`` profile (the settings of dualwarp before profiles existed)."""
 
 
 @dataclass(frozen=True)
@@ -25,6 +149,10 @@ class TaskConfig:
     """The trial protocol and success thresholds of one task (SI units, angles in radians)."""
 
     task: str
+    physics: str = DEFAULT_PHYSICS
+    """The task's physics profile (one of :data:`PHYSICS_PROFILES`): gripper scale, frictions,
+    object masses (:class:`PhysicsProfile`). Choose it with ``task.protocol(physics=...)`` (or a
+    ``task_overrides`` entry), which also sets the profile's distances."""
     object_settle_steps: int = 250
     """Steps the object settles on the ground before the grippers spawn (0.5 s at 2 ms)."""
     settled_speed: float = 0.05
@@ -79,7 +207,7 @@ class TaskConfig:
     def __post_init__(self):
         from dualwarp.tasks import get_task
 
-        get_task(self.task)  # a registered task, or a ValueError naming the registered ones
+        get_task(self.task).physics_profile(self.physics)  # a registered task and one of its profiles
         # A captured phase must leave the double-buffered state where it found it (even steps).
         for name in ("object_settle_steps", "hold_steps", "close_steps"):
             value = getattr(self, name)
@@ -92,6 +220,13 @@ class TaskConfig:
         from dualwarp.tasks import get_task
 
         return get_task(self.task).grasps
+
+    @property
+    def profile(self) -> PhysicsProfile:
+        """The task's physics profile named by :attr:`physics`."""
+        from dualwarp.tasks import get_task
+
+        return get_task(self.task).physics_profile(self.physics)
 
     def phase_steps(self, dt: float) -> dict[str, int]:
         """Step count of each phase after the object settled, in order, for step size ``dt`` [s]."""
@@ -143,4 +278,5 @@ def thresholds_from_config(cfg: TaskConfig) -> SuccessThresholds:
     return s
 
 
-__all__ = ["SuccessThresholds", "TaskConfig", "thresholds_from_config"]
+__all__ = ["DEFAULT_PHYSICS", "FRICTION_COMBINES", "HAND_TCP_OFFSET", "PHYSICS_PROFILES", "REALISTIC",
+           "PhysicsProfile", "SuccessThresholds", "TaskConfig", "thresholds_from_config"]

@@ -40,6 +40,7 @@ from dualwarp.data.store import (
 from dualwarp.rotation import rotation_to_6d
 from dualwarp.runtime import mix_seed
 from dualwarp.tasks import TaskConfig, get_task
+from dualwarp.tasks.protocol import REALISTIC
 
 
 class RoundSource(Protocol):
@@ -519,6 +520,10 @@ class EngineSourceConfig:
 ADDED_SOURCE_SETTINGS = {"solo_replays": "all", "solo_check_trials": None, "solo_direction_tolerance": None}
 """Fields of :class:`EngineSourceConfig` that datasets written before them lack, with the behaviour
 those datasets were collected under. A new field goes here too."""
+ADDED_CONFIG_KEYS = {"physics_profile": REALISTIC.as_dict()}
+"""Keys of :meth:`EngineRoundSource.config` other than :class:`EngineSourceConfig` fields that
+datasets written before them lack, with the value they were collected under (every dataset of
+before the physics profiles simulated the ``realistic`` settings)."""
 
 
 class EngineRoundSource:
@@ -594,12 +599,18 @@ class EngineRoundSource:
         """Accumulated wall time per stage [s] (with ``timing``)."""
 
     def config(self) -> dict:
-        """The settings stored in the manifest (and compared on resume)."""
+        """The settings stored in the manifest (and compared on resume), among them the physics
+        profile the trials ran under as ``"physics_profile"`` (its values,
+        :class:`dualwarp.tasks.PhysicsProfile`; the task config's ``physics`` names it) and the
+        solver's settings as ``"physics"``."""
+        task_config = asdict(self.task_config)
+        del task_config["physics"]  # recorded with its values under "physics_profile"
         return {
             "source": "engine",
             **asdict(self.cfg),
             "assets": [e.name for e in self.entries],
-            "task_config": asdict(self.task_config),
+            "task_config": task_config,
+            "physics_profile": self.task_config.profile.as_dict(),
             "physics": asdict(self.physics),
             "camera": asdict(self.camera),
         }
@@ -608,8 +619,8 @@ class EngineRoundSource:
     def config_defaults() -> dict:
         """The settings of :class:`EngineSourceConfig` added after datasets were first written, with
         the value an older manifest (one without the key) was collected under, so such datasets
-        resume (:data:`ADDED_SOURCE_SETTINGS`)."""
-        return dict(ADDED_SOURCE_SETTINGS)
+        resume (:data:`ADDED_SOURCE_SETTINGS`, :data:`ADDED_CONFIG_KEYS`)."""
+        return {**ADDED_SOURCE_SETTINGS, **ADDED_CONFIG_KEYS}
 
     def _lap(self, name: str, since: float) -> float:
         if not self.timing:

@@ -41,15 +41,19 @@ def test_a_run_directory_of_the_untyped_configuration_resumes(tmp_path):
     for stage in STAGE_ORDER:
         (run / stage).mkdir()
         (run / stage / "stage.json").write_text(json.dumps({"seconds": 1.0}))
-    times = run_pipeline("pushing", run, preset="smoke", overrides=TINY, records=False)
+    # It ran under the settings of before the physics profiles: it resumes under "realistic" only.
+    with pytest.raises(PipelineError, match="another configuration"):
+        run_pipeline("pushing", run, preset="smoke", overrides=TINY, records=False)
+    then = {**TINY, "physics": "realistic"}
+    times = run_pipeline("pushing", run, preset="smoke", overrides=then, records=False)
     assert times == {s: 1.0 for s in STAGE_ORDER}
-    assert (run / "config.json").read_text() == config_json(preset_config("pushing", "smoke", TINY))
+    assert (run / "config.json").read_text() == config_json(preset_config("pushing", "smoke", then))
     # A field that the untyped configuration took from --set and ignored does not load.
     legacy = json.loads(LEGACY.read_text())
     legacy["data"]["pointz"] = 64
     (run / "config.json").write_text(json.dumps(legacy))
     with pytest.raises(PipelineError, match="does not load: data.pointz=64: data has no field 'pointz'"):
-        run_pipeline("pushing", run, preset="smoke", overrides=TINY, records=False)
+        run_pipeline("pushing", run, preset="smoke", overrides=then, records=False)
 
 
 def _fail_if_run(*_args, **_kwargs):

@@ -272,3 +272,32 @@ def test_category_stats_counts_outcomes_of_valid_trials_only():
                               "invalid_bits": {"1": 1, "8": 1}}
     merged = merge_stats([stats, stats])
     assert merged["bench"]["invalid_bits"] == {"1": 2, "8": 2} and merged["box"]["trials"] == 6
+
+
+def test_the_manifest_carries_the_physics_profile(tmp_path):
+    from dualwarp.data.store import physics_profile_of
+    from dualwarp.tasks import get_task
+    from dualwarp.trials.collect import ADDED_SOURCE_SETTINGS
+
+    released = get_task("pushing").physics_profile("released").as_dict()
+    config = {**SyntheticSource().config(), "task_config": {"task": "pushing"}, "physics_profile": released}
+    with InteractionStore.open_for_writing(tmp_path / "new", task="pushing", config=config):
+        pass
+    store = InteractionStore(tmp_path / "new")
+    assert store.physics_profile == released and store.physics_profile["gripper_scale"] == 2.0
+    saved = json.loads((tmp_path / "new" / MANIFEST_NAME).read_text())["config"]["physics_profile"]
+    assert saved["name"] == "released" and saved["ground_friction"] == 0.3
+    # a simulated dataset of before the profiles ran under "realistic", and resumes under it only
+    old = {k: v for k, v in config.items() if k != "physics_profile"}
+    added = {"physics_profile": ADDED_SOURCE_SETTINGS["physics_profile"]}
+    with InteractionStore.open_for_writing(tmp_path / "old", task="pushing", config=old):
+        pass
+    assert InteractionStore(tmp_path / "old").physics_profile["name"] == "realistic"
+    with pytest.raises(DatasetError, match="physics_profile"):
+        InteractionStore.open_for_writing(tmp_path / "old", task="pushing", config=config,
+                                          defaults=added)
+    realistic = {**old, "physics_profile": get_task("pushing").physics_profile("realistic").as_dict()}
+    with InteractionStore.open_for_writing(tmp_path / "old", task="pushing", config=realistic,
+                                           defaults=added):
+        pass
+    assert physics_profile_of(SyntheticSource().config()) is None  # no engine made these

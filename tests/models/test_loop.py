@@ -245,3 +245,22 @@ def test_older_formats_still_load(tmp_path):
     with pytest.raises(ValueError, match=r"lacks \['kind'\]"):
         save_checkpoint(tmp_path / "x.pt", {"stage": "a1", "config": {}, "network_config": {}, "networks": {},
                                             "step": 0})
+
+
+def test_checkpoints_carry_the_physics_profile_and_older_ones_read_as_realistic(tmp_path):
+    from dualwarp.tasks import get_task
+
+    released = get_task("pushing").physics_profile("released").as_dict()
+    torch.manual_seed(0)
+    model = nn.Linear(3, 1)
+    opt = torch.optim.Adam(model.parameters(), lr=0.05)
+    spec = CheckpointSpec(tmp_path / "last.pt", kind="perception", stage="toy", config={}, network_config={},
+                          physics_profile=released)
+    loop = TrainLoop({"net": model}, opt, device="cpu", checkpoint=spec)
+    loop.run(_loss(model), _batches, 2)
+    assert load_checkpoint(spec.path)["physics_profile"] == released
+    # a file written before the field: every such run simulated the "realistic" settings
+    d = torch.load(spec.path, weights_only=True)
+    del d["physics_profile"]
+    torch.save(d, spec.path)
+    assert load_checkpoint(spec.path)["physics_profile"]["name"] == "realistic"

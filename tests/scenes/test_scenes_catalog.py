@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from dualwarp.scenes.catalog import (
+    DEFAULT_COUNT,
     REPO_CATALOG,
     SPLITS,
     Catalog,
@@ -52,8 +53,9 @@ def test_default_set_size_and_shape_split(repo):
     assert set(CATEGORIES) <= set(counts)
     for slug in CATEGORIES:
         c = counts[slug]
-        assert c["train"] + c["test"] >= 8
+        assert c["train"] + c["test"] >= DEFAULT_COUNT >= 24
         assert c["train"] == 3 * c["test"], (slug, c)  # 3:1
+    assert len(repo.entries) >= 15 * 24
     total = sum(e.path.stat().st_size for e in repo.entries)
     assert total <= 15e6
     for e in repo.entries:

@@ -224,7 +224,7 @@ def test_mass_is_the_volume_times_a_density(tmp_path, catalog):
     with pytest.raises(ValueError, match="density must be > 0"):
         import_asset(src, catalog=catalog, size=0.2, name="nan", density=float("nan"))
     assert _snapshot(catalog) == before
-    far = r"cube\.obj: 79\.6 kg .* far outside the 0\.12-0\.35 kg of 'pliers'"
+    far = r"cube\.obj: 75\.6 kg .* far outside the 0\.12-0\.35 kg of 'pliers'"
     with pytest.warns(UserWarning, match=far):
         import_asset(src, catalog=catalog, category="pliers", size=0.3, name="anvil")
 

@@ -31,7 +31,10 @@ def frame(approach, finger) -> torch.Tensor:
 
 @pytest.fixture(scope="session")
 def box_engine():
-    """A pushing engine over one 0.4 x 0.8 x 0.4 m, 6.4 kg box, two trials (six worlds)."""
+    """A pushing engine over one 0.4 x 0.8 x 0.4 m, 6.4 kg box, two trials (six worlds), under the
+    ``realistic`` physics profile (a 1x hand: the contact points below are placed for it)."""
     from dualwarp.sim.engine import TrialEngine
+    from dualwarp.tasks import get_task
 
-    return TrialEngine([box_variant(0.2, 0.4, 0.2)], task="pushing", trial_count=2, device="cpu")
+    return TrialEngine([box_variant(0.2, 0.4, 0.2)], task="pushing", trial_count=2, device="cpu",
+                       config=get_task("pushing").protocol(physics="realistic"))

@@ -182,7 +182,10 @@ def test_a_grasp_holds_only_when_both_fingers_squeeze_the_object():
     from .conftest import box_variant
 
     wall = box_variant(0.2, 0.008, 0.05, density=200.0, mu=0.8)
-    engine = TrialEngine([wall], task="picking-up", trial_count=2, device="cpu", solo=False)
+    from dualwarp.tasks import get_task
+
+    engine = TrialEngine([wall], task="picking-up", trial_count=2, device="cpu", solo=False,
+                         config=get_task("picking-up").protocol(physics="realistic"))
     engine.reset(torch.zeros(2, dtype=torch.int64))
     across = frame((0.0, 0.0, -1.0), (0.0, 1.0, 0.0))
     along = frame((0.0, 0.0, -1.0), (1.0, 0.0, 0.0))

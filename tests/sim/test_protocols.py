@@ -1,4 +1,5 @@
-"""Scripted actions on catalog assets that pin the physics of each task down."""
+"""Scripted actions on catalog assets that pin the physics of each task down (the ``realistic``
+profile: a 1x hand on the assets' own masses and materials)."""
 
 import math
 
@@ -9,6 +10,7 @@ import torch
 from dualwarp.scenes.catalog import Catalog
 from dualwarp.scenes.usd import read_asset_info, read_collision_parts, read_render_mesh
 from dualwarp.sim.engine import TrialActions, TrialEngine
+from dualwarp.tasks import get_task
 
 from .conftest import frame
 
@@ -22,7 +24,8 @@ def catalog():
 
 
 def one_trial(entry, task, task_param, p1, R1, p2, R2):
-    engine = TrialEngine([entry.path], task=task, trial_count=1, device="cpu")
+    engine = TrialEngine([entry.path], task=task, trial_count=1, device="cpu",
+                         config=get_task(task).protocol(physics="realistic"))
     engine.reset(torch.zeros(1, dtype=torch.int64))
     return engine.run(
         TrialActions(
@@ -66,7 +69,8 @@ def test_rotating_about_a_held_fulcrum(catalog):
     assert out.yaw.item() > math.radians(10.0)  # anticlockwise, as pushing +x at -y about a +y pivot
     assert out.success.item() and out.positive.item()
     # The same motion does not accomplish a clockwise request.
-    engine = TrialEngine([bench.path], task="rotating", trial_count=1, device="cpu")
+    engine = TrialEngine([bench.path], task="rotating", trial_count=1, device="cpu",
+                         config=get_task("rotating").protocol(physics="realistic"))
     engine.reset(torch.zeros(1, dtype=torch.int64))
     out = engine.run(
         TrialActions(

@@ -57,7 +57,8 @@ def test_a_registered_task_runs_an_engine_batch(sliding):
 
     assert get_task("sliding") is sliding and "sliding" in task_names()
     assert NetworkConfig(task="sliding").task_dim == 3
-    engine = TrialEngine([box_variant(0.2, 0.4, 0.2)], task="sliding", trial_count=2, device="cpu")
+    engine = TrialEngine([box_variant(0.2, 0.4, 0.2)], task="sliding", trial_count=2, device="cpu",
+                         config=sliding.protocol(physics="realistic"))  # the points suit a 1x hand
     push = frame((1.0, 0.0, 0.0), (0.0, 0.0, 1.0))
     # Trial 0 pushes the box along +x from its back face; trial 1 leaves both grippers in the air.
     actions = TrialActions(

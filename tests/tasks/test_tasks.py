@@ -25,7 +25,7 @@ def test_the_registry_holds_the_paper_tasks_in_order():
 
 
 def test_protocols_and_their_overrides():
-    assert get_task("rotating").protocol().push_depth == 0.25
+    assert get_task("rotating").protocol(physics="realistic").push_depth == 0.25
     assert get_task("picking-up").protocol().picking and not get_task("pushing").protocol().picking
     assert get_task("picking-up").protocol().steady_tilt == pytest.approx(math.radians(10.0))
     assert get_task("picking-up").collection_protocol().steady_tilt == pytest.approx(math.radians(3.0))
@@ -115,3 +115,17 @@ def test_negatives_are_judged_in_the_task_own_terms():
     yaw = torch.tensor([[0.5]])
     assert rot.is_negative(torch.tensor([[-0.5]]), yaw, yaw, rcfg)
     assert not rot.is_negative(torch.tensor([[0.6]]), yaw, yaw, rcfg)
+
+
+def test_a_task_needs_both_physics_profiles():
+    import dataclasses
+
+    from dualwarp.tasks import register_task
+
+    pushing = get_task("pushing")
+    only_realistic = {"realistic": pushing.physics_profile("realistic")}
+    with pytest.raises(ValueError, match="physics_profiles must map each of"):
+        register_task(dataclasses.replace(pushing, name="no-released", physics_profiles=only_realistic))
+    assert get_task("picking-up").protocol(physics="realistic").physics == "realistic"
+    with pytest.raises(ValueError, match="no physics profile 'sapien'"):
+        get_task("pushing").protocol(physics="sapien")

@@ -10,6 +10,9 @@ from dualwarp.data.store import InteractionStore
 from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig, collect
 from tests.tiny_catalog import TinyCatalog
 
+REALISTIC = {"physics": "realistic"}
+"""The physics of the counts pinned below (seeded rounds, written before the profiles)."""
+
 
 def _tiny(root):
     """Two procedural boxes to train on."""
@@ -96,7 +99,8 @@ def test_spawn_retries_redraw_blocked_spawns(tmp_path):
     catalog = _tiny(tmp_path)
     blocked = {}
     for retries in (0, 4):
-        config = EngineSourceConfig(pairs_per_round=16, points=128, image_size=64, spawn_retries=retries)
+        config = EngineSourceConfig(pairs_per_round=16, points=128, image_size=64, spawn_retries=retries,
+                                    task_overrides=REALISTIC)
         source = EngineRoundSource("pushing", config=config, catalog=catalog, device="cpu")
         data = source.run_round(0, 7).cpu()
         blocked[retries] = int(((data.trials["invalid_reason"] & 1) > 0).sum())
@@ -130,7 +134,7 @@ def test_solo_replays_of_pair_successes_only_give_the_same_verdicts(tmp_path):
     from dataclasses import replace
 
     catalog = _tiny(tmp_path)
-    every = EngineSourceConfig(pairs_per_round=16, points=128, image_size=64)
+    every = EngineSourceConfig(pairs_per_round=16, points=128, image_size=64, task_overrides=REALISTIC)
     a = EngineRoundSource("rotating", config=every, catalog=catalog, device="cpu").run_round(0, 5).trials
     paired = a["success"] & a["valid"]
     assert int(paired.sum()) == 2 and int(a["positive"].sum()) == 1  # seed 5: one of two pairs positive
@@ -154,7 +158,19 @@ def test_solo_replays_of_pair_successes_only_give_the_same_verdicts(tmp_path):
 def test_added_source_settings_are_fields_of_the_source_config():
     from dataclasses import fields
 
-    from dualwarp.trials.collect import ADDED_SOURCE_SETTINGS
+    from dualwarp.trials.collect import ADDED_CONFIG_KEYS, ADDED_SOURCE_SETTINGS
 
     assert set(ADDED_SOURCE_SETTINGS) <= {f.name for f in fields(EngineSourceConfig)}
-    assert EngineRoundSource.config_defaults() == ADDED_SOURCE_SETTINGS
+    assert not set(ADDED_CONFIG_KEYS) & {f.name for f in fields(EngineSourceConfig)}
+    assert EngineRoundSource.config_defaults() == {**ADDED_SOURCE_SETTINGS, **ADDED_CONFIG_KEYS}
+    assert ADDED_CONFIG_KEYS["physics_profile"]["name"] == "realistic"
+
+
+def test_the_manifest_records_the_physics_profile_the_trials_ran_under(collected):
+    from dualwarp.data.store import InteractionStore
+    from dualwarp.tasks import get_task
+
+    out, _, _ = collected
+    store = InteractionStore(out)
+    assert store.physics_profile == get_task("pushing").physics_profile("released").as_dict()
+    assert "physics" not in store.config["task_config"]  # named once, with its values
