@@ -19,7 +19,7 @@ def test_list_prints_the_categories_splits_and_counts(capsys):
         assert cat.title in lines, cat.title
     assert lines["Kitchen Pot"].split()[2:6] == ["test", "test", "test", "test"]
     assert lines["Eyeglasses"].split()[1:5] == ["-", "-", "-", "train"]
-    assert lines["Box"].split()[1:8] == ["train", "train", "train", "test", "12", "9", "3"]
+    assert lines["Box"].split()[1:8] == ["train", "train", "train", "test", "24", "18", "6"]
 
 
 def test_build_import_and_show(tmp_path, capsys):

@@ -32,8 +32,9 @@ def bucket():
 @pytest.fixture(scope="session")
 def source(bucket):
     # A quicker protocol than the default (shorter settling and holding, faster moves) keeps the tests
-    # short; the scripted rim grasp still lifts the bucket under it.
-    fast = {"object_settle_steps": 60, "hold_steps": 30, "approach_speed": 1.0}
+    # short; the scripted rim grasp still lifts the bucket under it (placed for the 1x hand of the
+    # "realistic" physics profile).
+    fast = {"object_settle_steps": 60, "hold_steps": 30, "approach_speed": 1.0, "physics": "realistic"}
     config = EngineSourceConfig(pairs_per_round=2, points=256, image_size=256, task_overrides=fast)
     return EngineRoundSource("picking-up", config=config, catalog=OneAssetCatalog(bucket), device="cpu")
 

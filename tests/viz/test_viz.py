@@ -40,8 +40,11 @@ def column(batches, name) -> list:
 def recorded():
     """One pushing trial on a box with both solo replays recorded every STRIDE steps."""
     rec = RolloutRecorder([0], stride=STRIDE, solo=True)
-    engine = TrialEngine(
-        [box_variant(0.2, 0.4, 0.2)], task="pushing", trial_count=1, device="cpu", recorder=rec
+    from dualwarp.tasks import get_task
+
+    engine = TrialEngine(  # the contact points suit the 1x hand of the "realistic" profile
+        [box_variant(0.2, 0.4, 0.2)], task="pushing", trial_count=1, device="cpu", recorder=rec,
+        config=get_task("pushing").protocol(physics="realistic"),
     )
     actions = TrialActions(
         torch.tensor([[1.0, 0.0, 0.0]]),
