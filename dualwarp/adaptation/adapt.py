@@ -475,7 +475,7 @@ def adapt(
         save_checkpoint(state_path, checkpoint_payload(
             kind="adaptation", stage="adaptation", config=asdict(cfg), network_config=nets.config.to_dict(),
             networks={"all": nets.state_dict()}, step=done, done=done >= cfg.rounds, rng=rng_state(dev),
-            proposal_positive_rate=history,
+            physics_profile=task_cfg.profile.as_dict(), proposal_positive_rate=history,
         ))
         chosen = part["success"][part["selected"]] > 0.5
         line = {"round": done - 1, "states": int(part["success"].numel()), "proposal_positive_rate": rate,
@@ -490,13 +490,16 @@ def adapt(
     log.close()
     complete = done >= cfg.rounds
     if complete:
-        _export_stages(nets, perception_dir, out_dir, done, STAGES, STAGE_NETWORKS)
+        _export_stages(nets, perception_dir, out_dir, done, STAGES, STAGE_NETWORKS,
+                       task_cfg.profile.as_dict())
     return AdaptationSummary(done, rounds_run, history, time.perf_counter() - start, out_dir, complete,
                              states_from)
 
 
-def _export_stages(nets, perception_dir, out_dir: Path, rounds: int, stages, stage_networks) -> None:
-    """Write ``out_dir/<stage>/last.pt`` for every stage (finished), from the adapted networks."""
+def _export_stages(nets, perception_dir, out_dir: Path, rounds: int, stages, stage_networks,
+                   physics_profile: dict) -> None:
+    """Write ``out_dir/<stage>/last.pt`` for every stage (finished), from the adapted networks, which
+    last learnt from trials under ``physics_profile``."""
     for stage in stages:
         src = load_checkpoint(stage_checkpoint_path(perception_dir, stage), stage=stage)
         path = stage_checkpoint_path(out_dir, stage)
@@ -504,6 +507,6 @@ def _export_stages(nets, perception_dir, out_dir: Path, rounds: int, stages, sta
         save_checkpoint(path, checkpoint_payload(
             kind="perception", stage=stage, config=src["config"], network_config=nets.config.to_dict(),
             networks={n: nets.network(n).state_dict() for n in stage_networks[stage]},
-            step=int(src["step"]), done=True, adaptation_rounds=rounds,
+            step=int(src["step"]), done=True, physics_profile=physics_profile, adaptation_rounds=rounds,
             source=str(Path(perception_dir).resolve()),
         ))

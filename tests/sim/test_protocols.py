@@ -1,4 +1,5 @@
-"""Scripted actions on catalog assets that pin the physics of each task down."""
+"""Scripted actions on catalog assets that pin the physics of each task down (the ``realistic``
+profile: a 1x hand on the assets' own masses and materials)."""
 
 import math
 
@@ -10,6 +11,7 @@ from dualwarp.actions import ActionPair
 from dualwarp.scenes.catalog import Catalog
 from dualwarp.scenes.usd import read_asset_info, read_collision_parts, read_render_mesh
 from dualwarp.sim.engine import TrialEngine
+from dualwarp.tasks import get_task
 
 from .conftest import frame
 
@@ -23,7 +25,8 @@ def catalog():
 
 
 def one_trial(entry, task, task_param, p1, R1, p2, R2):
-    engine = TrialEngine([entry.path], task=task, trial_count=1, device="cpu")
+    engine = TrialEngine([entry.path], task=task, trial_count=1, device="cpu",
+                         config=get_task(task).protocol(physics="realistic"))
     engine.reset(torch.zeros(1, dtype=torch.int64))
     p1, p2, task_param = (torch.tensor([v], dtype=torch.float32) for v in (p1, p2, task_param))
     return engine.run(ActionPair(p1, R1[None], p2, R2[None]), task_param)
@@ -60,7 +63,8 @@ def test_rotating_about_a_held_fulcrum(catalog):
     assert out.yaw.item() > math.radians(10.0)  # anticlockwise, as pushing +x at -y about a +y pivot
     assert out.success.item() and out.positive.item()
     # The same motion does not accomplish a clockwise request.
-    engine = TrialEngine([bench.path], task="rotating", trial_count=1, device="cpu")
+    engine = TrialEngine([bench.path], task="rotating", trial_count=1, device="cpu",
+                         config=get_task("rotating").protocol(physics="realistic"))
     engine.reset(torch.zeros(1, dtype=torch.int64))
     out = engine.run(ActionPair(torch.tensor([fulcrum]), DOWN[None], torch.tensor([push]), ALONG_X[None]),
                      torch.tensor([[-0.5]]))
