@@ -277,7 +277,7 @@ def test_category_stats_counts_outcomes_of_valid_trials_only():
 def test_the_manifest_carries_the_physics_profile(tmp_path):
     from dualwarp.data.store import physics_profile_of
     from dualwarp.tasks import get_task
-    from dualwarp.trials.collect import ADDED_SOURCE_SETTINGS
+    from dualwarp.trials.collect import ADDED_CONFIG_KEYS
 
     released = get_task("pushing").physics_profile("released").as_dict()
     config = {**SyntheticSource().config(), "task_config": {"task": "pushing"}, "physics_profile": released}
@@ -289,7 +289,7 @@ def test_the_manifest_carries_the_physics_profile(tmp_path):
     assert saved["name"] == "released" and saved["ground_friction"] == 0.3
     # a simulated dataset of before the profiles ran under "realistic", and resumes under it only
     old = {k: v for k, v in config.items() if k != "physics_profile"}
-    added = {"physics_profile": ADDED_SOURCE_SETTINGS["physics_profile"]}
+    added = {"physics_profile": ADDED_CONFIG_KEYS["physics_profile"]}
     with InteractionStore.open_for_writing(tmp_path / "old", task="pushing", config=old):
         pass
     assert InteractionStore(tmp_path / "old").physics_profile["name"] == "realistic"

@@ -38,6 +38,7 @@ def positives_store(root, catalog, split, positive, *, task="pushing", yaw_range
     from dataclasses import asdict
     from types import SimpleNamespace
 
+    from dualwarp.actions import ActionPair
     from dualwarp.data.store import InteractionStore
     from dualwarp.sensing.camera import CameraConfig
     from dualwarp.tasks import get_task
@@ -63,10 +64,14 @@ def positives_store(root, catalog, split, positive, *, task="pushing", yaw_range
         success=flag, solo1=off, solo2=off, positive=flag, valid=torch.ones(B, dtype=torch.bool),
         invalid_reason=torch.zeros(B, dtype=torch.int32), displacement=torch.zeros(B, 3), yaw=torch.zeros(B),
         tilt=torch.zeros(B), tilt_direction=torch.zeros(B, 3), final_pose=obs.pose)
+    index1, index2 = torch.zeros(B, dtype=torch.int64), torch.ones(B, dtype=torch.int64)
+    rows = torch.arange(B)
+    world = obs.cloud.points_world
+    pair = ActionPair(p1=world[rows, index1], R1=eye, p2=world[rows, index2], R2=eye, index1=index1,
+                      index2=index2)
     data = round_shard(entries, obs.object_index, obs.cloud, obs.cameras, obs.pose,
                        task=spec.turn(task_world, base.transpose(1, 2)), task_world=task_world,
-                       index1=torch.zeros(B, dtype=torch.int64), index2=torch.ones(B, dtype=torch.int64),
-                       R1_world=eye, R2_world=eye, outcome=outcome).cpu()
+                       actions=pair, outcome=outcome).cpu()
     data.trials["trial_id"] = torch.arange(B, dtype=torch.int64)
     config = {"source": "test", "points": points, "split": split, "object_yaw_range": float(yaw_range),
               "camera": asdict(camera)}

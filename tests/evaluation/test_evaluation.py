@@ -92,13 +92,16 @@ def test_configurations_from_positives_reproduce_them(tmp_path):
     catalog = TinyCatalog(tmp_path / "assets", (("box", 0, "test_shapes"), ("box", 1, "test_shapes"),
                                                 ("box", 2, "test_shapes"), ("box", 3, "train")))
     positive = [True, False, True, True, False, True]
+    # the realistic profile's kilogram objects settle to the same rest twice; the released profile's
+    # gram-light ones may not, and a rest moved by a millimetre re-samples the scan elsewhere
+    steady = {**FAST, "physics": "realistic"}
     path, data = positives_store(tmp_path / "heldout" / "test_shapes", catalog, "test_shapes", positive,
-                                 yaw_range=0.6, seed=3, task_overrides=FAST)
+                                 yaw_range=0.6, seed=3, task_overrides=steady)
     rows = torch.nonzero(torch.tensor(positive)).flatten()
     method = _Seen()
     cfg = EvaluationConfig(configurations=4, trials=1, batch=4, points=64, image_size=48,
                            splits=("test_shapes",), positives_dir=str(tmp_path / "heldout"),
-                           task_overrides=FAST)
+                           task_overrides=steady)
     result = evaluate("pushing", [method], catalog=catalog, config=cfg, device="cpu", progress=False)
     assert result.configuration_source["test_shapes"] == {
         "from": "positives", "dataset": str(path), "positives": 4, "with_replacement": False}
