@@ -21,7 +21,9 @@ actions the env would read otherwise. :func:`policy_actions` gives either policy
 from __future__ import annotations
 
 import copy
+import importlib.util
 import os
+import warnings
 from pathlib import Path
 
 import torch
@@ -137,6 +139,11 @@ def make_runner(
     cfg["algorithm"]["num_mini_batches"] = max(
         1, min(int(cfg["algorithm"]["num_mini_batches"]), env.num_envs)
     )
+    no_tensorboard = importlib.util.find_spec("tensorboard") is None
+    if log_dir is not None and cfg.get("logger") == "tensorboard" and no_tensorboard:
+        # a machine with torch but without tensorboard (e.g. a bare GPU image): train, log nothing
+        warnings.warn(f"tensorboard is not installed: PPO writes no logs to {log_dir}", stacklevel=2)
+        log_dir = None
     runner = OnPolicyRunner(
         env, cfg, log_dir=None if log_dir is None else str(log_dir), device=str(env.device)
     )

@@ -372,3 +372,17 @@ def test_rl_rounds_with_solo_replays_of_pair_successes_give_the_same_verdicts(so
     for name in ("solo1", "solo2"):
         assert torch.equal(a[name][replayed], b[name][replayed]), name
         assert not b[name][~replayed].any(), name
+
+
+def test_ppo_trains_without_tensorboard_installed(env, tmp_path, monkeypatch):
+    """A machine with torch but no tensorboard (a bare GPU image) still makes a runner: no logs."""
+    import importlib.util
+
+    import dualwarp.rl.policy as policy
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(policy.importlib.util, "find_spec",
+                        lambda name, *a: None if name == "tensorboard" else real(name, *a))
+    with pytest.warns(UserWarning, match="tensorboard is not installed"):
+        runner = make_runner(env, log_dir=tmp_path / "ppo")
+    assert runner.logger.log_dir is None and not (tmp_path / "ppo").exists()
