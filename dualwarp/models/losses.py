@@ -153,7 +153,7 @@ def c1_targets(a2: Affordance, p2: Proposal, c2: Critic, pcs, task, p1_pos, rot1
     uu = lambda x: None if x is None else x[:, :, None]  # noqa: E731
     prob = _probability(
         c2.head(uu(fc), task[:, None, None], uu(pos), rot2, p1_pos[:, None, None], rot1[:, None, None],
-                uu(u(f1c)))
+                None if f1c is None else f1c[:, None, None])
     )  # [B, k, n]
     return prob.flatten(1).mean(-1)
 
