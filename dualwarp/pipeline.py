@@ -16,7 +16,8 @@ M-Where2Act baseline), ``adapt`` (collaborative adaptation, :func:`dualwarp.adap
 and ``evaluate`` (every method on the same seeded configurations; ``RUN_DIR/evaluate/results.md``).
 
 Presets: ``smoke`` (tiny, CPU, minutes; checks the plumbing, its numbers mean nothing) and
-``full`` (the GPU preset, sized so that every stage finishes within a 10-minute run on one H100).
+``full`` (the GPU preset at the released scale: its long stages stop at 540 s and the next call
+resumes them, so that every call fits a 10-minute run on one H100).
 The configuration is one typed :class:`PipelineConfig`: a field per stage holding that stage's own
 dataclass (or a small one that extends it), the presets instances of it. ``--set stage.field=value``
 (or ``--stage.field value``) overrides any field, checked against the dataclasses before any work:
@@ -48,6 +49,7 @@ from dualwarp.config import (
     set_path,
 )
 from dualwarp.evaluation.methods import METHOD_NAMES
+from dualwarp.evaluation.protocol import SPLITS as EVALUATION_SPLITS
 from dualwarp.evaluation.protocol import EvaluationConfig
 from dualwarp.io import write_atomic
 from dualwarp.models.inference import ProposalConfig
@@ -201,7 +203,15 @@ class TrainStage(StageConfig):
     released ``--exchange_ctpts``; a pair's outcome does not depend on which gripper is which)."""
     balanced: bool = False
     """Draw batches with dualwarp.data's BalancedSampler (the released positive/negative mix); the
-    M-Where2Act stage too."""
+    M-Where2Act stage too, and the validation batches."""
+    validation_split: str | None = field(default=None, metadata=choices(None, *EVALUATION_SPLITS))
+    """Validate every stage on this split's held-out dataset (``RUN_DIR/heldout/<split>``, which the
+    heldout stage then collects; its failures: the negatives ``heldout.keep_negatives`` keeps and the
+    positives' perturbed-task copies): ``patience`` and ``keep_best`` follow its loss (None: train
+    without validation, on the last weights)."""
+    max_seconds: float | None = field(default=None, metadata=bounds(gt=0))
+    """Stop training after this long in one call [s] (None: no limit): the running stage keeps an
+    unfinished checkpoint and the next call resumes it."""
     verify: str = field(default="checksum", metadata=choices("checksum", "size"))
     """How the dataset's shards are checked when this stage and M-Where2Act's open it: "checksum"
     (each shard's SHA-256 against the manifest's, about 1-2 s a GB on 2 cores) or "size" (sizes
@@ -324,10 +334,12 @@ SMOKE = PipelineConfig(
                            ppo_iterations=1),
     ),
     # one round a split: a split that finds no positive is evaluated on uniform configurations
-    heldout=HeldoutStage(positives=4, max_rounds=1, accept_incomplete=True),
+    # every trial kept: the validation set is never empty
+    heldout=HeldoutStage(positives=4, max_rounds=1, accept_incomplete=True, keep_negatives=1.0),
     network=NetworkSection(small=True, npoints=(32, 16, 8, 4), hidden_dim=32),
     train=TrainStage(epochs=10**6, max_steps=2, batch_size=4, tensorboard=False, a2_proposals=2,
-                     c1_top_points=2, c1_proposals=2, a1_proposals=2),
+                     c1_top_points=2, c1_proposals=2, a1_proposals=2, validation_split="test_shapes",
+                     val_batches=2),
     where2act=Where2ActTrainConfig(steps=2, affordance_steps=1, batch_size=4, proposals=2),
     adapt=AdaptationConfig(
         rounds=1, states_per_round=4, points=64, image_size=48, c2_steps=2, distil_steps=1, batch_size=4,
@@ -347,17 +359,24 @@ FULL = PipelineConfig(
     preset="full",
     scenes=ScenesStage(),  # DEFAULT_COUNT (24) instances a category, 18 train + 6 test shapes
     # ~1-5 % of random trials are positives: keep about 2 negatives a positive (RAM: scans are in memory)
-    data=DataStage(pairs_per_round=4096, positives=10000, max_seconds=540.0, keep_negatives=0.05),
-    heldout=HeldoutStage(positives=500, max_seconds=540.0),
-    train=TrainStage(epochs=10**6, max_steps=3000, tensorboard=False, balanced=True),
+    # the released buffer: 24,000 positives (~1-5 % of random trials; about 2 negatives kept a
+    # positive; RAM: scans are in memory), trained on with the grippers exchanged
+    data=DataStage(pairs_per_round=4096, positives=24000, max_seconds=540.0, keep_negatives=0.05),
+    # the evaluation's 500 positives a split; test_shapes' also validate the training (negatives too)
+    heldout=HeldoutStage(positives=500, max_seconds=540.0, keep_negatives=0.05),
+    # until the validation loss stalls (3 epoch-end validations without a new lowest), capped at the
+    # released epochs (C2 ~20 / P2 ~80 train together in c2p2, C1 ~40 / P1 ~80 in c1p1), best kept
+    train=TrainStage(epochs=10**6, c2p2_epochs=80, a2_epochs=40, c1p1_epochs=80, a1_epochs=40,
+                     patience=3, val_batches=64, exchange_grippers=True, validation_split="test_shapes",
+                     balanced=True, max_seconds=540.0),
     where2act=Where2ActTrainConfig(steps=3000, affordance_steps=1500),
     # the released scale: ~96,000 executed proposals (released: 8 epochs over 12,000 positives, A1/A2/C1
     # one step a batch of 32 states: 3,000 steps each), resumed across 10-minute calls
     adapt=AdaptationConfig(rounds=24, states_per_round=4000, c2_steps=64, distil_steps=125,
                            max_seconds=540.0),
 )
-"""The GPU preset: every stage within a 10-minute run on one H100 (the rest: the stages' defaults);
-``data``, ``heldout`` and ``adapt`` stop at 540 s and resume in the next call."""
+"""The GPU preset (the rest: the stages' defaults): ``data``, ``heldout``, ``train`` and ``adapt``
+stop at 540 s and resume in the next call, so that every call fits a 10-minute run on one H100."""
 
 PRESETS: dict[str, PipelineConfig] = {"smoke": SMOKE, "full": FULL}
 """Each preset's configuration (``--set`` overrides fields)."""
@@ -501,20 +520,33 @@ HELDOUT_SEED = 0x4E1D
 index)``), so that its rounds draw apart from the training data's."""
 
 
+def _heldout_splits(cfg: PipelineConfig) -> list[str]:
+    """The splits the heldout stage collects, in the evaluation's order: the evaluation's (when it
+    draws its configurations from the run's held-out positives) and the training's validation split."""
+    e = cfg.evaluate
+    wanted = set(e.splits) if e.configurations_from == "positives" and e.positives_dir is None else set()
+    if cfg.train.validation_split is not None:
+        wanted.add(cfg.train.validation_split)
+    return [s for s in EVALUATION_SPLITS if s in wanted]
+
+
 def _stage_heldout(run_dir: Path, cfg: PipelineConfig) -> dict:
     from dualwarp.runtime import mix_seed
     from dualwarp.trials.collect import EngineRoundSource, collect
 
-    h, e = cfg.heldout, cfg.evaluate
-    if e.configurations_from != "positives" or e.positives_dir is not None:
+    h = cfg.heldout
+    splits = _heldout_splits(cfg)
+    if not splits:
+        e = cfg.evaluate
         why = ("uniform configurations" if e.configurations_from != "positives"
                else f"evaluate.positives_dir is {e.positives_dir}")
-        return {"skipped": why}
+        return {"skipped": f"{why} and no train.validation_split"}
     catalog = _catalog(run_dir)
     start = time.perf_counter()
     out: dict[str, dict] = {}
     short = []
-    for si, split in enumerate(e.splits):
+    for split in splits:
+        si = EVALUATION_SPLITS.index(split)  # a split's seed does not depend on the others collected
         left = None if h.max_seconds is None else h.max_seconds - (time.perf_counter() - start)
         if left is not None and left <= 0:
             raise PipelineIncomplete(f"heldout: max_seconds ({h.max_seconds:g} s) spent before split "
@@ -534,19 +566,46 @@ def _stage_heldout(run_dir: Path, cfg: PipelineConfig) -> dict:
     return {"splits": out}
 
 
-def _dataset_and_sampler(run_dir: Path, cfg: PipelineConfig):
+def _dataset_and_sampler(run_dir: Path, cfg: PipelineConfig, path: Path | None = None, *,
+                         exchange_grippers: bool | None = None):
+    """The in-memory training dataset (or the one at ``path``) and its BalancedSampler (None when
+    ``train.balanced`` is off or the dataset holds no positive)."""
     from dualwarp.data.dataset import BalancedSampler, InteractionDataset
 
-    data = InteractionDataset(run_dir / "data" / "interactions", task=cfg.task, in_memory=True,
-                              verify=cfg.train.verify, exchange_grippers=cfg.train.exchange_grippers)
+    exchange = cfg.train.exchange_grippers if exchange_grippers is None else exchange_grippers
+    data = InteractionDataset(path or run_dir / "data" / "interactions", task=cfg.task, in_memory=True,
+                              verify=cfg.train.verify, exchange_grippers=exchange)
     balanced = cfg.train.balanced and data.positive_rows.numel() > 0
     return data, (BalancedSampler(data, seed=cfg.seed) if balanced else None)
+
+
+def _validation_set(run_dir: Path, cfg: PipelineConfig):
+    """``train.validation_split``'s held-out dataset and sampler, or (None, None) without one. Its
+    failures are the stored negatives (``heldout.keep_negatives``) and, as in training, each
+    positive's copy with a perturbed task.
+
+    Raises:
+        PipelineError: the split is set but the heldout stage left no dataset there, or an empty one.
+    """
+    split = cfg.train.validation_split
+    if split is None:
+        return None, None
+    path = run_dir / "heldout" / split
+    if not (path / "manifest.json").exists():
+        raise PipelineError(f"train: train.validation_split is {split!r} but {path} holds no dataset; "
+                            f"the heldout stage collects it (rerun the pipeline from that stage)")
+    data, sampler = _dataset_and_sampler(run_dir, cfg, path, exchange_grippers=False)
+    if len(data) == 0:
+        raise PipelineError(f"train: the validation set {path} holds no trial; collect more "
+                            f"(heldout.positives, heldout.max_rounds) or set train.validation_split=null")
+    return data, sampler
 
 
 def _stage_train(run_dir: Path, cfg: PipelineConfig) -> dict:
     from dualwarp.models.training import train_perception
 
     data, sampler = _dataset_and_sampler(run_dir, cfg)
+    val_data, val_sampler = _validation_set(run_dir, cfg)
     import warnings
 
     with warnings.catch_warnings():
@@ -554,15 +613,25 @@ def _stage_train(run_dir: Path, cfg: PipelineConfig) -> dict:
         results = train_perception(
             run_dir / "train",
             data,
+            val_dataset=val_data,
             network_config=cfg.network.network_config(cfg.task),
             configs=cfg.train.stage_configs(),
             device=cfg.device,
             sampler=sampler,
+            val_sampler=val_sampler,
             progress=True,
+            max_seconds=cfg.train.max_seconds,
         )
+    unfinished = [r for r in results.values() if not r.done]
+    if unfinished:
+        raise PipelineIncomplete(f"train: max_seconds ({cfg.train.max_seconds:g} s) spent in stage "
+                                 f"{unfinished[0].stage!r} at step {unfinished[0].step}; run the same "
+                                 f"command again to continue")
     return {"steps": {s: r.step for s, r in results.items()}, "items": len(data),
+            "validation_items": 0 if val_data is None else len(val_data),
             "epochs": {s: round(r.epochs, 3) for s, r in results.items()},
             "best_step": {s: r.best_step for s, r in results.items()},
+            "best_validation": {s: r.best_val for s, r in results.items()},
             "stopped_early": {s: r.stopped_early for s, r in results.items()}}
 
 

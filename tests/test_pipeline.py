@@ -42,6 +42,10 @@ def test_smoke_pipeline_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
         assert (run / "heldout" / split / "manifest.json").is_file()
         assert source[split]["from"] == ("positives" if info["positives"] else "uniform")
     assert json.loads((run / "config.json").read_text())["preset"] == "smoke"
+    # the training validated every stage on test_shapes' held-out trials (train.validation_split)
+    train = json.loads((run / "train" / "stage.json").read_text())
+    assert train["validation_items"] > 0 and all(step > 0 for step in train["best_step"].values())
+    _a_spent_training_budget_leaves_the_stage_unfinished(run, tmp_path / "paused")
     recs = [json.loads(x) for x in records.read_text().splitlines()]
     names = [r["name"] for r in recs]
     assert names.count("sample_success_rate") == 10 and "pipeline_push_smoke_minutes" in names
@@ -58,6 +62,24 @@ def test_smoke_pipeline_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
     # Another configuration in the same directory is refused.
     with pytest.raises(PipelineError, match="another configuration"):
         run_pipeline("pushing", run, preset="smoke", overrides={**TINY, "seed": 1})
+
+
+def _a_spent_training_budget_leaves_the_stage_unfinished(run, paused):
+    import shutil
+    from dataclasses import replace
+
+    from dualwarp.models.checkpoint import load_checkpoint, stage_checkpoint_path
+    from dualwarp.pipeline import _stage_train
+
+    shutil.copytree(run, paused, ignore=shutil.ignore_patterns("train", "where2act", "adapt", "evaluate"))
+    cfg = preset_config("pushing", "smoke", TINY)
+    cfg = replace(cfg, train=replace(cfg.train, max_seconds=1e-9))
+    with pytest.raises(PipelineIncomplete, match="stage 'c2p2' at step 1; run the same command again"):
+        _stage_train(paused, cfg)
+    assert not load_checkpoint(stage_checkpoint_path(paused / "train", "c2p2"))["done"]
+    shutil.rmtree(paused / "heldout" / "test_shapes")
+    with pytest.raises(PipelineError, match="heldout/test_shapes holds no dataset"):
+        _stage_train(paused, cfg)
 
 
 def test_each_perception_stage_takes_its_own_epoch_cap():

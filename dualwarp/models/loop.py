@@ -36,6 +36,8 @@ and the loop owns the rest:
   that step with a finished checkpoint marked ``stopped_early`` (which a later call treats as
   finished); :class:`EarlyStopping` keeps the counters of the usual rule (stop after ``patience``
   validations without a new lowest value) and goes into checkpoints;
+* **time budgets**: a callback that sets ``pause_requested`` ends the run after that step with an
+  unfinished checkpoint (a later call resumes it), e.g. at a wall-clock deadline;
 * **checkpoints**: one payload of the common schema (:func:`dualwarp.models.checkpoint.checkpoint_payload`),
   written atomically every ``CheckpointSpec.every`` steps (or when ``save_at`` says), and at the
   end with ``done`` set.
@@ -259,6 +261,8 @@ class LoopResult:
     """Mean terms of the last logged window, and ``lr`` (empty without logging)."""
     last: dict[str, float]
     """Terms of the last step this call ran (empty when it ran none)."""
+    paused: bool = False
+    """The run ended at ``pause_requested`` before its last step (its checkpoint is unfinished)."""
 
 
 class TrainLoop:
@@ -293,6 +297,9 @@ class TrainLoop:
         self.stop_requested = False
         """Set by an ``after_step`` callback (e.g. early stopping) to end :meth:`run` after this step:
         the finished checkpoint is written with ``stopped_early``."""
+        self.pause_requested = False
+        """Set by an ``after_step`` callback (e.g. a time budget) to end :meth:`run` after this step
+        with an unfinished checkpoint, which a later call resumes (every rank must set it alike)."""
         self._sums: dict[str, torch.Tensor] = {}
         self._window = 0
         """The terms summed over the steps since the last log line, and how many steps: saved with a
@@ -418,7 +425,8 @@ class TrainLoop:
                 ``checkpoint.every`` steps).
             after_step: called after every step (after logging, before writing), e.g. to validate
                 (the loop's ``step`` and ``log`` are there to use); setting the loop's
-                ``stop_requested`` ends the run after this step (every rank must set it alike).
+                ``stop_requested`` ends the run after this step (every rank must set it alike),
+                its ``pause_requested`` too but with an unfinished checkpoint.
             finish: called once after the last step, before the finished checkpoint is written.
 
         Returns:
@@ -463,13 +471,17 @@ class TrainLoop:
                         self._sums, self._window = {}, 0
                 if after_step is not None:
                     after_step(self)
-                if self.stop_requested:
+                if self.stop_requested or self.pause_requested:
                     break
                 if (every and self.step % every == 0) or (save_at is not None and save_at(self.step)):
                     self.save(done=False)
-            if finish is not None:
-                finish(self)
-            self.save(done=True)
+            paused = self.pause_requested and not self.stop_requested and self.step < total
+            if paused:
+                self.save(done=False)
+            else:
+                if finish is not None:
+                    finish(self)
+                self.save(done=True)
             if self.world > 1 and self.checkpoint is not None:
                 torch.distributed.barrier()  # the checkpoint exists before any rank moves on
         finally:
@@ -477,7 +489,8 @@ class TrainLoop:
                 it.close()
             bar.close()
             self.log.close()
-        return LoopResult(self.step, self.step - start, train, {k: float(v) for k, v in self.last.items()})
+        return LoopResult(self.step, self.step - start, train, {k: float(v) for k, v in self.last.items()},
+                          paused=paused)
 
     def _log_window(self, sums: dict[str, torch.Tensor], window: int) -> dict[str, float]:
         """Mean terms of the window (over the ranks too) and the learning rate, logged as "train"."""

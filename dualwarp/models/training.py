@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -564,6 +565,7 @@ def train_stage(
     progress: bool = True,
     sampler: Sampler | None = None,
     val_sampler: Sampler | None = None,
+    deadline: float | None = None,
 ) -> StageResult:
     """Train one stage, resuming from its checkpoint.
 
@@ -586,6 +588,8 @@ def train_stage(
         sampler: optional sampler of training indices with a constant length (e.g.
             :class:`dualwarp.data.dataset.BalancedSampler`); default: every item, shuffled per epoch.
         val_sampler: optional sampler of validation indices (its epoch-0 order is used).
+        deadline: a ``time.monotonic()`` time [s] after which the stage stops with an unfinished
+            checkpoint (``StageResult.done`` False; calling again resumes it). None: no limit.
 
     Returns:
         A :class:`StageResult`.
@@ -663,9 +667,9 @@ def train_stage(
         best_networks = ckpt.get("best_networks")
     total = cfg.epochs * spe if cfg.max_steps is None else min(cfg.max_steps, cfg.epochs * spe)
 
-    def result(step: int, train: dict) -> StageResult:
+    def result(step: int, train: dict, done: bool = True) -> StageResult:
         stopped = bool(loop.stop_requested or (loop.resumed or {}).get("stopped_early"))
-        return StageResult(stage, step, True, ckpt_path, train, val, epochs=step / spe,
+        return StageResult(stage, step, done, ckpt_path, train, val, epochs=step / spe,
                            best_step=stopper.best_step, best_val=stopper.best, stopped_early=stopped)
 
     if loop.finished(total):
@@ -720,6 +724,14 @@ def train_stage(
         epoch_end = lp.step % spe == 0
         if (cfg.val_every and lp.step % cfg.val_every == 0) or (cfg.val_every is None and epoch_end):
             validate(lp)
+        # the clock is read every step; several ranks agree on it at log steps (one broadcast)
+        if deadline is not None and not lp.stop_requested and (world == 1 or lp.step % cfg.log_every == 0):
+            late = time.monotonic() >= deadline
+            if world > 1:
+                flag = torch.tensor([int(late)], device=device)
+                torch.distributed.broadcast(flag, 0)
+                late = bool(flag.item())
+            lp.pause_requested = late
 
     def finish(lp: TrainLoop) -> None:
         if validated_at != lp.step:
@@ -731,8 +743,10 @@ def train_stage(
         tensorboard=cfg.tensorboard, log_every=cfg.log_every, progress=progress, desc=f"train {stage}",
         save_at=lambda step: step % spe == 0, after_step=after_step, finish=finish,
     )
-    done = result(run.step, run.train)
-    if progress and main and val:
+    done = result(run.step, run.train, done=not run.paused)
+    if progress and main and run.paused:
+        tqdm.write(f"{stage}: stopped at its deadline at step {run.step} of {total}; run again to resume")
+    elif progress and main and val:
         tqdm.write(f"{stage}: validation " + ", ".join(f"{k}={v:.4g}" for k, v in val.items())
                    + f"; best total {done.best_val:.4g} at step {done.best_step}, {done.epochs:.1f} epochs"
                    + (" (stopped early)" if done.stopped_early else ""))
@@ -752,13 +766,18 @@ def train_perception(
     progress: bool = True,
     sampler: Sampler | None = None,
     val_sampler: Sampler | None = None,
+    max_seconds: float | None = None,
 ) -> dict[str, StageResult]:
     """Train the stages in the paper's order (C2, P2 -> A2 -> C1, P1 -> A1); see :func:`train_stage`.
 
     Args:
         configs: per-stage configs by stage name (missing stages use their defaults).
         stages: the stages to run, a contiguous part of ``STAGES`` in order.
+        max_seconds: wall-clock budget of this call [s] (None: none); the stage running when it is
+            spent stops with an unfinished checkpoint and the later stages are not started (the
+            result then holds the stages up to that one; calling again resumes).
     """
+    deadline = None if max_seconds is None else time.monotonic() + float(max_seconds)
     configs = dict(configs or {})
     unknown = set(configs) - set(STAGES)
     if unknown:
@@ -770,7 +789,10 @@ def train_perception(
     for s in order:
         results[s] = train_stage(s, run_dir, train_dataset, val_dataset=val_dataset, config=configs.get(s),
                                  network_config=network_config, device=device,
-                                 resume=resume, progress=progress, sampler=sampler, val_sampler=val_sampler)
+                                 resume=resume, progress=progress, sampler=sampler, val_sampler=val_sampler,
+                                 deadline=deadline)
+        if not results[s].done:
+            break
     return results
 
 

@@ -3,6 +3,7 @@ import copy
 import dataclasses
 import os
 import shutil
+import time
 import warnings
 
 import pytest
@@ -29,6 +30,7 @@ from dualwarp.models.training import (
     check_batch,
     default_stage_config,
     read_log,
+    train_perception,
     train_stage,
 )
 from dualwarp.sensing import pointops
@@ -131,6 +133,37 @@ def test_resume_continues_exactly(tmp_path):
     with pytest.raises(ValueError, match="items an epoch"):
         train_stage("c2p2", tmp_path / "b", SyntheticPairDataset(80, num_clouds=4, num_points=POINTS),
                     config=dataclasses.replace(cfg, max_steps=12), device="cpu", progress=False)
+
+
+@no_val_warning
+def test_a_spent_deadline_pauses_the_stage_and_the_next_call_resumes_it_exactly(tmp_path):
+    data = _tiny()
+    cfg = M2CriticProposalConfig(epochs=2, batch_size=8, log_every=2, checkpoint_every=100, tensorboard=False,
+                                 max_steps=7)
+    nc = small_network_config()
+    straight = train_stage("c2p2", tmp_path / "a", data, config=cfg, network_config=nc, device="cpu",
+                           progress=False)
+    paused = train_stage("c2p2", tmp_path / "b", data, config=cfg, network_config=nc, device="cpu",
+                         progress=False, deadline=time.monotonic())  # spent: stops after one step
+    assert (paused.step, paused.done) == (1, False)
+    ckpt = load_checkpoint(paused.checkpoint)
+    assert not ckpt["done"] and ckpt["step"] == 1
+    resumed = train_stage("c2p2", tmp_path / "b", data, config=cfg, device="cpu", progress=False)
+    assert (resumed.step, resumed.done) == (straight.step, True) == (7, True)
+    a, b = (load_checkpoint(r.checkpoint)["networks"] for r in (straight, resumed))
+    for name in ("c2", "p2"):
+        for k in a[name]:
+            assert torch.equal(a[name][k], b[name][k]), (name, k)
+
+
+@no_val_warning
+def test_train_perception_stops_at_the_stage_that_ran_out_of_time(tmp_path):
+    results = train_perception(tmp_path, _tiny(), network_config=small_network_config(), device="cpu",
+                               configs={"c2p2": M2CriticProposalConfig(max_steps=3, batch_size=8,
+                                                                       tensorboard=False)},
+                               progress=False, max_seconds=1e-9)
+    assert list(results) == ["c2p2"] and not results["c2p2"].done and results["c2p2"].step == 1
+    assert not stage_checkpoint_path(tmp_path, "a2").exists()
 
 
 def test_corrupt_truncated_foreign_checkpoints_error(trained_run, tmp_path):
