@@ -10,5 +10,7 @@
 - :mod:`~dualwarp.models.checkpoint`: the one checkpoint format of every trainer.
 - :mod:`~dualwarp.models.inference`: A1 -> P1 -> C1 -> A2 -> P2 -> C2 proposals, scan loading.
 - :mod:`~dualwarp.cli.propose`: ``dualwarp propose``.
+- :mod:`~dualwarp.models.metrics`: learning checks: a critic's ranking AUC over labelled actions,
+  the critic's per-point map and how an affordance map (A2) agrees with it.
 - :mod:`~dualwarp.models.synthetic`: a dataset with a known success rule (tests, benchmarks).
 """

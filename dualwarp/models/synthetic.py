@@ -39,6 +39,21 @@ def success_rule(p1: torch.Tensor, p2: torch.Tensor, a1: torch.Tensor, a2: torch
     return (p1[:, 1] * p2[:, 1] < 0) & ((a1 * a2).sum(-1) < 0)
 
 
+def actionable_second_points(pcs: torch.Tensor, p1: torch.Tensor) -> torch.Tensor:
+    """The rule's right answer for an affordance map: the points where some second action succeeds.
+
+    Given u1 = (p1, R1), a second gripper succeeds at p2 for some orientation (one facing a1) iff
+    p2 lies on the other side of y = 0 than p1, whatever R1.
+
+    Args:
+        pcs: clouds [m], shape [B, N, 3]; p1: first contact points [m], shape [B, 3].
+
+    Returns:
+        bool [B, N].
+    """
+    return pcs[..., 1] * p1[:, None, 1] < 0
+
+
 class SyntheticPairDataset(Dataset):
     """Interactions on random boxes with the success rule of :func:`success_rule`.
 
