@@ -11,7 +11,7 @@ from dualwarp.models.metrics import (
     ranking_auc,
 )
 from dualwarp.models.networks import PerceptionNetworks
-from dualwarp.models.synthetic import SyntheticPairDataset
+from dualwarp.models.synthetic import SyntheticPairDataset, actionable_second_points, success_rule
 
 from .conftest import POINTS, small_network_config
 
@@ -106,3 +106,13 @@ def test_a2_agreement_compares_a2_with_the_critic_map():
     for name in ("rank_correlation", "top_k_overlap", "top_k_auc", "critic_at_top_k", "critic_mean"):
         assert torch.allclose(getattr(got, name), getattr(want, name)), name
     assert set(got.summary()) == set(want.__dataclass_fields__)
+
+
+def test_actionable_second_points_are_where_the_rule_can_succeed():
+    d = SyntheticPairDataset(8, num_clouds=2, num_points=POINTS, seed=5)
+    pcs, p1 = d.clouds[d.cloud_index], d.p1  # [8, N, 3], [8, 3]
+    truth = actionable_second_points(pcs, p1)
+    a1 = torch.nn.functional.normalize(torch.randn(8, 3, generator=torch.Generator().manual_seed(0)), dim=-1)
+    flat = lambda x: x[:, None].expand(-1, POINTS, -1).reshape(-1, 3)  # noqa: E731
+    facing = success_rule(flat(p1), pcs.reshape(-1, 3), flat(a1), -flat(a1)).view(8, POINTS)
+    assert torch.equal(truth, facing) and 0.2 < truth.float().mean() < 0.8
