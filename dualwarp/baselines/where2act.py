@@ -10,8 +10,19 @@ decomposition into a first and a conditioned second gripper:
 
 Its proposal step must score all n x n point pairs of a scan (quadratic in the points, where
 DualAfford's is linear): :func:`propose_where2act` evaluates the affordance head over the pair grid.
-It reuses dualwarp's PointNet++ backbone, encoders and :class:`~dualwarp.models.networks.SplitLinear`;
-one backbone serves the three heads (the paper does not give M-Where2Act's backbone split).
+It reuses dualwarp's PointNet++ backbone, encoders and :class:`~dualwarp.models.networks.SplitLinear`.
+
+**Budget (issue #17 item 8).** The baseline gets the budget of ours, so that Table 1 compares the
+decomposition and not the sizes (the paper does not give M-Where2Act's sizes; the released code
+has no M-Where2Act): each head owns its backbone as each of DualAfford's six networks does (the
+released ``models/model_{critic,actor,aff}_sec.py`` each build a ``PointNet2SemSegSSG``; Where2Act's
+own ``models/model_3d.py`` shares one, kept as ``shared_backbone=True``, which checkpoints written
+before this option load as); the affordance target averages the critic over as many proposals as
+ours' (:attr:`M2AffordanceConfig.proposals`, 100: Where2Act's and the released DualAfford's
+``--rv_cnt 100``); the proposal step scores every pair of the scan's points (ours' affordance
+networks score every point) and the critic rates as many full pairs as C2 does
+(:meth:`Where2ActProposalConfig.matching`); the training takes the steps of ours' four stages
+(:meth:`Where2ActTrainConfig.matching`).
 """
 
 from __future__ import annotations
@@ -19,6 +30,7 @@ from __future__ import annotations
 import copy
 import os
 import warnings
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -29,32 +41,42 @@ from torch import nn
 from dualwarp.actions import ActionPair
 from dualwarp.config import check_at_least
 from dualwarp.models.checkpoint import CheckpointError, load_checkpoint
-from dualwarp.models.inference import Proposals, draw_from_top
+from dualwarp.models.inference import ProposalConfig, Proposals, draw_from_top
 from dualwarp.models.loop import CheckpointSpec, TrainLoop
 from dualwarp.models.losses import critic_bce_loss, l1_loss, proposal_loss
 from dualwarp.models.networks import NetworkConfig, SplitLinear
-from dualwarp.models.pointnet2 import PointNet2SSG, gather_points
-from dualwarp.models.training import device_batches
+from dualwarp.models.pointnet2 import GeometryCache, PointNet2SSG, gather_points
+from dualwarp.models.training import M2AffordanceConfig, StageConfig, device_batches
 from dualwarp.rotation import normalize_6d, rotation_from_6d
 
 STAGE = "m-where2act"
 """Checkpoint stage name of the baseline."""
 
-__all__ = ["STAGE", "MWhere2Act", "Where2ActBatches", "Where2ActProposalConfig", "Where2ActTrainConfig",
-           "load_where2act", "propose_where2act", "train_where2act"]
+HEADS = ("critic", "proposal", "affordance")
+"""The baseline's three heads (each with its own backbone unless ``shared_backbone``)."""
+
+__all__ = ["HEADS", "STAGE", "MWhere2Act", "Where2ActBatches", "Where2ActProposalConfig",
+           "Where2ActTrainConfig", "load_where2act", "propose_where2act", "train_where2act"]
 
 
 class MWhere2Act(nn.Module):
-    """The pair critic, pair proposal (cVAE) and pair affordance over one PointNet++ backbone.
+    """The pair critic, pair proposal (cVAE) and pair affordance, each over its own PointNet++ backbone.
 
     Args:
         config: sizes (backbone, encoders, hidden width, latent), as for DualAfford's networks.
+        shared_backbone: one backbone for the three heads (Where2Act's design; every checkpoint
+            written before the heads had their own). ``backbone`` is the critic's (the shared one);
+            ``proposal_backbone`` and ``affordance_backbone`` exist without sharing.
     """
 
-    def __init__(self, config: NetworkConfig | None = None):
+    def __init__(self, config: NetworkConfig | None = None, *, shared_backbone: bool = False):
         super().__init__()
         c = self.config = config or NetworkConfig()
+        self.shared_backbone = bool(shared_backbone)
         self.backbone = PointNet2SSG(copy.deepcopy(c.backbone))
+        if not self.shared_backbone:
+            self.proposal_backbone = PointNet2SSG(copy.deepcopy(c.backbone))
+            self.affordance_backbone = PointNet2SSG(copy.deepcopy(c.backbone))
         F_ = c.backbone.feat_dim
         self.task_enc = nn.Linear(c.task_dim, c.task_feat_dim)
         self.point_enc = nn.Linear(3, c.point_feat_dim)
@@ -71,9 +93,15 @@ class MWhere2Act(nn.Module):
         self.dec1 = SplitLinear([*base, c.z_dim], c.hidden_dim)
         self.dec2 = nn.Linear(c.hidden_dim, 12)
 
-    def features(self, pcs: torch.Tensor) -> torch.Tensor:
-        """Per-point features: pcs [B, N, 3] [m] -> [B, N, feat_dim]."""
-        return self.backbone(pcs)
+    def features(self, pcs: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Per-point features of each head (:data:`HEADS`): pcs [B, N, 3] [m] -> [B, N, feat_dim] each
+        (one tensor for all three with a shared backbone; the backbones share one index structure)."""
+        if self.shared_backbone:
+            f = self.backbone(pcs)
+            return dict.fromkeys(HEADS, f)
+        geo = GeometryCache(pcs)
+        return {"critic": self.backbone(pcs, geo), "proposal": self.proposal_backbone(pcs, geo),
+                "affordance": self.affordance_backbone(pcs, geo)}
 
     def _base(self, f1, f2, task, p1, p2) -> list[torch.Tensor]:
         return [f1, f2, self.task_enc(task), self.point_enc(p1), self.point_enc(p2)]
@@ -87,6 +115,35 @@ class MWhere2Act(nn.Module):
     def affordance(self, f1, f2, task, p1, p2) -> torch.Tensor:
         """Actionability scores in (0, 1) [...] of contact-point pairs."""
         return torch.sigmoid(self.aff2(F.leaky_relu(self.aff1(self._base(f1, f2, task, p1, p2)))))[..., 0]
+
+    def affordance_pairs(self, f, task, p, *, rows: int | None = None) -> torch.Tensor:
+        """Scores in (0, 1) [S, n, n] of every ordered pair (i, j) of n points, rows at a time.
+
+        The same function as :meth:`affordance` of (f[:, i], f[:, j], task, p[:, i], p[:, j]) (up to
+        the summation order): the first layer's terms of a point are computed once, and the
+        [S, rows, n, hidden] grid is formed ``rows`` rows at a time (None: all), bounding its memory.
+
+        Args:
+            f: the affordance backbone's features of the points, [S, n, F].
+            task: task parameters, [S, T].
+            p: the points [m], [S, n, 3].
+            rows: rows of the grid formed at once.
+        """
+        w = self.aff1.linear.weight
+        d = self.aff1.in_dims
+        o = [0]
+        for x in d:
+            o.append(o[-1] + x)
+        first = (F.linear(f, w[:, o[0]:o[1]]) + F.linear(self.point_enc(p), w[:, o[3]:o[4]])
+                 + F.linear(self.task_enc(task), w[:, o[2]:o[3]])[:, None] + self.aff1.linear.bias)
+        second = F.linear(f, w[:, o[1]:o[2]]) + F.linear(self.point_enc(p), w[:, o[4]:o[5]])  # [S, n, H]
+        n = f.shape[1]
+        rows = n if rows is None else max(1, int(rows))
+        out = []
+        for i in range(0, n, rows):
+            h = F.leaky_relu(first[:, i:i + rows, None] + second[:, None])  # [S, rows, n, H]
+            out.append(torch.sigmoid(self.aff2(h))[..., 0])
+        return torch.cat(out, dim=1)
 
     def encode(self, f1, f2, task, p1, p2, r1, r2) -> tuple[torch.Tensor, torch.Tensor]:
         """cVAE latent mean and log-variance [..., z_dim] of the orientation pair."""
@@ -109,19 +166,24 @@ class MWhere2Act(nn.Module):
         raw = self.decode(*(x.unsqueeze(-2) for x in pieces), z)
         return torch.cat([normalize_6d(raw[..., :6]), normalize_6d(raw[..., 6:])], dim=-1)
 
-    def losses(self, b: dict, *, proposals: int = 16, geodesic_weight: float = 5.0, kl_weight: float = 0.02,
-               affordance: bool = True) -> dict[str, torch.Tensor]:
+    def losses(self, b: dict, *, proposals: int = M2AffordanceConfig.proposals, geodesic_weight: float = 5.0,
+               kl_weight: float = 0.02, affordance: bool = True) -> dict[str, torch.Tensor]:
         """Loss terms of a batch in the training batch contract (see :mod:`dualwarp.models.training`)."""
         feats = self.features(b["pcs"])
-        f1 = gather_points(feats, b["p1_index"][:, None])[:, 0]
-        f2 = gather_points(feats, b["p2_index"][:, None])[:, 0]
+        i1, i2 = b["p1_index"][:, None], b["p2_index"][:, None]
+        if self.shared_backbone:  # one gather for the three heads (the graph of the one-backbone model)
+            f = feats["critic"]
+            at = dict.fromkeys(HEADS, (gather_points(f, i1)[:, 0], gather_points(f, i2)[:, 0]))
+        else:
+            at = {h: (gather_points(x, i1)[:, 0], gather_points(x, i2)[:, 0]) for h, x in feats.items()}
+        (f1, f2), (g1, g2), (a1, a2) = at["critic"], at["proposal"], at["affordance"]
         task, p1, p2, r1, r2 = b["task"], b["p1"], b["p2"], b["R1"], b["R2"]
         pos = b["success"] > 0.5
         logits = self.critic(f1, f2, task, p1, p2, r1, r2)
         bce = critic_bce_loss(logits, b["success"])
-        mu, logvar = self.encode(f1, f2, task, p1, p2, r1, r2)
+        mu, logvar = self.encode(g1, g2, task, p1, p2, r1, r2)
         z = mu + torch.exp(0.5 * logvar) * torch.randn_like(mu)
-        raw = self.decode(f1, f2, task, p1, p2, z)
+        raw = self.decode(g1, g2, task, p1, p2, z)
         pa = proposal_loss(raw[:, :6], r1, mu, logvar, mask=pos, geodesic_weight=geodesic_weight,
                            kl_weight=kl_weight)
         pb = proposal_loss(raw[:, 6:], r2, mu, logvar, mask=pos, geodesic_weight=geodesic_weight,
@@ -130,11 +192,11 @@ class MWhere2Act(nn.Module):
         total = bce + out["proposal"]
         if affordance:
             with torch.no_grad():
-                rots = self.sample(f1.detach(), f2.detach(), task, p1, p2, proposals)
+                rots = self.sample(g1.detach(), g2.detach(), task, p1, p2, proposals)
                 target = torch.sigmoid(self.critic(f1.detach()[:, None], f2.detach()[:, None], task[:, None],
                                                    p1[:, None], p2[:, None], rots[..., :6], rots[..., 6:]))
                 target = target.mean(dim=1)
-            aff = l1_loss(self.affordance(f1, f2, task, p1, p2), target)
+            aff = l1_loss(self.affordance(a1, a2, task, p1, p2), target)
             out["affordance_l1"] = aff
             total = total + aff
         out["total"] = total
@@ -143,7 +205,9 @@ class MWhere2Act(nn.Module):
 
 @dataclass
 class Where2ActTrainConfig:
-    """Training of :class:`MWhere2Act` (critic and proposal first, then the affordance)."""
+    """Training of :class:`MWhere2Act` (critic and proposal first, then the affordance).
+
+    :meth:`matching` gives the budget of DualAfford's four stages; the pipeline's presets use it."""
 
     steps: int = 2000
     """Optimizer steps of the critic + proposal phase."""
@@ -153,8 +217,14 @@ class Where2ActTrainConfig:
     """Items a batch (the paper's 32)."""
     lr: float = 1e-3
     """Adam learning rate."""
-    proposals: int = 16
-    """Proposals the affordance target averages the critic over."""
+    weight_decay: float = StageConfig.weight_decay
+    """Adam weight decay (ours' and Where2Act's 1e-5; checkpoints written before this field: 0)."""
+    proposals: int = M2AffordanceConfig.proposals
+    """Proposals the affordance target averages the critic over (ours' 100; checkpoints written
+    before the budget matched ours: 16)."""
+    shared_backbone: bool = False
+    """One backbone for the critic, proposal and affordance heads (Where2Act's design) instead of
+    one each (ours' design; checkpoints written before this field shared one)."""
     seed: int = 0
     """Seed of the batch order and initialisation."""
     log_every: int = 50
@@ -167,12 +237,55 @@ class Where2ActTrainConfig:
     def __post_init__(self):
         check_at_least(self, 0, "steps", "affordance_steps")
         check_at_least(self, 1, "batch_size", "proposals", "log_every", "checkpoint_every")
+        check_at_least(self, 0, "weight_decay")
         if not self.lr > 0:
             raise ValueError(f"Where2ActTrainConfig.lr must be positive, got {self.lr}")
+
+    @classmethod
+    def matching(cls, stages: Mapping[str, StageConfig], **overrides) -> Where2ActTrainConfig:
+        """The budget of DualAfford's perception stages (``train_perception``'s ``configs``).
+
+        The critic + proposal phase takes the steps of ours' critic + proposal stages (``c2p2`` and
+        ``c1p1``), the affordance phase those of ours' affordance stages (``a2`` and ``a1``): the
+        baseline makes as many optimizer steps on the same batches as the four stages together (one
+        network pair for the whole pair of grippers where ours has one per gripper). Batch size,
+        learning rate, weight decay and seed are the stages' (equal in every stage), the affordance
+        target's proposals stage ``a2``'s.
+
+        Args:
+            stages: the config of each stage, every one with ``max_steps`` (the step cap; a stage
+                ended earlier by its ``epochs`` or ``patience`` trains fewer steps than counted here).
+            overrides: fields to set otherwise (logging, checkpoints).
+
+        Raises:
+            ValueError: a stage missing, without ``max_steps``, or stages that differ in batch size,
+                learning rate, weight decay or seed.
+        """
+        missing = [s for s in ("c2p2", "a2", "c1p1", "a1") if s not in stages]
+        if missing:
+            raise ValueError(f"Where2ActTrainConfig.matching: no config of stage(s) {missing}")
+        uncapped = [s for s, c in stages.items() if c.max_steps is None]
+        if uncapped:
+            raise ValueError(f"Where2ActTrainConfig.matching: stage(s) {uncapped} count epochs, not steps "
+                             "(max_steps is None): their steps depend on the dataset's size")
+        shared = {}
+        for name in ("batch_size", "lr", "weight_decay", "seed"):
+            values = {getattr(c, name) for c in stages.values()}
+            if len(values) != 1:
+                raise ValueError(f"Where2ActTrainConfig.matching: the stages differ in {name} "
+                                 f"({sorted(values)})")
+            shared[name] = values.pop()
+        return cls(**{"steps": stages["c2p2"].max_steps + stages["c1p1"].max_steps,
+                      "affordance_steps": stages["a2"].max_steps + stages["a1"].max_steps,
+                      "proposals": stages["a2"].proposals, **shared, **overrides})
 
 
 # Settings a resumed training may change (the rest must equal the checkpoint's).
 RESUMABLE_FIELDS = ("log_every", "checkpoint_every", "tensorboard")
+
+LEGACY_FIELD_DEFAULTS = {"weight_decay": 0.0, "shared_backbone": True}
+"""Values of fields added after the first checkpoints were written, for checkpoints that lack
+them (what those runs did: Adam without weight decay, one backbone)."""
 
 
 class Where2ActBatches:
@@ -264,8 +377,8 @@ def train_where2act(
     torch.manual_seed(cfg.seed)
     device = torch.device(device)
     nc = network_config or NetworkConfig(task=getattr(dataset, "task", "pushing"))
-    model = MWhere2Act(nc).to(device).train()
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    model = MWhere2Act(nc, shared_backbone=cfg.shared_backbone).to(device).train()
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     batches = Where2ActBatches(dataset, cfg.batch_size, seed=cfg.seed, device=device, sampler=sampler)
     loop = TrainLoop({STAGE: model}, opt, device=device, distributed=False, checkpoint=CheckpointSpec(
         out, kind="where2act", stage=STAGE, config=asdict(cfg), network_config=nc.to_dict(),
@@ -287,7 +400,7 @@ def train_where2act(
 
 def _cannot_resume(ckpt: dict, cfg: Where2ActTrainConfig, nc: NetworkConfig, size: int) -> str | None:
     """Why an unfinished checkpoint cannot continue with these settings (None: it can)."""
-    saved, given = ckpt["config"], asdict(cfg)
+    saved, given = {**LEGACY_FIELD_DEFAULTS, **ckpt["config"]}, asdict(cfg)
     changed = sorted(k for k in set(saved) | set(given)
                      if k not in RESUMABLE_FIELDS and saved.get(k) != given.get(k))
     if changed:
@@ -304,39 +417,80 @@ def load_where2act(path: str | os.PathLike, *, device: str | torch.device = "cpu
     ckpt = load_checkpoint(path, kind="where2act", stage=STAGE)
     if not ckpt["done"]:
         raise CheckpointError(f"{path}: M-Where2Act training has not finished")
-    model = MWhere2Act(NetworkConfig.from_dict(ckpt["network_config"]))
     try:
-        model.load_state_dict(ckpt["networks"][STAGE])
+        weights = ckpt["networks"][STAGE]
+        # one backbone unless the weights hold the other heads' (every checkpoint before they had them)
+        shared = not any(k.startswith("proposal_backbone.") for k in weights)
+        model = MWhere2Act(NetworkConfig.from_dict(ckpt["network_config"]), shared_backbone=shared)
+        model.load_state_dict(weights)
     except (RuntimeError, KeyError) as e:
         raise CheckpointError(f"{path}: weights do not fit MWhere2Act: {e}") from e
     return model.to(device).eval()
 
 
+def _matching_fields(proposal: ProposalConfig) -> dict:
+    """The fields of :class:`Where2ActProposalConfig` that give M-Where2Act ours' sampling budget
+    (``Where2ActProposalConfig.matching_fields``).
+
+    Ours scores every point with A1 and, for each of its ``first_actions`` first actions, every
+    point with A2; draws each gripper's contact points from the top ``affordance_top_fraction``
+    of the points; and C2 rates ``first_actions x second_points x second_proposals`` pairs, the
+    result drawn from their top ``pair_top_fraction``. So M-Where2Act: every pair of the scan's
+    points (``candidates`` None), drawn from the top ``affordance_top_fraction ** 2`` of the pairs
+    (one fraction a gripper), ``first_actions x second_points`` contact pairs with
+    ``second_proposals`` orientation pairs each, and the critic's top ``pair_top_fraction`` (with
+    the released sizes: 100 contact pairs x 100 proposals = 10,000 rated pairs, the result drawn from
+    the top 10 of them, as ours).
+    """
+    return {"candidates": None, "pairs": proposal.first_actions * proposal.second_points,
+            "proposals": proposal.second_proposals,
+            "affordance_top_fraction": round(proposal.affordance_top_fraction ** 2, 12),
+            "critic_top_fraction": proposal.pair_top_fraction}
+
+
+_OURS = _matching_fields(ProposalConfig())
+
+
 @dataclass
 class Where2ActProposalConfig:
-    """Sampling sizes of :func:`propose_where2act`."""
+    """Sampling sizes of :func:`propose_where2act` (defaults: ours' budget, :meth:`matching` of the
+    default :class:`ProposalConfig`; before, 128 random candidates, 10 pairs, top 1 % of 1,000)."""
 
-    candidates: int = 128
-    """Points n a scan considered for contacts; the affordance scores all n x n pairs."""
-    pairs: int = 10
+    candidates: int | None = _OURS["candidates"]
+    """Points n a scan considered for contacts, drawn at random among the valid points (None: every
+    point of the scan, as ours' affordance networks score); the affordance scores all n x n pairs."""
+    pairs: int = _OURS["pairs"]
     """Contact pairs drawn from the affordance's top pairs."""
-    proposals: int = 100
+    proposals: int = _OURS["proposals"]
     """Orientation pairs proposed at each contact pair."""
-    affordance_top_fraction: float = 0.01
+    affordance_top_fraction: float = _OURS["affordance_top_fraction"]
     """Fraction of the n x n pairs, ranked by the affordance, the contact pairs are drawn from."""
-    critic_top_fraction: float = 0.01
+    critic_top_fraction: float = _OURS["critic_top_fraction"]
     """Fraction of the pairs x proposals, ranked by the critic, the action is drawn from."""
     scans_per_chunk: int = 16
-    """Scans processed together (bounds memory: the pair grid is [chunk, n, n, hidden])."""
+    """Scans processed together (the pair scores are [chunk, n, n] float32: 4.3 GB at 16 x 8192^2)."""
+    grid_pairs: int = 2 ** 22
+    """Pairs whose hidden layer is formed at once ([chunk, rows, n, hidden], rows = grid_pairs //
+    (chunk x n): 2 GB at hidden 128), bounding the memory of the n x n grid."""
 
     def __post_init__(self):
-        for name in ("candidates", "pairs", "proposals", "scans_per_chunk"):
+        for name in ("pairs", "proposals", "scans_per_chunk", "grid_pairs"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"Where2ActProposalConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.candidates is not None and int(self.candidates) < 1:
+            raise ValueError(f"Where2ActProposalConfig.candidates must be >= 1 or None, "
+                             f"got {self.candidates}")
         for name in ("affordance_top_fraction", "critic_top_fraction"):
             if not 0.0 < getattr(self, name) <= 1.0:
                 raise ValueError(f"Where2ActProposalConfig.{name} must be in (0, 1], "
                                  f"got {getattr(self, name)}")
+
+    matching_fields = staticmethod(_matching_fields)
+
+    @classmethod
+    def matching(cls, proposal: ProposalConfig, **overrides) -> Where2ActProposalConfig:
+        """Ours' sampling budget (:meth:`matching_fields`) with ``overrides``."""
+        return cls(**{**_matching_fields(proposal), "scans_per_chunk": proposal.scans_per_chunk, **overrides})
 
 
 @torch.no_grad()
@@ -383,23 +537,28 @@ def propose_where2act(
 def _propose_chunk(model: MWhere2Act, pcs, task, valid, cfg: Where2ActProposalConfig, generator) -> Proposals:
     S, N, _ = pcs.shape
     dev = pcs.device
-    n = min(cfg.candidates, N)
-    keys = torch.rand(S, N, device=dev, generator=generator)
-    keys = torch.where(valid, keys, torch.full_like(keys, -1.0))
-    cand = keys.topk(n, dim=1).indices  # [S, n] random valid points
-    feats = gather_points(model.features(pcs), cand)  # [S, n, F]
+    if cfg.candidates is None:  # every point
+        cand = torch.arange(N, device=dev).expand(S, N)
+    else:
+        keys = torch.rand(S, N, device=dev, generator=generator)
+        keys = torch.where(valid, keys, torch.full_like(keys, -1.0))
+        cand = keys.topk(min(cfg.candidates, N), dim=1).indices  # [S, n] random valid points
+    n = cand.shape[1]
+    feats = {h: gather_points(f, cand) for h, f in model.features(pcs).items()}  # [S, n, F] a head
     pts = gather_points(pcs, cand)  # [S, n, 3]
-    f1, f2 = feats[:, :, None], feats[:, None, :]
-    p1, p2 = pts[:, :, None], pts[:, None, :]
-    aff = model.affordance(f1, f2, task[:, None, None], p1, p2)  # [S, n, n]: all pairs
-    eye = torch.eye(n, dtype=torch.bool, device=dev)
-    aff = torch.where(eye, torch.full_like(aff, -1.0), aff).flatten(1)
+    rows = max(1, cfg.grid_pairs // (S * n))
+    aff = model.affordance_pairs(feats["affordance"], task, pts, rows=rows)  # [S, n, n]: all pairs
+    ok = torch.gather(valid, 1, cand)
+    bad = torch.eye(n, dtype=torch.bool, device=dev) | ~(ok[:, :, None] & ok[:, None, :])
+    aff = aff.masked_fill_(bad, -1.0).flatten(1)  # no pair of a point with itself or an invalid point
     pair = draw_from_top(aff, cfg.affordance_top_fraction, cfg.pairs, generator)  # [S, K] into n*n
+    del aff
     i1, i2 = pair // n, pair % n
-    g1, g2 = gather_points(feats, i1), gather_points(feats, i2)  # [S, K, F]
-    q1, q2 = gather_points(pts, i1), gather_points(pts, i2)
+    q1, q2 = gather_points(pts, i1), gather_points(pts, i2)  # [S, K, 3]
+    g1, g2 = gather_points(feats["proposal"], i1), gather_points(feats["proposal"], i2)  # [S, K, F]
     rots = model.sample(g1, g2, task[:, None], q1, q2, cfg.proposals, generator=generator)  # [S, K, R, 12]
-    score = torch.sigmoid(model.critic(g1[:, :, None], g2[:, :, None], task[:, None, None], q1[:, :, None],
+    c1, c2 = gather_points(feats["critic"], i1), gather_points(feats["critic"], i2)
+    score = torch.sigmoid(model.critic(c1[:, :, None], c2[:, :, None], task[:, None, None], q1[:, :, None],
                                        q2[:, :, None], rots[..., :6], rots[..., 6:])).flatten(1)
     best = draw_from_top(score, cfg.critic_top_fraction, 1, generator)[:, 0]  # [S]
     rows = torch.arange(S, device=dev)

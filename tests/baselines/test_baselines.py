@@ -231,7 +231,7 @@ def test_where2act_killed_run_resumes_bit_exactly(tmp_path, monkeypatch, use_sam
     if use_sampler:  # 36 of the 40 items, the same order every epoch
         sampler = [int(i) for i in torch.randperm(36, generator=torch.Generator().manual_seed(5))]
     cfg = Where2ActTrainConfig(steps=4, affordance_steps=3, batch_size=16, proposals=3,
-                               checkpoint_every=every)
+                               checkpoint_every=every, shared_backbone=True)  # the loop, on one backbone
     straight = train_where2act(_w2a_data(), tmp_path / "a" / "last.pt", config=cfg,
                                network_config=_small_config(), sampler=sampler)
     path = _killed_where2act(tmp_path / "b", monkeypatch, cfg, kill=kill, sampler=sampler)
@@ -256,3 +256,51 @@ def test_where2act_unfinished_run_with_other_settings_starts_over(tmp_path, monk
         train_where2act(_w2a_data(), path, config=other, network_config=_small_config())
     ckpt = load_checkpoint(path)
     assert ckpt["done"] and ckpt["step"] == 4 and ckpt["config"]["lr"] == 1e-2
+
+
+def test_where2act_heads_own_their_backbones_and_one_backbone_checkpoints_load(tmp_path):
+    nc = _small_config()
+    own, shared = MWhere2Act(nc), MWhere2Act(nc, shared_backbone=True)
+    prefixes = {k.split(".")[0] for k in own.state_dict() if "backbone" in k.split(".")[0]}
+    assert prefixes == {"backbone", "proposal_backbone", "affordance_backbone"}
+    assert {k for k in shared.state_dict() if "backbone" in k.split(".")[0]} <= {
+        k for k in own.state_dict() if k.startswith("backbone.")}
+    pcs = SyntheticPairDataset(4, num_clouds=2, num_points=64, seed=1)[0]["pcs"][None]
+    f = own.features(pcs)
+    assert set(f) == {"critic", "proposal", "affordance"} and not torch.equal(f["critic"], f["proposal"])
+    g = shared.features(pcs)
+    assert g["critic"] is g["proposal"] is g["affordance"]
+    data = _w2a_data()
+    for flag in (False, True):  # each architecture is read back from its weights
+        cfg = Where2ActTrainConfig(steps=1, affordance_steps=1, batch_size=16, proposals=2,
+                                   shared_backbone=flag)
+        path = train_where2act(data, tmp_path / f"{flag}.pt", config=cfg, network_config=nc)
+        assert load_where2act(path).shared_backbone is flag
+
+
+def test_where2act_checkpoint_from_before_the_budget_fields_resumes(tmp_path, monkeypatch):
+    """An unfinished checkpoint written before weight_decay and shared_backbone existed resumes with
+    the values its run had (Adam without weight decay, one backbone) and starts over otherwise."""
+    from dualwarp.models.checkpoint import load_checkpoint, save_checkpoint
+
+    old = Where2ActTrainConfig(steps=3, affordance_steps=1, batch_size=16, proposals=2, checkpoint_every=2,
+                               weight_decay=0.0, shared_backbone=True)
+    path = _killed_where2act(tmp_path, monkeypatch, old, kill=3)
+    ckpt = load_checkpoint(path)
+    for k in ("weight_decay", "shared_backbone"):
+        del ckpt["config"][k]
+    save_checkpoint(path, ckpt)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # resumed, not started over
+        train_where2act(_w2a_data(), path, config=old, network_config=_small_config())
+    assert load_checkpoint(path)["done"]
+    path2 = _killed_where2act(tmp_path / "b", monkeypatch, old, kill=3)
+    ckpt = load_checkpoint(path2)
+    for k in ("weight_decay", "shared_backbone"):
+        del ckpt["config"][k]
+    save_checkpoint(path2, ckpt)
+    new = Where2ActTrainConfig(steps=3, affordance_steps=1, batch_size=16, proposals=2, checkpoint_every=2)
+    with pytest.warns(UserWarning, match=r"differ in \['shared_backbone', 'weight_decay'\]"):
+        train_where2act(_w2a_data(), path2, config=new, network_config=_small_config())
