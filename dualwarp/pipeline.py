@@ -350,7 +350,9 @@ FULL = PipelineConfig(
     data=DataStage(pairs_per_round=4096, positives=10000, max_seconds=540.0, keep_negatives=0.05),
     heldout=HeldoutStage(positives=500, max_seconds=540.0),
     train=TrainStage(epochs=10**6, max_steps=3000, tensorboard=False, balanced=True),
-    where2act=Where2ActTrainConfig(steps=3000, affordance_steps=1500),
+    # ours' budget (Where2ActTrainConfig.matching(train.stage_configs())): the steps of c2p2 + c1p1, then
+    # of a2 + a1; tests/baselines/test_where2act_budget.py fails when either side changes alone
+    where2act=Where2ActTrainConfig(steps=3000 + 3000, affordance_steps=3000 + 3000),
     # the released scale: ~96,000 executed proposals (released: 8 epochs over 12,000 positives, A1/A2/C1
     # one step a batch of 32 states: 3,000 steps each), resumed across 10-minute calls
     adapt=AdaptationConfig(rounds=24, states_per_round=4000, c2_steps=64, distil_steps=125,
