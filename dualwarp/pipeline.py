@@ -242,6 +242,30 @@ class TrainStage(StageConfig):
 
 
 @dataclass
+class Where2ActStage(Where2ActTrainConfig):
+    """Stage ``where2act``: M-Where2Act's training (:class:`Where2ActTrainConfig`) on the train
+    stage's dataset, sampler and network sizes."""
+
+    steps_from_train: bool = False
+    """Train on ours' budget as the train stage spent it (``Where2ActTrainConfig.matching`` of its
+    stage configs with the steps each stage used, from ``RUN_DIR/train/stage.json``): c2p2 + c1p1
+    steps for the critic + proposal phase, a2 + a1 for the affordance phase, and the stages' batch
+    size, learning rate, weight decay, seed and affordance proposals (this stage's own values of
+    those fields are then not used)."""
+
+    def training_config(self, run_dir: Path, train: TrainStage) -> Where2ActTrainConfig:
+        """The :class:`Where2ActTrainConfig` this stage trains with (after the train stage)."""
+        own = project(self, Where2ActTrainConfig)
+        if not self.steps_from_train:
+            return own
+        used = json.loads((run_dir / "train" / "stage.json").read_text())["steps"]
+        stages = {s: replace(c, max_steps=int(used[s])) for s, c in train.stage_configs().items()}
+        kept = ("log_every", "checkpoint_every", "tensorboard", "shared_backbone")
+        keep = {k: getattr(own, k) for k in kept}
+        return Where2ActTrainConfig.matching(stages, **keep)
+
+
+@dataclass
 class EvaluateStage(EvaluationConfig):
     """Stage ``evaluate``: the protocol's sizes (:class:`EvaluationConfig`), the methods and their
     proposal sizes."""
@@ -290,7 +314,7 @@ class PipelineConfig:
     heldout: HeldoutStage = field(default_factory=HeldoutStage)
     network: NetworkSection = field(default_factory=NetworkSection)
     train: TrainStage = field(default_factory=TrainStage, metadata=_SEEDED)
-    where2act: Where2ActTrainConfig = field(default_factory=Where2ActTrainConfig, metadata=_SEEDED)
+    where2act: Where2ActStage = field(default_factory=Where2ActStage, metadata=_SEEDED)
     adapt: AdaptationConfig = field(default_factory=AdaptationConfig, metadata=_SEEDED)
     evaluate: EvaluateStage = field(default_factory=EvaluateStage, metadata=_SEEDED)
 
@@ -340,7 +364,7 @@ SMOKE = PipelineConfig(
     train=TrainStage(epochs=10**6, max_steps=2, batch_size=4, tensorboard=False, a2_proposals=2,
                      c1_top_points=2, c1_proposals=2, a1_proposals=2, validation_split="test_shapes",
                      val_batches=2),
-    where2act=Where2ActTrainConfig(steps=2, affordance_steps=1, batch_size=4, proposals=2),
+    where2act=Where2ActStage(steps=2, affordance_steps=1, batch_size=4, proposals=2),
     adapt=AdaptationConfig(
         rounds=1, states_per_round=4, points=64, image_size=48, c2_steps=2, distil_steps=1, batch_size=4,
         no_positives="random",  # the smoke data may hold no positive
@@ -369,7 +393,9 @@ FULL = PipelineConfig(
     train=TrainStage(epochs=10**6, c2p2_epochs=80, a2_epochs=40, c1p1_epochs=80, a1_epochs=40,
                      patience=3, val_batches=64, exchange_grippers=True, validation_split="test_shapes",
                      balanced=True, max_seconds=540.0),
-    where2act=Where2ActTrainConfig(steps=3000, affordance_steps=1500),
+    # ours' budget: as many steps as the train stage used (c2p2 + c1p1, then a2 + a1), its batch size,
+    # learning rate, weight decay and affordance proposals (Where2ActTrainConfig.matching)
+    where2act=Where2ActStage(steps_from_train=True),
     # the released scale: ~96,000 executed proposals (released: 8 epochs over 12,000 positives, A1/A2/C1
     # one step a batch of 32 states: 3,000 steps each), resumed across 10-minute calls
     adapt=AdaptationConfig(rounds=24, states_per_round=4000, c2_steps=64, distil_steps=125,
@@ -639,15 +665,16 @@ def _stage_where2act(run_dir: Path, cfg: PipelineConfig) -> dict:
     from dualwarp.baselines.where2act import train_where2act
 
     data, sampler = _dataset_and_sampler(run_dir, cfg)
+    config = cfg.where2act.training_config(run_dir, cfg.train)
     train_where2act(
         data,
         run_dir / "where2act" / "last.pt",
-        config=cfg.where2act,
+        config=config,
         network_config=cfg.network.network_config(cfg.task),
         device=_device(cfg),
         sampler=sampler,
     )
-    return {}
+    return {"steps": config.steps, "affordance_steps": config.affordance_steps}
 
 
 def _device(cfg: PipelineConfig) -> str:
