@@ -29,7 +29,7 @@ from dualwarp.tasks import get_task
 
 
 def heuristic_actions(task: str, pose: torch.Tensor, extents: torch.Tensor,
-                      task_world: torch.Tensor) -> ActionPair:
+                      task_world: torch.Tensor, *, physics: str | None = None) -> ActionPair:
     """The paper's heuristic for ``task``: an :class:`~dualwarp.actions.ActionPair` in the world
     frame (bounding-box points, no scan indices).
 
@@ -38,9 +38,13 @@ def heuristic_actions(task: str, pose: torch.Tensor, extents: torch.Tensor,
         pose: settled object poses, shape [B, 7].
         extents: full bounding-box sizes [m], shape [B, 3].
         task_world: task parameter in the world frame, [B, 3] (unit vector) or [B, 1] (angle [rad]).
+        physics: the physics profile of the engine that runs the pair (``TaskConfig.physics``;
+            None: the task's default): its gripper's size sets the finger axes (a 2x hand needs a
+            higher contact for a vertical finger axis than the 1x hand).
     """
     spec = get_task(task)
     if pose.dim() != 2 or pose.shape[1] != 7 or tuple(extents.shape) != (pose.shape[0], 3):
         raise ValueError(f"heuristic_actions: pose must be [B, 7] and extents [B, 3], got "
                          f"{tuple(pose.shape)} and {tuple(extents.shape)}")
-    return ActionPair(*spec.heuristic(pose, extents, task_world))
+    profile = spec.physics_profile() if physics is None else spec.physics_profile(physics)
+    return ActionPair(*spec.heuristic(pose, extents, task_world, profile=profile))

@@ -79,7 +79,8 @@ def bench_one(assets, extents, trial_count: int, device: str, rounds: int, seed:
         yaw = (torch.rand(trial_count, generator=gen) * 2.0 * math.pi).to(dev)
         pose = engine.reset(index, yaw=yaw)
         direction = random_directions(trial_count, gen, dev)
-        return engine.run(heuristic_actions("pushing", pose, extents[index], direction), direction)
+        return engine.run(heuristic_actions("pushing", pose, extents[index], direction,
+                                            physics=engine.config.physics), direction)
 
     t_warm = time.perf_counter()
     one_round()  # compiles kernels and captures the graphs

@@ -147,7 +147,8 @@ def record_heuristic_round(task: str, entries, trials: int, recording: Recording
     task_world = get_task(task).sample(trials, generator=g).to(dev)
     extents = torch.tensor([list(e.extents) for e in entries], dtype=torch.float32, device=dev)
     pose = engine.reset(index.to(dev))
-    engine.run(heuristic_actions(task, pose, extents[index.to(dev)], task_world), task_world)
+    pair = heuristic_actions(task, pose, extents[index.to(dev)], task_world, physics=engine.config.physics)
+    engine.run(pair, task_world)
     return engine, rec
 
 

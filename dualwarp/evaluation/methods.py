@@ -51,14 +51,15 @@ class HeuristicMethod:
     """The paper's per-task rules from ground-truth pose and extents (:mod:`dualwarp.baselines.heuristic`).
 
     With ``snap`` (default) each rule's point moves to the nearest visible scan point, so that the
-    gripper aims at the real surface where the object does not fill its bounding box.
+    gripper aims at the real surface where the object does not fill its bounding box. The rules
+    plan for the gripper of the observation's physics profile (``obs.physics``).
     """
 
     name: str = "Heuristic"
     snap: bool = True
 
     def propose(self, obs: Observation, *, generator: torch.Generator) -> ActionPair:
-        pair = heuristic_actions(obs.task, obs.pose, obs.extents, obs.task_world)
+        pair = heuristic_actions(obs.task, obs.pose, obs.extents, obs.task_world, physics=obs.physics)
         if not self.snap:
             return pair
         p1, i1 = snap_to_scan(obs.points_world, obs.valid, pair.p1)

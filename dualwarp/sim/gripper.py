@@ -23,19 +23,21 @@ from dataclasses import dataclass, field, replace
 import newton
 import warp as wp
 
+from dualwarp.tasks.protocol import HAND_FINGER_LENGTH, HAND_PALM_LENGTH, HAND_PALM_THICKNESS, HAND_PALM_WIDTH
+
 
 @dataclass
 class GripperSpec:
     """Dimensions [m], masses [kg] and drive gains of one flying gripper (Franka Hand values)."""
 
-    palm_length: float = 0.0584
+    palm_length: float = HAND_PALM_LENGTH
     """Flange to finger base along the approach axis [m]."""
-    palm_width: float = 0.204
+    palm_width: float = HAND_PALM_WIDTH
     """Palm extent along the finger axis [m]."""
-    palm_thickness: float = 0.063
+    palm_thickness: float = HAND_PALM_THICKNESS
     """Palm extent along z [m]."""
     palm_mass: float = 0.73
-    finger_length: float = 0.045
+    finger_length: float = HAND_FINGER_LENGTH
     """Finger extent along the approach axis [m] (palm_length + finger_length = Franka's 0.1034 m)."""
     finger_width: float = 0.02
     """Finger extent along the finger axis [m]."""

@@ -231,9 +231,12 @@ class Task:
         return (angle_between_torch(c, m) >= tol) & (angle_between_torch(c, o) >= tol)
 
     # ------------------------------------------------------------------ baseline
-    def heuristic(self, pose: torch.Tensor, extents: torch.Tensor, task_world: torch.Tensor) -> Actions:
+    def heuristic(self, pose: torch.Tensor, extents: torch.Tensor, task_world: torch.Tensor, *,
+                  profile: PhysicsProfile | None = None) -> Actions:
         """The paper's heuristic pair from ground-truth pose [B, 7] and extents [B, 3] [m] for
-        world-frame parameters ``task_world`` [B, param_dim]."""
+        world-frame parameters ``task_world`` [B, param_dim], for the gripper of physics ``profile``
+        (default :meth:`physics_profile`'s default): a rule whose orientations depend on the hand's
+        size reads it from the profile (:attr:`PhysicsProfile.palm_half_width`)."""
         raise self._missing("heuristic")
 
 

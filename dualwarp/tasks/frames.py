@@ -9,8 +9,17 @@ from __future__ import annotations
 
 import torch
 
-PALM_HALF_WIDTH = 0.11
-"""Half the gripper palm's extent along its finger axis, plus a margin [m]."""
+PALM_MARGIN = 0.008
+"""Clearance [m] the heuristic rules keep between the palm and the ground, on top of the palm's
+half width."""
+
+
+def palm_reach(profile) -> float:
+    """How far [m] the palm of ``profile``'s gripper (a :class:`dualwarp.tasks.PhysicsProfile`)
+    reaches from the approach axis along its finger axis, plus :data:`PALM_MARGIN`: a contact lower
+    than this cannot take a vertical finger axis without the palm touching the ground (0.11 m for
+    the 1x hand, 0.212 m for the released pushing profile's 2x hand)."""
+    return profile.palm_half_width + PALM_MARGIN
 
 
 def yaw_of(pose: torch.Tensor) -> torch.Tensor:
@@ -61,5 +70,6 @@ def box_entry(origin: torch.Tensor, direction: torch.Tensor, half: torch.Tensor)
 
 
 __all__ = [
-    "PALM_HALF_WIDTH", "box_entry", "gripper_frame", "unit_axes", "vec_to_world", "yaw_frame", "yaw_of",
+    "PALM_MARGIN", "box_entry", "gripper_frame", "palm_reach", "unit_axes", "vec_to_world", "yaw_frame",
+    "yaw_of",
 ]

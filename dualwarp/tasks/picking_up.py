@@ -98,9 +98,10 @@ class PickingUp(Task):
     def label(self, displacement, yaw, tilt_direction):
         return displacement
 
-    def heuristic(self, pose, extents, task_world) -> Actions:
+    def heuristic(self, pose, extents, task_world, *, profile=None) -> Actions:
         """Grasps on the left (+y, p1) and right (-y, p2) top edges, approaching down, fingers
-        across the edge (the rule does not depend on l beyond its shape; the grasps lift along l)."""
+        across the edge (the rule does not depend on l beyond its shape, nor on ``profile``'s gripper;
+        the grasps lift along l)."""
         B = pose.shape[0]
         if tuple(task_world.shape) != (B, 3):
             raise ValueError(f"heuristic picking-up: direction must have shape [{B}, 3], "

@@ -28,9 +28,21 @@ PHYSICS_PROFILES = ("released", "realistic")
 """The names of every task's physics profiles; the first is the default."""
 DEFAULT_PHYSICS = PHYSICS_PROFILES[0]
 """The profile a protocol uses unless told otherwise."""
-HAND_TCP_OFFSET = 0.1034
-"""Flange to fingertip centre of the unscaled (Franka) hand along its approach axis [m]
-(:class:`dualwarp.sim.gripper.GripperSpec`'s ``palm_length + finger_length``)."""
+HAND_PALM_LENGTH = 0.0584
+"""Flange to finger base of the unscaled (Franka) hand along its approach axis [m]."""
+HAND_PALM_WIDTH = 0.204
+"""Palm extent of the unscaled hand along its finger axis [m]."""
+HAND_PALM_THICKNESS = 0.063
+"""Palm extent of the unscaled hand across its approach and finger axes [m]."""
+HAND_FINGER_LENGTH = 0.045
+"""Finger extent of the unscaled hand along its approach axis [m]."""
+HAND_TCP_OFFSET = round(HAND_PALM_LENGTH + HAND_FINGER_LENGTH, 6)
+"""Flange to fingertip centre of the unscaled hand along its approach axis [m] (0.1034).
+
+The ``HAND_*`` lengths are the one source of the hand's size: :class:`dualwarp.sim.gripper.GripperSpec`
+takes its defaults from them, and :class:`PhysicsProfile` scales them by its ``gripper_scale`` for
+everything outside the simulation that depends on the hand's size (the protocol's TCP distances,
+the heuristic rules' palm clearance)."""
 FRICTION_COMBINES = ("max", "average")
 """How a profile's friction values combine into a contact's friction (see :class:`PhysicsProfile`)."""
 
@@ -102,6 +114,16 @@ class PhysicsProfile:
     def tcp_offset(self) -> float:
         """Flange to fingertip centre of the scaled hand [m]."""
         return self.gripper_scale * HAND_TCP_OFFSET
+
+    @property
+    def palm_half_width(self) -> float:
+        """Half the scaled palm's extent along the finger axis [m] (0.102 for the 1x hand)."""
+        return 0.5 * self.gripper_scale * HAND_PALM_WIDTH
+
+    @property
+    def palm_half_thickness(self) -> float:
+        """Half the scaled palm's extent across the approach and finger axes [m]."""
+        return 0.5 * self.gripper_scale * HAND_PALM_THICKNESS
 
     def protocol_fields(self, grasps: bool) -> dict[str, float]:
         """The :class:`TaskConfig` distances [m] this profile sets (empty without distances):
@@ -278,5 +300,6 @@ def thresholds_from_config(cfg: TaskConfig) -> SuccessThresholds:
     return s
 
 
-__all__ = ["DEFAULT_PHYSICS", "FRICTION_COMBINES", "HAND_TCP_OFFSET", "PHYSICS_PROFILES", "REALISTIC",
+__all__ = ["DEFAULT_PHYSICS", "FRICTION_COMBINES", "HAND_FINGER_LENGTH", "HAND_PALM_LENGTH",
+           "HAND_PALM_THICKNESS", "HAND_PALM_WIDTH", "HAND_TCP_OFFSET", "PHYSICS_PROFILES", "REALISTIC",
            "PhysicsProfile", "SuccessThresholds", "TaskConfig", "thresholds_from_config"]

@@ -14,7 +14,7 @@ import torch
 import warp as wp
 
 from dualwarp.tasks.base import Actions, SuccessThresholds, Task, angle_between, horizontal
-from dualwarp.tasks.frames import PALM_HALF_WIDTH, box_entry, yaw_of
+from dualwarp.tasks.frames import box_entry, palm_reach, yaw_of
 
 
 @wp.func
@@ -64,11 +64,12 @@ class Pushing(Task):
     def label(self, displacement, yaw, tilt_direction):
         return torch.cat([displacement[:, :2], torch.zeros_like(displacement[:, 2:])], dim=1)
 
-    def heuristic(self, pose, extents, task_world) -> Actions:
+    def heuristic(self, pose, extents, task_world, *, profile=None) -> Actions:
         """Two pushes at the left and right fifths, halfway up, along l.
 
         The approach is along l; the finger axis vertical, so that two palms fit side by side,
-        unless the contact is too low for the palm's half width, then horizontal across l.
+        unless the contact is too low for the palm's half width (:func:`~dualwarp.tasks.frames.palm_reach`
+        of the gripper of ``profile``, default the task's default profile), then horizontal across l.
         """
         direction = task_world
         yaw = yaw_of(pose)
@@ -103,7 +104,7 @@ class Pushing(Task):
         across_world = torch.stack([-approach[:, 1], approach[:, 0], torch.zeros_like(lx)], dim=1)
         up = torch.zeros_like(approach)
         up[:, 2] = 1.0
-        low = (half[:, 2] < PALM_HALF_WIDTH)[:, None]
+        low = (half[:, 2] < palm_reach(profile or self.physics_profile()))[:, None]
         finger = torch.where(low, across_world, up)
         R = torch.stack([approach, finger, torch.linalg.cross(approach, finger)], dim=2)
         return to_world(points[0]), R, to_world(points[1]), R.clone()

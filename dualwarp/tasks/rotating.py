@@ -18,7 +18,7 @@ import torch
 import warp as wp
 
 from dualwarp.tasks.base import RELEASED_LOW_GROUND, Actions, SuccessThresholds, Task
-from dualwarp.tasks.frames import PALM_HALF_WIDTH, gripper_frame, unit_axes, vec_to_world, yaw_frame
+from dualwarp.tasks.frames import gripper_frame, palm_reach, unit_axes, vec_to_world, yaw_frame
 from dualwarp.tasks.protocol import REALISTIC, PhysicsProfile
 
 
@@ -96,12 +96,14 @@ class Rotating(Task):
         fails = (yaw * theta <= 0.0) | ((yaw - theta).abs() >= tol)
         return fails & ((theta - original[..., 0]).abs() >= tol)
 
-    def heuristic(self, pose, extents, task_world) -> Actions:
+    def heuristic(self, pose, extents, task_world, *, profile=None) -> Actions:
         """A fulcrum pressing down near the side of the rotation, and a horizontal push on the front face.
 
         The front face is the object's -x face (the camera's side in the released protocol), and
         the push moves from 0.7 to 0.3 of the width away from the fulcrum as |theta| goes from
-        :attr:`angle_min` to :attr:`angle_max`. Returns the fulcrum as p1 and the push as p2.
+        :attr:`angle_min` to :attr:`angle_max`. The push's finger axis is vertical unless the push
+        is lower than the palm reaches (:func:`~dualwarp.tasks.frames.palm_reach` of ``profile``'s
+        gripper, default the task's default profile). Returns the fulcrum as p1 and the push as p2.
         """
         angle = task_world.reshape(-1)
         B = pose.shape[0]
@@ -119,7 +121,7 @@ class Rotating(Task):
         frac = ((angle.abs() - lo) / max(hi - lo, 1e-9)).clamp(0.0, 1.0)
         gap = (0.7 - 0.4 * frac) * extents[:, 1]
         push = torch.stack([-half[:, 0], y_f - sign * gap, half[:, 2]], dim=1)
-        low = (half[:, 2] < PALM_HALF_WIDTH)[:, None]
+        low = (half[:, 2] < palm_reach(profile or self.physics_profile()))[:, None]
         R_f = gripper_frame(vec_to_world(-ez, c, s), vec_to_world(ex, c, s))
         R_p = gripper_frame(vec_to_world(ex, c, s), torch.where(low, vec_to_world(ey, c, s), ez))
         return (vec_to_world(fulcrum, c, s) + pose[:, :3], R_f, vec_to_world(push, c, s) + pose[:, :3], R_p)

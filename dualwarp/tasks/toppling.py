@@ -46,9 +46,10 @@ class Toppling(Pushing):
     def label(self, displacement, yaw, tilt_direction):
         return tilt_direction
 
-    def heuristic(self, pose, extents, task_world) -> Actions:
-        """Two pushes at the left and right fifths, one-fifth up, along l."""
-        p1, R1, p2, R2 = super().heuristic(pose, extents, task_world)
+    def heuristic(self, pose, extents, task_world, *, profile=None) -> Actions:
+        """Two pushes at the left and right fifths, one-fifth up, along l (the finger axis chosen
+        as pushing's, from the halfway height)."""
+        p1, R1, p2, R2 = super().heuristic(pose, extents, task_world, profile=profile)
         # Pushing's rule puts the points halfway up: move them to one-fifth of the height.
         drop = (0.5 - 0.2) * extents[:, 2]
         p1, p2 = p1.clone(), p2.clone()

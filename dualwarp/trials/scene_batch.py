@@ -48,6 +48,10 @@ class Observation:
     """Task parameter in the camera-base frame, [B, 3] (unit vector) or [B, 1] (angle [rad])."""
     task_world: torch.Tensor | None = None
     """Task parameter in the world frame, same shape as ``task_param``."""
+    physics: str | None = None
+    """The physics profile of the engine that took the scenes and runs the trials
+    (``TaskConfig.physics``): the gripper a size-dependent rule (the Heuristic) plans for. None:
+    the task's default."""
 
     @property
     def count(self) -> int:
@@ -188,7 +192,8 @@ class SceneBatch:
         if lap is not None:
             lap("fps")
         return Observation(object_index=object_index, pose=pose, extents=self.extents[object_index],
-                           cloud=cloud, valid=cloud.distinct(), cameras=cameras, yaw=yaw)
+                           cloud=cloud, valid=cloud.distinct(), cameras=cameras, yaw=yaw,
+                           physics=self.engine.config.physics)
 
     def random_round(self, generator: torch.Generator, *, yaw_range: float = 0.0,
                      lap: Callable[[str], None] | None = None) -> Observation:

@@ -101,3 +101,30 @@ def test_a_scripted_push_moves_the_box_light_under_released_and_not_heavy_under_
     assert float(realistic.model.body_mass.numpy()[body]) == pytest.approx(HEAVY, rel=1e-4)
     assert realistic.gripper == GripperSpec()
     assert float(still.norm()) < 0.01  # 0.9 mm measured: 40 kg at friction 1 outweighs two drives
+
+
+def test_the_heuristic_push_spawns_clear_with_each_profiles_hand():
+    """The heuristic's finger axis follows the profile's hand: on a 0.4 x 0.8 x 0.3 m box the
+    contacts are 0.15 m up, high enough for the 1x palm's half width (0.102 m) on a vertical finger
+    axis but not for the released pushing profile's 2x palm (0.204 m), which then lies flat (the
+    two flat 0.41 m palms fit side by side on the 0.8 m face). Before the palm's reach followed the
+    profile the 2x palm stood upright and spawned in the ground."""
+    from dualwarp.baselines.heuristic import heuristic_actions
+    from dualwarp.tasks.frames import palm_reach
+
+    extents = torch.tensor([[0.4, 0.8, 0.3]])
+    l = torch.tensor([[1.0, 0.0, 0.0]])
+    for physics in ("released", "realistic"):
+        config = get_task("pushing").protocol(physics=physics, **FAST)
+        engine = TrialEngine([box_variant(0.2, 0.4, 0.15)], task="pushing", trial_count=1, device="cpu",
+                             config=config)
+        # one place sizes the hand: the engine's scaled gripper and the rules' palm reach agree
+        assert config.profile.palm_half_width == pytest.approx(0.5 * engine.gripper.palm_width)
+        assert palm_reach(config.profile) > 0.5 * engine.gripper.palm_width
+        pose = engine.reset(torch.zeros(1, dtype=torch.int64))
+        pair = heuristic_actions("pushing", pose, extents, l, physics=physics)
+        upright = abs(float(pair.R1[0, 2, 1])) > 0.99  # the finger axis (column 1) vertical
+        assert upright == (physics == "realistic")
+        assert bool(engine.spawn_clear(pair).all()), physics
+        out = engine.run(pair, l)
+        assert bool(out.valid.all()), (physics, out.invalid_reason.tolist())
