@@ -19,9 +19,23 @@ A *configuration* is (object, initial yaw, camera azimuth and elevation, task pa
 For a batch of configurations the engine settles the objects, the scanner takes the partial scans,
 and every method proposes ``trials`` action pairs per configuration (fresh proposal randomness per
 trial); each proposal is executed in its own world (the settled objects restored before each
-batch). The sample-success-rate is successes / executed proposals; a trial the engine marks invalid
-(a gripper spawned in contact) counts as a failure and is reported separately. The paper: 500
-configurations x 3 trials a task.
+batch). The sample-success-rate is successes / executed proposals, every proposal executed once
+(none is re-drawn). The paper: 500 configurations x 3 trials a task.
+
+Invalid trials and spawns in contact (what the released code counts): the released evaluation
+(``eval_sampleSucc_main.py``) runs each proposal once in ``eval_sampleSucc.py`` without
+``--check_contactError``, so nothing checks the grippers' start poses: a gripper that starts in
+contact with the object, the ground or the other gripper is neither re-drawn nor invalid, the trial
+runs and is judged like any other. Only a trial that breaks (the simulation raises) is 'invalid',
+and the reported rate is successes / all trials, so an invalid trial counts as a failure. Only the
+released *collection* (``collect_data.py``) checks the start: any gripper contact on the first step
+makes that trial invalid and it is not stored (dualwarp's collection re-draws such interactions,
+``EngineSourceConfig.spawn_retries``). Here (``EvaluationConfig.spawn_contact``): under the
+``released`` physics profile a spawn in contact runs and is judged as in the released evaluation,
+and is counted apart (:attr:`EvaluationResult.spawn_contact`); under ``realistic`` it stays what it
+was before the profiles, an invalid trial. Every other invalid reason (the object did not settle,
+non-finite state, the object left the workspace) is an invalid trial, counted as a failure of the
+method and reported separately (:attr:`EvaluationResult.invalid`).
 
 Evaluation uses the task's default (evaluation) thresholds, e.g. picking-up's 10 deg steady tilt.
 """
@@ -47,11 +61,27 @@ from dualwarp.trials.states import SceneStates, stored_positives
 SPLITS = ("test_shapes", "test_categories")
 """The paper's two evaluation splits: train-category test shapes, and unseen categories."""
 
-__all__ = ["CONFIGURATION_SOURCES", "SPLITS", "EvaluationConfig", "EvaluationResult", "evaluate",
-           "make_configurations", "positive_configurations", "split_configurations"]
+__all__ = ["CONFIGURATION_SOURCES", "SPAWN_CONTACT_RULES", "SPLITS", "EvaluationConfig", "EvaluationResult",
+           "evaluate", "make_configurations", "positive_configurations", "spawn_contact_rule",
+           "split_configurations"]
 
 CONFIGURATION_SOURCES = ("positives", "uniform")
 """Values of ``EvaluationConfig.configurations_from``."""
+
+SPAWN_CONTACT_RULES = ("profile", "runs", "fails")
+"""Values of ``EvaluationConfig.spawn_contact``."""
+
+
+def spawn_contact_rule(rule: str, physics: str) -> str:
+    """``"runs"`` or ``"fails"``: what a spawn in contact is under ``rule`` (one of
+    :data:`SPAWN_CONTACT_RULES`) for a protocol of physics profile ``physics``: ``"profile"`` is
+    ``"runs"`` under ``released`` (the released evaluation checks no start pose) and ``"fails"``
+    otherwise (``realistic``: dualwarp's rule of before the profiles)."""
+    if rule not in SPAWN_CONTACT_RULES:
+        raise ValueError(f"spawn_contact must be one of {SPAWN_CONTACT_RULES}, got {rule!r}")
+    if rule != "profile":
+        return rule
+    return "runs" if physics == "released" else "fails"
 
 
 @dataclass
@@ -89,6 +119,12 @@ class EvaluationConfig:
     """Catalog splits to evaluate on."""
     task_overrides: dict = field(default_factory=dict, metadata=fields_of(TaskConfig))
     """Fields of :class:`dualwarp.tasks.TaskConfig` to override."""
+    spawn_contact: str = field(default="profile", metadata=choices(*SPAWN_CONTACT_RULES))
+    """A trial whose gripper spawns in contact (the engine's ``INVALID_SPAWN_CONTACT``): ``"runs"``
+    (the released evaluation: nothing checks the start, the trial is judged on what it did, and
+    counted in :attr:`EvaluationResult.spawn_contact`), ``"fails"`` (an invalid trial, a failure) or
+    ``"profile"``: ``"runs"`` under the ``released`` physics profile, ``"fails"`` under
+    ``realistic`` (module docstring)."""
 
     def __post_init__(self):
         check_bounds(self)
@@ -160,7 +196,8 @@ class EvaluationResult:
     success: dict[str, dict[str, list[list[bool]]]]
     """``success[method][split][configuration][trial]``."""
     invalid: dict[str, dict[str, int]]
-    """Invalid trials (counted as failures) per method and split."""
+    """Invalid trials (counted as failures) per method and split; with :attr:`spawn_contact_rule`
+    ``"fails"`` the spawns in contact among them."""
     latency_ms: dict[str, float]
     """Mean proposal wall time per scan [ms] per method (over all batches)."""
     seconds: float
@@ -172,6 +209,12 @@ class EvaluationResult:
     from positives also ``"dataset"`` (its directory), ``"positives"`` (P held there) and
     ``"with_replacement"`` (P < configurations); ``"reason"`` when a split fell back to uniform.
     Empty in results written before the positives mode (those were all uniform)."""
+    spawn_contact: dict[str, dict[str, int]] = field(default_factory=dict)
+    """Trials whose grippers spawned in contact per method and split (with the rule ``"runs"``
+    they ran and were judged, and are invalid only for another reason). Empty in older results."""
+    spawn_contact_rule: str = "fails"
+    """What a spawn in contact counted as: ``"runs"`` or ``"fails"`` (``EvaluationConfig.spawn_contact``
+    resolved for the protocol's profile; results written before the rule: ``"fails"``)."""
 
     def source(self, split: str) -> dict:
         """``configuration_source[split]`` (``{"from": "uniform"}`` for older results)."""
@@ -252,6 +295,7 @@ def evaluate(
     from tqdm import tqdm
 
     from dualwarp.sensing.camera import CameraConfig
+    from dualwarp.sim.kernels import INVALID_SPAWN_CONTACT
     from dualwarp.sim.physics import PhysicsConfig, device_name
     from dualwarp.trials import SceneBatch
     from dualwarp.trials.states import observe_states
@@ -271,8 +315,12 @@ def evaluate(
     physics = physics or PhysicsConfig()
     camera = CameraConfig(width=cfg.image_size, height=cfg.image_size)
     task_cfg = get_task(task).protocol(**cfg.task_overrides)
+    spawn_rule = spawn_contact_rule(cfg.spawn_contact, task_cfg.physics)
+    # The invalid reasons that make a trial fail; a spawn in contact only under the rule "fails".
+    failing = ~0 if spawn_rule == "fails" else ~int(INVALID_SPAWN_CONTACT)
     success = {n: {} for n in names}
     invalid = {n: {} for n in names}
+    spawned = {n: {} for n in names}
     latency_sum = dict.fromkeys(names, 0.0)
     latency_count = dict.fromkeys(names, 0)
     categories: dict[str, list[str]] = {}
@@ -292,6 +340,7 @@ def evaluate(
         dev_name = device_name(engine.device)
         outcomes = {n: torch.zeros(cfg.configurations, cfg.trials, dtype=torch.bool) for n in names}
         bad = dict.fromkeys(names, 0)
+        touching = dict.fromkeys(names, 0)
         chunks = range(0, cfg.configurations, B)
         for c0 in tqdm(chunks, desc=f"evaluate {task} {split}", disable=not progress, dynamic_ncols=True):
             take = min(B, cfg.configurations - c0)
@@ -313,14 +362,19 @@ def evaluate(
                         engine.restore()  # the same settled objects, without settling again
                     fresh = False
                     out = engine.run(act, task_world)
-                    ok = (out.success & out.valid & (cloud.counts >= 2)).cpu()[:take]
+                    reason = out.invalid_reason.cpu()[:take]
+                    valid = (reason & failing) == 0
+                    ok = (out.success.cpu()[:take] & valid & (cloud.counts.cpu()[:take] >= 2))
                     outcomes[method.name][c0:c0 + take, t] = ok
-                    bad[method.name] += int((~out.valid).cpu()[:take].sum())
+                    bad[method.name] += int((~valid).sum())
+                    touching[method.name] += int(((reason & int(INVALID_SPAWN_CONTACT)) != 0).sum())
         for n in names:
             success[n][split] = outcomes[n].tolist()
             invalid[n][split] = bad[n]
+            spawned[n][split] = touching[n]
     latency = {n: 1000.0 * latency_sum[n] / max(latency_count[n], 1) for n in names}
     return EvaluationResult(task=task, config=asdict(cfg), device=dev_name, methods=names, success=success,
                             invalid=invalid, latency_ms=latency, seconds=time.perf_counter() - start,
-                            categories=categories, configuration_source=source)
+                            categories=categories, configuration_source=source, spawn_contact=spawned,
+                            spawn_contact_rule=spawn_rule)
 

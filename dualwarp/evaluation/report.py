@@ -159,10 +159,10 @@ def markdown_table(result: EvaluationResult) -> str:
              "mixed": "MIXED configurations"}[configurations_label(result)]
     lines = [f"Sample-success-rate, task **{result.task}**, **{label}**, device {result.device}, "
              f"{result.config['configurations']} configurations x {result.config['trials']} trials, "
-             f"seed {result.config['seed']}. The rate is successes / all trials: an invalid trial (a "
-             f"gripper spawned in contact) counts as a failure, so read it with the valid trials; the "
+             f"seed {result.config['seed']}. The rate is successes / all trials: an invalid trial "
+             f"({_invalid_meaning(result)}) counts as a failure, so read it with the valid trials; the "
              f"interval is the 95 % Wilson score interval of successes out of all trials.", "",
-             configurations_note(result), "",
+             configurations_note(result), "", *_spawn_note(result),
              "| " + " | ".join(head) + " |", "| " + " | ".join("---" for _ in head) + " |"]
     for m in result.methods:
         cells = [m]
@@ -178,6 +178,25 @@ def markdown_table(result: EvaluationResult) -> str:
         paper = [f"{v:.2f}" if (v := _paper_rate(m, result.task, s)) is not None else "-" for s in splits]
         lines.append("| " + " | ".join([*cells, *paper, f"{result.latency_ms[m]:.2f}"]) + " |")
     return "\n".join(lines) + "\n"
+
+
+def _invalid_meaning(result: EvaluationResult) -> str:
+    if result.spawn_contact_rule == "runs":
+        return "the object did not settle, the state blew up or the object left the workspace"
+    return "a gripper spawned in contact, or the trial broke"
+
+
+def _spawn_note(result: EvaluationResult) -> list[str]:
+    """A line on the trials whose grippers spawned in contact, where they ran and were judged."""
+    if result.spawn_contact_rule != "runs" or not result.spawn_contact:
+        return []
+    counts = []
+    for m in result.methods:
+        per = result.spawn_contact.get(m, {})
+        n = sum(split_summary(result, m, s).trials for s in per)
+        counts.append(f"{m} {sum(per.values())} / {n}")
+    return [f"Spawns in contact (run and judged like any trial, as the released evaluation does; not "
+            f"invalid): {', '.join(counts)}.", ""]
 
 
 def _csv(rows: list[dict]) -> str:

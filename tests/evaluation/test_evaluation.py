@@ -235,3 +235,42 @@ def test_latency_sweep_times_both_learnt_methods():
     assert all(r["latency_ms"] > 0 for r in rows)
     with pytest.raises(ValueError, match="fewer than the backbone"):
         measure_latency([16], network_config=nc)
+
+
+class _IntoTheGround:
+    """Pushes at each object's base with the finger axis upright: the palm spawns in the ground."""
+
+    name = "Ground"
+
+    def propose(self, obs, *, generator):
+        from dualwarp.actions import ActionPair
+
+        B = obs.count
+        R = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]).expand(B, 3, 3)  # finger +z
+        p = obs.pose[:, :3] + torch.tensor([-0.3, 0.0, 0.02])
+        return ActionPair(p, R.clone(), p + torch.tensor([0.0, 0.5, 0.0]), R.clone())
+
+
+def test_a_spawn_in_contact_runs_under_released_and_fails_under_realistic(tiny_catalog):
+    """The released evaluation checks no start pose (eval_sampleSucc.py runs without
+    --check_contactError): under the released profile a spawn in contact is judged on what the trial
+    did and counted apart, not invalid; under realistic (and spawn_contact="fails") it stays an
+    invalid trial, a failure."""
+    from dualwarp.evaluation.protocol import spawn_contact_rule
+
+    assert spawn_contact_rule("profile", "released") == "runs"
+    assert spawn_contact_rule("profile", "realistic") == "fails"
+    assert spawn_contact_rule("fails", "released") == "fails"
+    with pytest.raises(ValueError):
+        EvaluationConfig(spawn_contact="retry")
+    base = dict(CFG, splits=("test_shapes",))
+    for physics, rule, invalid in (("released", "profile", 0), ("released", "fails", 2)):
+        overrides = {**FAST, "physics": physics}
+        cfg = EvaluationConfig(**{**base, "task_overrides": overrides, "spawn_contact": rule})
+        result = evaluate("pushing", [_IntoTheGround()], catalog=tiny_catalog, config=cfg, device="cpu",
+                          progress=False)
+        assert result.spawn_contact == {"Ground": {"test_shapes": 2}}, physics
+        assert result.invalid == {"Ground": {"test_shapes": invalid}}, (physics, rule)
+        assert result.spawn_contact_rule == ("runs" if invalid == 0 else "fails")
+        text = markdown_table(result)
+        assert ("Spawns in contact" in text) == (invalid == 0)
