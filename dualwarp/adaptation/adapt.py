@@ -59,6 +59,7 @@ from dualwarp.models.loop import RunLog, TrainLoop, rng_state, set_rng_state
 from dualwarp.rotation import rotation_to_6d
 from dualwarp.runtime import mix_seed
 from dualwarp.tasks import TaskConfig, get_task
+from dualwarp.trials.judging import SPAWN_CONTACT_RULES, judged_valid, spawn_contact_rule
 
 STATE_NAME = "state.pt"
 ITEM_KEYS = ("pcs", "task", "p1", "p2", "R1", "R2", "success", "p1_index", "p2_index")
@@ -89,6 +90,10 @@ class AdaptationConfig:
     label: str = field(default="success", metadata=choices("success", "positive"))
     """A proposal's label: ``"success"``, the pair did the task (released); ``"positive"``, the
     collection's (the pair succeeded and neither gripper alone did; runs both solo replays)."""
+    spawn_contact: str = field(default="profile", metadata=choices(*SPAWN_CONTACT_RULES))
+    """A proposal whose gripper starts in contact (label ``"success"``): ``"profile"`` runs and judges
+    it under the ``released`` profile (the released adaptation checks no start pose) and labels it a
+    failure under ``realistic``; ``"runs"`` / ``"fails"`` force either (dualwarp.trials.judging)."""
     max_failures_per_success: float | None = 0.5
     """C2's buffer takes every success and a failure only while the failures taken are fewer than
     this times the successes taken (over all rounds, in execution order): 0.5 is the released 2:1
@@ -142,7 +147,7 @@ class AdaptationConfig:
 
 
 ADDED_SETTINGS = {"states_from": "random", "no_positives": "error", "label": "positive",
-                  "max_failures_per_success": None, "max_seconds": None}
+                  "max_failures_per_success": None, "max_seconds": None, "spawn_contact": "fails"}
 """Fields of :class:`AdaptationConfig` that adaptation states written before them lack, with the
 rules those adaptations ran under (C2's learning rate was then ``lr``: ``c2_lr`` reads it). A new
 field goes here too."""
@@ -388,6 +393,7 @@ def adapt(
             stored, states_from = None, "random"
     spec = get_task(task)
     task_cfg = spec.collection_protocol(**cfg.task_overrides)
+    spawn_rule = spawn_contact_rule(cfg.spawn_contact, task_cfg.physics)
     B = cfg.states_per_round
     rounds_run = 0
     scenes = None
@@ -420,7 +426,8 @@ def adapt(
         pair = propose(nets, cloud.points, task_cb, config=pcfg, generator=g).pair.to(dev)
         # 3. execute in parallel (with the solo replays for the "positive" label)
         out = engine.run(pair.on_scan(base, cloud.points_world), task_world)
-        label = out.positive if cfg.label == "positive" else out.success & out.valid
+        label = out.positive if cfg.label == "positive" else out.success & judged_valid(out.invalid_reason,
+                                                                                          spawn_rule)
         seen = (cloud.counts >= 2).cpu()
         part = {
             "pcs": cloud.points, "task": task_cb, "p1": pair.p1, "p2": pair.p2,

@@ -56,6 +56,7 @@ from dualwarp.runtime import mix_seed, synchronize
 from dualwarp.scenes.catalog import SPLITS as CATALOG_SPLITS
 from dualwarp.sensing.scan import CPU_SCAN_POINTS, SCAN_POINTS
 from dualwarp.tasks import TaskConfig, get_task
+from dualwarp.trials.judging import SPAWN_CONTACT_RULES, judged_valid, spawn_contact_rule, spawned_in_contact
 from dualwarp.trials.states import SceneStates, stored_positives
 
 SPLITS = ("test_shapes", "test_categories")
@@ -67,22 +68,6 @@ __all__ = ["CONFIGURATION_SOURCES", "SPAWN_CONTACT_RULES", "SPLITS", "Evaluation
 
 CONFIGURATION_SOURCES = ("positives", "uniform")
 """Values of ``EvaluationConfig.configurations_from``."""
-
-SPAWN_CONTACT_RULES = ("profile", "runs", "fails")
-"""Values of ``EvaluationConfig.spawn_contact``."""
-
-
-def spawn_contact_rule(rule: str, physics: str) -> str:
-    """``"runs"`` or ``"fails"``: what a spawn in contact is under ``rule`` (one of
-    :data:`SPAWN_CONTACT_RULES`) for a protocol of physics profile ``physics``: ``"profile"`` is
-    ``"runs"`` under ``released`` (the released evaluation checks no start pose) and ``"fails"``
-    otherwise (``realistic``: dualwarp's rule of before the profiles)."""
-    if rule not in SPAWN_CONTACT_RULES:
-        raise ValueError(f"spawn_contact must be one of {SPAWN_CONTACT_RULES}, got {rule!r}")
-    if rule != "profile":
-        return rule
-    return "runs" if physics == "released" else "fails"
-
 
 @dataclass
 class EvaluationConfig:
@@ -295,7 +280,6 @@ def evaluate(
     from tqdm import tqdm
 
     from dualwarp.sensing.camera import CameraConfig
-    from dualwarp.sim.kernels import INVALID_SPAWN_CONTACT
     from dualwarp.sim.physics import PhysicsConfig, device_name
     from dualwarp.trials import SceneBatch
     from dualwarp.trials.states import observe_states
@@ -316,8 +300,6 @@ def evaluate(
     camera = CameraConfig(width=cfg.image_size, height=cfg.image_size)
     task_cfg = get_task(task).protocol(**cfg.task_overrides)
     spawn_rule = spawn_contact_rule(cfg.spawn_contact, task_cfg.physics)
-    # The invalid reasons that make a trial fail; a spawn in contact only under the rule "fails".
-    failing = ~0 if spawn_rule == "fails" else ~int(INVALID_SPAWN_CONTACT)
     success = {n: {} for n in names}
     invalid = {n: {} for n in names}
     spawned = {n: {} for n in names}
@@ -363,11 +345,11 @@ def evaluate(
                     fresh = False
                     out = engine.run(act, task_world)
                     reason = out.invalid_reason.cpu()[:take]
-                    valid = (reason & failing) == 0
+                    valid = judged_valid(reason, spawn_rule)
                     ok = (out.success.cpu()[:take] & valid & (cloud.counts.cpu()[:take] >= 2))
                     outcomes[method.name][c0:c0 + take, t] = ok
                     bad[method.name] += int((~valid).sum())
-                    touching[method.name] += int(((reason & int(INVALID_SPAWN_CONTACT)) != 0).sum())
+                    touching[method.name] += int(spawned_in_contact(reason).sum())
         for n in names:
             success[n][split] = outcomes[n].tolist()
             invalid[n][split] = bad[n]
