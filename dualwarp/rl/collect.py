@@ -35,7 +35,7 @@ import torch
 
 from dualwarp.config import bounds, check_bounds, check_choices, choices
 from dualwarp.data.store import ShardData
-from dualwarp.io import write_atomic
+from dualwarp.io import atomic_file, write_atomic
 from dualwarp.models.pointnet2 import PointNet2Config
 from dualwarp.rl.actions import ACTION_SPACES, ActionMapping
 from dualwarp.rl.cem import CEMConfig, CEMPolicy, train_cem
@@ -50,8 +50,10 @@ from dualwarp.rl.policy import (
     train_policy,
 )
 from dualwarp.rl.prior import (
+    PRIOR_PHASES,
     GeometricPrior,
     PriorTrainConfig,
+    SingleGripperData,
     SingleGripperPrior,
     load_prior,
     run_single_gripper_trials,
@@ -243,7 +245,7 @@ def prepare_sampler(
                 f"the learned prior is a grasp primitive for picking-up; use --prior geometric "
                 f"for task {base.task!r}"
             )
-        data = run_single_gripper_trials(base, rounds=cfg.prior_rounds, seed=cfg.seed)
+        data = _prior_trials(base, cfg, rl_dir, log)
         # The paper's backbone needs clouds of at least its first level's 1,024 centres; smaller
         # clouds (CPU runs, tests) get the narrow backbone.
         small = base.cfg.points < PointNet2Config().npoints[0]
@@ -256,8 +258,11 @@ def prepare_sampler(
                 affordance_epochs=cfg.prior_affordance_epochs,
                 seed=cfg.seed,
             ),
+            checkpoint_dir=rl_dir,
         )
         save_prior(prior_path, prior, info={"trials": data.count, **stats})
+        for leftover in (PRIOR_TRIALS, *(f"prior_{p}.partial.pt" for p in PRIOR_PHASES)):
+            (rl_dir / leftover).unlink(missing_ok=True)
         times["prior_seconds"] = time.perf_counter() - t
         # Recorded now, so that a call killed during PPO keeps the prior's training time.
         _update_sampler_record(rl_dir, cfg, base.task, times)
@@ -277,6 +282,33 @@ def prepare_sampler(
         log(f"policy: {cfg.ppo_iterations} {cfg.optimizer.upper()} iterations -> {policy_path}")
     _update_sampler_record(rl_dir, cfg, base.task, times)
     return RLRoundSource(base, prior, runner, config=cfg, policy_id=_sha256(policy_path), env=env)
+
+
+PRIOR_TRIALS = "prior_trials.pt"
+"""The prior's single-gripper trials, kept in the sampler's directory until the prior is saved (a
+call killed while the prior trains resumes its training on the same trials)."""
+
+
+def _prior_trials(base, cfg: RLSamplerConfig, rl_dir: Path, log) -> SingleGripperData:
+    """The prior's single-gripper trials: ``rl_dir/prior_trials.pt`` when an earlier call left them,
+    else ``cfg.prior_rounds`` rounds run now and written there atomically."""
+    path = rl_dir / PRIOR_TRIALS
+    if path.is_file():
+        try:
+            saved = torch.load(path, weights_only=True)
+            data = SingleGripperData(**saved["data"])
+        except Exception as e:  # noqa: BLE001 - any unreadable file is reported the same way
+            raise ValueError(f"{path}: not a readable set of prior trials ({e}); delete it to run them "
+                             f"again") from e
+        if saved.get("rounds") != cfg.prior_rounds or saved.get("seed") != cfg.seed:
+            raise ValueError(f"{path}: trials of {saved.get('rounds')} rounds, seed {saved.get('seed')}; "
+                             f"this sampler asks for {cfg.prior_rounds}, seed {cfg.seed}; delete it")
+        log(f"prior: {data.count} single-gripper trials loaded from {path}")
+        return data
+    data = run_single_gripper_trials(base, rounds=cfg.prior_rounds, seed=cfg.seed)
+    with atomic_file(path) as f:
+        torch.save({"rounds": cfg.prior_rounds, "seed": cfg.seed, "data": asdict(data)}, f)
+    return data
 
 
 PARTIAL_POLICY = "policy.partial.pt"

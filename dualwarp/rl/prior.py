@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import torch
@@ -29,9 +29,10 @@ from torch.nn import functional as F
 
 from dualwarp.actions import ActionPair
 from dualwarp.models.checkpoint import CheckpointError, checkpoint_payload, load_checkpoint, save_checkpoint
-from dualwarp.models.loop import TrainLoop
+from dualwarp.models.loop import CheckpointSpec, TrainLoop
 from dualwarp.models.pointnet2 import PointNet2Config, PointNet2SSG
 from dualwarp.rotation import rotation_to_6d
+from dualwarp.runtime import mix_seed
 from dualwarp.tasks import get_task
 from dualwarp.trials.sampling import sample_contact_pairs, sample_orientations
 
@@ -319,19 +320,35 @@ class PriorTrainConfig:
     """Random orientations per point for the critic target (its best quarter is averaged)."""
     seed: int = 0
     """Seed of batching and of the target orientations."""
+    checkpoint_every: int = 200
+    """With a ``checkpoint_dir``: write the unfinished phase's checkpoint every this many steps
+    (what a killed training loses at most)."""
     extra: dict = field(default_factory=dict)
     """Free-form notes stored with the checkpoint."""
 
 
+PRIOR_PHASES = ("critic", "affordance")
+"""The prior's training phases, in order; with a ``checkpoint_dir`` each writes
+``prior_<phase>.partial.pt`` there."""
+
+
 def train_prior(
-    prior: SingleGripperPrior, data: SingleGripperData, *, config: PriorTrainConfig | None = None
+    prior: SingleGripperPrior, data: SingleGripperData, *, config: PriorTrainConfig | None = None,
+    checkpoint_dir: str | os.PathLike | None = None,
 ) -> dict:
     """Train the critic (BCE, positives re-weighted to balance the classes), then the affordance.
+
+    Every step's batch and target orientations are drawn from generators seeded by its epoch and
+    step, so that a training resumed from a phase checkpoint continues exactly as an uninterrupted
+    one.
 
     Args:
         prior: the networks (trained in place, on their own device).
         data: single-gripper trials.
         config: training settings.
+        checkpoint_dir: where each phase's checkpoint goes (``prior_<phase>.partial.pt``, every
+            ``config.checkpoint_every`` steps and at its end) and is resumed from; the caller
+            deletes them once the prior is saved. None: nothing is written.
 
     Returns:
         Final figures: ``critic_loss``, ``affordance_loss``, ``positive_rate``.
@@ -340,19 +357,21 @@ def train_prior(
     if data.count < 1:
         raise ValueError("no single-gripper trials to train the prior on")
     dev = next(prior.parameters()).device
-    g = torch.Generator().manual_seed(cfg.seed)
-    gd = torch.Generator(device=dev).manual_seed(cfg.seed)
+    gd = torch.Generator(device=dev)
     positives = int(data.label.sum())
     pos_weight = torch.tensor(max(1.0, (data.count - positives) / max(positives, 1)), device=dev)
-    # an epoch: the trials shuffled by g, in batches; BatchNorm needs two samples, so a last batch
-    # of one is left out
+    # an epoch: the trials shuffled by a generator of (seed, epoch), in batches; BatchNorm needs two
+    # samples, so a last batch of one is left out
     usable = sum(len(b) >= 2 for b in torch.arange(data.count).split(cfg.batch_size))
 
-    def batches(epochs: int):
-        for _ in range(epochs):
-            for batch in torch.randperm(data.count, generator=g).split(cfg.batch_size):
-                if batch.numel() >= 2:
-                    yield batch
+    def batches(start: int):
+        """The batches of steps ``start``, ``start + 1``, ... (a resumable TrainLoop source)."""
+        epoch, first = divmod(start, usable)
+        while True:
+            g = torch.Generator().manual_seed(mix_seed(cfg.seed, epoch))
+            order = torch.randperm(data.count, generator=g)
+            yield from [b for b in order.split(cfg.batch_size) if b.numel() >= 2][first:]
+            epoch, first = epoch + 1, 0
 
     def critic_loss(batch: torch.Tensor, _step: int) -> dict[str, torch.Tensor]:
         pts, index, rot = data.points[batch].to(dev), data.index[batch].to(dev), data.rot6d[batch].to(dev)
@@ -363,7 +382,8 @@ def train_prior(
     K, n = cfg.affordance_points, cfg.affordance_orientations
     best = max(1, n // 4)
 
-    def affordance_loss(batch: torch.Tensor, _step: int) -> dict[str, torch.Tensor]:
+    def affordance_loss(batch: torch.Tensor, step: int) -> dict[str, torch.Tensor]:
+        gd.manual_seed(mix_seed(cfg.seed, step, 0xAFF))
         pts, nrm = data.points[batch].to(dev), data.normals[batch].to(dev)
         Bb, N = pts.shape[:2]
         idx = torch.randint(N, (Bb, K), generator=gd, device=dev)
@@ -381,20 +401,41 @@ def train_prior(
 
     prior.train()
     last = {}
-    for name, loss, epochs in (("critic", critic_loss, cfg.critic_epochs),
-                               ("affordance", affordance_loss, cfg.affordance_epochs)):
+    settings = {k: v for k, v in asdict(cfg).items() if k not in ("extra", "checkpoint_every")}
+    for name, loss, epochs in zip(PRIOR_PHASES, (critic_loss, affordance_loss),
+                                  (cfg.critic_epochs, cfg.affordance_epochs)):
         backbone, head = getattr(prior, f"{name}_backbone"), getattr(prior, f"{name}_head")
         opt = torch.optim.Adam(backbone.parameters(), lr=cfg.lr)
         opt.add_param_group({"params": head.parameters()})
+        spec = None
+        if checkpoint_dir is not None:
+            spec = CheckpointSpec(Path(checkpoint_dir) / f"prior_{name}.partial.pt", kind="prior",
+                                  stage=f"prior_{name}", config=settings, every=cfg.checkpoint_every,
+                                  network_config={"backbone": prior.backbone_config.to_dict(),
+                                                  "hidden_dim": prior.hidden_dim},
+                                  extra=lambda: {"trials": data.count})
         loop = TrainLoop({f"{name}_backbone": backbone, f"{name}_head": head}, opt, device=dev,
-                         distributed=False)
-        last[name] = loop.run(loss, batches(epochs), epochs * usable, desc=f"prior {name}").last
+                         distributed=False, checkpoint=spec)
+        if spec is not None and spec.path.is_file():
+            _resume_phase(loop, spec, settings, data.count)
+        run = loop.run(loss, batches, epochs * usable, desc=f"prior {name}")
+        last[name] = run.last or dict((loop.resumed or {}).get("last_losses") or {})
     prior.eval()
     return {
         "critic_loss": last["critic"].get("total", float("nan")),
         "affordance_loss": last["affordance"].get("total", float("nan")),
         "positive_rate": positives / data.count,
     }
+
+
+def _resume_phase(loop: TrainLoop, spec: CheckpointSpec, settings: dict, trials: int) -> None:
+    """Continue ``loop`` from its phase checkpoint, which must be of these settings and trials."""
+    ckpt = load_checkpoint(spec.path, kind="prior")
+    if ckpt.get("config") != settings or ckpt.get("trials") != trials:
+        raise ValueError(f"{spec.path}: a prior training of other settings or trials "
+                         f"({ckpt.get('config')}, {ckpt.get('trials')} trials; now {settings}, {trials}); "
+                         f"delete it to start the prior over")
+    loop.resume(ckpt)
 
 
 # ----------------------------------------------------------------------------- checkpoints

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from dualwarp.models.pointnet2 import PointNet2Config
 from dualwarp.rl.prior import (
     GeometricPrior,
     PriorTrainConfig,
+    SingleGripperData,
     SingleGripperPrior,
     load_prior,
     park_pose,
@@ -123,3 +125,49 @@ def test_geometric_prior_prefers_high_points():
     assert s.shape == (2, 50)
     top = s.argmax(1)
     torch.testing.assert_close(pts[torch.arange(2), top, 2], pts[..., 2].max(1).values)
+
+
+def _synthetic_trials(count=10, points=64) -> SingleGripperData:
+    g = torch.Generator().manual_seed(3)
+    pts = torch.rand(count, points, 3, generator=g) - 0.5
+    return SingleGripperData(points=pts, normals=torch.nn.functional.normalize(pts, dim=-1),
+                             index=torch.randint(points, (count,), generator=g),
+                             rot6d=torch.rand(count, 6, generator=g), label=torch.arange(count) % 3 == 0)
+
+
+def _state(prior):
+    return {k: v.clone() for k, v in prior.state_dict().items()}
+
+
+def test_a_prior_training_killed_mid_phase_resumes_exactly(tmp_path, monkeypatch):
+    import dualwarp.models.loop as loop
+
+    data = _synthetic_trials()
+    cfg = PriorTrainConfig(critic_epochs=2, affordance_epochs=2, batch_size=4, affordance_points=4,
+                           affordance_orientations=4, checkpoint_every=2)
+    torch.manual_seed(0)
+    straight = SingleGripperPrior(PointNet2Config.small(npoints=(32, 16, 8, 4)), hidden_dim=16)
+    resumed = SingleGripperPrior(PointNet2Config.small(npoints=(32, 16, 8, 4)), hidden_dim=16)
+    resumed.load_state_dict(straight.state_dict())
+    train_prior(straight, data, config=cfg)
+    # a kill in the affordance phase, after its checkpoint at step 2 (an epoch is 3 steps)
+    real_step, calls = loop.optimizer_step, {"n": 0}
+
+    def dies_at_the_ninth(*a, **k):
+        calls["n"] += 1
+        if calls["n"] == 6 + 3:
+            raise KeyboardInterrupt
+        return real_step(*a, **k)
+
+    monkeypatch.setattr(loop, "optimizer_step", dies_at_the_ninth)
+    with pytest.raises(KeyboardInterrupt):
+        train_prior(resumed, data, config=cfg, checkpoint_dir=tmp_path)
+    monkeypatch.setattr(loop, "optimizer_step", real_step)
+    assert {p.name for p in tmp_path.iterdir()} == {"prior_critic.partial.pt", "prior_affordance.partial.pt"}
+    again = SingleGripperPrior(PointNet2Config.small(npoints=(32, 16, 8, 4)), hidden_dim=16)
+    stats = train_prior(again, data, config=cfg, checkpoint_dir=tmp_path)
+    assert math.isfinite(stats["critic_loss"]) and math.isfinite(stats["affordance_loss"])
+    for k, v in _state(straight).items():
+        assert torch.equal(v, again.state_dict()[k]), k
+    with pytest.raises(ValueError, match="other settings or trials"):
+        train_prior(again, data, config=replace(cfg, lr=0.1), checkpoint_dir=tmp_path)
