@@ -16,7 +16,8 @@ backend, which may break FPS ties differently), not on the weights: :func:`compu
 computes it once as a :class:`PointNet2Geometry`, and every backbone of those sizes can take it
 (``PointNet2SSG.forward(xyz, geometry)``) instead of recomputing it, with the same features.
 :class:`GeometryCache` keeps one geometry per distinct size set for networks that see the same
-clouds.
+clouds; :class:`ScanGeometryCache` keeps each stored scan's across batches (training: a dataset's
+scans come back every epoch), so a batch's is gathered, not computed.
 
 Defaults follow DualAfford's released backbone: SA npoint 1024/256/64/16, radius 0.1/0.2/0.4/0.8 m,
 32 samples a ball, MLPs (32,32,64)/(64,64,128)/(128,128,256)/(256,256,512), FP MLPs
@@ -25,6 +26,7 @@ Defaults follow DualAfford's released backbone: SA npoint 1024/256/64/16, radius
 
 from __future__ import annotations
 
+import copy
 from dataclasses import asdict, dataclass, field
 
 import torch
@@ -250,6 +252,210 @@ class GeometryCache:
         return len(self._by_key)
 
 
+def _index_dtype(size: int) -> torch.dtype:
+    """The smallest integer dtype holding indices into ``size`` rows: int16 up to 32,768, else int32."""
+    return torch.int16 if size <= 2**15 else torch.int32
+
+
+def scan_geometry_bytes(config: PointNet2Config, num_points: int) -> int:
+    """Bytes :class:`ScanGeometryCache` keeps a scan of ``num_points`` points under ``config``'s sizes.
+
+    Per level ``l`` (``S_0 = N``, ``S_{l+1} = npoints[l]``): the FPS picks (``S_{l+1}``) and ball-query
+    groups (``S_{l+1} x nsample``) as indices into ``S_l`` points, the three-NN indices (``S_l x 3``,
+    into ``S_{l+1}`` points) and their float32 weights (``S_l x 3``); indices as int16 where the
+    level has at most 32,768 points, else int32. The centres' coordinates are not kept (they are
+    gathered from the batch's clouds). Paper sizes: 261,408 B (255 KiB) at 8,192 points, 132,384 B at
+    1,024 (the cloud itself is 96 KiB at 8,192 points, its normals as much)."""
+    sizes = [int(num_points), *config.npoints]
+    total = 0
+    for fine, coarse in zip(sizes, sizes[1:]):
+        isize_fine = torch.empty(0, dtype=_index_dtype(fine)).element_size()
+        isize_coarse = torch.empty(0, dtype=_index_dtype(coarse)).element_size()
+        total += coarse * (1 + config.nsample) * isize_fine + fine * 3 * (isize_coarse + 4)
+    return total
+
+
+class ScanGeometryCache:
+    """The index structure of every scan a dataset's batches bring, computed once a scan.
+
+    A dataset item's cloud is one stored scan (``"scene"``: the scan's index), and many items share
+    one (a scene's trials, the positives' perturbed-task copies, the gripper-exchanged copies, and
+    every epoch again). FPS, ball query and three-NN depend on the cloud only, cloud by cloud, so
+    this cache computes them once per distinct scan, the first time a batch brings it (the batch's
+    new scans together, one :func:`compute_geometry` call, under no_grad, on the clouds' device)
+    and keeps them on that device in compact dtypes; :meth:`batch_geometry` gathers a batch's
+    :class:`PointNet2Geometry` from them by scene index, equal tensor for tensor to
+    ``compute_geometry(pcs, config)`` (each cloud's indices are computed alone: FPS starts from
+    point 0 and its Morton order uses the cloud's own box, ball query and three-NN go point by
+    point), so the features, losses and gradients are the same as without the cache.
+
+    Memory: :func:`scan_geometry_bytes` a scan (255 KiB at 8,192 points with the paper's sizes,
+    about 2.7 times the cloud's 96 KiB), at most ``max_bytes`` in all; scans that come after the
+    bound is reached are computed in every batch that brings them (not stored, nothing evicted).
+    The scene lookup runs on the host (``scenes`` on the CPU: no device sync).
+
+    Contract: every item of one scene index carries the same cloud (true of
+    :class:`dualwarp.data.dataset.InteractionDataset`); a cache belongs to one dataset (scene
+    indices of two datasets are unrelated).
+
+    Args:
+        config: the backbone sizes and index-op backend (:func:`geometry_key`) the geometry is for.
+        max_bytes: memory bound [B] of the stored index structures (None: no bound).
+    """
+
+    def __init__(self, config: PointNet2Config, *, max_bytes: int | None = None):
+        self.config = copy.deepcopy(config)
+        self.key = geometry_key(config)
+        """The :func:`geometry_key` the cached indices were computed for."""
+        self.max_bytes = None if max_bytes is None else int(max_bytes)
+        self.num_points: int | None = None
+        """Points a cloud N (set by the first batch)."""
+        self.device: torch.device | None = None
+        """Where the cache lives (the first batch's clouds' device)."""
+        self._slot: dict[int, int] = {}
+        self._store: dict[str, list[torch.Tensor]] = {}
+        self._capacity = 0
+        self.hits = 0
+        """Batch rows gathered from the cache."""
+        self.computed = 0
+        """Distinct scans computed and stored."""
+        self.uncached = 0
+        """Batch rows computed because the bound was reached (not stored)."""
+
+    def __len__(self) -> int:
+        """Scans stored."""
+        return len(self._slot)
+
+    @property
+    def scan_bytes(self) -> int | None:
+        """Bytes a stored scan takes (None before the first batch)."""
+        return None if self.num_points is None else scan_geometry_bytes(self.config, self.num_points)
+
+    @property
+    def max_scans(self) -> int | None:
+        """Scans the bound allows (None: no bound, or before the first batch)."""
+        if self.max_bytes is None or self.scan_bytes is None:
+            return None
+        return self.max_bytes // self.scan_bytes
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the stored index structures (allocated capacity included)."""
+        return sum(t.numel() * t.element_size() for ts in self._store.values() for t in ts)
+
+    def _start(self, pcs: torch.Tensor) -> None:
+        if self.num_points is None:
+            self.num_points, self.device = int(pcs.shape[1]), pcs.device
+            sizes = [self.num_points, *self.config.npoints]
+            self._dtypes = {
+                "centre_idx": [_index_dtype(s) for s in sizes[:-1]],
+                "group_idx": [_index_dtype(s) for s in sizes[:-1]],
+                "interp_idx": [_index_dtype(s) for s in sizes[1:]],
+                "interp_weight": [torch.float32] * len(self.config.npoints),
+            }
+        elif int(pcs.shape[1]) != self.num_points or pcs.device != self.device:
+            raise ValueError(f"ScanGeometryCache of {self.num_points}-point clouds on {self.device}, "
+                             f"given {int(pcs.shape[1])}-point clouds on {pcs.device}")
+
+    def _room(self, want: int) -> int:
+        """Make room for up to ``want`` more scans within the bound; returns how many fit."""
+        have = len(self._slot)
+        limit = self.max_scans
+        fit = want if limit is None else max(0, min(want, limit - have))
+        if have + fit > self._capacity:
+            cap = max(have + fit, 2 * self._capacity, 64)
+            cap = cap if limit is None else min(cap, limit)
+            for name, dtypes in self._dtypes.items():
+                old = self._store.get(name)
+                shapes = self._row_shapes(name)
+                new = [torch.empty(cap, *shape, dtype=dt, device=self.device)
+                       for shape, dt in zip(shapes, dtypes)]
+                if old is not None:
+                    for n, o in zip(new, old):
+                        n[:have] = o[:have]
+                self._store[name] = new
+            self._capacity = cap
+        return fit
+
+    def _row_shapes(self, name: str) -> list[tuple[int, ...]]:
+        sizes = [self.num_points, *self.config.npoints]
+        k = self.config.nsample
+        if name == "centre_idx":
+            return [(s,) for s in sizes[1:]]
+        if name == "group_idx":
+            return [(s, k) for s in sizes[1:]]
+        return [(s, 3) for s in sizes[:-1]]
+
+    def batch_geometry(self, pcs: torch.Tensor, scenes: torch.Tensor) -> PointNet2Geometry:
+        """The :class:`PointNet2Geometry` of clouds ``pcs`` [B, N, 3] [m] whose scans are ``scenes``
+        [B] (int, on the CPU; a device tensor works but syncs), equal to ``compute_geometry(pcs,
+        config)``; the batch's scans not seen before are computed (and stored while the bound allows).
+        """
+        pcs = _check_clouds(pcs, self.config)
+        if scenes.dim() != 1 or scenes.shape[0] != pcs.shape[0] or scenes.is_floating_point():
+            raise ValueError(f"ScanGeometryCache: scenes must be [B={pcs.shape[0]}] integers, "
+                             f"got {list(scenes.shape)} {scenes.dtype}")
+        self._start(pcs)
+        ids = [int(s) for s in scenes.tolist()]
+        new: dict[int, int] = {}  # scene -> row of the fresh sub-batch
+        first_row: list[int] = []
+        for row, s in enumerate(ids):
+            if s not in self._slot and s not in new:
+                new[s] = len(first_row)
+                first_row.append(row)
+        fresh = None
+        if first_row:
+            rows = torch.tensor(first_row, dtype=torch.int64, device=pcs.device)
+            with torch.autocast(pcs.device.type, enabled=False):
+                fresh = compute_geometry(pcs.index_select(0, rows), self.config)
+            fit = self._room(len(first_row))
+            if fit:
+                at = len(self._slot)
+                for name, stored in self._store.items():
+                    for dst, src in zip(stored, getattr(fresh, name)):
+                        dst[at:at + fit] = src[:fit].to(dst.dtype)
+                for s, j in list(new.items())[:fit]:
+                    self._slot[s] = at + j
+                self.computed += fit
+        slot = [self._slot.get(s, -1) for s in ids]
+        cached_rows = [r for r, v in enumerate(slot) if v >= 0]
+        self.hits += sum(1 for s in ids if s not in new)
+        self.uncached += len(ids) - len(cached_rows)
+        out = {}
+        for name in ("centre_idx", "group_idx", "interp_idx", "interp_weight"):
+            out[name] = self._gather(name, slot, cached_rows, fresh, [new.get(s, -1) for s in ids])
+        level_xyz = [pcs]
+        for idx in out["centre_idx"]:
+            level_xyz.append(gather_points(level_xyz[-1], idx))
+        return PointNet2Geometry(
+            key=self.key, batch_size=int(pcs.shape[0]), num_points=int(pcs.shape[1]),
+            level_xyz=tuple(level_xyz), **{k: tuple(v) for k, v in out.items()},
+        )
+
+    def _gather(self, name: str, slot: list[int], cached_rows: list[int], fresh: PointNet2Geometry | None,
+                fresh_pos: list[int]) -> list[torch.Tensor]:
+        """Level tensors of ``name`` for the batch: rows from the store, or from ``fresh``."""
+        dev = self.device
+        wide = (lambda t: t) if name == "interp_weight" else (lambda t: t.long())
+        if len(cached_rows) == len(slot):  # every row stored: one gather a level
+            at = torch.tensor(slot, dtype=torch.int64, device=dev)
+            return [wide(t.index_select(0, at)) for t in self._store[name]]
+        fresh_rows = [r for r, v in enumerate(slot) if v < 0]
+        pos = torch.tensor([fresh_pos[r] for r in fresh_rows], dtype=torch.int64, device=dev)
+        if not cached_rows:
+            return [t.index_select(0, pos) for t in getattr(fresh, name)]
+        at = torch.tensor([slot[r] for r in cached_rows], dtype=torch.int64, device=dev)
+        cr = torch.tensor(cached_rows, dtype=torch.int64, device=dev)
+        fr = torch.tensor(fresh_rows, dtype=torch.int64, device=dev)
+        out = []
+        for stored, computed in zip(self._store[name], getattr(fresh, name)):
+            full = computed.new_empty(len(slot), *computed.shape[1:])
+            full[cr] = wide(stored.index_select(0, at))
+            full[fr] = computed.index_select(0, pos)
+            out.append(full)
+        return out
+
+
 class SetAbstraction(nn.Module):
     """One SA level: FPS centres, ball-query groups, shared MLP, max pool."""
 
@@ -394,5 +600,6 @@ class PointNet2SSG(nn.Module):
 
 __all__ = [
     "BACKENDS", "FeaturePropagation", "GeometryCache", "GeometryKey", "PointNet2Config", "PointNet2Geometry",
-    "PointNet2SSG", "SetAbstraction", "compute_geometry", "gather_points", "geometry_key",
+    "PointNet2SSG", "ScanGeometryCache", "SetAbstraction", "compute_geometry", "gather_points",
+    "geometry_key", "scan_geometry_bytes",
 ]

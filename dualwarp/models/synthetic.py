@@ -126,4 +126,5 @@ class SyntheticPairDataset(Dataset):
             "success": self.success[i],
             "p1_index": self.p1_index[i],
             "p2_index": self.p2_index[i],
+            "scene": self.cloud_index[i],  # the cloud's index: the records of one cloud share its scan
         }

@@ -28,6 +28,15 @@ tensors (default collation stacks them into a batch):
   released code instead writes the contact points into slots 0 and 1 of the cloud; any index
   convention works, as long as the index names the contact point).
 
+Optional: ``"scene"`` [] int64, the index of the stored scan ``pcs`` is (items of one index carry
+the same cloud, as :class:`dualwarp.data.dataset.InteractionDataset`'s do). With it, and
+:attr:`StageConfig.geometry_cache` on, each scan's PointNet++ index structure (FPS, ball query,
+three-NN) is computed once, the first time a batch brings the scan, and kept on the training device
+(:class:`dualwarp.models.pointnet2.ScanGeometryCache`, one for the training set and one for the
+validation set); a batch's is gathered from it (the batch then carries it as ``"geometry"``)
+instead of computed every step. The tensors are the same, so are the losses and weights; without
+``"scene"`` every step computes it.
+
 **Several processes (DDP).** Launched by ``torchrun`` (or any launcher that initialises the
 default ``torch.distributed`` process group before :func:`train_stage`), a stage trains with
 :class:`~torch.nn.parallel.DistributedDataParallel`: each of the W ranks takes a disjoint shard of
@@ -79,6 +88,7 @@ from dualwarp.models.loop import (
 )
 from dualwarp.models.losses import a1_targets, a2_targets, c1_targets, critic_bce_loss, l1_loss, proposal_loss
 from dualwarp.models.networks import NetworkConfig, PerceptionNetworks
+from dualwarp.models.pointnet2 import ScanGeometryCache
 
 STAGES = ("c2p2", "a2", "c1p1", "a1")
 STAGE_NETWORKS = {"c2p2": ("c2", "p2"), "a2": ("a2",), "c1p1": ("c1", "p1"), "a1": ("a1",)}
@@ -129,6 +139,17 @@ class StageConfig:
     keep_best: bool = True
     """Keep the weights of the lowest validation ``total`` (``best_networks`` in the checkpoint):
     later stages' teachers and inference use them. Without a validation set the last weights."""
+    geometry_cache: bool = True
+    """Compute each scan's PointNet++ index structure once and gather a batch's from it, instead of
+    computing FPS, ball query and three-NN every step (:class:`dualwarp.models.pointnet2.
+    ScanGeometryCache`, keyed by the items' ``"scene"``; datasets without it compute every step).
+    The gathered tensors equal the computed ones, so losses and weights do not change: on by
+    default, it only trades device memory (``geometry_cache_mb``) for step time."""
+    geometry_cache_mb: float = 8192.0
+    """Bound of that cache [MiB], the training set's and the validation set's each: about 255 KiB a
+    scan at 8,192 points with the paper's sizes (:func:`dualwarp.models.pointnet2.
+    scan_geometry_bytes`), so 8 GiB hold about 32,000 scans; scans beyond it are computed in every
+    step that brings them."""
 
     def __post_init__(self):
         if self.patience is not None and int(self.patience) < 1:
@@ -142,11 +163,15 @@ class StageConfig:
                 raise ValueError(f"{type(self).__name__}.{name} must be >= 1 or None, got {v}")
         if not self.lr > 0:
             raise ValueError(f"{type(self).__name__}.lr must be positive, got {self.lr}")
+        if not self.geometry_cache_mb >= 0:
+            raise ValueError(f"{type(self).__name__}.geometry_cache_mb must be >= 0, "
+                             f"got {self.geometry_cache_mb}")
 
 
 # Fields a resumed stage may change (the rest must equal the checkpoint's).
 RESUMABLE_FIELDS = ("epochs", "max_steps", "log_every", "val_every", "val_batches", "checkpoint_every",
-                    "num_workers", "tensorboard", "amp", "patience", "keep_best")
+                    "num_workers", "tensorboard", "amp", "patience", "keep_best", "geometry_cache",
+                    "geometry_cache_mb")
 
 # Values of fields added after the first checkpoints were written, for checkpoints that lack them
 # (what those runs did): old runs trained in float32.
@@ -255,14 +280,34 @@ def batch_to_device(batch: dict, device: torch.device) -> dict:
 
 
 def device_batches(dataset: Dataset, batch_sampler, *, device: torch.device, num_workers: int = 0,
-                   seed: int = 0):
+                   seed: int = 0, geometry: ScanGeometryCache | None = None):
     """The batches of ``batch_sampler``'s index lists: collated by a DataLoader (``num_workers``
     processes, pinned memory on CUDA; its worker seed from a generator seeded with ``seed``, not
-    the global one) and moved to ``device`` (:func:`batch_to_device`)."""
+    the global one) and moved to ``device`` (:func:`batch_to_device`). With ``geometry``, a batch
+    whose items carry ``"scene"`` also carries its clouds' index structure as ``"geometry"``
+    (:func:`with_scan_geometry`)."""
     loader = DataLoader(dataset, batch_sampler=batch_sampler, num_workers=num_workers,
                         pin_memory=device.type == "cuda", generator=torch.Generator().manual_seed(seed))
     for batch in loader:
-        yield batch_to_device(batch, device)
+        yield with_scan_geometry(batch, device, geometry)
+
+
+def with_scan_geometry(batch: dict, device: torch.device, geometry: ScanGeometryCache | None) -> dict:
+    """A host batch on ``device`` (:func:`batch_to_device`); with ``geometry`` and a ``"scene"`` key,
+    plus ``"geometry"``: the clouds' :class:`~dualwarp.models.pointnet2.PointNet2Geometry` from the
+    cache (looked up with the host copy of ``"scene"``, so no device sync)."""
+    scenes = batch.get("scene") if geometry is not None else None
+    out = batch_to_device(batch, device)
+    if isinstance(scenes, torch.Tensor):
+        out["geometry"] = geometry.batch_geometry(out["pcs"], scenes)
+    return out
+
+
+def scan_geometry_cache(config: StageConfig, network_config: NetworkConfig) -> ScanGeometryCache | None:
+    """The per-scan geometry cache ``config`` asks for (:attr:`StageConfig.geometry_cache`), or None."""
+    if not getattr(config, "geometry_cache", False):
+        return None
+    return ScanGeometryCache(network_config.backbone, max_bytes=int(config.geometry_cache_mb * 2**20))
 
 
 class EpochBatchSampler(Sampler):
@@ -368,11 +413,14 @@ class StageLogic:
         """Loss terms of the batch; ``"total"`` is what the optimizer minimises.
 
         Every network the stage evaluates (trainees and teachers) shares one index structure of
-        the batch's clouds (:meth:`PerceptionNetworks.geometry`): FPS, ball query and three-NN run
-        once a batch, not once a backbone."""
+        the batch's clouds: the batch's ``"geometry"`` when it carries one (gathered from a
+        :class:`~dualwarp.models.pointnet2.ScanGeometryCache`), else :meth:`PerceptionNetworks.geometry`
+        (FPS, ball query and three-NN run once a batch, not once a backbone)."""
         n, c = self.nets, self.config
         pcs, task, pos = b["pcs"], b["task"], b["success"] > 0.5
-        geo = n.geometry(pcs)
+        geo = b.get("geometry")
+        if geo is None:
+            geo = n.geometry(pcs)
         if self.stage == "c2p2":
             logits = self._trainee("c2")(pcs, task, b["p2_index"], b["p2"], b["R2"], b["p1"], b["R1"],
                                          p1_index=b["p1_index"], geometry=geo)
@@ -431,11 +479,12 @@ def train_step(logic: StageLogic, opt: torch.optim.Optimizer, sched, batch: dict
 @torch.no_grad()
 def evaluate(logic: StageLogic, dataset: Dataset, *, device: torch.device, max_batches: int,
              batch_size: int, num_workers: int = 0, sampler: Sampler | None = None,
-             seed: int = 0) -> dict[str, float]:
+             seed: int = 0, geometry: ScanGeometryCache | None = None) -> dict[str, float]:
     """Mean loss terms of the stage over ``max_batches`` batches of ``dataset`` (eval mode).
 
     The batches are the first of a fixed order (a permutation seeded by ``seed``, or ``sampler``'s
-    epoch-0 order), so every validation of a run sees the same items.
+    epoch-0 order), so every validation of a run sees the same items. ``geometry``: the dataset's
+    per-scan index cache (kept across validations; :func:`with_scan_geometry`), or None.
     """
     size = len(sampler) if sampler is not None else len(dataset)
     order = EpochBatchSampler(size, 1, seed=seed, epoch=0, base=sampler).order()[: max_batches * batch_size]
@@ -449,7 +498,7 @@ def evaluate(logic: StageLogic, dataset: Dataset, *, device: torch.device, max_b
         logic.set_mode(False)
         try:
             for batch in loader:
-                batch = batch_to_device(batch, device)
+                batch = with_scan_geometry(batch, device, geometry)
                 b = check_batch(batch, logic.nets.config.task_dim)
                 with logic.autocast(device):
                     terms = logic.losses(batch)
@@ -636,6 +685,8 @@ def train_stage(
         torch.manual_seed(cfg.seed + 7_919 * rank)
     logic = StageLogic(stage, nets, cfg)
     opt, sched = make_optimizer(logic)
+    # each scan's index structure, once per scan (training set and validation set apart)
+    train_geometry, val_geometry = scan_geometry_cache(cfg, net_cfg), scan_geometry_cache(cfg, net_cfg)
 
     size = len(sampler) if sampler is not None else len(train_dataset)
     spe = size // cfg.batch_size // world
@@ -689,7 +740,7 @@ def train_stage(
             order = EpochBatchSampler(size, cfg.batch_size, seed=cfg.seed, epoch=epoch, start=first,
                                       base=sampler, rank=rank, world=world)
             for batch in device_batches(train_dataset, order, device=device, num_workers=cfg.num_workers,
-                                        seed=cfg.seed * 1_000_003 + epoch):
+                                        seed=cfg.seed * 1_000_003 + epoch, geometry=train_geometry):
                 if not checked:
                     check_batch(batch, net_cfg.task_dim)
                     checked = True
@@ -708,7 +759,8 @@ def train_stage(
         if main:
             val = evaluate(StageLogic(stage, nets, cfg), val_dataset, device=device,
                            max_batches=cfg.val_batches, batch_size=cfg.batch_size,
-                           num_workers=cfg.num_workers, sampler=val_sampler, seed=cfg.seed)
+                           num_workers=cfg.num_workers, sampler=val_sampler, seed=cfg.seed,
+                           geometry=val_geometry)
             lp.log.scalars("val", lp.step, val)
             if stopper.update(val.get("total", float("nan")), lp.step) and cfg.keep_best:
                 best_networks = {n: {k: v.detach().clone() for k, v in nets.network(n).state_dict().items()}
@@ -809,5 +861,6 @@ __all__ = [
     "EpochBatchSampler", "M1AffordanceConfig", "M1CriticProposalConfig", "M2AffordanceConfig",
     "M2CriticProposalConfig", "RunLog", "StageConfig", "StageLogic", "StageResult", "check_batch",
     "default_stage_config", "device_batches", "estimate_total_steps", "evaluate", "load_stage_networks",
-    "make_optimizer", "read_log", "train_perception", "train_stage", "train_step",
+    "make_optimizer", "read_log", "scan_geometry_cache", "train_perception", "train_stage", "train_step",
+    "with_scan_geometry",
 ]
