@@ -8,13 +8,26 @@ Run ``python -m dualwarp.bench.train [--device cuda]``. Figures (each printed an
   sharing one index structure of the batch), with the Warp point ops and with their pure-torch
   references, same weights, same precision (``amp``), same run.
 * ``warp_ops_speedup_vs_torch``: the ratio of the two.
+* ``train_samples_per_s_warp_geometry_cache``: the same step with each scan's index structure kept
+  by a :class:`dualwarp.models.pointnet2.ScanGeometryCache` (``StageConfig.geometry_cache``, the
+  training default) and gathered every step instead of computed: the steady state after the first
+  epoch, when every scan of the batch is cached. The records without the suffix compute it every
+  step (``geometry_cache`` says which in every training record).
+* ``geometry_cache_speedup``: the ratio of the cached step rate to the computed one (Warp ops); the
+  record also carries ``compute_geometry_ms`` (one :func:`dualwarp.models.pointnet2.compute_geometry`
+  of the batch), ``gather_geometry_ms`` (one cache gather), the step times and each one's share of
+  its step (``geometry_share_per_step``, ``gather_share_per_step``).
 * ``proposal_latency_ms``: one scan through A1 -> P1 -> C1 -> A2 -> P2 -> C2 with the paper's
   sampling (10 x 100 first-gripper and 10 x 10 x 100 pair candidates), Warp ops.
 * ``inference_gpu_mb`` (CUDA only): ``torch.cuda.max_memory_allocated`` over that proposal,
   the six networks' weights included.
 * ``train_all_networks_100k_minutes``: time to train all six networks (the four stages) on
   100,000 interactions, from each stage's measured step time x its steps (``--epochs`` passes
-  over the interactions at the batch size); the record says so in ``derived``.
+  over the interactions at the batch size); the record says so in ``derived``. Computed geometry
+  every step, as before the cache; ``train_all_networks_100k_minutes_geometry_cache`` the same with
+  the cache (steady state).
+
+``--only c2p2`` runs the C2+P2 figures alone (no proposals, no other stages).
 
 Training steps run as :func:`dualwarp.models.training.train_step` does: the networks of a stage
 share one index structure a batch, and on CUDA the forward passes run under bf16 autocast unless
@@ -36,7 +49,7 @@ from torch.utils.data import default_collate
 from dualwarp.config import CommandParser, argument_type, bounds, device_type
 from dualwarp.models.inference import ProposalConfig, propose
 from dualwarp.models.networks import NetworkConfig, PerceptionNetworks
-from dualwarp.models.pointnet2 import PointNet2Config
+from dualwarp.models.pointnet2 import PointNet2Config, ScanGeometryCache, compute_geometry
 from dualwarp.models.synthetic import SyntheticPairDataset
 from dualwarp.models.training import STAGES, StageLogic, default_stage_config, make_optimizer, train_step
 from dualwarp.records import append_record
@@ -52,21 +65,51 @@ def _batch(batch_size: int, points: int, device: torch.device, seed: int) -> dic
 
 
 def time_stage(nets: PerceptionNetworks, stage: str, batch: dict, *, backend: str, steps: int, warmup: int,
-               device: torch.device, amp: bool = True) -> float:
+               device: torch.device, amp: bool = True, geometry_cache: bool = False) -> float:
     """Seconds a training step of ``stage`` with the given point-op backend (mean over ``steps``);
-    ``amp``: bf16 autocast on CUDA (the stage config's default)."""
+    ``amp``: bf16 autocast on CUDA (the stage config's default). ``geometry_cache``: every step
+    gathers the batch's index structure from a :class:`ScanGeometryCache` filled by the first
+    step (as training does from its second epoch on; at least one warm-up step then), else every
+    step computes it."""
     nets.set_backend(backend)
     logic = StageLogic(stage, nets, default_stage_config(stage, batch_size=batch["pcs"].shape[0], amp=amp))
     logic.set_mode(True)
     opt, sched = make_optimizer(logic)
-    for _ in range(warmup):
-        train_step(logic, opt, sched, batch)
+    cache = ScanGeometryCache(nets.config.backbone) if geometry_cache else None
+    scenes = batch["scene"].cpu()
+
+    def step():
+        b = batch if cache is None else {**batch, "geometry": cache.batch_geometry(batch["pcs"], scenes)}
+        train_step(logic, opt, sched, b)
+
+    for _ in range(max(warmup, int(geometry_cache))):
+        step()
     synchronize(device)
     t0 = time.perf_counter()
     for _ in range(steps):
-        train_step(logic, opt, sched, batch)
+        step()
     synchronize(device)
     return (time.perf_counter() - t0) / steps
+
+
+def time_geometry(nets: PerceptionNetworks, batch: dict, *, reps: int,
+                  device: torch.device) -> tuple[float, float]:
+    """Seconds of one :func:`compute_geometry` of the batch's clouds and of one gather of it from a
+    filled :class:`ScanGeometryCache` (means over ``reps``, Warp ops, after one untimed call)."""
+    config = nets.config.backbone
+    pcs, scenes = batch["pcs"], batch["scene"].cpu()
+    cache = ScanGeometryCache(config)
+    cache.batch_geometry(pcs, scenes)
+    out = []
+    for fn in (lambda: compute_geometry(pcs, config), lambda: cache.batch_geometry(pcs, scenes)):
+        fn()
+        synchronize(device)
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            fn()
+        synchronize(device)
+        out.append((time.perf_counter() - t0) / reps)
+    return out[0], out[1]
 
 
 def time_proposal(nets: PerceptionNetworks, pcs: torch.Tensor, task: torch.Tensor, *, reps: int, warmup: int,
@@ -107,6 +150,8 @@ def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench
                         help="torch CPU threads (default: torch's)")
     parser.add_argument("--no-amp", action="store_true",
                         help="train in float32 on CUDA too (default: bf16 autocast, as training does)")
+    parser.add_argument("--only", choices=("all", "c2p2"), default="all",
+                        help="c2p2: only the C2+P2 training figures (no proposals, no other stages)")
     parser.add_argument("--no-record", action="store_true", help="print only; do not append records")
     args = parser.parse_args(argv)
 
@@ -125,7 +170,7 @@ def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench
     card = device_name("cpu" if not gpu else f"cuda:{device.index}")
     amp = not args.no_amp and gpu  # autocast is CUDA-only
     sizes = {"points": points, "batch_size": batch_size, "timed_steps": steps, "warmup_steps": args.warmup}
-    train_extra = {"amp": amp, "shared_geometry": True}
+    train_extra = {"amp": amp, "shared_geometry": True, "geometry_cache": False}
 
     def record(name: str, value: float, unit: str, **extra) -> None:
         print(f"{name}: {value:.4g} {unit}")
@@ -139,6 +184,10 @@ def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench
 
     # --- inference first, so the memory peak is not the training's
     batch = _batch(max(batch_size, scans), points, device, seed=1)
+    if args.only == "c2p2":
+        _c2p2(nets, {k: v[:batch_size] for k, v in batch.items()}, args, device, amp, steps, record,
+              train_extra)
+        return 0
     task = batch["task"][0]
     one = batch["pcs"][:1]
     if gpu:
@@ -159,31 +208,61 @@ def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench
 
     # --- training throughput, Warp ops vs torch reference, same weights, same batch
     batch = {k: v[:batch_size] for k, v in batch.items()}
-    per_backend = {}
+    per_backend = _c2p2(nets, batch, args, device, amp, steps, record, train_extra)
+
+    # --- all stages (Warp ops): extrapolate to the dataset size, geometry computed / cached
+    steps_per_epoch = math.ceil(args.interactions / batch_size)
+    for cached in (False, True):
+        stage_s = {"c2p2": per_backend["warp_geometry_cache" if cached else "warp"]}
+        for stage in STAGES[1:]:
+            stage_s[stage] = time_stage(nets, stage, batch, backend="warp", steps=steps, warmup=args.warmup,
+                                        device=device, amp=amp, geometry_cache=cached)
+        for stage, sec in stage_s.items():
+            print(f"  stage {stage}{' (geometry cache)' if cached else ''}: {sec * 1e3:.1f} ms/step, "
+                  f"{batch_size / sec:.1f} samples/s")
+        minutes = sum(stage_s.values()) * steps_per_epoch * args.epochs / 60.0
+        record("train_all_networks_100k_minutes" + ("_geometry_cache" if cached else ""), minutes, "min",
+               interactions=args.interactions, epochs=args.epochs,
+               stage_ms_per_step={k: v * 1e3 for k, v in stage_s.items()},
+               **{**train_extra, "geometry_cache": cached},
+               derived=(f"extrapolated: sum over stages {list(STAGES)} of measured s/step (Warp ops, "
+                        f"synthetic on-device batches, amp={amp}, geometry_cache={cached}) x "
+                        f"ceil({args.interactions}/{batch_size}) steps x {args.epochs} epoch(s)"))
+    return 0
+
+
+def _c2p2(nets, batch, args, device, amp, steps, record, train_extra) -> dict[str, float]:
+    """The C2+P2 training figures: Warp ops and torch references with the geometry computed every
+    step, Warp ops with the geometry cache; the geometry's time and share of a step. Returns the
+    seconds a step of each (keys ``warp``, ``torch``, ``warp_geometry_cache``)."""
+    batch_size = batch["pcs"].shape[0]
+    per = {}
     for backend in ("warp", "torch"):
-        per_backend[backend] = time_stage(nets, "c2p2", batch, backend=backend, steps=steps,
-                                          warmup=args.warmup, device=device, amp=amp)
-        record(f"train_samples_per_s_{backend}", batch_size / per_backend[backend], "samples/s",
+        per[backend] = time_stage(nets, "c2p2", batch, backend=backend, steps=steps, warmup=args.warmup,
+                                  device=device, amp=amp)
+        record(f"train_samples_per_s_{backend}", batch_size / per[backend], "samples/s",
                stage="c2p2", backend=backend, **train_extra)
-    record("warp_ops_speedup_vs_torch", per_backend["torch"] / per_backend["warp"], "x", stage="c2p2",
+    record("warp_ops_speedup_vs_torch", per["torch"] / per["warp"], "x", stage="c2p2",
            note="ratio of c2p2 training steps/s, Warp point ops over the torch references (same weights, "
                 "batch and precision; one shared index structure a step either way)", **train_extra)
-
-    # --- all stages (Warp ops): extrapolate to the dataset size
-    steps_per_epoch = math.ceil(args.interactions / batch_size)
-    stage_s = {"c2p2": per_backend["warp"]}
-    for stage in STAGES[1:]:
-        stage_s[stage] = time_stage(nets, stage, batch, backend="warp", steps=steps, warmup=args.warmup,
-                                    device=device, amp=amp)
-    for stage, sec in stage_s.items():
-        print(f"  stage {stage}: {sec * 1e3:.1f} ms/step, {batch_size / sec:.1f} samples/s")
-    minutes = sum(stage_s.values()) * steps_per_epoch * args.epochs / 60.0
-    record("train_all_networks_100k_minutes", minutes, "min", interactions=args.interactions,
-           epochs=args.epochs, stage_ms_per_step={k: v * 1e3 for k, v in stage_s.items()}, **train_extra,
-           derived=(f"extrapolated: sum over stages {list(STAGES)} of measured s/step (Warp ops, "
-                    f"synthetic on-device batches, amp={amp}) x ceil({args.interactions}/{batch_size}) "
-                    f"steps x {args.epochs} epoch(s)"))
-    return 0
+    cached = {**train_extra, "geometry_cache": True}
+    per["warp_geometry_cache"] = time_stage(nets, "c2p2", batch, backend="warp", steps=steps,
+                                            warmup=args.warmup, device=device, amp=amp, geometry_cache=True)
+    record("train_samples_per_s_warp_geometry_cache", batch_size / per["warp_geometry_cache"], "samples/s",
+           stage="c2p2", backend="warp", **cached)
+    nets.set_backend("warp")
+    geometry_s, gather_s = time_geometry(nets, batch, reps=max(steps, 3), device=device)
+    print(f"  compute_geometry {geometry_s * 1e3:.2f} ms ({geometry_s / per['warp']:.1%} of a step), cache "
+          f"gather {gather_s * 1e3:.2f} ms ({gather_s / per['warp_geometry_cache']:.1%} of a cached step)")
+    record("geometry_cache_speedup", per["warp"] / per["warp_geometry_cache"], "x", stage="c2p2",
+           backend="warp", **cached, compute_geometry_ms=geometry_s * 1e3, gather_geometry_ms=gather_s * 1e3,
+           step_ms=per["warp"] * 1e3, step_ms_geometry_cache=per["warp_geometry_cache"] * 1e3,
+           geometry_share_per_step=geometry_s / per["warp"],
+           gather_share_per_step=gather_s / per["warp_geometry_cache"],
+           note="ratio of c2p2 training steps/s, index structure gathered from a filled ScanGeometryCache "
+                "over computed every step (Warp ops, same weights, batch and precision); the shares: one "
+                "compute_geometry / one cache gather of the batch, timed alone, over the step time")
+    return per
 
 
 if __name__ == "__main__":
