@@ -16,7 +16,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
+REPO_ROOT = Path(__file__).resolve().parents[1]  # dualwarp/records.py -> the repository
 DEFAULT_RESULTS = REPO_ROOT / "benchmarks" / "results.jsonl"
 
 

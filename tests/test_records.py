@@ -28,3 +28,12 @@ def test_the_command_of_a_module_run_reads_as_typed(monkeypatch):
     assert command_line() == "python -m dualwarp.bench.scan --sweep"
     monkeypatch.setitem(sys.modules, "__main__", SimpleNamespace(__spec__=None))
     assert command_line() == "python /repo/dualwarp/bench/scan.py --sweep"
+
+
+def test_the_default_results_file_is_the_repositorys():
+    from pathlib import Path
+
+    import dualwarp.records as records
+
+    root = Path(__file__).resolve().parents[1]
+    assert records.REPO_ROOT == root and records.DEFAULT_RESULTS == root / "benchmarks" / "results.jsonl"
