@@ -392,7 +392,8 @@ FULL = PipelineConfig(
     # released epochs (C2 ~20 / P2 ~80 train together in c2p2, C1 ~40 / P1 ~80 in c1p1), best kept
     train=TrainStage(epochs=10**6, c2p2_epochs=80, a2_epochs=40, c1p1_epochs=80, a1_epochs=40,
                      patience=3, val_batches=64, exchange_grippers=True, validation_split="test_shapes",
-                     balanced=True, max_seconds=540.0),
+                     balanced=True, max_seconds=540.0,
+                     geometry_cache_mb=32768.0),  # ~60,000 scans x 255 KiB of index structure
     # ours' budget: as many steps as the train stage used (c2p2 + c1p1, then a2 + a1), its batch size,
     # learning rate, weight decay and affordance proposals (Where2ActTrainConfig.matching)
     where2act=Where2ActStage(steps_from_train=True),
