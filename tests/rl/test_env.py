@@ -304,8 +304,8 @@ def test_cem_finds_the_best_residual_and_round_trips(tmp_path):
 def test_ppo_cut_off_resumes_and_the_record_keeps_every_time(source, tmp_path, monkeypatch):
     import dualwarp.rl.collect as rc
 
-    monkeypatch.setattr(rc, "run_single_gripper_trials", lambda base, rounds, seed: SimpleNamespace(count=2))
-    monkeypatch.setattr(rc, "train_prior", lambda prior, data, config: {"critic_loss": 0.5})
+    monkeypatch.setattr(rc, "_prior_trials", lambda base, cfg, rl_dir, log: SimpleNamespace(count=2))
+    monkeypatch.setattr(rc, "train_prior", lambda prior, data, config, checkpoint_dir: {"critic_loss": 0.5})
     monkeypatch.setattr(rc, "PPO_SEGMENT", 1)
     real_train_policy = rc.train_policy
     segments = []

@@ -171,3 +171,20 @@ def test_a_prior_training_killed_mid_phase_resumes_exactly(tmp_path, monkeypatch
         assert torch.equal(v, again.state_dict()[k]), k
     with pytest.raises(ValueError, match="other settings or trials"):
         train_prior(again, data, config=replace(cfg, lr=0.1), checkpoint_dir=tmp_path)
+
+
+def test_the_priors_trials_are_kept_until_the_prior_is_saved(tmp_path, monkeypatch):
+    import dualwarp.rl.collect as rc
+
+    runs = []
+    monkeypatch.setattr(rc, "run_single_gripper_trials",
+                        lambda base, rounds, seed: runs.append(rounds) or _synthetic_trials())
+    cfg = rc.RLSamplerConfig(prior_rounds=2)
+    first = rc._prior_trials(None, cfg, tmp_path, log=lambda line: None)
+    again = rc._prior_trials(None, cfg, tmp_path, log=lambda line: None)  # a resumed call: no new trials
+    assert runs == [2] and torch.equal(first.points, again.points) and torch.equal(first.label, again.label)
+    with pytest.raises(ValueError, match="this sampler asks for 3"):
+        rc._prior_trials(None, replace(cfg, prior_rounds=3), tmp_path, log=lambda line: None)
+    (tmp_path / rc.PRIOR_TRIALS).write_bytes(b"\0" * 8)
+    with pytest.raises(ValueError, match="not a readable set of prior trials"):
+        rc._prior_trials(None, cfg, tmp_path, log=lambda line: None)
