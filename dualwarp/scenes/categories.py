@@ -32,16 +32,20 @@ dishwasher     painted steel 0.4          8 - 14       a light shell: real units
 display        plastic, rubber pads 0.7   2.0 - 6.0    disc, plate or two-foot stands
 bench          wood 0.6                   2.5 - 8.0    slats, square/round/panel legs, backrest
 keyboard       plastic, rubber feet 0.75  0.4 - 1.2    wedge base, key rows, numpad
-bucket         plastic 0.5 / steel 0.45   0.4 - 2.0    tapered wall, bail handle up or tilted
+bucket         plastic 0.5 / steel 0.45   0.4 - 2.0    tapered wall, bail handle up or tilted,
+                                                       spout, tipping grip, foot
 bowl           ceramic 0.55 / plastic 0.5 0.15 - 0.8   curved two-ring wall, optional tabs
 basket         wicker 0.7                 0.3 - 1.5    round/rectangular, arch or side handles
-eyeglasses     acetate 0.5                0.02 - 0.045 standing on rims and temple tips
+eyeglasses     acetate 0.5                0.02 - 0.045 standing on rims and temple tips; nose
+                                                       pads, double bridge or brow bar
 trash_can      plastic 0.5 / steel 0.45   0.8 - 3.5    round/rect, open, lidded or pedal bin
 pliers         steel 0.45                 0.12 - 0.35  lying flat, jaw open or closed
 kitchen_pot    steel 0.45                 0.7 - 3.0    loop handles or a long handle, lid
 toaster        steel, rubber feet 0.7     0.9 - 2.2    2 or 4 slots, lever and knob
-scissors       steel 0.45                 0.05 - 0.15  lying flat, blades at an opening angle
-laptop         aluminium, rubber 0.6      1.0 - 2.5    lid open 95-135 degrees
+scissors       steel 0.45                 0.05 - 0.15  lying flat, blades at an opening angle;
+                                                       one long loop, finger rest, blunt tips
+laptop         aluminium, rubber 0.6      1.0 - 2.5    lid open 95-135 degrees; wedge base,
+                                                       two hinges, feet
 =============  =========================  ===========  ==========================================
 
 Blades, glasses temples and similar real parts thinner than 6 mm are thickened to 6 mm.
@@ -75,8 +79,12 @@ from .geometry import (
     rot_z,
 )
 
-GENERATOR_VERSION = 1
-"""Bumped whenever a generator changes its output for a given seed."""
+GENERATOR_VERSION = 2
+"""The newest :attr:`Category.version` (the catalog records it).
+
+A category's own version is bumped whenever its generator changes its output for a given seed;
+every asset records its category's version, so a change to one category leaves the assets of
+the others byte-identical."""
 MAX_PARTS = 24
 """Most collision parts one object may have."""
 MIN_THICKNESS = 0.006
@@ -476,8 +484,38 @@ def _bucket(d: _Draw) -> tuple[list[Part], str]:
     parts += frustum_wall(rb, rt, 0.0, height, t, 12, theta0=d.uniform(0.0, np.pi / 6))
     z_pivot = height - d.uniform(0.015, 0.04)
     tilt = 0.0 if d.chance(0.5) else d.uniform(20.0, 60.0) * DEG * d.choice([-1.0, 1.0])
-    parts += _bail_handle(d, lambda z: rb + (rt - rb) * z / height, z_pivot, d.uniform(0.003, 0.005), tilt)
-    return parts, "handle up" if tilt == 0.0 else f"handle tilted {abs(tilt) / DEG:.0f} deg"
+
+    def radius_at(z):
+        return rb + (rt - rb) * z / height
+
+    parts += _bail_handle(d, radius_at, z_pivot, d.uniform(0.003, 0.005), tilt)
+    style = "handle up" if tilt == 0.0 else f"handle tilted {abs(tilt) / DEG:.0f} deg"
+    # part structure (drawn after the shape, so a plain bucket keeps its draws): a pouring spout on
+    # the +x rim, a tipping grip low on the -x wall, a foot under the floor (at most 3 parts more)
+    if d.chance(0.4):
+        sw, sh, so = d.uniform(0.05, 0.08), d.uniform(0.025, 0.04), d.uniform(0.015, 0.03)
+        z_lo = height - sh
+        pts = []
+        for y in (-sw / 2, sw / 2):
+            pts += [[radius_at(z_lo) - t / 2, y, z_lo], [rt - t / 2, y, height]]
+        for y in (-0.3 * sw, 0.3 * sw):
+            pts += [[rt + so, y, height], [rt + so, y, height - 0.007]]
+        parts.append(hull(pts))
+        style += ", spout"
+    if d.chance(0.35):
+        gw, gh, go = d.uniform(0.05, 0.08), d.uniform(0.014, 0.02), d.uniform(0.015, 0.025)
+        zg = d.uniform(0.03, 0.06)
+        x_wall = radius_at(zg) - t / 2
+        parts.append(
+            box_between([-x_wall - go, -gw / 2, zg - gh / 2], [-x_wall + 0.001, gw / 2, zg + gh / 2])
+        )
+        style += ", tipping grip"
+    if d.chance(0.4):
+        fh = d.uniform(0.008, 0.018)
+        parts = [p.moved(np.array([0.0, 0.0, fh])) for p in parts]
+        parts.append(cylinder([0.0, 0.0, fh / 2], rb - d.uniform(0.0, 0.012), fh / 2))
+        style += ", foot"
+    return parts, style
 
 
 def _bowl(d: _Draw) -> tuple[list[Part], str]:
@@ -568,12 +606,37 @@ def _eyeglasses(d: _Draw) -> tuple[list[Part], str]:
             + [0.0, 0.0, -drop]
         )
         parts += [capsule(start, mid, tube), capsule(mid, tip, tube)]
-    zb = lh / 2 + lh * 0.25
+    # part structure (drawn after the shape): nose pads behind the bridge; above it nothing, a
+    # straight top bar between the lenses (a double bridge; the arched bridge then sits lower) or
+    # a brow bar along the tops of both lenses
+    style = f"lens shape exponent {p:.1f}"
+    pads = d.chance(0.5)
+    top = d.choice(["none", "double bridge", "brow bar"], p=[0.4, 0.3, 0.3])
+    zb = lh / 2 + lh * (0.0 if top == "double bridge" else 0.25)
     parts += polyline_capsules(
         [[tk / 2, -bridge / 2 - 0.003, zb], [tk / 2, 0.0, zb + 0.004], [tk / 2, bridge / 2 + 0.003, zb]],
         0.003,
     )
-    return parts, f"lens shape exponent {p:.1f}"
+    if pads:
+        pd, ph, zp = d.uniform(0.007, 0.01), d.uniform(0.012, 0.016), lh * d.uniform(0.32, 0.4)
+        for side in (-1.0, 1.0):
+            y = side * (bridge / 2 + 0.0035)
+            parts.append(box_between([tk - 0.001, y - 0.003, zp - ph / 2], [tk + pd, y + 0.003, zp + ph / 2]))
+        style += ", nose pads"
+    if top == "double bridge":
+        r = d.uniform(0.003, 0.0035)
+        z = lh - r - 0.0005
+        # where the lens outline (a superellipse) crosses height z, measured from its inner edge
+        s = (1.0 - (2.0 * (z - lh / 2) / lh) ** p) ** (1.0 / p)
+        y = bridge / 2 + lw / 2 * (1.0 - s) + 0.003
+        parts.append(capsule([tk / 2, -y, z], [tk / 2, y, z], r))
+        style += ", double bridge"
+    elif top == "brow bar":
+        r = d.uniform(0.0035, 0.0045)
+        y = bridge / 2 + lw * d.uniform(0.75, 0.9)
+        parts.append(capsule([tk / 2, -y, lh - r], [tk / 2, y, lh - r], r))
+        style += ", brow bar"
+    return parts, style
 
 
 def _trash_can(d: _Draw) -> tuple[list[Part], str]:
@@ -730,23 +793,45 @@ def _scissors(d: _Draw) -> tuple[list[Part], str]:
     opening = d.uniform(0.0, 25.0) * DEG
     a, b = d.uniform(0.018, 0.028), d.uniform(0.011, 0.018)
     tube = d.uniform(0.003, 0.004)
+    rp = d.uniform(0.005, 0.007)
+    # part structure (drawn after the shape): equal finger loops or one long loop (on the lower
+    # blade, the one lying on the ground, maybe with a finger rest), pointed or rounded (blunt) tips
+    style = f"opened {opening / DEG:.0f} deg"
+    a_long, rest = a, 0.0
+    if d.chance(0.5):
+        a_long = a * d.uniform(1.4, 1.8)
+        style += ", long finger loop"
+        if d.chance(0.5):
+            rest = d.uniform(0.015, 0.025)
+            style += " with finger rest"
+    blunt = d.chance(0.4)
+    if blunt:
+        tr = min(d.uniform(0.0045, 0.0065), 0.45 * wb)
+        tip = 2.0 * tr
+        style += ", blunt tips"
     ls = max(length - lb - 2 * a, 0.012)
     off = b + 0.004
     parts: list[Part] = []
     for layer, side in ((0, 1.0), (1, -1.0)):
         z0 = layer * t
-        blade = prism([[-0.01, -wb / 2], [lb, -tip / 2], [lb, tip / 2], [-0.01, wb / 2]], z0, z0 + t)
+        blade = [prism([[-0.01, -wb / 2], [lb, -tip / 2], [lb, tip / 2], [-0.01, wb / 2]], z0, z0 + t)]
+        if blunt:
+            blade.append(cylinder([lb, 0.0, z0 + t / 2], tr, t / 2))
         zc = z0 + tube
+        al = a_long if layer == 0 else a
         ang = np.linspace(0.0, 2.0 * np.pi, 7)  # a closed hexagonal finger loop (first point == last)
-        ring = np.column_stack([-ls - a + a * np.cos(ang), -side * off + b * np.sin(ang), np.full(7, zc)])
+        ring = np.column_stack([-ls - al + al * np.cos(ang), -side * off + b * np.sin(ang), np.full(7, zc)])
         handle = [capsule([-0.008, 0.0, zc], [-ls, -side * off * 0.6, zc], tube)] + polyline_capsules(
             ring, tube
         )
+        if layer == 0 and rest > 0.0:
+            start = ring[4]  # the loop's outer rear corner (at 240 deg)
+            handle.append(capsule(start, start + rest * np.array([-0.6, -0.8, 0.0]), tube))
         rot = rot_z(side * opening / 2)
-        parts += [p.moved(np.zeros(3), rot) for p in [blade, *handle]]
+        parts += [p.moved(np.zeros(3), rot) for p in [*blade, *handle]]
     hp = 2 * t + 0.002
-    parts.append(cylinder([0.0, 0.0, hp / 2], d.uniform(0.005, 0.007), hp / 2))
-    return parts, f"opened {opening / DEG:.0f} deg"
+    parts.append(cylinder([0.0, 0.0, hp / 2], rp, hp / 2))
+    return parts, style
 
 
 def _laptop(d: _Draw) -> tuple[list[Part], str]:
@@ -755,13 +840,43 @@ def _laptop(d: _Draw) -> tuple[list[Part], str]:
     theta = d.uniform(95.0, 135.0) * DEG
     lid_len = depth * d.uniform(0.9, 1.0)
     hr = max(tl * 0.6, 0.0035)
-    parts = [box_between([-depth / 2, -width / 2, 0.0], [depth / 2, width / 2, hb])]
+    # part structure (drawn after the shape): a flat or a wedge base (thinner at the front), one
+    # hinge bar or two hinge barrels, rubber feet or none
+    style = f"lid open {theta / DEG:.0f} deg"
+    wedge = d.chance(0.4)
+    hf = max(hb * d.uniform(0.55, 0.8), 0.008) if wedge else hb
+    barrels = d.chance(0.4)
+    feet = d.chance(0.5)
+    fh = d.uniform(0.006, 0.008) if feet else 0.0
+    if wedge:
+        pts = [
+            [x, y, z]
+            for x, zt in ((-depth / 2, hf), (depth / 2, hb))
+            for y in (-width / 2, width / 2)
+            for z in (0.0, zt)
+        ]
+        parts = [hull(pts)]
+        style += ", wedge base"
+    else:
+        parts = [box_between([-depth / 2, -width / 2, 0.0], [depth / 2, width / 2, hb])]
     hinge = np.array([depth / 2 - hr, 0.0, hb])
-    parts.append(cylinder(hinge, hr, width * 0.35, axis=[0.0, 1.0, 0.0]))
+    if barrels:
+        yb, hl = width * d.uniform(0.22, 0.32), width * d.uniform(0.06, 0.1)
+        parts += [cylinder(hinge + [0.0, sy * yb, 0.0], hr, hl, axis=[0.0, 1.0, 0.0]) for sy in (-1.0, 1.0)]
+        style += ", two hinges"
+    else:
+        parts.append(cylinder(hinge, hr, width * 0.35, axis=[0.0, 1.0, 0.0]))
     rot = rot_y(theta)
     direction, up = rot @ np.array([-1.0, 0.0, 0.0]), rot @ np.array([0.0, 0.0, 1.0])
     parts.append(box(hinge + direction * lid_len / 2 + up * tl / 2, [lid_len / 2, width / 2, tl / 2], rot))
-    return parts, f"lid open {theta / DEG:.0f} deg"
+    if feet:
+        fr, ix, iy = d.uniform(0.005, 0.008), d.uniform(0.01, 0.03), d.uniform(0.015, 0.04)
+        parts = [p.moved(np.array([0.0, 0.0, fh])) for p in parts]
+        for x in (-depth / 2 + fr + ix, depth / 2 - fr - 0.003):
+            for sy in (-1.0, 1.0):
+                parts.append(cylinder([x, sy * (width / 2 - fr - iy), fh / 2], fr, fh / 2))
+        style += ", feet"
+    return parts, style
 
 
 @dataclass(frozen=True)
@@ -780,6 +895,9 @@ class Category:
     """The generator."""
     dataset: str
     """Where the paper's shapes of this category came from."""
+    version: int = 1
+    """The generator's version, bumped whenever it changes its output for a given seed (2: the
+    part-structure variants of bucket, eyeglasses, scissors and laptop)."""
 
 
 CATEGORIES: dict[str, Category] = {
@@ -792,16 +910,16 @@ CATEGORIES: dict[str, Category] = {
         Category("display", "Display", (2.0, 6.0), ("plastic_rubber_pads",), _display, "PartNet-Mobility"),
         Category("bench", "Bench", (2.5, 8.0), ("wood",), _bench, "ShapeNet"),
         Category("keyboard", "Keyboard", (0.4, 1.2), ("plastic_rubber_feet",), _keyboard, "ShapeNet"),
-        Category("bucket", "Bucket", (0.4, 2.0), ("plastic", "steel"), _bucket, "PartNet-Mobility"),
+        Category("bucket", "Bucket", (0.4, 2.0), ("plastic", "steel"), _bucket, "PartNet-Mobility", 2),
         Category("bowl", "Bowl", (0.15, 0.8), ("ceramic", "plastic"), _bowl, "ShapeNet"),
         Category("basket", "Basket", (0.3, 1.5), ("wicker",), _basket, "ShapeNet"),
-        Category("eyeglasses", "Eyeglasses", (0.02, 0.045), ("acetate",), _eyeglasses, "PartNet-Mobility"),
+        Category("eyeglasses", "Eyeglasses", (0.02, 0.045), ("acetate",), _eyeglasses, "PartNet-Mobility", 2),
         Category("trash_can", "Trash Can", (0.8, 3.5), ("plastic", "steel"), _trash_can, "PartNet-Mobility"),
         Category("pliers", "Pliers", (0.12, 0.35), ("steel",), _pliers, "PartNet-Mobility"),
         Category("kitchen_pot", "Kitchen Pot", (0.7, 3.0), ("steel",), _kitchen_pot, "PartNet-Mobility"),
         Category("toaster", "Toaster", (0.9, 2.2), ("steel_rubber_feet",), _toaster, "PartNet-Mobility"),
-        Category("scissors", "Scissors", (0.05, 0.15), ("steel",), _scissors, "PartNet-Mobility"),
-        Category("laptop", "Laptop", (1.0, 2.5), ("aluminium_rubber_feet",), _laptop, "PartNet-Mobility"),
+        Category("scissors", "Scissors", (0.05, 0.15), ("steel",), _scissors, "PartNet-Mobility", 2),
+        Category("laptop", "Laptop", (1.0, 2.5), ("aluminium_rubber_feet",), _laptop, "PartNet-Mobility", 2),
     )
 }
 """The 15 categories by slug, in the paper's order."""

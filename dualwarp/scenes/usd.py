@@ -217,7 +217,7 @@ def write_object(spec, path: str | os.PathLike, *, source: str = "procedural") -
     Returns:
         The written path.
     """
-    from .categories import GENERATOR_VERSION
+    from .categories import CATEGORIES
     from .geometry import render_mesh
 
     parts = list(spec.parts)
@@ -228,7 +228,7 @@ def write_object(spec, path: str | os.PathLike, *, source: str = "procedural") -
         "source": source,
         "mass": float(spec.mass),
         "extents": [float(v) for v in _round(spec.extents)],
-        "generator_version": GENERATOR_VERSION,
+        "generator_version": CATEGORIES[spec.category].version,
         "material": spec.material.name,
         "mu": float(spec.material.mu),
         "part_count": len(parts),

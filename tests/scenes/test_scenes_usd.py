@@ -7,7 +7,7 @@ import pytest
 
 from dualwarp.scenes import geometry as geo
 from dualwarp.scenes import usd
-from dualwarp.scenes.categories import GENERATOR_VERSION, generate_object
+from dualwarp.scenes.categories import CATEGORIES, GENERATOR_VERSION, generate_object
 
 # one of each part kind: box (laptop base), cylinder (hinge), capsule (bucket handle), hull (walls)
 CASES = [("laptop", 2), ("bucket", 1), ("toaster", 4), ("eyeglasses", 0)]
@@ -72,7 +72,8 @@ def test_parts_render_mesh_and_info_read_back(written):
         np.testing.assert_allclose(render.bounds, geo.bounds(list(spec.parts)), atol=1.5e-3)
         info = usd.read_asset_info(path)
         assert info["category"] == spec.category and info["seed"] == spec.seed
-        assert info["generator_version"] == GENERATOR_VERSION and info["source"] == "procedural"
+        assert info["generator_version"] == CATEGORIES[spec.category].version <= GENERATOR_VERSION
+        assert info["source"] == "procedural"
         assert info["mass"] == pytest.approx(spec.mass)
         np.testing.assert_allclose(info["extents"], spec.extents, atol=2e-6)
 
