@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections import Counter
+
 import numpy as np
 import pytest
 import trimesh
@@ -52,6 +54,30 @@ def test_every_instance_obeys_the_rules(category):
         assert 0.4 <= obj.material.mu <= 0.9
         assert obj.material.name in cat.materials
     assert len(styles) >= 2, f"{category}: no variation in style over {len(SEEDS)} seeds: {styles}"
+
+
+def part_structure(obj) -> tuple:
+    """An instance's part structure: how many parts of each kind it has."""
+    return tuple(sorted(Counter(p.kind for p in obj.parts).items()))
+
+
+def proportion_spread(objs) -> float:
+    """How much the shapes' proportions vary: for each instance the ratios of its sorted extents
+    (largest / middle, middle / smallest), then the larger over those two of max / min across the
+    instances (1.0: every instance a scaled copy of one shape)."""
+    e = np.sort([o.extents for o in objs], axis=1)
+    ratios = np.column_stack([e[:, 2] / e[:, 1], e[:, 1] / e[:, 0]])
+    return float((ratios.max(axis=0) / ratios.min(axis=0)).max())
+
+
+@pytest.mark.parametrize("category", list(CATEGORIES))
+def test_instances_differ_in_parts_and_proportions_not_only_scale(category):
+    """The 24 default instances of every category have at least two part structures (different
+    counts of boxes, cylinders, capsules, hulls) and proportions that vary by 1.3x or more."""
+    objs = [generate_object(category, seed) for seed in SEEDS]
+    structures = {part_structure(o) for o in objs}
+    assert len(structures) >= 2, f"{category}: one part structure over {len(SEEDS)} seeds: {structures}"
+    assert proportion_spread(objs) >= 1.3, (category, proportion_spread(objs))
 
 
 def test_generation_is_deterministic_and_varies_with_seed():
