@@ -64,8 +64,8 @@ class MeshImportError(ValueError):
 
 TYPICAL_DENSITY: dict[str, float] = {
     "box": 62.6, "dishwasher": 75.5, "display": 609.0, "bench": 450.0, "keyboard": 524.0,
-    "bucket": 390.0, "bowl": 752.0, "basket": 245.0, "eyeglasses": 822.0, "trash_can": 309.0,
-    "pliers": 2800.0, "kitchen_pot": 1000.0, "toaster": 133.0, "scissors": 2700.0, "laptop": 890.0,
+    "bucket": 352.0, "bowl": 752.0, "basket": 245.0, "eyeglasses": 774.0, "trash_can": 309.0,
+    "pliers": 2800.0, "kitchen_pot": 1000.0, "toaster": 133.0, "scissors": 2550.0, "laptop": 930.0,
 }
 """Default density [kg/m^3] of an imported mesh of each of the 15 categories: the density of the
 category's procedural instances, i.e. the median over its default instances (seeds 0 to 23) of
