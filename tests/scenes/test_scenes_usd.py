@@ -96,8 +96,13 @@ def test_newton_import_gives_one_body_with_the_authored_mass(written):
         com, inertia, _ = geo.mass_properties(list(spec.parts), spec.mass)
         assert builder.body_mass[0] == pytest.approx(spec.mass, rel=1e-6)
         np.testing.assert_allclose(np.asarray(builder.body_com[0]), com, atol=2e-6)
+        # Newton stores the inertia in float32: entries that are zero carry rounding of ~1e-7 x
+        # the largest one (1.2e-9 kg m^2 in bucket_001, whose largest entry is 0.017 kg m^2)
         np.testing.assert_allclose(
-            np.asarray(builder.body_inertia[0]).reshape(3, 3), inertia, rtol=1e-4, atol=1e-9
+            np.asarray(builder.body_inertia[0]).reshape(3, 3),
+            inertia,
+            rtol=1e-4,
+            atol=max(1e-9, 1e-6 * np.abs(inertia).max()),
         )
     assert kinds == {"BOX", "CYLINDER", "CAPSULE", "CONVEX_MESH"}
 
