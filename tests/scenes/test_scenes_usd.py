@@ -7,7 +7,7 @@ import pytest
 
 from dualwarp.scenes import geometry as geo
 from dualwarp.scenes import usd
-from dualwarp.scenes.categories import GENERATOR_VERSION, generate_object
+from dualwarp.scenes.categories import CATEGORIES, GENERATOR_VERSION, generate_object
 
 # one of each part kind: box (laptop base), cylinder (hinge), capsule (bucket handle), hull (walls)
 CASES = [("laptop", 2), ("bucket", 1), ("toaster", 4), ("eyeglasses", 0)]
@@ -72,7 +72,8 @@ def test_parts_render_mesh_and_info_read_back(written):
         np.testing.assert_allclose(render.bounds, geo.bounds(list(spec.parts)), atol=1.5e-3)
         info = usd.read_asset_info(path)
         assert info["category"] == spec.category and info["seed"] == spec.seed
-        assert info["generator_version"] == GENERATOR_VERSION and info["source"] == "procedural"
+        assert info["generator_version"] == CATEGORIES[spec.category].version <= GENERATOR_VERSION
+        assert info["source"] == "procedural"
         assert info["mass"] == pytest.approx(spec.mass)
         np.testing.assert_allclose(info["extents"], spec.extents, atol=2e-6)
 
@@ -95,8 +96,13 @@ def test_newton_import_gives_one_body_with_the_authored_mass(written):
         com, inertia, _ = geo.mass_properties(list(spec.parts), spec.mass)
         assert builder.body_mass[0] == pytest.approx(spec.mass, rel=1e-6)
         np.testing.assert_allclose(np.asarray(builder.body_com[0]), com, atol=2e-6)
+        # Newton stores the inertia in float32: entries that are zero carry rounding of ~1e-7 x
+        # the largest one (1.2e-9 kg m^2 in bucket_001, whose largest entry is 0.017 kg m^2)
         np.testing.assert_allclose(
-            np.asarray(builder.body_inertia[0]).reshape(3, 3), inertia, rtol=1e-4, atol=1e-9
+            np.asarray(builder.body_inertia[0]).reshape(3, 3),
+            inertia,
+            rtol=1e-4,
+            atol=max(1e-9, 1e-6 * np.abs(inertia).max()),
         )
     assert kinds == {"BOX", "CYLINDER", "CAPSULE", "CONVEX_MESH"}
 
