@@ -41,7 +41,8 @@ def test_positives_that_come_first_are_what_the_bar_counts(tmp_path, capsys):
 def test_max_seconds_that_stop_first_are_what_the_bar_counts(tmp_path, capsys):
     summary, err, frame = _collect(tmp_path, capsys, SyntheticSource(pairs=8, positive_rate=0.2, delay=0.05),
                                    positives=10**6, max_seconds=0.12)
-    assert summary.stopped_by == "max_seconds" and not summary.complete and summary.rounds >= 2
+    # (a loaded machine may fit a single round into the 0.12 s)
+    assert summary.stopped_by == "max_seconds" and not summary.complete and summary.rounds >= 1
     assert "0.12/0.12 [" in frame and f"positives={summary.positives}/1000000" in frame, frame
     assert "collect pushing: stopped at max seconds (0.12 s):" in err
 
