@@ -24,6 +24,7 @@ worlds into a preallocated device buffer every ``stride`` steps of ``run``, from
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
@@ -35,6 +36,7 @@ import torch
 import warp as wp
 
 from dualwarp.actions import ActionPair
+from dualwarp.scenes.usd import load_object_builder
 from dualwarp.sim import kernels as K
 from dualwarp.sim.gripper import GripperSpec, add_gripper
 from dualwarp.sim.physics import PhysicsConfig, Stepper
@@ -117,15 +119,23 @@ class TrialOutcome:
 
 
 def load_variant(path: str | Path) -> newton.ModelBuilder:
-    """A one-body builder of the USD asset at ``path`` (Newton's USD import)."""
+    """A one-body builder of the USD asset at ``path`` (Newton's USD import), the caller's own copy.
+
+    The parse of a file (about 0.15 s an asset on one CPU core) is kept for the process, keyed by
+    the file's path, size and modification time: every engine of a run (collection, held-out
+    splits, adaptation, evaluation) builds on the same assets, and an edited file is parsed again.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"asset {path}: no such file (expected a .usda written by dualwarp scenes)")
-    builder = newton.ModelBuilder()
-    builder.add_usd(str(path))
-    if builder.body_count != 1:
-        raise ValueError(f"asset {path}: expected exactly one rigid body, found {builder.body_count}")
-    return builder
+    stat = path.stat()
+    return copy.deepcopy(_parsed_variant(str(path.resolve()), stat.st_size, stat.st_mtime_ns))
+
+
+@functools.lru_cache(maxsize=4096)
+def _parsed_variant(path: str, _size: int, _mtime_ns: int) -> newton.ModelBuilder:
+    """The parsed asset (never handed out: :func:`load_variant` gives copies)."""
+    return load_object_builder(path)
 
 
 def shape_volume(builder: newton.ModelBuilder, body: int = 0) -> float:

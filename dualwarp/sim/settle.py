@@ -108,7 +108,8 @@ def settle_assets(
     import newton
     import warp as wp
 
-    from dualwarp.scenes.usd import load_object_builder, read_collision_parts
+    from dualwarp.scenes.usd import read_collision_parts
+    from dualwarp.sim.engine import load_variant
     from dualwarp.sim.physics import PhysicsConfig, Stepper
     from dualwarp.warp_interop import note_kernel_compile
 
@@ -119,7 +120,7 @@ def settle_assets(
     config = config or PhysicsConfig()
     env = newton.ModelBuilder()
     body = env.add_body(xform=wp.transform((0.0, 0.0, drop), wp.quat_identity()), label="object")
-    env.add_body_variants(body, [load_object_builder(p) for p in paths], labels=names)
+    env.add_body_variants(body, [load_variant(p) for p in paths], labels=names)
     scene = newton.ModelBuilder()
     scene.replicate(env, len(paths))
     scene.add_ground_plane()

@@ -129,8 +129,8 @@ def test_bad_inputs_get_clear_errors():
 
 @pytest.mark.parametrize(
     ("algorithm", "lanes", "bucket_size", "group_size"),
-    [("bucket", 8, 8, 2), ("chunk", 1, None, 4), ("chunk", 8, None, 3), ("chunk", 32, None, 2),
-     ("chunk", 5, None, 4)],
+    [("bucket", 5, 8, 2), ("chunk", 1, None, 4), ("chunk", 32, None, 3), ("chunk", 32, None, 2),
+     ("chunk", 5, None, 4)],  # few lane counts: each is a build of the module
 )
 def test_fps_kernels_match_the_reference(algorithm, lanes, bucket_size, group_size):
     """Both default kernels with several lane counts (CPU fibers for the lanes; 5: not a power of 2);

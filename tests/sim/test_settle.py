@@ -2,7 +2,7 @@
 
 All assets share one model (one world per asset, the object body's shapes a body variant per
 asset), stepped by the trial engine's solver (:class:`dualwarp.sim.physics.Stepper`:
-SolverMuJoCo with Newton contacts, dt = 2 ms) for 2 s of simulated time after a 3 cm drop.
+SolverMuJoCo with Newton contacts, dt = 2 ms) for 1 s of simulated time after a 3 cm drop.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ def report():
     wp.config.quiet = True
     entries = Catalog.load().entries
     return settle_assets(
-        [e.path for e in entries], names=[e.name for e in entries], drop=0.03, seconds=2.0, device="cpu"
+        [e.path for e in entries], names=[e.name for e in entries], drop=0.03, seconds=1.0, device="cpu"
     )
 
 
