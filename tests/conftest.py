@@ -38,3 +38,25 @@ def short_protocols():
     """:func:`shortened_protocols` for one test."""
     with shortened_protocols() as fields:
         yield fields
+
+
+LONG_FILES = (
+    "tests/test_pipeline.py", "tests/viz/test_viz.py", "tests/bench/test_pickup_bench.py",
+    "tests/cli/test_scenes.py", "tests/models/test_training.py", "tests/sim/test_settle.py",
+    "tests/trials/test_engine_source.py", "tests/rl/test_env.py", "tests/sim/test_protocols.py",
+    "tests/sim/test_engine.py",
+)
+"""The files that take longest on 2 cores (``--durations``), run first: ``-n auto --dist loadfile``
+hands files out in collection order, so a long file collected last would run alone at the end
+while the other worker idles."""
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONG_FILES)}
+    root = config.rootpath
+
+    def key(item):
+        path = item.path.relative_to(root).as_posix() if item.path.is_relative_to(root) else str(item.path)
+        return rank.get(path, len(LONG_FILES))
+
+    items.sort(key=key)  # stable: the other files keep their order
