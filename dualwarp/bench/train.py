@@ -84,12 +84,17 @@ def time_stage(nets: PerceptionNetworks, stage: str, batch: dict, *, backend: st
 
     for _ in range(max(warmup, int(geometry_cache))):
         step()
+    return mean_seconds(step, steps, device)
+
+
+def mean_seconds(fn, reps: int, device: torch.device) -> float:
+    """Mean wall time [s] of ``reps`` calls of ``fn`` (the device synchronised before and after)."""
     synchronize(device)
     t0 = time.perf_counter()
-    for _ in range(steps):
-        step()
+    for _ in range(reps):
+        fn()
     synchronize(device)
-    return (time.perf_counter() - t0) / steps
+    return (time.perf_counter() - t0) / reps
 
 
 def time_geometry(nets: PerceptionNetworks, batch: dict, *, reps: int,
@@ -103,12 +108,7 @@ def time_geometry(nets: PerceptionNetworks, batch: dict, *, reps: int,
     out = []
     for fn in (lambda: compute_geometry(pcs, config), lambda: cache.batch_geometry(pcs, scenes)):
         fn()
-        synchronize(device)
-        t0 = time.perf_counter()
-        for _ in range(reps):
-            fn()
-        synchronize(device)
-        out.append((time.perf_counter() - t0) / reps)
+        out.append(mean_seconds(fn, reps, device))
     return out[0], out[1]
 
 
@@ -132,8 +132,10 @@ def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--device", type=device_type(), default=None,
                         help="torch device (default: cuda if available, else cpu)")
-    parser.add_argument("--points", type=argument_type(int, bounds(ge=1)), default=None,
-                        help=f"points a cloud (default {SCAN_POINTS} on CUDA, {CPU_SCAN_POINTS} on the CPU)")
+    first_level = PointNet2Config().npoints[0]  # the paper's backbone keeps this many centres first
+    parser.add_argument("--points", type=argument_type(int, bounds(ge=first_level)), default=None,
+                        help=f"points a cloud, at least {first_level} (default {SCAN_POINTS} on CUDA, "
+                             f"{CPU_SCAN_POINTS} on the CPU)")
     parser.add_argument("--batch", type=argument_type(int, bounds(ge=1)), default=None,
                         help="batch size (default 32 CUDA, 4 CPU)")
     parser.add_argument("--steps", type=argument_type(int, bounds(ge=1)), default=None,
