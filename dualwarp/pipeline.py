@@ -462,6 +462,18 @@ def load_config(data: dict) -> PipelineConfig:
     return merge(copy.deepcopy(base), data)
 
 
+CALL_BUDGETS = ("data.max_seconds", "heldout.max_seconds", "train.max_seconds", "adapt.max_seconds")
+"""Fields that bound one call, not the run: a run directory resumes with other values of them (its
+``config.json`` then records the latest call's)."""
+
+
+def _without_budgets(cfg: PipelineConfig) -> PipelineConfig:
+    """``cfg`` with the :data:`CALL_BUDGETS` unset, to compare runs by what they compute."""
+    for key in CALL_BUDGETS:
+        cfg = set_path(cfg, key, None)
+    return cfg
+
+
 def config_json(cfg: PipelineConfig) -> str:
     """``config.json``'s text of ``cfg`` (every value as its field's type: ``540`` of a float field
     reads ``540.0``, so that equal configurations have equal text)."""
@@ -768,7 +780,8 @@ def run_pipeline(
         Wall time of every finished stage [s] (from its ``stage.json``).
 
     Raises:
-        PipelineError: ``run_dir`` holds a run of another configuration.
+        PipelineError: ``run_dir`` holds a run of another configuration (the per-call time budgets,
+            :data:`CALL_BUDGETS`, may differ: a resumed run may be given more or less time).
         ConfigError: an override does not fit the configuration (a ValueError).
     """
     get_task(task)  # a registered task, or a ValueError naming them
@@ -786,7 +799,9 @@ def run_pipeline(
     if cfg_path.is_file():
         old_text = cfg_path.read_text()
         try:
-            why = "" if config_json(load_config(json.loads(old_text))) == text else "differs"
+            same = config_json(_without_budgets(load_config(json.loads(old_text)))) == config_json(
+                _without_budgets(cfg))
+            why = "" if same else "differs"
         except (ValueError, TypeError) as e:  # ConfigError, JSONDecodeError: not a configuration of now
             why = f"does not load: {e}"
         if why:

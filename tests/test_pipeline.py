@@ -117,3 +117,16 @@ def test_data_stage_takes_the_solo_replay_mode(tmp_path):
     run_pipeline("pushing", run, preset="smoke", overrides=over, stages=("scenes", "data"), records=False)
     store = InteractionStore(run / "data" / "interactions")
     assert store.config["solo_replays"] == "pair_successes" and store.trial_count > 0
+
+
+def test_a_run_resumes_with_other_time_budgets(tmp_path):
+    run = tmp_path / "run"
+    run_pipeline("pushing", run, preset="smoke", overrides={**TINY, "data.max_seconds": 100},
+                 stages=("scenes",), records=False)
+    again = {**TINY, "data.max_seconds": 200, "train.max_seconds": 50, "adapt.max_seconds": None}
+    run_pipeline("pushing", run, preset="smoke", overrides=again, stages=("scenes",), records=False)
+    saved = json.loads((run / "config.json").read_text())
+    assert (saved["data"]["max_seconds"], saved["train"]["max_seconds"]) == (200, 50)  # the latest call's
+    with pytest.raises(PipelineError, match="another configuration"):
+        run_pipeline("pushing", run, preset="smoke", overrides={**TINY, "data.max_rounds": 3},
+                     stages=("scenes",), records=False)
