@@ -421,9 +421,9 @@ class ScanGeometryCache:
         cached_rows = [r for r, v in enumerate(slot) if v >= 0]
         self.hits += sum(1 for s in ids if s not in new)
         self.uncached += len(ids) - len(cached_rows)
-        out = {}
-        for name in ("centre_idx", "group_idx", "interp_idx", "interp_weight"):
-            out[name] = self._gather(name, slot, cached_rows, fresh, [new.get(s, -1) for s in ids])
+        rows = self._batch_rows(slot, cached_rows, [new.get(s, -1) for s in ids])
+        out = {name: self._gather(name, rows, fresh)
+               for name in ("centre_idx", "group_idx", "interp_idx", "interp_weight")}
         level_xyz = [pcs]
         for idx in out["centre_idx"]:
             level_xyz.append(gather_points(level_xyz[-1], idx))
@@ -432,26 +432,38 @@ class ScanGeometryCache:
             level_xyz=tuple(level_xyz), **{k: tuple(v) for k, v in out.items()},
         )
 
-    def _gather(self, name: str, slot: list[int], cached_rows: list[int], fresh: PointNet2Geometry | None,
-                fresh_pos: list[int]) -> list[torch.Tensor]:
-        """Level tensors of ``name`` for the batch: rows from the store, or from ``fresh``."""
+    def _batch_rows(self, slot: list[int], cached_rows: list[int], fresh_pos: list[int]) -> dict:
+        """The batch's row indices on the device, made once for every level and field:
+        ``at`` (store slots of the stored rows, always), ``cr`` / ``fr`` (batch rows stored / computed now)
+        and ``pos`` (the computed rows' places in the fresh sub-batch); ``cr`` and ``fr`` only for
+        a batch of both kinds."""
         dev = self.device
-        wide = (lambda t: t) if name == "interp_weight" else (lambda t: t.long())
-        if len(cached_rows) == len(slot):  # every row stored: one gather a level
-            at = torch.tensor(slot, dtype=torch.int64, device=dev)
-            return [wide(t.index_select(0, at)) for t in self._store[name]]
         fresh_rows = [r for r, v in enumerate(slot) if v < 0]
-        pos = torch.tensor([fresh_pos[r] for r in fresh_rows], dtype=torch.int64, device=dev)
-        if not cached_rows:
-            return [t.index_select(0, pos) for t in getattr(fresh, name)]
-        at = torch.tensor([slot[r] for r in cached_rows], dtype=torch.int64, device=dev)
-        cr = torch.tensor(cached_rows, dtype=torch.int64, device=dev)
-        fr = torch.tensor(fresh_rows, dtype=torch.int64, device=dev)
+        out = {"all_stored": not fresh_rows, "none_stored": not cached_rows}
+
+        def index(values: list[int]) -> torch.Tensor:
+            return torch.tensor(values, dtype=torch.int64, device=dev)
+
+        out["at"] = index([slot[r] for r in cached_rows])
+        if fresh_rows:
+            out["pos"] = index([fresh_pos[r] for r in fresh_rows])
+        if cached_rows and fresh_rows:
+            out["cr"], out["fr"] = index(cached_rows), index(fresh_rows)
+        return out
+
+    def _gather(self, name: str, rows: dict, fresh: PointNet2Geometry | None) -> list[torch.Tensor]:
+        """Level tensors of ``name`` for the batch: rows from the store, or from ``fresh``
+        (``rows``: :meth:`_batch_rows`)."""
+        wide = (lambda t: t) if name == "interp_weight" else (lambda t: t.long())
+        if rows["all_stored"]:  # every row stored: one gather a level
+            return [wide(t.index_select(0, rows["at"])) for t in self._store[name]]
+        if rows["none_stored"]:
+            return [t.index_select(0, rows["pos"]) for t in getattr(fresh, name)]
         out = []
         for stored, computed in zip(self._store[name], getattr(fresh, name)):
-            full = computed.new_empty(len(slot), *computed.shape[1:])
-            full[cr] = wide(stored.index_select(0, at))
-            full[fr] = computed.index_select(0, pos)
+            full = computed.new_empty(rows["cr"].numel() + rows["fr"].numel(), *computed.shape[1:])
+            full[rows["cr"]] = wide(stored.index_select(0, rows["at"]))
+            full[rows["fr"]] = computed.index_select(0, rows["pos"])
             out.append(full)
         return out
 
