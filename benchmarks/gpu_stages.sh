@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # The GPU benchmarks in stages that each fit one 10-minute device run (see BENCHMARKS.md).
-#   bash benchmarks/gpu_stages.sh smoke|measure|engine|fps|collect|train|pickup|pipeline|cache-out|cache-in [OUTDIR]
+#   bash benchmarks/gpu_stages.sh smoke|ready|measure|engine|fps|collect|train|pickup|pipeline|random-row|cache-out|cache-in [OUTDIR]
 # Records go to $DUALWARP_RESULTS (default benchmarks/results.jsonl); logs and reports to OUTDIR.
 set -euo pipefail
-stage=${1:?usage: gpu_stages.sh smoke|measure|engine|fps|collect|train|pickup|pipeline|cache-out|cache-in [OUTDIR]}
+stage=${1:?usage: gpu_stages.sh smoke|ready|measure|engine|fps|collect|train|pickup|pipeline|random-row|cache-out|cache-in [OUTDIR]}
 out=${2:-${OUT:-/tmp/dualwarp-gpu}}
 mkdir -p "$out"
 export DUALWARP_COMMIT=${DUALWARP_COMMIT:-$(git rev-parse HEAD 2>/dev/null || echo unknown)}
@@ -14,6 +14,19 @@ case "$stage" in
     rm -rf /tmp/dualwarp-smoke
     python -m dualwarp pipeline --task "${TASK:-pushing}" --preset smoke --device cuda --run-dir /tmp/dualwarp-smoke \
       2>&1 | grep -v "^Module" | tee "$out/smoke.log"
+    ;;
+  ready)
+    # A fresh machine's first collected round, kernels from the carried-in cache (.gpucache, when
+    # carried): records fresh_machine_ready_minutes since SINCE (UTC epoch of the first device call).
+    if ls .gpucache/warpcache.txz.* >/dev/null 2>&1; then bash "$0" cache-in "$out"; fi
+    python -m dualwarp.bench.ready --since "${SINCE:?SINCE: epoch seconds of the first call}" 2>&1 \
+      | grep -v "^Module" | tee "$out/ready.log"
+    ;;
+  random-row)
+    # The evaluation's Random row beside the paper's (#17), resumable in /tmp/dualwarp-random-row:
+    # repeat the call on the same warm machine until it prints random_row_max_factor_to_paper.
+    timeout "${CALL_SECONDS:-570}" python -m dualwarp.bench.random_row --task "${TASK:-all}" \
+      --run-dir /tmp/dualwarp-random-row 2>&1 | grep -v "^Module" | tee -a "$out/random_row.log" || true
     ;;
   measure)
     # The figures a first call after the smoke stage can take (a few minutes): the production FPS
@@ -81,5 +94,5 @@ case "$stage" in
     cat .gpucache/warpcache.txz.* | xz -d | tar -C "$HOME/.cache" -x
     du -sh "$HOME/.cache/warp"
     ;;
-  *) echo "unknown stage $stage (smoke, measure, engine, fps, collect, train, pickup, pipeline, cache-out, cache-in)" >&2; exit 2 ;;
+  *) echo "unknown stage $stage (smoke, ready, measure, engine, fps, collect, train, pickup, pipeline, random-row, cache-out, cache-in)" >&2; exit 2 ;;
 esac

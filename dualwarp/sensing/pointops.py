@@ -25,18 +25,23 @@ and covered by two levels of boxes (buckets of consecutive points, ``group_size`
 group), each with the largest current distance inside it. A new sample can only lower distances
 inside a box that lies closer to it than that largest distance; all other boxes are skipped
 exactly (no approximation). A step ends with one block-wide max of a packed (distance bits,
-index) key. Two kernels, the defaults of :func:`farthest_point_sample`:
+index) key. Three kernels, the defaults of :func:`farthest_point_sample`:
 
-* ``chunk`` (the CUDA default; its first form was the fastest measured): a bucket is a chunk of
-  ``block_dim`` consecutive points, one a lane; every lane tests the same boxes (broadcast loads,
-  uniform branches) and a touched chunk is updated by all lanes at once and reduced by one block
-  max.
+* ``warp`` (the CUDA default, the fastest measured: 79 ms for 1,024 x 30,000 -> 8,192 on an H200):
+  one warp (``block_dim`` <= 32 lanes) a cloud; a chunk is ``block_dim`` consecutive points, a
+  group ``block_dim`` chunks. Each level's boxes are tested side by side across the lanes and the
+  touched ones gathered into a bit mask by a block sum, which for one warp is a register shuffle
+  reduction (no shared memory, no barrier across warps); a step waits on one memory round trip per
+  touched pair of groups and of chunks (``pairs``), not on one per box.
+* ``chunk``: a bucket is a chunk of ``block_dim`` consecutive points, one a lane; every lane tests
+  the same boxes (broadcast loads, uniform branches) and a touched chunk is updated by all lanes at
+  once and reduced by one block max.
 * ``bucket`` (the CPU default, where a block is one thread): each lane owns whole groups of buckets
   of ``bucket_size`` consecutive points.
 
-The variants timed by the benchmark sweep (a warp-per-cloud kernel, strided lane ownership, the
-chunk kernel with its group boxes tested side by side) are in :mod:`dualwarp.bench.fps_variants`,
-built on the private kernel helpers and host code here.
+The variants timed by the benchmark sweep besides these (strided lane ownership, the chunk kernel
+with its group boxes tested side by side) are in :mod:`dualwarp.bench.fps_variants`, built on the
+private kernel helpers and host code here.
 """
 
 from __future__ import annotations
@@ -379,12 +384,13 @@ def _valid_mask(xyz: torch.Tensor, counts: torch.Tensor | None) -> torch.Tensor 
     return torch.arange(N, device=xyz.device)[None, :] < counts[:, None].long()
 
 
-_FPS_ALGORITHMS = ("auto", "chunk", "bucket")
+_FPS_ALGORITHMS = ("auto", "warp", "chunk", "bucket")
 
 # Defaults per kernel: (block_dim on CUDA, bucket_size), from H100 sweeps of 1,024 x 30,000 ->
 # 8,192 (`python -m dualwarp.bench.scan --device cuda:0 --only fps --sweep`, BENCHMARKS.md).
-# chunk, group 8: 311 / 413 / 811 ms at block_dim 128 / 256 / 512 (smaller not yet timed).
-_FPS_DEFAULTS = {"chunk": (128, None), "bucket": (128, 32)}
+# chunk, group 8: 311 / 413 / 811 ms at block_dim 128 / 256 / 512 (H100), 214 ms at 64 (H200);
+# warp (one warp a cloud, pairs): 79 ms at block_dim 32, 125 ms at 16 (H200, session 10).
+_FPS_DEFAULTS = {"warp": (32, None), "chunk": (128, None), "bucket": (128, 32)}
 
 
 def _check_fps(xyz: torch.Tensor, npoint: int) -> None:
@@ -394,12 +400,12 @@ def _check_fps(xyz: torch.Tensor, npoint: int) -> None:
 
 
 def _auto_fps_algorithm(algorithm: str, device: torch.device, algorithms: tuple[str, ...]) -> str:
-    """``algorithm`` checked against ``algorithms``, ``"auto"`` resolved for ``device``: chunk on
+    """``algorithm`` checked against ``algorithms``, ``"auto"`` resolved for ``device``: warp on
     CUDA, bucket on the CPU."""
     if algorithm not in algorithms:
         raise ValueError(f"algorithm must be one of {algorithms}, got {algorithm!r}")
     if algorithm == "auto":
-        return "chunk" if device.type == "cuda" else "bucket"
+        return "warp" if device.type == "cuda" else "bucket"
     return algorithm
 
 
@@ -526,6 +532,139 @@ def _run_fps_kernel(
     return torch.gather(perm, 1, out.long())
 
 
+@wp.func
+def _lowest_bit(bits: int):
+    # index of the lowest set bit of a non-zero int32
+    return wp.bit_count((bits & (-bits)) - 1)
+
+
+@wp.func
+def _lowest_bit(bits: wp.int64):
+    # index of the lowest set bit of a non-zero int64
+    return wp.bit_count((bits & (-bits)) - wp.int64(1))
+
+
+@wp.kernel
+def _fps_warp_kernel(
+    points: wp.array2d(dtype=wp.vec4),
+    chunks: wp.array2d(dtype=_box),
+    chunk_arg: wp.array2d(dtype=int),
+    groups: wp.array2d(dtype=_box),
+    group_arg: wp.array2d(dtype=int),
+    start: wp.array(dtype=int),
+    pairs: int,
+    npoint: int,
+    out: wp.array2d(dtype=int),
+):
+    # One warp per cloud (W = block_dim <= 32 lanes). Chunk c is the W consecutive sorted points
+    # c * W + lane, group g the W chunks g * W + lane. A step tests the group boxes side by side
+    # (lane l: groups l, l + W, ..., one row of W groups at a time) and gathers the touched ones
+    # into a bit mask (a block sum of distinct bits: a shuffle reduction for one warp, with no
+    # shared memory and no barrier across warps). Touched groups go two at a time (pairs != 0):
+    # lane l loads chunk l of both, and the touched chunks of the two form one 64-bit mask (bit
+    # lane: first group, bit 32 + lane: second), whose chunks are again updated two at a time, all
+    # lanes at once, each reduced by one block max. So a step waits on one memory round trip per
+    # pair of touched groups and per pair of touched chunks, not on one per box. Each lane keeps
+    # the best key of its groups in a register (exact where it owns one group, i.e. up to W^3
+    # points; otherwise re-read after a change).
+    cloud, lane = wp.tid()
+    W = wp.block_dim()
+    group_count = groups.shape[1]
+    rows = (group_count + W - 1) // W
+    cur = _record(wp.int64(-1), start[cloud], out, cloud, lane, 0)
+    mine = wp.int64(-1)  # best (distance, index) key of this lane's groups; none before step 1
+    for step in range(1, npoint):
+        q = _sample_xyz(points, cloud, cur)
+        changed = int(0)
+        for row in range(rows):
+            own = row * W + lane
+            hit = int(0)
+            box = _box()
+            if own < group_count:
+                box = groups[cloud, own]
+                if _box_gap2(box, q) < box[6]:
+                    hit = 1
+            touched = wp.tile_extract(wp.tile_sum(wp.tile(hit << lane)), 0)
+            while touched != 0:
+                ka = _lowest_bit(touched)
+                touched = touched & (touched - 1)
+                kb = int(-1)
+                if pairs != 0 and touched != 0:
+                    kb = _lowest_bit(touched)
+                    touched = touched & (touched - 1)
+                ga = row * W + ka
+                gb = ga
+                if kb >= 0:
+                    gb = row * W + kb
+                ca = ga * W + lane
+                cb = gb * W + lane
+                chunk_a = chunks[cloud, ca]
+                chunk_b = chunks[cloud, cb]  # issued before chunk_a is used: both loads in flight
+                arg_a = chunk_arg[cloud, ca]
+                arg_b = chunk_arg[cloud, cb]
+                ma = chunk_a[6]
+                mb = chunk_b[6]
+                hits = wp.int64(0)
+                if _box_gap2(chunk_a, q) < ma:
+                    hits = hits | (wp.int64(1) << wp.int64(lane))
+                if kb >= 0 and _box_gap2(chunk_b, q) < mb:
+                    hits = hits | (wp.int64(1) << wp.int64(32 + lane))
+                hits = wp.tile_extract(wp.tile_sum(wp.tile(hits)), 0)
+                while hits != wp.int64(0):
+                    b1 = _lowest_bit(hits)
+                    hits = hits & (hits - wp.int64(1))
+                    b2 = b1
+                    if pairs != 0 and hits != wp.int64(0):
+                        b2 = _lowest_bit(hits)
+                        hits = hits & (hits - wp.int64(1))
+                    g1 = ga
+                    if b1 >= 32:
+                        g1 = gb
+                    g2 = ga
+                    if b2 >= 32:
+                        g2 = gb
+                    i = (g1 * W + b1 % 32) * W + lane
+                    j = (g2 * W + b2 % 32) * W + lane
+                    pi = points[cloud, i]
+                    pj = points[cloud, j]  # issued before pi is used: both loads in flight
+                    top_i = _block_max(_key(_lowered(points, cloud, i, pi, q), i))
+                    top_j = top_i
+                    if b2 != b1:
+                        top_j = _block_max(_key(_lowered(points, cloud, j, pj, q), j))
+                    if b1 == lane or b2 == lane:
+                        top = top_i
+                        if b2 == lane:
+                            top = top_j
+                        ma = _key_distance(top)
+                        arg_a = _key_index(top)
+                        chunks[cloud, ca] = _with_max(chunk_a, ma)
+                        chunk_arg[cloud, ca] = arg_a
+                    if b1 == 32 + lane or b2 == 32 + lane:
+                        top = top_i
+                        if b2 == 32 + lane:
+                            top = top_j
+                        mb = _key_distance(top)
+                        arg_b = _key_index(top)
+                        chunks[cloud, cb] = _with_max(chunk_b, mb)
+                        chunk_arg[cloud, cb] = arg_b
+                top_a = _block_max(_key(ma, arg_a))
+                top_b = top_a
+                if kb >= 0:
+                    top_b = _block_max(_key(mb, arg_b))
+                if lane == ka or lane == kb:
+                    top = top_a
+                    if lane == kb:
+                        top = top_b
+                    groups[cloud, own] = _with_max(box, _key_distance(top))
+                    group_arg[cloud, own] = _key_index(top)
+                    changed = 1
+                    if rows == 1:
+                        mine = top
+        if changed != 0 and rows > 1:
+            mine = _groups_key(groups, group_arg, cloud, lane, W)
+        cur = _record(_block_max(mine), cur, out, cloud, lane, step)
+
+
 def farthest_point_sample(
     xyz: torch.Tensor,
     npoint: int,
@@ -536,6 +675,7 @@ def farthest_point_sample(
     bucket_size: int | None = None,
     group_size: int = 8,
     block_dim: int | None = None,
+    pairs: bool = True,
 ) -> torch.Tensor:
     """Farthest-point sampling of each cloud, starting from point 0 (the PointNet++ convention).
 
@@ -552,16 +692,22 @@ def farthest_point_sample(
             points at or after it are ignored. ``None``: all N points are valid. A cloud with no
             valid point gets index 0 throughout.
         backend: ``"warp"`` (block-per-cloud kernels) or ``"torch"`` (the reference).
-        algorithm: Warp kernel: ``"chunk"`` (chunk c is the ``block_dim`` consecutive sorted
-            points c * block_dim + lane, one a lane: all lanes test the same boxes and update a
-            chunk together, one block max a touched chunk), ``"bucket"`` (a lane owns whole groups
-            of buckets of ``bucket_size`` consecutive points each), or ``"auto"`` (chunk on CUDA,
-            whose first form was the fastest measured; bucket on CPU, where a block is one thread).
+        algorithm: Warp kernel: ``"warp"`` (one warp a cloud, ``block_dim`` <= 32: chunks of
+            ``block_dim`` consecutive sorted points, groups of ``block_dim`` chunks; a level's boxes
+            are tested side by side across the lanes and the touched ones gathered by warp
+            reductions; ``group_size`` ignored), ``"chunk"`` (chunk c is the ``block_dim``
+            consecutive sorted points c * block_dim + lane, one a lane: all lanes test the same
+            boxes and update a chunk together, one block max a touched chunk), ``"bucket"`` (a lane
+            owns whole groups of buckets of ``bucket_size`` consecutive points each), or ``"auto"``
+            (warp on CUDA, the fastest measured: 79 ms against chunk's 214-311 ms for 1,024 x
+            30,000 -> 8,192; bucket on CPU, where a block is one thread).
         bucket_size: Points of one lane per bucket (a tuning knob, not semantics); default 32 for
             bucket; chunk ignores it (a chunk is ``block_dim`` points).
         group_size: Buckets per group, the upper level of the boxes (tuning knob).
-        block_dim: Threads per cloud on CUDA (default 128); on CPU Warp runs one thread per block
-            unless ``wp.config.enable_cpu_blocks`` is set.
+        block_dim: Threads per cloud on CUDA (default 32 for warp, 128 for chunk and bucket); on
+            CPU Warp runs one thread per block unless ``wp.config.enable_cpu_blocks`` is set.
+        pairs: warp kernel: take touched groups and touched chunks two at a time (both loads of a
+            pair in flight together) instead of one after another (tuning knob).
 
     Returns:
         Indices into ``xyz``, shape [B, npoint], int64. Ties between equally far points may be
@@ -572,6 +718,15 @@ def farthest_point_sample(
     if backend == "torch":
         return farthest_point_sample_reference(xyz, npoint, counts=counts)
     algorithm = _auto_fps_algorithm(algorithm, xyz.device, _FPS_ALGORITHMS)
+    if algorithm == "warp":
+        block_dim = _FPS_DEFAULTS["warp"][0] if block_dim is None else block_dim
+        if not 1 <= block_dim <= 32:
+            raise ValueError(
+                f"the warp kernel runs one warp a cloud: block_dim must lie in [1, 32], got {block_dim}"
+            )
+        lanes = _fps_lanes(xyz.device, block_dim)  # a group holds one chunk a lane
+        return _run_fps_kernel(_fps_warp_kernel, [int(pairs)], xyz, npoint, counts, block_dim=block_dim,
+                               bucket_size=lanes, group_size=lanes)
     chunked = algorithm == "chunk"
     bucket_size, block_dim = _fps_sizes(
         _FPS_DEFAULTS[algorithm], bucket_size, group_size, block_dim, chunked=chunked

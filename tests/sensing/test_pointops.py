@@ -130,14 +130,23 @@ def test_bad_inputs_get_clear_errors():
 @pytest.mark.parametrize(
     ("algorithm", "lanes", "bucket_size", "group_size"),
     [("bucket", 5, 8, 2), ("chunk", 1, None, 4), ("chunk", 32, None, 3), ("chunk", 32, None, 2),
-     ("chunk", 5, None, 4)],  # few lane counts: each is a build of the module
+     ("chunk", 5, None, 4), ("warp", 32, None, None), ("warp", 5, None, None)],
+    # few lane counts: each is a build of the module
 )
 def test_fps_kernels_match_the_reference(algorithm, lanes, bucket_size, group_size):
-    """Both default kernels with several lane counts (CPU fibers for the lanes; 5: not a power of 2);
+    """The three kernels with several lane counts (CPU fibers for the lanes; 5: not a power of 2);
     the sweep's variants: tests/bench/test_fps_variants.py."""
     check_fps_kernel(po.farthest_point_sample, lanes, algorithm=algorithm, bucket_size=bucket_size,
                      group_size=group_size)
     xyz = rand(1, 10, 3)
-    for name in ("tiles", "warp", "strided"):
+    for name in ("tiles", "strided"):
         with pytest.raises(ValueError, match="algorithm must be"):
             po.farthest_point_sample(xyz, 4, algorithm=name)
+
+
+@pytest.mark.parametrize("lanes", [1, 5, 32])
+def test_fps_warp_kernel_one_group_at_a_time(lanes):
+    """The warp kernel (the CUDA default) without ``pairs``: touched groups and chunks one at a time."""
+    check_fps_kernel(po.farthest_point_sample, lanes, algorithm="warp", pairs=False)
+    with pytest.raises(ValueError, match=r"block_dim must lie in \[1, 32\], got 64"):
+        po.farthest_point_sample(rand(1, 10, 3), 4, algorithm="warp", block_dim=64)
