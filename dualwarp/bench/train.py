@@ -27,7 +27,10 @@ Run ``python -m dualwarp.bench.train [--device cuda]``. Figures (each printed an
   every step, as before the cache; ``train_all_networks_100k_minutes_geometry_cache`` the same with
   the cache (steady state).
 
-``--only c2p2`` runs the C2+P2 figures alone (no proposals, no other stages).
+``--only c2p2`` runs the C2+P2 figures alone (no proposals, no other stages). ``--profile N``
+profiles N C2+P2 steps (Warp ops, geometry cache) with :mod:`torch.profiler` instead and prints
+the operators by device time and by host time, and the host (dispatch) and device time a step:
+where a step's time goes, before choosing a lever (records nothing).
 
 Training steps run as :func:`dualwarp.models.training.train_step` does: the networks of a stage
 share one index structure a batch, and on CUDA the forward passes run under bf16 autocast unless
@@ -72,6 +75,16 @@ def time_stage(nets: PerceptionNetworks, stage: str, batch: dict, *, backend: st
     step (as training does from its second epoch on; at least one warm-up step then), else every
     step computes it."""
     nets.set_backend(backend)
+    step = stage_step(nets, stage, batch, amp=amp, geometry_cache=geometry_cache)
+    for _ in range(max(warmup, int(geometry_cache))):
+        step()
+    return mean_seconds(step, steps, device)
+
+
+def stage_step(nets: PerceptionNetworks, stage: str, batch: dict, *, amp: bool, geometry_cache: bool):
+    """A callable running one training step of ``stage`` on ``batch`` (its own optimizer; with
+    ``geometry_cache`` the batch's index structure comes from a :class:`ScanGeometryCache`, filled by
+    the first call)."""
     logic = StageLogic(stage, nets, default_stage_config(stage, batch_size=batch["pcs"].shape[0], amp=amp))
     logic.set_mode(True)
     opt, sched = make_optimizer(logic)
@@ -82,9 +95,41 @@ def time_stage(nets: PerceptionNetworks, stage: str, batch: dict, *, backend: st
         b = batch if cache is None else {**batch, "geometry": cache.batch_geometry(batch["pcs"], scenes)}
         train_step(logic, opt, sched, b)
 
-    for _ in range(max(warmup, int(geometry_cache))):
+    return step
+
+
+def profile_stage(nets: PerceptionNetworks, stage: str, batch: dict, *, steps: int, warmup: int,
+                  device: torch.device, amp: bool, rows: int = 30) -> str:
+    """:mod:`torch.profiler` tables of ``steps`` training steps of ``stage`` (Warp ops, geometry
+    cache): operators by device time and by host time, and a summary line with the mean wall,
+    host-dispatch and device time a step [ms]."""
+    from torch.profiler import ProfilerActivity, profile
+
+    nets.set_backend("warp")
+    step = stage_step(nets, stage, batch, amp=amp, geometry_cache=True)
+    for _ in range(max(warmup, 1)):
         step()
-    return mean_seconds(step, steps, device)
+    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if device.type == "cuda" else [])
+    synchronize(device)
+    t0 = time.perf_counter()
+    with profile(activities=activities) as prof:
+        for _ in range(steps):
+            step()
+        synchronize(device)
+    wall = (time.perf_counter() - t0) / steps
+    events = prof.key_averages()
+    sort = "self_cuda_time_total" if device.type == "cuda" else "self_cpu_time_total"
+    device_us = sum(e.self_device_time_total for e in events) if device.type == "cuda" else float("nan")
+    host_us = sum(e.self_cpu_time_total for e in events)
+    launches = sum(e.count for e in events if e.self_device_time_total > 0) if device.type == "cuda" else 0
+    summary = (f"profile {stage}: {steps} steps of batch {batch['pcs'].shape[0]}: "
+               f"wall {wall * 1e3:.1f} ms/step, host {host_us / steps / 1e3:.1f} ms/step (profiled), "
+               f"device {device_us / steps / 1e3:.1f} ms/step, {launches / steps:.0f} device ops/step")
+    return "\n".join([
+        events.table(sort_by=sort, row_limit=rows),
+        events.table(sort_by="self_cpu_time_total", row_limit=rows) if device.type == "cuda" else "",
+        summary,
+    ])
 
 
 def mean_seconds(fn, reps: int, device: torch.device) -> float:
@@ -154,6 +199,8 @@ def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench
                         help="train in float32 on CUDA too (default: bf16 autocast, as training does)")
     parser.add_argument("--only", choices=("all", "c2p2"), default="all",
                         help="c2p2: only the C2+P2 training figures (no proposals, no other stages)")
+    parser.add_argument("--profile", type=argument_type(int, bounds(ge=1)), default=None, metavar="STEPS",
+                        help="profile this many C2+P2 steps with torch.profiler instead (records nothing)")
     parser.add_argument("--no-record", action="store_true", help="print only; do not append records")
     args = parser.parse_args(argv)
 
@@ -186,6 +233,10 @@ def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench
 
     # --- inference first, so the memory peak is not the training's
     batch = _batch(max(batch_size, scans), points, device, seed=1)
+    if args.profile:
+        print(profile_stage(nets, "c2p2", {k: v[:batch_size] for k, v in batch.items()}, steps=args.profile,
+                            warmup=args.warmup, device=device, amp=amp))
+        return 0
     if args.only == "c2p2":
         _c2p2(nets, {k: v[:batch_size] for k, v in batch.items()}, args, device, amp, steps, record,
               train_extra)
