@@ -13,6 +13,8 @@ Run ``python -m dualwarp.bench.train [--device cuda]``. Figures (each printed an
   training default) and gathered every step instead of computed: the steady state after the first
   epoch, when every scan of the batch is cached. The records without the suffix compute it every
   step (``geometry_cache`` says which in every training record).
+* ``train_c2p2_samples_per_s``: the C2+P2 stage as training runs it by default (the cached figure
+  above under the name issue 18 tracks).
 * ``geometry_cache_speedup``: the ratio of the cached step rate to the computed one (Warp ops); the
   record also carries ``compute_geometry_ms`` (one :func:`dualwarp.models.pointnet2.compute_geometry`
   of the batch), ``gather_geometry_ms`` (one cache gather), the step times and each one's share of
@@ -303,6 +305,9 @@ def _c2p2(nets, batch, args, device, amp, steps, record, train_extra) -> dict[st
                                             warmup=args.warmup, device=device, amp=amp, geometry_cache=True)
     record("train_samples_per_s_warp_geometry_cache", batch_size / per["warp_geometry_cache"], "samples/s",
            stage="c2p2", backend="warp", **cached)
+    record("train_c2p2_samples_per_s", batch_size / per["warp_geometry_cache"], "samples/s",
+           stage="c2p2", backend="warp", **cached,
+           note="the C2+P2 stage as training runs it by default (Warp ops, geometry cache, steady state)")
     nets.set_backend("warp")
     geometry_s, gather_s = time_geometry(nets, batch, reps=max(steps, 3), device=device)
     print(f"  compute_geometry {geometry_s * 1e3:.2f} ms ({geometry_s / per['warp']:.1%} of a step), cache "
