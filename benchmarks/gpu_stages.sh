@@ -52,9 +52,10 @@ case "$stage" in
     ;;
   collect)
     rm -rf /tmp/dualwarp-collect
-    # SOLO_REPLAYS=pair_successes: the two-pass collection (PAIRS=8192 is worth a try with it).
-    python -m dualwarp.bench.collect --task "${TASK:-pushing}" --device cuda:0 --pairs-per-round "${PAIRS:-4096}" \
-      --solo-replays "${SOLO_REPLAYS:-all}" --max-seconds "${MAX_SECONDS:-420}" --no-progress \
+    # SOLO_REPLAYS=all: one pass (every trial with its solos); OVERRIDES: TaskConfig fields as JSON.
+    python -m dualwarp.bench.collect --task "${TASK:-pushing}" --device cuda:0 --pairs-per-round "${PAIRS:-8192}" \
+      --solo-replays "${SOLO_REPLAYS:-pair_successes}" --task-overrides "${OVERRIDES:-{\}}" \
+      --max-seconds "${MAX_SECONDS:-420}" --no-progress \
       --out /tmp/dualwarp-collect 2>&1 | grep -v "^Module" | tee "$out/collect.log"
     for d in /tmp/dualwarp-collect/*/; do
       python -m dualwarp.data.report "$d" > "$out/rates_$(basename "$d").md"

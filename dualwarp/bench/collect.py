@@ -14,6 +14,7 @@ and reports the rate reached. Appends ``<task>_positives_per_min`` (``push``, ``
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import sys
@@ -42,6 +43,7 @@ def bench_task(task: str, args: argparse.Namespace) -> dict:
         points=(args.points if args.points is not None else (CPU_SCAN_POINTS if cpu else SCAN_POINTS)),
         image_size=args.image_size,
         solo_replays=args.solo_replays,
+        task_overrides=dict(args.task_overrides),
     )
     positives = (args.positives if args.positives is not None else (5 if cpu else 10_000))
     t0 = time.perf_counter()
@@ -82,6 +84,7 @@ def bench_task(task: str, args: argparse.Namespace) -> dict:
         "points": config.points,
         "image_size": config.image_size,
         "solo_replays": config.solo_replays,
+        "task_overrides": config.task_overrides,
         "keep_negatives": args.keep_negatives,
         "positives": s.positives,
         "requested": positives,
@@ -119,6 +122,16 @@ def bench_task(task: str, args: argparse.Namespace) -> dict:
     return figures
 
 
+def _json_object(text: str) -> dict:
+    try:
+        value = json.loads(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r} ({e})") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object of TaskConfig fields, got {text!r}")
+    return value
+
+
 def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench.collect") -> int:
     parser = CommandParser(
         prog=prog, description=__doc__.splitlines()[0]
@@ -153,9 +166,13 @@ def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench
     parser.add_argument(
         "--solo-replays",
         choices=("all", "pair_successes"),
-        default="all",
-        help="run the solo replays for every trial, or only for the pairs that succeeded (two passes)",
+        default="pair_successes",
+        help="run the solo replays only for the pairs that succeeded (two passes, the default) or for "
+             "every trial",
     )
+    parser.add_argument("--task-overrides", type=_json_object, default={}, metavar="JSON",
+                        help='TaskConfig fields over the collection protocol, e.g. \'{"hold_steps": 100}\' '
+                             "(a shorter protocol, to compare its rates with the default's)")
     parser.add_argument("--seed", type=argument_type(int, bounds(ge=0)), default=0)
     parser.add_argument("--out", help="keep the datasets under OUT/<task> (default: temporary, removed)")
     parser.add_argument("--no-progress", action="store_true")
