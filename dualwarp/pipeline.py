@@ -386,9 +386,10 @@ FULL = PipelineConfig(
     # the released buffer: 24,000 positives (~1-5 % of random trials; about 2 negatives kept a
     # positive; RAM: scans are in memory), trained on with the grippers exchanged
     # two-pass collection (solos only for successful pairs): the same rates, 1.5x the positives a
-    # minute of one pass at 4,096 pairs (BENCHMARKS.md, H200, session 10)
-    data=DataStage(pairs_per_round=8192, solo_replays="pair_successes", positives=24000, max_seconds=540.0,
-                   keep_negatives=0.05),
+    # minute of one pass at 4,096 pairs (BENCHMARKS.md, H200, session 10); 16 spawn redraws leave
+    # under 1 % of the trials spawned in contact under the released 2x hand, against 16 % with 4
+    data=DataStage(pairs_per_round=8192, solo_replays="pair_successes", spawn_retries=16, positives=24000,
+                   max_seconds=540.0, keep_negatives=0.05),
     # the evaluation's 500 positives a split; test_shapes' also validate the training (negatives too)
     heldout=HeldoutStage(positives=500, max_seconds=540.0, keep_negatives=0.05),
     # until the validation loss stalls (3 epoch-end validations without a new lowest), capped at the

@@ -44,6 +44,7 @@ def bench_task(task: str, args: argparse.Namespace) -> dict:
         image_size=args.image_size,
         solo_replays=args.solo_replays,
         task_overrides=dict(args.task_overrides),
+        spawn_retries=args.spawn_retries,
     )
     positives = (args.positives if args.positives is not None else (5 if cpu else 10_000))
     t0 = time.perf_counter()
@@ -85,6 +86,7 @@ def bench_task(task: str, args: argparse.Namespace) -> dict:
         "image_size": config.image_size,
         "solo_replays": config.solo_replays,
         "task_overrides": config.task_overrides,
+        "spawn_retries": config.spawn_retries,
         "keep_negatives": args.keep_negatives,
         "positives": s.positives,
         "requested": positives,
@@ -170,6 +172,8 @@ def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench
         help="run the solo replays only for the pairs that succeeded (two passes, the default) or for "
              "every trial",
     )
+    parser.add_argument("--spawn-retries", type=argument_type(int, bounds(ge=0)), default=16,
+                        help="redraws of a spawn in contact before simulating (default 16, as in full)")
     parser.add_argument("--task-overrides", type=_json_object, default={}, metavar="JSON",
                         help='TaskConfig fields over the collection protocol, e.g. \'{"hold_steps": 100}\' '
                              "(a shorter protocol, to compare its rates with the default's)")
