@@ -275,6 +275,18 @@ def scan_geometry_bytes(config: PointNet2Config, num_points: int) -> int:
     return total
 
 
+def _device_index(lists: list[list[int]], device: torch.device) -> list[torch.Tensor]:
+    """Index lists as int64 tensors on ``device``, without a host sync: one host tensor of them all,
+    pinned and copied asynchronously to a CUDA device (``torch.tensor(values, device="cuda")``
+    copies from pageable memory and waits for the device every time), then split into views."""
+    flat = torch.tensor([v for values in lists for v in values], dtype=torch.int64)
+    if device.type == "cuda":
+        flat = flat.pin_memory().to(device, non_blocking=True)
+    else:
+        flat = flat.to(device)
+    return list(flat.split([len(values) for values in lists]))
+
+
 class ScanGeometryCache:
     """The index structure of every scan a dataset's batches bring, computed once a scan.
 
@@ -437,18 +449,14 @@ class ScanGeometryCache:
         ``at`` (store slots of the stored rows, always), ``cr`` / ``fr`` (batch rows stored / computed now)
         and ``pos`` (the computed rows' places in the fresh sub-batch); ``cr`` and ``fr`` only for
         a batch of both kinds."""
-        dev = self.device
         fresh_rows = [r for r, v in enumerate(slot) if v < 0]
         out = {"all_stored": not fresh_rows, "none_stored": not cached_rows}
-
-        def index(values: list[int]) -> torch.Tensor:
-            return torch.tensor(values, dtype=torch.int64, device=dev)
-
-        out["at"] = index([slot[r] for r in cached_rows])
+        lists = {"at": [slot[r] for r in cached_rows]}
         if fresh_rows:
-            out["pos"] = index([fresh_pos[r] for r in fresh_rows])
+            lists["pos"] = [fresh_pos[r] for r in fresh_rows]
         if cached_rows and fresh_rows:
-            out["cr"], out["fr"] = index(cached_rows), index(fresh_rows)
+            lists["cr"], lists["fr"] = cached_rows, fresh_rows
+        out.update(zip(lists, _device_index(list(lists.values()), self.device)))
         return out
 
     def _gather(self, name: str, rows: dict, fresh: PointNet2Geometry | None) -> list[torch.Tensor]:
