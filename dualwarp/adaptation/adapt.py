@@ -55,7 +55,7 @@ from dualwarp.models.checkpoint import (
     stage_checkpoint_path,
 )
 from dualwarp.models.inference import ProposalConfig
-from dualwarp.models.loop import RunLog, TrainLoop, rng_state, set_rng_state
+from dualwarp.models.loop import RunLog, TrainLoop, make_adam, rng_state, set_rng_state
 from dualwarp.rotation import rotation_to_6d
 from dualwarp.runtime import mix_seed
 from dualwarp.tasks import TaskConfig, get_task
@@ -471,7 +471,7 @@ def adapt(
                 logic = StageLogic(stage, nets, stage_cfg.get(stage, default_stage_config(stage)))
                 logic.set_mode(True)
                 net = nets.network(net_name)
-                loop = TrainLoop({net_name: net}, torch.optim.Adam(net.parameters(), lr=lr), device=dev,
+                loop = TrainLoop({net_name: net}, make_adam(net.parameters(), lr=lr), device=dev,
                                  distributed=False)
                 batches = _batches(items, steps, cfg.batch_size, mix_seed(cfg.seed, done, k), dev)
                 result = loop.run(_finetune_loss(logic, net, term), batches, steps, desc=f"adapt {net_name}")

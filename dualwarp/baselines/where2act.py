@@ -42,7 +42,7 @@ from dualwarp.actions import ActionPair
 from dualwarp.config import check_at_least
 from dualwarp.models.checkpoint import CheckpointError, load_checkpoint
 from dualwarp.models.inference import ProposalConfig, Proposals, draw_from_top
-from dualwarp.models.loop import CheckpointSpec, TrainLoop
+from dualwarp.models.loop import CheckpointSpec, TrainLoop, make_adam
 from dualwarp.models.losses import critic_bce_loss, l1_loss, proposal_loss
 from dualwarp.models.networks import NetworkConfig, SplitLinear
 from dualwarp.models.pointnet2 import GeometryCache, PointNet2SSG, gather_points
@@ -378,7 +378,7 @@ def train_where2act(
     device = torch.device(device)
     nc = network_config or NetworkConfig(task=getattr(dataset, "task", "pushing"))
     model = MWhere2Act(nc, shared_backbone=cfg.shared_backbone).to(device).train()
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    opt = make_adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     batches = Where2ActBatches(dataset, cfg.batch_size, seed=cfg.seed, device=device, sampler=sampler)
     loop = TrainLoop({STAGE: model}, opt, device=device, distributed=False, checkpoint=CheckpointSpec(
         out, kind="where2act", stage=STAGE, config=asdict(cfg), network_config=nc.to_dict(),

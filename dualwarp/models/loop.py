@@ -23,6 +23,9 @@ and the loop owns the rest:
   optimizer and the optional scheduler (:func:`optimizer_step`);
 * **mixed precision**: with ``amp`` on CUDA the loss runs under bf16 autocast (:func:`autocast`);
   the backward pass and the step outside it;
+* **CUDA graphs** (opt-in, ``cuda_graph``): on one CUDA device the step (loss, backward pass,
+  optimizer step) is captured once and replayed for every batch of the same shapes
+  (:class:`GraphedStep`), the optimizer from :func:`make_adam` with ``graph=True``;
 * **several processes**: when a ``torch.distributed`` process group is initialised (``torchrun``),
   the trained modules are wrapped in ``DistributedDataParallel`` (:meth:`TrainLoop.wrap` gives the
   wrappers, for the loss to call), logged terms are means over the ranks, only rank 0 logs and
@@ -49,6 +52,7 @@ proposal noise) stay what they were before the loop took them over.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import datetime as _dt
 import json
 import math
@@ -81,10 +85,13 @@ def process_group() -> tuple[int, int]:
     return 0, 1
 
 
-def autocast(device: torch.device | str, enabled: bool):
-    """bf16 autocast on ``device`` when ``enabled`` and it is a CUDA device, else a no-op context."""
+def autocast(device: torch.device | str, enabled: bool, *, cache: bool = True):
+    """bf16 autocast on ``device`` when ``enabled`` and it is a CUDA device, else a no-op context.
+
+    ``cache``: autocast's cache of the weights' bf16 copies (off inside a CUDA graph capture, as
+    torch recommends; the values are the same either way)."""
     if enabled and torch.device(device).type == "cuda":
-        return torch.autocast("cuda", dtype=torch.bfloat16)
+        return torch.autocast("cuda", dtype=torch.bfloat16, cache_enabled=cache)
     return contextlib.nullcontext()
 
 
@@ -103,6 +110,83 @@ def set_rng_state(state: dict, device: torch.device) -> None:
         torch.cuda.set_rng_state(state["cuda"].cpu(), device)
 
 
+def make_adam(params: Iterable[torch.Tensor], *, lr: float, weight_decay: float = 0.0,
+              graph: bool = False) -> torch.optim.Adam:
+    """Adam over ``params``, in the fastest implementation their device has.
+
+    When every parameter is on CUDA: ``fused=True`` (one kernel over all parameters, instead of
+    foreach's several a step; same update rule, same state keys: a checkpoint of either loads
+    into the other, :func:`load_optimizer_state`); elsewhere torch's default implementation,
+    exactly ``torch.optim.Adam(params, lr=lr, weight_decay=weight_decay)``.
+
+    ``graph``: the optimizer a CUDA graph can capture (:class:`GraphedStep`), on CUDA only:
+    ``capturable=True`` (step counters on the device) and ``lr`` a 0-dim float32 tensor on the
+    parameters' device, so that a scheduler's in-place updates of it reach the captured step
+    (a float would be baked into the graph). Ignored off CUDA (the eager step needs neither).
+    """
+    params = list(params)
+    if not params:
+        raise ValueError("make_adam: no parameters")
+    if not all(p.is_cuda for p in params):
+        return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay)
+    if graph:
+        lr_t = torch.tensor(float(lr), dtype=torch.float32, device=params[0].device)
+        return torch.optim.Adam(params, lr=lr_t, weight_decay=weight_decay, fused=True, capturable=True)
+    return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, fused=True)
+
+
+_IMPLEMENTATION_KEYS = ("fused", "foreach", "capturable")
+
+
+def _plain(value):
+    """A tensor hyper-parameter (a 1-element lr) as a float; anything else as it is."""
+    return float(value) if isinstance(value, torch.Tensor) and value.numel() == 1 else value
+
+
+def optimizer_state(optimizer: torch.optim.Optimizer) -> dict:
+    """``optimizer.state_dict()`` with tensor learning rates (:func:`make_adam`'s ``graph``) as
+    floats, so every checkpoint has the same format whatever implementation wrote it."""
+    state = optimizer.state_dict()
+    state["param_groups"] = [{k: (_plain(v) if k in ("lr", "initial_lr") else v) for k, v in g.items()}
+                             for g in state["param_groups"]]
+    return state
+
+
+def scheduler_state(scheduler) -> dict:
+    """``scheduler.state_dict()`` with tensor learning rates (``base_lrs``, ``_last_lr``) as floats."""
+    state = scheduler.state_dict()
+    for key in ("base_lrs", "_last_lr"):
+        if isinstance(state.get(key), list):
+            state[key] = [_plain(v) for v in state[key]]
+    return state
+
+
+def load_optimizer_state(optimizer: torch.optim.Optimizer, state: Mapping) -> None:
+    """``optimizer.load_state_dict(state)`` that keeps this optimizer's implementation.
+
+    torch's loader takes every group setting from the saved state, the implementation flags
+    (``fused``, ``foreach``, ``capturable``) and the learning rate included. This keeps the
+    optimizer's own flags, keeps a tensor learning rate as that tensor (filled with the saved
+    value, so a captured step and a scheduler keep using it), and puts the ``step`` counters where
+    the implementation wants them (the parameter's device for fused or capturable Adam, else the
+    CPU). So a checkpoint of a foreach Adam resumes into a fused or capturable one and back."""
+    kept = [{k: g[k] for k in _IMPLEMENTATION_KEYS if k in g} for g in optimizer.param_groups]
+    lrs = [g.get("lr") for g in optimizer.param_groups]
+    optimizer.load_state_dict(state)
+    for group, flags, lr in zip(optimizer.param_groups, kept, lrs):
+        group.update(flags)
+        if isinstance(lr, torch.Tensor):
+            with torch.no_grad():
+                lr.fill_(float(group["lr"]))
+            group["lr"] = lr
+        on_device = bool(group.get("fused") or group.get("capturable"))
+        for p in group["params"]:
+            st = optimizer.state.get(p)
+            step = st.get("step") if st else None
+            if isinstance(step, torch.Tensor):
+                st["step"] = step.to(device=p.device if on_device else "cpu", dtype=torch.float32)
+
+
 def optimizer_step(optimizer: torch.optim.Optimizer, scheduler,
                    losses: Callable[[], Mapping[str, torch.Tensor]], *,
                    context=None) -> dict[str, torch.Tensor]:
@@ -116,6 +200,258 @@ def optimizer_step(optimizer: torch.optim.Optimizer, scheduler,
     if scheduler is not None:
         scheduler.step()
     return {k: v.detach() for k, v in terms.items()}
+
+
+# --------------------------------------------------------------------------------------- CUDA graph
+def _signature(x, seen: dict | None = None):
+    """The structure of a batch, what a captured step depends on besides its tensors' values:
+    containers and keys, each tensor's shape, dtype and device (and which are the same tensor),
+    every other value as it is. Equal signatures: the captured step replays on the batch."""
+    seen = {} if seen is None else seen
+    if isinstance(x, torch.Tensor):
+        first = seen.setdefault(id(x), len(seen))
+        return ("tensor", first, tuple(x.shape), x.dtype, x.device)
+    if isinstance(x, Mapping):
+        return ("map", type(x), tuple((k, _signature(v, seen)) for k, v in x.items()))
+    if isinstance(x, (list, tuple)):
+        return ("seq", type(x), tuple(_signature(v, seen) for v in x))
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return ("dataclass", type(x), tuple((f.name, _signature(getattr(x, f.name), seen))
+                                            for f in dataclasses.fields(x)))
+    return ("value", x)
+
+
+def _tensors(x, out: list | None = None, seen: set | None = None) -> list[torch.Tensor]:
+    """The distinct tensors of a batch, in :func:`_signature`'s order."""
+    out, seen = ([] if out is None else out), (set() if seen is None else seen)
+    if isinstance(x, torch.Tensor):
+        if id(x) not in seen:
+            seen.add(id(x))
+            out.append(x)
+    elif isinstance(x, Mapping):
+        for v in x.values():
+            _tensors(v, out, seen)
+    elif isinstance(x, (list, tuple)):
+        for v in x:
+            _tensors(v, out, seen)
+    elif dataclasses.is_dataclass(x) and not isinstance(x, type):
+        for f in dataclasses.fields(x):
+            _tensors(getattr(x, f.name), out, seen)
+    return out
+
+
+def _clone(x, memo: dict | None = None):
+    """A batch of the same structure with every tensor cloned (a tensor met twice, cloned once)."""
+    memo = {} if memo is None else memo
+    if isinstance(x, torch.Tensor):
+        if id(x) not in memo:
+            memo[id(x)] = x.clone()
+        return memo[id(x)]
+    if isinstance(x, Mapping):
+        return type(x)((k, _clone(v, memo)) for k, v in x.items())
+    if isinstance(x, (list, tuple)):
+        return type(x)(_clone(v, memo) for v in x)
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return dataclasses.replace(x, **{f.name: _clone(getattr(x, f.name), memo)
+                                         for f in dataclasses.fields(x) if f.init})
+    return x
+
+
+class _CudaGraph:
+    """The CUDA side of :class:`GraphedStep`: warm-up on a side stream, capture, replay."""
+
+    def __init__(self, device: torch.device):
+        self.device = device
+        self.side = torch.cuda.Stream(device)
+        self.graph: torch.cuda.CUDAGraph | None = None
+
+    @contextlib.contextmanager
+    def warmup(self):
+        """Eager steps before the capture run on a side stream (as torch's capture recipe asks)."""
+        main = torch.cuda.current_stream(self.device)
+        self.side.wait_stream(main)
+        with torch.cuda.stream(self.side):
+            yield
+        main.wait_stream(self.side)
+
+    def capture(self, body: Callable[[], torch.Tensor]) -> torch.Tensor:
+        """Record ``body`` (nothing runs yet); returns its static output."""
+        self.graph = torch.cuda.CUDAGraph()
+        with torch.cuda.graph(self.graph):
+            return body()
+
+    def replay(self) -> None:
+        self.graph.replay()
+
+
+class _EagerGraph:
+    """A stand-in for :class:`_CudaGraph` on any device, to test :class:`GraphedStep` on the CPU:
+    the capture runs the step (the first replay then does nothing), every later replay runs it
+    again from fresh gradients (what a replayed backward pass writes) into the captured output."""
+
+    def __init__(self, optimizer: torch.optim.Optimizer):
+        self.optimizer = optimizer
+        self.body: Callable[[], torch.Tensor] | None = None
+        self.out: torch.Tensor | None = None
+        self.fresh = False
+
+    def warmup(self):
+        return contextlib.nullcontext()
+
+    def capture(self, body: Callable[[], torch.Tensor]) -> torch.Tensor:
+        self.body, self.out, self.fresh = body, body(), True
+        return self.out
+
+    def replay(self) -> None:
+        if self.fresh:
+            self.fresh = False
+            return
+        self.optimizer.zero_grad(set_to_none=True)
+        self.out.copy_(self.body())
+
+
+class GraphedStep:
+    """Training steps (:func:`optimizer_step`), captured once as a CUDA graph and replayed.
+
+    An eager step launches thousands of small kernels from Python (a C2+P2 step: ~10,000 aten
+    ops), so on a fast GPU it is host-bound; a replayed graph launches them in one call.
+
+    The first ``warmup`` calls run eager steps on a side stream (CUDA's lazy initialisations
+    stay outside the capture). The next call clones its batch into static buffers, captures the
+    losses, the backward pass and ``optimizer.step()`` on those buffers as one
+    ``torch.cuda.graph`` (the forward pass under ``capture_context``) and replays it, which
+    trains on that batch; every later call copies its batch into the buffers and replays. The
+    scheduler steps after every step, outside the graph: it updates the tensor learning rate in
+    place (:func:`make_adam` with ``graph=True``), which the next replay reads. Every call is one
+    training step on its batch, whichever way it runs.
+
+    A batch whose structure differs from the captured one (:func:`_signature`: keys, shapes,
+    dtypes, devices, non-tensor values; e.g. a short last batch) runs an eager step instead.
+
+    Contract of ``losses(batch)``: it reaches the batch's values only through device ops, with
+    no host syncs, no data-dependent shapes and no Python branches on tensor values (a replay
+    repeats the captured ops); whatever else it reads (Python values, a step counter) is frozen
+    at the capture. Random draws (``torch.randn_like``) are fresh every replay (torch's graph-safe
+    generator), but not the draws an eager step would have made: a run with the graph is not
+    bit-identical to one without, and a resumed run is not bit-identical to a straight one.
+    The optimizer's state must not be replaced after the capture (load checkpoints before).
+
+    Off CUDA, or with ``enabled`` False, every call is :func:`optimizer_step` exactly.
+
+    Args:
+        optimizer: over the trained parameters; on CUDA capturable (``capturable=True``), with
+            tensor learning rates when a ``scheduler`` is given.
+        scheduler: stepped after every step (or None).
+        losses: ``losses(batch)`` -> a dict of scalar terms, ``"total"`` the one minimised.
+        device: the device of the parameters and batches.
+        context: factory of the eager forward pass's context (e.g. ``lambda: autocast(...)``).
+        capture_context: factory of the captured forward pass's context (default ``context``;
+            bf16 autocast there without its weight cache).
+        enabled: capture when the device is CUDA (False: always eager).
+        warmup: eager steps before the capture (torch's recipe: a few).
+        graphable: ``graphable(batch)``: whether a batch may be captured and replayed (None: all);
+            the others run eager steps (e.g. batches without a precomputed index structure, whose
+            losses would run the point ops' kernels).
+        emulate: capture and replay with :class:`_EagerGraph` on any device (tests).
+
+    Raises:
+        ValueError: on CUDA, an optimizer that cannot be captured (not capturable, or a float
+            learning rate with a scheduler, which the graph would never see change).
+    """
+
+    def __init__(self, optimizer: torch.optim.Optimizer, scheduler, losses: Callable[[object], Mapping],
+                 *, device: torch.device | str, context: Callable[[], object] | None = None,
+                 capture_context: Callable[[], object] | None = None, enabled: bool = True,
+                 warmup: int = 3, graphable: Callable[[object], bool] | None = None, emulate: bool = False):
+        self.optimizer, self.scheduler, self.losses = optimizer, scheduler, losses
+        self.graphable = graphable
+        self.device = torch.device(device)
+        self.context = context or contextlib.nullcontext
+        self.capture_context = capture_context or self.context
+        self.warmup = int(warmup)
+        self.active = bool(enabled) and (emulate or self.device.type == "cuda")
+        """Whether steps are captured and replayed (False: every call is an eager step)."""
+        self.warmed = 0
+        self.replays = 0
+        """Steps run by replaying the graph (the capture's included)."""
+        self.eager_steps = 0
+        """Steps run eagerly other than the warm-up (batches of another structure than the captured
+        one, or that ``graphable`` refuses)."""
+        self.keys: list[str] = []
+        self._backend = None
+        self._out: torch.Tensor | None = None
+        self._signature = None
+        self._static_tensors: list[torch.Tensor] = []
+        if not self.active:
+            return
+        if emulate:
+            self._backend = _EagerGraph(optimizer)
+            return
+        groups = optimizer.param_groups
+        if not all(g.get("capturable", False) for g in groups):
+            raise ValueError(f"GraphedStep: {type(optimizer).__name__} is not capturable; build it with "
+                             f"make_adam(..., graph=True) (capturable=True, a tensor lr)")
+        if scheduler is not None and not all(isinstance(g["lr"], torch.Tensor) for g in groups):
+            raise ValueError("GraphedStep: a scheduler needs tensor learning rates (a float lr is baked into "
+                             "the graph and would never change); build the optimizer with "
+                             "make_adam(..., graph=True)")
+        self._backend = _CudaGraph(self.device)
+
+    @property
+    def captured(self) -> bool:
+        """Whether the graph has been captured."""
+        return self._out is not None
+
+    def _eager(self, batch, context) -> dict[str, torch.Tensor]:
+        with warnings.catch_warnings():  # capturable Adam warns when it steps outside a capture
+            warnings.filterwarnings("ignore", message=".*capturable=True.*")
+            return optimizer_step(self.optimizer, self.scheduler, lambda: self.losses(batch), context=context)
+
+    def __call__(self, batch) -> dict[str, torch.Tensor]:
+        """One training step on ``batch``; returns the detached loss terms (no host sync; from the
+        graph: float32 copies)."""
+        if not self.active:
+            return optimizer_step(self.optimizer, self.scheduler, lambda: self.losses(batch),
+                                  context=self.context())
+        if self.graphable is not None and not self.graphable(batch):
+            self.eager_steps += 1
+            return self._eager(batch, self.context())
+        if not self.captured:
+            if self.warmed < self.warmup:
+                self.warmed += 1
+                with self._backend.warmup():
+                    return self._eager(batch, self.context())
+            return self._capture(batch)
+        if _signature(batch) != self._signature:
+            self.eager_steps += 1
+            return self._eager(batch, self.context())
+        for dst, src in zip(self._static_tensors, _tensors(batch)):
+            dst.copy_(src, non_blocking=True)
+        return self._replay()
+
+    def _capture(self, batch) -> dict[str, torch.Tensor]:
+        self._signature = _signature(batch)
+        static = _clone(batch)
+        self._static_tensors = _tensors(static)
+
+        def body() -> torch.Tensor:
+            with self.capture_context():
+                terms = self.losses(static)
+            terms["total"].backward()
+            self.optimizer.step()
+            self.keys = list(terms)
+            return torch.stack([terms[k].detach().float().reshape(()) for k in self.keys])
+
+        self.optimizer.zero_grad(set_to_none=True)  # the captured backward pass writes fresh gradients
+        self._out = self._backend.capture(body)
+        return self._replay()
+
+    def _replay(self) -> dict[str, torch.Tensor]:
+        self._backend.replay()
+        if self.scheduler is not None:
+            self.scheduler.step()
+        self.replays += 1
+        return dict(zip(self.keys, self._out.clone().unbind()))
 
 
 # --------------------------------------------------------------------------------------- logging
@@ -277,18 +613,28 @@ class TrainLoop:
         amp: bf16 autocast around the loss on CUDA.
         distributed: use DDP when a process group is initialised (False: every process trains alone).
         checkpoint: where and what to write (None: nothing is written).
+        cuda_graph: on CUDA, run the steps as one captured CUDA graph (:class:`GraphedStep`; the
+            optimizer from :func:`make_adam` with ``graph=True``, the loss under its contract, which
+            ``step`` is frozen in). Ignored on other devices and, with a warning, by a multi-process
+            run (DDP's gradient all-reduce is not captured): those run the eager step.
     """
 
     def __init__(self, modules: Mapping[str, nn.Module], optimizer: torch.optim.Optimizer, scheduler=None, *,
                  device: torch.device | str, amp: bool = False, distributed: bool = True,
-                 checkpoint: CheckpointSpec | None = None):
+                 checkpoint: CheckpointSpec | None = None, cuda_graph: bool = False):
         self.modules = dict(modules)
+        self.cuda_graph = bool(cuda_graph)
         self.optimizer, self.scheduler = optimizer, scheduler
         self.device = torch.device(device)
         self.amp = bool(amp)
         self.rank, self.world = process_group() if distributed else (0, 1)
         self.main = self.rank == 0
+        if self.cuda_graph and self.world > 1 and self.device.type == "cuda":
+            warnings.warn("TrainLoop: cuda_graph is not supported with DistributedDataParallel; "
+                          "training with eager steps", stacklevel=2)
         self.checkpoint = checkpoint
+        self.stepper: GraphedStep | None = None
+        """The step runner of the last :meth:`run` (its ``replays`` and ``eager_steps`` counts)."""
         self.step = 0
         self.resumed: dict | None = None
         self.log: RunLog | NoLog = NoLog()
@@ -312,7 +658,7 @@ class TrainLoop:
         for name, module in self.modules.items():
             module.load_state_dict(ckpt["networks"][name])
         if ckpt.get("optimizer") is not None:
-            self.optimizer.load_state_dict(ckpt["optimizer"])
+            load_optimizer_state(self.optimizer, ckpt["optimizer"])
         if self.scheduler is not None and ckpt.get("scheduler") is not None:
             self.scheduler.load_state_dict(ckpt["scheduler"])
         self.step = int(ckpt["step"])
@@ -385,8 +731,8 @@ class TrainLoop:
         save_checkpoint(spec.path, checkpoint_payload(
             kind=spec.kind, stage=spec.stage, config=spec.config, network_config=spec.network_config,
             networks={n: m.state_dict() for n, m in self.modules.items()},
-            optimizer=self.optimizer.state_dict(),
-            scheduler=self.scheduler.state_dict() if self.scheduler is not None else None,
+            optimizer=optimizer_state(self.optimizer),
+            scheduler=scheduler_state(self.scheduler) if self.scheduler is not None else None,
             step=self.step, done=done, rng=rng, physics_profile=spec.physics_profile, last_losses=last,
             log_window=window, stopped_early=done and self.stop_requested,
             **(spec.extra() if spec.extra is not None else {}),
@@ -408,6 +754,7 @@ class TrainLoop:
         save_at: Callable[[int], bool] | None = None,
         after_step: Callable[[TrainLoop], None] | None = None,
         finish: Callable[[TrainLoop], None] | None = None,
+        graphable: Callable[[object], bool] | None = None,
     ) -> LoopResult:
         """Train until ``total`` steps are done in all, then write the finished checkpoint.
 
@@ -428,6 +775,8 @@ class TrainLoop:
                 ``stop_requested`` ends the run after this step (every rank must set it alike),
                 its ``pause_requested`` too but with an unfinished checkpoint.
             finish: called once after the last step, before the finished checkpoint is written.
+            graphable: with ``cuda_graph``, which batches may run as the captured graph
+                (:class:`GraphedStep`; None: all).
 
         Returns:
             A :class:`LoopResult`.
@@ -445,6 +794,11 @@ class TrainLoop:
         else:
             raise ValueError(f"resuming at step {start} needs a batch source that starts at a given step "
                              f"(a callable), got {type(batches).__name__}")
+        self.stepper = stepper = GraphedStep(
+            self.optimizer, self.scheduler, lambda b: loss(b, self.step), device=self.device,
+            context=self.autocast, capture_context=lambda: autocast(self.device, self.amp, cache=False),
+            enabled=self.cuda_graph and self.world == 1, graphable=graphable,
+        )
         self.log = (RunLog(Path(log_dir), tensorboard=tensorboard, fresh=self.resumed is None)
                     if log_dir is not None and self.main else NoLog())
         self.wrap()
@@ -457,8 +811,7 @@ class TrainLoop:
                 batch = next(it, _END)
                 if batch is _END:
                     raise RuntimeError(f"{desc}: the batch source ended at step {self.step} of {total}")
-                self.last = optimizer_step(self.optimizer, self.scheduler,
-                                           lambda b=batch: loss(b, self.step), context=self.autocast())
+                self.last = stepper(batch)
                 self.step += 1
                 bar.update(1)
                 if log_every:
@@ -500,7 +853,7 @@ class TrainLoop:
             torch.distributed.all_reduce(stacked)
             sums = dict(zip(keys, stacked / self.world))
         values = {k: float(v) / window for k, v in sums.items()}
-        values["lr"] = self.optimizer.param_groups[0]["lr"]
+        values["lr"] = float(self.optimizer.param_groups[0]["lr"])  # a tensor under a CUDA graph
         self.log.scalars("train", self.step, values)
         return values
 
@@ -508,6 +861,8 @@ class TrainLoop:
 _END = object()
 
 __all__ = [
-    "BatchSource", "CheckpointSpec", "EarlyStopping", "LossFn", "LoopResult", "NoLog", "RunLog", "TrainLoop",
-    "autocast", "optimizer_step", "process_group", "read_run_log", "rng_state", "set_rng_state",
+    "BatchSource", "CheckpointSpec", "EarlyStopping", "GraphedStep", "LossFn", "LoopResult", "NoLog",
+    "RunLog", "TrainLoop",
+    "autocast", "load_optimizer_state", "make_adam", "optimizer_state", "optimizer_step", "process_group",
+    "read_run_log", "rng_state", "scheduler_state", "set_rng_state",
 ]

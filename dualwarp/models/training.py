@@ -79,9 +79,11 @@ from dualwarp.models.checkpoint import CheckpointError, load_checkpoint, stage_c
 from dualwarp.models.loop import (
     CheckpointSpec,
     EarlyStopping,
+    GraphedStep,
     RunLog,
     TrainLoop,
     autocast,
+    make_adam,
     optimizer_step,
     process_group,
     read_run_log,
@@ -150,6 +152,15 @@ class StageConfig:
     scan at 8,192 points with the paper's sizes (:func:`dualwarp.models.pointnet2.
     scan_geometry_bytes`), so 8 GiB hold about 32,000 scans; scans beyond it are computed in every
     step that brings them."""
+    cuda_graph: bool = False
+    """On one CUDA device, capture the training step (forward pass, losses, backward pass, Adam) as a
+    CUDA graph after a few eager warm-up steps and replay it every step
+    (:class:`dualwarp.models.loop.GraphedStep`): one launch instead of ~10,000 from Python. Adam is
+    then fused and capturable with a tensor learning rate (the step decay still acts). Batches
+    without a cached index structure (``"geometry"``) and of other shapes run eager steps. The
+    update rule is the same but the proposal noise draws differ from an eager run's, so runs are
+    not bit-identical (nor is a resumed graph run to a straight one). Ignored off CUDA and by
+    several processes (DDP): eager steps, the same as with it off."""
 
     def __post_init__(self):
         if self.patience is not None and int(self.patience) < 1:
@@ -171,7 +182,7 @@ class StageConfig:
 # Fields a resumed stage may change (the rest must equal the checkpoint's).
 RESUMABLE_FIELDS = ("epochs", "max_steps", "log_every", "val_every", "val_batches", "checkpoint_every",
                     "num_workers", "tensorboard", "amp", "patience", "keep_best", "geometry_cache",
-                    "geometry_cache_mb")
+                    "geometry_cache_mb", "cuda_graph")
 
 # Values of fields added after the first checkpoints were written, for checkpoints that lack them
 # (what those runs did): old runs trained in float32.
@@ -458,12 +469,39 @@ class StageLogic:
 
 
 def make_optimizer(logic: StageLogic) -> tuple[torch.optim.Optimizer, torch.optim.lr_scheduler.StepLR | None]:
-    """Adam over the stage's trainable networks, plus the optional step decay."""
+    """Adam over the stage's trainable networks, plus the optional step decay.
+
+    :func:`dualwarp.models.loop.make_adam`: fused when the networks are on CUDA, and with
+    :attr:`StageConfig.cuda_graph` on CUDA capturable with a tensor learning rate (which the
+    scheduler updates in place); on the CPU plain ``torch.optim.Adam`` either way."""
     c = logic.config
-    opt = torch.optim.Adam(list(logic.parameters()), lr=c.lr, weight_decay=c.weight_decay)
+    opt = make_adam(logic.parameters(), lr=c.lr, weight_decay=c.weight_decay,
+                    graph=bool(getattr(c, "cuda_graph", False)))
     sched = (torch.optim.lr_scheduler.StepLR(opt, step_size=c.lr_decay_every, gamma=c.lr_decay_by)
              if c.lr_decay_every else None)
     return opt, sched
+
+
+def graphable_batch(batch: dict) -> bool:
+    """Whether a training batch may run as a captured CUDA graph: it carries its index structure
+    (``"geometry"``, from a :class:`~dualwarp.models.pointnet2.ScanGeometryCache`), so the step
+    is torch ops alone (computing it runs the point ops' Warp kernels and FPS loops)."""
+    return batch.get("geometry") is not None
+
+
+def stage_stepper(logic: StageLogic, opt: torch.optim.Optimizer, sched, *, device: torch.device | str,
+                  warmup: int = 3, emulate: bool = False) -> GraphedStep:
+    """The training step of ``logic``'s stage as :func:`train_stage` runs it, as a callable
+    ``step(batch) -> terms``: eager steps (:func:`train_step`), or with
+    :attr:`StageConfig.cuda_graph` on CUDA a captured CUDA graph replayed for every batch that
+    carries its ``"geometry"`` (:class:`dualwarp.models.loop.GraphedStep`; ``opt`` from
+    :func:`make_optimizer`). ``emulate``: the capture-and-replay path on any device (tests)."""
+    device = torch.device(device)
+    amp = bool(getattr(logic.config, "amp", False))
+    return GraphedStep(opt, sched, logic.losses, device=device, context=lambda: logic.autocast(device),
+                       capture_context=lambda: autocast(device, amp, cache=False),
+                       enabled=bool(getattr(logic.config, "cuda_graph", False)) or emulate,
+                       warmup=warmup, graphable=graphable_batch, emulate=emulate)
 
 
 def train_step(logic: StageLogic, opt: torch.optim.Optimizer, sched, batch: dict) -> dict[str, torch.Tensor]:
@@ -698,6 +736,7 @@ def train_stage(
     best_networks: dict | None = None
     loop = TrainLoop(
         {n: nets.network(n) for n in STAGE_NETWORKS[stage]}, opt, sched, device=device, amp=cfg.amp,
+        cuda_graph=cfg.cuda_graph,
         checkpoint=CheckpointSpec(
             ckpt_path, kind="perception", stage=stage, config=_config_to_dict(cfg),
             network_config=net_cfg.to_dict(), every=cfg.checkpoint_every,
@@ -794,6 +833,7 @@ def train_stage(
         lambda batch, _step: logic.losses(batch), batches, total, log_dir=ckpt_path.parent,
         tensorboard=cfg.tensorboard, log_every=cfg.log_every, progress=progress, desc=f"train {stage}",
         save_at=lambda step: step % spe == 0, after_step=after_step, finish=finish,
+        graphable=graphable_batch,
     )
     done = result(run.step, run.train, done=not run.paused)
     if progress and main and run.paused:
@@ -860,7 +900,8 @@ __all__ = [
     "STAGE_CONFIGS", "STAGE_NETWORKS", "STAGE_TEACHERS",
     "EpochBatchSampler", "M1AffordanceConfig", "M1CriticProposalConfig", "M2AffordanceConfig",
     "M2CriticProposalConfig", "RunLog", "StageConfig", "StageLogic", "StageResult", "check_batch",
-    "default_stage_config", "device_batches", "estimate_total_steps", "evaluate", "load_stage_networks",
-    "make_optimizer", "read_log", "scan_geometry_cache", "train_perception", "train_stage", "train_step",
+    "default_stage_config", "device_batches", "estimate_total_steps", "evaluate", "graphable_batch",
+    "load_stage_networks", "make_optimizer", "read_log", "scan_geometry_cache", "stage_stepper",
+    "train_perception", "train_stage", "train_step",
     "with_scan_geometry",
 ]

@@ -29,7 +29,7 @@ from torch.nn import functional as F
 
 from dualwarp.actions import ActionPair
 from dualwarp.models.checkpoint import CheckpointError, checkpoint_payload, load_checkpoint, save_checkpoint
-from dualwarp.models.loop import CheckpointSpec, TrainLoop
+from dualwarp.models.loop import CheckpointSpec, TrainLoop, make_adam
 from dualwarp.models.pointnet2 import PointNet2Config, PointNet2SSG
 from dualwarp.rotation import rotation_to_6d
 from dualwarp.runtime import mix_seed
@@ -405,7 +405,7 @@ def train_prior(
     for name, loss, epochs in zip(PRIOR_PHASES, (critic_loss, affordance_loss),
                                   (cfg.critic_epochs, cfg.affordance_epochs)):
         backbone, head = getattr(prior, f"{name}_backbone"), getattr(prior, f"{name}_head")
-        opt = torch.optim.Adam(backbone.parameters(), lr=cfg.lr)
+        opt = make_adam(backbone.parameters(), lr=cfg.lr)
         opt.add_param_group({"params": head.parameters()})
         spec = None
         if checkpoint_dir is not None:

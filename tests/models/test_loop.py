@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import itertools
 import math
 
@@ -21,7 +22,17 @@ from dualwarp.models.checkpoint import (
     stage_checkpoint_path,
 )
 from dualwarp.models.inference import load_perception
-from dualwarp.models.loop import CheckpointSpec, TrainLoop, read_run_log
+from dualwarp.models.loop import (
+    CheckpointSpec,
+    GraphedStep,
+    TrainLoop,
+    load_optimizer_state,
+    make_adam,
+    optimizer_state,
+    optimizer_step,
+    read_run_log,
+    scheduler_state,
+)
 from dualwarp.models.pointnet2 import PointNet2Config
 from dualwarp.models.synthetic import SyntheticPairDataset
 from dualwarp.models.training import M2CriticProposalConfig, default_stage_config, train_stage
@@ -264,3 +275,140 @@ def test_checkpoints_carry_the_physics_profile_and_older_ones_read_as_realistic(
     del d["physics_profile"]
     torch.save(d, spec.path)
     assert load_checkpoint(spec.path)["physics_profile"]["name"] == "realistic"
+
+
+# ------------------------------------------------------------------ Adam implementations, CUDA graphs
+def _adam_run(opt, model, steps: int, *, start: int = 0, sched=None):
+    for step in range(start, start + steps):
+        x = torch.randn(4, 3, generator=torch.Generator().manual_seed(step))
+        opt.zero_grad(set_to_none=True)
+        (model(x) - x.sum(1, keepdim=True)).pow(2).mean().backward()
+        opt.step()
+        if sched is not None:
+            sched.step()
+
+
+def test_make_adam_is_torch_adam_off_cuda():
+    model = nn.Linear(3, 1)
+    for graph in (False, True):  # graph=True asks for nothing off CUDA
+        opt = make_adam(model.parameters(), lr=0.05, weight_decay=1e-5, graph=graph)
+        ref = torch.optim.Adam(model.parameters(), lr=0.05, weight_decay=1e-5)
+        assert opt.param_groups[0].keys() == ref.param_groups[0].keys()
+        assert {k: v for k, v in opt.param_groups[0].items() if k != "params"} == \
+            {k: v for k, v in ref.param_groups[0].items() if k != "params"}
+    with pytest.raises(ValueError, match="no parameters"):
+        make_adam([], lr=0.1)
+
+
+def test_optimizer_state_resumes_across_implementations():
+    """A foreach/for-loop Adam's checkpoint resumes into a fused one with a tensor lr (what a CUDA
+    graph run builds) and back: the implementation and the lr tensor stay, the state carries over."""
+    torch.manual_seed(0)
+    model = nn.Linear(3, 1)
+    twin = nn.Linear(3, 1)
+    twin.load_state_dict(model.state_dict())
+    plain = torch.optim.Adam(model.parameters(), lr=2**-6)
+    plain_sched = torch.optim.lr_scheduler.StepLR(plain, step_size=2, gamma=0.5)
+    _adam_run(plain, model, 3, sched=plain_sched)
+    # deep copies: as from a checkpoint file (a state dict shares the optimizer's tensors)
+    saved, saved_sched = copy.deepcopy(optimizer_state(plain)), copy.deepcopy(scheduler_state(plain_sched))
+    assert isinstance(saved["param_groups"][0]["lr"], float)
+
+    lr = torch.tensor(2**-6)
+    fused = torch.optim.Adam(twin.parameters(), lr=lr, fused=True)
+    fused_sched = torch.optim.lr_scheduler.StepLR(fused, step_size=2, gamma=0.5)
+    twin.load_state_dict(model.state_dict())
+    load_optimizer_state(fused, saved)
+    fused_sched.load_state_dict(saved_sched)
+    group = fused.param_groups[0]
+    assert group["fused"] is True and group["lr"] is lr and float(lr) == 2**-7  # decayed once at step 2
+    for p in twin.parameters():
+        assert fused.state[p]["step"].dtype == torch.float32 and float(fused.state[p]["step"]) == 3
+    _adam_run(plain, model, 3, start=3, sched=plain_sched)
+    _adam_run(fused, twin, 3, start=3, sched=fused_sched)
+    assert group["lr"] is lr and float(lr) == plain.param_groups[0]["lr"] == 2**-9  # decayed in place
+    for p, q in zip(model.parameters(), twin.parameters()):
+        torch.testing.assert_close(p, q, rtol=1e-6, atol=1e-7)  # fused and for-loop kernels round alike
+    # and back: the fused optimizer's state (lr as a float) loads into a plain Adam
+    back = copy.deepcopy(optimizer_state(fused))
+    assert isinstance(back["param_groups"][0]["lr"], float)
+    assert all(isinstance(v, float) for v in scheduler_state(fused_sched)["base_lrs"])
+    again = torch.optim.Adam(model.parameters(), lr=0.5)
+    load_optimizer_state(again, back)
+    assert again.param_groups[0]["lr"] == 2**-9 and again.param_groups[0]["fused"] is None
+    assert all(again.state[p]["step"].device.type == "cpu" for p in model.parameters())
+
+
+def _graph_toy():
+    torch.manual_seed(0)
+    model = nn.Sequential(nn.Linear(3, 8), nn.BatchNorm1d(8), nn.ReLU(), nn.Linear(8, 1))
+    opt = torch.optim.Adam(model.parameters(), lr=torch.tensor(2**-6), weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=3, gamma=0.5)
+
+    def losses(batch):
+        noise = torch.randn_like(batch["y"])  # the global RNG, drawn inside the step
+        err = model(batch["x"]).squeeze(-1) - batch["y"] + 0.01 * noise
+        return {"total": err.pow(2).mean(), "mae": err.abs().mean()}
+
+    return model, opt, sched, losses
+
+
+def _graph_batches():
+    g = torch.Generator().manual_seed(5)
+    sizes = [8, 8, 8, 8, 8, 5, 8, 8, 8, 8]  # a short batch mid-way (another shape: an eager step)
+    out = []
+    for i, n in enumerate(sizes):
+        x = torch.randn(n, 3, generator=g)
+        out.append({"x": x, "y": x.sum(-1), "meta": {"tag": "scan", "eager": i == 7}})
+    return out
+
+
+def test_graphed_step_replays_equal_eager_steps():
+    """The capture-and-replay path (its CUDA graph emulated on the CPU) trains exactly as eager
+    steps do: static buffers refreshed every step, the scheduler acting through the tensor lr,
+    batches of another shape or that ``graphable`` refuses stepping eagerly."""
+    batches = _graph_batches()
+    model, opt, sched, losses = _graph_toy()
+    eager = [optimizer_step(opt, sched, lambda b=b: losses(b)) for b in batches]
+    want = [p.detach().clone() for p in model.parameters()] + [b.clone() for b in model.buffers()]
+
+    model, opt, sched, losses = _graph_toy()
+    step = GraphedStep(opt, sched, losses, device="cpu", warmup=2, emulate=True,
+                       graphable=lambda b: not b["meta"]["eager"])
+    assert step.active and not step.captured
+    got = [step(b) for b in batches]
+    assert step.captured and step.replays == 6 and step.eager_steps == 2  # 2 warm-up, 6 graph, 2 eager
+    assert float(opt.param_groups[0]["lr"]) == 2**-6 * 0.5**3
+    for a, b in zip(got, eager):
+        assert a.keys() == b.keys()
+        for k in a:
+            assert torch.equal(a[k], b[k]), k
+    have = [p.detach() for p in model.parameters()] + list(model.buffers())
+    for a, b in zip(have, want):
+        assert torch.equal(a, b)
+
+
+def test_graphed_step_is_the_eager_step_off_cuda():
+    batches = _graph_batches()[:4]
+    model, opt, sched, losses = _graph_toy()
+    eager = [optimizer_step(opt, sched, lambda b=b: losses(b)) for b in batches]
+    model, opt, sched, losses = _graph_toy()
+    step = GraphedStep(opt, sched, losses, device="cpu")  # enabled, but the CPU has no graphs
+    assert not step.active
+    got = [step(b) for b in batches]
+    assert not step.captured and step.replays == 0
+    assert all(torch.equal(a[k], b[k]) for a, b in zip(got, eager) for k in a)
+
+
+def test_graphed_step_refuses_optimizers_a_graph_cannot_capture():
+    if not torch.cuda.is_available():
+        pytest.skip("needs CUDA (off CUDA the step is eager and takes any optimizer)")
+    model = nn.Linear(3, 1).cuda()
+    plain = torch.optim.Adam(model.parameters(), lr=0.1)
+    with pytest.raises(ValueError, match="not capturable"):
+        GraphedStep(plain, None, lambda b: {}, device="cuda")
+    float_lr = torch.optim.Adam(model.parameters(), lr=0.1, capturable=True)
+    sched = torch.optim.lr_scheduler.StepLR(float_lr, step_size=2)
+    with pytest.raises(ValueError, match="tensor learning rates"):
+        GraphedStep(float_lr, sched, lambda b: {}, device="cuda")
+    GraphedStep(make_adam(model.parameters(), lr=0.1, graph=True), sched, lambda b: {}, device="cuda")

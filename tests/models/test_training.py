@@ -1,6 +1,8 @@
+import collections
 import contextlib
 import copy
 import dataclasses
+import json
 import os
 import shutil
 import time
@@ -8,6 +10,7 @@ import warnings
 
 import pytest
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from dualwarp.models.checkpoint import (
     FORMAT,
@@ -19,6 +22,7 @@ from dualwarp.models.checkpoint import (
 )
 from dualwarp.models.inference import load_perception
 from dualwarp.models.networks import PerceptionNetworks
+from dualwarp.models.pointnet2 import ScanGeometryCache
 from dualwarp.models.synthetic import SyntheticPairDataset
 from dualwarp.models.training import (
     STAGE_NETWORKS,
@@ -29,9 +33,13 @@ from dualwarp.models.training import (
     StageLogic,
     check_batch,
     default_stage_config,
+    make_optimizer,
     read_log,
+    stage_stepper,
     train_perception,
     train_stage,
+    train_step,
+    with_scan_geometry,
 )
 from dualwarp.sensing import pointops
 
@@ -350,6 +358,121 @@ def test_checkpoints_from_before_amp_resume(tmp_path):
     res = train_stage("c2p2", tmp_path / "b", data, config=dataclasses.replace(cfg, max_steps=3),
                       device="cpu", progress=False)
     assert res.step == 3 and load_checkpoint(res.checkpoint)["config"]["amp"] is True
+
+
+# ------------------------------------------------------------------ host overhead: no syncs, CUDA graphs
+# ops that wait for the device (a value read back, or a shape that depends on values)
+SYNC_OPS = {"_local_scalar_dense", "item", "nonzero", "unique", "_unique", "_unique2", "unique_dim",
+            "unique_consecutive", "masked_select", "is_nonzero", "equal", "_assert_async"}
+
+
+class _OpLog(TorchDispatchMode):
+    def __init__(self):
+        super().__init__()
+        self.ops: collections.Counter = collections.Counter()
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.ops[func.overloadpacket.__name__] += 1
+        return func(*args, **(kwargs or {}))
+
+
+def _cached_batches(sizes, *, seed=3):
+    """Batches of the synthetic set with their index structure gathered from a ScanGeometryCache
+    (as training's are), of the given sizes."""
+    data = SyntheticPairDataset(sum(sizes), num_clouds=4, num_points=POINTS, seed=seed)
+    cache = ScanGeometryCache(small_network_config().backbone)
+    out, at = [], 0
+    for n in sizes:
+        b = torch.utils.data.default_collate([data[i] for i in range(at, at + n)])
+        out.append(with_scan_geometry(b, torch.device("cpu"), cache))
+        at += n
+    return out
+
+
+@pytest.mark.parametrize("stage", STAGES)
+def test_a_training_step_has_no_host_syncs_nor_value_dependent_shapes(stage):
+    """What a captured CUDA graph needs of the forward pass, the losses and the backward pass:
+    static shapes and no reads of device values (Adam's own are the optimizer's business)."""
+    torch.manual_seed(0)
+    nets = PerceptionNetworks(small_network_config())
+    logic = StageLogic(stage, nets, default_stage_config(stage, **SMALL_STAGE[stage]))
+    logic.set_mode(True)
+    batch = _cached_batches([8])[0]
+    log = _OpLog()
+    with log:
+        terms = logic.losses(batch)
+        terms["total"].backward()
+    assert sum(log.ops.values()) > 100
+    assert not (set(log.ops) & SYNC_OPS), {k: log.ops[k] for k in set(log.ops) & SYNC_OPS}
+
+
+@pytest.mark.parametrize("decay", [None, 2])
+def test_the_graphed_stage_step_trains_as_train_step(decay):
+    """stage_stepper's capture-and-replay path (CUDA graph emulated on the CPU) gives the same
+    losses and weights as train_step, step for step: a short batch and one without its index
+    structure step eagerly, the step decay acts on replayed steps."""
+    batches = _cached_batches([8, 8, 8, 8, 4, 8, 8])
+    batches[5] = {k: v for k, v in batches[5].items() if k != "geometry"}  # computes its own: eager
+    cfg = default_stage_config("c2p2", lr_decay_every=decay)
+    runs = []
+    for graphed in (False, True):
+        torch.manual_seed(0)
+        nets = PerceptionNetworks(small_network_config())
+        logic = StageLogic("c2p2", nets, cfg)
+        logic.set_mode(True)
+        opt, sched = make_optimizer(logic)
+        step = stage_stepper(logic, opt, sched, device="cpu", warmup=1, emulate=True) if graphed else None
+        torch.manual_seed(1)
+        terms = [step(b) if graphed else train_step(logic, opt, sched, b) for b in batches]
+        runs.append((terms, [t.detach().clone() for t in logic.parameters()],
+                     [b.clone() for n in logic.trainable for b in n.buffers()], opt.param_groups[0]["lr"]))
+        if graphed:
+            assert step.captured and (step.replays, step.eager_steps) == (4, 2)
+    (ta, pa, ba, lra), (tb, pb, bb, lrb) = runs
+    assert lra == lrb == pytest.approx(cfg.lr * cfg.lr_decay_by**3 if decay else cfg.lr)
+    for a, b in zip(ta, tb):
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert all(torch.equal(a, b) for a, b in zip(pa, pb)) and all(torch.equal(a, b) for a, b in zip(ba, bb))
+
+
+@no_val_warning
+def test_cuda_graph_on_the_cpu_trains_as_without_and_resumes_either_way(tmp_path):
+    """cuda_graph=True off CUDA is the eager step (same weights); it is a resumable setting, and a
+    checkpoint written before the field existed resumes with it."""
+    data = _tiny()
+    cfg = M2CriticProposalConfig(epochs=2, batch_size=8, log_every=2, checkpoint_every=3, tensorboard=False,
+                                 lr_decay_every=4)
+    nc = small_network_config()
+    straight = train_stage("c2p2", tmp_path / "a", data, config=dataclasses.replace(cfg, max_steps=9),
+                           network_config=nc, device="cpu", progress=False)
+    part = train_stage("c2p2", tmp_path / "b", data, config=dataclasses.replace(cfg, max_steps=5),
+                       network_config=nc, device="cpu", progress=False)
+    ckpt = load_checkpoint(part.checkpoint)
+    assert ckpt["config"]["cuda_graph"] is False
+    old = {k: v for k, v in ckpt["config"].items() if k != "cuda_graph"}  # before the field existed
+    save_checkpoint(part.checkpoint, {**ckpt, "config": old})
+    resumed = train_stage("c2p2", tmp_path / "b", data,
+                          config=dataclasses.replace(cfg, max_steps=9, cuda_graph=True), device="cpu",
+                          progress=False)
+    assert resumed.step == straight.step == 9
+    after = load_checkpoint(resumed.checkpoint)
+    assert after["config"]["cuda_graph"] is True
+    assert isinstance(after["optimizer"]["param_groups"][0]["lr"], float)
+    a, b = load_checkpoint(straight.checkpoint)["networks"], after["networks"]
+    for name in ("c2", "p2"):
+        assert all(torch.equal(a[name][k], b[name][k]) for k in a[name]), name
+
+
+def test_cuda_graph_is_a_train_option_of_the_pipeline():
+    from dualwarp.pipeline import PipelineConfig, config_json, load_config, override
+
+    cfg = override(PipelineConfig(), "train.cuda_graph", "true")
+    assert all(c.cuda_graph for c in cfg.train.stage_configs().values())
+    assert not any(c.cuda_graph for c in PipelineConfig().train.stage_configs().values())  # off by default
+    # a config.json written before the field: the field's default, the same run
+    old = json.loads(config_json(PipelineConfig()))
+    del old["train"]["cuda_graph"]
+    assert config_json(load_config(old)) == config_json(PipelineConfig())
 
 
 # ------------------------------------------------------------------ several processes (DDP)
