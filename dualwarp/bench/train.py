@@ -29,10 +29,22 @@ Run ``python -m dualwarp.bench.train [--device cuda]``. Figures (each printed an
   every step, as before the cache; ``train_all_networks_100k_minutes_geometry_cache`` the same with
   the cache (steady state).
 
+* ``train_samples_per_s_warp_cuda_graph`` (``--cuda-graph``): the cached C2+P2 step captured as
+  one CUDA graph and replayed (``StageConfig.cuda_graph``: fused capturable Adam with a tensor lr,
+  :class:`dualwarp.models.loop.GraphedStep`); the record carries the eager step's rate beside it
+  (``eager_samples_per_s``) and ``cuda_graph_speedup``. Eager on the CPU (no graphs there).
+* ``train_c2p2_samples_per_s_by_batch`` (``--batch-sweep 32,64,128``): the cached C2+P2 step's
+  samples/s at each batch size (a dict in ``by_batch``; with ``--cuda-graph`` also
+  ``by_batch_cuda_graph``), the value the largest batch's; whether larger batches buy throughput.
+
+``train_c2p2_samples_per_s`` is always the step as training runs it by default (eager steps unless
+the ``StageConfig.cuda_graph`` default changes; the record says ``cuda_graph``).
+
 ``--only c2p2`` runs the C2+P2 figures alone (no proposals, no other stages). ``--profile N``
 profiles N C2+P2 steps (Warp ops, geometry cache) with :mod:`torch.profiler` instead and prints
 the operators by device time and by host time, and the host (dispatch) and device time a step:
-where a step's time goes, before choosing a lever (records nothing).
+where a step's time goes, before choosing a lever (records nothing; with ``--cuda-graph`` of the
+graphed step).
 
 Training steps run as :func:`dualwarp.models.training.train_step` does: the networks of a stage
 share one index structure a batch, and on CUDA the forward passes run under bf16 autocast unless
@@ -56,7 +68,14 @@ from dualwarp.models.inference import ProposalConfig, propose
 from dualwarp.models.networks import NetworkConfig, PerceptionNetworks
 from dualwarp.models.pointnet2 import PointNet2Config, ScanGeometryCache, compute_geometry
 from dualwarp.models.synthetic import SyntheticPairDataset
-from dualwarp.models.training import STAGES, StageLogic, default_stage_config, make_optimizer, train_step
+from dualwarp.models.training import (
+    STAGES,
+    StageConfig,
+    StageLogic,
+    default_stage_config,
+    make_optimizer,
+    stage_stepper,
+)
 from dualwarp.records import append_record
 from dualwarp.runtime import default_device, synchronize
 from dualwarp.sensing.scan import CPU_SCAN_POINTS, SCAN_POINTS
@@ -70,46 +89,59 @@ def _batch(batch_size: int, points: int, device: torch.device, seed: int) -> dic
 
 
 def time_stage(nets: PerceptionNetworks, stage: str, batch: dict, *, backend: str, steps: int, warmup: int,
-               device: torch.device, amp: bool = True, geometry_cache: bool = False) -> float:
+               device: torch.device, amp: bool = True, geometry_cache: bool = False,
+               cuda_graph: bool | None = None) -> float:
     """Seconds a training step of ``stage`` with the given point-op backend (mean over ``steps``);
     ``amp``: bf16 autocast on CUDA (the stage config's default). ``geometry_cache``: every step
     gathers the batch's index structure from a :class:`ScanGeometryCache` filled by the first
     step (as training does from its second epoch on; at least one warm-up step then), else every
-    step computes it."""
+    step computes it. ``cuda_graph``: :attr:`StageConfig.cuda_graph` (None: its default); the
+    warm-up then covers the graph's eager warm-up steps and its capture (at least 5 steps)."""
     nets.set_backend(backend)
-    step = stage_step(nets, stage, batch, amp=amp, geometry_cache=geometry_cache)
-    for _ in range(max(warmup, int(geometry_cache))):
+    step = stage_step(nets, stage, batch, amp=amp, geometry_cache=geometry_cache, cuda_graph=cuda_graph)
+    graph = step.stepper.active and geometry_cache
+    for _ in range(max(warmup, int(geometry_cache), step.stepper.warmup + 2 if graph else 0)):
         step()
+    if graph and not step.stepper.captured:
+        raise RuntimeError(f"time_stage: the {stage} step was not captured")
     return mean_seconds(step, steps, device)
 
 
-def stage_step(nets: PerceptionNetworks, stage: str, batch: dict, *, amp: bool, geometry_cache: bool):
+def stage_step(nets: PerceptionNetworks, stage: str, batch: dict, *, amp: bool, geometry_cache: bool,
+               cuda_graph: bool | None = None):
     """A callable running one training step of ``stage`` on ``batch`` (its own optimizer; with
     ``geometry_cache`` the batch's index structure comes from a :class:`ScanGeometryCache`, filled by
-    the first call)."""
-    logic = StageLogic(stage, nets, default_stage_config(stage, batch_size=batch["pcs"].shape[0], amp=amp))
+    the first call), as training steps: :func:`dualwarp.models.training.stage_stepper`, eager or,
+    with ``cuda_graph`` on CUDA and the cache, a replayed CUDA graph (None: the config's default).
+    Its ``stepper`` attribute is that :class:`dualwarp.models.loop.GraphedStep`."""
+    overrides = {} if cuda_graph is None else {"cuda_graph": bool(cuda_graph)}
+    cfg = default_stage_config(stage, batch_size=batch["pcs"].shape[0], amp=amp, **overrides)
+    logic = StageLogic(stage, nets, cfg)
     logic.set_mode(True)
     opt, sched = make_optimizer(logic)
+    stepper = stage_stepper(logic, opt, sched, device=batch["pcs"].device)
     cache = ScanGeometryCache(nets.config.backbone) if geometry_cache else None
     scenes = batch["scene"].cpu()
 
     def step():
         b = batch if cache is None else {**batch, "geometry": cache.batch_geometry(batch["pcs"], scenes)}
-        train_step(logic, opt, sched, b)
+        stepper(b)
 
+    step.stepper = stepper
     return step
 
 
 def profile_stage(nets: PerceptionNetworks, stage: str, batch: dict, *, steps: int, warmup: int,
-                  device: torch.device, amp: bool, rows: int = 30) -> str:
+                  device: torch.device, amp: bool, rows: int = 30, cuda_graph: bool | None = None) -> str:
     """:mod:`torch.profiler` tables of ``steps`` training steps of ``stage`` (Warp ops, geometry
     cache): operators by device time and by host time, and a summary line with the mean wall,
-    host-dispatch and device time a step [ms]."""
+    host-dispatch and device time a step [ms]. ``cuda_graph``: as :func:`stage_step` (the warm-up
+    then includes the capture)."""
     from torch.profiler import ProfilerActivity, profile
 
     nets.set_backend("warp")
-    step = stage_step(nets, stage, batch, amp=amp, geometry_cache=True)
-    for _ in range(max(warmup, 1)):
+    step = stage_step(nets, stage, batch, amp=amp, geometry_cache=True, cuda_graph=cuda_graph)
+    for _ in range(max(warmup, 1, step.stepper.warmup + 2 if step.stepper.active else 0)):
         step()
     activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if device.type == "cuda" else [])
     synchronize(device)
@@ -203,6 +235,12 @@ def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench
                         help="c2p2: only the C2+P2 training figures (no proposals, no other stages)")
     parser.add_argument("--profile", type=argument_type(int, bounds(ge=1)), default=None, metavar="STEPS",
                         help="profile this many C2+P2 steps with torch.profiler instead (records nothing)")
+    parser.add_argument("--cuda-graph", action="store_true",
+                        help="also time the cached C2+P2 step captured as a CUDA graph "
+                             "(train_samples_per_s_warp_cuda_graph; StageConfig.cuda_graph)")
+    parser.add_argument("--batch-sweep", type=_batch_list, default=None, metavar="B1,B2,...",
+                        help="also time the cached C2+P2 step at these batch sizes "
+                             "(train_c2p2_samples_per_s_by_batch; with --cuda-graph graphed too)")
     parser.add_argument("--no-record", action="store_true", help="print only; do not append records")
     args = parser.parse_args(argv)
 
@@ -234,14 +272,15 @@ def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench
     print(f"device {card}; {points} points, batch {batch_size}")
 
     # --- inference first, so the memory peak is not the training's
-    batch = _batch(max(batch_size, scans), points, device, seed=1)
+    batch = _batch(max(batch_size, scans, *(args.batch_sweep or [])), points, device, seed=1)
     if args.profile:
         print(profile_stage(nets, "c2p2", {k: v[:batch_size] for k, v in batch.items()}, steps=args.profile,
-                            warmup=args.warmup, device=device, amp=amp))
+                            warmup=args.warmup, device=device, amp=amp, cuda_graph=args.cuda_graph or None))
         return 0
     if args.only == "c2p2":
         _c2p2(nets, {k: v[:batch_size] for k, v in batch.items()}, args, device, amp, steps, record,
               train_extra)
+        _sweep(nets, batch, args, device, amp, steps, record, train_extra)
         return 0
     task = batch["task"][0]
     one = batch["pcs"][:1]
@@ -262,8 +301,10 @@ def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench
         torch.cuda.empty_cache()
 
     # --- training throughput, Warp ops vs torch reference, same weights, same batch
-    batch = {k: v[:batch_size] for k, v in batch.items()}
+    sweep_batch, batch = batch, {k: v[:batch_size] for k, v in batch.items()}
     per_backend = _c2p2(nets, batch, args, device, amp, steps, record, train_extra)
+    _sweep(nets, sweep_batch, args, device, amp, steps, record, train_extra)
+    del sweep_batch
 
     # --- all stages (Warp ops): extrapolate to the dataset size, geometry computed / cached
     steps_per_epoch = math.ceil(args.interactions / batch_size)
@@ -305,9 +346,24 @@ def _c2p2(nets, batch, args, device, amp, steps, record, train_extra) -> dict[st
                                             warmup=args.warmup, device=device, amp=amp, geometry_cache=True)
     record("train_samples_per_s_warp_geometry_cache", batch_size / per["warp_geometry_cache"], "samples/s",
            stage="c2p2", backend="warp", **cached)
-    record("train_c2p2_samples_per_s", batch_size / per["warp_geometry_cache"], "samples/s",
-           stage="c2p2", backend="warp", **cached,
-           note="the C2+P2 stage as training runs it by default (Warp ops, geometry cache, steady state)")
+    default_graph = StageConfig.cuda_graph and gpu_graphs(device)
+    if args.cuda_graph or default_graph:
+        per["warp_cuda_graph"] = time_stage(nets, "c2p2", batch, backend="warp", steps=steps,
+                                            warmup=args.warmup, device=device, amp=amp, geometry_cache=True,
+                                            cuda_graph=True)
+    if args.cuda_graph:
+        graphed = {**cached, "cuda_graph": gpu_graphs(device)}
+        record("train_samples_per_s_warp_cuda_graph", batch_size / per["warp_cuda_graph"], "samples/s",
+               stage="c2p2", backend="warp", **graphed,
+               eager_samples_per_s=batch_size / per["warp_geometry_cache"],
+               cuda_graph_speedup=per["warp_geometry_cache"] / per["warp_cuda_graph"],
+               note="the cached C2+P2 step captured once as a CUDA graph and replayed (fused capturable "
+                    "Adam, tensor lr); eager when the device has no CUDA graphs (cuda_graph false)")
+    default_s = per["warp_cuda_graph"] if default_graph else per["warp_geometry_cache"]
+    record("train_c2p2_samples_per_s", batch_size / default_s, "samples/s",
+           stage="c2p2", backend="warp", **{**cached, "cuda_graph": bool(default_graph)},
+           note="the C2+P2 stage as training runs it by default (Warp ops, geometry cache, steady state, "
+                "StageConfig's cuda_graph default)")
     nets.set_backend("warp")
     geometry_s, gather_s = time_geometry(nets, batch, reps=max(steps, 3), device=device)
     print(f"  compute_geometry {geometry_s * 1e3:.2f} ms ({geometry_s / per['warp']:.1%} of a step), cache "
@@ -321,6 +377,65 @@ def _c2p2(nets, batch, args, device, amp, steps, record, train_extra) -> dict[st
                 "over computed every step (Warp ops, same weights, batch and precision); the shares: one "
                 "compute_geometry / one cache gather of the batch, timed alone, over the step time")
     return per
+
+
+def gpu_graphs(device: torch.device) -> bool:
+    """Whether a training step on ``device`` can run as a CUDA graph (a CUDA device)."""
+    return device.type == "cuda"
+
+
+def _batch_list(text: str) -> list[int]:
+    """``"32,64,128"`` -> [32, 64, 128] (each >= 1)."""
+    try:
+        sizes = [int(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        sizes = []
+    if not sizes or min(sizes) < 1:
+        raise ValueError(f"expected batch sizes like 32,64,128, got {text!r}")
+    return sizes
+
+
+def _sweep(nets, batch, args, device, amp, steps, record, train_extra) -> dict[int, float | None] | None:
+    """``--batch-sweep``: samples/s of the cached C2+P2 step (Warp ops) at each batch size, eager (and
+    with ``--cuda-graph`` graphed); records ``train_c2p2_samples_per_s_by_batch``. ``batch``: at
+    least the largest size's items (the first B of it are a batch of B)."""
+    if not args.batch_sweep:
+        return None
+    eager: dict[int, float | None] = {}
+    graphed: dict[int, float | None] = {}
+    def rate(part: dict, graph: bool) -> float | None:
+        """Samples/s of the step on ``part`` (None: out of device memory at this size)."""
+        try:
+            sec = time_stage(nets, "c2p2", part, backend="warp", steps=steps, warmup=args.warmup,
+                             device=device, amp=amp, geometry_cache=True, cuda_graph=graph)
+        except torch.cuda.OutOfMemoryError:
+            return None
+        finally:
+            if device.type == "cuda":
+                torch.cuda.empty_cache()
+        return part["pcs"].shape[0] / sec
+
+    for b in args.batch_sweep:
+        part = {k: v[:b] for k, v in batch.items()}
+        eager[b] = rate(part, False)
+        line = f"  batch {b}: " + (f"{eager[b]:.1f} samples/s" if eager[b] else "out of memory")
+        if args.cuda_graph:
+            graphed[b] = rate(part, True)
+            line += ", CUDA graph " + (f"{graphed[b]:.1f} samples/s" if graphed[b] else "out of memory")
+        print(line)
+    fits = [b for b in args.batch_sweep if eager[b] is not None]
+    if not fits:
+        return eager
+    largest = max(fits)
+    extra = {"by_batch": {str(k): v for k, v in eager.items()}}
+    if args.cuda_graph:
+        extra["by_batch_cuda_graph"] = {str(k): v for k, v in graphed.items()}
+    record("train_c2p2_samples_per_s_by_batch", eager[largest], "samples/s", stage="c2p2", backend="warp",
+           **{**train_extra, "geometry_cache": True}, largest_batch=largest, **extra,
+           note="cached C2+P2 training step (Warp ops) at each batch size: samples/s by batch in by_batch "
+                "(eager) and by_batch_cuda_graph (with --cuda-graph), null where out of memory; the value "
+                "is the largest fitting batch's")
+    return eager
 
 
 if __name__ == "__main__":
