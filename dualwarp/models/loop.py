@@ -277,7 +277,8 @@ class _CudaGraph:
     def capture(self, body: Callable[[], torch.Tensor]) -> torch.Tensor:
         """Record ``body`` (nothing runs yet); returns its static output."""
         self.graph = torch.cuda.CUDAGraph()
-        with torch.cuda.graph(self.graph):
+        # thread-local: a DataLoader's pin-memory thread allocating pinned memory meanwhile is no error
+        with torch.cuda.graph(self.graph, capture_error_mode="thread_local"):
             return body()
 
     def replay(self) -> None:
@@ -348,7 +349,8 @@ class GraphedStep:
         capture_context: factory of the captured forward pass's context (default ``context``;
             bf16 autocast there without its weight cache).
         enabled: capture when the device is CUDA (False: always eager).
-        warmup: eager steps before the capture (torch's recipe: a few).
+        warmup: eager steps before the capture (torch's recipe: a few; at least 1, so that Adam's
+            state exists before the capture and is not created inside the graph).
         graphable: ``graphable(batch)``: whether a batch may be captured and replayed (None: all);
             the others run eager steps (e.g. batches without a precomputed index structure, whose
             losses would run the point ops' kernels).
@@ -368,7 +370,7 @@ class GraphedStep:
         self.device = torch.device(device)
         self.context = context or contextlib.nullcontext
         self.capture_context = capture_context or self.context
-        self.warmup = int(warmup)
+        self.warmup = max(1, int(warmup))
         self.active = bool(enabled) and (emulate or self.device.type == "cuda")
         """Whether steps are captured and replayed (False: every call is an eager step)."""
         self.warmed = 0
