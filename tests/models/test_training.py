@@ -376,15 +376,15 @@ class _OpLog(TorchDispatchMode):
         return func(*args, **(kwargs or {}))
 
 
-def _cached_batches(sizes, *, seed=3):
+def _cached_batches(sizes, *, seed=3, device="cpu"):
     """Batches of the synthetic set with their index structure gathered from a ScanGeometryCache
-    (as training's are), of the given sizes."""
+    (as training's are), of the given sizes, on ``device``."""
     data = SyntheticPairDataset(sum(sizes), num_clouds=4, num_points=POINTS, seed=seed)
     cache = ScanGeometryCache(small_network_config().backbone)
     out, at = [], 0
     for n in sizes:
         b = torch.utils.data.default_collate([data[i] for i in range(at, at + n)])
-        out.append(with_scan_geometry(b, torch.device("cpu"), cache))
+        out.append(with_scan_geometry(b, torch.device(device), cache))
         at += n
     return out
 
@@ -635,3 +635,30 @@ def test_the_best_validation_weights_are_kept_and_a_stalled_stage_stops(tmp_path
     again = train_stage("c2p2", tmp_path, data, val_dataset=_tiny(seed=2), config=cfg, device="cpu",
                         progress=False)
     assert again.stopped_early and again.step == 10 and again.best_step == 4 and len(seen) == 5
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA (the CPU runs the emulated test)")
+def test_cuda_graph_steps_train_c2_as_eager_steps_on_cuda():
+    """On CUDA, the captured and replayed c2p2 step trains C2 as eager steps do (C2's gradients do
+    not depend on P2's proposal noise, which differs), with the step decay acting on the replays."""
+    dev = torch.device("cuda")
+    batches = _cached_batches([8, 8, 8, 8, 8, 8, 4, 8], device=dev)
+    runs = []
+    for graph in (False, True):
+        torch.manual_seed(0)
+        nets = PerceptionNetworks(small_network_config()).to(dev)
+        logic = StageLogic("c2p2", nets, default_stage_config("c2p2", lr_decay_every=3, cuda_graph=graph))
+        logic.set_mode(True)
+        opt, sched = make_optimizer(logic)
+        assert opt.param_groups[0]["fused"] is True and opt.param_groups[0]["capturable"] is graph
+        step = stage_stepper(logic, opt, sched, device=dev, warmup=2)
+        terms = [step(b) for b in batches]
+        if graph:
+            assert step.captured and (step.replays, step.eager_steps) == (5, 1)
+        runs.append(([float(t["c2_bce"]) for t in terms], [p.detach().clone() for p in nets.c2.parameters()],
+                     float(opt.param_groups[0]["lr"])))
+    (bce_a, c2_a, lr_a), (bce_b, c2_b, lr_b) = runs
+    assert lr_a == pytest.approx(lr_b) and lr_b == pytest.approx(1e-3 * 0.9**2)
+    assert bce_a == pytest.approx(bce_b, rel=1e-3, abs=1e-4)
+    for a, b in zip(c2_a, c2_b):
+        torch.testing.assert_close(a, b, rtol=1e-3, atol=1e-5)
