@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # The GPU benchmarks in stages that each fit one 10-minute device run (see BENCHMARKS.md).
-#   bash benchmarks/gpu_stages.sh smoke|ready|measure|engine|fps|collect|train|pickup|pipeline|random-row|cache-out|cache-in [OUTDIR]
+#   bash benchmarks/gpu_stages.sh smoke|ready|measure|levers|engine|fps|collect|train|pickup|pipeline|random-row|cache-out|cache-in [OUTDIR]
 # Records go to $DUALWARP_RESULTS (default benchmarks/results.jsonl); logs and reports to OUTDIR.
 set -euo pipefail
-stage=${1:?usage: gpu_stages.sh smoke|ready|measure|engine|fps|collect|train|pickup|pipeline|random-row|cache-out|cache-in [OUTDIR]}
+stage=${1:?usage: gpu_stages.sh smoke|ready|measure|levers|engine|fps|collect|train|pickup|pipeline|random-row|cache-out|cache-in [OUTDIR]}
 out=${2:-${OUT:-/tmp/dualwarp-gpu}}
 mkdir -p "$out"
 export DUALWARP_COMMIT=${DUALWARP_COMMIT:-$(git rev-parse HEAD 2>/dev/null || echo unknown)}
@@ -33,6 +33,16 @@ case "$stage" in
     # kernel (no sweep) and the perception training/proposal benchmark.
     python -m dualwarp.bench.scan --device cuda:0 --only fps 2>&1 | grep -v "^Module" | tee "$out/fps.log"
     python -m dualwarp.bench.train --device cuda 2>&1 | grep -v "^Module" | tee "$out/train.log"
+    ;;
+  levers)
+    # The training step's host-overhead levers (issue 18): the CUDA-only graph tests, then the
+    # C2+P2 step eager vs whole-step CUDA graph over batch sizes, then a profile of the graphed step.
+    python -m pytest -p no:xdist -q tests/models/test_training.py tests/models/test_loop.py \
+      -k "graph or host_syncs or adam" 2>&1 | tail -5 | tee "$out/levers_tests.log" || true
+    python -m dualwarp.bench.train --device cuda --only c2p2 --cuda-graph --batch-sweep 32,64,128 2>&1 \
+      | grep -v "^Module" | tee "$out/levers.log"
+    python -m dualwarp.bench.train --device cuda --profile 10 --cuda-graph --no-record 2>&1 \
+      | grep -v "^Module" | tail -80 > "$out/profile.log" || true
     ;;
   pipeline)
     # The full preset, resumable: repeat the call (on the same warm machine) until it prints its times.
@@ -95,5 +105,5 @@ case "$stage" in
     cat .gpucache/warpcache.txz.* | xz -d | tar -C "$HOME/.cache" -x
     du -sh "$HOME/.cache/warp"
     ;;
-  *) echo "unknown stage $stage (smoke, ready, measure, engine, fps, collect, train, pickup, pipeline, random-row, cache-out, cache-in)" >&2; exit 2 ;;
+  *) echo "unknown stage $stage (smoke, ready, measure, levers, engine, fps, collect, train, pickup, pipeline, random-row, cache-out, cache-in)" >&2; exit 2 ;;
 esac
