@@ -12,22 +12,30 @@ SHORT_PROTOCOL = {"object_settle_steps": 100, "hold_steps": 40, "close_steps": 6
 takes ~480 steps instead of ~1,400). On the CPU a step costs its ~140 kernel launches whatever the
 world count, so step count is what a plumbing test pays for."""
 
+TINY_PROTOCOL = {"object_settle_steps": 20, "hold_steps": 10, "close_steps": 20, "approach_speed": 3.0}
+"""Protocol fields of :func:`tiny_protocols`: a pick-up trial in ~164 steps (a third of
+:data:`SHORT_PROTOCOL`'s). For tests whose assertions concern only the plumbing around many rounds
+(the pick-up bench: its table, its kept state, what a resumed call reruns), not whether the
+trials succeed: the grasps may well fail at this pace."""
+
 
 @contextlib.contextmanager
-def shortened_protocols():
-    """Every registered task with a shorter trial protocol (:data:`SHORT_PROTOCOL`) inside the block.
+def shortened_protocols(fields: dict | None = None):
+    """Every registered task with a shorter trial protocol (``fields``, default
+    :data:`SHORT_PROTOCOL`) inside the block.
 
     For tests of plumbing (resuming, tables, bookkeeping, spawn draws) whose assertions do not
     depend on the physics' outcomes; tests of outcomes keep the real protocol.
     """
     from dualwarp.tasks import get_task, register_task, task_names
 
+    fields = SHORT_PROTOCOL if fields is None else fields
     originals = [get_task(name) for name in task_names()]
     try:
         for task in originals:
-            overrides = {**task.protocol_overrides, **SHORT_PROTOCOL}
+            overrides = {**task.protocol_overrides, **fields}
             register_task(dataclasses.replace(task, protocol_overrides=overrides), replace=True)
-        yield SHORT_PROTOCOL
+        yield fields
     finally:
         for task in originals:
             register_task(task, replace=True)
@@ -37,6 +45,13 @@ def shortened_protocols():
 def short_protocols():
     """:func:`shortened_protocols` for one test."""
     with shortened_protocols() as fields:
+        yield fields
+
+
+@pytest.fixture
+def tiny_protocols():
+    """:func:`shortened_protocols` with :data:`TINY_PROTOCOL` for one test."""
+    with shortened_protocols(TINY_PROTOCOL) as fields:
         yield fields
 
 

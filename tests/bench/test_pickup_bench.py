@@ -13,7 +13,7 @@ TOY = ["--device", "cpu", "--pairs-per-round", "2", "--points", "256", "--image-
 
 
 def test_a_resumed_call_reuses_the_random_rates_and_the_sampler(tmp_path, monkeypatch, capsys,
-                                                                short_protocols):
+                                                                tiny_protocols):
     monkeypatch.setenv("DUALWARP_RESULTS", str(tmp_path / "results.jsonl"))
     out = tmp_path / "bench"
     assert bench.main([*TOY, "--out", str(out)]) == 0
