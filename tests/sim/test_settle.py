@@ -1,8 +1,12 @@
-"""Every default asset, loaded through Newton's USD import, falls onto the ground and rests.
+"""The default assets, loaded through Newton's USD import, fall onto the ground and rest.
 
-All assets share one model (one world per asset, the object body's shapes a body variant per
-asset), stepped by the trial engine's solver (:class:`dualwarp.sim.physics.Stepper`:
-SolverMuJoCo with Newton contacts, dt = 2 ms) for 1 s of simulated time after a 3 cm drop.
+A deterministic sample of the committed assets (:func:`settle_sample`: per category the two
+slenderest, the lightest and the heaviest, and the first of each shape split; 83 of the 360)
+shares one model (one world per asset, the object body's shapes a body variant per asset),
+stepped by the trial engine's solver (:class:`dualwarp.sim.physics.Stepper`: SolverMuJoCo with
+Newton contacts, dt = 2 ms) for 1 s of simulated time after a 3 cm drop. ``dualwarp scenes check``
+runs the same drop over every asset (all 360 rested when the sample was chosen, each with its worst
+measure below a fifth of its limit, most below 2 %).
 """
 
 from __future__ import annotations
@@ -11,22 +15,49 @@ import numpy as np
 import pytest
 
 from dualwarp.scenes.catalog import Catalog
+from dualwarp.scenes.categories import CATEGORIES
 from dualwarp.sim.settle import settle_assets
 
 
+def settle_sample(entries) -> list:
+    """Per category, the assets likeliest to fail the drop: the two slenderest (height over the
+    shorter footprint side: the first to tip), the lightest and the heaviest (the jitteriest and the
+    deepest in the ground), and the lowest seed of each shape split (train, test). In catalog order."""
+    picked = set()
+    for category in sorted({e.category for e in entries}):
+        group = [e for e in entries if e.category == category]
+        slender = sorted(group, key=lambda e: (-e.extents[2] / min(e.extents[0], e.extents[1]), e.name))
+        by_mass = sorted(group, key=lambda e: (e.mass, e.name))
+        picked |= {e.name for e in (*slender[:2], by_mass[0], by_mass[-1])}
+        for split in sorted({e.split for e in group}):
+            picked.add(min((e for e in group if e.split == split), key=lambda e: e.seed).name)
+    return [e for e in entries if e.name in picked]
+
+
 @pytest.fixture(scope="module")
-def report():
+def sample():
+    return settle_sample(Catalog.load().entries)
+
+
+@pytest.fixture(scope="module")
+def report(sample):
     import warp as wp
 
     wp.config.quiet = True
-    entries = Catalog.load().entries
     return settle_assets(
-        [e.path for e in entries], names=[e.name for e in entries], drop=0.03, seconds=1.0, device="cpu"
+        [e.path for e in sample], names=[e.name for e in sample], drop=0.03, seconds=1.0, device="cpu"
     )
 
 
-def test_every_default_asset_comes_to_rest(report):
-    assert len(report.names) >= 15 * 8
+def test_the_sample_spans_every_category_and_both_shape_splits(sample):
+    assert {e.category for e in sample} == set(CATEGORIES)
+    assert {(e.category, e.split) for e in sample} == {(c, s) for c in CATEGORIES for s in ("train", "test")}
+    assert 4 * len(CATEGORIES) <= len(sample) <= 6 * len(CATEGORIES)
+    assert settle_sample(Catalog.load().entries) == sample  # deterministic
+
+
+def test_the_sampled_default_assets_come_to_rest(report, sample):
+    assert report.names == [e.name for e in sample]
     assert report.finite.all()
     # at rest (|v| < 1 cm/s, |w| < 0.05 rad/s), on the ground (|lowest point| < 5 mm: fell the
     # 3 cm and penetrates less than 5 mm), upright in its resting pose (tilt < 3 deg)
