@@ -1,19 +1,37 @@
 """The pick-up bench at toy size: its four-column table, its records, its kept random rates, and a resumed
-call reusing them and both samplers (PPO and the CEM alternative)."""
+call reusing them and both samplers (PPO and the CEM alternative).
+
+Toy size: two trials a round of a tiny protocol (``tiny_protocols``) on a catalog of four objects of
+two of picking-up's train categories (each call builds its engines over the split's assets: 108 in
+the committed catalog)."""
 
 from __future__ import annotations
 
 import json
 
+import pytest
+
 import dualwarp.bench.pickup_rl as bench
+from tests.tiny_catalog import TinyCatalog
 
 TOY = ["--device", "cpu", "--pairs-per-round", "2", "--points", "256", "--image-size", "64",
        "--random-rounds", "1", "--rl-rounds", "1", "--prior", "geometric", "--iterations", "1",
        "--positives", "0", "--splits", "train"]
 
 
+@pytest.fixture
+def tiny_catalog(tmp_path, monkeypatch):
+    """``Catalog.load()`` gives four objects of two picking-up train categories (bucket, basket)."""
+    from dualwarp.scenes.catalog import Catalog
+
+    tiny = TinyCatalog(tmp_path / "assets", [("bucket", 0, "train"), ("bucket", 1, "train"),
+                                             ("basket", 0, "train"), ("basket", 1, "train")])
+    monkeypatch.setattr(Catalog, "load", classmethod(lambda cls, *args, **kwargs: tiny))
+    return tiny
+
+
 def test_a_resumed_call_reuses_the_random_rates_and_the_sampler(tmp_path, monkeypatch, capsys,
-                                                                tiny_protocols):
+                                                                tiny_protocols, tiny_catalog):
     monkeypatch.setenv("DUALWARP_RESULTS", str(tmp_path / "results.jsonl"))
     out = tmp_path / "bench"
     assert bench.main([*TOY, "--out", str(out)]) == 0
