@@ -56,14 +56,25 @@ def tiny_protocols():
 
 
 LONG_FILES = (
-    "tests/test_pipeline.py", "tests/viz/test_viz.py", "tests/bench/test_pickup_bench.py",
-    "tests/cli/test_scenes.py", "tests/models/test_training.py", "tests/sim/test_settle.py",
+    "tests/test_pipeline.py", "tests/models/test_training.py", "tests/viz/test_viz.py",
+    "tests/bench/test_pickup_bench.py", "tests/cli/test_scenes.py", "tests/sim/test_settle.py",
     "tests/trials/test_engine_source.py", "tests/rl/test_env.py", "tests/sim/test_protocols.py",
     "tests/sim/test_engine.py",
 )
 """The files that take longest on 2 cores (``--durations``), run first: ``-n auto --dist loadfile``
-hands files out in collection order, so a long file collected last would run alone at the end
-while the other worker idles."""
+hands files out in collection order (:func:`pytest_configure` keeps it), so a long file collected
+last would run alone at the end while the other worker idles. The second is the long file without
+physics (training on synthetic data): while the first worker's pipeline compiles the Newton and
+MuJoCo kernels into the shared (cold) Warp cache, the second does not compile the same modules
+alongside it, and the physics files after it find them compiled."""
+
+
+def pytest_configure(config):
+    # pytest-xdist's loadscope/loadfile scheduling sorts the files by their number of tests unless
+    # told not to (``--no-loadscope-reorder``): the order of LONG_FILES would be lost (the pick-up
+    # bench's single long test would be among the last files handed out).
+    if hasattr(config.option, "loadscopereorder"):
+        config.option.loadscopereorder = False
 
 
 def pytest_collection_modifyitems(config, items):
