@@ -56,17 +56,20 @@ def tiny_protocols():
 
 
 LONG_FILES = (
-    "tests/test_pipeline.py", "tests/models/test_training.py", "tests/viz/test_viz.py",
-    "tests/bench/test_pickup_bench.py", "tests/cli/test_scenes.py", "tests/sim/test_settle.py",
+    "tests/test_pipeline.py", "tests/models/test_training.py", "tests/models/test_inference.py",
+    "tests/viz/test_viz.py", "tests/bench/test_pickup_bench.py", "tests/cli/test_scenes.py",
+    "tests/sim/test_settle.py",
     "tests/trials/test_engine_source.py", "tests/rl/test_env.py", "tests/sim/test_protocols.py",
     "tests/sim/test_engine.py",
 )
 """The files that take longest on 2 cores (``--durations``), run first: ``-n auto --dist loadfile``
 hands files out in collection order (:func:`pytest_configure` keeps it), so a long file collected
-last would run alone at the end while the other worker idles. The second is the long file without
-physics (training on synthetic data): while the first worker's pipeline compiles the Newton and
-MuJoCo kernels into the shared (cold) Warp cache, the second does not compile the same modules
-alongside it, and the physics files after it find them compiled."""
+last would run alone at the end while the other worker idles. The second and third are the long
+files without physics (training and inference on synthetic data, ~100 s together): while the first
+worker's pipeline compiles the Newton and MuJoCo kernels into the shared (cold) Warp cache, the
+second does not compile the same modules alongside it, and the physics files after them find them
+compiled (a cold cache shared by two processes: the settle test beside the viz test took 215 s and
+232 s; beside the training test and then the viz test, 138 s and 155 s)."""
 
 
 def pytest_configure(config):
