@@ -127,7 +127,9 @@ def test_import_takes_a_density_and_task_splits(tmp_path, capsys):
     assert drop.startswith("drop test: rests upright after a 0.03 m drop and 2 s (|v| "), drop  # settled
     assert line.startswith("imported slab (slab, 1 convex parts, extents 0.200 x 0.100 x 0.050 m, 0.5 kg: "
                            "volume 0.001 m^3 at 500 kg/m^3; tasks pushing test, toppling train) -> "), line
-    assert captured.err == ""  # the category is used: no warning
+    # The category is used: no warning (nothing on stderr but, with a cold kernel cache, the one
+    # "compiling kernels" note of dualwarp.warp_interop.note_kernel_compile).
+    assert [line for line in captured.err.splitlines() if not line.startswith("compiling kernels (")] == []
     cat = Catalog.load(catalog)
     assert abs(cat.entry("slab").mass - 0.5) < 1e-6
     assert "slab" in cat.categories("pushing")["test"] and "slab" in cat.categories("toppling")["train"]
