@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # The GPU benchmarks in stages that each fit one 10-minute device run (see BENCHMARKS.md).
-#   bash benchmarks/gpu_stages.sh smoke|ready|measure|levers|engine|fps|collect|train|pickup|pipeline|random-row|cache-out|cache-in [OUTDIR]
+#   bash benchmarks/gpu_stages.sh smoke|ready|measure|levers|protocol|engine|fps|collect|train|pickup|pipeline|random-row|cache-out|cache-in [OUTDIR]
 # Records go to $DUALWARP_RESULTS (default benchmarks/results.jsonl); logs and reports to OUTDIR.
 set -euo pipefail
-stage=${1:?usage: gpu_stages.sh smoke|ready|measure|levers|engine|fps|collect|train|pickup|pipeline|random-row|cache-out|cache-in [OUTDIR]}
+stage=${1:?usage: gpu_stages.sh smoke|ready|measure|levers|protocol|engine|fps|collect|train|pickup|pipeline|random-row|cache-out|cache-in [OUTDIR]}
 out=${2:-${OUT:-/tmp/dualwarp-gpu}}
 mkdir -p "$out"
 export DUALWARP_COMMIT=${DUALWARP_COMMIT:-$(git rev-parse HEAD 2>/dev/null || echo unknown)}
@@ -43,6 +43,12 @@ case "$stage" in
       | grep -v "^Module" | tee "$out/levers.log"
     python -m dualwarp.bench.train --device cuda --profile 10 --cuda-graph --no-record 2>&1 \
       | grep -v "^Module" | tail -80 > "$out/profile.log" || true
+    ;;
+  protocol)
+    # A shorter trial protocol against the default on the same rounds (issue 18): speed-up and
+    # whether its rates stay inside the default's 95 % intervals. VARIANT: NAME=JSON of TaskConfig fields.
+    timeout "${CALL_SECONDS:-570}" python -m dualwarp.bench.protocol --task "${TASK:-pushing}" --device cuda:0 \
+      --rounds "${ROUNDS:-12}" ${VARIANT:+--variant "$VARIANT"} 2>&1 | grep -v "^Module" | tee "$out/protocol.log"
     ;;
   pipeline)
     # The full preset, resumable: repeat the call (on the same warm machine) until it prints its times.
@@ -105,5 +111,5 @@ case "$stage" in
     cat .gpucache/warpcache.txz.* | xz -d | tar -C "$HOME/.cache" -x
     du -sh "$HOME/.cache/warp"
     ;;
-  *) echo "unknown stage $stage (smoke, ready, measure, levers, engine, fps, collect, train, pickup, pipeline, random-row, cache-out, cache-in)" >&2; exit 2 ;;
+  *) echo "unknown stage $stage (smoke, ready, measure, levers, protocol, engine, fps, collect, train, pickup, pipeline, random-row, cache-out, cache-in)" >&2; exit 2 ;;
 esac
