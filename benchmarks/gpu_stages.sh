@@ -18,7 +18,7 @@ case "$stage" in
   ready)
     # A fresh machine's first collected round, kernels from the carried-in cache (.gpucache, when
     # carried): records fresh_machine_ready_minutes since SINCE (UTC epoch of the first device call).
-    if ls .gpucache/warpcache.txz.* >/dev/null 2>&1; then bash "$0" cache-in "$out"; fi
+    bash "$0" cache-in "$out" || echo "no kernel cache carried in: a cold start"
     python -m dualwarp.bench.ready --since "${SINCE:?SINCE: epoch seconds of the first call}" 2>&1 \
       | grep -v "^Module" | tee "$out/ready.log"
     ;;
@@ -106,9 +106,12 @@ case "$stage" in
     ls -l "$out"/warpcache.txz.*
     ;;
   cache-in)
-    # The parts of cache-out, carried in (carry [".gpucache"]), unpacked into ~/.cache/warp.
+    # The parts of cache-out, unpacked into ~/.cache/warp: from .gpucache/ when carried there
+    # (carry [".gpucache"]), else the committed benchmarks/gpucache/ (its README says from when).
+    src=.gpucache; ls "$src"/warpcache.txz.* >/dev/null 2>&1 || src=benchmarks/gpucache
+    ls "$src"/warpcache.txz.* >/dev/null 2>&1 || { echo "no warpcache.txz.* in .gpucache or benchmarks/gpucache" >&2; exit 1; }
     mkdir -p "$HOME/.cache"
-    cat .gpucache/warpcache.txz.* | xz -d | tar -C "$HOME/.cache" -x
+    cat "$src"/warpcache.txz.* | xz -d | tar -C "$HOME/.cache" -x
     du -sh "$HOME/.cache/warp"
     ;;
   *) echo "unknown stage $stage (smoke, ready, measure, levers, protocol, engine, fps, collect, train, pickup, pipeline, random-row, cache-out, cache-in)" >&2; exit 2 ;;
