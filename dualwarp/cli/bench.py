@@ -14,6 +14,10 @@ BENCHMARKS = {
     "train": "perception training samples/s (Warp ops vs torch), proposal latency, memory",
     "pickup_rl": "pick-up data success per category, random vs RL (Table 2), time to 10k positives",
     "grasp_noise": "fixed top-down pick-up grasps at prior contacts under orientation noise",
+    "protocol": "a shorter trial protocol against the default: speed-up, rates inside its intervals",
+    "spawns": "trials spawning a gripper in contact after k redraws",
+    "random_row": "the evaluation's Random row beside the paper's, per task and split",
+    "ready": "a fresh machine's minutes from its first command to its first collected round",
 }
 
 
