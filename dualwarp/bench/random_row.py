@@ -21,7 +21,7 @@ import math
 import time
 from pathlib import Path
 
-from dualwarp.config import CommandParser
+from dualwarp.config import CommandParser, argument_type, bounds, device_type
 from dualwarp.records import append_record
 from dualwarp.tasks import TASKS
 
@@ -87,7 +87,10 @@ def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench
                         help="pipeline preset (default full)")
     parser.add_argument("--run-dir", default="/tmp/dualwarp-random-row",
                         help="directory of the per-task runs (resumed)")
-    parser.add_argument("--device", help="torch/Warp device (default: the preset's)")
+    parser.add_argument("--device", type=device_type(), default=None,
+                        help="torch/Warp device (default: the preset's)")
+    parser.add_argument("--seed", type=argument_type(int, bounds(ge=0)), default=None,
+                        help="the pipeline's seed (default: the preset's)")
     parser.add_argument("--set", action="append", default=[], metavar="STAGE.FIELD=VALUE",
                         help="pipeline override (repeatable), e.g. evaluate.configurations=100")
     parser.add_argument("--no-record", action="store_true", help="do not append benchmark records")
@@ -100,6 +103,8 @@ def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench
         overrides[key] = value
     if args.device:
         overrides["device"] = args.device
+    if args.seed is not None:
+        overrides["seed"] = args.seed
     from dualwarp.evaluation.report import load_result
     from dualwarp.pipeline import PipelineIncomplete
 

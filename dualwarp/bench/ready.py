@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench
     parser.add_argument("--since", type=argument_type(float, bounds(gt=0)), required=True,
                         help="UTC time of the machine's first command [s since the epoch]")
     parser.add_argument("--task", default="pushing", choices=list(TASKS))
-    parser.add_argument("--device", type=device_type(), default="cuda:0")
+    parser.add_argument("--device", type=device_type(), default=None, help="default: CUDA when available")
     parser.add_argument("--pairs-per-round", type=argument_type(int, bounds(ge=1)), default=1024)
     parser.add_argument("--no-record", action="store_true", help="do not append the record")
     args = parser.parse_args(argv)
@@ -43,6 +43,9 @@ def main(argv: list[str] | None = None, *, prog: str = "python -m dualwarp.bench
 
     import warp as wp
 
+    from dualwarp.runtime import default_device
+
+    args.device = args.device or default_device()
     wp.config.quiet = True
     wp.init()
     cached = _cached_modules(wp.config.kernel_cache_dir)

@@ -26,7 +26,7 @@ REQUIRED = {
     "scenes check": [], "scenes gallery": ["--out", "OUT/g.png"], "viz rollout": ["--out", "OUT/r.rrd"],
     "viz affordance": ["--untrained", "--scan", "scan.npy", "--task", "1,0,0", "--out", "OUT/h.rrd"],
 }
-BENCH_REQUIRED = {"pickup_rl": ["--out", "OUT"]}
+BENCH_REQUIRED = {"pickup_rl": ["--out", "OUT"], "ready": ["--since", "1"]}
 VALUES = ("0", "-1", "nan", "inf", "1e30", "many")
 NUMERIC = ("int", "float", "int or null", "float or null")
 
