@@ -1,4 +1,5 @@
-"""The Random-row calibration's factor to the paper and its table (the GPU run: gpu_stages.sh random-row)."""
+"""The Random-row calibration (its factor to the paper, its table) and the fresh-machine readiness
+bench (the GPU runs: gpu_stages.sh random-row, ready)."""
 
 import math
 
@@ -31,3 +32,20 @@ def test_ready_refuses_a_start_after_the_process(capsys):
     with pytest.raises(SystemExit):
         main(["--since", "99999999999", "--device", "cpu", "--no-record"])
     assert "lies after this process started" in capsys.readouterr().err
+
+
+def test_ready_records_the_minutes_since_the_first_call(tmp_path, monkeypatch, capsys):
+    import json
+    import time
+
+    from dualwarp.bench.ready import main
+
+    results = tmp_path / "results.jsonl"
+    monkeypatch.setenv("DUALWARP_RESULTS", str(results))
+    since = time.time() - 120.0  # the first device call, two minutes before this process
+    assert main(["--since", str(since), "--device", "cpu", "--pairs-per-round", "2"]) == 0
+    record = json.loads(results.read_text().splitlines()[-1])
+    assert record["name"] == "fresh_machine_ready_minutes" and record["device"] == "cpu"
+    assert 2.0 <= record["value"] < 2.0 + (time.time() - since - 120.0) / 60.0 + 0.01
+    assert record["first_round_s"] > 0 and record["pairs_per_round"] == 2
+    assert "fresh_machine_ready_minutes:" in capsys.readouterr().out
