@@ -50,7 +50,7 @@ import os
 from collections.abc import Callable, Iterator
 
 import torch
-from torch.utils.data import Dataset, Sampler
+from torch.utils.data import Dataset, Sampler, default_collate
 
 from dualwarp.data.parts import open_dataset
 from dualwarp.rotation import yaw_matrix
@@ -61,6 +61,32 @@ KIND_PERTURBED = 1
 KIND_FAILURE = 2
 KIND_INVALID = 3
 KIND_NAMES = ("positive", "perturbed", "failure", "invalid")
+
+
+class CollatedBatch(dict):
+    """A batch that is already collated (a dict of tensors with a leading batch dimension B), as
+    :meth:`InteractionDataset.__getitems__` returns it; :func:`collate_items` passes it through.
+
+    ``default_collate`` expects a list of items and would look up ``batch[0]``: that lookup raises
+    a TypeError naming the fix (``collate_fn=collate_items``) instead of a bare ``KeyError: 0``."""
+
+    def __missing__(self, key):
+        if isinstance(key, int):
+            raise TypeError(
+                f"this is an already collated batch (keys {sorted(self)}), e.g. of "
+                "InteractionDataset.__getitems__, not a list of items: give the DataLoader "
+                "collate_fn=dualwarp.data.dataset.collate_items"
+            )
+        raise KeyError(key)
+
+
+def collate_items(data):
+    """``collate_fn`` for a ``DataLoader`` over any map-style dataset: a :class:`CollatedBatch`
+    (what :meth:`InteractionDataset.__getitems__` gives the loader's fetcher) as it is, anything
+    else (a list of items, from datasets without ``__getitems__``) through ``default_collate``."""
+    if isinstance(data, CollatedBatch):
+        return data
+    return default_collate(data)
 
 
 def default_task_candidates(task: str, original: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
@@ -133,6 +159,10 @@ class InteractionDataset(Dataset):
     Index space: ``[0, T)`` the stored trials; ``[T, T + P)`` one task-perturbed copy of each of
     the P positives (label 0); with ``exchange_grippers`` the same again with grippers 1 and 2
     swapped. :class:`BalancedSampler` picks the paper's mix from it; plain iteration yields all.
+
+    Fetching: ``dataset[i]`` gives one item; ``dataset.__getitems__(indices)`` a whole batch by
+    tensor indexing (what a ``DataLoader`` calls; give it ``collate_fn=``:func:`collate_items`),
+    equal to collating the items one by one.
 
     Args:
         root: dataset directory: one store (see :mod:`dualwarp.data.store`) or the parts of a
@@ -234,36 +264,90 @@ class InteractionDataset(Dataset):
         return int(self.item_kind.numel())
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        index = int(index)
-        if not 0 <= index < len(self):
-            raise IndexError(f"item {index} out of range [0, {len(self)})")
-        swap = index >= self.base_count
-        base = index - self.base_count if swap else index
-        row = int(self.item_row[index])
-        kind = int(self.item_kind[index])
+        """Item ``index`` (module docstring's shapes): :meth:`__getitems__` of ``[index]``, unbatched.
+
+        Raises:
+            IndexError: ``index`` outside ``[0, len(self))``.
+        """
+        return {k: v[0] for k, v in self.__getitems__([int(index)]).items()}
+
+    def __getitems__(self, indices) -> CollatedBatch:
+        """The batch of items ``indices`` (B of them, repeats allowed), built by tensor indexing.
+
+        Equal key by key (values, dtypes, shapes) to ``default_collate([self[i] for i in indices])``
+        -- :meth:`__getitem__` is this with B = 1 -- so a ``DataLoader`` (which calls it for each
+        batch of indices) yields the same batches as with per-item fetches, given
+        ``collate_fn=``:func:`collate_items` (which passes the batch through; ``default_collate``
+        cannot take it).
+
+        Args:
+            indices: item indices, a sequence of ints (or an int64 tensor) [B].
+
+        Returns:
+            A :class:`CollatedBatch`: ``pcs``, ``normals`` [B, N, 3]; ``task`` [B, D]; ``p1``,
+            ``p2`` [B, 3]; ``R1``, ``R2`` [B, 6]; ``success`` [B] float (the default dtype);
+            ``p1_index``, ``p2_index``, ``scene``, ``kind``, ``trial`` [B] int64. Scans in memory
+            are gathered with ``index_select``; lazily read ones are read once per distinct scene
+            (in order of first appearance), then gathered.
+
+        Raises:
+            IndexError: an index outside ``[0, len(self))`` (the first such, as per-item fetching).
+            DatasetError: a lazily read scan holds non-finite values.
+        """
+        idx = torch.as_tensor(indices, dtype=torch.int64).reshape(-1)
+        n = len(self)
+        bad = (idx < 0) | (idx >= n)
+        if bool(bad.any()):
+            first = int(idx[bad][0])
+            raise IndexError(f"item {first} out of range [0, {n})")
+        swap = idx >= self.base_count  # gripper-exchanged copies
+        base = torch.where(swap, idx - self.base_count, idx)
+        row = self.item_row[idx]
+        kind = self.item_kind[idx]
         t = self.trials
-        scene = int(t["scene"][row])
+        scene = t["scene"][row].to(torch.int64)
+        pcs, normals = self._gather_scans(scene)
+        task = t["task"][row]
+        perturbed = kind == KIND_PERTURBED
+        if bool(perturbed.any()):
+            task[perturbed] = self.perturbed_task[base[perturbed] - self.trial_count].to(task.dtype)
+
+        def pick(first: str, second: str) -> torch.Tensor:
+            """``t[first]`` at ``row``, ``t[second]`` where the item is swapped."""
+            a, b = t[first][row], t[second][row]
+            return torch.where(swap.reshape(-1, *([1] * (a.dim() - 1))), b, a)
+
+        return CollatedBatch(
+            pcs=pcs,
+            normals=normals,
+            task=task,
+            p1=pick("p1", "p2"),
+            R1=pick("R1", "R2"),
+            p2=pick("p2", "p1"),
+            R2=pick("R2", "R1"),
+            p1_index=pick("p1_index", "p2_index"),
+            p2_index=pick("p2_index", "p1_index"),
+            success=(kind == KIND_POSITIVE).to(torch.get_default_dtype()),
+            scene=scene,
+            kind=kind,
+            trial=row,
+        )
+
+    def _gather_scans(self, scene: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Points and normals [B, N, 3] of the scenes ``scene`` [B] int64 (global indices)."""
         if self._scans is not None:
-            pcs, normals = self._scans[0][scene], self._scans[1][scene]
-        else:
-            pcs, normals = self.store.read_scan(scene)
-        task = self.perturbed_task[base - self.trial_count] if kind == KIND_PERTURBED else t["task"][row]
-        a, b = ("2", "1") if swap else ("1", "2")
-        return {
-            "pcs": pcs,
-            "normals": normals,
-            "task": task.clone(),
-            "p1": t["p" + a][row].clone(),
-            "R1": t["R" + a][row].clone(),
-            "p2": t["p" + b][row].clone(),
-            "R2": t["R" + b][row].clone(),
-            "p1_index": t[f"p{a}_index"][row].clone(),
-            "p2_index": t[f"p{b}_index"][row].clone(),
-            "success": torch.tensor(1.0 if kind == KIND_POSITIVE else 0.0),
-            "scene": torch.tensor(scene, dtype=torch.int64),
-            "kind": torch.tensor(kind, dtype=torch.int64),
-            "trial": torch.tensor(row, dtype=torch.int64),
-        }
+            return self._scans[0].index_select(0, scene), self._scans[1].index_select(0, scene)
+        scenes = scene.tolist()
+        if not scenes:
+            empty = torch.zeros(0, self.store.points, 3)
+            return empty, empty.clone()
+        distinct = list(dict.fromkeys(scenes))  # first-appearance order: errors name the first bad item's
+        where = {s: j for j, s in enumerate(distinct)}
+        scans = [self.store.read_scan(s) for s in distinct]
+        gather = torch.tensor([where[s] for s in scenes], dtype=torch.int64)
+        points = torch.stack([p for p, _ in scans]).index_select(0, gather)
+        normals = torch.stack([q for _, q in scans]).index_select(0, gather)
+        return points, normals
 
     def kind_counts(self) -> dict[str, int]:
         """Items of each kind in the full index space."""

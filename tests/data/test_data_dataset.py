@@ -6,7 +6,7 @@ import math
 
 import pytest
 import torch
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, default_collate
 
 from dualwarp.data.dataset import (
     KIND_FAILURE,
@@ -14,10 +14,13 @@ from dualwarp.data.dataset import (
     KIND_PERTURBED,
     KIND_POSITIVE,
     BalancedSampler,
+    CollatedBatch,
     InteractionDataset,
+    collate_items,
     perturbed_tasks,
 )
 from dualwarp.data.store import DatasetError
+from dualwarp.models.training import EpochBatchSampler, batch_to_device, device_batches
 from dualwarp.tasks import get_task
 from dualwarp.trials.collect import collect
 from tests.data.interaction_synth import SyntheticSource, overwrite_row, snapshot
@@ -60,11 +63,12 @@ def test_items_follow_the_batch_contract(pushing_dir):
     assert int((kinds == KIND_POSITIVE).sum()) == 60 == int((kinds == KIND_PERTURBED).sum())
     labels = torch.stack([ds[i]["success"] for i in range(len(ds))])
     assert torch.equal(labels, (kinds == KIND_POSITIVE).float())
-    batch = next(iter(DataLoader(ds, batch_size=8, shuffle=True)))
+    batch = next(iter(DataLoader(ds, batch_size=8, shuffle=True, collate_fn=collate_items)))
     assert batch["pcs"].shape == (8, N, 3) and batch["success"].shape == (8,)
     ds[0]  # opens a shard handle in this process; the worker must not reuse it
     all_points = ds.store.read_all().scenes["points"]
-    loader = DataLoader(ds, batch_size=16, sampler=BalancedSampler(ds), num_workers=1)
+    loader = DataLoader(ds, batch_size=16, sampler=BalancedSampler(ds), num_workers=1,
+                        collate_fn=collate_items)
     batches = list(loader)
     assert sum(len(b["scene"]) for b in batches) == len(loader.sampler)
     for batch in batches:
@@ -124,6 +128,110 @@ def test_exchange_grippers(pushing_dir):
         assert torch.equal(a["p1"], b["p2"]) and torch.equal(a["R2"], b["R1"])
         assert torch.equal(a["p1_index"], b["p2_index"])
         assert torch.equal(a["task"], b["task"]) and a["success"] == b["success"]
+
+
+def _old_item(ds, index):
+    """The per-item fetch as ``InteractionDataset.__getitem__`` was before the batched one (the
+    reference the batches must equal)."""
+    index = int(index)
+    swap = index >= ds.base_count
+    base = index - ds.base_count if swap else index
+    row = int(ds.item_row[index])
+    kind = int(ds.item_kind[index])
+    t = ds.trials
+    scene = int(t["scene"][row])
+    mem = ds._scans
+    pcs, normals = (mem[0][scene], mem[1][scene]) if mem is not None else ds.store.read_scan(scene)
+    task = ds.perturbed_task[base - ds.trial_count] if kind == KIND_PERTURBED else t["task"][row]
+    a, b = ("2", "1") if swap else ("1", "2")
+    return {
+        "pcs": pcs, "normals": normals, "task": task.clone(),
+        "p1": t["p" + a][row].clone(), "R1": t["R" + a][row].clone(),
+        "p2": t["p" + b][row].clone(), "R2": t["R" + b][row].clone(),
+        "p1_index": t[f"p{a}_index"][row].clone(), "p2_index": t[f"p{b}_index"][row].clone(),
+        "success": torch.tensor(1.0 if kind == KIND_POSITIVE else 0.0),
+        "scene": torch.tensor(scene, dtype=torch.int64), "kind": torch.tensor(kind, dtype=torch.int64),
+        "trial": torch.tensor(row, dtype=torch.int64),
+    }
+
+
+def _assert_same_batch(got: dict, want: dict):
+    assert list(got) == list(want)
+    for key, w in want.items():
+        g = got[key]
+        assert g.dtype == w.dtype and g.shape == w.shape, key
+        assert torch.equal(g, w), key
+
+
+@pytest.mark.parametrize("in_memory", [True, False], ids=["in-memory", "lazy"])
+def test_batched_fetch_equals_collated_items(pushing_dir, in_memory):
+    """``__getitems__`` equals default_collate of the items, key by key, for every kind of item
+    (positives, perturbed, failures, invalid; gripper-exchanged copies), with repeats."""
+    ds = InteractionDataset(pushing_dir, exchange_grippers=True, in_memory=in_memory,
+                            candidates=uniform_candidates)
+    g = torch.Generator().manual_seed(5)
+    picks = [torch.randint(len(ds), (37,), generator=g).tolist()]
+    for k in range(4):  # one of each kind, plain and exchanged, and a repeat
+        first = int(torch.nonzero(ds.item_kind[: ds.base_count] == k)[0])
+        picks.append([first, first + ds.base_count, first])
+    picks.append([len(ds) - 1, 0, ds.trial_count, len(ds) - 1, ds.base_count])
+    picks.append([3])
+    for idx in picks:
+        batch = ds.__getitems__(idx)
+        assert isinstance(batch, CollatedBatch)
+        _assert_same_batch(batch, default_collate([ds[i] for i in idx]))
+        _assert_same_batch(batch, default_collate([_old_item(ds, i) for i in idx]))
+        for i in idx[:5]:
+            _assert_same_batch(ds[i], _old_item(ds, i))
+        assert collate_items(batch) is batch
+    kinds = set(ds.item_kind[sum(picks, [])].tolist())
+    assert kinds == {KIND_POSITIVE, KIND_PERTURBED, KIND_FAILURE, KIND_INVALID}
+    # the single item is the batch of one
+    at = ds.base_count + ds.trial_count
+    item, one = ds[at], ds.__getitems__(torch.tensor([at]))
+    assert all(torch.equal(item[k], one[k][0]) and item[k].shape == one[k].shape[1:] for k in item)
+    # ... and against the item built field by field (the swapped perturbed copy of positive 0)
+    row = int(ds.positive_rows[0])
+    assert torch.equal(item["p1"], ds.trials["p2"][row]) and torch.equal(item["R2"], ds.trials["R1"][row])
+    assert torch.equal(item["p1_index"], ds.trials["p2_index"][row])
+    assert torch.equal(item["task"], ds.perturbed_task[0]) and item["success"] == 0.0
+    assert int(item["trial"]) == row and int(item["kind"]) == KIND_PERTURBED
+    for bad, first in (([0, len(ds)], len(ds)), ([-1], -1), ([len(ds) + 3, 0, -2], len(ds) + 3)):
+        with pytest.raises(IndexError, match=rf"item {first} out of range \[0, {len(ds)}\)"):
+            ds.__getitems__(bad)
+    for bad in (len(ds), -1):
+        with pytest.raises(IndexError, match=rf"item {bad} out of range"):
+            ds[bad]
+    empty = ds.__getitems__([])
+    assert empty["pcs"].shape == (0, ds.store.points, 3) and empty["trial"].shape == (0,)
+    with pytest.raises(TypeError, match="collate_fn=dualwarp.data.dataset.collate_items"):
+        default_collate(ds.__getitems__([0, 1]))
+
+
+@pytest.mark.parametrize("in_memory,workers", [(True, 0), (False, 0), (False, 1)],
+                         ids=["in-memory", "lazy", "lazy-worker"])
+def test_device_batches_equal_the_per_item_path(pushing_dir, in_memory, workers):
+    """The training loader's batches (``__getitems__`` passed through) equal the old per-item
+    fetch (:func:`_old_item`) + default_collate of the same index lists, with a balanced epoch order."""
+    ds = InteractionDataset(pushing_dir, exchange_grippers=True, in_memory=in_memory,
+                            candidates=uniform_candidates)
+    sampler = BalancedSampler(ds, seed=2)
+    order = EpochBatchSampler(len(sampler), 16, seed=0, epoch=1, base=sampler)
+    lists = list(order)
+    cpu = torch.device("cpu")
+    batches = list(device_batches(ds, order, device=cpu, num_workers=workers, seed=3))
+    assert len(batches) == len(lists) == len(sampler) // 16
+    for batch, idx in zip(batches, lists):
+        _assert_same_batch(batch, batch_to_device(default_collate([_old_item(ds, i) for i in idx]), cpu))
+
+
+def test_collate_items_collates_lists_of_items():
+    items = [{"a": torch.tensor([1.0, 2.0]), "b": torch.tensor(3)},
+             {"a": torch.tensor([4.0, 5.0]), "b": torch.tensor(6)}]
+    got = collate_items(items)
+    assert not isinstance(got, CollatedBatch)
+    assert torch.equal(got["a"], torch.tensor([[1.0, 2.0], [4.0, 5.0]]))
+    assert torch.equal(got["b"], torch.tensor([3, 6]))
 
 
 def _mix(ds, indices):
