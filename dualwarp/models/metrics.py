@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from dualwarp.data.dataset import collate_items
 from dualwarp.models.networks import Critic, Geometry, PerceptionNetworks, Proposal
 
 
@@ -97,7 +98,7 @@ def critic_auc(networks: PerceptionNetworks, dataset: Dataset, *, critic: str = 
     net: Critic = networks.network(critic)
     device = next(net.parameters()).device
     count = len(dataset) if max_items is None else min(int(max_items), len(dataset))
-    loader = DataLoader(dataset, batch_size=batch_size, sampler=range(count))
+    loader = DataLoader(dataset, batch_size=batch_size, sampler=range(count), collate_fn=collate_items)
     logits, labels = [], []
     for b in loader:
         b = {k: v.to(device) for k, v in b.items()}

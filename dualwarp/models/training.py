@@ -75,6 +75,7 @@ from pathlib import Path
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
+from dualwarp.data.dataset import collate_items
 from dualwarp.models.checkpoint import CheckpointError, load_checkpoint, stage_checkpoint_path
 from dualwarp.models.loop import (
     CheckpointSpec,
@@ -296,9 +297,15 @@ def device_batches(dataset: Dataset, batch_sampler, *, device: torch.device, num
     processes, pinned memory on CUDA; its worker seed from a generator seeded with ``seed``, not
     the global one) and moved to ``device`` (:func:`batch_to_device`). With ``geometry``, a batch
     whose items carry ``"scene"`` also carries its clouds' index structure as ``"geometry"``
-    (:func:`with_scan_geometry`)."""
+    (:func:`with_scan_geometry`).
+
+    A dataset with ``__getitems__`` (:class:`dualwarp.data.dataset.InteractionDataset`) builds each
+    batch at once, which is passed on as it is (:func:`dualwarp.data.dataset.collate_items`); other
+    datasets' items are collated by ``default_collate``. Either way a batch is a dict of tensors
+    with a leading dimension B = ``len(indices)``."""
     loader = DataLoader(dataset, batch_sampler=batch_sampler, num_workers=num_workers,
-                        pin_memory=device.type == "cuda", generator=torch.Generator().manual_seed(seed))
+                        collate_fn=collate_items, pin_memory=device.type == "cuda",
+                        generator=torch.Generator().manual_seed(seed))
     for batch in loader:
         yield with_scan_geometry(batch, device, geometry)
 
@@ -527,7 +534,7 @@ def evaluate(logic: StageLogic, dataset: Dataset, *, device: torch.device, max_b
     size = len(sampler) if sampler is not None else len(dataset)
     order = EpochBatchSampler(size, 1, seed=seed, epoch=0, base=sampler).order()[: max_batches * batch_size]
     loader = DataLoader(dataset, batch_size=batch_size, sampler=order.tolist(), num_workers=num_workers,
-                        generator=torch.Generator().manual_seed(seed))
+                        collate_fn=collate_items, generator=torch.Generator().manual_seed(seed))
     sums: dict[str, torch.Tensor] = {}
     count = 0
     # validation draws its own noise (fixed seed) and leaves the training RNG untouched
