@@ -16,7 +16,9 @@ Collaborative adaptation (executing proposals in simulation, then fine-tuning) n
 engine and is not part of this module.
 
 **Batch contract.** Training takes any ``torch.utils.data.Dataset`` whose items are dicts of
-tensors (default collation stacks them into a batch):
+tensors (default collation stacks them into a batch; a dataset with ``__getitems__`` may instead
+give the stacked batch at once, a :class:`dualwarp.data.dataset.CollatedBatch`, as
+:class:`dualwarp.data.dataset.InteractionDataset` does):
 
 * ``"pcs"`` [N, 3] float32: the object's points, camera-base frame (z up, x the camera's
   horizontal forward axis), centred, metres; every item of a dataset has the same N;
