@@ -50,7 +50,7 @@ import os
 from collections.abc import Callable, Iterator
 
 import torch
-from torch.utils.data import Dataset, Sampler, default_collate
+from torch.utils.data import DataLoader, Dataset, Sampler, default_collate
 
 from dualwarp.data.parts import open_dataset
 from dualwarp.rotation import yaw_matrix
@@ -63,30 +63,36 @@ KIND_INVALID = 3
 KIND_NAMES = ("positive", "perturbed", "failure", "invalid")
 
 
-class CollatedBatch(dict):
-    """A batch that is already collated (a dict of tensors with a leading batch dimension B), as
-    :meth:`InteractionDataset.__getitems__` returns it; :func:`collate_items` passes it through.
-
-    ``default_collate`` expects a list of items and would look up ``batch[0]``: that lookup raises
-    a TypeError naming the fix (``collate_fn=collate_items``) instead of a bare ``KeyError: 0``."""
-
-    def __missing__(self, key):
-        if isinstance(key, int):
-            raise TypeError(
-                f"this is an already collated batch (keys {sorted(self)}), e.g. of "
-                "InteractionDataset.__getitems__, not a list of items: give the DataLoader "
-                "collate_fn=dualwarp.data.dataset.collate_items"
-            )
-        raise KeyError(key)
+def fetch_batch(dataset: Dataset, indices) -> dict[str, torch.Tensor]:
+    """The batch of ``dataset``'s items ``indices`` [B]: ``dataset.batch(indices)`` where the
+    dataset builds whole batches (:meth:`InteractionDataset.batch`), else ``default_collate`` of
+    its items one by one. A dict of tensors with a leading dimension B either way."""
+    batch = getattr(dataset, "batch", None)
+    if callable(batch):
+        return batch(indices)
+    return default_collate([dataset[int(i)] for i in indices])
 
 
-def collate_items(data):
-    """``collate_fn`` for a ``DataLoader`` over any map-style dataset: a :class:`CollatedBatch`
-    (what :meth:`InteractionDataset.__getitems__` gives the loader's fetcher) as it is, anything
-    else (a list of items, from datasets without ``__getitems__``) through ``default_collate``."""
-    if isinstance(data, CollatedBatch):
-        return data
-    return default_collate(data)
+class _BatchFetcher(Dataset):
+    """Map-style view whose item ``indices`` (a list of item indices) is the whole batch
+    (:func:`fetch_batch`): a ``DataLoader`` over it with ``batch_size=None`` fetches a batch in one
+    call, in its workers too, and collates nothing."""
+
+    def __init__(self, dataset: Dataset):
+        self.dataset = dataset
+
+    def __getitem__(self, indices) -> dict[str, torch.Tensor]:
+        return fetch_batch(self.dataset, indices)
+
+
+def batch_loader(dataset: Dataset, index_batches, *, num_workers: int = 0, pin_memory: bool = False,
+                 generator: torch.Generator | None = None) -> DataLoader:
+    """A ``DataLoader`` yielding the batches of ``index_batches`` (an iterable of index lists, e.g.
+    a batch sampler): each fetched whole (:func:`fetch_batch`), in ``num_workers`` processes,
+    pinned when asked; ``generator`` seeds its workers. The batches equal a plain ``DataLoader``'s
+    (per-item fetch and ``default_collate``) over the same index lists."""
+    return DataLoader(_BatchFetcher(dataset), sampler=index_batches, batch_size=None,
+                      num_workers=num_workers, pin_memory=pin_memory, generator=generator)
 
 
 def default_task_candidates(task: str, original: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
@@ -160,9 +166,9 @@ class InteractionDataset(Dataset):
     the P positives (label 0); with ``exchange_grippers`` the same again with grippers 1 and 2
     swapped. :class:`BalancedSampler` picks the paper's mix from it; plain iteration yields all.
 
-    Fetching: ``dataset[i]`` gives one item; ``dataset.__getitems__(indices)`` a whole batch by
-    tensor indexing (what a ``DataLoader`` calls; give it ``collate_fn=``:func:`collate_items`),
-    equal to collating the items one by one.
+    Fetching: ``dataset[i]`` gives one item; ``dataset.batch(indices)`` a whole batch by tensor
+    indexing, equal to collating the items one by one (:func:`batch_loader` fetches batches that
+    way; a plain ``DataLoader`` over the dataset fetches and collates item by item).
 
     Args:
         root: dataset directory: one store (see :mod:`dualwarp.data.store`) or the parts of a
@@ -264,27 +270,25 @@ class InteractionDataset(Dataset):
         return int(self.item_kind.numel())
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        """Item ``index`` (module docstring's shapes): :meth:`__getitems__` of ``[index]``, unbatched.
+        """Item ``index`` (module docstring's shapes): :meth:`batch` of ``[index]``, unbatched.
 
         Raises:
             IndexError: ``index`` outside ``[0, len(self))``.
         """
-        return {k: v[0] for k, v in self.__getitems__([int(index)]).items()}
+        return {k: v[0] for k, v in self.batch([int(index)]).items()}
 
-    def __getitems__(self, indices) -> CollatedBatch:
+    def batch(self, indices) -> dict[str, torch.Tensor]:
         """The batch of items ``indices`` (B of them, repeats allowed), built by tensor indexing.
 
         Equal key by key (values, dtypes, shapes) to ``default_collate([self[i] for i in indices])``
-        -- :meth:`__getitem__` is this with B = 1 -- so a ``DataLoader`` (which calls it for each
-        batch of indices) yields the same batches as with per-item fetches, given
-        ``collate_fn=``:func:`collate_items` (which passes the batch through; ``default_collate``
-        cannot take it).
+        -- :meth:`__getitem__` is this with B = 1 -- so :func:`batch_loader` yields the same batches
+        as a plain ``DataLoader``'s per-item fetches.
 
         Args:
             indices: item indices, a sequence of ints (or an int64 tensor) [B].
 
         Returns:
-            A :class:`CollatedBatch`: ``pcs``, ``normals`` [B, N, 3]; ``task`` [B, D]; ``p1``,
+            A dict: ``pcs``, ``normals`` [B, N, 3]; ``task`` [B, D]; ``p1``,
             ``p2`` [B, 3]; ``R1``, ``R2`` [B, 6]; ``success`` [B] float (the default dtype);
             ``p1_index``, ``p2_index``, ``scene``, ``kind``, ``trial`` [B] int64. Scans in memory
             are gathered with ``index_select``; lazily read ones are read once per distinct scene
@@ -317,7 +321,7 @@ class InteractionDataset(Dataset):
             a, b = t[first][row], t[second][row]
             return torch.where(swap.reshape(-1, *([1] * (a.dim() - 1))), b, a)
 
-        return CollatedBatch(
+        return dict(
             pcs=pcs,
             normals=normals,
             task=task,

@@ -22,9 +22,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import Dataset
 
-from dualwarp.data.dataset import collate_items
+from dualwarp.data.dataset import batch_loader
 from dualwarp.models.networks import Critic, Geometry, PerceptionNetworks, Proposal
 
 
@@ -98,7 +98,8 @@ def critic_auc(networks: PerceptionNetworks, dataset: Dataset, *, critic: str = 
     net: Critic = networks.network(critic)
     device = next(net.parameters()).device
     count = len(dataset) if max_items is None else min(int(max_items), len(dataset))
-    loader = DataLoader(dataset, batch_size=batch_size, sampler=range(count), collate_fn=collate_items)
+    loader = batch_loader(dataset, [list(range(i, min(i + batch_size, count)))
+                                    for i in range(0, count, batch_size)])
     logits, labels = [], []
     for b in loader:
         b = {k: v.to(device) for k, v in b.items()}

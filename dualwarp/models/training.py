@@ -16,9 +16,9 @@ Collaborative adaptation (executing proposals in simulation, then fine-tuning) n
 engine and is not part of this module.
 
 **Batch contract.** Training takes any ``torch.utils.data.Dataset`` whose items are dicts of
-tensors (default collation stacks them into a batch; a dataset with ``__getitems__`` may instead
-give the stacked batch at once, a :class:`dualwarp.data.dataset.CollatedBatch`, as
-:class:`dualwarp.data.dataset.InteractionDataset` does):
+tensors (default collation stacks them into a batch; a dataset with a ``batch(indices)`` method
+gives the stacked batch at once instead, as :class:`dualwarp.data.dataset.InteractionDataset`
+does, :func:`dualwarp.data.dataset.batch_loader`):
 
 * ``"pcs"`` [N, 3] float32: the object's points, camera-base frame (z up, x the camera's
   horizontal forward axis), centred, metres; every item of a dataset has the same N;
@@ -75,9 +75,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from torch.utils.data import DataLoader, Dataset, Sampler
+from torch.utils.data import Dataset, Sampler
 
-from dualwarp.data.dataset import collate_items
+from dualwarp.data.dataset import batch_loader
 from dualwarp.models.checkpoint import CheckpointError, load_checkpoint, stage_checkpoint_path
 from dualwarp.models.loop import (
     CheckpointSpec,
@@ -301,13 +301,12 @@ def device_batches(dataset: Dataset, batch_sampler, *, device: torch.device, num
     whose items carry ``"scene"`` also carries its clouds' index structure as ``"geometry"``
     (:func:`with_scan_geometry`).
 
-    A dataset with ``__getitems__`` (:class:`dualwarp.data.dataset.InteractionDataset`) builds each
-    batch at once, which is passed on as it is (:func:`dualwarp.data.dataset.collate_items`); other
-    datasets' items are collated by ``default_collate``. Either way a batch is a dict of tensors
-    with a leading dimension B = ``len(indices)``."""
-    loader = DataLoader(dataset, batch_sampler=batch_sampler, num_workers=num_workers,
-                        collate_fn=collate_items, pin_memory=device.type == "cuda",
-                        generator=torch.Generator().manual_seed(seed))
+    A dataset with ``batch(indices)`` (:class:`dualwarp.data.dataset.InteractionDataset`) builds
+    each batch at once (:func:`dualwarp.data.dataset.batch_loader`); other datasets' items are
+    collated by ``default_collate``. Either way a batch is a dict of tensors with a leading
+    dimension B = ``len(indices)``."""
+    loader = batch_loader(dataset, batch_sampler, num_workers=num_workers, pin_memory=device.type == "cuda",
+                          generator=torch.Generator().manual_seed(seed))
     for batch in loader:
         yield with_scan_geometry(batch, device, geometry)
 
@@ -535,8 +534,9 @@ def evaluate(logic: StageLogic, dataset: Dataset, *, device: torch.device, max_b
     """
     size = len(sampler) if sampler is not None else len(dataset)
     order = EpochBatchSampler(size, 1, seed=seed, epoch=0, base=sampler).order()[: max_batches * batch_size]
-    loader = DataLoader(dataset, batch_size=batch_size, sampler=order.tolist(), num_workers=num_workers,
-                        collate_fn=collate_items, generator=torch.Generator().manual_seed(seed))
+    batches = [chunk.tolist() for chunk in order.split(batch_size)]
+    loader = batch_loader(dataset, batches, num_workers=num_workers,
+                          generator=torch.Generator().manual_seed(seed))
     sums: dict[str, torch.Tensor] = {}
     count = 0
     # validation draws its own noise (fixed seed) and leaves the training RNG untouched

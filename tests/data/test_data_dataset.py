@@ -14,9 +14,9 @@ from dualwarp.data.dataset import (
     KIND_PERTURBED,
     KIND_POSITIVE,
     BalancedSampler,
-    CollatedBatch,
     InteractionDataset,
-    collate_items,
+    batch_loader,
+    fetch_batch,
     perturbed_tasks,
 )
 from dualwarp.data.store import DatasetError
@@ -63,12 +63,11 @@ def test_items_follow_the_batch_contract(pushing_dir):
     assert int((kinds == KIND_POSITIVE).sum()) == 60 == int((kinds == KIND_PERTURBED).sum())
     labels = torch.stack([ds[i]["success"] for i in range(len(ds))])
     assert torch.equal(labels, (kinds == KIND_POSITIVE).float())
-    batch = next(iter(DataLoader(ds, batch_size=8, shuffle=True, collate_fn=collate_items)))
+    batch = next(iter(DataLoader(ds, batch_size=8, shuffle=True)))  # a plain DataLoader still works
     assert batch["pcs"].shape == (8, N, 3) and batch["success"].shape == (8,)
     ds[0]  # opens a shard handle in this process; the worker must not reuse it
     all_points = ds.store.read_all().scenes["points"]
-    loader = DataLoader(ds, batch_size=16, sampler=BalancedSampler(ds), num_workers=1,
-                        collate_fn=collate_items)
+    loader = DataLoader(ds, batch_size=16, sampler=BalancedSampler(ds), num_workers=1)
     batches = list(loader)
     assert sum(len(b["scene"]) for b in batches) == len(loader.sampler)
     for batch in batches:
@@ -165,7 +164,7 @@ def _assert_same_batch(got: dict, want: dict):
 
 @pytest.mark.parametrize("in_memory", [True, False], ids=["in-memory", "lazy"])
 def test_batched_fetch_equals_collated_items(pushing_dir, in_memory):
-    """``__getitems__`` equals default_collate of the items, key by key, for every kind of item
+    """``batch`` equals default_collate of the items, key by key, for every kind of item
     (positives, perturbed, failures, invalid; gripper-exchanged copies), with repeats."""
     ds = InteractionDataset(pushing_dir, exchange_grippers=True, in_memory=in_memory,
                             candidates=uniform_candidates)
@@ -177,18 +176,17 @@ def test_batched_fetch_equals_collated_items(pushing_dir, in_memory):
     picks.append([len(ds) - 1, 0, ds.trial_count, len(ds) - 1, ds.base_count])
     picks.append([3])
     for idx in picks:
-        batch = ds.__getitems__(idx)
-        assert isinstance(batch, CollatedBatch)
+        batch = ds.batch(idx)
+        assert fetch_batch(ds, idx).keys() == batch.keys()
         _assert_same_batch(batch, default_collate([ds[i] for i in idx]))
         _assert_same_batch(batch, default_collate([_old_item(ds, i) for i in idx]))
         for i in idx[:5]:
             _assert_same_batch(ds[i], _old_item(ds, i))
-        assert collate_items(batch) is batch
     kinds = set(ds.item_kind[sum(picks, [])].tolist())
     assert kinds == {KIND_POSITIVE, KIND_PERTURBED, KIND_FAILURE, KIND_INVALID}
     # the single item is the batch of one
     at = ds.base_count + ds.trial_count
-    item, one = ds[at], ds.__getitems__(torch.tensor([at]))
+    item, one = ds[at], ds.batch(torch.tensor([at]))
     assert all(torch.equal(item[k], one[k][0]) and item[k].shape == one[k].shape[1:] for k in item)
     # ... and against the item built field by field (the swapped perturbed copy of positive 0)
     row = int(ds.positive_rows[0])
@@ -198,20 +196,18 @@ def test_batched_fetch_equals_collated_items(pushing_dir, in_memory):
     assert int(item["trial"]) == row and int(item["kind"]) == KIND_PERTURBED
     for bad, first in (([0, len(ds)], len(ds)), ([-1], -1), ([len(ds) + 3, 0, -2], len(ds) + 3)):
         with pytest.raises(IndexError, match=rf"item {first} out of range \[0, {len(ds)}\)"):
-            ds.__getitems__(bad)
+            ds.batch(bad)
     for bad in (len(ds), -1):
         with pytest.raises(IndexError, match=rf"item {bad} out of range"):
             ds[bad]
-    empty = ds.__getitems__([])
+    empty = ds.batch([])
     assert empty["pcs"].shape == (0, ds.store.points, 3) and empty["trial"].shape == (0,)
-    with pytest.raises(TypeError, match="collate_fn=dualwarp.data.dataset.collate_items"):
-        default_collate(ds.__getitems__([0, 1]))
 
 
 @pytest.mark.parametrize("in_memory,workers", [(True, 0), (False, 0), (False, 1)],
                          ids=["in-memory", "lazy", "lazy-worker"])
 def test_device_batches_equal_the_per_item_path(pushing_dir, in_memory, workers):
-    """The training loader's batches (``__getitems__`` passed through) equal the old per-item
+    """The training loader's batches (each fetched whole, :func:`batch_loader`) equal the old per-item
     fetch (:func:`_old_item`) + default_collate of the same index lists, with a balanced epoch order."""
     ds = InteractionDataset(pushing_dir, exchange_grippers=True, in_memory=in_memory,
                             candidates=uniform_candidates)
@@ -225,13 +221,12 @@ def test_device_batches_equal_the_per_item_path(pushing_dir, in_memory, workers)
         _assert_same_batch(batch, batch_to_device(default_collate([_old_item(ds, i) for i in idx]), cpu))
 
 
-def test_collate_items_collates_lists_of_items():
+def test_batch_loader_collates_datasets_without_batch_fetch():
     items = [{"a": torch.tensor([1.0, 2.0]), "b": torch.tensor(3)},
              {"a": torch.tensor([4.0, 5.0]), "b": torch.tensor(6)}]
-    got = collate_items(items)
-    assert not isinstance(got, CollatedBatch)
-    assert torch.equal(got["a"], torch.tensor([[1.0, 2.0], [4.0, 5.0]]))
-    assert torch.equal(got["b"], torch.tensor([3, 6]))
+    got = list(batch_loader(items, [[0, 1], [1]]))
+    assert torch.equal(got[0]["a"], torch.tensor([[1.0, 2.0], [4.0, 5.0]]))
+    assert torch.equal(got[0]["b"], torch.tensor([3, 6])) and torch.equal(got[1]["b"], torch.tensor([6]))
 
 
 def _mix(ds, indices):
