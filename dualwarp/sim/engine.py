@@ -235,6 +235,8 @@ class TrialEngine:
         self.solo = solo
         self.world_count = trial_count * (3 if solo else 1)
         self.asset_count = len(assets)
+        self._assets = tuple(assets)  # held so that the builders' identities (asset keys) stay valid
+        self._asset_keys = tuple(_asset_key(a) for a in assets)
         self.use_graph = self.device.is_cuda if use_graph is None else (use_graph and self.device.is_cuda)
         self._graphs: dict[tuple, wp.Graph] = {}
 
@@ -331,6 +333,9 @@ class TrialEngine:
         self._settled_q = wp.zeros_like(self.model.joint_q)
         self._settled_qd = wp.zeros_like(self.model.joint_qd)
         self._settled_invalid = wp.zeros(W, dtype=wp.int32)
+        warm = self._solver_warmstart()
+        self._settled_warmstart = None if warm is None else wp.zeros_like(warm)
+        self._source_world = wp.zeros(W, dtype=wp.int32)
         self._safe_body_q = wp.zeros_like(self.stepper.state.body_q)
         self._thresholds = thresholds_from_config(self.config)
         self._phases = self._phase_plan()
@@ -456,6 +461,28 @@ class TrialEngine:
         wp.copy(self._safe_joint_q, st.joint_q)
         wp.copy(self._safe_body_q, st.body_q)
 
+    def _solver_warmstart(self) -> wp.array | None:
+        """The solver's acceleration warm start, float [W, nv] (MuJoCo Warp's ``qacc_warmstart``,
+        carried from step to step), or None for a solver without one."""
+        solver = self.stepper.solver
+        if getattr(solver, "use_mujoco_cpu", False):
+            return None
+        warm = getattr(getattr(solver, "mjw_data", None), "qacc_warmstart", None)
+        if warm is None or warm.ndim != 2 or warm.shape[0] != self.world_count:
+            return None
+        return warm
+
+    def _snapshot_settled(self) -> None:
+        """Keep the settled state (joints, validity flags, the solver's warm start) that
+        :meth:`restore` and another engine's :meth:`reset_from` read."""
+        st = self.stepper.state
+        wp.copy(self._settled_q, st.joint_q)
+        wp.copy(self._settled_qd, st.joint_qd)
+        wp.copy(self._settled_invalid, self._invalid)
+        if self._settled_warmstart is not None:
+            wp.copy(self._settled_warmstart, self._solver_warmstart())
+        self._has_settled = True
+
     # -- public API ---------------------------------------------------------------------------
 
     def reset(self, object_index: torch.Tensor, *, yaw: torch.Tensor | None = None) -> torch.Tensor:
@@ -525,10 +552,7 @@ class TrialEngine:
                 inputs=[self._speed, self.config.settled_speed],
                 outputs=[self._invalid],
             )
-            wp.copy(self._settled_q, st.joint_q)
-            wp.copy(self._settled_qd, st.joint_qd)
-            wp.copy(self._settled_invalid, self._invalid)
-        self._has_settled = True
+            self._snapshot_settled()
         return wp.to_torch(self._pose0)[:B].clone()
 
     def restore(self) -> None:
@@ -546,6 +570,120 @@ class TrialEngine:
             self._held_lifted.fill_(1)
             newton.eval_fk(self.model, st.joint_q, st.joint_qd, st)
             self._snapshot_safe_state()
+
+    def reset_from(self, source: TrialEngine, trials: torch.Tensor) -> torch.Tensor:
+        """Take the settled objects of trials ``trials`` of ``source`` instead of settling again.
+
+        Trial i of this engine gets trial ``trials[i]`` of ``source`` as ``source``'s last
+        :meth:`reset` (or ``reset_from``) left it: the same asset variant and yaw, the same settled
+        joint state (object and parked grippers), validity flags and solver warm start, copied into
+        all of trial i's worlds (pair and, with ``solo``, both solo worlds). With both engines
+        ``solo``, each world takes the same world of the source trial; otherwise from its pair
+        world. Then the grippers' targets, the safe state, the initial poses and the settled
+        snapshot (for :meth:`restore`) are set as :meth:`reset` sets them, so that :meth:`run`
+        gives what it would after ``reset(source_object_index[trials], yaw=...)`` whose settle
+        produced those states (bit for bit where the physics is deterministic, as on the CPU).
+
+        ``source`` is unchanged, and may have run trials since its reset: the settled state is
+        its snapshot. Both engines must share assets, task, protocol, physics, gripper and device.
+
+        Args:
+            source: an engine that has been reset, e.g. one of B trials with ``solo=False``.
+            trials: the source trial of each of this engine's trials, int in [0, source B), [K].
+
+        Returns:
+            The settled object poses of the trials (x, y, z, qx, qy, qz, qw) [m], shape [K, 7].
+        """
+        self._check_compatible(source)
+        if not getattr(source, "_has_settled", False):
+            raise RuntimeError("reset_from() needs a source engine that has been reset")
+        n, B = self.trial_count, source.trial_count
+        trials = torch.as_tensor(trials, device=self.torch_device)
+        if trials.shape != (n,) or trials.dtype.is_floating_point or trials.dtype == torch.bool:
+            raise ValueError(
+                f"trials must be integers of shape ({n},), got {trials.dtype} {tuple(trials.shape)}"
+            )
+        if int(trials.min()) < 0 or int(trials.max()) >= B:
+            raise ValueError(
+                f"trials values must lie in [0, {B}) (the source's trials), got "
+                f"[{int(trials.min())}, {int(trials.max())}]"
+            )
+        reps, source_reps = self.world_count // n, source.world_count // B  # 3 with solo, else 1
+        # World r * n + i (replay r of trial i: 0 pair, 1 and 2 the solos) takes world
+        # r * B + trials[i] of the source where it has that replay, else the source's pair world.
+        rep = torch.arange(reps, device=self.torch_device).repeat_interleave(n)  # [W]
+        rep = torch.where(rep < source_reps, rep, torch.zeros_like(rep))
+        src = rep * B + trials.to(torch.int64).repeat(reps)  # [W]: each world's source world
+        with wp.ScopedDevice(self.device):
+            wp.to_torch(self._source_world).copy_(src.to(torch.int32))
+            wp.to_torch(self._variant).copy_(wp.to_torch(source._variant)[src])
+            wp.to_torch(self._yaw).copy_(wp.to_torch(source._yaw)[src])
+            self.stepper.select_variants(self._variant, bodies=self._object_body_ids)
+
+            st = self.stepper.state
+            wp.to_torch(self._invalid).copy_(wp.to_torch(source._settled_invalid)[src])
+            self._held_closed.fill_(1)
+            self._held_lifted.fill_(1)
+            # As reset: drop pose, parked grippers, their targets; the safe state of the drop pose.
+            wp.launch(
+                K.set_object_start_kernel,
+                dim=self.world_count,
+                inputs=[self.layout, self._yaw, DROP_HEIGHT, self._park, 0.0],
+                outputs=[st.joint_q, st.joint_qd, self.stepper.control.joint_target_q],
+            )
+            newton.eval_fk(self.model, st.joint_q, st.joint_qd, st)
+            self._snapshot_safe_state()
+            # What the settle would have left: the source's settled worlds.
+            wp.launch(
+                K.copy_world_state_kernel,
+                dim=self.world_count,
+                inputs=[self.layout, self._source_world, source._settled_q, source._settled_qd],
+                outputs=[st.joint_q, st.joint_qd],
+            )
+            warm = self._solver_warmstart()
+            if warm is not None and source._settled_warmstart is not None:
+                wp.launch(
+                    K.copy_world_rows_kernel,
+                    dim=(self.world_count, warm.shape[1]),
+                    inputs=[self._source_world, source._settled_warmstart],
+                    outputs=[warm],
+                )
+            newton.eval_fk(self.model, st.joint_q, st.joint_qd, st)
+            wp.launch(
+                K.gather_object_kernel,
+                dim=self.world_count,
+                inputs=[self.layout, st.body_q, st.body_qd],
+                outputs=[self._pose0, self._speed],
+            )
+            self._snapshot_settled()
+        return wp.to_torch(self._pose0)[:n].clone()
+
+    def _check_compatible(self, source: TrialEngine) -> None:
+        """Raise ValueError naming what differs between this engine and ``source`` (assets, task,
+        protocol, physics, gripper, device), any of which makes its settled states foreign here."""
+        if not isinstance(source, TrialEngine):
+            raise ValueError(f"source must be a TrialEngine, got {type(source).__name__}")
+        differ = []
+        if self._asset_keys != source._asset_keys:
+            differ.append(f"assets ({self.asset_count} vs the source's {source.asset_count}, or other ones)")
+        if self.task != source.task:
+            differ.append(f"task ({self.task!r} vs the source's {source.task!r})")
+        if self.config != source.config:
+            differ.append("protocol (config)")
+        if self.physics != source.physics:
+            differ.append("physics")
+        if self.gripper != source.gripper:
+            differ.append("gripper")
+        if self.device != source.device:
+            differ.append(f"device ({self.device} vs the source's {source.device})")
+        if not differ and (
+            self.layout.coord_stride != source.layout.coord_stride
+            or self.layout.dof_stride != source.layout.dof_stride
+            or self.layout.body_stride != source.layout.body_stride
+        ):
+            differ.append("world layout")
+        if differ:
+            raise ValueError("reset_from(): the source engine differs in " + ", ".join(differ))
 
     def _load_actions(self, actions: ActionPair) -> tuple[torch.Tensor, torch.Tensor]:
         """Validate the world-frame ``actions`` and copy them into the engine's buffers; returns
@@ -799,6 +937,13 @@ def rejudge(
     solo2 = verdict[2] if solo else torch.zeros_like(success)
     return replace(outcome, success=success, solo1=solo1, solo2=solo2,
                    positive=outcome.valid & success & ~solo1 & ~solo2)
+
+
+def _asset_key(asset) -> tuple:
+    """What identifies an engine asset: its resolved path, or a prebuilt builder's identity."""
+    if isinstance(asset, newton.ModelBuilder):
+        return ("builder", id(asset))
+    return ("path", str(Path(asset).resolve()))
 
 
 def _as(x, shape, name, device) -> torch.Tensor:

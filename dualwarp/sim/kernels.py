@@ -140,6 +140,36 @@ def copy_object_state_kernel(
 
 
 @wp.kernel
+def copy_world_state_kernel(
+    layout: WorldLayout,
+    source_world: wp.array[wp.int32],
+    source_q: wp.array[float],
+    source_qd: wp.array[float],
+    joint_q: wp.array[float],
+    joint_qd: wp.array[float],
+):
+    """Copy world ``source_world[w]``'s joint coordinates and velocities of another model of the
+    same world layout (e.g. another engine's settled state) into world ``w`` (all its bodies)."""
+    w = wp.tid()
+    s = source_world[w]
+    for i in range(layout.coord_stride):
+        joint_q[w * layout.coord_stride + i] = source_q[s * layout.coord_stride + i]
+    for i in range(layout.dof_stride):
+        joint_qd[w * layout.dof_stride + i] = source_qd[s * layout.dof_stride + i]
+
+
+@wp.kernel
+def copy_world_rows_kernel(
+    source_world: wp.array[wp.int32],
+    source: wp.array2d[float],
+    target: wp.array2d[float],
+):
+    """``target[w, j] = source[source_world[w], j]``: per-world rows (e.g. a solver's warm start)."""
+    w, j = wp.tid()
+    target[w, j] = source[source_world[w], j]
+
+
+@wp.kernel
 def plan_grippers_kernel(
     layout: WorldLayout,
     trial_count: int,
