@@ -213,3 +213,67 @@ def test_a_grasp_holds_only_when_both_fingers_squeeze_the_object():
     # After closing, the fingers on the wall's top stand wider apart than those across it.
     closed = gaps[0]
     assert min(closed[1]) > max(closed[0]) > engine.config.grasp_min_gap
+
+
+def test_reset_from_takes_another_engines_settled_objects(short_protocols):
+    """``b.reset_from(a, idx)`` leaves b as ``b.reset(obj[idx], yaw=yaw[idx])`` does, from a's settled
+    snapshot (a has run trials since its reset), so b's run gives the same outcome bit for bit."""
+    import copy
+
+    from dualwarp.sim.engine import TrialEngine
+    from dualwarp.tasks import get_task
+
+    from .conftest import box_variant
+
+    boxes = [box_variant(0.2, 0.4, 0.2), box_variant(0.2, 0.3, 0.15)]
+    config = get_task("pushing").protocol(physics="realistic")
+    a = TrialEngine(boxes, task="pushing", trial_count=3, device="cpu", config=config, solo=False)
+    b = TrialEngine(boxes, task="pushing", trial_count=2, device="cpu", config=config)
+    obj, yaw = torch.tensor([1, 0, 1]), torch.tensor([0.0, 0.05, -0.1])
+    a.reset(obj, yaw=yaw)
+    a.run(push_actions([GOOD[0]] * 3, [GOOD[1]] * 3), PUSH_L[:1].expand(3, 3))
+    idx = torch.tensor([2, 0])
+    actions = push_actions([GOOD[0], [-0.2, 0.2, 0.1]], [GOOD[1], [-0.2, -0.1, 0.2]])
+
+    def settled(engine):
+        st = engine.stepper.state
+        return {
+            "joint_q": wp.to_torch(st.joint_q).clone(), "joint_qd": wp.to_torch(st.joint_qd).clone(),
+            "target_q": wp.to_torch(engine.stepper.control.joint_target_q).clone(),
+            "invalid": wp.to_torch(engine._invalid).clone(), "variant": wp.to_torch(engine._variant).clone(),
+            "warmstart": wp.to_torch(engine._solver_warmstart()).clone(),
+            "safe_q": wp.to_torch(engine._safe_joint_q).clone(),
+        }
+
+    pose_ref = b.reset(obj[idx], yaw=yaw[idx])
+    state_ref = settled(b)
+    ref = b.run(actions, PUSH_L)
+    pose = b.reset_from(a, idx)
+    state = settled(b)
+    assert torch.equal(pose, pose_ref) and pose.shape == (2, 7)
+    for name in state:
+        assert torch.equal(state[name], state_ref[name]), name
+    got = b.run(actions, PUSH_L)
+    assert ref.valid.any()
+    for name in ("success", "solo1", "solo2", "valid", "invalid_reason", "initial_pose", "final_pose",
+                 "displacement", "solo_displacement"):
+        assert torch.equal(getattr(got, name), getattr(ref, name)), name
+
+    # Engines whose settled states mean something else are refused, by what differs.
+    with pytest.raises(ValueError, match="assets"):
+        b.reset_from(TrialEngine(boxes[:1], task="pushing", trial_count=1, device="cpu", config=config,
+                                 solo=False), idx)
+    other = copy.copy(a)
+    other.config = replace(config, push_depth=config.push_depth + 0.01)
+    with pytest.raises(ValueError, match="protocol"):
+        b.reset_from(other, idx)
+    other.config, other.task = config, "rotating"
+    with pytest.raises(ValueError, match="task"):
+        b.reset_from(other, idx)
+    with pytest.raises(ValueError, match=r"trials values must lie in \[0, 3\)"):
+        b.reset_from(a, torch.tensor([0, 3]))
+    with pytest.raises(ValueError, match=r"shape \(2,\)"):
+        b.reset_from(a, torch.tensor([0]))
+    with pytest.raises(RuntimeError, match="has been reset"):
+        b.reset_from(TrialEngine(boxes, task="pushing", trial_count=1, device="cpu", config=config,
+                                 solo=False), idx)
