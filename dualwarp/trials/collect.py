@@ -676,11 +676,13 @@ class EngineRoundSource:
     def check_pair_successes(self, out: Any, obj: torch.Tensor, yaw: torch.Tensor, actions: ActionPair,
                               task_world: torch.Tensor) -> Any:
         """Re-run the trials whose pair succeeded, with both solo replays, on :attr:`check_engine`
-        (same object, yaw and actions; the object settles again), and put their outcomes in ``out``.
+        (same object, yaw and actions; the objects as the main engine's reset settled them, taken
+        with :meth:`TrialEngine.reset_from` instead of settling again), and put their outcomes in ``out``.
 
         Args:
             out: the pair-only outcome of the round (already labelled).
-            obj, yaw: the round's object indices [B] and yaws [B] [rad].
+            obj, yaw: the round's object indices [B] and yaws [B] [rad] (those the main engine was
+                reset with; the check engine takes them from it).
             actions: the round's world-frame actions.
             task_world: the task parameter each trial is judged against (world frame; the check
                 engine runs with it, so its verdicts need no re-judging with ``"drawn"`` labels).
@@ -694,7 +696,7 @@ class EngineRoundSource:
             index = candidates[start:start + K]
             n = int(index.numel())
             padded = torch.cat([index, index[:1].expand(K - n)]) if n < K else index
-            check.reset(obj[padded], yaw=yaw[padded])
+            check.reset_from(self.engine, padded)  # the main engine's settled objects, no second settle
             verdict = check.run(actions.take(padded), task_world[padded])
             if self.cfg.task_labels == "hindsight":
                 verdict = rejudge(verdict, self.task_config, task_world[padded],
