@@ -11,6 +11,7 @@ Use::
     engine = TrialEngine(asset_paths, task="pushing", trial_count=B, device="cuda:0")
     pose0 = engine.reset(object_index)            # objects settle; poses [B, 7] (x, y, z, qx, qy, qz, qw)
     outcome = engine.run(ActionPair(p1, R1, p2, R2), task_param)
+    poses = check.reset_from(engine, trials)      # another engine (K trials) takes trials [K], settled
 
 All inputs and outputs are torch tensors on the engine's device (shared with Warp, zero-copy).
 The model is built once; ``reset`` and ``run`` reuse it for every round of trials.

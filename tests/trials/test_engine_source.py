@@ -143,6 +143,11 @@ def test_solo_replays_of_pair_successes_only_give_the_same_verdicts(tmp_path, sh
     source = EngineRoundSource("rotating", config=two_pass, catalog=catalog, device="cpu")
     assert not source.engine.solo and source.check_engine.solo
     assert source.check_engine.trial_count == 3
+
+    def no_second_settle(*args, **kwargs):
+        raise AssertionError("the check engine settled again instead of taking the main engine's objects")
+
+    source.check_engine.reset = no_second_settle
     b = source.run_round(0, 7).trials
     for name in ("success", "valid", "positive"):
         assert torch.equal(a[name], b[name]), name
