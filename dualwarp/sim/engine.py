@@ -558,8 +558,8 @@ class TrialEngine:
 
     def restore(self) -> None:
         """Put every world back as the last :meth:`reset` left it (objects settled, grippers
-        parked) without settling again, e.g. to execute several proposals on the same settled
-        objects. Costs a copy, not the settle phase."""
+        parked, the solver's warm start) without settling again, e.g. to execute several proposals
+        on the same settled objects. Costs a copy, not the settle phase."""
         if not getattr(self, "_has_settled", False):
             raise RuntimeError("restore() needs a reset() first")
         with wp.ScopedDevice(self.device):
@@ -567,6 +567,8 @@ class TrialEngine:
             wp.copy(st.joint_q, self._settled_q)
             wp.copy(st.joint_qd, self._settled_qd)
             wp.copy(self._invalid, self._settled_invalid)
+            if self._settled_warmstart is not None:
+                wp.copy(self._solver_warmstart(), self._settled_warmstart)
             self._held_closed.fill_(1)
             self._held_lifted.fill_(1)
             newton.eval_fk(self.model, st.joint_q, st.joint_qd, st)

@@ -95,8 +95,8 @@ def test_restore_replays_the_settled_state(box_engine):
     for name in ("success", "solo1", "solo2", "valid", "invalid_reason"):
         assert torch.equal(getattr(first, name), getattr(again, name)), name
     torch.testing.assert_close(again.initial_pose, first.initial_pose, atol=0, rtol=0)
-    # Not bit-identical: the solver's warm start differs from that after a fresh settle.
-    torch.testing.assert_close(again.final_pose, first.final_pose, atol=1e-2, rtol=0.1)
+    # bit-identical: the solver's warm start is restored with the settled state
+    torch.testing.assert_close(again.final_pose, first.final_pose, atol=0, rtol=0)
     with pytest.raises(RuntimeError, match="needs a reset"):
         type(box_engine).restore(object.__new__(type(box_engine)))
 
