@@ -473,6 +473,17 @@ class TrialEngine:
             return None
         return warm
 
+    def _gather_objects(self) -> None:
+        """Each world's object pose and speed from the current body state into ``_pose0`` and
+        ``_speed`` (the settled pose and the settle check's input)."""
+        st = self.stepper.state
+        wp.launch(
+            K.gather_object_kernel,
+            dim=self.world_count,
+            inputs=[self.layout, st.body_q, st.body_qd],
+            outputs=[self._pose0, self._speed],
+        )
+
     def _snapshot_settled(self) -> None:
         """Keep the settled state (joints, validity flags, the solver's warm start) that
         :meth:`restore` and another engine's :meth:`reset_from` read."""
@@ -541,12 +552,7 @@ class TrialEngine:
                     outputs=[st.joint_q, st.joint_qd],
                 )
                 newton.eval_fk(self.model, st.joint_q, st.joint_qd, st)
-            wp.launch(
-                K.gather_object_kernel,
-                dim=self.world_count,
-                inputs=[self.layout, st.body_q, st.body_qd],
-                outputs=[self._pose0, self._speed],
-            )
+            self._gather_objects()
             wp.launch(
                 K.check_settled_kernel,
                 dim=self.world_count,
@@ -652,12 +658,7 @@ class TrialEngine:
                     outputs=[warm],
                 )
             newton.eval_fk(self.model, st.joint_q, st.joint_qd, st)
-            wp.launch(
-                K.gather_object_kernel,
-                dim=self.world_count,
-                inputs=[self.layout, st.body_q, st.body_qd],
-                outputs=[self._pose0, self._speed],
-            )
+            self._gather_objects()
             self._snapshot_settled()
         return wp.to_torch(self._pose0)[:n].clone()
 
