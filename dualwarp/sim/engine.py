@@ -473,6 +473,21 @@ class TrialEngine:
             return None
         return warm
 
+    def _place_at_drop(self) -> None:
+        """Every world's object at its drop pose (yaw ``_yaw``), grippers parked with their
+        targets, hold flags set, and the safe state taken there (the start of a settle)."""
+        st = self.stepper.state
+        self._held_closed.fill_(1)
+        self._held_lifted.fill_(1)
+        wp.launch(
+            K.set_object_start_kernel,
+            dim=self.world_count,
+            inputs=[self.layout, self._yaw, DROP_HEIGHT, self._park, 0.0],
+            outputs=[st.joint_q, st.joint_qd, self.stepper.control.joint_target_q],
+        )
+        newton.eval_fk(self.model, st.joint_q, st.joint_qd, st)
+        self._snapshot_safe_state()
+
     def _gather_objects(self) -> None:
         """Each world's object pose and speed from the current body state into ``_pose0`` and
         ``_speed`` (the settled pose and the settle check's input)."""
@@ -533,16 +548,7 @@ class TrialEngine:
 
             st = self.stepper.state
             self._invalid.zero_()
-            self._held_closed.fill_(1)
-            self._held_lifted.fill_(1)
-            wp.launch(
-                K.set_object_start_kernel,
-                dim=self.world_count,
-                inputs=[self.layout, self._yaw, DROP_HEIGHT, self._park, 0.0],
-                outputs=[st.joint_q, st.joint_qd, self.stepper.control.joint_target_q],
-            )
-            newton.eval_fk(self.model, st.joint_q, st.joint_qd, st)
-            self._snapshot_safe_state()
+            self._place_at_drop()
             self._run_phase("settle", K.PHASE_SETTLE, self.config.object_settle_steps, 0.0)
             if self.solo:
                 wp.launch(
@@ -631,17 +637,7 @@ class TrialEngine:
 
             st = self.stepper.state
             wp.to_torch(self._invalid).copy_(wp.to_torch(source._settled_invalid)[src])
-            self._held_closed.fill_(1)
-            self._held_lifted.fill_(1)
-            # As reset: drop pose, parked grippers, their targets; the safe state of the drop pose.
-            wp.launch(
-                K.set_object_start_kernel,
-                dim=self.world_count,
-                inputs=[self.layout, self._yaw, DROP_HEIGHT, self._park, 0.0],
-                outputs=[st.joint_q, st.joint_qd, self.stepper.control.joint_target_q],
-            )
-            newton.eval_fk(self.model, st.joint_q, st.joint_qd, st)
-            self._snapshot_safe_state()
+            self._place_at_drop()  # as reset: the drop pose, parked grippers, the safe state there
             # What the settle would have left: the source's settled worlds.
             wp.launch(
                 K.copy_world_state_kernel,
