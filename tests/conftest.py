@@ -41,6 +41,16 @@ def shortened_protocols(fields: dict | None = None):
             register_task(task, replace=True)
 
 
+@pytest.fixture(autouse=True)
+def _seeded_global_rng():
+    """Every test starts from the same global torch RNG state: a test's unseeded draws must not
+    depend on which tests its worker ran before it (the file order under xdist)."""
+    import torch
+
+    torch.manual_seed(0)
+    yield
+
+
 @pytest.fixture
 def short_protocols():
     """:func:`shortened_protocols` for one test."""

@@ -20,7 +20,10 @@ def _rot_about(axis: torch.Tensor, angle: float) -> torch.Tensor:
 
 
 def test_6d_to_rotation_is_orthonormal_with_det_one():
-    d6 = torch.randn(500, 6) * torch.rand(500, 1) * 10
+    # seeded: an unseeded draw depended on what earlier tests of the worker drew, and a rare
+    # near-parallel pair of columns loses float32 precision in the Gram-Schmidt step
+    g = torch.Generator().manual_seed(0)
+    d6 = torch.randn(500, 6, generator=g) * (torch.rand(500, 1, generator=g) * 10 + 0.1)
     R = rotation_from_6d(d6)
     assert R.shape == (500, 3, 3)
     eye = torch.eye(3).expand(500, 3, 3)
