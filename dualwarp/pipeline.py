@@ -755,6 +755,23 @@ _STAGES = {
 }
 
 
+def run_stage(run_dir: Path, cfg: PipelineConfig, stage: str, *, records: bool = False,
+              label: str = "pipeline") -> float:
+    """Run one stage of ``cfg`` in ``run_dir`` and write its ``stage.json`` (atomically, with its
+    wall time and what it reports), whether or not the stages before it ran: :func:`run_pipeline`
+    checks the order, a caller that needs only some stages (``dualwarp.bench.random_row``) does not.
+    ``records``: the evaluation's benchmark records. Returns the stage's wall time [s]."""
+    print(f"{label}: {stage} ...", flush=True)
+    t0 = time.perf_counter()
+    (run_dir / stage).mkdir(parents=True, exist_ok=True)
+    options = {"records": records} if stage == "evaluate" else {}
+    extra = _STAGES[stage](run_dir, cfg, **options)
+    seconds = time.perf_counter() - t0
+    _finish(run_dir, stage, cfg, seconds, **(extra or {}))
+    print(f"{label}: {stage} finished in {seconds:.1f} s", flush=True)
+    return seconds
+
+
 def run_pipeline(
     task: str,
     run_dir: str | os.PathLike,
@@ -831,14 +848,7 @@ def run_pipeline(
         for before in STAGE_ORDER[: STAGE_ORDER.index(stage)]:
             if not _marker(run_dir, before).is_file():
                 raise PipelineError(f"{run_dir}: stage {stage!r} needs stage {before!r} finished first")
-        print(f"pipeline: {stage} ...", flush=True)
-        t0 = time.perf_counter()
-        (run_dir / stage).mkdir(parents=True, exist_ok=True)
-        options = {"records": records} if stage == "evaluate" else {}
-        extra = _STAGES[stage](run_dir, cfg, **options)
-        times[stage] = time.perf_counter() - t0
-        _finish(run_dir, stage, cfg, times[stage], **(extra or {}))
-        print(f"pipeline: {stage} finished in {times[stage]:.1f} s", flush=True)
+        times[stage] = run_stage(run_dir, cfg, stage, records=records)
         if stage == STAGE_ORDER[-1] and records:
             from dualwarp.records import append_record
             from dualwarp.sim.physics import device_name
@@ -873,5 +883,6 @@ __all__ = [
     "override",
     "preset_config",
     "run_pipeline",
+    "run_stage",
     "stage_done",
 ]

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from pathlib import Path
 
 from dualwarp.config import CommandParser, argument_type, bounds, device_type
@@ -49,13 +48,7 @@ def calibrate_task(task: str, run_dir: Path, *, preset: str, overrides: dict) ->
         if p.stage_done(run_dir, stage):
             print(f"random_row {task}: {stage} done, skipped", flush=True)
             continue
-        print(f"random_row {task}: {stage} ...", flush=True)
-        (run_dir / stage).mkdir(parents=True, exist_ok=True)
-        t0 = time.perf_counter()
-        extra = p._STAGES[stage](run_dir, cfg, **({"records": False} if stage == "evaluate" else {}))
-        seconds = time.perf_counter() - t0
-        p._finish(run_dir, stage, cfg, seconds, **(extra or {}))
-        print(f"random_row {task}: {stage} finished in {seconds:.1f} s", flush=True)
+        p.run_stage(run_dir, cfg, stage, label=f"random_row {task}")
     result = load_result(run_dir / "evaluate" / "results.json")
     rows = []
     for split in result.success["Random"]:

@@ -199,9 +199,7 @@ class RLRoundSource:
         # those points unless a caller replaced them with set_contacts, which rounds never do).
         out, task, task_world = self.base.label(out, e["task"], e["task_world"], ob.cloud.base_rotation)
         if self.base.check_engine is not None:  # solo_replays="pair_successes": replay the pair successes
-            out = self.base.check_pair_successes(
-                out, ob.object_index, ob.yaw, last["pair"], task_world
-            )
+            out = self.base.check_pair_successes(out, last["pair"], task_world)
         return round_shard(
             self.base.entries, ob.object_index, ob.cloud, ob.cameras, ob.pose, task=task,
             task_world=task_world, actions=last["pair"], outcome=out, usable=last["usable"],

@@ -637,7 +637,7 @@ class EngineRoundSource:
             clock[0] = self._lap(name, clock[0])
 
         scene = self.scenes.random_round(g, yaw_range=self.cfg.object_yaw_range, lap=lap)
-        obj, yaw, pose = scene.object_index, scene.yaw, scene.pose
+        obj, pose = scene.object_index, scene.pose
         cams, cloud, seen = scene.cameras, scene.cloud, scene.valid
         t = clock[0]
         base = cloud.base_rotation  # camera-base axes as world columns [B, 3, 3]
@@ -664,7 +664,7 @@ class EngineRoundSource:
         t = self._lap("trial", t)
         out, task_local, task_world = self.label(out, inter.task, drawn_world, base)
         if self.check_engine is not None:
-            out = self.check_pair_successes(out, obj, yaw, actions, task_world)
+            out = self.check_pair_successes(out, actions, task_world)
             t = self._lap("solo_check", t)
         data = round_shard(
             self.entries, obj, cloud, cams, pose, task=task_local, task_world=task_world, actions=actions,
@@ -673,16 +673,13 @@ class EngineRoundSource:
         self._lap("gather", t)
         return data
 
-    def check_pair_successes(self, out: Any, obj: torch.Tensor, yaw: torch.Tensor, actions: ActionPair,
-                              task_world: torch.Tensor) -> Any:
+    def check_pair_successes(self, out: Any, actions: ActionPair, task_world: torch.Tensor) -> Any:
         """Re-run the trials whose pair succeeded, with both solo replays, on :attr:`check_engine`
-        (same object, yaw and actions; the objects as the main engine's reset settled them, taken
+        (same actions; the objects, yaws and settled states of the main engine's last reset, taken
         with :meth:`TrialEngine.reset_from` instead of settling again), and put their outcomes in ``out``.
 
         Args:
             out: the pair-only outcome of the round (already labelled).
-            obj, yaw: the round's object indices [B] and yaws [B] [rad] (those the main engine was
-                reset with; the check engine takes them from it).
             actions: the round's world-frame actions.
             task_world: the task parameter each trial is judged against (world frame; the check
                 engine runs with it, so its verdicts need no re-judging with ``"drawn"`` labels).
