@@ -7,6 +7,16 @@ stage=${1:?usage: gpu_stages.sh smoke|quick|ready|measure|levers|protocol|engine
 out=${2:-${OUT:-/tmp/dualwarp-gpu}}
 mkdir -p "$out"
 export DUALWARP_COMMIT=${DUALWARP_COMMIT:-$(git rev-parse HEAD 2>/dev/null || echo unknown)}
+small_card_sets() {
+  # the presets' 8,192 pairs a round were sized on an H200 (139 GiB); under 100 GiB (an H100) a
+  # round of 4,096 leaves the scans room (an H100 ran out of memory in the scan's FPS at 8,192);
+  # SETS given by the caller replaces this
+  local mem
+  mem=$(nvidia-smi --query-gpu=memory.total --format=csv,noheader,nounits 2>/dev/null | head -1 || echo 0)
+  if [ -z "${SETS+x}" ] && [ "${mem:-0}" -lt 100000 ]; then
+    SETS="--set data.pairs_per_round=4096"; echo "GPU memory ${mem} MiB: $SETS"
+  fi
+}
 case "$stage" in
   smoke)
     # Every pipeline stage at tiny sizes on the GPU (a minute or two once compiled): device
@@ -26,12 +36,7 @@ case "$stage" in
     mkdir -p "$run"
     [ -d "$HOME/.cache/warp" ] || bash "$0" cache-in "$out" || echo "no kernel cache carried in: a cold start"
     export DUALWARP_RESULTS="$run/records.jsonl"
-    # the preset's 8,192 pairs a round were sized on an H200 (139 GiB); under 100 GiB (an H100)
-    # a round of 4,096 leaves the scans room (SETS given by the caller replaces this)
-    mem=$(nvidia-smi --query-gpu=memory.total --format=csv,noheader,nounits 2>/dev/null | head -1 || echo 0)
-    if [ -z "${SETS+x}" ] && [ "${mem:-0}" -lt 100000 ]; then
-      SETS="--set data.pairs_per_round=4096"; echo "GPU memory ${mem} MiB: $SETS"
-    fi
+    small_card_sets
     set +e
     PYTHONUNBUFFERED=1 timeout "${CALL_SECONDS:-585}" python -m dualwarp pipeline --task "$task" --preset quick \
       --run-dir "$run" --call-seconds "${BUDGET:-540}" ${SETS:-} 2>&1 | grep --line-buffered -v "^Module" \
@@ -54,8 +59,9 @@ case "$stage" in
   random-row)
     # The evaluation's Random row beside the paper's (#17), resumable in /tmp/dualwarp-random-row:
     # repeat the call on the same warm machine until it prints random_row_max_factor_to_paper.
+    small_card_sets
     timeout "${CALL_SECONDS:-570}" python -m dualwarp bench random_row --task "${TASK:-all}" \
-      --run-dir /tmp/dualwarp-random-row 2>&1 | grep -v "^Module" | tee -a "$out/random_row.log" || true
+      --run-dir /tmp/dualwarp-random-row ${SETS:-} 2>&1 | grep -v "^Module" | tee -a "$out/random_row.log" || true
     ;;
   measure)
     # The figures a first call after the smoke stage can take (a few minutes): the production FPS
