@@ -65,6 +65,7 @@ from dualwarp.models.training import (
     StageConfig,
 )
 from dualwarp.rl.collect import RLSamplerConfig
+from dualwarp.runtime import DEFAULT_SEED, SEED_BOUNDS, resolve_device
 from dualwarp.scenes.catalog import DEFAULT_COUNT
 from dualwarp.scenes.categories import category_slug
 from dualwarp.sensing.camera import IMAGE_SIZE
@@ -316,7 +317,7 @@ class PipelineConfig:
     """Preset the configuration started from."""
     device: str | None = None
     """Torch/Warp device of every stage, e.g. cpu or cuda:0 (None: CUDA when available)."""
-    seed: int = field(default=0, metadata=bounds(ge=0))
+    seed: int = field(default=DEFAULT_SEED, metadata=SEED_BOUNDS)
     """Seed of every stage (the stages' own seed fields follow it)."""
     physics: str = field(default=DEFAULT_PHYSICS, metadata=choices(*PHYSICS_PROFILES))
     """The task's physics profile (dualwarp.tasks.PhysicsProfile) of every simulated stage: data,
@@ -804,9 +805,7 @@ def _stage_where2act(run_dir: Path, cfg: PipelineConfig) -> dict:
 
 
 def _device(cfg: PipelineConfig) -> str:
-    import torch
-
-    return cfg.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    return resolve_device(cfg.device)
 
 
 def _stage_adapt(run_dir: Path, cfg: PipelineConfig) -> dict:

@@ -16,6 +16,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from dualwarp.environment import COMMIT, RESULTS, env_value
+
 REPO_ROOT = Path(__file__).resolve().parents[1]  # dualwarp/records.py -> the repository
 DEFAULT_RESULTS = REPO_ROOT / "benchmarks" / "results.jsonl"
 
@@ -24,8 +26,8 @@ def current_commit() -> str:
     """``$DUALWARP_COMMIT`` when set (a copied tree, e.g. on a device machine, may carry a stale
     ``.git``), else the checked-out commit, ``-dirty`` when tracked files changed, ``"unknown"``
     outside git."""
-    if os.environ.get("DUALWARP_COMMIT"):
-        return os.environ["DUALWARP_COMMIT"]
+    if env_value(COMMIT):
+        return env_value(COMMIT)
     try:
         sha = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True, check=True
@@ -71,7 +73,7 @@ def append_record(
     }
     if extra:
         record.update(extra)
-    target = Path(path or os.environ.get("DUALWARP_RESULTS", DEFAULT_RESULTS))
+    target = Path(path or env_value(RESULTS, str(DEFAULT_RESULTS)))
     target.parent.mkdir(parents=True, exist_ok=True)
     with open(target, "a", encoding="utf-8") as f:
         f.write(json.dumps(record) + "\n")

@@ -11,11 +11,19 @@ import time
 import numpy as np
 import torch
 
-__all__ = ["DEVICES", "check_device", "default_device", "die_with_parent", "mix_seed", "process_pool",
-           "synchronize"]
+from dualwarp.config import bounds
+
+__all__ = ["DEFAULT_SEED", "DEVICES", "SEED_BOUNDS", "check_device", "default_device", "die_with_parent",
+           "mix_seed", "process_pool", "resolve_device", "synchronize"]
 
 DEVICES = "cpu, cuda or cuda:N"
 """The devices a command takes, in words."""
+
+DEFAULT_SEED = 0
+"""The seed of every setting that takes one (``seed`` fields, ``--seed``) when none is given."""
+
+SEED_BOUNDS = bounds(ge=0)
+"""A seed is an int >= 0 (:func:`mix_seed` takes 63 bits): the ``seed`` fields' metadata."""
 
 
 def mix_seed(*parts: int) -> int:
@@ -33,8 +41,14 @@ def synchronize(device: torch.device | str) -> None:
 
 
 def default_device() -> str:
-    """``"cuda"`` when torch sees a CUDA device, else ``"cpu"``."""
+    """``"cuda"`` when torch sees a CUDA device, else ``"cpu"``: the one place where a device left
+    unset (``--device`` not given, ``device=None``) is chosen."""
     return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+def resolve_device(device: torch.device | str | None) -> str:
+    """``device`` as text, or :func:`default_device` where it is None or empty."""
+    return str(device) if device else default_device()
 
 
 def check_device(text: str) -> str:

@@ -11,11 +11,13 @@ import os
 import sys
 import tempfile
 
+from dualwarp.environment import VERBOSE, env_value
+
 __all__ = ["CUDA_DRIVER_WARNING", "VERBOSE_ENV", "quiet_warp", "verbose_requested"]
 
-VERBOSE_ENV = "DUALWARP_VERBOSE"
+VERBOSE_ENV = VERBOSE
 """Environment variable: set (not ``0``), Warp's output is left as Warp prints it (``dualwarp -v``
-sets it for itself and for the processes a command starts)."""
+sets it for itself and for the processes a command starts; :mod:`dualwarp.environment`)."""
 
 CUDA_DRIVER_WARNING = "Could not find or load the NVIDIA CUDA driver"
 """What Warp's native library prints to stderr at initialisation on a machine without a CUDA driver."""
@@ -25,7 +27,7 @@ _INITIALISED = False
 
 def verbose_requested() -> bool:
     """Whether :data:`VERBOSE_ENV` asks for Warp's own output."""
-    return os.environ.get(VERBOSE_ENV, "") not in ("", "0")
+    return env_value(VERBOSE_ENV, "0") != "0"
 
 
 def quiet_warp(verbose: bool | None = None) -> bool:

@@ -61,7 +61,7 @@ from dualwarp.models.checkpoint import (
 from dualwarp.models.inference import ProposalConfig
 from dualwarp.models.loop import RunLog, TrainLoop, make_adam, rng_state, set_rng_state
 from dualwarp.rotation import rotation_to_6d
-from dualwarp.runtime import mix_seed
+from dualwarp.runtime import DEFAULT_SEED, SEED_BOUNDS, mix_seed, resolve_device
 from dualwarp.sensing.camera import IMAGE_SIZE
 from dualwarp.sensing.scan import SCAN_POINTS
 from dualwarp.tasks import TaskConfig, get_task
@@ -132,7 +132,7 @@ class AdaptationConfig:
     """Stop after the first round that ends later than this many seconds after the call's start
     [s] (None: no limit); a later call resumes. Not a setting of the adaptation's outcome: a
     resumed run takes this call's value."""
-    seed: int = 0
+    seed: int = field(default=DEFAULT_SEED, metadata=SEED_BOUNDS)
     """Seed of the states, proposals and batch orders."""
 
     def __post_init__(self):
@@ -365,7 +365,7 @@ def adapt(
     out_dir = Path(out_dir)
     state_path = out_dir / STATE_NAME
     cfg = config or AdaptationConfig()
-    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+    device = resolve_device(device)
     nets = load_perception(perception_dir, device=device)
     if nets.config.task != task:
         raise CheckpointError(f"{perception_dir}: networks are for {nets.config.task!r}, not {task!r}")

@@ -32,7 +32,7 @@ import os
 import time
 import warnings
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import torch
@@ -49,6 +49,7 @@ from dualwarp.models.networks import NetworkConfig, SplitLinear
 from dualwarp.models.pointnet2 import GeometryCache, PointNet2SSG, gather_points
 from dualwarp.models.training import M2AffordanceConfig, StageConfig, device_batches
 from dualwarp.rotation import normalize_6d, rotation_from_6d
+from dualwarp.runtime import DEFAULT_SEED, SEED_BOUNDS
 
 STAGE = "m-where2act"
 """Checkpoint stage name of the baseline."""
@@ -226,7 +227,7 @@ class Where2ActTrainConfig:
     shared_backbone: bool = False
     """One backbone for the critic, proposal and affordance heads (Where2Act's design) instead of
     one each (ours' design; checkpoints written before this field shared one)."""
-    seed: int = 0
+    seed: int = field(default=DEFAULT_SEED, metadata=SEED_BOUNDS)
     """Seed of the batch order and initialisation."""
     log_every: int = 50
     """Log the mean losses every this many steps (to ``log.jsonl`` beside the checkpoint)."""

@@ -78,9 +78,11 @@ def _refuse_unknown_task(command: str, argv: list[str]) -> None:
 
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     from dualwarp.config import CommandParser
+    from dualwarp.environment import help_text as environment_help
 
     parser = CommandParser(
-        prog="dualwarp", description="dualwarp: dual-gripper affordance at GPU scale"
+        prog="dualwarp", description="dualwarp: dual-gripper affordance at GPU scale",
+        epilog=environment_help(), formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("-v", "--verbose", action="store_true", help=VERBOSE_HELP)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")

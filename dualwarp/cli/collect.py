@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 
 from dualwarp.cli.options import (
@@ -28,6 +27,7 @@ from dualwarp.cli.options import (
 )
 from dualwarp.cli.trials import SOURCE_SKIP, check_memory
 from dualwarp.config import argument_type, bounds
+from dualwarp.environment import env_value
 from dualwarp.tasks import task_names
 from dualwarp.tasks.base import FREE_ORIENTATION_RL
 
@@ -230,7 +230,7 @@ def _join_launcher_group(world: int) -> bool:
 
     import torch.distributed as dist
 
-    if world <= 1 or "MASTER_ADDR" not in os.environ or not dist.is_available() or dist.is_initialized():
+    if world <= 1 or env_value("MASTER_ADDR") is None or not dist.is_available() or dist.is_initialized():
         return False
     dist.init_process_group(backend="gloo", timeout=datetime.timedelta(days=30))
     return True

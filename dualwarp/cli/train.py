@@ -42,6 +42,7 @@ from dualwarp.models.training import (
     default_stage_config,
     train_perception,
 )
+from dualwarp.runtime import resolve_device
 from dualwarp.tasks import task_names
 
 PROG = "dualwarp train"
@@ -166,7 +167,7 @@ def init_distributed(device: str) -> tuple[str, bool]:
     _, world, local = launch_rank()
     if world <= 1 or dist.is_initialized():
         return device, False
-    cuda = (device or ("cuda" if torch.cuda.is_available() else "cpu")).startswith("cuda")
+    cuda = resolve_device(device).startswith("cuda")
     if cuda:
         torch.cuda.set_device(local)
         device = f"cuda:{local}"

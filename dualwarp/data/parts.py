@@ -42,6 +42,7 @@ from dualwarp.data.store import (
     ShardInfo,
     StoreSummary,
 )
+from dualwarp.environment import env_value
 from dualwarp.io import write_atomic
 from dualwarp.tasks import task_names
 
@@ -73,11 +74,10 @@ def launch_rank() -> tuple[int, int, int]:
     Raises:
         ValueError: the variables are not integers, or not ``0 <= RANK < WORLD_SIZE``.
     """
-    env = os.environ
     try:
-        world = int(env.get("WORLD_SIZE", "1"))
-        rank = int(env.get("RANK", "0"))
-        local = int(env.get("LOCAL_RANK", str(rank)))
+        world = int(env_value("WORLD_SIZE", "1"))
+        rank = int(env_value("RANK", "0"))
+        local = int(env_value("LOCAL_RANK", str(rank)))
     except ValueError as e:
         raise ValueError(f"RANK / WORLD_SIZE / LOCAL_RANK must be integers ({e})") from None
     if world < 1 or not 0 <= rank < world or local < 0:

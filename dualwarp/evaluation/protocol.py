@@ -52,7 +52,7 @@ import numpy as np
 import torch
 
 from dualwarp.config import bounds, check_bounds, check_choices, choices, fields_of, on_cpu
-from dualwarp.runtime import mix_seed, synchronize
+from dualwarp.runtime import DEFAULT_SEED, SEED_BOUNDS, mix_seed, resolve_device, synchronize
 from dualwarp.scenes.catalog import SPLITS as CATALOG_SPLITS
 from dualwarp.sensing.camera import IMAGE_SIZE
 from dualwarp.sensing.scan import CPU_SCAN_POINTS, SCAN_POINTS
@@ -99,7 +99,7 @@ class EvaluationConfig:
     object_yaw_range: float = field(default=0.0, metadata=bounds(ge=0, le=math.pi))
     """Uniform configurations: objects start with a yaw uniform in [-range, range] [rad] (released
     protocol: 0). Configurations from positives start with their positive's yaw."""
-    seed: int = 0
+    seed: int = field(default=DEFAULT_SEED, metadata=SEED_BOUNDS)
     """Seed of the configurations and of the methods' proposal randomness."""
     splits: tuple[str, ...] = SPLITS
     """Catalog splits to evaluate on."""
@@ -297,8 +297,7 @@ def evaluate(
     names = [m.name for m in methods]
     if len(set(names)) != len(names):
         raise ValueError(f"evaluate: method names must be unique, got {names}")
-    if device is None:
-        device = "cuda" if torch.cuda.is_available() else "cpu"
+    device = resolve_device(device)
     if catalog is None:
         from dualwarp.scenes.catalog import Catalog
 

@@ -74,7 +74,7 @@ import dataclasses
 import os
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -98,6 +98,7 @@ from dualwarp.models.loop import (
 from dualwarp.models.losses import a1_targets, a2_targets, c1_targets, critic_bce_loss, l1_loss, proposal_loss
 from dualwarp.models.networks import NetworkConfig, PerceptionNetworks
 from dualwarp.models.pointnet2 import ScanGeometryCache
+from dualwarp.runtime import DEFAULT_SEED, SEED_BOUNDS, resolve_device
 
 STAGES = ("c2p2", "a2", "c1p1", "a1")
 STAGE_NETWORKS = {"c2p2": ("c2", "p2"), "a2": ("a2",), "c1p1": ("c1", "p1"), "a1": ("a1",)}
@@ -132,7 +133,7 @@ class StageConfig:
     """Multiply the learning rate by ``lr_decay_by`` every this many steps (None: constant)."""
     lr_decay_by: float = 0.9
     """Step decay factor."""
-    seed: int = 0
+    seed: int = field(default=DEFAULT_SEED, metadata=SEED_BOUNDS)
     """Seeds the batch order (per epoch) and the torch RNG (proposal noise, initial weights)."""
     num_workers: int = 0
     """DataLoader worker processes."""
@@ -707,7 +708,7 @@ def train_stage(
 
     _check_stage(stage)
     run_dir = Path(run_dir)
-    device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    device = torch.device(resolve_device(device))
     ckpt_path = stage_checkpoint_path(run_dir, stage)
     ckpt = load_checkpoint(ckpt_path, stage=stage) if (resume and ckpt_path.is_file()) else None
     if ckpt is not None:

@@ -20,12 +20,13 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import torch
 
 from dualwarp.models.loop import RunLog
 from dualwarp.rl.actions import ActionMapping
+from dualwarp.runtime import DEFAULT_SEED, SEED_BOUNDS
 
 __all__ = ["CEMConfig", "CEMPolicy", "train_cem"]
 
@@ -43,7 +44,7 @@ class CEMConfig:
     """Smallest standard deviation (keeps exploring)."""
     smoothing: float = 0.5
     """Weight of a generation's elite estimate against the previous mean and std, in (0, 1]."""
-    seed: int = 0
+    seed: int = field(default=DEFAULT_SEED, metadata=SEED_BOUNDS)
     """Seed of the draws (generation g: ``seed + g``)."""
 
     def __post_init__(self):

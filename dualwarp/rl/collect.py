@@ -60,6 +60,7 @@ from dualwarp.rl.prior import (
     save_prior,
     train_prior,
 )
+from dualwarp.runtime import DEFAULT_SEED, SEED_BOUNDS
 from dualwarp.trials.collect import round_shard
 
 __all__ = [
@@ -114,7 +115,7 @@ class RLSamplerConfig:
     contact_frame: str = field(default="rim", metadata=choices(*CONTACT_FRAMES))
     """Frame the policy's orientations are read in: ``"rim"`` (turned about z so that x lies across
     the rim at each contact) or ``"world"`` (see :mod:`dualwarp.rl.env`)."""
-    seed: int = 0
+    seed: int = field(default=DEFAULT_SEED, metadata=SEED_BOUNDS)
     """Seed of the prior's trials and of PPO's episodes."""
 
     def __post_init__(self):

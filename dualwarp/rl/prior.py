@@ -32,7 +32,7 @@ from dualwarp.models.checkpoint import CheckpointError, checkpoint_payload, load
 from dualwarp.models.loop import CheckpointSpec, TrainLoop, make_adam
 from dualwarp.models.pointnet2 import PointNet2Config, PointNet2SSG
 from dualwarp.rotation import rotation_to_6d
-from dualwarp.runtime import mix_seed
+from dualwarp.runtime import DEFAULT_SEED, SEED_BOUNDS, mix_seed
 from dualwarp.trials.sampling import sample_contact_pairs, sample_orientations
 
 __all__ = [
@@ -317,7 +317,7 @@ class PriorTrainConfig:
     """Points per cloud whose critic targets the affordance regresses each step."""
     affordance_orientations: int = 16
     """Random orientations per point for the critic target (its best quarter is averaged)."""
-    seed: int = 0
+    seed: int = field(default=DEFAULT_SEED, metadata=SEED_BOUNDS)
     """Seed of batching and of the target orientations."""
     checkpoint_every: int = 200
     """With a ``checkpoint_dir``: write the unfinished phase's checkpoint every this many steps

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dualwarp.environment import CATALOG, env_value
 from dualwarp.io import locked, remove_stale_temporaries, write_atomic
 from dualwarp.runtime import process_pool
 from dualwarp.tasks import TASKS, get_task, task_names, task_splits
@@ -49,13 +50,13 @@ MIN_COUNT = 4
 
 REPO_CATALOG = Path(__file__).resolve().parents[2] / "scenes" / "catalog.json"
 """The repository's catalog."""
-CATALOG_ENV = "DUALWARP_CATALOG"
-"""Environment variable that overrides the default catalog path."""
+CATALOG_ENV = CATALOG
+"""Environment variable that overrides the default catalog path (:mod:`dualwarp.environment`)."""
 
 
 def default_catalog_path() -> Path:
     """``$DUALWARP_CATALOG`` if set, else the repository's ``scenes/catalog.json``."""
-    env = os.environ.get(CATALOG_ENV)
+    env = env_value(CATALOG_ENV)
     return Path(env).expanduser().resolve() if env else REPO_CATALOG
 
 

@@ -39,7 +39,7 @@ from dualwarp.data.store import (
     category_stats,
 )
 from dualwarp.rotation import rotation_to_6d
-from dualwarp.runtime import mix_seed
+from dualwarp.runtime import mix_seed, resolve_device
 from dualwarp.scenes.catalog import SPLITS
 from dualwarp.sensing.camera import IMAGE_SIZE
 from dualwarp.sensing.scan import CPU_SCAN_POINTS, SCAN_POINTS
@@ -622,8 +622,7 @@ class EngineRoundSource:
         self.task = task = self.spec.name
         """The task's name."""
         self.cfg = config or EngineSourceConfig()
-        if device is None:
-            device = "cuda" if torch.cuda.is_available() else "cpu"
+        device = resolve_device(device)
         check_batch_memory(self.cfg, device)
         if catalog is None:
             from dualwarp.scenes.catalog import Catalog

@@ -16,6 +16,7 @@ from typing import Any
 
 import torch
 
+from dualwarp.runtime import resolve_device
 from dualwarp.sensing.scan import SCAN_POINTS
 
 __all__ = ["Observation", "SceneBatch"]
@@ -128,8 +129,7 @@ class SceneBatch:
             raise ValueError(f"SceneBatch needs at least one asset for task {task!r}")
         if int(points) < 2:
             raise ValueError(f"SceneBatch: points must be >= 2, got {points}")
-        if device is None:
-            device = "cuda" if torch.cuda.is_available() else "cpu"
+        device = resolve_device(device)
         self.entries = list(entries)
         self.points = int(points)
         self.camera = camera or CameraConfig()
