@@ -30,7 +30,7 @@ import sys
 from dataclasses import asdict, dataclass, field
 
 from dualwarp.cli import plain
-from dualwarp.cli.options import UsageError, add_options, build
+from dualwarp.cli.options import UsageError, add_device, add_options, build
 from dualwarp.config import CommandParser, choices
 from dualwarp.io import check_output
 from dualwarp.models.networks import NetworkConfig
@@ -64,8 +64,9 @@ class Args:
     """Task of a --synthetic run (a real dataset names its own)."""
     stages: str = ",".join(STAGES)
     """Comma-separated stages to run, in training order."""
-    device: str = ""
-    """Torch device (empty: cuda if available)."""
+    device: str | None = None
+    """Torch/Warp device (the shared ``--device``: checked against this machine's devices; None:
+    CUDA when available)."""
     backend: str = PointNet2Config.backend
     small: bool = False
     """Use the narrow test backbone (for CPU smoke runs on small clouds)."""
@@ -88,7 +89,8 @@ class Args:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``dualwarp train``: :class:`Args`', the backend's, every stage's (StageConfig)."""
-    add_options(parser, Args, skip=("backend", "stage"))
+    add_options(parser, Args, skip=("backend", "stage", "device"))
+    add_device(parser)
     add_options(parser, PointNet2Config, only=("backend",))
     add_options(parser.add_argument_group("every stage (StageConfig)"), StageConfig)
 
@@ -154,7 +156,7 @@ def init_distributed(device: str) -> tuple[str, bool]:
     """Join the ``torchrun`` process group when ``WORLD_SIZE`` > 1.
 
     Args:
-        device: the ``--device`` given (empty: cuda if available).
+        device: the ``--device`` given (None: CUDA when available).
 
     Returns:
         (the device this rank trains on, whether a process group was started here).

@@ -346,15 +346,18 @@ def test_named_bad_values_give_one_line(argv, message, capsys):
     assert err.count("\n") == 1 and message in err, err
 
 
-def test_cuda_without_a_gpu_is_refused_while_parsing(capsys):
+@pytest.mark.parametrize("argv", [["trials"], ["train", "--synthetic", "--out", "OUT"]])
+def test_cuda_without_a_gpu_is_refused_while_parsing(argv, tmp_path, capsys):
     import torch
 
     if torch.cuda.is_available():
         pytest.skip("this machine has a GPU")
+    argv = [str(tmp_path / "o") if a == "OUT" else a for a in argv]
     with pytest.raises(SystemExit) as stop:
-        main(["trials", "--device", "cuda"])
+        main([*argv, "--device", "cuda"])
     assert stop.value.code == 2
     assert "argument --device: this machine has no CUDA device" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
 
 
 def test_evaluate_names_a_bad_split_option(tmp_path, capsys):
