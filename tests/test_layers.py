@@ -10,7 +10,8 @@ ROOT = Path(__file__).resolve().parents[1] / "dualwarp"
 
 LAYERS: tuple[tuple[str, ...], ...] = (
     # foundation helpers
-    ("io", "rotation", "runtime", "warp_output", "warp_interop", "records", "config", "actions", "environment"),
+    ("io", "rotation", "runtime", "warp_output", "warp_interop", "records", "config", "actions",
+     "environment"),
     ("tasks",),  # the task registry
     ("scenes",),  # assets and the catalog
     ("sim", "sensing"),  # the trial engine; camera, scans, point ops

@@ -42,10 +42,10 @@ from dualwarp.rl.cem import CEMConfig, CEMPolicy, train_cem
 from dualwarp.rl.env import CONTACT_FRAMES, DualGripperEnv, RewardConfig
 from dualwarp.rl.policy import (
     OPTIMIZERS,
+    PPOConfig,
     load_policy,
     make_runner,
     policy_actions,
-    ppo_config,
     save_policy,
     train_policy,
 )
@@ -117,6 +117,8 @@ class RLSamplerConfig:
     the rim at each contact) or ``"world"`` (see :mod:`dualwarp.rl.env`)."""
     seed: int = field(default=DEFAULT_SEED, metadata=SEED_BOUNDS)
     """Seed of the prior's trials and of PPO's episodes."""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """PPO's settings (``optimizer="ppo"``): network widths, learning rate, exploration noise."""
 
     def __post_init__(self):
         check_choices(self)
@@ -339,7 +341,7 @@ def _train_policy_resumably(env, cfg: RLSamplerConfig, rl_dir: Path, log) -> tup
     elif cem:
         policy, done, spent = None, 0, 0.0
     else:
-        policy, done, spent = make_runner(env, ppo_config(), log_dir=logs), 0, 0.0
+        policy, done, spent = make_runner(env, cfg.ppo.runner_config(), log_dir=logs), 0, 0.0
     t = time.perf_counter()
     while done < iterations:
         n = min(PPO_SEGMENT, iterations - done)

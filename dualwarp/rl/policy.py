@@ -24,11 +24,13 @@ import copy
 import importlib.util
 import os
 import warnings
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 from rsl_rl.runners import OnPolicyRunner
 
+from dualwarp.config import bounds, check_bounds
 from dualwarp.io import atomic_file
 from dualwarp.rl.actions import ActionMapping
 from dualwarp.rl.cem import CEMPolicy
@@ -36,6 +38,7 @@ from dualwarp.rl.cem import CEMPolicy
 __all__ = [
     "OPTIMIZERS",
     "POLICY_FORMAT",
+    "PPOConfig",
     "load_policy",
     "make_runner",
     "ppo_config",
@@ -53,78 +56,89 @@ OPTIMIZERS = ("ppo", "cem")
 """What trains the sampler's policy: rsl-rl's PPO or the cross-entropy method (:mod:`dualwarp.rl.cem`)."""
 
 
-def ppo_config(
-    *,
-    hidden_dims: tuple[int, ...] = (256, 256, 128),
-    learning_rate: float = 3e-4,
-    entropy_coef: float = 0.005,
-    init_std: float = 0.1,
-    num_learning_epochs: int = 5,
-    num_mini_batches: int = 4,
-    save_interval: int = 50,
-    initial_action: tuple[float, ...] | None = None,
-) -> dict:
-    """The rsl-rl 5.x runner configuration (a fresh dict; the runner mutates what it gets).
+@dataclass(frozen=True)
+class PPOConfig:
+    """The settings of rsl-rl's PPO that a run chooses (``data.rl.ppo`` of the pipeline); the rest of
+    the runner configuration follows from the one-step episodes (:meth:`runner_config`)."""
 
-    Args:
-        hidden_dims: hidden widths of the actor and critic MLPs.
-        learning_rate: Adam learning rate (adaptive schedule on the KL).
-        entropy_coef: entropy bonus.
-        init_std: initial standard deviation of the Gaussian over each action component. Pick-up
-            grasps are sharp in orientation (``dualwarp bench grasp_noise``, CPU, 3 rounds
-            of 32 pairs: the fixed top-down grasps succeed in 12.5 % of valid trials, 4.9 % with
-            noise of std 0.1, 1.7 % at 0.15, none at 0.5), so exploring at 0.5 left PPO almost no
-            successes to learn from (H100, 40 iterations: no better than random sampling; those were
-            6D actions). With the residual mapping (30 deg, 2 cm bounds) a std of 0.1 on each raw
-            component turns a grasp by about 0.1 * sqrt(3) * 30 deg ~ 5 deg and moves its contact by
-            about 2.5 mm at first (``dualwarp.rl.actions``).
-        num_learning_epochs: PPO epochs per iteration.
-        num_mini_batches: mini-batches per epoch (at most ``num_envs``).
-        save_interval: iterations between rsl-rl's own checkpoints in the log directory.
-        initial_action: mean action [n] of the untrained actor (its output layer's bias; weights
-            scaled by 0.01 so that the state barely moves it at first); default (None) the env's
-            prior grasp (``env.action_mapping.initial_action``: zeros of the residual mapping); an
-            empty tuple keeps rsl-rl's own initialisation (mean about 0).
-    """
-    initial = "env" if initial_action is None else [float(x) for x in initial_action]
-    return {
-        "dualwarp": {"initial_action": initial},
-        "num_steps_per_env": 1,
-        "save_interval": int(save_interval),
-        "obs_groups": {"actor": ["policy"], "critic": ["policy"]},
-        "logger": "tensorboard",
-        "check_for_nan": True,
-        "actor": {
-            "class_name": "rsl_rl.models.MLPModel",
-            "hidden_dims": list(hidden_dims),
-            "activation": "elu",
-            "obs_normalization": True,
-            "distribution_cfg": {
-                "class_name": "rsl_rl.modules.GaussianDistribution",
-                "init_std": float(init_std),
+    hidden_dims: tuple[int, ...] = (256, 256, 128)
+    """Hidden widths of the actor and critic MLPs."""
+    learning_rate: float = field(default=3e-4, metadata=bounds(gt=0))
+    """Adam learning rate (adaptive schedule on the KL)."""
+    entropy_coef: float = field(default=0.005, metadata=bounds(ge=0))
+    """Entropy bonus."""
+    init_std: float = field(default=0.1, metadata=bounds(gt=0))
+    """Initial standard deviation of the Gaussian over each action component. Pick-up grasps are
+    sharp in orientation (``dualwarp bench grasp_noise``, CPU, 3 rounds of 32 pairs: the fixed
+    top-down grasps succeed in 12.5 % of valid trials, 4.9 % with noise of std 0.1, 1.7 % at
+    0.15, none at 0.5), so exploring at 0.5 left PPO almost no successes to learn from (H100, 40
+    iterations: no better than random sampling; those were 6D actions). With the residual
+    mapping (30 deg, 2 cm bounds) a std of 0.1 on each raw component turns a grasp by about 0.1
+    * sqrt(3) * 30 deg ~ 5 deg and moves its contact by about 2.5 mm at first
+    (``dualwarp.rl.actions``)."""
+    num_learning_epochs: int = field(default=5, metadata=bounds(ge=1))
+    """PPO epochs per iteration."""
+    num_mini_batches: int = field(default=4, metadata=bounds(ge=1))
+    """Mini-batches per epoch (capped at ``num_envs`` by :func:`make_runner`)."""
+    save_interval: int = field(default=50, metadata=bounds(ge=1))
+    """Iterations between rsl-rl's own checkpoints in the log directory."""
+    initial_action: tuple[float, ...] | None = None
+    """Mean action [n] of the untrained actor (its output layer's bias; weights scaled by 0.01 so
+    that the state barely moves it at first); None: the env's prior grasp
+    (``env.action_mapping.initial_action``: zeros of the residual mapping); an empty tuple keeps
+    rsl-rl's own initialisation (mean about 0)."""
+
+    def __post_init__(self):
+        check_bounds(self)
+        if not self.hidden_dims or min(self.hidden_dims) < 1:
+            raise ValueError(f"PPOConfig.hidden_dims must be widths >= 1, got {self.hidden_dims}")
+
+    def runner_config(self) -> dict:
+        """The rsl-rl 5.x runner configuration (a fresh dict; the runner mutates what it gets)."""
+        initial = "env" if self.initial_action is None else [float(x) for x in self.initial_action]
+        return {
+            "dualwarp": {"initial_action": initial},
+            "num_steps_per_env": 1,
+            "save_interval": int(self.save_interval),
+            "obs_groups": {"actor": ["policy"], "critic": ["policy"]},
+            "logger": "tensorboard",
+            "check_for_nan": True,
+            "actor": {
+                "class_name": "rsl_rl.models.MLPModel",
+                "hidden_dims": list(self.hidden_dims),
+                "activation": "elu",
+                "obs_normalization": True,
+                "distribution_cfg": {
+                    "class_name": "rsl_rl.modules.GaussianDistribution",
+                    "init_std": float(self.init_std),
+                },
             },
-        },
-        "critic": {
-            "class_name": "rsl_rl.models.MLPModel",
-            "hidden_dims": list(hidden_dims),
-            "activation": "elu",
-            "obs_normalization": True,
-        },
-        "algorithm": {
-            "class_name": "rsl_rl.algorithms.PPO",
-            "num_learning_epochs": int(num_learning_epochs),
-            "num_mini_batches": int(num_mini_batches),
-            "clip_param": 0.2,
-            "gamma": 0.0,
-            "lam": 0.0,
-            "value_loss_coef": 1.0,
-            "entropy_coef": float(entropy_coef),
-            "learning_rate": float(learning_rate),
-            "max_grad_norm": 1.0,
-            "schedule": "adaptive",
-            "desired_kl": 0.01,
-        },
-    }
+            "critic": {
+                "class_name": "rsl_rl.models.MLPModel",
+                "hidden_dims": list(self.hidden_dims),
+                "activation": "elu",
+                "obs_normalization": True,
+            },
+            "algorithm": {
+                "class_name": "rsl_rl.algorithms.PPO",
+                "num_learning_epochs": int(self.num_learning_epochs),
+                "num_mini_batches": int(self.num_mini_batches),
+                "clip_param": 0.2,
+                "gamma": 0.0,
+                "lam": 0.0,
+                "value_loss_coef": 1.0,
+                "entropy_coef": float(self.entropy_coef),
+                "learning_rate": float(self.learning_rate),
+                "max_grad_norm": 1.0,
+                "schedule": "adaptive",
+                "desired_kl": 0.01,
+            },
+        }
+
+
+def ppo_config(**settings) -> dict:
+    """:meth:`PPOConfig.runner_config` of ``PPOConfig(**settings)``."""
+    return PPOConfig(**settings).runner_config()
 
 
 def make_runner(

@@ -386,3 +386,32 @@ def test_ppo_trains_without_tensorboard_installed(env, tmp_path, monkeypatch):
     with pytest.warns(UserWarning, match="tensorboard is not installed"):
         runner = make_runner(env, log_dir=tmp_path / "ppo")
     assert runner.logger.log_dir is None and not (tmp_path / "ppo").exists()
+
+
+def test_the_samplers_ppo_settings_reach_the_runner(source, tmp_path, monkeypatch):
+    """``data.rl.ppo`` (PPOConfig) is what the sampler's PPO runner is built with."""
+    import dualwarp.rl.collect as rc
+    from dualwarp.config import ConfigError, set_path
+    from dualwarp.rl.policy import PPOConfig
+
+    monkeypatch.setattr(rc, "_prior_trials", lambda base, cfg, rl_dir, log: SimpleNamespace(count=2))
+    monkeypatch.setattr(rc, "train_prior", lambda prior, data, config, checkpoint_dir: {"critic_loss": 0.5})
+    built = []
+    real_make_runner = rc.make_runner
+
+    def recording_make_runner(env, config=None, **kwargs):
+        built.append(config)
+        return real_make_runner(env, config, **kwargs)
+
+    monkeypatch.setattr(rc, "make_runner", recording_make_runner)
+    cfg = set_path(RLSamplerConfig(ppo_iterations=1), "ppo.learning_rate", "1e-4")
+    cfg = set_path(cfg, "ppo.hidden_dims", "32,16")
+    rc.prepare_sampler(source, tmp_path, config=cfg, log=lambda line: None)
+    (config,) = built
+    assert config["algorithm"]["learning_rate"] == 1e-4
+    assert config["actor"]["hidden_dims"] == [32, 16] == config["critic"]["hidden_dims"]
+    assert PPOConfig().runner_config()["algorithm"]["learning_rate"] == 3e-4
+    with pytest.raises(ConfigError, match="ppo.init_std"):
+        set_path(RLSamplerConfig(), "ppo.init_std", "0")
+    with pytest.raises(ValueError, match="hidden_dims"):
+        PPOConfig(hidden_dims=())
