@@ -10,8 +10,11 @@ values back as the dataclass's keyword arguments. :func:`add_config_options` lis
 a nested configuration (``dualwarp pipeline``) as ``--stage.field VALUE`` with each preset's value.
 
 The options that no settings dataclass holds (paths, devices) come from here too:
-:func:`add_device` (checked against the devices this machine has), :func:`output_type` (a file or
-directory that can be written). A value that only the command can judge (a catalog without the
+:func:`add_device` (checked against the devices this machine has), :func:`add_seed`,
+:func:`add_task_option` (the registered tasks), :func:`add_no_record` (a benchmark's switch),
+:func:`output_type` (a file or directory that can be written); :func:`add_source_options` adds
+fields of the collection's source settings (``--points``, ``--image-size``, ...) for the commands
+that share them. A value that only the command can judge (a catalog without the
 assets the task needs, a task parameter) raises :class:`UsageError`, which ``dualwarp`` prints as
 one line with exit status 2 (the traceback behind ``-v``).
 """
@@ -36,9 +39,10 @@ from dualwarp.config import (
     unwrap_optional,
 )
 
-__all__ = ["CONFIG_DEST", "UsageError", "add_config_options", "add_device", "add_options", "add_seed",
-           "add_set_option", "apply_sets", "build", "check_assets", "check_catalog_file", "config_overrides",
-           "load_catalog", "options_of", "output_type", "parse_sets", "show"]
+__all__ = ["CONFIG_DEST", "UsageError", "add_config_options", "add_device", "add_no_record", "add_options",
+           "add_seed", "add_set_option", "add_source_options", "add_task_option", "apply_sets", "build",
+           "check_assets", "check_catalog_file", "config_overrides", "load_catalog", "options_of",
+           "output_type", "parse_sets", "show"]
 
 
 class UsageError(ValueError):
@@ -46,21 +50,71 @@ class UsageError(ValueError):
     message as one line, ``dualwarp COMMAND: error: MESSAGE``, and exits with status 2."""
 
 
-def add_device(parser, help_text: str = "torch/Warp device") -> None:
-    """Add ``--device`` (default None: CUDA when available, else the CPU), checked while parsing
-    against the devices this machine has (:func:`dualwarp.config.device_type`)."""
-    parser.add_argument("--device", type=device_type(), default=None, metavar="DEVICE",
-                        help=f"{help_text}: cpu, cuda or cuda:N (default: cuda when available, else cpu)")
+def add_device(parser, help_text: str = "torch/Warp device", *, default: str | None = None,
+               default_help: str | None = None) -> None:
+    """Add ``--device``, checked while parsing against the devices this machine has
+    (:func:`dualwarp.config.device_type`).
+
+    Args:
+        parser: a parser or an argument group.
+        help_text: what the device runs.
+        default: None (the command takes CUDA when available, else the CPU:
+            :func:`dualwarp.runtime.default_device`), or ``"cpu"`` for a command that runs on the
+            CPU unless told otherwise.
+        default_help: what the default means, for the help text, where None means something else
+            (a preset's device).
+    """
+    shown = default_help or ("cuda when available, else cpu" if default is None else default)
+    parser.add_argument("--device", type=device_type(), default=default, metavar="DEVICE",
+                        help=_help(f"{help_text}: cpu, cuda or cuda:N (default: {shown})"))
 
 
 SEED_BOUNDS = bounds(ge=0)
 """A seed is an int >= 0 (the seed mixer, :func:`dualwarp.runtime.mix_seed`, takes 63 bits)."""
 
 
-def add_seed(parser, help_text: str = "seed") -> None:
-    """Add ``--seed N`` (default 0, an int >= 0)."""
-    parser.add_argument("--seed", type=argument_type(int, SEED_BOUNDS), default=0, metavar="INT",
-                        help=f"{help_text} (default: 0)")
+def add_seed(parser, help_text: str = "seed", *, default: int | None = 0,
+             default_help: str | None = None) -> None:
+    """Add ``--seed N`` (an int >= 0; default 0, or ``default``: None where the command takes the
+    seed from elsewhere, ``default_help`` saying where)."""
+    shown = default_help or show(default)
+    parser.add_argument("--seed", type=argument_type(int, SEED_BOUNDS), default=default, metavar="INT",
+                        help=_help(f"{help_text} (default: {shown})"))
+
+
+def add_no_record(parser, help_text: str = "print only; do not append benchmark records", *,
+                  dest: str = "no_record", old_flags: Iterable[str] = ()) -> None:
+    """Add the switch ``--no-record`` of a benchmark (``dest``: where its value lands); each of
+    ``old_flags`` (an old spelling, e.g. ``--no-records``) is kept working, unlisted in ``--help``."""
+    parser.add_argument("--no-record", dest=dest, action="store_true", help=_help(help_text))
+    for flag in old_flags:
+        parser.add_argument(flag, dest=dest, action="store_true", help=argparse.SUPPRESS)
+
+
+def add_task_option(parser, *, allow_all: bool, default: str, help_text: str = "task") -> None:
+    """Add ``--task NAME``: one of the registered tasks (:func:`dualwarp.tasks.task_names`, read
+    now, so that a task registered before the parser is built is a choice), and with ``allow_all``
+    ``all`` too (each of the paper's four, :data:`dualwarp.tasks.TASKS`)."""
+    from dualwarp.tasks import task_names
+
+    choices = [*task_names(), *(["all"] if allow_all else [])]
+    what = f"{help_text}, or all: each of the paper's four" if allow_all else help_text
+    parser.add_argument("--task", default=default, choices=choices,
+                        help=_help(f"{what} (default: {default})"))
+
+
+def add_source_options(parser, only: Iterable[str], *, defaults: Mapping[str, Any] | None = None,
+                       default_help: Mapping[str, str] | None = None,
+                       flags: Mapping[str, str] | None = None) -> None:
+    """Add the options of the fields ``only`` of :class:`dualwarp.trials.collect.EngineSourceConfig`
+    (:func:`add_options`: their types, bounds, help texts and defaults; ``points`` and
+    ``pairs_per_round`` default to None, chosen by device, unless ``defaults`` says otherwise): the
+    scan and round settings a command shares with the collection (``--points``, ``--image-size``,
+    ``--pairs-per-round``, ...)."""
+    from dualwarp.trials.collect import EngineSourceConfig
+
+    add_options(parser, EngineSourceConfig, only=only, defaults=defaults, default_help=default_help,
+                flags=flags)
 
 
 def output_type(*, directory: bool):
