@@ -3,9 +3,17 @@
 from __future__ import annotations
 
 from dualwarp.bench import collect as bench
-from dualwarp.cli.options import add_options, add_set_option, apply_sets, build
-from dualwarp.config import CommandParser, argument_type, bounds, device_type
-from dualwarp.tasks import TASKS
+from dualwarp.cli.options import (
+    add_device,
+    add_no_record,
+    add_seed,
+    add_set_option,
+    add_source_options,
+    add_task_option,
+    apply_sets,
+    build,
+)
+from dualwarp.config import CommandParser, argument_type, bounds
 
 
 def build_parser(prog: str = "dualwarp bench collect") -> CommandParser:
@@ -13,9 +21,8 @@ def build_parser(prog: str = "dualwarp bench collect") -> CommandParser:
     parser = CommandParser(
         prog=prog, description=bench.__doc__.splitlines()[0]
     )
-    parser.add_argument("--task", default="pushing", choices=[*TASKS, "all"], help="task, or all four")
-    parser.add_argument("--device", type=device_type(),
-                        help="torch/Warp device (default: CUDA when available)")
+    add_task_option(parser, allow_all=True, default="pushing")
+    add_device(parser)
     parser.add_argument(
         "--positives", type=argument_type(int, bounds(ge=1)),
         help="positives to collect (default 10000 on CUDA, 5 on CPU)"
@@ -39,13 +46,13 @@ def build_parser(prog: str = "dualwarp bench collect") -> CommandParser:
 
     source = parser.add_argument_group("random source (EngineSourceConfig; the full preset's settings)")
     full = {"solo_replays": FULL.data.solo_replays, "spawn_retries": FULL.data.spawn_retries}
-    add_options(source, EngineSourceConfig, only=("pairs_per_round", "points", "image_size", *full),
-                defaults=full, default_help={k: f"{v}, as the full preset" for k, v in full.items()})
+    add_source_options(source, ("pairs_per_round", "points", "image_size", *full),
+                       defaults=full, default_help={k: f"{v}, as the full preset" for k, v in full.items()})
     add_set_option(source, EngineSourceConfig)
-    parser.add_argument("--seed", type=argument_type(int, bounds(ge=0)), default=0)
+    add_seed(parser)
     parser.add_argument("--out", help="keep the datasets under OUT/<task> (default: temporary, removed)")
     parser.add_argument("--no-progress", action="store_true")
-    parser.add_argument("--no-record", action="store_true", help="print only (a warm-up call that compiles)")
+    add_no_record(parser, "print only (a warm-up call that compiles)")
     return parser
 
 

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 from dualwarp.bench import pickup_rl as bench
-from dualwarp.config import CommandParser, argument_type, bounds, device_type
-from dualwarp.sensing.camera import IMAGE_SIZE
-from dualwarp.sensing.scan import CPU_SCAN_POINTS, SCAN_POINTS
+from dualwarp.cli.options import add_device, add_seed, add_source_options
+from dualwarp.config import CommandParser, argument_type, bounds
 
 
 def build_parser(prog: str = "dualwarp bench pickup_rl") -> CommandParser:
@@ -15,14 +14,13 @@ def build_parser(prog: str = "dualwarp bench pickup_rl") -> CommandParser:
     p = CommandParser(
         prog=prog, description=bench.__doc__.split("\n\n")[0]
     )
-    p.add_argument("--device", type=device_type(), help="torch/Warp device (default: CUDA when available)")
+    add_device(p)
     p.add_argument("--out", required=True, help="directory for the sampler, the dataset and the bench state")
-    p.add_argument("--pairs-per-round", type=argument_type(int, bounds(ge=1)),
-                   help="trials per round (default 1024 on CUDA, 4 on CPU)")
-    p.add_argument("--points", type=argument_type(int, bounds(ge=1)),
-                   help=f"points per scan (default {SCAN_POINTS} on CUDA, {CPU_SCAN_POINTS} on the CPU)")
-    p.add_argument("--image-size", type=argument_type(int, bounds(ge=1)), default=IMAGE_SIZE,
-                   help="camera resolution [pixels]")
+    # None: chosen by device in dualwarp.bench.pickup_rl.run (4 trials a round on the CPU); solo replays
+    # of the successful pairs only (PPO then steps B worlds, not 3 B), against the library's all
+    add_source_options(p, ("pairs_per_round", "points", "image_size", "solo_replays"),
+                       defaults={"pairs_per_round": None, "solo_replays": "pair_successes"},
+                       default_help={"pairs_per_round": "1024; on the CPU 4"})
     p.add_argument("--random-rounds", type=argument_type(int, bounds(ge=1)), default=20,
                    help="random rounds per split")
     p.add_argument("--rl-rounds", type=argument_type(int, bounds(ge=1)), default=5,
@@ -54,19 +52,12 @@ def build_parser(prog: str = "dualwarp bench pickup_rl") -> CommandParser:
         help="catalog splits to report (train, test_shapes, test_categories)",
     )
     p.add_argument(
-        "--solo-replays",
-        choices=("all", "pair_successes"),
-        default="pair_successes",
-        help="solo replays of every trial, or of the successful pairs only (same verdicts, fewer "
-        "world-steps: PPO then steps B worlds, not 3 B)",
-    )
-    p.add_argument(
         "--shared-policy",
         action="store_true",
         help="score every split with the train split's prior and policy (default: each split trains "
         "its own, as `dualwarp collect --sampler rl` does for each dataset)",
     )
-    p.add_argument("--seed", type=argument_type(int, bounds(ge=0)), default=0, help="seed")
+    add_seed(p)
     p.add_argument(
         "--skip-table",
         action="store_true",

@@ -6,8 +6,8 @@ import argparse
 import json
 
 from dualwarp.bench import protocol as bench
-from dualwarp.config import CommandParser, argument_type, bounds, device_type
-from dualwarp.tasks import TASKS
+from dualwarp.cli.options import add_device, add_no_record, add_seed, add_source_options, add_task_option
+from dualwarp.config import CommandParser, argument_type, bounds
 
 
 def variant(text: str) -> tuple[str, dict]:
@@ -28,20 +28,21 @@ def variant(text: str) -> tuple[str, dict]:
 def build_parser(prog: str = "dualwarp bench protocol") -> CommandParser:
     """The parser of ``dualwarp bench protocol`` (its ``usage`` line names ``prog``)."""
     parser = CommandParser(prog=prog, description=bench.__doc__.splitlines()[0])
-    parser.add_argument("--task", default="pushing", choices=list(TASKS))
-    parser.add_argument("--device", type=device_type(), default=None, help="default: CUDA when available")
+    add_task_option(parser, allow_all=False, default="pushing")
+    add_device(parser)
     parser.add_argument("--rounds", type=argument_type(int, bounds(ge=1)), default=12,
                         help="rounds a protocol (the same seeds for each)")
-    parser.add_argument("--pairs-per-round", type=argument_type(int, bounds(ge=1)), default=None,
-                        help="trials a round (default 8192 on CUDA, 16 on the CPU)")
-    parser.add_argument("--points", type=argument_type(int, bounds(ge=1)), default=None)
-    parser.add_argument("--image-size", type=argument_type(int, bounds(ge=1)), default=None)
-    parser.add_argument("--spawn-retries", type=argument_type(int, bounds(ge=0)), default=16)
-    parser.add_argument("--seed", type=argument_type(int, bounds(ge=0)), default=0)
+    # None: chosen by device in dualwarp.bench.protocol.run (a benchmark-sized 8192 trials a round on
+    # CUDA, 128-pixel images on the CPU); 16 spawn retries, the benchmark's, against the library's 4
+    add_source_options(parser, ("pairs_per_round", "points", "image_size", "spawn_retries"),
+                       defaults={"pairs_per_round": None, "image_size": None, "spawn_retries": 16},
+                       default_help={"pairs_per_round": "8192; on the CPU 16",
+                                     "image_size": "448; on the CPU 128"})
+    add_seed(parser)
     parser.add_argument("--variant", type=variant, action="append", default=None, metavar="NAME=JSON",
                         help=f"a protocol to compare (repeatable; default "
                              f"{json.dumps(bench.DEFAULT_VARIANTS)})")
-    parser.add_argument("--no-record", action="store_true")
+    add_no_record(parser)
     return parser
 
 

@@ -3,26 +3,23 @@
 from __future__ import annotations
 
 from dualwarp.bench import random_row as bench
-from dualwarp.cli.options import parse_sets
-from dualwarp.config import CommandParser, ConfigError, argument_type, bounds, device_type
-from dualwarp.tasks import TASKS
+from dualwarp.cli.options import add_device, add_no_record, add_seed, add_task_option, parse_sets
+from dualwarp.config import CommandParser, ConfigError
 
 
 def build_parser(prog: str = "dualwarp bench random_row") -> CommandParser:
     """The parser of ``dualwarp bench random_row`` (its ``usage`` line names ``prog``)."""
     parser = CommandParser(prog=prog, description=bench.__doc__.splitlines()[0])
-    parser.add_argument("--task", default="all", choices=[*TASKS, "all"], help="task, or all four (default)")
+    add_task_option(parser, allow_all=True, default="all")
     parser.add_argument("--preset", default="full", choices=["smoke", "full"],
                         help="pipeline preset (default full)")
     parser.add_argument("--run-dir", default="/tmp/dualwarp-random-row",
                         help="directory of the per-task runs (resumed)")
-    parser.add_argument("--device", type=device_type(), default=None,
-                        help="torch/Warp device (default: the preset's)")
-    parser.add_argument("--seed", type=argument_type(int, bounds(ge=0)), default=None,
-                        help="the pipeline's seed (default: the preset's)")
+    add_device(parser, default_help="the preset's")
+    add_seed(parser, "the pipeline's seed", default=None, default_help="the preset's")
     parser.add_argument("--set", action="append", default=[], metavar="STAGE.FIELD=VALUE",
                         help="pipeline override (repeatable), e.g. evaluate.configurations=100")
-    parser.add_argument("--no-record", action="store_true", help="do not append benchmark records")
+    add_no_record(parser, "do not append benchmark records")
     return parser
 
 

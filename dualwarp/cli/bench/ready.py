@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from dualwarp.bench import ready as bench
-from dualwarp.config import CommandParser, argument_type, bounds, device_type
-from dualwarp.tasks import TASKS
+from dualwarp.cli.options import add_device, add_no_record, add_source_options, add_task_option
+from dualwarp.config import CommandParser, argument_type, bounds
 
 
 def build_parser(prog: str = "dualwarp bench ready") -> CommandParser:
@@ -12,10 +12,12 @@ def build_parser(prog: str = "dualwarp bench ready") -> CommandParser:
     parser = CommandParser(prog=prog, description=bench.__doc__.splitlines()[0])
     parser.add_argument("--since", type=argument_type(float, bounds(gt=0)), required=True,
                         help="UTC time of the machine's first command [s since the epoch]")
-    parser.add_argument("--task", default="pushing", choices=list(TASKS))
-    parser.add_argument("--device", type=device_type(), default=None, help="default: CUDA when available")
-    parser.add_argument("--pairs-per-round", type=argument_type(int, bounds(ge=1)), default=1024)
-    parser.add_argument("--no-record", action="store_true", help="do not append the record")
+    add_task_option(parser, allow_all=False, default="pushing")
+    add_device(parser)
+    # the first round of the benchmark is 1024 trials on any device (the collection's CUDA default)
+    add_source_options(parser, ("pairs_per_round",), defaults={"pairs_per_round": 1024},
+                       default_help={"pairs_per_round": "1024 on any device"})
+    add_no_record(parser, "do not append the record")
     return parser
 
 

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from dualwarp.bench import scan as bench
 from dualwarp.bench.fps_variants import ALGORITHMS
-from dualwarp.config import CommandParser, argument_type, bounds, device_type
+from dualwarp.cli.options import add_device, add_no_record, add_seed, add_source_options
+from dualwarp.config import CommandParser, argument_type, bounds
 from dualwarp.sensing.camera import IMAGE_SIZE
-from dualwarp.sensing.scan import CPU_SCAN_POINTS, SCAN_POINTS
+from dualwarp.sensing.scan import SCAN_POINTS
 
 
 def build_parser(prog: str = "dualwarp bench scan") -> CommandParser:
@@ -14,17 +15,15 @@ def build_parser(prog: str = "dualwarp bench scan") -> CommandParser:
     parser = CommandParser(
         prog=prog, description=bench.__doc__.splitlines()[0]
     )
-    parser.add_argument("--device", type=device_type(), default="cpu",
-                        help="torch device: cpu, cuda, cuda:0 ...")
+    add_device(parser, "torch device", default="cpu")
     parser.add_argument("--worlds", type=argument_type(int, bounds(ge=1)), default=None,
                         help="scanned worlds (default 1024 CUDA, 4 CPU)")
     parser.add_argument("--width", type=argument_type(int, bounds(ge=1)), default=IMAGE_SIZE,
                         help="image width [pixels]")
     parser.add_argument("--height", type=argument_type(int, bounds(ge=1)), default=IMAGE_SIZE,
                         help="image height [pixels]")
-    parser.add_argument("--points", "--npoint", dest="points", type=argument_type(int, bounds(ge=1)),
-                        default=None,
-                        help=f"sample_cloud points (default {SCAN_POINTS} CUDA, {CPU_SCAN_POINTS} CPU)")
+    # the scan's sample_cloud points (None: chosen by device); --npoint, the old spelling, kept
+    add_source_options(parser, ("points",), flags={"points": ("--points", "--npoint")})
     parser.add_argument("--fps-clouds", type=argument_type(int, bounds(ge=1)), default=None,
                         help="FPS clouds (default 1024 CUDA, 4 CPU)")
     parser.add_argument("--fps-points", type=argument_type(int, bounds(ge=1)), default=30000,
@@ -51,8 +50,8 @@ def build_parser(prog: str = "dualwarp bench scan") -> CommandParser:
                         help="timed runs per figure (median reported)")
     parser.add_argument("--reference", action="store_true", help="also time the torch FPS reference")
     parser.add_argument("--only", choices=("all", "scan", "fps"), default="all", help="which figures to run")
-    parser.add_argument("--seed", type=argument_type(int, bounds(ge=0)), default=0)
-    parser.add_argument("--no-record", action="store_true", help="print only, do not append records")
+    add_seed(parser)
+    add_no_record(parser)
     return parser
 
 

@@ -3,19 +3,19 @@
 from __future__ import annotations
 
 from dualwarp.bench import spawns as bench
-from dualwarp.config import CommandParser, argument_type, bounds, device_type
-from dualwarp.tasks import TASKS
+from dualwarp.cli.options import add_device, add_no_record, add_task_option
+from dualwarp.config import CommandParser, argument_type, bounds
 
 
 def build_parser(prog: str = "dualwarp bench spawns") -> CommandParser:
     """The parser of ``dualwarp bench spawns`` (its ``usage`` line names ``prog``)."""
     parser = CommandParser(prog=prog, description=bench.__doc__.splitlines()[0])
-    parser.add_argument("--task", default="pushing", choices=[*TASKS, "all"])
-    parser.add_argument("--device", type=device_type(), default="cpu")
+    add_task_option(parser, allow_all=True, default="pushing")
+    add_device(parser, "Warp device", default="cpu")
     parser.add_argument("--pairs", type=argument_type(int, bounds(ge=1)), default=128, help="trials a round")
     parser.add_argument("--redraws", type=argument_type(int, bounds(ge=16)), default=24)
     parser.add_argument("--rounds", type=argument_type(int, bounds(ge=1)), default=2)
-    parser.add_argument("--no-record", action="store_true")
+    add_no_record(parser)
     return parser
 
 

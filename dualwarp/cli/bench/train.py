@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from dualwarp.bench import train as bench
-from dualwarp.config import CommandParser, argument_type, bounds, device_type
+from dualwarp.cli.options import add_device, add_no_record
+from dualwarp.config import CommandParser, argument_type, bounds
 from dualwarp.models.pointnet2 import PointNet2Config
 from dualwarp.sensing.scan import CPU_SCAN_POINTS, SCAN_POINTS
 
@@ -23,9 +24,10 @@ def build_parser(prog: str = "dualwarp bench train") -> CommandParser:
     """The parser of ``dualwarp bench train`` (its ``usage`` line names ``prog``)."""
     parser = CommandParser(prog=prog,
                                      description=bench.__doc__.splitlines()[0])
-    parser.add_argument("--device", type=device_type(), default=None,
-                        help="torch device (default: cuda if available, else cpu)")
-    first_level = PointNet2Config().npoints[0]  # the paper's backbone keeps this many centres first
+    add_device(parser, "torch device")
+    # not EngineSourceConfig.points (>= 2): the backbone's first level keeps this many centres, so a
+    # smaller cloud cannot pass through the networks being timed
+    first_level = PointNet2Config().npoints[0]
     parser.add_argument("--points", type=argument_type(int, bounds(ge=first_level)), default=None,
                         help=f"points a cloud, at least {first_level} (default {SCAN_POINTS} on CUDA, "
                              f"{CPU_SCAN_POINTS} on the CPU)")
@@ -55,7 +57,7 @@ def build_parser(prog: str = "dualwarp bench train") -> CommandParser:
     parser.add_argument("--batch-sweep", type=batch_list, default=None, metavar="B1,B2,...",
                         help="also time the cached C2+P2 step at these batch sizes "
                              "(train_c2p2_samples_per_s_by_batch; with --cuda-graph graphed too)")
-    parser.add_argument("--no-record", action="store_true", help="print only; do not append records")
+    add_no_record(parser)
     return parser
 
 

@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 from dualwarp.bench import trials as bench
-from dualwarp.config import CommandParser, argument_type, bounds, device_type
+from dualwarp.cli.options import add_device, add_no_record, add_seed
+from dualwarp.config import CommandParser, argument_type, bounds
 
 
 def build_parser(prog: str = "dualwarp bench trials") -> CommandParser:
     """The parser of ``dualwarp bench trials`` (its ``usage`` line names ``prog``)."""
     parser = CommandParser(prog=prog, description=bench.__doc__.splitlines()[0])
-    parser.add_argument("--device", type=device_type(), default=None,
-                        help="warp device (default: cuda:0 if present, else cpu)")
+    add_device(parser, "Warp device")
     parser.add_argument(
         "--trials",
         type=argument_type(int, bounds(ge=1)),
@@ -26,14 +26,14 @@ def build_parser(prog: str = "dualwarp bench trials") -> CommandParser:
         "--assets", type=argument_type(int, bounds(ge=1)), default=16,
         help="how many training assets the batch draws from"
     )
-    parser.add_argument("--seed", type=argument_type(int, bounds(ge=0)), default=0)
+    add_seed(parser)
     parser.add_argument(
         "--record-worlds", type=argument_type(int, bounds(ge=0)), default=0,
         help="also measure trials/s while recording the pair worlds of this many trials (e.g. 16)",
     )
     parser.add_argument("--record-stride", type=argument_type(int, bounds(ge=1)), default=10,
                         help="recording stride [steps]")
-    parser.add_argument("--no-record", action="store_true", help="print only; do not append to results.jsonl")
+    add_no_record(parser, "print only; do not append to results.jsonl")
     return parser
 
 

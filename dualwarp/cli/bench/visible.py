@@ -3,23 +3,23 @@
 from __future__ import annotations
 
 from dualwarp.bench import visible as bench
-from dualwarp.config import CommandParser, argument_type, bounds, device_type
-from dualwarp.sensing.camera import IMAGE_SIZE
-from dualwarp.tasks import PHYSICS_PROFILES, TASKS
+from dualwarp.cli.options import add_device, add_no_record, add_seed, add_source_options, add_task_option
+from dualwarp.config import CommandParser, argument_type, bounds
+from dualwarp.tasks import PHYSICS_PROFILES
 
 
 def build_parser(prog: str = "dualwarp bench visible") -> CommandParser:
     """The parser of ``dualwarp bench visible`` (its ``usage`` line names ``prog``)."""
     parser = CommandParser(prog=prog, description=bench.__doc__.splitlines()[0])
-    parser.add_argument("--task", default="all", choices=[*TASKS, "all"])
+    add_task_option(parser, allow_all=True, default="all")
     parser.add_argument("--physics", nargs="+", default=list(PHYSICS_PROFILES[::-1]),
                         choices=PHYSICS_PROFILES, help="profiles to scan under (realistic: real sizes)")
     parser.add_argument("--per-category", type=argument_type(int, bounds(ge=1)), default=8,
                         help="random scenes a category, task and profile")
-    parser.add_argument("--image-size", type=argument_type(int, bounds(ge=1)), default=IMAGE_SIZE)
-    parser.add_argument("--device", type=device_type(), default="cpu")
-    parser.add_argument("--seed", type=argument_type(int, bounds(ge=0)), default=0)
-    parser.add_argument("--no-record", action="store_true")
+    add_source_options(parser, ("image_size",))
+    add_device(parser, "torch/Warp device", default="cpu")
+    add_seed(parser)
+    add_no_record(parser)
     return parser
 
 
