@@ -44,6 +44,6 @@ def test_every_benchmark_command_in_the_documents_parses(command, monkeypatch):
     device is taken as written."""
     argv = shlex.split(command)[2:]
     module = importlib.import_module(f"dualwarp.cli.bench.{argv[0]}")
-    if hasattr(module, "device_type"):
-        monkeypatch.setattr(module, "device_type", lambda: str)  # the documents' runs were on GPUs
+    # the documents' runs were on GPUs: every --device is checked by runtime.check_device
+    monkeypatch.setattr("dualwarp.runtime.check_device", lambda text: text.strip().lower())
     module.build_parser().parse_args(argv[1:])

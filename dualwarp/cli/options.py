@@ -29,7 +29,6 @@ from typing import Any
 
 from dualwarp.config import (
     argument_type,
-    bounds,
     device_defaults,
     device_type,
     field_help,
@@ -38,6 +37,7 @@ from dualwarp.config import (
     type_name,
     unwrap_optional,
 )
+from dualwarp.runtime import DEFAULT_SEED, SEED_BOUNDS
 
 __all__ = ["CONFIG_DEST", "UsageError", "add_config_options", "add_device", "add_no_record", "add_options",
            "add_seed", "add_set_option", "add_source_options", "add_task_option", "apply_sets", "build",
@@ -69,11 +69,7 @@ def add_device(parser, help_text: str = "torch/Warp device", *, default: str | N
                         help=_help(f"{help_text}: cpu, cuda or cuda:N (default: {shown})"))
 
 
-SEED_BOUNDS = bounds(ge=0)
-"""A seed is an int >= 0 (the seed mixer, :func:`dualwarp.runtime.mix_seed`, takes 63 bits)."""
-
-
-def add_seed(parser, help_text: str = "seed", *, default: int | None = 0,
+def add_seed(parser, help_text: str = "seed", *, default: int | None = DEFAULT_SEED,
              default_help: str | None = None) -> None:
     """Add ``--seed N`` (an int >= 0; default 0, or ``default``: None where the command takes the
     seed from elsewhere, ``default_help`` saying where)."""
