@@ -20,7 +20,7 @@ import sys
 
 from dualwarp.adaptation import AdaptationConfig, adapt
 from dualwarp.cli import plain
-from dualwarp.cli.options import UsageError, add_device, add_options, build
+from dualwarp.cli.options import UsageError, add_device, add_options, add_set_option, apply_sets, build
 from dualwarp.tasks import task_names
 
 
@@ -32,7 +32,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--perception", required=True, help="training run directory (all stages finished)")
     p.add_argument("--out", required=True, help="adaptation directory (resumed when it exists)")
     add_device(p, "torch device")
-    add_options(p.add_argument_group("adaptation (AdaptationConfig)"), AdaptationConfig)
+    group = p.add_argument_group("adaptation (AdaptationConfig)")
+    add_options(group, AdaptationConfig)
+    add_set_option(group, AdaptationConfig)
     p.set_defaults(func=run)
     return p
 
@@ -40,7 +42,7 @@ def register(subparsers) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from dualwarp.models.checkpoint import CheckpointError
 
-    cfg = build(args, AdaptationConfig)
+    cfg = apply_sets(build(args, AdaptationConfig), args.set, task=args.task)
     try:
         s = adapt(args.perception, args.out, task=args.task, config=cfg, device=args.device)
     except (CheckpointError, ValueError) as e:

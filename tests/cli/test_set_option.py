@@ -1,4 +1,4 @@
-"""``--set KEY=VALUE`` of ``collect``, ``trials`` and ``evaluate``: a field of the command's settings
+"""``--set KEY=VALUE`` of ``collect``, ``trials``, ``evaluate`` and ``adapt``: a field of the command's settings
 dataclass or of the task's TaskConfig (``physics=realistic``), checked before any work."""
 
 from __future__ import annotations
@@ -58,6 +58,19 @@ def test_evaluate_takes_the_physics_profile(monkeypatch, tmp_path):
                 "--configurations-from", "uniform", "--set", "physics=realistic"])
     assert cfg.task_overrides == {"physics": "realistic"}
     assert get_task("rotating").protocol(**cfg.task_overrides).physics == "realistic"
+
+
+def test_adapt_takes_the_physics_profile(monkeypatch, tmp_path):
+    import dualwarp.cli.adapt as adapt_command
+
+    def adapt(perception, out, *, task, config, device):
+        raise _Captured(config)
+
+    monkeypatch.setattr(adapt_command, "adapt", adapt)
+    cfg = _run(["adapt", "--task", "pushing", "--perception", str(tmp_path / "train"),
+                "--out", str(tmp_path / "a"), "--device", "cpu", "--set", "physics=realistic",
+                "--set", "rounds=3"])
+    assert cfg.task_overrides == {"physics": "realistic"} and cfg.rounds == 3
 
 
 @pytest.mark.parametrize("item, words", [
