@@ -328,7 +328,8 @@ def test_adaptation_round_is_golden(catalog, tmp_path):
     # states, the collaboration-positive label, every proposal into C2's buffer, one learning rate.
     config = AdaptationConfig(rounds=1, states_per_round=32, points=64, image_size=48, c2_steps=1,
                               distil_steps=1, batch_size=4, lr=1e-2, c2_lr=1e-2, states_from="random",
-                              label="positive", max_failures_per_success=None, a2_proposals=2,
+                              label="positive", max_failures_per_success=None, c2_schedule="steps",
+                              weight_decay=0.0, c2_lr_decay_every=None, lr_decay_every=None, a2_proposals=2,
                               c1_top_points=2, c1_proposals=2, a1_proposals=2, proposal=proposal,
                               task_overrides=FAST, seed=ADAPT_SEED)
     out = tmp_path / "adapt"

@@ -5,7 +5,9 @@ from dualwarp.adaptation.adapt import (
     AdaptationSummary,
     adapt,
     adaptation_rounds_done,
+    critic_schedule,
     select_for_critic,
 )
 
-__all__ = ["AdaptationConfig", "AdaptationSummary", "adapt", "adaptation_rounds_done", "select_for_critic"]
+__all__ = ["AdaptationConfig", "AdaptationSummary", "adapt", "adaptation_rounds_done", "critic_schedule",
+           "select_for_critic"]

@@ -23,7 +23,17 @@ One round:
    are re-distilled from the updated C2 (the training stages' own losses,
    :class:`dualwarp.models.training.StageLogic`; Adam, ``lr``: released 1e-4) on every state
    executed so far; each of the four is a run of the shared training loop
-   (:class:`dualwarp.models.loop.TrainLoop`).
+   (:class:`dualwarp.models.loop.TrainLoop`). C2 takes, by default (``c2_schedule="selected"``,
+   released), one step for every ``batch_size`` items its buffer took, each item once, in
+   execution order (:func:`critic_schedule`): the released script accumulates C2's gradient over
+   the executed batches and steps only once the selected items fill a batch
+   (``train_collaborative_adaptation.py`` lines 299-309 and 515-522), so a round that takes 24
+   items (the quick run's first) leaves C2 as it was, where a fixed ``c2_steps`` would fit it 64
+   times over those 24. Each network keeps one Adam optimizer and one step decay of its learning
+   rate (x ``lr_decay_by`` every ``c2_lr_decay_every`` C2 steps, every ``lr_decay_every`` steps of
+   the others; released 0.9, 50, 300: ``scripts/run_train_CA_push.sh`` lines 30-35) for the whole
+   adaptation, as the released script builds its optimizers and schedulers once (lines 118-127);
+   both are saved in the state and resumed.
 
 The released adaptation executes about 96,000 proposals (8 epochs over 12,000 positives); the
 pipeline's ``full`` preset runs 24 rounds of 4,000.
@@ -59,7 +69,16 @@ from dualwarp.models.checkpoint import (
     stage_checkpoint_path,
 )
 from dualwarp.models.inference import ProposalConfig
-from dualwarp.models.loop import RunLog, TrainLoop, make_adam, rng_state, set_rng_state
+from dualwarp.models.loop import (
+    RunLog,
+    TrainLoop,
+    load_optimizer_state,
+    make_adam,
+    optimizer_state,
+    rng_state,
+    scheduler_state,
+    set_rng_state,
+)
 from dualwarp.rotation import rotation_to_6d
 from dualwarp.runtime import DEFAULT_SEED, SEED_BOUNDS, mix_seed, resolve_device
 from dualwarp.sensing.camera import IMAGE_SIZE
@@ -105,8 +124,15 @@ class AdaptationConfig:
     """C2's buffer takes every success and a failure only while the failures taken are fewer than
     this times the successes taken (over all rounds, in execution order): 0.5 is the released 2:1
     selection; None takes every proposal."""
+    c2_schedule: str = field(default="selected", metadata=choices("selected", "steps"))
+    """How many C2 steps a round takes, on which items: ``"selected"`` (released), one step for
+    every ``batch_size`` items C2's buffer took, each item used once in execution order, the items
+    short of a full batch carried to the next round (:func:`critic_schedule`; the released
+    ``train_collaborative_adaptation.py`` accumulates C2's gradient until the selected items reach
+    a batch, lines 299-309 and 515-522); ``"steps"``, ``c2_steps`` steps a round on batches drawn
+    with replacement from the whole buffer."""
     c2_steps: int = 200
-    """C2 BCE steps a round."""
+    """C2 BCE steps a round with ``c2_schedule="steps"`` (unused by ``"selected"``)."""
     distil_steps: int = 100
     """Steps a round for each of A2, C1 and A1."""
     batch_size: int = 32
@@ -115,6 +141,17 @@ class AdaptationConfig:
     """Adam learning rate of C2's fine-tuning (released: 1e-3)."""
     lr: float = 1e-4
     """Adam learning rate of the re-distillations of A2, C1 and A1 (released: 1e-4)."""
+    weight_decay: float = 1e-5
+    """Adam weight decay of all four (the released script's ``--weight_decay`` default, 1e-5)."""
+    lr_decay_by: float = 0.9
+    """Factor of each step decay of the learning rates (released ``--lr_decay_by``: 0.9)."""
+    c2_lr_decay_every: int | None = 50
+    """C2's learning rate is multiplied by ``lr_decay_by`` every this many C2 steps over the whole
+    adaptation (released ``--lr_decay_every 50``, ``scripts/run_train_CA_push.sh`` line 31; None:
+    constant)."""
+    lr_decay_every: int | None = 300
+    """Likewise for A2, C1 and A1, each counting its own steps (released ``--aff_lr_decay_every``
+    and ``--critic1_lr_decay_every`` 300, lines 33 and 35; None: constant)."""
     a2_proposals: int = 100
     """P2 proposals A2's target averages C2 over (the training stage's)."""
     c1_top_points: int = 10
@@ -145,6 +182,14 @@ class AdaptationConfig:
         for name in ("lr", "c2_lr"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"AdaptationConfig.{name} must be positive, got {getattr(self, name)}")
+        if not self.weight_decay >= 0:
+            raise ValueError(f"AdaptationConfig.weight_decay must be >= 0, got {self.weight_decay}")
+        if not 0 < self.lr_decay_by <= 1:
+            raise ValueError(f"AdaptationConfig.lr_decay_by must lie in (0, 1], got {self.lr_decay_by}")
+        for name in ("c2_lr_decay_every", "lr_decay_every"):
+            every = getattr(self, name)
+            if every is not None and int(every) < 1:
+                raise ValueError(f"AdaptationConfig.{name} must be >= 1 or None, got {every}")
         ratio = self.max_failures_per_success
         if ratio is not None and not ratio >= 0:
             raise ValueError(f"AdaptationConfig.max_failures_per_success must be >= 0 or None, got {ratio}")
@@ -154,10 +199,13 @@ class AdaptationConfig:
 
 
 ADDED_SETTINGS = {"states_from": "random", "no_positives": "error", "label": "positive",
-                  "max_failures_per_success": None, "max_seconds": None, "spawn_contact": "fails"}
+                  "max_failures_per_success": None, "max_seconds": None, "spawn_contact": "fails",
+                  "c2_schedule": "steps", "weight_decay": 0.0, "c2_lr_decay_every": None,
+                  "lr_decay_every": None}
 """Fields of :class:`AdaptationConfig` that adaptation states written before them lack, with the
 rules those adaptations ran under (C2's learning rate was then ``lr``: ``c2_lr`` reads it). A new
-field goes here too."""
+field goes here too. (Those states kept no optimizers: a resumed one starts them afresh, where the
+adaptation of then built new ones every round.)"""
 
 CALL_SETTINGS = ("rounds", "max_seconds")
 """Fields a resumed adaptation takes from the call, not from its saved state."""
@@ -198,6 +246,31 @@ def select_for_critic(success: torch.Tensor, *, successes: int, failures: int,
             f += 1
             taken[i] = True
     return taken
+
+
+def critic_schedule(taken_before: int, taken: int, batch_size: int) -> tuple[int, int]:
+    """The released C2 schedule of a round: which items of C2's buffer its steps take.
+
+    C2 steps once for every ``batch_size`` items its buffer took, each item once, in execution
+    order: the released ``train_collaborative_adaptation.py`` adds every executed batch's loss on
+    its selected items to C2's gradient and steps when the selected items reach the next multiple
+    of the batch size (lines 299-309, 515-522). Items short of a full batch wait for the next round.
+
+    Args:
+        taken_before: items C2's buffer took in the earlier rounds.
+        taken: items it took in this round.
+        batch_size: items a step.
+
+    Returns:
+        ``(start, steps)``: the round's ``steps`` steps take the buffer's items ``start + k *
+        batch_size`` to ``start + (k + 1) * batch_size - 1`` (k < steps); 0 steps when the items
+        do not yet fill a batch.
+    """
+    if batch_size < 1 or taken_before < 0 or taken < 0:
+        raise ValueError(f"critic_schedule: need batch_size >= 1 and counts >= 0, got taken_before "
+                         f"{taken_before}, taken {taken}, batch_size {batch_size}")
+    done = int(taken_before) // int(batch_size)
+    return done * int(batch_size), (int(taken_before) + int(taken)) // int(batch_size) - done
 
 
 def round_states(positives: Any, round_index: int, count: int, *, seed: int) -> Any:
@@ -302,6 +375,27 @@ def _batches(dataset: _Buffer, steps: int, batch_size: int, seed: int, device: t
         yield {k: v.to(device) for k, v in dataset.batch(idx).items()}
 
 
+def _stream_batches(dataset: _Buffer, start: int, steps: int, batch_size: int, device: torch.device):
+    """``steps`` batches of ``batch_size`` consecutive items from item ``start`` on (each item
+    once), moved to ``device``."""
+    for k in range(steps):
+        idx = torch.arange(start + k * batch_size, start + (k + 1) * batch_size, dtype=torch.int64)
+        yield {key: v.to(device) for key, v in dataset.batch(idx).items()}
+
+
+def _optimizers(nets, cfg: AdaptationConfig) -> dict[str, tuple[torch.optim.Optimizer, Any]]:
+    """One Adam optimizer and step-decay scheduler (or None) for each of C2, A2, C1, A1, kept for
+    the whole adaptation (the released script builds them once)."""
+    out = {}
+    for name in ("c2", "a2", "c1", "a1"):
+        lr, every = (cfg.c2_lr, cfg.c2_lr_decay_every) if name == "c2" else (cfg.lr, cfg.lr_decay_every)
+        opt = make_adam(nets.network(name).parameters(), lr=lr, weight_decay=cfg.weight_decay)
+        sched = (torch.optim.lr_scheduler.StepLR(opt, step_size=int(every), gamma=cfg.lr_decay_by)
+                 if every is not None else None)
+        out[name] = (opt, sched)
+    return out
+
+
 def _finetune_loss(logic, net: torch.nn.Module, term: str | None):
     """The loss of one fine-tuning run: C2's BCE on the executed proposals (``term`` None), else
     ``term`` of the stage's losses (a distillation from the updated teachers)."""
@@ -371,6 +465,7 @@ def adapt(
         raise CheckpointError(f"{perception_dir}: networks are for {nets.config.task!r}, not {task!r}")
     done = 0
     history: list[float] = []
+    state = None
     if state_path.is_file():
         state = load_checkpoint(state_path, kind="adaptation", stage="adaptation", map_location=device)
         cfg = replace(saved_config(state["config"]), **{k: getattr(cfg, k) for k in CALL_SETTINGS})
@@ -379,6 +474,12 @@ def adapt(
         history = list(state.get("proposal_positive_rate", []))
         if state["rng"] is not None:  # the proposal noise of the distillations goes on as in one call
             set_rng_state(state["rng"], torch.device(device))
+    optim = _optimizers(nets, cfg)
+    if state is not None and state.get("optimizers"):  # states of before the kept optimizers have none
+        for name, (opt, sched) in optim.items():
+            load_optimizer_state(opt, state["optimizers"][name])
+            if sched is not None and (state.get("schedulers") or {}).get(name) is not None:
+                sched.load_state_dict(state["schedulers"][name])
     if catalog is None:
         from dualwarp.scenes.catalog import Catalog
 
@@ -461,6 +562,7 @@ def adapt(
         data = _Buffer(earlier)
         critic_data = _Buffer(earlier, selected=True)
         losses: dict[str, float] = {}
+        steps_run = dict.fromkeys(("c2", "a2", "c1", "a1"), 0)
         if len(data):
             stage_cfg = {
                 "a2": default_stage_config("a2", proposals=cfg.a2_proposals),
@@ -468,21 +570,30 @@ def adapt(
                                              proposals=cfg.c1_proposals),
                 "a1": default_stage_config("a1", proposals=cfg.a1_proposals),
             }
-            plan = [("c2", "c2p2", None, cfg.c2_steps, cfg.c2_lr, critic_data),
-                    ("a2", "a2", "a2_l1", cfg.distil_steps, cfg.lr, data),
-                    ("c1", "c1p1", "c1_l1", cfg.distil_steps, cfg.lr, data),
-                    ("a1", "a1", "a1_l1", cfg.distil_steps, cfg.lr, data)]
-            for k, (net_name, stage, term, steps, lr, items) in enumerate(plan):
+            if cfg.c2_schedule == "selected":  # released: a step a full batch of new items, each once
+                c2_start, c2_steps = critic_schedule(successes + failures, int(part["selected"].sum()),
+                                                     cfg.batch_size)
+            else:
+                c2_start, c2_steps = None, cfg.c2_steps
+            plan = [("c2", "c2p2", None, c2_steps, critic_data),
+                    ("a2", "a2", "a2_l1", cfg.distil_steps, data),
+                    ("c1", "c1p1", "c1_l1", cfg.distil_steps, data),
+                    ("a1", "a1", "a1_l1", cfg.distil_steps, data)]
+            for k, (net_name, stage, term, steps, items) in enumerate(plan):
                 if steps == 0 or not len(items):
                     continue
                 logic = StageLogic(stage, nets, stage_cfg.get(stage, default_stage_config(stage)))
                 logic.set_mode(True)
                 net = nets.network(net_name)
-                loop = TrainLoop({net_name: net}, make_adam(net.parameters(), lr=lr), device=dev,
-                                 distributed=False)
-                batches = _batches(items, steps, cfg.batch_size, mix_seed(cfg.seed, done, k), dev)
+                opt, sched = optim[net_name]
+                loop = TrainLoop({net_name: net}, opt, sched, device=dev, distributed=False)
+                if net_name == "c2" and c2_start is not None:
+                    batches = _stream_batches(items, c2_start, steps, cfg.batch_size, dev)
+                else:
+                    batches = _batches(items, steps, cfg.batch_size, mix_seed(cfg.seed, done, k), dev)
                 result = loop.run(_finetune_loss(logic, net, term), batches, steps, desc=f"adapt {net_name}")
                 losses[f"{net_name}_loss"] = result.last["total"]
+                steps_run[net_name] = steps
         nets.eval()
         done += 1
         rounds_run += 1
@@ -490,17 +601,21 @@ def adapt(
             kind="adaptation", stage="adaptation", config=asdict(cfg), network_config=nets.config.to_dict(),
             networks={"all": nets.state_dict()}, step=done, done=done >= cfg.rounds, rng=rng_state(dev),
             physics_profile=task_cfg.profile.as_dict(), proposal_positive_rate=history,
+            optimizers={n: optimizer_state(o) for n, (o, _) in optim.items()},
+            schedulers={n: None if sc is None else scheduler_state(sc) for n, (_, sc) in optim.items()},
         ))
         chosen = part["success"][part["selected"]] > 0.5
         line = {"round": done - 1, "states": int(part["success"].numel()), "proposal_positive_rate": rate,
                 "buffer": len(data), "c2_buffer": len(critic_data),
                 "c2_successes": successes + int(chosen.sum()), "c2_failures": failures + int((~chosen).sum()),
+                "c2_steps": steps_run["c2"], "distil_steps": steps_run["a2"],
+                "c2_lr": float(optim["c2"][0].param_groups[0]["lr"]),
                 "seconds": time.perf_counter() - t0, **losses}
         log.scalars("round", done, line)
         if progress:
             print(f"adapt {task} round {done}/{cfg.rounds}: label 1 on {rate:.3f} of {line['states']} "
                   f"proposals, C2 buffer {line['c2_buffer']} ({line['c2_successes']}:{line['c2_failures']}), "
-                  f"{line['seconds']:.1f} s", flush=True)
+                  f"{line['c2_steps']} C2 steps, {line['seconds']:.1f} s", flush=True)
     log.close()
     complete = done >= cfg.rounds
     if complete:

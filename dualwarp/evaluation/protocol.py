@@ -198,6 +198,10 @@ class EvaluationResult:
     spawn_contact: dict[str, dict[str, int]] = field(default_factory=dict)
     """Trials whose grippers spawned in contact per method and split (with the rule ``"runs"``
     they ran and were judged, and are invalid only for another reason). Empty in older results."""
+    spawn_contact_successes: dict[str, dict[str, int]] = field(default_factory=dict)
+    """Successes among the trials of :attr:`spawn_contact` per method and split (0 with the rule
+    ``"fails"``), so that the rate of the trials that spawned clear is (successes - these) / (trials -
+    spawned in contact): how much of a rate the starts in contact give. Empty in older results."""
     spawn_contact_rule: str = "fails"
     """What a spawn in contact counted as: ``"runs"`` or ``"fails"`` (``EvaluationConfig.spawn_contact``
     resolved for the protocol's profile; results written before the rule: ``"fails"``)."""
@@ -309,6 +313,7 @@ def evaluate(
     success = {n: {} for n in names}
     invalid = {n: {} for n in names}
     spawned = {n: {} for n in names}
+    spawned_ok = {n: {} for n in names}
     latency_sum = dict.fromkeys(names, 0.0)
     latency_count = dict.fromkeys(names, 0)
     categories: dict[str, list[str]] = {}
@@ -329,6 +334,7 @@ def evaluate(
         outcomes = {n: torch.zeros(cfg.configurations, cfg.trials, dtype=torch.bool) for n in names}
         bad = dict.fromkeys(names, 0)
         touching = dict.fromkeys(names, 0)
+        touching_ok = dict.fromkeys(names, 0)
         chunks = range(0, cfg.configurations, B)
         for c0 in tqdm(chunks, desc=f"evaluate {task} {split}", disable=not progress, dynamic_ncols=True):
             take = min(B, cfg.configurations - c0)
@@ -355,14 +361,18 @@ def evaluate(
                     ok = (out.success.cpu()[:take] & valid & (cloud.counts.cpu()[:take] >= 2))
                     outcomes[method.name][c0:c0 + take, t] = ok
                     bad[method.name] += int((~valid).sum())
-                    touching[method.name] += int(spawned_in_contact(reason).sum())
+                    touched = spawned_in_contact(reason)
+                    touching[method.name] += int(touched.sum())
+                    touching_ok[method.name] += int((touched & ok).sum())
         for n in names:
             success[n][split] = outcomes[n].tolist()
             invalid[n][split] = bad[n]
             spawned[n][split] = touching[n]
+            spawned_ok[n][split] = touching_ok[n]
     latency = {n: 1000.0 * latency_sum[n] / max(latency_count[n], 1) for n in names}
     return EvaluationResult(task=task, config=asdict(cfg), device=dev_name, methods=names, success=success,
                             invalid=invalid, latency_ms=latency, seconds=time.perf_counter() - start,
                             categories=categories, configuration_source=source, spawn_contact=spawned,
+                            spawn_contact_successes=spawned_ok,
                             spawn_contact_rule=spawn_rule)
 

@@ -7,7 +7,13 @@ import json
 import pytest
 import torch
 
-from dualwarp.adaptation import AdaptationConfig, adapt, adaptation_rounds_done, select_for_critic
+from dualwarp.adaptation import (
+    AdaptationConfig,
+    adapt,
+    adaptation_rounds_done,
+    critic_schedule,
+    select_for_critic,
+)
 from dualwarp.adaptation.adapt import round_states, saved_config
 from dualwarp.models.inference import load_perception
 from dualwarp.models.networks import NetworkConfig
@@ -21,8 +27,10 @@ torch.set_num_threads(1)
 
 FAST = dict(object_settle_steps=40, hold_steps=20, approach_speed=1.5)
 PROPOSAL = dict(first_points=2, first_proposals=3, first_actions=2, second_points=2, second_proposals=3)
-# The rules before the released ones (random states, collaboration positives, every proposal, one rate).
-OLD_RULES = dict(states_from="random", label="positive", max_failures_per_success=None, c2_lr=1e-2)
+# The rules before the released ones (random states, collaboration positives, every proposal, one rate,
+# c2_steps a round from the whole buffer, no weight decay or learning-rate decay).
+OLD_RULES = dict(states_from="random", label="positive", max_failures_per_success=None, c2_lr=1e-2,
+                 c2_schedule="steps", weight_decay=0.0, c2_lr_decay_every=None, lr_decay_every=None)
 TINY = dict(points=64, image_size=48, batch_size=4, a2_proposals=2, c1_top_points=2, c1_proposals=2,
             a1_proposals=2, proposal=PROPOSAL, task_overrides=FAST)
 
@@ -161,3 +169,67 @@ def test_the_released_rules_start_from_the_offline_positives(trained, tmp_path):
     restored = saved_config({**old, "lr": 3e-4})
     assert (restored.states_from, restored.label, restored.max_failures_per_success, restored.c2_lr) == (
         "random", "positive", None, 3e-4)
+
+
+def test_the_critic_steps_once_a_full_batch_of_taken_items():
+    """The released C2 schedule: a step for every batch of items its buffer took, each item once, in
+    execution order; items short of a batch wait for the next round."""
+    assert critic_schedule(0, 24, 32) == (0, 0)  # the quick run's first round: 24 items, no step
+    assert critic_schedule(24, 120, 32) == (0, 4)  # its second: 144 in all, items 0-127
+    assert critic_schedule(144, 10, 32) == (128, 0)
+    assert critic_schedule(150, 10, 32) == (128, 1)
+    g = torch.Generator().manual_seed(3)
+    taken, used = 0, []
+    for n in torch.randint(0, 90, (50,), generator=g).tolist():
+        start, steps = critic_schedule(taken, n, 32)
+        used.extend(range(start, start + 32 * steps))
+        taken += n
+    assert used == list(range(len(used))) and taken - len(used) < 32  # every item once, in order
+    with pytest.raises(ValueError):
+        critic_schedule(0, 1, 0)
+
+
+def test_c2_waits_for_a_full_batch_and_the_optimizers_are_kept(trained):
+    """Under the released schedule a round whose buffer items do not fill a batch leaves C2 as it was
+    (the quick run's first round took 24 items and C2 then took 64 steps over them); the next round's
+    items complete the batch and C2 takes its step; the optimizers and learning-rate decays resume
+    from the state."""
+    root, catalog = trained
+    cfg = AdaptationConfig(rounds=1, states_per_round=2, distil_steps=1, states_from="random",
+                           max_failures_per_success=None, c2_lr_decay_every=1, lr_decay_every=1, **TINY)
+    assert (cfg.c2_schedule, cfg.weight_decay, cfg.lr_decay_by) == ("selected", 1e-5, 0.9)
+    assert AdaptationConfig().c2_lr_decay_every == 50 and AdaptationConfig().lr_decay_every == 300
+    out = root / "adapt_selected"
+    adapt(root / "train", out, task="pushing", config=cfg, catalog=catalog, device="cpu", progress=False)
+    before = load_perception(root / "train")
+    after = load_perception(out)
+
+    def same(name, a, b):
+        return all(torch.equal(x, y) for x, y in zip(a.network(name).state_dict().values(),
+                                                     b.network(name).state_dict().values()))
+
+    first = torch.load(out / "rounds" / "round_0000.pt", weights_only=True)
+    taken = int(first["selected"].sum())
+    assert 1 <= taken < cfg.batch_size
+    assert same("c2", before, after), "C2 stepped before its taken items filled a batch"
+    assert not same("a2", before, after)  # the distillations ran
+    log = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    assert log[0]["c2_steps"] == 0 and log[0]["c2_buffer"] == taken and log[0]["distil_steps"] == 1
+    state = torch.load(out / "state.pt", weights_only=False)
+    assert set(state["optimizers"]) == {"c2", "a2", "c1", "a1"}
+    assert state["optimizers"]["a2"]["state"] and not state["optimizers"]["c2"]["state"]
+    assert state["schedulers"]["a2"]["last_epoch"] == 1
+    # two more rounds of two states: C2 steps once its taken items reach a batch, each item once
+    adapt(root / "train", out, task="pushing", config=AdaptationConfig(rounds=3), catalog=catalog,
+          device="cpu", progress=False)
+    log = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    counts = [int(torch.load(out / "rounds" / f"round_{r:04d}.pt", weights_only=True)["selected"].sum())
+              for r in range(3)]
+    expected = [critic_schedule(sum(counts[:r]), counts[r], cfg.batch_size)[1] for r in range(3)]
+    assert [x["c2_steps"] for x in log] == expected and sum(expected) == sum(counts) // cfg.batch_size
+    state = torch.load(out / "state.pt", weights_only=False)
+    assert state["schedulers"]["a2"]["last_epoch"] == 3  # one decay step a distillation step, resumed
+    assert state["schedulers"]["c2"]["last_epoch"] == sum(expected)
+    assert sum(expected) >= 1
+    assert not same("c2", before, load_perception(out))
+    assert abs(log[-1]["c2_lr"] - cfg.c2_lr * 0.9 ** sum(expected)) < 1e-9

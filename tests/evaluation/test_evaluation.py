@@ -270,6 +270,10 @@ def test_a_spawn_in_contact_runs_under_released_and_fails_under_realistic(tiny_c
         result = evaluate("pushing", [_IntoTheGround()], catalog=tiny_catalog, config=cfg, device="cpu",
                           progress=False)
         assert result.spawn_contact == {"Ground": {"test_shapes": 2}}, physics
+        # every trial spawned in contact: its successes are all the successes ("runs"), none ("fails")
+        wins = int(torch.tensor(result.success["Ground"]["test_shapes"]).sum())
+        assert result.spawn_contact_successes == {"Ground": {"test_shapes": wins}}
+        assert invalid == 0 or wins == 0
         assert result.invalid == {"Ground": {"test_shapes": invalid}}, (physics, rule)
         assert result.spawn_contact_rule == ("runs" if invalid == 0 else "fails")
         text = " ".join(markdown_table(result).split())
