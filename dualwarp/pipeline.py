@@ -387,7 +387,7 @@ SMOKE = PipelineConfig(
                      val_batches=2),
     where2act=Where2ActStage(steps=2, affordance_steps=1, batch_size=4, proposals=2),
     adapt=AdaptationConfig(
-        rounds=1, states_per_round=4, c2_steps=2, distil_steps=1, batch_size=4,
+        rounds=1, states_per_round=4, distil_steps=1, batch_size=4,
         no_positives="random",  # the smoke data may hold no positive
         a2_proposals=2, c1_top_points=2, c1_proposals=2, a1_proposals=2, proposal=_smoke_proposal(),
         task_overrides=_smoke_task(),
@@ -429,8 +429,7 @@ FULL = PipelineConfig(
     where2act=Where2ActStage(steps_from_train=True),
     # the released scale: ~96,000 executed proposals (released: 8 epochs over 12,000 positives, A1/A2/C1
     # one step a batch of 32 states: 3,000 steps each), resumed across 10-minute calls
-    adapt=AdaptationConfig(rounds=24, states_per_round=4000, c2_steps=64, distil_steps=125,
-                           max_seconds=540.0),
+    adapt=AdaptationConfig(rounds=24, states_per_round=4000, distil_steps=125, max_seconds=540.0),
 )
 """The GPU preset (the rest: the stages' defaults): ``data``, ``heldout``, ``train`` and ``adapt``
 stop at 540 s and resume in the next call, so that every call fits a 10-minute run on one H100."""
@@ -457,8 +456,11 @@ QUICK = PipelineConfig(
                      validation_split="test_shapes", balanced=True, max_seconds=540.0),
     # ours' budget, as for full: 3,493 steps, about 250 s at 72 ms
     where2act=Where2ActStage(steps_from_train=True, max_seconds=540.0),
-    # a short adaptation: 2 rounds of 1,024 executed proposals
-    adapt=AdaptationConfig(rounds=2, states_per_round=1024, c2_steps=64, distil_steps=50, max_seconds=540.0),
+    # a short adaptation: 2 rounds of 1,024 executed proposals; C2 steps once a batch of 32 items its
+    # buffer took (released), A2 / C1 / A1 once a batch of 32 states: 32 steps a round. The H100 run
+    # at 64 C2 steps a round on the whole buffer (24 items, then 144) fell from Ours w/o CA's
+    # 56.1 / 65.0 % to 24.4 / 22.0 % (benchmarks/logs/2026-12-22-h100-quick)
+    adapt=AdaptationConfig(rounds=2, states_per_round=1024, distil_steps=32, max_seconds=540.0),
     # 300 configurations x 3 trials a split: at rates of 5-40 % the 95 % Wilson intervals of 900
     # trials are +-1.5 to +-3.2 points, so a factor of 2 between methods lies outside them
     evaluate=EvaluateStage(configurations=300, trials=3, batch=300),

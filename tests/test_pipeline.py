@@ -184,7 +184,7 @@ QUICK_SIZES = (
     "heldout.positives", "heldout.max_rounds", "heldout.accept_incomplete", "heldout.keep_negatives",
     "train.max_steps", "train.batch_size", "train.tensorboard", "train.a2_proposals", "train.c1_top_points",
     "train.c1_proposals", "train.a1_proposals", "train.val_batches",
-    "adapt.rounds", "adapt.states_per_round", "adapt.c2_steps",
+    "adapt.rounds", "adapt.states_per_round",
     "adapt.distil_steps", "adapt.batch_size", "adapt.no_positives", "adapt.a2_proposals",
     "adapt.c1_top_points", "adapt.c1_proposals", "adapt.a1_proposals", "adapt.proposal",
     "adapt.task_overrides",
