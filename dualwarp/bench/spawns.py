@@ -9,6 +9,12 @@ simulation) and redraws those, ``--redraws`` times. Prints the blocked fraction 
 and appends ``spawn_blocked_fraction`` (after ``EngineSourceConfig.spawn_retries`` redraws of the
 library default, 4) and ``spawn_blocked_fraction_full`` (after the full preset's 16), with the whole
 curve in ``curve`` — to choose ``spawn_retries``: every blocked trial is simulated and stored invalid.
+
+``--outcomes`` instead runs the first draws (no redraw) and compares the success of the trials that
+start clear with those that start in contact (:func:`start_outcomes`), under the evaluation's and
+the collection's thresholds: ``spawn_start_success_rate`` a start kind and protocol. The released
+evaluation runs a start in contact like any other trial, the adaptation fails it, and collection
+re-draws it; where such starts succeed more often, a critic that never saw one fail ranks them high.
 """
 
 from __future__ import annotations
@@ -50,13 +56,61 @@ def blocked_curve(task: str, *, device: str, pairs: int, redraws: int, rounds: i
     return (total / max(usable_total, 1.0)).tolist()
 
 
+def start_outcomes(task: str, *, device: str, pairs: int, rounds: int, seed: int = 0, points: int = 512,
+                   image_size: int = 96, catalog=None) -> dict[str, dict[str, tuple[int, int]]]:
+    """Successes of random first-draw pairs by how they start, as collection draws them (no redraw).
+
+    Returns:
+        ``{protocol: {start: (successes, trials)}}``: ``protocol`` ``"evaluation"`` (the task's
+        protocol) or ``"collection"`` (its collection protocol, e.g. 3 deg steadiness), ``start``
+        ``"clear"`` or ``"contact"`` (a gripper within the spawn tolerance of the object, the ground
+        or the other gripper); trials whose scan gave no usable pair, or that were invalid for any
+        other reason (not settled, blew up, left the workspace), are left out. Each trial is judged
+        against the motion its pair produced (hindsight), as collection labels it. ``catalog``: the
+        scenes (default: the repository's).
+    """
+    from dualwarp.sim.engine import rejudge
+    from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig
+    from dualwarp.trials.judging import judged_valid, spawned_in_contact
+    from dualwarp.trials.sampling import sample_interactions
+
+    cfg = EngineSourceConfig(pairs_per_round=pairs, points=points, image_size=image_size, spawn_retries=0,
+                             solo_replays="pair_successes")
+    source = EngineRoundSource(task, config=cfg, device=device, catalog=catalog)
+    spec = source.spec
+    protocols = {"evaluation": spec.protocol(**cfg.task_overrides),
+                 "collection": spec.collection_protocol(**cfg.task_overrides)}
+    counts = {name: {"clear": [0, 0], "contact": [0, 0]} for name in protocols}
+    for r in range(rounds):
+        g = torch.Generator(device=source.device).manual_seed(seed + r)
+        scene = source.scenes.random_round(g, yaw_range=source.cfg.object_yaw_range, lap=lambda name: None)
+        cloud = scene.cloud
+        inter = sample_interactions(cloud.points, cloud.normals, source.task, valid=scene.valid,
+                                    min_distance=source.cfg.min_pair_distance, generator=g)
+        on_scan = inter.pair.on_scan(cloud.base_rotation, cloud.points_world)
+        actions = on_scan.with_identity_where(~inter.valid)
+        drawn = spec.turn(inter.task, cloud.base_rotation)
+        out = source.engine.run(actions, drawn)
+        hindsight = spec.hindsight(out.displacement, out.yaw, out.tilt_direction, fallback=drawn)
+        kept = inter.valid & judged_valid(out.invalid_reason, "runs")
+        contact = spawned_in_contact(out.invalid_reason)
+        for name, protocol in protocols.items():
+            ok = rejudge(out, protocol, hindsight, solo=False).success
+            for start, mask in (("clear", kept & ~contact), ("contact", kept & contact)):
+                counts[name][start][0] += int((ok & mask).sum())
+                counts[name][start][1] += int(mask.sum())
+    return {name: {start: (s, n) for start, (s, n) in c.items()} for name, c in counts.items()}
+
+
 def run(args) -> int:
     """Run it on ``args``, the options of :mod:`dualwarp.cli.bench.spawns`."""
     from dualwarp.sim.physics import device_name
 
+    if args.outcomes:
+        return run_outcomes(args)
     for task in TASKS if args.task == "all" else [args.task]:
         curve = blocked_curve(task, device=args.device, pairs=args.pairs, redraws=args.redraws,
-                              rounds=args.rounds)
+                              rounds=args.rounds, points=args.points, image_size=args.image_size)
         print(f"{task}: blocked after k redraws: "
               + ", ".join(f"{k}: {100 * f:.1f} %" for k, f in enumerate(curve)))
         if not args.no_record:
@@ -65,4 +119,26 @@ def run(args) -> int:
             card = device_name(args.device)
             for name, redraws in (("spawn_blocked_fraction", 4), ("spawn_blocked_fraction_full", 16)):
                 append_record(name, curve[redraws], "fraction", card, extra={**extra, "redraws": redraws})
+    return 0
+
+
+def run_outcomes(args) -> int:
+    """``--outcomes``: :func:`start_outcomes` of each task, printed and recorded."""
+    from dualwarp.sim.physics import device_name
+
+    for task in TASKS if args.task == "all" else [args.task]:
+        result = start_outcomes(task, device=args.device, pairs=args.pairs, rounds=args.rounds,
+                                points=args.points, image_size=args.image_size)
+        for protocol, starts in result.items():
+            shown = ", ".join(f"{start} {100 * s / max(n, 1):.1f} % of {n}"
+                              for start, (s, n) in starts.items())
+            print(f"{task}: pair success ({protocol} thresholds) by start: {shown}")
+            if args.no_record:
+                continue
+            for start, (s, n) in starts.items():
+                if n:
+                    append_record("spawn_start_success_rate", 100 * s / n, "%", device_name(args.device),
+                                  extra={"task": task, "protocol": protocol, "start": start, "successes": s,
+                                         "trials": n, "pairs": args.pairs, "rounds": args.rounds,
+                                         "points": args.points, "image_size": args.image_size})
     return 0

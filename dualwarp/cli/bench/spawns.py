@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dualwarp.bench import spawns as bench
-from dualwarp.cli.options import add_device, add_no_record, add_task_option
+from dualwarp.cli.options import add_device, add_no_record, add_source_options, add_task_option
 from dualwarp.config import CommandParser, argument_type, bounds
 
 
@@ -15,6 +15,10 @@ def build_parser(prog: str = "dualwarp bench spawns") -> CommandParser:
     parser.add_argument("--pairs", type=argument_type(int, bounds(ge=1)), default=128, help="trials a round")
     parser.add_argument("--redraws", type=argument_type(int, bounds(ge=16)), default=24)
     parser.add_argument("--rounds", type=argument_type(int, bounds(ge=1)), default=2)
+    parser.add_argument("--outcomes", action="store_true",
+                        help="run the first draws and compare the success of clear starts with "
+                             "starts in contact")
+    add_source_options(parser, ("points", "image_size"), defaults={"points": 512, "image_size": 96})
     add_no_record(parser)
     return parser
 
