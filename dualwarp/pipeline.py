@@ -387,7 +387,8 @@ SMOKE = PipelineConfig(
                      val_batches=2),
     where2act=Where2ActStage(steps=2, affordance_steps=1, batch_size=4, proposals=2),
     adapt=AdaptationConfig(
-        rounds=1, states_per_round=4, distil_steps=1, batch_size=4,
+        # c2_steps (read by the "steps" schedule only) as earlier smoke runs wrote it, so they resume
+        rounds=1, states_per_round=4, c2_steps=2, distil_steps=1, batch_size=4,
         no_positives="random",  # the smoke data may hold no positive
         a2_proposals=2, c1_top_points=2, c1_proposals=2, a1_proposals=2, proposal=_smoke_proposal(),
         task_overrides=_smoke_task(),

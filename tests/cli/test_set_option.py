@@ -1,4 +1,4 @@
-"""``--set KEY=VALUE`` of ``collect``, ``trials``, ``evaluate`` and ``adapt``: a field of the command's settings
+"""``--set KEY=VALUE`` of ``collect``, ``trials``, ``evaluate`` and ``adapt``: a field of the command's
 dataclass or of the task's TaskConfig (``physics=realistic``), checked before any work."""
 
 from __future__ import annotations
