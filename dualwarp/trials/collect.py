@@ -77,7 +77,8 @@ class CollectSummary:
     rounds: int
     """Rounds run by this call."""
     trials_run: int
-    """Trials simulated by this call (stored or not)."""
+    """Trials run by this call (stored or not): those simulated, plus the blocked first draws kept
+    as spawn-contact trials (``EngineSourceConfig.keep_spawn_contacts``; not simulated)."""
     positives: int
     """Positives in the dataset now."""
     trials_stored: int
@@ -400,12 +401,67 @@ def collect_sharded(
 # --------------------------------------------------------------------------- the real source
 
 
+@dataclass
+class BlockedDraws:
+    """First draws of a round whose gripper would have spawned in contact, kept as trials of their own
+    (``EngineSourceConfig.keep_spawn_contacts``): never simulated, stored invalid with the reason
+    ``spawn_contact``. K of them, on the round's device."""
+
+    world: torch.Tensor
+    """The trial (world) of the round each was drawn for, int64 [K], increasing: it shares that
+    trial's scene (object, pose, camera, scan)."""
+    task: torch.Tensor
+    """Its drawn task parameter, camera-base frame, [K, D]."""
+    task_world: torch.Tensor
+    """The same in the world frame, [K, D]."""
+    actions: ActionPair
+    """Its action pair, world frame, with the contact points' scan indices (K rows)."""
+
+
+def spawn_contact_outcome(count: int, *, pose: torch.Tensor | None = None,
+                          device: str | torch.device | None = None) -> Any:
+    """The :class:`dualwarp.sim.engine.TrialOutcome` of ``count`` trials that were not simulated
+    because a gripper would have spawned in contact: invalid (``invalid_reason`` =
+    ``INVALID_SPAWN_CONTACT``), pair, solos and positive False, no grasp, no motion (displacement,
+    yaw, tilt and tilt direction zero, in the solo worlds too), the object where it settled.
+
+    Args:
+        count: trials K.
+        pose: the settled object poses (x, y, z, qx, qy, qz, qw) [K, 7], the outcome's initial and
+            final pose (None: zeros).
+        device: where the tensors live (default: ``pose``'s, else the CPU).
+    """
+    from dualwarp.sim.engine import TrialOutcome
+    from dualwarp.sim.kernels import INVALID_SPAWN_CONTACT
+
+    if device is None:
+        device = pose.device if pose is not None else "cpu"
+    K = int(count)
+
+    def no(*shape):
+        return torch.zeros(*shape, dtype=torch.bool, device=device)
+
+    def zero(*shape):
+        return torch.zeros(*shape, dtype=torch.float32, device=device)
+
+    settled = zero(K, 7) if pose is None else pose.to(device=device, dtype=torch.float32).reshape(K, 7)
+    return TrialOutcome(
+        success=no(K), solo1=no(K), solo2=no(K), positive=no(K), valid=no(K),
+        invalid_reason=torch.full((K,), int(INVALID_SPAWN_CONTACT), dtype=torch.int32, device=device),
+        displacement=zero(K, 3), yaw=zero(K), tilt=zero(K), tilt_direction=zero(K, 3),
+        grasp_closed=no(K, 2), grasp_lifted=no(K, 2), initial_pose=settled, final_pose=settled.clone(),
+        solo_displacement=zero(2, K, 3), solo_yaw=zero(2, K), solo_tilt=zero(2, K),
+        solo_tilt_direction=zero(2, K, 3),
+    )
+
+
 def round_shard(
     entries: Sequence, object_index: torch.Tensor, cloud: Any, cameras: Any, pose: torch.Tensor, *,
     task: torch.Tensor, task_world: torch.Tensor, actions: ActionPair, outcome: Any,
-    usable: torch.Tensor | None = None,
+    usable: torch.Tensor | None = None, blocked: BlockedDraws | None = None,
 ) -> ShardData:
-    """One round's scenes and trials as a :class:`ShardData` (on the round's device), one scene a trial.
+    """One round's scenes and trials as a :class:`ShardData` (on the round's device), one scene a
+    trial (and, with ``blocked``, its kept blocked first draw on the same scene).
 
     Args:
         entries: catalog entries the objects come from (``name``, ``category``).
@@ -418,17 +474,18 @@ def round_shard(
             cloud (index1, index2 [B]; the rotations R1, R2 [B, 3, 3] are stored).
         outcome: the engine's :class:`dualwarp.sim.engine.TrialOutcome`.
         usable: trials to keep, [B] bool (default all).
+        blocked: first draws kept as invalid spawn-contact trials (:class:`BlockedDraws`, outcome
+            :func:`spawn_contact_outcome` at their world's settled pose), each stored just before
+            its world's trial (the order they were drawn in) and referencing its scene: no scan is
+            stored twice. Those of unusable worlds are dropped with them.
 
     The camera-base contact points and rotations are derived from the indices and the world
     rotations, so the two frames of a stored trial always agree.
     """
     B = object_index.shape[0]
     dev = pose.device
-    index1, index2, R1_world, R2_world = actions.index1, actions.index2, actions.R1, actions.R2
-    base = cloud.base_rotation
     rows = torch.arange(B, device=dev)
-    to_base = base.transpose(1, 2)
-    out = outcome
+    base = cloud.base_rotation
     scenes = {
         "points": cloud.points,
         "normals": cloud.normals,
@@ -437,9 +494,36 @@ def round_shard(
         "cambase_origin": cloud.center,
         "object_pose": pose,
     }
-    trials = {
+    trials = _trial_fields(cloud, rows, task, task_world, actions, outcome)
+    if blocked is not None and blocked.world.numel():
+        world = blocked.world.to(device=dev, dtype=torch.int64)
+        extra = _trial_fields(cloud, world, blocked.task, blocked.task_world, blocked.actions,
+                              spawn_contact_outcome(world.numel(), pose=pose[world]))
+        # each blocked draw just before its world's trial: key 2 w for it, 2 w + 1 for the trial
+        order = torch.argsort(torch.cat([2 * rows + 1, 2 * world]))
+        trials = {k: torch.cat([v, extra[k].to(v.dtype)])[order] for k, v in trials.items()}
+        if usable is not None:
+            usable = torch.cat([usable, usable[world]])[order]
+    names = object_index.cpu().tolist()
+    data = ShardData(
+        scenes={k: v.detach().float() for k, v in scenes.items()},
+        trials={k: v.detach() for k, v in trials.items()},
+        assets=[entries[i].name for i in names],
+        categories=[entries[i].category for i in names],
+    )
+    if usable is not None and not bool(usable.all()):
+        data = data.select_trials(usable)
+    return data
+
+
+def _trial_fields(cloud: Any, rows: torch.Tensor, task: torch.Tensor, task_world: torch.Tensor,
+                  actions: ActionPair, out: Any) -> dict[str, torch.Tensor]:
+    """The ``/trials`` fields of the trials ``rows`` (their scene, int64 [K]) of a round's scans."""
+    index1, index2, R1_world, R2_world = actions.index1, actions.index2, actions.R1, actions.R2
+    to_base = cloud.base_rotation[rows].transpose(1, 2)
+    return {
         "scene": rows,
-        "trial_id": torch.zeros(B, dtype=torch.int64, device=dev),
+        "trial_id": torch.zeros(rows.shape[0], dtype=torch.int64, device=rows.device),
         "task": task,
         "task_world": task_world,
         "p1": cloud.points[rows, index1], "R1": rotation_to_6d(to_base @ R1_world),
@@ -452,16 +536,6 @@ def round_shard(
         "displacement": out.displacement, "yaw": out.yaw, "tilt": out.tilt,
         "tilt_direction": out.tilt_direction, "final_pose": out.final_pose,
     }
-    names = object_index.cpu().tolist()
-    data = ShardData(
-        scenes={k: v.detach().float() for k, v in scenes.items()},
-        trials={k: v.detach() for k, v in trials.items()},
-        assets=[entries[i].name for i in names],
-        categories=[entries[i].category for i in names],
-    )
-    if usable is not None and not bool(usable.all()):
-        data = data.select_trials(usable)
-    return data
 
 
 def solo_protocol(config: TaskConfig, tolerance: float | None = None) -> TaskConfig:
@@ -503,6 +577,19 @@ class EngineSourceConfig:
     times before simulating it (one collision pass each, no stepping); 0 keeps the first draw
     (the trial is then stored invalid, as the released code does). Retried trials are still
     uniform over the clear spawns."""
+    keep_spawn_contacts: float = field(default=0.0, metadata=bounds(ge=0, le=1))
+    """Share of the blocked first draws (a gripper would spawn in contact, with ``spawn_retries``
+    >= 1) that is also stored, besides its world's re-drawn trial, as a trial of its own: invalid
+    with the reason ``spawn_contact``, pair, solos and positive False, no motion, its own actions
+    and task parameter, its world's scene (no scan stored twice), never simulated (the spawn
+    check already told). These are the released collection's "contact errors"
+    (``collect_data.py`` saves them), which its critic trains on as the invalid negatives
+    (``data.py``: ``1 - fail_proportion`` = 0.2 a positive); :class:`dualwarp.data.dataset.BalancedSampler`
+    draws its invalid share from them. A probability per blocked draw in [0, 1], drawn after the
+    round's other draws (so these stay a function of the seed alone); the kept ones are then
+    thinned by the collection's ``keep_negatives`` like any negative and counted in the
+    manifest's statistics as trials (invalid, ``spawn_contact``). 0: none, the re-drawn trial only
+    (as before the setting)."""
     solo_replays: str = field(default="all", metadata=choices("all", "pair_successes"))
     """``"all"``: every trial runs with both solo replays (3 B worlds a round). ``"pair_successes"``
     (the released collection's order): the round runs the pairs alone (B worlds), and only the
@@ -572,7 +659,8 @@ def check_batch_memory(config: EngineSourceConfig, device: str | torch.device, *
             f"{have / 2**30:.3g} GiB of {torch.device(device)}; at most about {fits} trials fit")
 
 
-ADDED_SOURCE_SETTINGS = {"solo_replays": "all", "solo_check_trials": None, "solo_direction_tolerance": None}
+ADDED_SOURCE_SETTINGS = {"solo_replays": "all", "solo_check_trials": None, "solo_direction_tolerance": None,
+                         "keep_spawn_contacts": 0.0}
 """Fields of :class:`EngineSourceConfig` that datasets written before them lack, with the behaviour
 those datasets were collected under. A new field goes here too."""
 ADDED_CONFIG_KEYS = {"physics_profile": REALISTIC.as_dict()}
@@ -718,8 +806,11 @@ class EngineRoundSource:
         inter = draw()
         actions = world(inter)
         t = self._lap("sample", t)
-        for _ in range(self.cfg.spawn_retries):
+        first = None  # the first draw and its blocked mask, for keep_spawn_contacts
+        for retry in range(self.cfg.spawn_retries):
             blocked = ~self.engine.spawn_clear(actions) & inter.valid
+            if retry == 0 and self.cfg.keep_spawn_contacts > 0:
+                first = (blocked, inter, actions)
             # A full batch is drawn every time, so the draws stay a function of the seed alone.
             inter = inter.where(blocked, draw())
             actions = world(inter)
@@ -731,12 +822,31 @@ class EngineRoundSource:
         if self.check_engine is not None:
             out = self.check_pair_successes(out, actions, task_world)
             t = self._lap("solo_check", t)
+        kept = None if first is None else self.kept_spawn_contacts(*first, base, g)
         data = round_shard(
             self.entries, obj, cloud, cams, pose, task=task_local, task_world=task_world, actions=actions,
-            outcome=out, usable=inter.valid,
+            outcome=out, usable=inter.valid, blocked=kept,
         )
         self._lap("gather", t)
         return data
+
+    def kept_spawn_contacts(self, blocked: torch.Tensor, inter: Any, actions: ActionPair,
+                            base: torch.Tensor, generator: torch.Generator) -> BlockedDraws:
+        """The blocked first draws stored as spawn-contact trials (``keep_spawn_contacts``): each
+        with that probability, drawn from ``generator`` after every other draw of the round.
+
+        Args:
+            blocked: the first draws whose gripper would spawn in contact, bool [B].
+            inter: the first draws (:class:`dualwarp.trials.sampling.Interactions`, camera-base).
+            actions: the same in the world frame.
+            base: camera-base axes as world columns, [B, 3, 3].
+            generator: the round's generator (on the source's device).
+        """
+        draw = torch.rand(blocked.shape[0], generator=generator, device=blocked.device)
+        index = torch.nonzero(blocked & (draw < self.cfg.keep_spawn_contacts), as_tuple=False).flatten()
+        task = inter.task[index]
+        return BlockedDraws(world=index, task=task, task_world=self.spec.turn(task, base[index]),
+                            actions=actions.take(index))
 
     def check_pair_successes(self, out: Any, actions: ActionPair, task_world: torch.Tensor) -> Any:
         """Re-run the trials whose pair succeeded, with both solo replays, on :attr:`check_engine`

@@ -184,3 +184,141 @@ def test_the_manifest_records_the_physics_profile_the_trials_ran_under(collected
     store = InteractionStore(out)
     assert store.physics_profile == get_task("pushing").physics_profile("released").as_dict()
     assert "physics" not in store.config["task_config"]  # named once, with its values
+
+
+def _recording_first_spawn_check(source):
+    """Wrap ``source.engine.spawn_clear`` so that the actions and verdict of its first call of each
+    round (the first draws) are kept in the returned list."""
+    calls = []
+    clear = source.engine.spawn_clear
+
+    def spawn_clear(actions):
+        verdict = clear(actions)
+        calls.append((actions, verdict.clone()))
+        return verdict
+
+    source.engine.spawn_clear = spawn_clear
+    return calls
+
+
+def _kept_rows(data):
+    """The rows of a round that are kept blocked first draws: each lies just before its world's trial
+    (the same scene)."""
+    scene = data.trials["scene"]
+    extra = torch.zeros(data.trial_count, dtype=torch.bool)
+    extra[:-1] = scene[:-1] == scene[1:]
+    return extra
+
+
+def test_keep_spawn_contacts_stores_the_blocked_first_draws_unsimulated(tmp_path, short_protocols):
+    from dualwarp.data.dataset import KIND_INVALID, BalancedSampler
+    from dualwarp.data.store import InteractionStore
+    from dualwarp.rotation import rotation_to_6d
+    from dualwarp.sim.kernels import INVALID_SPAWN_CONTACT
+
+    catalog = _tiny(tmp_path / "assets")
+    base = dict(pairs_per_round=16, points=64, image_size=48, spawn_retries=4, task_overrides=REALISTIC)
+    off = EngineRoundSource("rotating", config=EngineSourceConfig(**base), catalog=catalog,
+                            device="cpu").run_round(0, 5).cpu()
+    explicit = EngineSourceConfig(**base, keep_spawn_contacts=0.0)
+    assert explicit == EngineSourceConfig(**base)  # 0: the default, the shard as before the setting
+    source = EngineRoundSource("rotating", config=EngineSourceConfig(**base, keep_spawn_contacts=1.0),
+                               catalog=catalog, device="cpu")
+    calls = _recording_first_spawn_check(source)
+    rounds = []
+    for seed in (5, 8):
+        start = len(calls)
+        data = source.run_round(0, seed).cpu()
+        actions, clear = calls[start]
+        rounds.append(data)
+        blocked = ~clear.cpu()  # every scan of the tiny boxes has two usable points
+        extra = _kept_rows(data)
+        # Every blocked first draw is stored, once, besides the trial of its world.
+        assert int(blocked.sum()) >= 5 and int(extra.sum()) == int(blocked.sum())
+        assert data.trial_count == 16 + int(blocked.sum()) and data.scene_count == 16
+        t = {k: v[extra] for k, v in data.trials.items()}
+        assert torch.equal(t["scene"], torch.nonzero(blocked).flatten())
+        # Invalid, spawned in contact, no verdict and no motion, the object where it settled.
+        assert not (t["valid"] | t["success"] | t["positive"] | t["solo1"] | t["solo2"]).any()
+        assert (t["invalid_reason"] == int(INVALID_SPAWN_CONTACT)).all()
+        for k in ("displacement", "yaw", "tilt", "tilt_direction"):
+            assert not t[k].any(), k
+        assert torch.equal(t["final_pose"], data.scenes["object_pose"][t["scene"]])
+        # Their own actions (the first draws'), consistent in both frames.
+        a = actions.take(torch.nonzero(blocked).flatten().to(actions.p1.device))
+        torch.testing.assert_close(t["p1_world"], a.p1.cpu(), atol=1e-6, rtol=0)
+        torch.testing.assert_close(t["p2_world"], a.p2.cpu(), atol=1e-6, rtol=0)
+        torch.testing.assert_close(t["R1_world"], rotation_to_6d(a.R1).cpu(), atol=1e-6, rtol=0)
+        torch.testing.assert_close(t["R2_world"], rotation_to_6d(a.R2).cpu(), atol=1e-6, rtol=0)
+        pts = data.scenes["points"][t["scene"]]
+        rows = torch.arange(int(extra.sum()))
+        assert torch.equal(pts[rows, t["p1_index"]], t["p1"])
+        assert torch.equal(pts[rows, t["p2_index"]], t["p2"])
+        assert not torch.equal(t["R1_world"], data.trials["R1_world"][1:][extra[:-1]])  # not the re-draw's
+    # The simulated trials are those of the round without the setting, bit for bit.
+    first = rounds[0]
+    for k, v in off.trials.items():
+        assert torch.equal(first.trials[k][~_kept_rows(first)], v), k
+    for k, v in off.scenes.items():
+        assert torch.equal(first.scenes[k], v), k
+    assert not (off.trials["invalid_reason"] != 0).any()  # so the invalid trials below are the kept draws
+    # The dataset takes them as its invalid trials, and the balanced sampler's invalid share comes
+    # from them (released proportions, no filling from other kinds).
+    config = {**source.config(), "seed": 0, "keep_negatives": 1.0}
+    with InteractionStore.open_for_writing(tmp_path / "data", task="rotating", config=config) as store:
+        for r, data in enumerate(rounds):
+            store.write_shard(data, round_index=r)
+    ds = InteractionDataset(tmp_path / "data", task="rotating", exchange_grippers=True)
+    spawned = (ds.trials["invalid_reason"] & int(INVALID_SPAWN_CONTACT)) != 0
+    kept = torch.cat([_kept_rows(d) for d in rounds])  # the shards' trials, in order
+    # invalid: the kept draws, and a simulated trial still blocked after its 4 re-draws (seed 8)
+    assert spawned[kept].all() and int((spawned & ~kept).sum()) == 1
+    assert torch.equal(ds.item_kind[: ds.trial_count] == KIND_INVALID, spawned)
+    assert ds.kind_counts()["invalid"] == 2 * int(spawned.sum())
+    positives = ds.kind_counts()["positive"]
+    assert positives >= 4  # with the exchanged copies: an invalid share of round(0.2 * positives) >= 1
+    sampler = BalancedSampler(ds, fill_shortfall=False)
+    items = torch.tensor(list(sampler))
+    invalid = items[ds.item_kind[items] == KIND_INVALID]
+    assert invalid.numel() == round(0.2 * positives)
+    assert spawned[ds.item_row[invalid]].all()
+
+
+def test_keep_spawn_contacts_is_a_share_drawn_after_the_round(tmp_path, short_protocols):
+    catalog = _tiny(tmp_path)
+    base = dict(pairs_per_round=16, points=64, image_size=48, spawn_retries=4, task_overrides=REALISTIC)
+    with pytest.raises(ValueError, match="keep_spawn_contacts"):
+        EngineSourceConfig(**base, keep_spawn_contacts=1.5)
+    source = EngineRoundSource("rotating", config=EngineSourceConfig(**base, keep_spawn_contacts=0.5),
+                               catalog=catalog, device="cpu")
+    calls = _recording_first_spawn_check(source)
+    data = source.run_round(0, 8).cpu()
+    blocked = ~calls[0][1].cpu()
+    extra = _kept_rows(data)
+    assert 0 < int(extra.sum()) < int(blocked.sum())  # seed 8: some of the 11 blocked first draws
+    assert blocked[data.trials["scene"][extra]].all()
+
+
+def test_a_dataset_of_before_keep_spawn_contacts_resumes(collected, tmp_path):
+    import json
+    import shutil
+
+    from dualwarp.data.store import DatasetError, InteractionStore
+
+    out, _, _ = collected
+    old = tmp_path / "old"
+    shutil.copytree(out, old)
+    manifest = json.loads((old / "manifest.json").read_text())
+    config = dict(manifest["config"])
+    assert config["keep_spawn_contacts"] == 0.0
+    del manifest["config"]["keep_spawn_contacts"]  # as written before the setting
+    (old / "manifest.json").write_text(json.dumps(manifest))
+    defaults = EngineRoundSource.config_defaults()
+    with pytest.raises(DatasetError, match="keep_spawn_contacts: 0.0 in manifest vs 0.5"):
+        InteractionStore.open_for_writing(old, task="pushing", config={**config, "keep_spawn_contacts": 0.5},
+                                          defaults=defaults)
+    with pytest.raises(DatasetError, match="keep_spawn_contacts"):  # the default is what lets it resume
+        InteractionStore.open_for_writing(old, task="pushing", config=config)
+    with InteractionStore.open_for_writing(old, task="pushing", config=config, defaults=defaults) as store:
+        assert store.config["keep_spawn_contacts"] == 0.0 and store.next_round == 1
+    assert json.loads((old / "manifest.json").read_text())["config"]["keep_spawn_contacts"] == 0.0
