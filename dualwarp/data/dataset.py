@@ -21,7 +21,9 @@ The negative mix follows the released DualAfford code (``data.py``, ``load_data`
 ``succ_proportion=0.4``, ``fail_proportion=0.8``): for every ``n`` positives of a category it
 takes ``0.4 n`` *task-perturbed positives* (a positive's action with a task it did not
 accomplish, labelled 0), ``0.4 n`` real failures (valid trials that were not positive) and
-``0.2 n`` invalid trials (a spawn in contact and the like, labelled 0), so positives and
+``0.2 n`` invalid trials (a spawn in contact and the like, labelled 0; dualwarp's collection
+re-draws blocked spawns and stores a share of them as such trials with
+``EngineSourceConfig.keep_spawn_contacts``), so positives and
 negatives are balanced 1 : 1 per category. It also optionally adds every item again with the two
 grippers exchanged (``--exchange_ctpts``).
 

@@ -589,7 +589,8 @@ class EngineSourceConfig:
     round's other draws (so these stay a function of the seed alone); the kept ones are then
     thinned by the collection's ``keep_negatives`` like any negative and counted in the
     manifest's statistics as trials (invalid, ``spawn_contact``). 0: none, the re-drawn trial only
-    (as before the setting)."""
+    (as before the setting). The RL sampler (:mod:`dualwarp.rl`, picking-up) neither re-draws nor
+    keeps: its spawns in contact are simulated and stored invalid as they come."""
     solo_replays: str = field(default="all", metadata=choices("all", "pair_successes"))
     """``"all"``: every trial runs with both solo replays (3 B worlds a round). ``"pair_successes"``
     (the released collection's order): the round runs the pairs alone (B worlds), and only the
