@@ -37,6 +37,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 from dualwarp.adaptation import AdaptationConfig
+from dualwarp.adaptation.adapt import ADDED_SETTINGS
 from dualwarp.baselines.where2act import Where2ActProposalConfig, Where2ActTrainConfig
 from dualwarp.config import (
     ConfigError,
@@ -71,7 +72,7 @@ from dualwarp.scenes.categories import category_slug
 from dualwarp.sensing.camera import IMAGE_SIZE
 from dualwarp.sensing.scan import SCAN_POINTS
 from dualwarp.tasks import DEFAULT_PHYSICS, PHYSICS_PROFILES, get_task
-from dualwarp.trials.collect import MAX_ROUNDS_BOUNDS, EngineSourceConfig
+from dualwarp.trials.collect import ADDED_SOURCE_SETTINGS, MAX_ROUNDS_BOUNDS, EngineSourceConfig
 
 STAGE_ORDER = ("scenes", "data", "heldout", "train", "where2act", "adapt", "evaluate")
 
@@ -431,7 +432,8 @@ FULL = PipelineConfig(
     where2act=Where2ActStage(steps_from_train=True),
     # the released scale: ~96,000 executed proposals (released: 8 epochs over 12,000 positives, A1/A2/C1
     # one step a batch of 32 states: 3,000 steps each), resumed across 10-minute calls
-    adapt=AdaptationConfig(rounds=24, states_per_round=4000, distil_steps=125, max_seconds=540.0),
+    adapt=AdaptationConfig(rounds=24, states_per_round=4000, c2_steps=64, distil_steps=125,
+                           max_seconds=540.0),
 )
 """The GPU preset (the rest: the stages' defaults): ``data``, ``heldout``, ``train`` and ``adapt``
 stop at 540 s and resume in the next call, so that every call fits a 10-minute run on one H100."""
@@ -464,10 +466,11 @@ QUICK = PipelineConfig(
     # ours' budget, as for full: 3,493 steps, about 250 s at 72 ms
     where2act=Where2ActStage(steps_from_train=True, max_seconds=540.0),
     # a short adaptation: 2 rounds of 1,024 executed proposals; C2 steps once a batch of 32 items its
-    # buffer took (released), A2 / C1 / A1 once a batch of 32 states: 32 steps a round. The H100 run
+    # buffer took (released; c2_steps, read by the "steps" schedule only, as runs of before wrote it),
+    # A2 / C1 / A1 once a batch of 32 states: 32 steps a round. The H100 run
     # at 64 C2 steps a round on the whole buffer (24 items, then 144) fell from Ours w/o CA's
     # 56.1 / 65.0 % to 24.4 / 22.0 % (benchmarks/logs/2026-12-22-h100-quick)
-    adapt=AdaptationConfig(rounds=2, states_per_round=1024, distil_steps=32, max_seconds=540.0),
+    adapt=AdaptationConfig(rounds=2, states_per_round=1024, c2_steps=64, distil_steps=32, max_seconds=540.0),
     # 300 configurations x 3 trials a split: at rates of 5-40 % the 95 % Wilson intervals of 900
     # trials are +-1.5 to +-3.2 points, so a factor of 2 between methods lies outside them
     evaluate=EvaluateStage(configurations=300, trials=3, batch=300),
@@ -524,6 +527,16 @@ def override(cfg: PipelineConfig, key: str, value) -> PipelineConfig:
     return set_path(cfg, key, value)
 
 
+ADDED_STAGE_FIELDS = {
+    "data": {"keep_spawn_contacts": ADDED_SOURCE_SETTINGS["keep_spawn_contacts"]},
+    "adapt": {k: ADDED_SETTINGS[k]
+              for k in ("c2_schedule", "weight_decay", "c2_lr_decay_every", "lr_decay_every")},
+}
+"""Stage fields added after ``config.json`` files were written in full, with the behaviour those runs
+had: a file that lacks one loads with it (not with its preset's value of now), so a run of before
+resumes only under the rules it ran under (``--set`` them to resume it)."""
+
+
 def load_config(data: dict) -> PipelineConfig:
     """A ``config.json`` read back; one written before the typed configuration (fewer fields) takes
     the values of its preset for the fields it lacks, as its run did (and the "realistic" physics
@@ -533,6 +546,10 @@ def load_config(data: dict) -> PipelineConfig:
         ConfigError: a field that the configuration does not have, or a value that does not fit.
     """
     base = PRESETS.get(data.get("preset"), PipelineConfig())
+    for section, added in ADDED_STAGE_FIELDS.items():  # fields newer than the file: what its run used
+        if isinstance(data.get(section), dict):
+            data = {**data, section: {**{k: v for k, v in added.items() if k not in data[section]},
+                                      **data[section]}}
     if "physics" not in data:  # written before the physics profiles: every run then simulated these
         data = {**data, "physics": "realistic"}
     for name in ("points", "image_size"):  # written when each stage held its own: the data stage's

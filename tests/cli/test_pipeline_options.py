@@ -41,10 +41,15 @@ def test_a_run_directory_of_the_untyped_configuration_resumes(tmp_path):
     for stage in STAGE_ORDER:
         (run / stage).mkdir()
         (run / stage / "stage.json").write_text(json.dumps({"seconds": 1.0}))
-    # It ran under the settings of before the physics profiles: it resumes under "realistic" only.
+    # It ran under the settings of before the physics profiles and the released adaptation schedule:
+    # it resumes under those only ("realistic", the "steps" schedule with no decay).
     with pytest.raises(PipelineError, match="another configuration"):
         run_pipeline("pushing", run, preset="smoke", overrides=TINY, records=False)
-    then = {**TINY, "physics": "realistic"}
+    with pytest.raises(PipelineError, match="another configuration"):
+        run_pipeline("pushing", run, preset="smoke", overrides={**TINY, "physics": "realistic"},
+                     records=False)
+    then_adapt = {f"adapt.{k}": v for k, v in pipeline.ADDED_STAGE_FIELDS["adapt"].items()}
+    then = {**TINY, "physics": "realistic", **then_adapt}
     times = run_pipeline("pushing", run, preset="smoke", overrides=then, records=False)
     assert times == {s: 1.0 for s in STAGE_ORDER}
     assert (run / "config.json").read_text() == config_json(preset_config("pushing", "smoke", then))
@@ -141,3 +146,15 @@ def test_options_and_set_land_in_the_dataclasses():
     assert cfg.evaluate.proposal == {"first_points": 3} and cfg.scenes.categories == ("bucket", "toaster")
     assert cfg.adapt.seed == 4 and cfg.train.balanced is False and cfg.preset == "full"
     assert cfg.train.stage_configs()["c1p1"].seed == 4 and cfg.data.max_rounds == 3
+
+
+def test_a_config_of_before_the_new_fields_loads_with_the_rules_its_run_had():
+    """The H100 quick run's config.json (commit 6df6764) lacks keep_spawn_contacts and the released
+    adaptation schedule: it loads with what that run did, not with the quick preset of now."""
+    from dualwarp.pipeline import load_config
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks/logs/2026-12-22-h100-quick/config.json"
+    cfg = load_config(json.loads(path.read_text()))
+    assert cfg.data.keep_spawn_contacts == 0.0 and pipeline.QUICK.data.keep_spawn_contacts > 0
+    assert (cfg.adapt.c2_schedule, cfg.adapt.weight_decay, cfg.adapt.lr_decay_every) == ("steps", 0.0, None)
+    assert cfg.adapt.c2_steps == 64 and cfg.adapt.distil_steps == 50
