@@ -307,7 +307,7 @@ def batch_to_device(batch: dict, device: torch.device) -> dict:
 
 
 def device_batches(dataset: Dataset, batch_sampler, *, device: torch.device, num_workers: int = 0,
-                   seed: int = 0, geometry: ScanGeometryCache | None = None):
+                   seed: int = DEFAULT_SEED, geometry: ScanGeometryCache | None = None):
     """The batches of ``batch_sampler``'s index lists: collated by a DataLoader (``num_workers``
     processes, pinned memory on CUDA; its worker seed from a generator seeded with ``seed``, not
     the global one) and moved to ``device`` (:func:`batch_to_device`). With ``geometry``, a batch
@@ -538,7 +538,7 @@ def train_step(logic: StageLogic, opt: torch.optim.Optimizer, sched, batch: dict
 @torch.no_grad()
 def evaluate(logic: StageLogic, dataset: Dataset, *, device: torch.device, max_batches: int,
              batch_size: int, num_workers: int = 0, sampler: Sampler | None = None,
-             seed: int = 0, geometry: ScanGeometryCache | None = None) -> dict[str, float]:
+             seed: int = DEFAULT_SEED, geometry: ScanGeometryCache | None = None) -> dict[str, float]:
     """Mean loss terms of the stage over ``max_batches`` batches of ``dataset`` (eval mode).
 
     The batches are the first of a fixed order (a permutation seeded by ``seed``, or ``sampler``'s

@@ -173,11 +173,18 @@ class RLRoundSource:
         self.env = env if own else self.cfg.make_env(base, prior)
 
     def config(self) -> dict:
-        """The base source's settings plus the sampler's (compared on resume)."""
+        """The base source's settings plus the sampler's (compared on resume). The rounds keep no
+        blocked draws (``keep_spawn_contacts`` 0, whatever the base source's); PPO's settings are
+        named only where they differ from :class:`PPOConfig`'s (the policy's id names the policy, and
+        manifests written before the setting have none)."""
+        rl = asdict(self.cfg)
+        if self.cfg.ppo == PPOConfig():
+            del rl["ppo"]
         return {
             **self.base.config(),
+            "keep_spawn_contacts": 0.0,
             "source": "rl",
-            "rl": {**asdict(self.cfg), "prior_kind": self.prior.describe(), "policy": self.policy_id},
+            "rl": {**rl, "prior_kind": self.prior.describe(), "policy": self.policy_id},
         }
 
     def config_defaults(self) -> dict:

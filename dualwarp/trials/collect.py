@@ -39,7 +39,7 @@ from dualwarp.data.store import (
     category_stats,
 )
 from dualwarp.rotation import rotation_to_6d
-from dualwarp.runtime import mix_seed, resolve_device
+from dualwarp.runtime import DEFAULT_SEED, mix_seed, resolve_device
 from dualwarp.scenes.catalog import SPLITS
 from dualwarp.sensing.camera import IMAGE_SIZE
 from dualwarp.sensing.scan import CPU_SCAN_POINTS, SCAN_POINTS
@@ -232,7 +232,7 @@ def collect(
     out: str | os.PathLike,
     *,
     positives: int,
-    seed: int = 0,
+    seed: int = DEFAULT_SEED,
     keep_negatives: float = 1.0,
     max_rounds: int | None = None,
     max_seconds: float | None = None,
@@ -353,7 +353,7 @@ def collect_sharded(
     positives: int,
     rank: int,
     world: int,
-    seed: int = 0,
+    seed: int = DEFAULT_SEED,
     keep_negatives: float = 1.0,
     max_rounds: int | None = None,
     max_seconds: float | None = None,

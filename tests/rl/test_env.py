@@ -415,3 +415,23 @@ def test_the_samplers_ppo_settings_reach_the_runner(source, tmp_path, monkeypatc
         set_path(RLSamplerConfig(), "ppo.init_std", "0")
     with pytest.raises(ValueError, match="hidden_dims"):
         PPOConfig(hidden_dims=())
+
+
+def test_the_rl_manifest_names_ppo_only_where_it_differs_and_keeps_no_blocked_draws():
+    """An RL dataset of before data.rl.ppo resumes (its manifest's rl section has no "ppo"), and the
+    RL rounds, which keep no blocked draws, record keep_spawn_contacts 0."""
+    from dataclasses import replace
+
+    import dualwarp.rl.collect as rc
+    from dualwarp.rl.policy import PPOConfig
+
+    source = rc.RLRoundSource.__new__(rc.RLRoundSource)
+    base_config = {"source": "engine", "points": 64, "keep_spawn_contacts": 0.25}
+    source.base = SimpleNamespace(config=lambda: base_config)
+    source.prior = SimpleNamespace(describe=lambda: "geometric")
+    source.policy_id = "sha"
+    source.cfg = RLSamplerConfig()
+    config = source.config()
+    assert "ppo" not in config["rl"] and config["keep_spawn_contacts"] == 0.0 and config["source"] == "rl"
+    source.cfg = replace(RLSamplerConfig(), ppo=PPOConfig(learning_rate=1e-4))
+    assert source.config()["rl"]["ppo"]["learning_rate"] == 1e-4

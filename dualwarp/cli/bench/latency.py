@@ -45,8 +45,8 @@ def build_parser(prog: str = "dualwarp bench latency") -> CommandParser:
 
 def main(argv: list[str] | None = None, *, prog: str = "dualwarp bench latency") -> int:
     """``dualwarp bench latency ARGV``: parse, then :func:`dualwarp.evaluation.latency.run`."""
-    from dualwarp.runtime import default_device
+    from dualwarp.runtime import resolve_device
 
     args = build_parser(prog).parse_args(argv)
-    args.device = args.device or default_device()
+    args.device = resolve_device(args.device)
     return bench.run(args)
