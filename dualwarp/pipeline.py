@@ -414,7 +414,7 @@ FULL = PipelineConfig(
     # under 1 % of the trials spawned in contact under the released 2x hand, against 16 % with 4
     # keep_spawn_contacts: the released contact errors (0.2 a positive in its critic's mix); see QUICK
     data=DataStage(pairs_per_round=8192, solo_replays="pair_successes", spawn_retries=16, positives=12000,
-                   max_seconds=540.0, keep_negatives=0.05, keep_spawn_contacts=0.25),
+                   max_seconds=540.0, keep_negatives=0.05, keep_spawn_contacts=0.35),
     # the evaluation's 500 positives a split; test_shapes' also validate the training (negatives too)
     heldout=HeldoutStage(positives=500, max_seconds=540.0, keep_negatives=0.05),
     # until the validation loss stalls (3 epoch-end validations without a new lowest), capped at the
@@ -445,13 +445,14 @@ QUICK = PipelineConfig(
     # 4,000 positives (8,000 items with the gripper exchange: an epoch of 16,000 balanced items, 500
     # steps of 32); measured on an H200 at the released sizes: 131 s (156,528 trials, 2.6 % positive,
     # 2,046 positives a minute two-pass, plus 14 s of build); 5 % of the negatives kept (~7,600)
-    # keep_spawn_contacts: a quarter of the blocked first draws stored as invalid spawn-contact trials
-    # (the released contact errors), then thinned by keep_negatives: at ~60 % of first draws blocked
-    # (the H100 run), 0.25 x 0.6 x 0.05 x 158,322 trials = ~1,190 for 4,000 positives, ~0.3 a positive,
-    # above the sampler's invalid share of 0.2 (1 - fail_proportion) so it is filled in each category
-    # (a surplus is drawn afresh each epoch); the heldout stage inherits it
+    # keep_spawn_contacts: a share of the blocked first draws stored as invalid spawn-contact trials
+    # (the released contact errors), then thinned by keep_negatives: 38.5 % of pushing's first draws
+    # start in contact at the released sizes (CPU, dualwarp bench spawns --outcomes, 509 of 512), so
+    # 0.35 x 0.385 x 0.05 x 158,322 trials = ~1,070 for 4,000 positives, ~0.27 a positive, above the
+    # sampler's invalid share of 0.2 (1 - fail_proportion) so that it fills in most categories (a
+    # surplus is drawn afresh each epoch); the heldout stage inherits it
     data=DataStage(pairs_per_round=8192, solo_replays="pair_successes", spawn_retries=16, positives=4000,
-                   max_seconds=540.0, keep_negatives=0.05, keep_spawn_contacts=0.25),
+                   max_seconds=540.0, keep_negatives=0.05, keep_spawn_contacts=0.35),
     # 300 configurations a split need 300 positives: one or two rounds of 8,192 pairs a split (H200:
     # 67 s for both); their kept negatives (5 %) are the validation failures and C2's AUC negatives
     heldout=HeldoutStage(positives=300, max_seconds=540.0, keep_negatives=0.05),
