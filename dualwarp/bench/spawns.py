@@ -26,15 +26,16 @@ from dualwarp.tasks import TASKS
 
 
 def blocked_curve(task: str, *, device: str, pairs: int, redraws: int, rounds: int, seed: int = 0,
-                  points: int = 512, image_size: int = 96) -> list[float]:
+                  points: int = 512, image_size: int = 96, catalog=None) -> list[float]:
     """Fraction of the usable trials blocked after 0..``redraws`` redraws, averaged over ``rounds``
-    rounds of ``pairs`` trials (list of ``redraws + 1`` fractions)."""
+    rounds of ``pairs`` trials (list of ``redraws + 1`` fractions); ``catalog``: the scenes (default:
+    the repository's)."""
     from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig
     from dualwarp.trials.sampling import sample_interactions
 
     source = EngineRoundSource(task, config=EngineSourceConfig(pairs_per_round=pairs, points=points,
                                                                image_size=image_size, spawn_retries=0),
-                               device=device)
+                               device=device, catalog=catalog)
     total = torch.zeros(redraws + 1, dtype=torch.float64)
     usable_total = 0.0
     for r in range(rounds):
