@@ -251,6 +251,31 @@ class _IntoTheGround:
         return ActionPair(p, R.clone(), p + torch.tensor([0.0, 0.5, 0.0]), R.clone())
 
 
+def test_successes_from_a_spawn_in_contact_are_counted(tiny_catalog, monkeypatch):
+    """spawn_contact_successes counts the successes of trials that started in contact: with every
+    trial made a success (the engine's verdict replaced), all of Ground's trials are such (under the
+    released rule they run), none of them under "fails" (invalid, so no success)."""
+    import dataclasses
+
+    from dualwarp.sim.engine import TrialEngine
+
+    real_run = TrialEngine.run
+
+    def every_trial_succeeds(self, actions, task_param):
+        out = real_run(self, actions, task_param)
+        return dataclasses.replace(out, success=torch.ones_like(out.success))
+
+    monkeypatch.setattr(TrialEngine, "run", every_trial_succeeds)
+    base = dict(CFG, splits=("test_shapes",))
+    for rule, counted in (("profile", 2), ("fails", 0)):
+        overrides = {**FAST, "physics": "released"}
+        cfg = EvaluationConfig(**{**base, "task_overrides": overrides, "spawn_contact": rule})
+        result = evaluate("pushing", [_IntoTheGround()], catalog=tiny_catalog, config=cfg, device="cpu",
+                          progress=False)
+        assert result.spawn_contact == {"Ground": {"test_shapes": 2}}
+        assert result.spawn_contact_successes == {"Ground": {"test_shapes": counted}}, rule
+
+
 def test_a_spawn_in_contact_runs_under_released_and_fails_under_realistic(tiny_catalog):
     """The released evaluation checks no start pose (eval_sampleSucc.py runs without
     --check_contactError): under the released profile a spawn in contact is judged on what the trial
