@@ -21,9 +21,9 @@ import sys
 import torch
 import warp as wp
 
-from dualwarp.warp_output import CUDA_DRIVER_WARNING, VERBOSE_ENV, quiet_warp, verbose_requested
+from dualwarp.warp_output import CUDA_DRIVER_WARNING, quiet_warp, verbose_requested
 
-__all__ = ["CUDA_DRIVER_WARNING", "VERBOSE_ENV", "quiet_warp", "verbose_requested"]  # and the helpers below
+__all__ = ["CUDA_DRIVER_WARNING", "quiet_warp", "verbose_requested"]  # and the helpers below
 
 _INITIALISED = False
 _STREAMS: dict[tuple[int, int], wp.Stream] = {}

@@ -13,11 +13,7 @@ import tempfile
 
 from dualwarp.environment import VERBOSE, env_value
 
-__all__ = ["CUDA_DRIVER_WARNING", "VERBOSE_ENV", "quiet_warp", "verbose_requested"]
-
-VERBOSE_ENV = VERBOSE
-"""Environment variable: set (not ``0``), Warp's output is left as Warp prints it (``dualwarp -v``
-sets it for itself and for the processes a command starts; :mod:`dualwarp.environment`)."""
+__all__ = ["CUDA_DRIVER_WARNING", "quiet_warp", "verbose_requested"]
 
 CUDA_DRIVER_WARNING = "Could not find or load the NVIDIA CUDA driver"
 """What Warp's native library prints to stderr at initialisation on a machine without a CUDA driver."""
@@ -26,8 +22,8 @@ _INITIALISED = False
 
 
 def verbose_requested() -> bool:
-    """Whether :data:`VERBOSE_ENV` asks for Warp's own output."""
-    return env_value(VERBOSE_ENV, "0") != "0"
+    """Whether ``$DUALWARP_VERBOSE`` (:data:`dualwarp.environment.VERBOSE`) asks for Warp's own output."""
+    return env_value(VERBOSE, "0") != "0"
 
 
 def quiet_warp(verbose: bool | None = None) -> bool:

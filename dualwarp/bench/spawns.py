@@ -25,35 +25,52 @@ from dualwarp.records import append_record
 from dualwarp.tasks import TASKS
 
 
+def _source(task: str, *, device: str, pairs: int, points: int, image_size: int, catalog, **settings):
+    """A random source of ``pairs`` trials a round that never re-draws a spawn (``spawn_retries`` 0)."""
+    from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig
+
+    cfg = EngineSourceConfig(pairs_per_round=pairs, points=points, image_size=image_size, spawn_retries=0,
+                             **settings)
+    return EngineRoundSource(task, config=cfg, device=device, catalog=catalog)
+
+
+def _first_draws(source, seed: int):
+    """A round's scene and its first interactions, as collection draws them: ``(scene, draw)``, where
+    ``draw()`` gives a further full batch from the same generator."""
+    from dualwarp.trials.sampling import sample_interactions
+
+    g = torch.Generator(device=source.device).manual_seed(seed)
+    scene = source.scenes.random_round(g, yaw_range=source.cfg.object_yaw_range, lap=lambda name: None)
+
+    def draw():
+        return sample_interactions(scene.cloud.points, scene.cloud.normals, source.task, valid=scene.valid,
+                                   min_distance=source.cfg.min_pair_distance, generator=g)
+
+    return scene, draw
+
+
+def _world_actions(inter, cloud):
+    """``inter``'s pairs in the world frame (identity rotations where a scan gave no usable pair)."""
+    return inter.pair.on_scan(cloud.base_rotation, cloud.points_world).with_identity_where(~inter.valid)
+
+
 def blocked_curve(task: str, *, device: str, pairs: int, redraws: int, rounds: int, seed: int = 0,
                   points: int = 512, image_size: int = 96, catalog=None) -> list[float]:
     """Fraction of the usable trials blocked after 0..``redraws`` redraws, averaged over ``rounds``
     rounds of ``pairs`` trials (list of ``redraws + 1`` fractions); ``catalog``: the scenes (default:
     the repository's)."""
-    from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig
-    from dualwarp.trials.sampling import sample_interactions
-
-    source = EngineRoundSource(task, config=EngineSourceConfig(pairs_per_round=pairs, points=points,
-                                                               image_size=image_size, spawn_retries=0),
-                               device=device, catalog=catalog)
+    source = _source(task, device=device, pairs=pairs, points=points, image_size=image_size, catalog=catalog)
     total = torch.zeros(redraws + 1, dtype=torch.float64)
     usable_total = 0.0
     for r in range(rounds):
-        g = torch.Generator(device=source.device).manual_seed(seed + r)
-        scene = source.scenes.random_round(g, yaw_range=source.cfg.object_yaw_range, lap=lambda name: None)
-        cloud, seen = scene.cloud, scene.valid
-        inter = sample_interactions(cloud.points, cloud.normals, source.task, valid=seen,
-                                    min_distance=source.cfg.min_pair_distance, generator=g)
+        scene, draw = _first_draws(source, seed + r)
+        inter = draw()
         usable = inter.valid
         usable_total += float(usable.sum())
         for k in range(redraws + 1):
-            on_scan = inter.pair.on_scan(cloud.base_rotation, cloud.points_world)
-            actions = on_scan.with_identity_where(~inter.valid)
-            blocked = ~source.engine.spawn_clear(actions) & inter.valid
+            blocked = ~source.engine.spawn_clear(_world_actions(inter, scene.cloud)) & inter.valid
             total[k] += float((blocked & usable).sum())
-            fresh = sample_interactions(cloud.points, cloud.normals, source.task, valid=seen,
-                                        min_distance=source.cfg.min_pair_distance, generator=g)
-            inter = inter.where(blocked, fresh)
+            inter = inter.where(blocked, draw())
     return (total / max(usable_total, 1.0)).tolist()
 
 
@@ -71,27 +88,19 @@ def start_outcomes(task: str, *, device: str, pairs: int, rounds: int, seed: int
         scenes (default: the repository's).
     """
     from dualwarp.sim.engine import rejudge
-    from dualwarp.trials.collect import EngineRoundSource, EngineSourceConfig
     from dualwarp.trials.judging import judged_valid, spawned_in_contact
-    from dualwarp.trials.sampling import sample_interactions
 
-    cfg = EngineSourceConfig(pairs_per_round=pairs, points=points, image_size=image_size, spawn_retries=0,
-                             solo_replays="pair_successes")
-    source = EngineRoundSource(task, config=cfg, device=device, catalog=catalog)
-    spec = source.spec
-    protocols = {"evaluation": spec.protocol(**cfg.task_overrides),
-                 "collection": spec.collection_protocol(**cfg.task_overrides)}
+    source = _source(task, device=device, pairs=pairs, points=points, image_size=image_size, catalog=catalog,
+                     solo_replays="pair_successes")
+    spec, overrides = source.spec, source.cfg.task_overrides
+    protocols = {"evaluation": spec.protocol(**overrides),
+                 "collection": spec.collection_protocol(**overrides)}
     counts = {name: {"clear": [0, 0], "contact": [0, 0]} for name in protocols}
     for r in range(rounds):
-        g = torch.Generator(device=source.device).manual_seed(seed + r)
-        scene = source.scenes.random_round(g, yaw_range=source.cfg.object_yaw_range, lap=lambda name: None)
-        cloud = scene.cloud
-        inter = sample_interactions(cloud.points, cloud.normals, source.task, valid=scene.valid,
-                                    min_distance=source.cfg.min_pair_distance, generator=g)
-        on_scan = inter.pair.on_scan(cloud.base_rotation, cloud.points_world)
-        actions = on_scan.with_identity_where(~inter.valid)
-        drawn = spec.turn(inter.task, cloud.base_rotation)
-        out = source.engine.run(actions, drawn)
+        scene, draw = _first_draws(source, seed + r)
+        inter = draw()
+        drawn = spec.turn(inter.task, scene.cloud.base_rotation)
+        out = source.engine.run(_world_actions(inter, scene.cloud), drawn)
         hindsight = spec.hindsight(out.displacement, out.yaw, out.tilt_direction, fallback=drawn)
         kept = inter.valid & judged_valid(out.invalid_reason, "runs")
         contact = spawned_in_contact(out.invalid_reason)

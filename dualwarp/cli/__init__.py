@@ -118,10 +118,10 @@ def _add_verbose(parser: argparse.ArgumentParser) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    from dualwarp.warp_output import VERBOSE_ENV
+    from dualwarp.environment import VERBOSE
 
     if "-v" in argv or "--verbose" in argv:  # before a command's module imports Warp, which
-        os.environ[VERBOSE_ENV] = "1"        # dualwarp's quiet-on-import would silence otherwise
+        os.environ[VERBOSE] = "1"        # dualwarp's quiet-on-import would silence otherwise
     parser = build_parser(argv)
     args = parser.parse_args(argv)
     if args.command is None:
@@ -130,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     from dualwarp.warp_interop import quiet_warp
 
     if args.verbose:
-        os.environ[VERBOSE_ENV] = "1"  # the processes the command starts (torchrun ranks) too
+        os.environ[VERBOSE] = "1"  # the processes the command starts (torchrun ranks) too
     quiet_warp(verbose=args.verbose or None)
     from dualwarp.cli.options import UsageError
     from dualwarp.io import FileFormatError

@@ -50,13 +50,12 @@ MIN_COUNT = 4
 
 REPO_CATALOG = Path(__file__).resolve().parents[2] / "scenes" / "catalog.json"
 """The repository's catalog."""
-CATALOG_ENV = CATALOG
-"""Environment variable that overrides the default catalog path (:mod:`dualwarp.environment`)."""
 
 
 def default_catalog_path() -> Path:
-    """``$DUALWARP_CATALOG`` if set, else the repository's ``scenes/catalog.json``."""
-    env = env_value(CATALOG_ENV)
+    """``$DUALWARP_CATALOG`` (:data:`dualwarp.environment.CATALOG`) if set, else the repository's
+    ``scenes/catalog.json``."""
+    env = env_value(CATALOG)
     return Path(env).expanduser().resolve() if env else REPO_CATALOG
 
 

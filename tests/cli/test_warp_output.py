@@ -9,6 +9,7 @@ import textwrap
 
 from dualwarp import warp_interop
 from dualwarp.cli import build_parser
+from dualwarp.environment import VERBOSE
 
 KERNEL_SCRIPT = textwrap.dedent(
     """
@@ -31,7 +32,7 @@ KERNEL_SCRIPT = textwrap.dedent(
 
 
 def _env(**extra) -> dict:
-    env = {k: v for k, v in os.environ.items() if k != warp_interop.VERBOSE_ENV}
+    env = {k: v for k, v in os.environ.items() if k != VERBOSE}
     return {**env, **extra}
 
 
